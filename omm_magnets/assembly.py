@@ -1,0 +1,108 @@
+"""The input of every simulation: a set of identical magnetic spheres, in SI units, validated."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.distance import pdist, squareform
+
+from .errors import InputError, require
+from .units import DEFAULT_DENSITY, SphereUnits
+
+#: Relative overlap of two initial spheres (fraction of the diameter) that is still read as touching.
+TOUCHING_TOLERANCE = 1e-6
+
+
+def _vectors(name, value, n):
+    array = np.asarray(value, dtype=float)
+    if array.shape != (n, 3):
+        raise InputError(f"{name} must have shape ({n}, 3), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        bad = int(np.argwhere(~np.isfinite(array))[0, 0])
+        raise InputError(f"{name} must be finite numbers, got NaN or infinity for sphere {bad}")
+    return array
+
+
+@dataclass
+class SphereAssembly:
+    """Identical uniformly magnetised spheres: state and material, all SI.
+
+    Parameters
+    ----------
+    positions : (n, 3) array
+        Sphere centres, m. No two spheres may overlap by more than ``TOUCHING_TOLERANCE`` of a diameter.
+    directions : (n, 3) array
+        Dipole directions (normalised here; must be non-zero).
+    radius : float
+        Sphere radius ``a``, m (> 0).
+    remanence : float
+        Remanent field ``B = mu0 M``, T (> 0).
+    density : float
+        Mass density, kg / m^3 (> 0).
+    velocities : (n, 3) array, optional
+        Centre velocities, m / s (default zero).
+    angular_velocities : (n, 3) array, optional
+        Angular velocities, rad / s (default zero).
+    clamped : sequence of int
+        Spheres whose position and dipole are held fixed.
+    """
+
+    positions: np.ndarray
+    directions: np.ndarray
+    radius: float
+    remanence: float
+    density: float = DEFAULT_DENSITY
+    velocities: np.ndarray | None = None
+    angular_velocities: np.ndarray | None = None
+    clamped: tuple = field(default_factory=tuple)
+
+    def __post_init__(self):
+        for name, allowed in (("radius", "a finite length > 0 (m)"), ("remanence", "a finite field > 0 (T)"),
+                              ("density", "a finite density > 0 (kg/m^3)")):
+            value = getattr(self, name)
+            require(isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0,
+                    name, allowed, value)
+        positions = np.asarray(self.positions, dtype=float)
+        require(positions.ndim == 2 and positions.shape[0] >= 1, "positions",
+                "an (n, 3) array with at least one sphere", positions.shape)
+        n = positions.shape[0]
+        self.positions = _vectors("positions", positions, n)
+        directions = _vectors("directions", self.directions, n)
+        norms = np.linalg.norm(directions, axis=1)
+        if np.any(norms == 0):
+            raise InputError(f"directions must be non-zero vectors, sphere {int(np.argmin(norms))} has zero length")
+        self.directions = directions / norms[:, None]
+        self.velocities = (np.zeros((n, 3)) if self.velocities is None
+                           else _vectors("velocities", self.velocities, n))
+        self.angular_velocities = (np.zeros((n, 3)) if self.angular_velocities is None
+                                   else _vectors("angular_velocities", self.angular_velocities, n))
+        clamped = tuple(int(i) for i in self.clamped)
+        for i in clamped:
+            require(0 <= i < n, "clamped", f"sphere indices in [0, {n - 1}]", i)
+        self.clamped = clamped
+        self._check_overlaps()
+
+    def _check_overlaps(self):
+        if self.n_spheres < 2:
+            return
+        distances = squareform(pdist(self.positions))
+        np.fill_diagonal(distances, np.inf)
+        i, j = np.unravel_index(np.argmin(distances), distances.shape)
+        diameter = 2.0 * self.radius
+        if distances[i, j] < diameter * (1.0 - TOUCHING_TOLERANCE):
+            raise InputError(
+                f"positions: spheres {min(i, j)} and {max(i, j)} overlap (centre distance {distances[i, j]:.6g} m "
+                f"< diameter {diameter:.6g} m); initial centres must be at least 2 * radius apart")
+
+    @property
+    def n_spheres(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def units(self) -> SphereUnits:
+        return SphereUnits(float(self.radius), float(self.remanence), float(self.density))
+
+    @classmethod
+    def from_natural(cls, positions, directions, radius, remanence, density=DEFAULT_DENSITY, **kwargs):
+        """Build from centres in units of the radius (touching neighbours 2 apart)."""
+        return cls(np.asarray(positions, float) * radius, directions, radius, remanence, density, **kwargs)

@@ -1,0 +1,180 @@
+r"""The OpenMM forces of a magnet assembly, in OpenMM's internal units (mm, ms, g; energy mJ, force N).
+
+Particle layout, shared with :mod:`omm_magnets.integrators`: for ``n`` spheres, particles ``0..n-1`` are the
+centres, ``n..2n-1`` the *orientation particles* (position = unit dipole vector, velocity = angular velocity) and,
+when a dissipative force is present, ``2n..3n-1`` are *slot particles* that receive a copy of the centre
+positions while the centres' positions temporarily hold their velocities (see :mod:`omm_magnets.integrators`).
+
+Every pairwise term is a ``CustomCompoundBondForce`` or ``CustomBondForce`` over all pairs: both are evaluated in
+double precision on the CPU platform (a ``CustomNonbondedForce`` is not), and there is no cutoff.
+"""
+from __future__ import annotations
+
+import itertools
+
+import openmm
+
+DIPOLE_ENERGY = (
+    "k_dip*(mimj - 3*mir*mjr/r^2)/r^3;"
+    "r = distance(p1, p2);"
+    "mimj = x3*x4 + y3*y4 + z3*z4;"
+    "mir = x3*(x2-x1) + y3*(y2-y1) + z3*(z2-z1);"
+    "mjr = x4*(x2-x1) + y4*(y2-y1) + z4*(z2-z1)"
+)
+
+
+def all_pairs(n, skip=()):
+    """Pairs ``(i, j)``, ``i < j``, leaving out pairs whose both members are in ``skip``."""
+    skip = set(skip)
+    return [(i, j) for i, j in itertools.combinations(range(n), 2) if not (i in skip and j in skip)]
+
+
+def dipole_force(n, prefactor):
+    r"""All-pairs point-dipole interaction.
+
+    .. math:: U = k \sum_{i<j} \left[\frac{\hat m_i\cdot\hat m_j}{r^3} - 3\frac{(\hat m_i\cdot r)(\hat m_j\cdot r)}{r^5}\right]
+
+    Parameters
+    ----------
+    n : int
+        Number of spheres.
+    prefactor : float
+        ``k = mu0 |m|^2 / (4 pi)``, mJ mm^3.
+    """
+    force = openmm.CustomCompoundBondForce(4, DIPOLE_ENERGY)
+    force.addGlobalParameter("k_dip", prefactor)
+    for i, j in all_pairs(n):
+        force.addBond([i, j, n + i, n + j], [])
+    force.setName("dipole")
+    return force
+
+
+def hertz_contact_force(n, diameter, stiffness, clamped=(), offset=0.0):
+    r"""Hertz contact between every pair of spheres.
+
+    .. math:: U = \tfrac{2}{5} k\,\delta^{5/2},\quad F = k\,\delta^{3/2},\quad \delta = \max(0,\ d_0 - r)
+
+    Parameters
+    ----------
+    diameter : float
+        ``2a``, mm.
+    stiffness : float
+        Hertz constant ``k``, N / mm^1.5.
+    offset : float
+        Added to the contact distance ``d0 = 2a + offset``, mm; a positive offset lets a loaded contact rest at
+        exactly ``2a`` (see the ring scene).
+    """
+    force = openmm.CustomBondForce("0.4*k_hertz*max(0, d0 - r)^2.5")
+    force.addGlobalParameter("k_hertz", stiffness)
+    force.addGlobalParameter("d0", diameter + offset)
+    for i, j in all_pairs(n, skip=clamped):
+        force.addBond(i, j, [])
+    force.setName("contact")
+    return force
+
+
+def gravity_force(n, weight, clamped=()):
+    """Uniform gravity along -z: ``U = m g z`` for each free centre. ``weight`` is ``m g`` in N."""
+    force = openmm.CustomExternalForce("weight*z")
+    force.addGlobalParameter("weight", weight)
+    for i in range(n):
+        if i not in clamped:
+            force.addParticle(i, [])
+    force.setName("gravity")
+    return force
+
+
+def field_force(n, moment_field):
+    """Uniform external field: ``U = -m . B`` on each orientation particle; ``moment_field = |m| B`` in mJ."""
+    force = openmm.CustomExternalForce("-(mBx*x + mBy*y + mBz*z)")
+    for name, value in zip(("mBx", "mBy", "mBz"), moment_field):
+        force.addGlobalParameter(name, float(value))
+    for i in range(n):
+        force.addParticle(n + i, [])
+    force.setName("field")
+    return force
+
+
+def table_force(n, radius, stiffness, clamped=()):
+    r"""Hertz contact of each sphere with the plane ``z = 0``: ``U = (2/5) k_t max(0, a - z)^{5/2}``.
+
+    ``stiffness`` is ``k_t`` in N / mm^1.5 (sphere on a flat of the same material: ``sqrt(2)`` times the pair constant).
+    """
+    force = openmm.CustomExternalForce("0.4*k_table*max(0, a_table - z)^2.5")
+    force.addGlobalParameter("k_table", stiffness)
+    force.addGlobalParameter("a_table", radius)
+    for i in range(n):
+        if i not in clamped:
+            force.addParticle(i, [])
+    force.setName("table")
+    return force
+
+
+def position_copy_force(n):
+    """Bilinear coupling ``U = -x_c . x_s``: the force on slot ``s`` equals the position of its centre ``c``."""
+    force = openmm.CustomCompoundBondForce(2, "-(x1*x2 + y1*y2 + z1*z2)")
+    for i in range(n):
+        force.addBond([i, 2 * n + i], [])
+    force.setName("position-copy")
+    return force
+
+
+def table_friction_dissipation(n, radius, stiffness, friction_coefficient, slip_regularisation, clamped=()):
+    r"""Rayleigh dissipation function of regularised Coulomb friction at each sphere's table contact.
+
+    Evaluated while the centre particle holds the velocity ``v``, the orientation particle the angular
+    velocity ``omega`` and the slot particle the true centre position. With the contact point at ``-a z``,
+
+    .. math:: R = \mu N \sqrt{s_x^2 + s_y^2 + \epsilon^2},\quad s = v + \omega\times(-a\hat z),\quad
+              N = k_t \max(0, a - z)^{3/2},
+
+    so ``-dR/dv`` is the friction force and ``-dR/d omega = (-a z) x F`` its torque.
+
+    Parameters
+    ----------
+    friction_coefficient : float
+        Coulomb ``mu`` (dimensionless, >= 0).
+    slip_regularisation : float
+        ``epsilon``, mm/ms (= m/s): slip speed below which friction becomes viscous.
+    """
+    expression = (
+        "mu_table*normal*sqrt(sx^2 + sy^2 + eps_slip^2);"
+        "normal = k_table_f*max(0, a_f - z3)^1.5;"
+        "sx = x1 - a_f*y2;"
+        "sy = y1 + a_f*x2"
+    )
+    force = openmm.CustomCompoundBondForce(3, expression)
+    force.addGlobalParameter("mu_table", friction_coefficient)
+    force.addGlobalParameter("eps_slip", slip_regularisation)
+    force.addGlobalParameter("k_table_f", stiffness)
+    force.addGlobalParameter("a_f", radius)
+    for i in range(n):
+        if i not in clamped:
+            force.addBond([i, n + i, 2 * n + i], [])
+    force.setName("table-friction")
+    return force
+
+
+def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0):
+    r"""Rayleigh dissipation of normal damping at sphere-sphere contacts (Tsuji-Hertz form).
+
+    Evaluated while centres hold velocities and slots hold positions:
+
+    .. math:: R = \tfrac12\, c\,\delta^{1/4} v_n^2,\quad v_n = (v_j - v_i)\cdot\hat n,\quad
+              \delta = \max(0, d_0 - |s_j - s_i|)
+
+    With ``c = alpha sqrt(m* k)`` the coefficient of restitution depends on ``alpha`` only
+    (see :mod:`omm_magnets.restitution`). ``coefficient`` is ``c`` in internal units.
+    """
+    expression = (
+        "0.5*c_damp*max(0, d0_damp - r)^0.25*vn^2;"
+        "r = distance(p3, p4);"
+        "vn = ((x2-x1)*(x4-x3) + (y2-y1)*(y4-y3) + (z2-z1)*(z4-z3))/r"
+    )
+    force = openmm.CustomCompoundBondForce(4, expression)
+    force.addGlobalParameter("c_damp", coefficient)
+    force.addGlobalParameter("d0_damp", diameter + offset)
+    for i, j in all_pairs(n, skip=clamped):
+        force.addBond([i, j, 2 * n + i, 2 * n + j], [])
+    force.setName("contact-damping")
+    return force
