@@ -1,0 +1,241 @@
+"""OpenMM reporters: an HDF5 trajectory writer that stops a diverged run cleanly, and a progress bar.
+
+Both follow OpenMM's reporter protocol: ``simulation.reporters.append(reporter)``; OpenMM calls
+``describeNextReport(simulation)`` (answered in the dict form of OpenMM >= 8.1: ``steps``, ``periodic``,
+``include``) and then ``report(simulation, state)`` every ``reportInterval`` steps.
+
+The particle layout read from the simulation is the engine's: sphere centres at ``magnet_system.centre_indices``
+(position in mm, velocity in mm/ms = m/s) and orientation particles at ``magnet_system.orientation_indices``
+(position = unit dipole vector, velocity slot = angular velocity in rad/ms); any further particles are ignored.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+from openmm import unit
+
+from .errors import InputError, SimulationDiverged
+from .trajectory import MagnetTrajectoryFile
+from .units import OMM_LENGTH, OMM_TIME, OMM_VELOCITY
+
+__all__ = ["HDF5Reporter", "ProgressReporter"]
+
+
+def _check_interval(report_interval) -> int:
+    if not (isinstance(report_interval, (int, np.integer)) and report_interval >= 1):
+        raise InputError(f"reportInterval must be an integer >= 1 (steps), got {report_interval!r}")
+    return int(report_interval)
+
+
+def _steps_to_next_report(simulation, interval: int) -> int:
+    return interval - simulation.currentStep % interval
+
+
+class HDF5Reporter:
+    """Write sphere centres, dipoles, velocities, spins and energies to an omm-magnets trajectory file.
+
+    Parameters
+    ----------
+    file : str, path-like or MagnetTrajectoryFile
+        Output ``.h5`` path, or a :class:`MagnetTrajectoryFile` opened for writing (the reporter then owns it
+        and closes it).
+    reportInterval : int
+        Steps between frames (>= 1).
+    magnet_system : MagnetSystem, optional
+        The engine's description of the system; defaults to ``simulation.magnet_system`` at the first report.
+    mode : {"w", "a"}
+        ``"w"`` starts a new file; ``"a"`` appends to an existing trajectory of the same spheres (resumed run).
+    overwrite : bool
+        In mode ``"w"``, replace an existing file.
+
+    Notes
+    -----
+    Each frame is flushed to disk as it is written. When a reported position, velocity, dipole or energy is not
+    finite, the reporter closes the file (keeping every earlier frame) and raises
+    :class:`~omm_magnets.errors.SimulationDiverged` naming the quantity, the sphere, the time and what to change.
+    """
+
+    def __init__(self, file, reportInterval, magnet_system=None, mode: str = "w", overwrite: bool = False):
+        self._interval = _check_interval(reportInterval)
+        if isinstance(file, MagnetTrajectoryFile):
+            if file.mode not in ("w", "a"):
+                raise InputError(f"HDF5Reporter needs a trajectory file opened with mode 'w' or 'a', "
+                                 f"got mode={file.mode!r}")
+            self._file = file
+        else:
+            if mode not in ("w", "a"):
+                raise InputError(f"mode must be 'w' or 'a', got {mode!r}")
+            self._file = MagnetTrajectoryFile(file, mode, overwrite=overwrite)
+        self.path = self._file.path
+        self._magnet_system = magnet_system
+        self._frames_written = 0
+
+    # ------------------------------------------------------------------ OpenMM reporter protocol
+    def describeNextReport(self, simulation):
+        """Steps to the next frame and what the State must contain (OpenMM's dict form)."""
+        return {
+            "steps": _steps_to_next_report(simulation, self._interval),
+            # never wrap: orientation particles live near the origin and must stay unit vectors
+            "periodic": False,
+            "include": ["positions", "velocities", "energy"],
+        }
+
+    def report(self, simulation, state) -> None:
+        """Write one frame from ``state``; raise :class:`SimulationDiverged` on a non-finite value."""
+        if not self._file.is_open:
+            raise InputError(f"HDF5Reporter for {self.path!r} is closed")
+        system = self._system(simulation)
+        frame = self._frame_from_state(simulation, state, system)
+        problem = _first_non_finite(frame)
+        if problem is not None:
+            self._diverged(simulation, frame, problem)
+        self._file.write(**frame)
+        self._frames_written += 1
+
+    # ------------------------------------------------------------------ helpers
+    def _system(self, simulation):
+        if self._magnet_system is None:
+            self._magnet_system = getattr(simulation, "magnet_system", None)
+            if self._magnet_system is None:
+                raise InputError("HDF5Reporter needs magnet_system (or a simulation with .magnet_system)")
+        system = self._magnet_system
+        if not self._file.has_header:
+            parameters = dict(getattr(system, "parameters", {}) or {})
+            self._file.write_header(int(system.n_spheres), system.units, parameters)
+        elif self._file.n_spheres != int(system.n_spheres):
+            raise InputError(f"cannot append a system of {system.n_spheres} spheres to {self.path!r}, "
+                             f"which holds {self._file.n_spheres}")
+        return system
+
+    @staticmethod
+    def _frame_from_state(simulation, state, system) -> dict:
+        centres = np.asarray(system.centre_indices, dtype=int)
+        orientations = np.asarray(system.orientation_indices, dtype=int)
+        positions = state.getPositions(asNumpy=True).value_in_unit(unit.nanometer)   # internal mm
+        velocities = state.getVelocities(asNumpy=True).value_in_unit(unit.nanometer / unit.picosecond)
+        energies = {name: float(value) for name, value in system.energies(simulation.context).items()}
+        return {
+            "time": state.getTime().value_in_unit(unit.picosecond) * OMM_TIME,        # ms -> s
+            "positions": positions[centres] * OMM_LENGTH,                               # mm -> m
+            "directions": positions[orientations],
+            "velocities": velocities[centres] * OMM_VELOCITY,                          # mm/ms -> m/s
+            "angular_velocities": velocities[orientations] / OMM_TIME,                 # rad/ms -> rad/s
+            "energies": energies,
+            "step": int(simulation.currentStep),
+        }
+
+    def _diverged(self, simulation, frame: dict, problem: str):
+        time = frame["time"]
+        dt_s = simulation.integrator.getStepSize().value_in_unit(unit.picosecond) * OMM_TIME
+        n_saved = self._file.n_frames
+        last = ""
+        if n_saved:
+            last_time = float(self._file._handle.root.time[-1]) * OMM_TIME
+            last = f", the last at t = {last_time:.6g} s"
+        self.close()
+        raise SimulationDiverged(
+            f"simulation diverged: {problem} at t = {time:.6g} s (step {frame['step']}). "
+            f"{n_saved} frame(s) before it are saved in {self.path}{last}. "
+            f"Use a smaller time step (now {dt_s:.3g} s) or a softer contact stiffness."
+        )
+
+    def close(self) -> None:
+        """Flush and close the trajectory file (safe to call twice)."""
+        self._file.close()
+
+    @property
+    def frames_written(self) -> int:
+        return self._frames_written
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
+
+
+def _first_non_finite(frame: dict) -> str | None:
+    """Describe the first non-finite value of a frame ("position of sphere 3 is nan"), or None."""
+    labels = {
+        "positions": "position",
+        "directions": "dipole direction",
+        "velocities": "velocity",
+        "angular_velocities": "angular velocity",
+    }
+    for name, label in labels.items():
+        values = frame[name]
+        bad = ~np.all(np.isfinite(values), axis=1)
+        if bad.any():
+            sphere = int(np.flatnonzero(bad)[0])
+            return (f"the {label} of sphere {sphere} (of {values.shape[0]}) is {values[sphere].tolist()}"
+                    + (f" and {int(bad.sum()) - 1} more sphere(s)" if bad.sum() > 1 else ""))
+    for name, value in frame["energies"].items():
+        if not math.isfinite(value):
+            return f"the {name} energy is {value}"
+    return None
+
+
+class ProgressReporter:
+    """A tqdm progress bar (steps, rate, time left) driven by OpenMM's reporter protocol.
+
+    Parameters
+    ----------
+    total_steps : int
+        Steps the run will take (>= 1); the bar's 100 %.
+    reportInterval : int
+        Steps between updates (>= 1).
+    file : text stream
+        Where the bar goes (standard error by default).
+    force : bool
+        Show the bar even when ``file`` is not a terminal (it is hidden there by default, e.g. in logs).
+    description : str
+        Label in front of the bar.
+    """
+
+    def __init__(self, total_steps, reportInterval, file=None, force: bool = False, description: str = "steps"):
+        from tqdm import tqdm
+
+        if not (isinstance(total_steps, (int, np.integer)) and total_steps >= 1):
+            raise InputError(f"total_steps must be an integer >= 1, got {total_steps!r}")
+        self._interval = _check_interval(reportInterval)
+        stream = sys.stderr if file is None else file
+        is_tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._bar = tqdm(total=int(total_steps), desc=description, unit="step", file=stream,
+                         disable=not (force or is_tty), dynamic_ncols=True, smoothing=0.1)
+        self._total = int(total_steps)
+        self._first_step = None
+        self._done = 0
+
+    @property
+    def disabled(self) -> bool:
+        return bool(self._bar.disable)
+
+    @property
+    def n(self) -> int:
+        """Steps counted so far (also when the bar is hidden)."""
+        return self._done
+
+    def describeNextReport(self, simulation):
+        if self._first_step is None:
+            self._first_step = simulation.currentStep
+        return {"steps": _steps_to_next_report(simulation, self._interval), "periodic": False, "include": []}
+
+    def report(self, simulation, state) -> None:
+        done = min(simulation.currentStep - self._first_step, self._total)
+        self._bar.update(done - self._done)
+        self._done = done
+        simulated = state.getTime().value_in_unit(unit.picosecond) * OMM_TIME
+        self._bar.set_postfix_str(f"t = {simulated:.4g} s", refresh=False)
+        if done >= self._total:
+            self.close()
+
+    def close(self) -> None:
+        self._bar.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
