@@ -158,7 +158,9 @@ def table_friction_dissipation(n, radius, stiffness, friction_coefficient, slip_
 def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0):
     r"""Rayleigh dissipation of normal damping at sphere-sphere contacts (Tsuji-Hertz form).
 
-    Evaluated while centres hold velocities and slots hold positions:
+    Evaluated while centres hold velocities and slots hold positions (Lepton reads a definition only from
+    the ones after it, hence the order of the expression; ``select`` keeps the infinite slope of
+    ``delta^{1/4}`` at first touch out of the unused slot forces):
 
     .. math:: R = \tfrac12\, c\,\delta^{1/4} v_n^2,\quad v_n = (v_j - v_i)\cdot\hat n,\quad
               \delta = \max(0, d_0 - |s_j - s_i|)
@@ -167,9 +169,9 @@ def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0
     (see :mod:`omm_magnets.restitution`). ``coefficient`` is ``c`` in internal units.
     """
     expression = (
-        "0.5*c_damp*max(0, d0_damp - r)^0.25*vn^2;"
-        "r = distance(p3, p4);"
-        "vn = ((x2-x1)*(x4-x3) + (y2-y1)*(y4-y3) + (z2-z1)*(z4-z3))/r"
+        "0.5*c_damp*select(step(d0_damp - r), (d0_damp - r)^0.25, 0)*vn^2;"
+        "vn = ((x2-x1)*(x4-x3) + (y2-y1)*(y4-y3) + (z2-z1)*(z4-z3))/r;"
+        "r = distance(p3, p4)"
     )
     force = openmm.CustomCompoundBondForce(4, expression)
     force.addGlobalParameter("c_damp", coefficient)

@@ -24,10 +24,6 @@ import numpy as np
 import openmm
 
 
-def _sum_of_groups(groups):
-    return "+".join(f"f{g}" for g in groups) if groups else "0"
-
-
 def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, dissipative_group=None,
                             drag_rate=0.0):
     """Build the integrator.
@@ -50,11 +46,13 @@ def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, diss
     integrator = openmm.CustomIntegrator(timestep)
     for name in ("is_rot", "is_slot", "kick", "fc", "fd", "xsave", "wn", "s1", "s2"):
         integrator.addPerDofVariable(name, 0.0)
-    conservative = _sum_of_groups(conservative_groups)
     dissipative = copy_group is not None and dissipative_group is not None
 
     def half_kick():
-        integrator.addComputePerDof("fc", conservative)
+        # OpenMM allows one force group per computation step, so the conservative force is accumulated.
+        integrator.addComputePerDof("fc", "0")
+        for group in conservative_groups:
+            integrator.addComputePerDof("fc", f"fc + f{group}")
         integrator.addComputePerDof("v", "v + kick*0.5*dt*((1 - is_rot)*fc + is_rot*cross(x, fc))/m")
 
     def drift(fraction):
@@ -73,7 +71,7 @@ def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, diss
         integrator.addComputePerDof("x", "is_slot*fd + (1 - is_slot)*v")
         integrator.addComputePerDof("fd", f"f{dissipative_group}")
         integrator.addComputePerDof("x", "xsave")
-        integrator.addComputePerDof("v", "v + kick*dt*fd/m")
+        integrator.addComputePerDof("v", "v + select(kick, dt*fd/m, 0)")
         if drag_rate:
             integrator.addComputePerDof("v", f"v*exp(-{drag_rate}*dt)")
         drift(0.5)
