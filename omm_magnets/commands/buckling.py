@@ -1,0 +1,45 @@
+"""``omm-magnets buckling``: exact critical magneto-gravitational number of a clamped vertical column."""
+from __future__ import annotations
+
+import json
+
+from ..errors import require
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "buckling",
+        help="critical G of a clamped vertical column of N spheres (linear stability of the straight state)",
+        description="Exact buckling threshold G_c = (mu0 rho g a / B^2)_c of a vertical column of N touching "
+                    "magnetic spheres, the bottom one clamped (N counts it), from the generalized eigenproblem "
+                    "of the energy Hessian (all-pairs dipoles, dipoles free to tilt, contacts held). Prints the "
+                    "paper's N_c = 0.4817 G^(-1/3) for comparison.")
+    parser.add_argument("--n", type=int, required=True, help="number of spheres, the clamped one included (>= 2)")
+    parser.add_argument("--check-minimisation", action="store_true",
+                        help="also bisect on G with energy minimisation from a pi/100 tilt (second method)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(func=handle)
+
+
+def handle(args) -> int:
+    from omm_magnets.analysis.buckling import critical_g, critical_g_by_minimisation
+
+    require(args.n >= 2, "--n", "an integer >= 2 (spheres, the clamped one included)", args.n)
+    result = critical_g(args.n)
+    out = result.as_dict()
+    if args.check_minimisation:
+        low, high = critical_g_by_minimisation(args.n, 0.9 * result.g_c, 1.1 * result.g_c, rtol=1e-6)
+        out["minimisation_G_c_bracket"] = [low, high]
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"N = {args.n} spheres (clamped base included)")
+    print(f"G_c       = {out['G_c']:.10g}   (linear stability, exact)")
+    print(f"G_c N^3   = {out['G_c_N3']:.10g}")
+    print(f"N G_c^1/3 = {out['N_Gc_cuberoot']:.10g}")
+    print(f"paper     : G_c = (0.4817/N)^3 = {out['paper_G_c']:.10g}, G_c N^3 = {out['paper_G_c_N3']:.10g}")
+    print(f"exact / paper - 1 (G_c) = {out['relative_difference_G_c']:+.4%}")
+    if args.check_minimisation:
+        low, high = out["minimisation_G_c_bracket"]
+        print(f"minimisation (pi/100 tilt): stands at G = {low:.10g}, buckles at G = {high:.10g}")
+    return 0

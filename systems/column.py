@@ -1,0 +1,136 @@
+r"""A vertical column of touching magnetic spheres clamped at its base (paper section 3, figures 2a and 5).
+
+Sphere 0 sits at the origin with its dipole along ``+z`` and is clamped (position and dipole held); spheres
+``1 .. N-1`` stand on it, centres ``2a`` apart, dipoles head to tail. ``N`` counts every sphere, the clamped one
+included. Gravity acts along ``-z``.
+
+In natural units (length ``a``, energy ``E0 = B^2 a^3 / mu0``) the weight enters only through the
+magneto-gravitational number ``G = mu0 rho g a / B^2``: a sphere at height ``z`` has gravitational energy
+``(4 pi / 3) G z`` (``m g a z / E0`` with ``m = 4 pi a^3 rho / 3``). The paper predicts buckling for
+``N > N_c = 0.4817 G^(-1/3)`` (Greenhill's heavy column with the ring's bending stiffness).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from omm_magnets.errors import require
+from omm_magnets.units import DEFAULT_DENSITY, SphereUnits
+
+#: SI defaults: the paper's 6 mm spheres of 1.195 T (N42) and the documented NdFeB density.
+DEFAULT_RADIUS = 2.5e-3
+DEFAULT_REMANENCE = 1.195
+DEFAULT_GRAVITY = 9.81
+#: The paper's prefactor, ``N_c ~ 0.4817 G^(-1/3)``.
+PAPER_PREFACTOR = 0.4817
+
+
+def _positive(name, value, unit):
+    require(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name,
+            f"a finite number > 0 ({unit})", value)
+
+
+class MagneticColumn:
+    """Vertical column of ``n`` touching NdFeB spheres, clamped at the bottom (openmmtools test-system style).
+
+    Parameters
+    ----------
+    n : int
+        Number of spheres, the clamped one included (>= 2).
+    radius : float
+        Sphere radius ``a``, m (> 0; default 2.5 mm).
+    remanence : float
+        Remanent field ``B``, T (> 0; default 1.195 T).
+    density : float
+        Density ``rho``, kg / m^3 (> 0; default 7500).
+    gravity : float
+        Gravitational acceleration ``g`` along ``-z``, m / s^2 (>= 0; default 9.81).
+    clamp : bool
+        Clamp sphere 0 (position and dipole). Without a clamp the column is not a buckling problem; the flag
+        exists for dynamics that want to hold the base some other way.
+    """
+
+    def __init__(self, n: int, radius: float = DEFAULT_RADIUS, remanence: float = DEFAULT_REMANENCE,
+                 density: float = DEFAULT_DENSITY, gravity: float = DEFAULT_GRAVITY, clamp: bool = True):
+        require(isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 2, "n",
+                "an integer >= 2 (spheres, the clamped one included)", n)
+        _positive("radius", radius, "m")
+        _positive("remanence", remanence, "T")
+        _positive("density", density, "kg/m^3")
+        require(isinstance(gravity, (int, float)) and math.isfinite(gravity) and gravity >= 0, "gravity",
+                "a finite number >= 0 (m/s^2)", gravity)
+        self.n = int(n)
+        self.radius = float(radius)
+        self.remanence = float(remanence)
+        self.density = float(density)
+        self.gravity = float(gravity)
+        self.clamp = bool(clamp)
+        self.units = SphereUnits(self.radius, self.remanence, self.density)
+
+    # ---- dimensionless numbers ------------------------------------------------------------------------------
+    @property
+    def G(self) -> float:  # noqa: N802 - the paper's symbol
+        """Magneto-gravitational number ``G = mu0 rho g a / B^2``."""
+        return self.units.magneto_gravitational_number(self.gravity)
+
+    def paper_critical_n(self) -> float:
+        """The paper's critical number of spheres ``N_c = 0.4817 G^(-1/3)`` (inf without gravity)."""
+        return math.inf if self.G == 0 else PAPER_PREFACTOR * self.G ** (-1.0 / 3.0)
+
+    def paper_critical_g(self) -> float:
+        """The paper's critical ``G`` for this ``n``: ``(0.4817 / n)^3``."""
+        return (PAPER_PREFACTOR / self.n) ** 3
+
+    def paper_predicts_buckling(self) -> bool:
+        """``n > N_c`` by the paper's formula."""
+        return self.n > self.paper_critical_n()
+
+    @property
+    def clamped(self) -> tuple:
+        """Indices of clamped spheres: ``(0,)`` with a clamp."""
+        return (0,) if self.clamp else ()
+
+    # ---- states ---------------------------------------------------------------------------------------------
+    def straight_state(self, tilt: float = 0.0):
+        """Straight column in natural units: centres ``(n, 3)`` (a) and unit dipoles ``(n, 3)``.
+
+        ``tilt`` (rad) leans every bond and free dipole by that angle towards ``+x`` (the paper's start for the
+        minimisation is ``pi / 100``); the clamped sphere stays upright.
+        """
+        bond = np.array([math.sin(tilt), 0.0, math.cos(tilt)])
+        positions = np.zeros((self.n, 3))
+        positions[1:] = 2.0 * np.arange(1, self.n)[:, None] * bond[None, :]
+        directions = np.tile(bond, (self.n, 1))
+        directions[0] = (0.0, 0.0, 1.0)
+        return positions, directions
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Centres of the straight column, m (sphere 0 at the origin)."""
+        return self.straight_state()[0] * self.radius
+
+    @property
+    def directions(self) -> np.ndarray:
+        """Unit dipoles of the straight column (all ``+z``)."""
+        return self.straight_state()[1]
+
+    def assembly(self, tilt: float = 0.0, n_spheres: int | None = None):
+        """:class:`omm_magnets.engine.SphereAssembly` of the column (SI) for the dynamic scenes.
+
+        ``n_spheres`` (default ``n``) builds only the bottom part, for growing the column one sphere at a time.
+        """
+        from omm_magnets.engine import SphereAssembly
+
+        count = self.n if n_spheres is None else int(n_spheres)
+        require(2 <= count <= self.n, "n_spheres", f"an integer in [2, {self.n}]", n_spheres)
+        positions, directions = self.straight_state(tilt)
+        return SphereAssembly(positions=positions[:count] * self.radius, directions=directions[:count],
+                              radius=self.radius, remanence=self.remanence, density=self.density,
+                              clamped=self.clamped)
+
+    def describe(self) -> dict:
+        """Parameters (SI) and dimensionless numbers, for summaries."""
+        return {"n": self.n, "radius_m": self.radius, "remanence_T": self.remanence, "density_kg_m3": self.density,
+                "gravity_m_s2": self.gravity, "G": self.G, "paper_N_c": self.paper_critical_n(),
+                "paper_G_c": self.paper_critical_g()}
