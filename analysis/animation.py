@@ -147,7 +147,8 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
     spheres = _SpheresArtist(ax, trajectory, axes, frames[0], arrow_length=arrow_length)
     _style_axes(ax, plane, *_limits(trajectory.positions[frames] * _MM, axes, spheres.radius_mm))
     label = title or (trajectory.scene or "omm-magnets")
-    text = ax.set_title("")
+    text = ax.set_title(" ")
+    fig.tight_layout()
     with writer.saving(fig, str(out_path), dpi):
         for frame in frames:
             spheres.update(frame)

@@ -159,10 +159,10 @@ class HDF5Reporter:
 def _first_non_finite(frame: dict) -> str | None:
     """Describe the first non-finite value of a frame ("position of sphere 3 is nan"), or None."""
     labels = {
-        "positions": "position",
+        "positions": "position (m)",
         "directions": "dipole direction",
-        "velocities": "velocity",
-        "angular_velocities": "angular velocity",
+        "velocities": "velocity (m/s)",
+        "angular_velocities": "angular velocity (rad/s)",
     }
     for name, label in labels.items():
         values = frame[name]
@@ -173,7 +173,7 @@ def _first_non_finite(frame: dict) -> str | None:
                     + (f" and {int(bad.sum()) - 1} more sphere(s)" if bad.sum() > 1 else ""))
     for name, value in frame["energies"].items():
         if not math.isfinite(value):
-            return f"the {name} energy is {value}"
+            return f"the {name} energy is {value} J"
     return None
 
 
