@@ -483,7 +483,7 @@ def relax_column(n: int, g: float, tilt: float = math.pi / 100, gtol: float = 1e
         lambda q: derivatives(q).energy(g), q0, method="trust-exact",
         jac=lambda q: derivatives(q).gradient(g), hess=lambda q: derivatives(q).hessian(g),
         options={"gtol": gtol, "maxiter": max_iterations})
-    q = result.x
+    q = _newton_polish(result.x, derivatives, g)
     centres, phi = column_geometry(n, q)
     final = derivatives(q)
     lowest = float(np.linalg.eigvalsh(final.hessian(g))[0])
@@ -494,6 +494,25 @@ def relax_column(n: int, g: float, tilt: float = math.pi / 100, gtol: float = 1e
     tip = float(abs(centres[-1, 0]))
     return RelaxedColumn(n, g, q, centres, phi, float(result.fun), tip, tip > BUCKLING_TOLERANCE, lowest,
                          converged, float(gaps.min()) if len(gaps) else math.inf)
+
+
+def _newton_polish(q, derivatives, g, steps: int = 5):
+    """A few plain Newton steps from the minimiser's answer while the Hessian is positive definite.
+
+    trust-exact can stop on 'a bad approximation' with the gradient at ~1e-9; at a positive-definite point
+    Newton converges quadratically to rounding (~1e-15), so polishing cannot move to a different minimum.
+    """
+    for _ in range(steps):
+        der = derivatives(q)
+        gradient, hessian = der.gradient(g), der.hessian(g)
+        if np.abs(gradient).max() < 1e-14:
+            break
+        try:
+            factor = np.linalg.cholesky(hessian)
+        except np.linalg.LinAlgError:
+            break
+        q = q - scipy.linalg.cho_solve((factor, True), gradient)
+    return q
 
 
 def critical_g_by_minimisation(n: int, g_low: float, g_high: float, rtol: float = 1e-6,
