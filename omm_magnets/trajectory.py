@@ -61,8 +61,9 @@ _VECTOR_UNITS = {
     "angular_velocities": "radians/second",
 }
 _MODES = ("r", "w", "a")
-# mdtraj's compression: zlib level 1 with byte shuffling.
-_FILTERS = tables.Filters(complib="zlib", shuffle=True, complevel=1)
+# mdtraj's compression (zlib level 1, byte shuffle). Off by default: with a flush after every frame, HDF5
+# recompresses the partly filled chunk of every dataset each time, about 6 ms a frame against 0.3 ms uncompressed.
+_ZLIB = tables.Filters(complib="zlib", shuffle=True, complevel=1)
 
 
 @dataclass
@@ -181,6 +182,13 @@ class MagnetTrajectoryFile:
         ``"a"`` appends frames to an existing file, or creates it when it does not exist.
     overwrite : bool
         In mode ``"w"``, replace an existing file.
+    compress : bool
+        Compress new datasets with zlib (smaller files, about 20x slower frame writes).
+
+    Notes
+    -----
+    HDF5 lets one process write a file, and no other open it meanwhile: read a trajectory after its run (or its
+    reporter's ``close()``), not during it.
 
     Examples
     --------
@@ -190,7 +198,7 @@ class MagnetTrajectoryFile:
     >>> traj = load_trajectory("run.h5")                           # doctest: +SKIP
     """
 
-    def __init__(self, path, mode: str = "r", overwrite: bool = False):
+    def __init__(self, path, mode: str = "r", overwrite: bool = False, compress: bool = False):
         self._handle = None
         if mode not in _MODES:
             raise InputError(f"mode must be one of {_MODES}, got {mode!r}")
@@ -208,7 +216,10 @@ class MagnetTrajectoryFile:
                 raise InputError(f"directory {parent!r} of trajectory file {self.path!r} does not exist")
         if exists and mode != "w" and not tables.is_hdf5_file(self.path):
             raise InputError(f"{self.path!r} is not an HDF5 file")
-        self._handle = tables.open_file(self.path, mode=mode, filters=_FILTERS)
+        try:
+            self._handle = tables.open_file(self.path, mode=mode, filters=_ZLIB if compress else None)
+        except (ValueError, OSError) as error:   # e.g. still open for writing, here or in another process
+            raise InputError(f"cannot open trajectory file {self.path!r} with mode={mode!r}: {error}") from error
         self._has_header = self._format_attr() is not None
         if exists and mode != "w" and not self._has_header:
             self.close()

@@ -40,9 +40,9 @@ def random_frames(n_frames, n_spheres, seed=0):
     }
 
 
-def write_file(path, frames, parameters=None, overwrite=False):
+def write_file(path, frames, parameters=None, overwrite=False, compress=False):
     n_spheres = frames["positions"].shape[1]
-    with MagnetTrajectoryFile(path, "w", overwrite=overwrite) as trajectory_file:
+    with MagnetTrajectoryFile(path, "w", overwrite=overwrite, compress=compress) as trajectory_file:
         trajectory_file.write_header(n_spheres, UNITS, parameters or {"scene": "test", "dt": 1e-5})
         for k in range(frames["positions"].shape[0]):
             trajectory_file.write(
@@ -52,11 +52,12 @@ def write_file(path, frames, parameters=None, overwrite=False):
 
 
 # ---------------------------------------------------------------------------------------------- the file format
-def test_round_trip_is_exact_for_float64_data(tmp_path):
+@pytest.mark.parametrize("compress", [False, True])
+def test_round_trip_is_exact_for_float64_data(tmp_path, compress):
     path = tmp_path / "run.h5"
     frames = random_frames(5, 4)
     parameters = {"scene": "test", "dt": 1e-5, "n": np.int64(4), "field": np.array([0.0, 0.0, 1e-3])}
-    write_file(path, frames, parameters)
+    write_file(path, frames, parameters, compress=compress)
     trajectory = load_trajectory(path)
 
     assert trajectory.n_frames == 5 and trajectory.n_spheres == 4
@@ -286,11 +287,16 @@ def test_reporter_appends_to_a_resumed_run_and_checks_the_sphere_count(tmp_path)
         HDF5Reporter(path, 2)
     three_spheres = types.SimpleNamespace(**vars(simulation.magnet_system))
     three_spheres.n_spheres = 3
-    with HDF5Reporter(path, 2, magnet_system=three_spheres, mode="a") as reporter, \
-            pytest.raises(InputError, match="3 spheres"):
-        reporter.report(simulation, simulation.context.getState(getPositions=True, getVelocities=True))
+    with pytest.raises(InputError, match="3 spheres"):
+        HDF5Reporter(path, 2, magnet_system=three_spheres, mode="a")
+    assert load_trajectory(path).n_frames == 4      # the refused reporter closed the file untouched
     with pytest.raises(InputError, match="reportInterval"):
         HDF5Reporter(tmp_path / "other.h5", 0)
+    # given the system, the reporter writes the header at once: a run that dies before its first frame
+    # still leaves a readable file with its parameters
+    HDF5Reporter(tmp_path / "early.h5", 2, magnet_system=simulation.magnet_system).close()
+    early = load_trajectory(tmp_path / "early.h5")
+    assert early.n_frames == 0 and early.parameters["scene"] == "stand-in"
 
 
 def test_reporter_on_the_engine(tmp_path):
