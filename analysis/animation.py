@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from omm_magnets.errors import InputError
-from omm_magnets.trajectory import MagnetTrajectory, load_trajectory
+from omm_magnets.trajectory import MagnetTrajectory, MagnetTrajectoryFile
 
 __all__ = ["animate_trajectory", "snapshot_figure", "plane_axes"]
 
@@ -35,11 +35,14 @@ def plane_axes(plane: str) -> tuple[int, int]:
     return _AXIS[plane[0]], _AXIS[plane[1]]
 
 
-def _as_trajectory(traj_or_path, stride: int = 1) -> MagnetTrajectory:
+def _as_trajectory(traj_or_path, max_frames: int | None = None) -> MagnetTrajectory:
+    """The trajectory itself, or read from its path (every k-th frame only, when ``max_frames`` is given)."""
     if isinstance(traj_or_path, MagnetTrajectory):
         return traj_or_path
     if isinstance(traj_or_path, (str, os.PathLike)):
-        return load_trajectory(traj_or_path, stride=stride)
+        with MagnetTrajectoryFile(traj_or_path, "r") as trajectory_file:
+            stride = max(1, -(-trajectory_file.n_frames // max_frames)) if max_frames else 1
+            return trajectory_file.read(stride=stride)
     raise InputError(f"expected a MagnetTrajectory or a trajectory path, got {type(traj_or_path).__name__}")
 
 
@@ -86,8 +89,7 @@ class _SpheresArtist:
 
 
 def _frame_indices(trajectory: MagnetTrajectory, max_frames: int) -> np.ndarray:
-    if not (isinstance(max_frames, (int, np.integer)) and max_frames >= 1):
-        raise InputError(f"max_frames must be an integer >= 1, got {max_frames!r}")
+    """At most ``max_frames`` frame indices spread evenly from the first frame to the last."""
     if trajectory.n_frames == 0:
         raise InputError(f"trajectory {trajectory.path!r} has no frames to draw")
     count = min(trajectory.n_frames, int(max_frames))
@@ -139,7 +141,9 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"fps must be > 0, got {fps!r}")
     writer = _writer(out_path, fps)
-    trajectory = _as_trajectory(traj_or_path)
+    if not (isinstance(max_frames, (int, np.integer)) and max_frames >= 1):
+        raise InputError(f"max_frames must be an integer >= 1, got {max_frames!r}")
+    trajectory = _as_trajectory(traj_or_path, max_frames)
     frames = _frame_indices(trajectory, max_frames)
     fig = Figure(figsize=(size_inches, size_inches), dpi=dpi)
     FigureCanvasAgg(fig)
