@@ -1,0 +1,175 @@
+"""Scene ``ring``: a pinched ring of N touching spheres oscillates; measure its n = 2 frequency (paper fig. 6).
+
+``omm-magnets run ring --n N [--radius M] [--remanence T] [--density KG_M3] [--amplitude EPS] [--periods P]
+[--dt S] [--contact-stiffness K] [--platform NAME] --out DIR`` pinches the ring into its prolate-oblate shape,
+integrates in-plane rigid-sphere dynamics on the OpenMM engine, writes ``DIR/trajectory.h5`` and
+``DIR/summary.json`` and prints the measured ``Omega N^2`` next to the normal-mode prediction and the paper's 8.944.
+``omm-magnets analyze DIR`` recomputes the summary from ``trajectory.h5`` alone.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from omm_magnets.arguments import add_engine_arguments, add_sphere_arguments, bounded
+
+SCENE = "ring"
+DEFAULTS = {"n": 12, "periods": 3.0, "dt": 5e-6, "frames_per_period": 100}
+#: Root attribute of trajectory.h5 that keeps the run's wall-clock timing, so the summary can be rebuilt from the file.
+TIMING_ATTRIBUTE = "run_timing"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--n", type=bounded(int, 4, low_inclusive=True), default=DEFAULTS["n"],
+                        help=f"number of spheres (>= 4; default {DEFAULTS['n']})")
+    add_sphere_arguments(parser, radius=3e-3)
+    parser.add_argument("--amplitude", type=bounded(float, 0, 0.5), default=0.05,
+                        help="pinch amplitude eps: relative n = 2 radial amplitude, in (0, 0.5] (default 0.05)")
+    parser.add_argument("--periods", type=bounded(float, 0.5, 1000, low_inclusive=True),
+                        default=DEFAULTS["periods"], help="run length in predicted periods (default 3)")
+    parser.add_argument("--damping", type=bounded(float, 0, low_inclusive=True), default=0.0,
+                        help="global viscous damping rate, 1/s (default 0)")
+    parser.add_argument("--contact-offset", choices=("auto", "none"), default="auto",
+                        help="'auto' shifts the Hertz law by the static overlap so the loaded spacing is exactly 2a "
+                             "(default); 'none' is the plain Hertz contact")
+    parser.add_argument("--shape", choices=("mode", "inextensible"), default="mode",
+                        help="initial pinch: the n = 2 normal mode (default) or the inextensible continuum shape")
+    add_engine_arguments(parser, dt=DEFAULTS["dt"])
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+
+
+def _scene_from_parameters(ring: dict):
+    from omm_magnets.systems.ring import RingScene
+
+    return RingScene(ring["n"], ring["radius"], ring["remanence"], ring["density"], ring["contact_stiffness"],
+                     ring["contact_offset"], ring["amplitude"], ring["damping"], ring["shape"])
+
+
+def theory(scene) -> dict:
+    """Predictions for ``scene``: the paper's formula and the normal modes (rigid and this scene's Hertz contact)."""
+    modes = scene.Omega_N2_modes()
+    softening = 2.5 * (scene.static_overlap - scene.contact_offset) / (2 * scene.radius)
+    return {
+        "Omega_N2_continuum": scene.Omega_N2_continuum,
+        "Omega_N2_modes": modes,
+        "Omega_N2_modes_hertz_no_offset": scene.Omega_N2_modes(contact="hertz"),
+        "omega_continuum_rad_s": scene.omega_continuum(),
+        "omega_modes_rad_s": scene.omega_modes(),
+        "frequency_unit_rad_s": scene.frequency_unit,
+        "static_overlap_over_2a": scene.static_overlap / (2 * scene.radius),
+        "contact_softening_estimate": max(softening, 0.0),
+        "modes_method": "linear normal modes of the discrete ring: rigid contacts as constraints, free dipoles, "
+                        "rotational inertia (omm_magnets.analysis.ring_modes)",
+    }
+
+
+def analyze(directory) -> dict:
+    """Rebuild the run's summary from ``directory/trajectory.h5`` alone."""
+    import tables
+
+    from omm_magnets.analysis.ring_frequency import aspect_ratio, quadrupole, ring_frequency
+    from omm_magnets.trajectory import load_trajectory
+
+    path = Path(directory) / "trajectory.h5"
+    trajectory = load_trajectory(path)
+    parameters = trajectory.parameters
+    scene = _scene_from_parameters(parameters["ring"])
+    predicted = theory(scene)
+    n, unit = scene.n, scene.frequency_unit
+    fit = ring_frequency(trajectory, "quadrupole", omega_guess=predicted["omega_modes_rad_s"])
+    fourier = ring_frequency(trajectory, "fourier", omega_guess=predicted["omega_modes_rad_s"])
+    total = trajectory.energies.get("total")
+    drift = float(np.max(np.abs(total - total[0])) / abs(total[0])) if total is not None else None
+    omega_n2 = fit.omega / unit * n**2
+    results = {
+        "omega_rad_s": fit.omega,
+        "omega_error_rad_s": fit.omega_error,
+        "frequency_hz": fit.omega / (2 * math.pi),
+        "period_s": 2 * math.pi / fit.omega,
+        "Omega": fit.omega / unit,
+        "Omega_error": fit.omega_error / unit,
+        "Omega_N2": omega_n2,
+        "Omega_N2_error": fit.omega_error / unit * n**2,
+        "Omega_N2_fourier_descriptor": fourier.omega / unit * n**2,
+        "Omega_N2_fft": fit.omega_fft / unit * n**2,
+        "fft_relative_difference": fit.fft_relative_difference,
+        "fft_resolution_relative": fit.fft_resolution / fit.omega,
+        "relative_difference_modes": omega_n2 / predicted["Omega_N2_modes"] - 1.0,
+        "relative_difference_continuum": omega_n2 / predicted["Omega_N2_continuum"] - 1.0,
+        "quadrupole_amplitude": fit.amplitude,
+        "decay_rate_per_s": fit.decay_rate,
+        "fit_residual_rms": fit.residual_rms,
+        "periods_observed": fit.periods_observed,
+        "max_aspect_ratio": float(np.max(aspect_ratio(trajectory.positions))),
+        "initial_quadrupole": float(quadrupole(trajectory.positions)[0]),
+        "relative_energy_drift": drift,
+        "descriptor": "signed quadrupole of the second-moment tensor along the pinch axis (oscillates at omega)",
+        "fit": "A exp(-gamma t) cos(omega t + phi) + c, scipy curve_fit; error = sqrt(cov) (residual-scaled)",
+    }
+    with tables.open_file(str(path), "r") as handle:
+        attrs = handle.root._v_attrs
+        timing = json.loads(attrs[TIMING_ATTRIBUTE]) if TIMING_ATTRIBUTE in attrs._v_attrnames else None
+    return {
+        "scene": SCENE,
+        "parameters": parameters,
+        "frames": trajectory.n_frames,
+        "duration_s": float(trajectory.time[-1] - trajectory.time[0]),
+        "results": results,
+        "theory": predicted,
+        "timing": timing,
+    }
+
+
+def _store_timing(path, timing) -> None:
+    import tables
+
+    with tables.open_file(str(path), "a") as handle:
+        handle.root._v_attrs[TIMING_ATTRIBUTE] = json.dumps(timing)
+
+
+def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="CPU", precision=None,
+             report_interval=None, progress=True, overwrite=False) -> dict:
+    """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
+
+    The simulation is built before ``out`` is touched, so bad input leaves no file behind.
+    """
+    from omm_magnets.engine import create_simulation
+    from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+
+    period = scene.predicted_period()
+    n_steps = max(1, int(math.ceil(periods * period / dt)))
+    interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
+    msys = scene.build(extra_parameters={"ring": scene.describe(), "periods": periods, "report_interval": interval,
+                                         "n_steps": n_steps})
+    simulation = create_simulation(msys, dt=dt, platform=platform, precision=precision)
+    out = prepare_output_directory(out, overwrite)
+    trajectory = out / "trajectory.h5"
+    timing = integrate(simulation, n_steps, trajectory=trajectory, report_interval=interval, progress=progress,
+                       overwrite=overwrite, description=f"ring N={scene.n}")
+    _store_timing(trajectory, timing)
+    summary = analyze(out)
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def main(args) -> int:
+    from omm_magnets.systems.ring import RingScene
+
+    scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
+                      args.contact_offset, args.amplitude, args.damping, args.shape)
+    summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
+                       progress=not args.no_progress, overwrite=args.overwrite)
+    r, t, timing = summary["results"], summary["theory"], summary["timing"]
+    print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
+          f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "
+          f"omega = {r['omega_rad_s']:.6g} +- {r['omega_error_rad_s']:.2g} rad/s ({r['frequency_hz']:.5g} Hz)")
+    print(f"Omega N^2 = {r['Omega_N2']:.5f} +- {r['Omega_N2_error']:.5f}   normal modes {t['Omega_N2_modes']:.5f} "
+          f"({100 * r['relative_difference_modes']:+.3f} %)   paper {t['Omega_N2_continuum']:.5f} "
+          f"({100 * r['relative_difference_continuum']:+.2f} %)   FFT peak {r['Omega_N2_fft']:.4f}")
+    print(f"{timing['steps']} steps in {timing['wall_seconds']:.1f} s ({timing['steps_per_second']:.0f} steps/s); "
+          f"energy drift {r['relative_energy_drift']:.1e}; wrote {Path(args.out) / 'trajectory.h5'} and "
+          f"{Path(args.out) / 'summary.json'}")
+    return 0

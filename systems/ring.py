@@ -1,0 +1,280 @@
+r"""A pinched ring of touching magnetic spheres on a smooth table (paper section 4a, figures 2b and 6).
+
+``N`` spheres of radius ``a`` sit on a regular polygon of circumradius ``R = a csc(pi/N)`` (``~ N a / pi``), each
+touching its two neighbours, dipoles head to tail along the ring. The ring is pinched into its prolate-oblate
+(n = 2) shape and released; it oscillates at
+
+.. math:: \Omega \equiv \frac{\sqrt{\mu_0\rho}\,a\,\omega}{B}
+          = \pi^2\sqrt{\tfrac35\left(\zeta(3)+\tfrac16\right)}\,N^{-2} \approx 8.944\,N^{-2}
+
+according to the paper (eq. 4.3: Hoppe's elastic ring with the bending stiffness ``K_eff``). The discrete
+model's linear normal modes (:mod:`omm_magnets.analysis.ring_modes`) are the exact small-amplitude prediction
+for the model that the engine integrates.
+
+The scene needs only in-plane motion: no gravity, no table (a smooth table exerts no in-plane force), Hertz
+contacts between spheres, optional global viscous damping.
+
+Pinch amplitude ``eps``: the radius of sphere ``i`` is ``R (1 + eps cos 2(theta_i - beta))`` to first order,
+``beta`` the pinch axis (x). Two shapes are offered:
+
+* ``"mode"``: the n = 2 bending normal mode of the discrete ring (centres *and* dipole tilts), so that at small
+  ``eps`` almost only that mode is excited;
+* ``"inextensible"``: ``u_r = eps R cos 2 theta``, ``u_theta = -(eps R / 2) sin 2 theta`` (the inextensible
+  n = 2 deformation of a continuous ring), dipoles along the local tangent. Needs nothing but geometry.
+
+Either shape is then projected onto the exact constraint manifold ``|r_{i+1} - r_i| = 2a`` (Gauss-Newton,
+minimum-norm steps), so every contact touches exactly at the start.
+
+Contact softness: the dipoles pull the ring together, so a Hertz contact ``F = k delta^{3/2}`` is loaded by
+``lambda`` (the contact force, natural units ``B^2 a^2 / mu0``) and overlaps by ``delta0 = (lambda / k)^{2/3}``.
+That shortens the ring and raises the frequency by about ``2.5 delta0 / 2a``. With ``contact_offset="auto"`` the
+contact law is shifted outwards by ``delta0`` (``d0 = 2a + delta0``), so that the loaded spacing is exactly 2a.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from omm_magnets.dipolar import dipole_energy
+from omm_magnets.errors import InputError, require
+from omm_magnets.units import DEFAULT_DENSITY, MU0, SphereUnits, hertz_stiffness
+from omm_magnets.systems.geometry import ring_of_spheres
+
+#: SI defaults: 6 mm spheres of N42 (the paper's figure 6 uses several sizes), documented NdFeB density.
+DEFAULT_RADIUS = 3e-3
+DEFAULT_REMANENCE = 1.195
+DEFAULT_AMPLITUDE = 0.05
+#: The paper's ``Omega N^2 = pi^2 sqrt((3/5)(zeta(3) + 1/6))`` (eq. 4.3).
+ZETA3 = 1.2020569031595942
+OMEGA_N2_CONTINUUM = math.pi**2 * math.sqrt(0.6 * (ZETA3 + 1.0 / 6.0))
+SHAPES = ("mode", "inextensible")
+#: Smallest ring with an n = 2 bending mode (a triangle of touching spheres is rigid).
+MIN_SPHERES = 4
+
+
+def _positive(name, value, unit):
+    require(isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0, name, f"a finite number > 0 ({unit})", value)
+
+
+def ring_contact_force(n: int) -> float:
+    r"""Compressive force in each contact of the regular ring at spacing ``2a``, natural units ``B^2 a^2/mu0``.
+
+    The dipole energy of a regular ring of spacing ``s`` scales as ``s^{-3}``, so ``dU/ds = -3U/s`` and the
+    ``N`` contacts carry ``lambda = -3 U(2a) / (2N)`` (``U < 0``, in ``E0``).
+    """
+    positions, directions = ring_of_spheres(n)
+    return -3.0 * dipole_energy(positions, directions) / (2.0 * n)
+
+
+def project_to_contacts(positions, spacing: float = 2.0, tol: float = 1e-13, max_iter: int = 50):
+    """Move closed-ring centres (n, 2) the least so that every bond ``|r_{i+1} - r_i|`` equals ``spacing``.
+
+    Gauss-Newton with minimum-norm steps ``dx = -J^+ g`` on the bond constraints ``g_i``.
+    """
+    x = np.array(positions, dtype=float)
+    n = len(x)
+    idx = np.arange(n)
+    for _ in range(max_iter):
+        d = np.roll(x, -1, axis=0) - x
+        s = np.linalg.norm(d, axis=1)
+        g = s - spacing
+        if np.max(np.abs(g)) < tol:
+            return x
+        e = d / s[:, None]
+        jac = np.zeros((n, n, 2))
+        jac[idx, idx] = -e
+        jac[idx, (idx + 1) % n] += e
+        step, *_ = np.linalg.lstsq(jac.reshape(n, 2 * n), -g, rcond=None)
+        x += step.reshape(n, 2)
+    raise InputError(f"amplitude: could not close the pinched ring with touching contacts "
+                     f"(bond error {np.max(np.abs(g)):.2e}); use a smaller --amplitude")
+
+
+def tangent_angles(positions):
+    """Direction (rad) of the bisector tangent at each sphere of a closed ring (n, 2), counter-clockwise."""
+    d = np.roll(positions, -1, axis=0) - positions
+    e = d / np.linalg.norm(d, axis=1)[:, None]
+    t = e + np.roll(e, 1, axis=0)
+    return np.arctan2(t[:, 1], t[:, 0])
+
+
+class RingScene:
+    """A ring of ``n`` touching magnetic spheres pinched into its n = 2 shape (openmmtools test-system style).
+
+    Parameters
+    ----------
+    n : int
+        Number of spheres (>= 4).
+    radius : float
+        Sphere radius ``a``, m (> 0; default 3 mm).
+    remanence : float
+        Remanent field ``B``, T (> 0; default 1.195 T).
+    density : float
+        Density ``rho``, kg / m^3 (> 0; default 7500).
+    contact_stiffness : float, optional
+        Hertz constant ``k`` of ``F = k delta^1.5``, N / m^1.5 (> 0; default NdFeB, :func:`hertz_stiffness`).
+    contact_offset : {"auto", "none"} or float
+        ``"auto"``: shift the contact law by the static overlap ``delta0`` so the loaded spacing is 2a;
+        ``"none"``: plain Hertz contact at ``2a``; a float: the shift in m (>= 0).
+    amplitude : float
+        Pinch amplitude ``eps`` (relative n = 2 radial amplitude, 0 < eps <= 0.5; default 0.05).
+    damping : float
+        Global viscous damping rate, 1/s (>= 0; default 0: undamped).
+    shape : {"mode", "inextensible"}
+        Initial pinched shape (see the module docstring).
+    """
+
+    def __init__(self, n: int, radius: float = DEFAULT_RADIUS, remanence: float = DEFAULT_REMANENCE,
+                 density: float = DEFAULT_DENSITY, contact_stiffness: float | None = None,
+                 contact_offset="auto", amplitude: float = DEFAULT_AMPLITUDE, damping: float = 0.0,
+                 shape: str = "mode"):
+        require(isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= MIN_SPHERES, "n",
+                f"an integer >= {MIN_SPHERES} (a ring needs 4 spheres for an n = 2 bending mode)", n)
+        _positive("radius", radius, "m")
+        _positive("remanence", remanence, "T")
+        _positive("density", density, "kg/m^3")
+        if contact_stiffness is not None:
+            _positive("contact_stiffness", contact_stiffness, "N/m^1.5")
+        require(isinstance(amplitude, (int, float)) and math.isfinite(amplitude) and 0 < amplitude <= 0.5,
+                "amplitude", "a relative pinch amplitude in (0, 0.5]", amplitude)
+        require(isinstance(damping, (int, float)) and math.isfinite(damping) and damping >= 0, "damping",
+                "a finite rate >= 0 (1/s)", damping)
+        require(shape in SHAPES, "shape", f"one of {SHAPES}", shape)
+        self.n = int(n)
+        self.radius = float(radius)
+        self.remanence = float(remanence)
+        self.density = float(density)
+        self.contact_stiffness = float(hertz_stiffness(radius) if contact_stiffness is None else contact_stiffness)
+        self.amplitude = float(amplitude)
+        self.damping = float(damping)
+        self.shape = shape
+        self.units = SphereUnits(self.radius, self.remanence, self.density)
+        self.contact_offset = self._offset(contact_offset)
+
+    # ---- contact --------------------------------------------------------------------------------------------
+    @property
+    def contact_stiffness_natural(self) -> float:
+        """Hertz constant in natural units ``k mu0 / (B^2 sqrt(a))`` (force ``B^2 a^2/mu0``, length ``a``)."""
+        return self.contact_stiffness * MU0 / (self.remanence**2 * math.sqrt(self.radius))
+
+    @property
+    def static_overlap(self) -> float:
+        """Overlap ``delta0 = (lambda / k)^{2/3}`` of a loaded plain Hertz contact of the regular ring, m."""
+        return (ring_contact_force(self.n) / self.contact_stiffness_natural) ** (2.0 / 3.0) * self.radius
+
+    def _offset(self, value) -> float:
+        if isinstance(value, str):
+            require(value in ("auto", "none"), "contact_offset", "'auto', 'none' or a length >= 0 (m)", value)
+            return self.static_overlap if value == "auto" else 0.0
+        require(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, "contact_offset",
+                "'auto', 'none' or a length >= 0 (m)", value)
+        return float(value)
+
+    # ---- geometry ---------------------------------------------------------------------------------------------
+    @property
+    def ring_radius(self) -> float:
+        """Circumradius of the regular ring, ``a csc(pi/N)``, m."""
+        return self.radius / math.sin(math.pi / self.n)
+
+    def _mode_shape(self, centres, theta):
+        """Displacements (n, 2) and dipole rotations (n,) of the n = 2 bending mode, radial amplitude 1 a, along x."""
+        from omm_magnets.analysis.ring_modes import ring_normal_modes
+
+        mode = ring_normal_modes(self.n).mode(2)
+        u, rot = mode.displacement, mode.rotation
+        radial = u[:, 0] * np.cos(theta) + u[:, 1] * np.sin(theta)
+        c2 = 2.0 / self.n * np.sum(radial * np.exp(-2j * theta))   # radial = |c2| cos(2 theta - arg c2)
+        # the degenerate pair may come out at any pinch axis: rotate it onto x (the ring itself is N-fold symmetric,
+        # so turning the displacement field by -beta equals taking the member of the pair aligned with x)
+        beta = 0.5 * np.angle(c2)
+        return u / abs(c2), rot / abs(c2), beta
+
+    def natural_configuration(self):
+        """Pinched ring in natural units: centres (n, 3) in ``a``, unit dipoles (n, 3); pinch axis along x."""
+        centres, _ = ring_of_spheres(self.n)
+        theta = 2.0 * np.pi * np.arange(self.n) / self.n
+        big_r = 1.0 / math.sin(math.pi / self.n)
+        eps_r = self.amplitude * big_r
+        if self.shape == "mode":
+            u, rot, beta = self._mode_shape(centres, theta)
+            xy = centres[:, :2] + eps_r * u
+            phi = theta + 0.5 * np.pi + eps_r * rot
+            # rigid rotation by -beta brings the pinch axis onto x
+            c, s = math.cos(-beta), math.sin(-beta)
+            xy = xy @ np.array([[c, s], [-s, c]])
+            phi = phi - beta
+        else:
+            radial = eps_r * np.cos(2 * theta)
+            tangential = -0.5 * eps_r * np.sin(2 * theta)
+            xy = centres[:, :2] + radial[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1) \
+                + tangential[:, None] * np.stack([-np.sin(theta), np.cos(theta)], 1)
+            phi = None
+        xy = project_to_contacts(xy)
+        xy -= xy.mean(axis=0)
+        if phi is None:
+            phi = tangent_angles(xy)
+        positions = np.column_stack([xy, np.zeros(self.n)])
+        directions = np.column_stack([np.cos(phi), np.sin(phi), np.zeros(self.n)])
+        return positions, directions
+
+    def assembly(self):
+        """The pinched ring at rest as a :class:`~omm_magnets.engine.SphereAssembly` (SI)."""
+        from omm_magnets.engine import SphereAssembly
+
+        positions, directions = self.natural_configuration()
+        return SphereAssembly.from_natural(positions, directions, self.radius, self.remanence, self.density)
+
+    def build(self, **overrides):
+        """The engine's :class:`~omm_magnets.engine.MagnetSystem`: dipoles, Hertz contacts, in-plane motion.
+
+        ``overrides`` go to :func:`~omm_magnets.engine.build_magnet_system` (e.g. ``restitution``).
+        """
+        from omm_magnets.engine import build_magnet_system
+
+        options = dict(dipoles=True, contact="hertz", contact_stiffness=self.contact_stiffness,
+                       contact_offset=self.contact_offset, drag=self.damping or None, planar=True, scene="ring",
+                       extra_parameters={"ring": self.describe()})
+        options.update(overrides)
+        return build_magnet_system(self.assembly(), **options)
+
+    # ---- predictions ----------------------------------------------------------------------------------------
+    Omega_N2_continuum = OMEGA_N2_CONTINUUM
+
+    @property
+    def frequency_unit(self) -> float:
+        """``B / (sqrt(mu0 rho) a)``, rad/s: ``omega = Omega`` times this."""
+        return 1.0 / self.units.time
+
+    def omega_continuum(self) -> float:
+        """The paper's eq. 4.3, ``omega = 8.944 B / (sqrt(mu0 rho) a N^2)``, rad/s."""
+        return OMEGA_N2_CONTINUUM / self.n**2 * self.frequency_unit
+
+    def Omega_N2_modes(self, contact: str = "constraint") -> float:  # noqa: N802 - the paper's symbol
+        """``Omega N^2`` of the n = 2 normal mode of the discrete ring (rigid contacts, or this scene's Hertz)."""
+        from omm_magnets.analysis.ring_modes import ring_normal_modes
+
+        if contact == "constraint":
+            return ring_normal_modes(self.n).Omega_N2
+        return ring_normal_modes(self.n, contact="hertz", contact_stiffness=self.contact_stiffness_natural).Omega_N2
+
+    def omega_modes(self) -> float:
+        """Normal-mode angular frequency (rigid contacts), rad/s."""
+        return self.Omega_N2_modes() / self.n**2 * self.frequency_unit
+
+    def predicted_period(self) -> float:
+        """Best available prediction of the oscillation period, s (normal modes, else the paper's formula)."""
+        try:
+            omega = self.omega_modes()
+        except ImportError:
+            omega = self.omega_continuum()
+        return 2.0 * math.pi / omega
+
+    def describe(self) -> dict:
+        return {
+            "n": self.n, "radius": self.radius, "remanence": self.remanence, "density": self.density,
+            "contact_stiffness": self.contact_stiffness, "contact_offset": self.contact_offset,
+            "static_overlap": self.static_overlap, "amplitude": self.amplitude, "damping": self.damping,
+            "shape": self.shape,
+        }
