@@ -346,6 +346,18 @@ def paper_terminal_velocity_squared(n_per_turn, alpha: float = PAPER_ALPHA):
     return (6.0 * alpha * ZETA3 - math.pi**2 * (6.0 * ZETA3 + 1.0) / n**2) / 144.0
 
 
+def critical_turn(gains: dict) -> float | None:
+    """``N_c`` where the energy gain per sphere (``{N: gain}``, consecutive integers) changes sign, interpolating
+    linearly in ``N^-2`` (the variable in which eq. 4.5 is linear); ``None`` if it does not change sign."""
+    ns = sorted(gains)
+    for a, b in zip(ns[:-1], ns[1:]):
+        if gains[a] <= 0.0 < gains[b]:
+            xa, xb = a**-2.0, b**-2.0
+            x = xa + (xb - xa) * gains[a] / (gains[a] - gains[b])
+            return x**-0.5
+    return None
+
+
 def paper_critical_turn(alpha: float = PAPER_ALPHA) -> float:
     """``N_c = pi sqrt((6 zeta(3) + 1) / (6 alpha zeta(3)))``, where eq. (4.5) vanishes (6.17 for alpha = 0.295)."""
     return math.pi * math.sqrt((6.0 * ZETA3 + 1.0) / (6.0 * alpha * ZETA3))
