@@ -37,17 +37,14 @@ class TableSettings:
         Coulomb friction coefficient ``mu`` (>= 0; 0 is a smooth table).
     stiffness : float, optional
         Hertz constant of the sphere-table contact, N / m^1.5 (default ``sqrt(2)`` times the pair constant).
-    slip_regularisation : float
-        Slip speed below which Coulomb friction turns viscous, m/s.
     """
 
     friction: float = 0.0
     stiffness: float | None = None
-    slip_regularisation: float = 1e-4
 
     def __post_init__(self):
         require(math.isfinite(self.friction) and self.friction >= 0, "table.friction", ">= 0", self.friction)
-        require(self.slip_regularisation > 0, "table.slip_regularisation", "> 0 (m/s)", self.slip_regularisation)
+        require(self.stiffness is None or self.stiffness > 0, "table.stiffness", "> 0 (N/m^1.5)", self.stiffness)
 
 
 @dataclass
@@ -230,8 +227,7 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
         system.addForce(copy)
         if friction:
             force = forces.table_friction_dissipation(
-                n, units.length_to_omm(a), k_table, table.friction, table.slip_regularisation / units.OMM_VELOCITY,
-                assembly.clamped)
+                n, units.length_to_omm(a), k_table, table.friction, mass, assembly.clamped)
             force.setForceGroup(DISSIPATION_GROUP)
             system.addForce(force)
         if damping:
@@ -293,6 +289,8 @@ def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str = "CPU
     simulation = app.Simulation(msys.topology, msys.system, integrator, omm_platform, properties)
     set_particle_masks(integrator, msys.n_spheres, msys.system.getNumParticles(), msys.assembly.clamped,
                        msys.planar)
+    if "dt_friction" in simulation.context.getParameters():
+        simulation.context.setParameter("dt_friction", units.time_to_omm(dt))
     msys.set_state(simulation.context)
     simulation.magnet_system = msys
     msys.parameters.update({"dt": dt, "platform": platform, "precision": precision})

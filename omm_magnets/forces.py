@@ -119,33 +119,40 @@ def position_copy_force(n):
     return force
 
 
-def table_friction_dissipation(n, radius, stiffness, friction_coefficient, slip_regularisation, clamped=()):
-    r"""Rayleigh dissipation function of regularised Coulomb friction at each sphere's table contact.
+def table_friction_dissipation(n, radius, stiffness, friction_coefficient, mass, clamped=()):
+    r"""Coulomb friction at each sphere's table contact, as the dissipation function of an exact stick-slip kick.
 
     Evaluated while the centre particle holds the velocity ``v``, the orientation particle the angular
-    velocity ``omega`` and the slot particle the true centre position. With the contact point at ``-a z``,
+    velocity ``omega`` and the slot particle the true centre position. The contact point is at ``-a z``, so the
+    slip is ``s = v + omega x (-a z)`` and an impulse ``J`` at the contact changes it by ``kappa J`` with
+    ``kappa = 1/m + a^2/I = 7/(2m)``. Within one step ``dt`` Coulomb's law gives the impulse
+    ``J = -min(mu N dt, |s|/kappa) s_hat``: full slip stopping, or sticking exactly. That impulse is
+    ``-dt dR/dv`` of
 
-    .. math:: R = \mu N \sqrt{s_x^2 + s_y^2 + \epsilon^2},\quad s = v + \omega\times(-a\hat z),\quad
-              N = k_t \max(0, a - z)^{3/2},
+    .. math:: R = \begin{cases} |s|^2 / (2\kappa\,dt) & |s| < s_* \\ \mu N (|s| - s_*/2) & |s| \ge s_* \end{cases},
+              \quad s_* = \kappa\,\mu N\,dt,\quad N = k_t \max(0, a - z)^{3/2},
 
-    so ``-dR/dv`` is the friction force and ``-dR/d omega = (-a z) x F`` its torque.
+    and ``-dR/d omega = (-a z) x F`` is its torque. Unlike an explicit regularised Coulomb kick this is stable
+    for any ``dt`` and leaves no residual slip. The global parameter ``dt_friction`` must equal the time step.
 
     Parameters
     ----------
     friction_coefficient : float
         Coulomb ``mu`` (dimensionless, >= 0).
-    slip_regularisation : float
-        ``epsilon``, mm/ms (= m/s): slip speed below which friction becomes viscous.
+    mass : float
+        Sphere mass, g (sets ``kappa``).
     """
     expression = (
-        "mu_table*normal*sqrt(sx^2 + sy^2 + eps_slip^2);"
-        "normal = k_table_f*max(0, a_f - z3)^1.5;"
-        "sx = x1 - a_f*y2;"
-        "sy = y1 + a_f*x2"
+        "select(step(s_star - slip), slip2/(2*kappa_f*dt_friction), mu_table*normal*(slip - 0.5*s_star));"
+        "s_star = kappa_f*mu_table*normal*dt_friction;"
+        "slip = sqrt(slip2 + 1e-300);"
+        "slip2 = (x1 - a_f*y2)^2 + (y1 + a_f*x2)^2;"
+        "normal = k_table_f*max(0, a_f - z3)^1.5"
     )
     force = openmm.CustomCompoundBondForce(3, expression)
     force.addGlobalParameter("mu_table", friction_coefficient)
-    force.addGlobalParameter("eps_slip", slip_regularisation)
+    force.addGlobalParameter("kappa_f", 3.5 / mass)
+    force.addGlobalParameter("dt_friction", 1.0)
     force.addGlobalParameter("k_table_f", stiffness)
     force.addGlobalParameter("a_f", radius)
     for i in range(n):

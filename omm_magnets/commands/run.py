@@ -1,0 +1,33 @@
+"""``omm-magnets run SCENE``: one run script per scenario, discovered in :mod:`omm_magnets.runs`.
+
+A scene module defines ``SCENE`` (its name on the command line), ``add_arguments(parser)`` and
+``main(args) -> int``; optionally ``analyze(directory) -> dict`` for ``omm-magnets analyze``.
+"""
+from __future__ import annotations
+
+import importlib
+import pkgutil
+
+from .. import runs
+
+
+def scene_modules() -> dict:
+    """Scene name -> module, for every run script in :mod:`omm_magnets.runs`."""
+    modules = {}
+    for info in sorted(pkgutil.iter_modules(runs.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{runs.__name__}.{info.name}")
+        if hasattr(module, "SCENE") and hasattr(module, "main"):
+            modules[module.SCENE] = module
+    return modules
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("run", help="run a scene and write DIR/trajectory.h5 and DIR/summary.json")
+    scenes = parser.add_subparsers(dest="scene", metavar="SCENE", required=True)
+    for name, module in scene_modules().items():
+        doc = (module.__doc__ or name).strip().splitlines()[0]
+        scene_parser = scenes.add_parser(name, help=doc, description=module.__doc__)
+        module.add_arguments(scene_parser)
+        scene_parser.set_defaults(func=module.main)

@@ -1,0 +1,78 @@
+"""Scene ``spheres``: any arrangement of spheres read from a CSV file, with the forces you switch on.
+
+The CSV has a header and one row per sphere: ``x,y,z,mx,my,mz`` (centre in m, dipole direction), optionally
+followed by ``vx,vy,vz`` (m/s) and ``wx,wy,wz`` (rad/s).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..arguments import add_engine_arguments, add_sphere_arguments, bounded
+from ..assembly import SphereAssembly
+from ..engine import TableSettings, build_magnet_system, create_simulation
+from ..errors import InputError
+from ..simulation import integrate, prepare_output_directory, write_json
+
+SCENE = "spheres"
+
+
+def read_spheres_csv(path):
+    """Columns of the CSV as arrays: positions, directions, velocities or None, angular velocities or None."""
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except OSError as error:
+        raise InputError(f"--input: cannot read {path}: {error}") from None
+    except ValueError as error:
+        raise InputError(f"--input: {path} is not a numeric CSV ({error})") from None
+    if data.size == 0:
+        raise InputError(f"--input: {path} lists no spheres; at least one row (x,y,z,mx,my,mz) is needed")
+    if data.shape[1] not in (6, 9, 12):
+        raise InputError(f"--input: rows must have 6, 9 or 12 columns (x,y,z,mx,my,mz[,vx,vy,vz[,wx,wy,wz]]), "
+                         f"got {data.shape[1]}")
+    velocities = data[:, 6:9] if data.shape[1] >= 9 else None
+    spins = data[:, 9:12] if data.shape[1] == 12 else None
+    return data[:, :3], data[:, 3:6], velocities, spins
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--input", required=True, help="CSV of spheres (x,y,z,mx,my,mz[,vx,vy,vz[,wx,wy,wz]]), SI")
+    parser.add_argument("--duration", type=bounded(unit="s"), default=1e-3, help="simulated time, s (default 1e-3)")
+    parser.add_argument("--gravity", type=bounded(low=0, low_inclusive=True, unit="m/s^2"), default=None,
+                        help="gravity along -z, m/s^2")
+    parser.add_argument("--table-friction", type=bounded(low=0, low_inclusive=True), default=None,
+                        help="add a table at z = 0 with this Coulomb friction coefficient (0 = smooth)")
+    parser.add_argument("--restitution", type=bounded(low=0, high=1), default=None,
+                        help="coefficient of restitution of sphere contacts, in (0, 1]")
+    parser.add_argument("--field", type=float, nargs=3, metavar=("BX", "BY", "BZ"), default=None,
+                        help="uniform external field, T")
+    parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=None,
+                        help="global viscous damping rate, 1/s")
+    parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
+    parser.add_argument("--out", required=True, help="output directory")
+    add_sphere_arguments(parser)
+    add_engine_arguments(parser, dt=1e-6)
+
+
+def main(args) -> int:
+    positions, directions, velocities, spins = read_spheres_csv(args.input)
+    assembly = SphereAssembly(positions, directions, args.radius, args.remanence, args.density,
+                              velocities, spins, tuple(args.clamp))
+    table = None if args.table_friction is None else TableSettings(friction=args.table_friction)
+    msys = build_magnet_system(assembly, contact_stiffness=args.contact_stiffness, gravity=args.gravity,
+                               field=args.field, table=table, restitution=args.restitution, drag=args.drag,
+                               scene=SCENE)
+    simulation = create_simulation(msys, dt=args.dt, platform=args.platform, precision=args.precision)
+    n_steps = max(1, int(math.ceil(args.duration / args.dt)))
+    interval = args.report_interval or max(1, n_steps // 200)
+    # Everything is validated before the output directory is touched: bad input leaves nothing behind.
+    out = prepare_output_directory(args.out, args.overwrite)
+    timing = integrate(simulation, n_steps, out / "trajectory.h5", interval, progress=not args.no_progress,
+                       overwrite=args.overwrite)
+    summary = {"scene": SCENE, "parameters": msys.parameters, "energies_final_J": msys.energies(simulation.context),
+               "timing": timing}
+    write_json(out / "summary.json", summary)
+    print(f"{assembly.n_spheres} spheres, {n_steps} steps, {timing['steps_per_second']:.0f} steps/s; "
+          f"total energy {summary['energies_final_J']['total']:.6g} J -> {out}")
+    return 0

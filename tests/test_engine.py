@@ -1,0 +1,323 @@
+"""The engine against independent truth: hand-derived dipole pairs, numpy sums, magpylib, finite differences,
+conservation laws and the textbook results of rolling and restitution."""
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import openmm
+import pytest
+
+from omm_magnets import units
+from omm_magnets.dipolar import dipole_energy
+from omm_magnets.engine import SphereAssembly, TableSettings, build_magnet_system, create_simulation
+from omm_magnets.errors import InputError
+from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
+
+RADIUS, REMANENCE = 3e-3, 1.195
+REFERENCE = json.loads((Path(__file__).parent / "data" / "two_dipole_reference.json").read_text())
+DOUBLE_PLATFORMS = ["Reference", "CPU"]   # both evaluate the compound-bond dipole force in double precision
+
+
+def context_of(msys, platform="Reference"):
+    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName(platform))
+    msys.set_state(context)
+    return context
+
+
+def group_state(msys, context, name):
+    """Energy (mJ), forces on centres (N) and torques (mJ) of one physical force group."""
+    state = context.getState(getEnergy=True, getForces=True, getPositions=True, groups={msys.force_groups[name]})
+    f = state.getForces(asNumpy=True)._value
+    x = state.getPositions(asNumpy=True)._value
+    n = msys.n_spheres
+    torque = np.cross(x[n:2 * n], f[n:2 * n])
+    return state.getPotentialEnergy()._value, f[:n], torque
+
+
+def pair_system(m1, m2, distance, **kwargs):
+    assembly = SphereAssembly([[0, 0, 0], [distance, 0, 0]], [m1, m2], RADIUS, REMANENCE)
+    return build_magnet_system(assembly, contact=None, **kwargs)
+
+
+@pytest.mark.parametrize("platform", DOUBLE_PLATFORMS)
+@pytest.mark.parametrize("separation", [2.0, 2.5, 4.0, 10.0])
+@pytest.mark.parametrize("case", REFERENCE["cases"], ids=[c["name"] for c in REFERENCE["cases"]])
+def test_two_spheres_match_hand_derived_pairs(case, separation, platform):
+    r = separation * RADIUS
+    msys = pair_system(case["m1"], case["m2"], r)
+    energy, force, torque = group_state(msys, context_of(msys, platform), "dipole")
+    k = units.energy_to_omm(msys.units.dipole_prefactor) / units.OMM_LENGTH**3
+    r_mm = units.length_to_omm(r)
+    scale_e, scale_f = k / r_mm**3, k / r_mm**4
+    # rtol 1e-10: exact formulas evaluated in double precision; atol covers the exact zeros.
+    assert energy == pytest.approx(case["energy"] * scale_e, rel=1e-10, abs=1e-12 * scale_e)
+    np.testing.assert_allclose(force[1], np.array(case["force_on_2"]) * scale_f, rtol=1e-10, atol=1e-12 * scale_f)
+    np.testing.assert_allclose(force[0], -force[1], rtol=1e-10, atol=1e-12 * scale_f)
+    np.testing.assert_allclose(torque[0], np.array(case["torque_on_1"]) * scale_e, rtol=1e-10, atol=1e-12 * scale_e)
+    np.testing.assert_allclose(torque[1], np.array(case["torque_on_2"]) * scale_e, rtol=1e-10, atol=1e-12 * scale_e)
+
+
+def random_configuration(rng, n, spread=6.0, min_distance=2.2):
+    """``n`` non-overlapping spheres (natural units) with random dipoles."""
+    positions = []
+    while len(positions) < n:
+        trial = rng.uniform(-spread, spread, 3)
+        if all(np.linalg.norm(trial - p) > min_distance for p in positions):
+            positions.append(trial)
+    directions = rng.normal(size=(n, 3))
+    return np.array(positions), directions / np.linalg.norm(directions, axis=1)[:, None]
+
+
+@pytest.mark.parametrize("platform", DOUBLE_PLATFORMS)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_configurations_match_numpy_sums(seed, platform):
+    from omm_magnets.dipolar import dipole_forces, dipole_torques
+    x, m = random_configuration(np.random.default_rng(seed), 6)
+    assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
+    msys = build_magnet_system(assembly, contact=None)
+    energy, force, torque = group_state(msys, context_of(msys, platform), "dipole")
+    sphere = msys.units
+    e_scale = units.energy_to_omm(sphere.energy)
+    f_scale = e_scale / units.length_to_omm(RADIUS)
+    # rtol 1e-10: both sides are exact double-precision sums of the same formula, written independently.
+    assert energy == pytest.approx(dipole_energy(x, m) * e_scale, rel=1e-10)
+    np.testing.assert_allclose(force, dipole_forces(x, m) * f_scale, rtol=1e-10, atol=1e-10 * np.abs(force).max())
+    np.testing.assert_allclose(torque, dipole_torques(x, m) * e_scale, rtol=1e-10, atol=1e-10 * np.abs(torque).max())
+
+
+def test_two_uniform_spheres_match_magpylib():
+    magpy = pytest.importorskip("magpylib")
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        x, m = random_configuration(rng, 2, spread=3.0)
+        assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
+        msys = build_magnet_system(assembly, contact=None)
+        _, force, torque = group_state(msys, context_of(msys), "dipole")
+        spheres = [magpy.magnet.Sphere(diameter=2 * RADIUS, polarization=REMANENCE * m[i], position=x[i] * RADIUS)
+                   for i in range(2)]
+        f_magpy, t_magpy = magpy.getFT(spheres[0], spheres[1], eps=1e-5 * RADIUS)
+        # rtol 1e-6: magpylib takes the field gradient by central differences with step 1e-5 a.
+        np.testing.assert_allclose(force[1] * units.OMM_FORCE, f_magpy, rtol=1e-6, atol=1e-6 * np.abs(f_magpy).max())
+        np.testing.assert_allclose(torque[1] * units.OMM_ENERGY, t_magpy, rtol=1e-6,
+                                   atol=1e-6 * np.abs(t_magpy).max())
+
+
+def all_terms_system(seed):
+    """Spheres resting slightly into a table, one pair overlapping, with every conservative term switched on."""
+    rng = np.random.default_rng(seed)
+    x = np.array([[0.0, 0.0, 0.0], [1.97, 0.0, 0.0], [2.0, 3.0, 0.0], [-3.0, 1.0, 0.0], [5.0, -2.0, 0.0]])
+    x[:, 2] = 0.97 + rng.uniform(0, 0.02, 5)
+    x[1, 2] = x[0, 2]                                # spheres 0 and 1 overlap by 1.5 % of a diameter
+    m = rng.normal(size=(5, 3))
+    assembly = SphereAssembly.from_natural(x + [[0, 0, 0], [0.1, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]], m,
+                                           RADIUS, REMANENCE)
+    assembly.positions = x * RADIUS                  # the overlap is deliberate: set after the initial-state check
+    return build_magnet_system(assembly, gravity=9.81, field=(0.01, -0.02, 0.005), table=TableSettings(),
+                               contact_stiffness=1e8)
+
+
+@pytest.mark.parametrize("term", ["dipole", "contact", "gravity", "field", "table"])
+def test_forces_and_torques_are_minus_energy_gradients(term):
+    msys = all_terms_system(3)
+    context = context_of(msys)
+    energy, force, torque = group_state(msys, context, term)
+    positions = context.getState(getPositions=True).getPositions(asNumpy=True)._value
+    n, h = msys.n_spheres, 1e-6
+    group = {msys.force_groups[term]}
+
+    def energy_at(new_positions):
+        context.setPositions(new_positions)
+        return context.getState(getEnergy=True, groups=group).getPotentialEnergy()._value
+
+    fd_force, fd_torque = np.zeros((n, 3)), np.zeros((n, 3))
+    for i in range(n):
+        for k in range(3):
+            shifted = [positions.copy() for _ in range(2)]
+            shifted[0][i, k] += h
+            shifted[1][i, k] -= h
+            fd_force[i, k] = -(energy_at(shifted[0]) - energy_at(shifted[1])) / (2 * h)
+            axis = np.eye(3)[k]
+            rotated = [positions.copy() for _ in range(2)]
+            for sign, copy in zip((1, -1), rotated):   # rotate the dipole by +-h about axis k (Rodrigues, exact)
+                u = positions[n + i]
+                copy[n + i] = (u * math.cos(h) + np.cross(sign * axis, u) * math.sin(h)
+                               + axis * np.dot(axis, u) * (1 - math.cos(h)))
+            fd_torque[i, k] = -(energy_at(rotated[0]) - energy_at(rotated[1])) / (2 * h)
+    scale_f = max(np.abs(force).max(), 1e-300)
+    scale_t = max(np.abs(torque).max(), 1e-300)
+    # Central differences with h = 1e-6 mm (rad): truncation ~ h^2 U''' and round-off ~ eps U / h, both < 1e-6.
+    np.testing.assert_allclose(force, fd_force, atol=1e-6 * scale_f)
+    np.testing.assert_allclose(torque, fd_torque, atol=1e-6 * scale_t)
+    assert scale_f > 0 or term == "field"
+
+
+@pytest.mark.parametrize("platform", DOUBLE_PLATFORMS)
+@pytest.mark.parametrize("shape,n", [("ring", 20), ("ring", 7), ("chain", 30)])
+def test_ring_and_chain_energies_equal_exact_sums(shape, n, platform):
+    x, m = ring_of_spheres(n) if shape == "ring" else straight_chain(n)
+    assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
+    msys = build_magnet_system(assembly)
+    energies = msys.energies(context_of(msys, platform))
+    # Touching spheres: round-off overlaps of 1e-16 a leave at most ~1e-30 of contact energy;
+    # the dipole energy is the exact sum (rtol 1e-10).
+    assert abs(energies["contact"]) < 1e-12 * abs(energies["dipole"])
+    assert energies["dipole"] / msys.units.energy == pytest.approx(dipole_energy(x, m), rel=1e-10)
+
+
+def perturbed_ring(n=20):
+    x, m = ring_of_spheres(n)
+    phi = np.arctan2(x[:, 1], x[:, 0])
+    x[:, :2] *= 1.03 * (1 + 0.02 * np.cos(2 * phi))[:, None]      # pinched and slightly opened: no overlap
+    return SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
+
+
+def energy_drift(dt, duration=2e-3):
+    msys = build_magnet_system(perturbed_ring(), contact_stiffness=4.4e6)
+    simulation = create_simulation(msys, dt=dt, platform="CPU")
+    e0 = msys.energies(simulation.context)
+    drift = 0.0
+    for _ in range(20):
+        simulation.step(int(round(duration / dt / 20)))
+        drift = max(drift, abs(msys.energies(simulation.context)["total"] - e0["total"]))
+    return drift / abs(e0["dipole"])
+
+
+def test_energy_conservation_is_second_order():
+    coarse, fine = energy_drift(2e-6), energy_drift(1e-6)
+    # A symplectic second-order scheme: bounded drift (<1e-5 of |U|) that falls by 4 when dt halves
+    # (3 to 5 leaves room for the oscillating, not monotone, energy error).
+    assert coarse < 1e-5
+    assert 3.0 < coarse / fine < 5.0
+
+
+def test_free_sphere_spins_at_constant_omega():
+    omega = np.array([30.0, -40.0, 120.0])
+    assembly = SphereAssembly([[0, 0, 0]], [[1, 0, 0]], RADIUS, REMANENCE, angular_velocities=[omega])
+    msys = build_magnet_system(assembly, contact=None)
+    simulation = create_simulation(msys, dt=1e-5, platform="Reference")
+    simulation.step(1000)
+    state = msys.read_state(simulation.context)
+    t = 1e-2
+    w = np.linalg.norm(omega)
+    axis = omega / w
+    u0 = np.array([1.0, 0.0, 0.0])
+    expected = (u0 * math.cos(w * t) + np.cross(axis, u0) * math.sin(w * t)
+                + axis * axis.dot(u0) * (1 - math.cos(w * t)))
+    # The drift is an exact rotation; only round-off accumulates over 1000 steps.
+    np.testing.assert_allclose(state.angular_velocities[0], omega, rtol=1e-12)
+    np.testing.assert_allclose(state.directions[0], expected, atol=1e-10)
+
+
+def test_dipole_in_uniform_field_oscillates_at_sqrt_mB_over_I():
+    theta0, field = 0.01, 0.01
+    assembly = SphereAssembly([[0, 0, 0]], [[math.cos(theta0), math.sin(theta0), 0]], RADIUS, REMANENCE)
+    msys = build_magnet_system(assembly, contact=None, field=(field, 0, 0))
+    sphere = msys.units
+    omega = math.sqrt(sphere.dipole_moment * field / sphere.moment_of_inertia)
+    period = 2 * math.pi / omega
+    dt = period / 2000
+    simulation = create_simulation(msys, dt=dt, platform="Reference")
+    angles = []
+    for _ in range(3000):                                    # 1.5 periods, sampled every step
+        simulation.step(1)
+        d = msys.read_state(simulation.context).directions[0]
+        angles.append(math.atan2(d[1], d[0]))
+    angles = np.array(angles)
+    crossings = np.flatnonzero(np.sign(angles[:-1]) != np.sign(angles[1:]))
+    # Linear interpolation of the zero crossings: the half period to ~1e-6; the small-angle
+    # (sin theta ~ theta) correction is theta0^2/16 ~ 6e-6, hence rtol 1e-4.
+    t_cross = [(i + 1 + angles[i] / (angles[i] - angles[i + 1])) * dt for i in crossings]
+    assert 2 * (t_cross[1] - t_cross[0]) == pytest.approx(period, rel=1e-4)
+
+
+def test_sliding_sphere_ends_rolling_at_five_sevenths():
+    mu, v0, g = 0.3, 0.5, 9.81
+    probe = SphereAssembly([[0, 0, RADIUS]], [[0, 0, 1]], RADIUS, REMANENCE)
+    k_table = math.sqrt(2) * units.hertz_stiffness(RADIUS)
+    rest = RADIUS - (probe.units.mass * g / k_table) ** (2 / 3)      # static overlap: no bouncing
+    assembly = SphereAssembly([[0, 0, rest]], [[0, 0, 1]], RADIUS, REMANENCE, velocities=[[v0, 0, 0]])
+    msys = build_magnet_system(assembly, contact=None, gravity=g,
+                               table=TableSettings(friction=mu))
+    dt = 1e-5
+    simulation = create_simulation(msys, dt=dt, platform="CPU")
+    slip_time = 2 * v0 / (7 * mu * g)            # Coulomb: slip decelerates at (7/2) mu g
+    slips, times = [], []
+    for step in range(int(1.5 * slip_time / dt / 10)):
+        simulation.step(10)
+        state = msys.read_state(simulation.context)
+        slips.append(state.velocities[0, 0] - RADIUS * state.angular_velocities[0, 1])
+        times.append((step + 1) * 10 * dt)
+    state = msys.read_state(simulation.context)
+    # Rolling without slip at 5/7 v0: the stick-slip kick sticks exactly, so only round-off remains
+    # (the table's normal force varies, hence 1e-9 rather than 1e-15).
+    assert state.velocities[0, 0] == pytest.approx(5 / 7 * v0, rel=1e-9)
+    assert state.angular_velocities[0, 1] * RADIUS == pytest.approx(5 / 7 * v0, rel=1e-9)
+    measured = times[int(np.argmax(np.array(slips) < 1e-3 * v0))]
+    # The slip falls linearly; sampling every 1e-4 s of a 0.049 s slip resolves the time to 0.5 %.
+    assert measured == pytest.approx(slip_time * (1 - 1e-3), rel=5e-3)
+
+
+@pytest.mark.parametrize("restitution", [0.9, 0.5, 0.2])
+def test_damped_collision_has_the_requested_restitution(restitution):
+    v0 = 1.0
+    assembly = SphereAssembly([[-1.05 * RADIUS, 0, 0], [1.05 * RADIUS, 0, 0]], [[0, 0, 1], [0, 0, 1]],
+                              RADIUS, REMANENCE, velocities=[[v0 / 2, 0, 0], [-v0 / 2, 0, 0]])
+    msys = build_magnet_system(assembly, dipoles=False, restitution=restitution)
+    simulation = create_simulation(msys, dt=2e-8, platform="CPU")
+    simulation.step(25000)
+    state = msys.read_state(simulation.context)
+    separation_speed = state.velocities[1, 0] - state.velocities[0, 0]
+    # The issue's bound is 2 %; the damped-Hertz map is exact up to the time step (~1e-4 measured).
+    assert separation_speed / v0 == pytest.approx(restitution, rel=0.02)
+    np.testing.assert_allclose(state.velocities.sum(axis=0), 0.0, atol=1e-12)   # momentum conserved exactly
+
+
+def test_clamped_sphere_holds_position_and_dipole():
+    x, m = straight_chain(3, axis=(0, 0, 1))
+    m[2] = [1.0, 0.0, 0.0]                                  # a torque on everything
+    assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, clamped=(0,))
+    msys = build_magnet_system(assembly, gravity=9.81, contact_stiffness=4.4e7)
+    simulation = create_simulation(msys, dt=1e-6, platform="CPU")
+    simulation.step(2000)
+    state = msys.read_state(simulation.context)
+    assert np.array_equal(state.positions[0], assembly.positions[0])
+    assert np.array_equal(state.directions[0], assembly.directions[0])
+    assert not np.allclose(state.directions[2], assembly.directions[2])
+
+
+@pytest.mark.parametrize("kwargs,parameter", [
+    ({"radius": -1e-3}, "radius"),
+    ({"density": -5.0}, "density"),
+    ({"remanence": 0.0}, "remanence"),
+    ({"positions": np.zeros((0, 3)), "directions": np.zeros((0, 3))}, "positions"),
+    ({"positions": [[0, 0, 0], [4e-3, 0, 0]]}, "overlap"),
+    ({"positions": [[0, 0, 0], [np.nan, 0, 0]]}, "positions"),
+    ({"directions": [[0, 0, 0], [1, 0, 0]]}, "directions"),
+])
+def test_bad_assembly_input_names_the_parameter(kwargs, parameter):
+    arguments = {"positions": [[0, 0, 0], [7e-3, 0, 0]], "directions": [[1, 0, 0], [1, 0, 0]],
+                 "radius": RADIUS, "remanence": REMANENCE, "density": 7500.0}
+    arguments.update(kwargs)
+    with pytest.raises(InputError, match=parameter):
+        SphereAssembly(**arguments)
+
+
+def test_unknown_platform_is_a_clear_error():
+    msys = pair_system([1, 0, 0], [1, 0, 0], 3 * RADIUS)
+    with pytest.raises(InputError, match="platform"):
+        create_simulation(msys, platform="Quantum")
+
+
+def test_blow_up_stops_with_advice_and_keeps_frames(tmp_path):
+    from omm_magnets.errors import SimulationDiverged
+    from omm_magnets.simulation import integrate
+    from omm_magnets.trajectory import load_trajectory
+    assembly = SphereAssembly([[0, 0, 0], [2.2 * RADIUS, 0, 0]], [[1, 0, 0], [1, 0, 0]], RADIUS, REMANENCE)
+    msys = build_magnet_system(assembly)
+    simulation = create_simulation(msys, dt=2e-4, platform="CPU")   # far above the contact's stable step
+    path = tmp_path / "trajectory.h5"
+    with pytest.raises(SimulationDiverged, match="time step"):
+        integrate(simulation, 2000, path, report_interval=1, progress=False)
+    frames = load_trajectory(path)
+    assert frames.positions.shape[0] >= 1 and np.all(np.isfinite(frames.positions))
