@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import mpmath
 import numpy as np
-from scipy.optimize import minimize_scalar
 from scipy.special import k0, zeta
 
 from omm_magnets.dipolar import dipole_energy
