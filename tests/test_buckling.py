@@ -173,3 +173,16 @@ def test_run_column_writes_summary_and_picture(tmp_path):
     assert (tmp_path / "shape.png").stat().st_size > 0
     with pytest.raises(InputError, match="radius"):
         scene.main(parser.parse_args(["--n", "5", "--radius", "-1", "--out", str(tmp_path)]))
+
+
+@pytest.mark.slow
+def test_growing_column_buckles_where_linear_stability_says(tmp_path):
+    # a = 4 mm, B = 1.195 T: G = 2.59e-4, exact G_c(7) = 3.52e-4 > G > G_c(8) = 2.30e-4, so 7 stands, 8 falls.
+    from omm_magnets.runs import column_growth as scene
+
+    parser = argparse.ArgumentParser()
+    scene.add_arguments(parser)
+    args = parser.parse_args(["--start", "7", "--max-n", "9", "--time-per-sphere", "1.5", "--out", str(tmp_path)])
+    assert scene.main(args) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["buckled_at_n"] == summary["exact_largest_standing_n"] + 1 == 8
