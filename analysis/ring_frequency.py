@@ -142,9 +142,6 @@ def fit_frequency(time, signal, omega_guess: float | None = None) -> FrequencyFi
     duration = t[-1]
     omega_fft = fft_peak(t, y)
     omega0 = omega_guess if omega_guess else omega_fft
-    if not omega0 * duration > math.pi:
-        raise InputError(f"the trajectory covers {omega0 * duration / (2 * math.pi):.2f} periods; "
-                         f"at least half a period is needed to fit a frequency (run longer: --periods)")
     amplitude0 = 0.5 * (np.max(y) - np.min(y))
     offset0 = float(np.mean(y))
     phase0 = math.atan2(-np.sum((y - offset0) * np.sin(omega0 * t)), np.sum((y - offset0) * np.cos(omega0 * t)))
@@ -155,6 +152,9 @@ def fit_frequency(time, signal, omega_guess: float | None = None) -> FrequencyFi
         amplitude, phase = -amplitude, phase + math.pi
     phase = (phase + math.pi) % (2 * math.pi) - math.pi
     omega = abs(omega)
+    if not omega * duration > math.pi:
+        raise InputError(f"the trajectory covers {omega * duration / (2 * math.pi):.2f} periods of the fitted "
+                         f"frequency; at least half a period is needed (run longer: --periods)")
     residual = y - _damped_cosine(t, *params)
     return FrequencyFit(
         omega=float(omega), omega_error=float(math.sqrt(max(cov[1, 1], 0.0))), amplitude=float(amplitude),

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from omm_magnets.arguments import add_engine_arguments, add_sphere_arguments, bounded
+from omm_magnets.errors import InputError
 
 SCENE = "ring"
 DEFAULTS = {"n": 12, "periods": 3.0, "dt": 5e-6, "frames_per_period": 100}
@@ -51,11 +52,15 @@ def _scene_from_parameters(ring: dict):
 def theory(scene) -> dict:
     """Predictions for ``scene``: the paper's formula and the normal modes (rigid and this scene's Hertz contact)."""
     modes = scene.Omega_N2_modes()
+    try:
+        modes_hertz = scene.Omega_N2_modes(contact="hertz")
+    except InputError:   # ring_modes finds no compressed equilibrium for very soft contacts (k < ~1e-4 NdFeB)
+        modes_hertz = None
     softening = 2.5 * (scene.static_overlap - scene.contact_offset) / (2 * scene.radius)
     return {
         "Omega_N2_continuum": scene.Omega_N2_continuum,
         "Omega_N2_modes": modes,
-        "Omega_N2_modes_hertz_no_offset": scene.Omega_N2_modes(contact="hertz"),
+        "Omega_N2_modes_hertz_no_offset": modes_hertz,
         "omega_continuum_rad_s": scene.omega_continuum(),
         "omega_modes_rad_s": scene.omega_modes(),
         "frequency_unit_rad_s": scene.frequency_unit,
@@ -131,7 +136,7 @@ def _store_timing(path, timing) -> None:
 
 
 def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="CPU", precision=None,
-             report_interval=None, progress=True, overwrite=False) -> dict:
+             report_interval=None, progress=True, overwrite=False, threads=None) -> dict:
     """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
 
     The simulation is built before ``out`` is touched, so bad input leaves no file behind.
@@ -144,7 +149,7 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
     msys = scene.build(extra_parameters={"ring": scene.describe(), "periods": periods, "report_interval": interval,
                                          "n_steps": n_steps})
-    simulation = create_simulation(msys, dt=dt, platform=platform, precision=precision)
+    simulation = create_simulation(msys, dt=dt, platform=platform, precision=precision, threads=threads)
     out = prepare_output_directory(out, overwrite)
     trajectory = out / "trajectory.h5"
     timing = integrate(simulation, n_steps, trajectory=trajectory, report_interval=interval, progress=progress,

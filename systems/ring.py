@@ -164,6 +164,20 @@ class RingScene:
         """Overlap ``delta0 = (lambda / k)^{2/3}`` of a loaded plain Hertz contact of the regular ring, m."""
         return (ring_contact_force(self.n) / self.contact_stiffness_natural) ** (2.0 / 3.0) * self.radius
 
+    @property
+    def contact_time(self) -> float:
+        r"""``sqrt(m / k_lin)`` of the loaded contact, s, with ``k_lin = 1.5 k delta0^{1/2}`` its linearised stiffness.
+
+        The explicit integrator is stable for time steps below about this (the fastest stretch mode of the
+        ring has ``omega = 2 sqrt(k_lin / m)``); :meth:`suggested_dt` takes a fraction of it.
+        """
+        k_lin = 1.5 * self.contact_stiffness * math.sqrt(self.static_overlap)
+        return math.sqrt(self.units.mass / k_lin)
+
+    def suggested_dt(self, fraction: float = 0.25) -> float:
+        """A time step, s: ``fraction`` of :attr:`contact_time` (0.25 keeps the stretch modes well resolved)."""
+        return fraction * self.contact_time
+
     def _offset(self, value) -> float:
         if isinstance(value, str):
             require(value in ("auto", "none"), "contact_offset", "'auto', 'none' or a length >= 0 (m)", value)
