@@ -1,0 +1,248 @@
+/* MagnetDipoleForce: an OpenMM plugin Force for the all-pairs point-dipole interaction of omm-magnets.
+ *
+ * Particle layout (omm_magnets.forces): centres are particles 0..n-1, orientation particles n..2n-1, whose
+ * position is the dipole direction m_i. With r = x_j - x_i, a = m_i.m_j, b = m_i.r, c = m_j.r:
+ *
+ *     U = k sum_{i<j} [ a / r^3 - 3 b c / r^5 ]
+ *
+ *     dU/dr   = k [ -3 a r / r^5 - 3 (c m_i + b m_j) / r^5 + 15 b c r / r^7 ]   (force on j is -dU/dr, on i +dU/dr)
+ *     dU/dm_i = k [ m_j / r^3 - 3 c r / r^5 ],   dU/dm_j = k [ m_i / r^3 - 3 b r / r^5 ]
+ *
+ * exactly the energy and forces of forces.dipole_force (a CustomCompoundBondForce), in double precision, with no
+ * cutoff and no periodic images. The prefactor k is a context global parameter (default name "k_dip"), so
+ * Context.setParameter changes it. The kernel is registered for the CPU and Reference platforms; it reads the
+ * positions and accumulates into the forces of the ReferencePlatform::PlatformData that both platforms share, and
+ * splits the pairs over that data's ThreadPool (the CPU platform's "Threads").
+ *
+ * There is no SWIG wrapper: Python creates the Force by deserialising its XML (a SerializationProxy registered
+ * when the library is loaded) after openmm.Platform.loadPluginLibrary has run registerKernelFactories().
+ */
+#include "openmm/Force.h"
+#include "openmm/KernelImpl.h"
+#include "openmm/KernelFactory.h"
+#include "openmm/OpenMMException.h"
+#include "openmm/Platform.h"
+#include "openmm/System.h"
+#include "openmm/Vec3.h"
+#include "openmm/internal/ContextImpl.h"
+#include "openmm/internal/ForceImpl.h"
+#include "openmm/internal/ThreadPool.h"
+#include "openmm/reference/ReferencePlatform.h"
+#include "openmm/serialization/SerializationNode.h"
+#include "openmm/serialization/SerializationProxy.h"
+
+#include <cmath>
+#include <map>
+#include <string>
+#include <typeinfo>
+#include <vector>
+
+namespace MagnetPlugin {
+
+using OpenMM::ContextImpl;
+using OpenMM::Vec3;
+
+/** The Force: n spheres, the prefactor k (mJ mm^3 in omm-magnets units) and the name of its global parameter. */
+class MagnetDipoleForce : public OpenMM::Force {
+public:
+    MagnetDipoleForce(int numSpheres, double prefactor, const std::string& parameterName = "k_dip")
+        : numSpheres(numSpheres), prefactor(prefactor), parameterName(parameterName) {
+        if (numSpheres < 0)
+            throw OpenMM::OpenMMException("MagnetDipoleForce: numSpheres must be >= 0");
+        setName("MagnetDipoleForce");
+    }
+    int getNumSpheres() const { return numSpheres; }
+    double getPrefactor() const { return prefactor; }
+    void setPrefactor(double value) { prefactor = value; }
+    const std::string& getParameterName() const { return parameterName; }
+    bool usesPeriodicBoundaryConditions() const override { return false; }
+protected:
+    OpenMM::ForceImpl* createImpl() const override;
+private:
+    int numSpheres;
+    double prefactor;
+    std::string parameterName;
+};
+
+/** The platform-independent interface of the kernel. */
+class CalcMagnetDipoleForceKernel : public OpenMM::KernelImpl {
+public:
+    static std::string Name() { return "CalcMagnetDipoleForce"; }
+    CalcMagnetDipoleForceKernel(std::string name, const OpenMM::Platform& platform) : KernelImpl(name, platform) {}
+    virtual void initialize(const OpenMM::System& system, const MagnetDipoleForce& force) = 0;
+    virtual double execute(ContextImpl& context, bool includeForces, bool includeEnergy) = 0;
+};
+
+class MagnetDipoleForceImpl : public OpenMM::ForceImpl {
+public:
+    explicit MagnetDipoleForceImpl(const MagnetDipoleForce& owner) : owner(owner) {}
+    void initialize(ContextImpl& context) override {
+        const OpenMM::System& system = context.getSystem();
+        if (system.getNumParticles() < 2 * owner.getNumSpheres())
+            throw OpenMM::OpenMMException("MagnetDipoleForce: the System needs at least 2 n particles "
+                                          "(centres 0..n-1, orientation particles n..2n-1)");
+        kernel = context.getPlatform().createKernel(CalcMagnetDipoleForceKernel::Name(), context);
+        kernel.getAs<CalcMagnetDipoleForceKernel>().initialize(system, owner);
+    }
+    const OpenMM::Force& getOwner() const override { return owner; }
+    void updateContextState(ContextImpl& context, bool& forcesInvalid) override {}
+    double calcForcesAndEnergy(ContextImpl& context, bool includeForces, bool includeEnergy, int groups) override {
+        if ((groups & (1 << owner.getForceGroup())) == 0)
+            return 0.0;
+        return kernel.getAs<CalcMagnetDipoleForceKernel>().execute(context, includeForces, includeEnergy);
+    }
+    std::map<std::string, double> getDefaultParameters() override {
+        return {{owner.getParameterName(), owner.getPrefactor()}};
+    }
+    std::vector<std::string> getKernelNames() override { return {CalcMagnetDipoleForceKernel::Name()}; }
+private:
+    const MagnetDipoleForce& owner;
+    OpenMM::Kernel kernel;
+};
+
+OpenMM::ForceImpl* MagnetDipoleForce::createImpl() const { return new MagnetDipoleForceImpl(*this); }
+
+/** Energy of the pairs (i, j > i) for the rows assigned to one thread; forces added into `force` (2n entries). */
+static double accumulateRows(const std::vector<Vec3>& pos, int n, int thread, int numThreads, double k,
+                             std::vector<Vec3>& force) {
+    double energy = 0.0;
+    // Rows are dealt out boustrophedon (0, 1, ..., T-1, T-1, ..., 0, ...) so the triangle's work is balanced
+    // and every thread's share is fixed: the sums are the same from one call to the next.
+    const int period = 2 * numThreads;
+    for (int i = 0; i < n - 1; i++) {
+        const int slot = i % period;
+        if (slot != thread && slot != period - 1 - thread)
+            continue;
+        const Vec3 xi = pos[i], mi = pos[n + i];
+        Vec3 fxi(0, 0, 0), fmi(0, 0, 0);
+        for (int j = i + 1; j < n; j++) {
+            const Vec3 r = pos[j] - xi;
+            const Vec3& mj = pos[n + j];
+            const double r2 = r.dot(r);
+            const double invR2 = 1.0 / r2;
+            const double invR3 = invR2 / std::sqrt(r2);
+            const double invR5 = invR3 * invR2;
+            const double a = mi.dot(mj), b = mi.dot(r), c = mj.dot(r);
+            energy += a * invR3 - 3.0 * b * c * invR5;
+            // dU/dr / k
+            const Vec3 dUdr = r * ((-3.0 * a + 15.0 * b * c * invR2) * invR5) - (mi * c + mj * b) * (3.0 * invR5);
+            fxi += dUdr;
+            force[j] -= dUdr;
+            fmi -= mj * invR3 - r * (3.0 * c * invR5);
+            force[n + j] -= mi * invR3 - r * (3.0 * b * invR5);
+        }
+        force[i] += fxi;
+        force[n + i] += fmi;
+    }
+    for (int p = 0; p < 2 * n; p++)
+        force[p] *= k;
+    return k * energy;
+}
+
+/** The kernel for the CPU and Reference platforms. */
+class CpuCalcMagnetDipoleForceKernel : public CalcMagnetDipoleForceKernel {
+public:
+    CpuCalcMagnetDipoleForceKernel(std::string name, const OpenMM::Platform& platform)
+        : CalcMagnetDipoleForceKernel(name, platform), numSpheres(0) {}
+    void initialize(const OpenMM::System& system, const MagnetDipoleForce& force) override {
+        numSpheres = force.getNumSpheres();
+        parameterName = force.getParameterName();
+    }
+    double execute(ContextImpl& context, bool includeForces, bool includeEnergy) override {
+        auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
+        const std::vector<Vec3>& pos = *data->positions;
+        std::vector<Vec3>& forces = *data->forces;
+        const double k = context.getParameter(parameterName);
+        const int n = numSpheres;
+        const long long pairs = (long long) n * (n - 1) / 2;
+        // Waking the pool costs tens of microseconds: below a few thousand pairs one thread is faster.
+        int numThreads = pairs < 4000 ? 1 : data->threads.getNumThreads();
+        if (numThreads > n / 2)
+            numThreads = n / 2 > 0 ? n / 2 : 1;
+        threadForce.resize(numThreads);
+        threadEnergy.assign(numThreads, 0.0);
+        for (auto& f : threadForce)
+            f.assign(2 * n, Vec3());
+        if (numThreads == 1) {
+            threadEnergy[0] = accumulateRows(pos, n, 0, 1, k, threadForce[0]);
+        } else {
+            data->threads.execute([&](OpenMM::ThreadPool& pool, int thread) {
+                if (thread < numThreads)
+                    threadEnergy[thread] = accumulateRows(pos, n, thread, numThreads, k, threadForce[thread]);
+            });
+            data->threads.waitForThreads();
+        }
+        double energy = 0.0;
+        for (int t = 0; t < numThreads; t++) {
+            energy += threadEnergy[t];
+            if (includeForces)
+                for (int p = 0; p < 2 * n; p++)
+                    forces[p] += threadForce[t][p];
+        }
+        return includeEnergy ? energy : 0.0;
+    }
+private:
+    int numSpheres;
+    std::string parameterName;
+    std::vector<std::vector<Vec3>> threadForce;
+    std::vector<double> threadEnergy;
+};
+
+class MagnetKernelFactory : public OpenMM::KernelFactory {
+public:
+    OpenMM::KernelImpl* createKernelImpl(std::string name, const OpenMM::Platform& platform,
+                                         ContextImpl& context) const override {
+        if (name == CalcMagnetDipoleForceKernel::Name())
+            return new CpuCalcMagnetDipoleForceKernel(name, platform);
+        throw OpenMM::OpenMMException("MagnetKernelFactory: unknown kernel " + name);
+    }
+};
+
+class MagnetDipoleForceProxy : public OpenMM::SerializationProxy {
+public:
+    MagnetDipoleForceProxy() : SerializationProxy("MagnetDipoleForce") {}
+    void serialize(const void* object, OpenMM::SerializationNode& node) const override {
+        const MagnetDipoleForce& force = *reinterpret_cast<const MagnetDipoleForce*>(object);
+        node.setIntProperty("version", 1);
+        node.setIntProperty("forceGroup", force.getForceGroup());
+        node.setStringProperty("name", force.getName());
+        node.setIntProperty("numSpheres", force.getNumSpheres());
+        node.setDoubleProperty("prefactor", force.getPrefactor());
+        node.setStringProperty("parameter", force.getParameterName());
+    }
+    void* deserialize(const OpenMM::SerializationNode& node) const override {
+        if (node.getIntProperty("version") != 1)
+            throw OpenMM::OpenMMException("MagnetDipoleForce: unsupported serialization version");
+        auto* force = new MagnetDipoleForce(node.getIntProperty("numSpheres"), node.getDoubleProperty("prefactor"),
+                                            node.getStringProperty("parameter", "k_dip"));
+        force->setForceGroup(node.getIntProperty("forceGroup", 0));
+        force->setName(node.getStringProperty("name", "MagnetDipoleForce"));
+        return force;
+    }
+};
+
+}  // namespace MagnetPlugin
+
+/* Hooks. OpenMM's Platform::loadPluginLibrary calls registerPlatforms() and then registerKernelFactories() of a
+ * plugin; the serialization proxy is registered when the library is loaded (the way OpenMM's own plugins do it). */
+extern "C" __attribute__((visibility("default"))) void registerPlatforms() {}
+
+extern "C" __attribute__((visibility("default"))) void registerKernelFactories() {
+    for (const char* name : {"CPU", "Reference"}) {
+        try {
+            OpenMM::Platform& platform = OpenMM::Platform::getPlatformByName(name);
+            platform.registerKernelFactory(MagnetPlugin::CalcMagnetDipoleForceKernel::Name(),
+                                           new MagnetPlugin::MagnetKernelFactory());
+        } catch (const std::exception&) {
+            // This platform is not installed: nothing to register for it.
+        }
+    }
+}
+
+extern "C" __attribute__((visibility("default"), constructor)) void registerMagnetSerializationProxies() {
+    OpenMM::SerializationProxy::registerProxy(typeid(MagnetPlugin::MagnetDipoleForce),
+                                              new MagnetPlugin::MagnetDipoleForceProxy());
+}
+
+/* Lets Python check that the loaded library is the one it built. */
+extern "C" __attribute__((visibility("default"))) int magnetDipolePluginAbiVersion() { return 1; }

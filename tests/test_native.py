@@ -1,0 +1,266 @@
+"""The native MagnetDipoleForce plugin against the CustomCompoundBondForce it replaces (and the numpy sums).
+
+Every comparison is between two double-precision evaluations of the same closed form that differ only in the
+order of the floating-point operations, so they agree to a few hundred ulps: hence the 1e-12 relative tolerances.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import openmm
+import pytest
+
+from omm_magnets import dipolar, forces
+from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
+from omm_magnets.errors import InputError
+from omm_magnets.native import build, native_available, native_dipole_force
+from omm_magnets.systems.geometry import ring_of_spheres
+
+ROUND_OFF = 1e-12   # two orderings of the same double-precision sum over <= 1e4 pairs
+
+
+def _toolchain_or_skip():
+    try:
+        return build.find_toolchain()
+    except build.NativeBuildError as error:
+        pytest.skip(f"native plugin cannot be built here: {error}")
+
+
+@pytest.fixture(scope="module")
+def plugin():
+    """The loaded plugin; a skip only when the compiler or OpenMM's headers are missing, a failure otherwise."""
+    _toolchain_or_skip()
+    ok, reason = native_available()
+    assert ok, reason
+    return reason
+
+
+def evaluate(force, positions, platform="CPU", parameters=None, properties=None):
+    """Energy and forces of ``force`` alone for particle positions ``positions`` (2n x 3)."""
+    system = openmm.System()
+    for _ in range(len(positions)):
+        system.addParticle(1.0)
+    system.addForce(force)
+    context = openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName(platform),
+                             properties or {})
+    context.setPositions(positions)
+    for name, value in (parameters or {}).items():
+        context.setParameter(name, value)
+    state = context.getState(getEnergy=True, getForces=True)
+    return state.getPotentialEnergy()._value, state.getForces(asNumpy=True)._value
+
+
+def random_configuration(n, seed, unit=True, box=None):
+    """Centres uniform in a cube with no two closer than 2 (rejection), directions random."""
+    rng = np.random.default_rng(seed)
+    box = box or 3.0 * n ** (1 / 3)
+    centres = []
+    while len(centres) < n:
+        candidate = rng.uniform(0, box, 3)
+        if all(np.linalg.norm(candidate - c) >= 2.0 for c in centres):
+            centres.append(candidate)
+    directions = rng.normal(size=(n, 3))
+    if unit:
+        directions /= np.linalg.norm(directions, axis=1)[:, None]
+    return np.array(centres), directions
+
+
+def relative_error(a, b, scale=None):
+    """max |a - b| over ``scale`` (default max |b|)."""
+    scale = np.max(np.abs(b)) if scale is None else scale
+    return np.max(np.abs(np.asarray(a) - np.asarray(b))) / scale
+
+
+def torque_scale(directions, orientation_forces):
+    """max|m| max|f_m|: the size of the products in m x f_m, hence of its round-off (a ring's torques are ~0)."""
+    return np.max(np.linalg.norm(directions, axis=1)) * np.max(np.linalg.norm(orientation_forces, axis=1))
+
+
+def assert_same_as_custom(centres, directions, prefactor, platform="CPU"):
+    n = len(centres)
+    positions = np.vstack([centres, directions])
+    e_native, f_native = evaluate(native_dipole_force(n, prefactor), positions, platform)
+    e_custom, f_custom = evaluate(forces.dipole_force(n, prefactor), positions, platform)
+    assert abs(e_native - e_custom) <= ROUND_OFF * abs(e_custom)
+    assert relative_error(f_native[:n], f_custom[:n]) <= ROUND_OFF
+    assert relative_error(f_native[n:], f_custom[n:]) <= ROUND_OFF
+    torque_native = np.cross(directions, f_native[n:])
+    torque_custom = np.cross(directions, f_custom[n:])
+    scale = torque_scale(directions, f_custom[n:])
+    assert relative_error(torque_native, torque_custom, scale) <= ROUND_OFF
+    return e_native, f_native
+
+
+@pytest.mark.parametrize("platform", ["CPU", "Reference"])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_random_configurations_match_custom_force(plugin, platform, seed):
+    centres, directions = random_configuration(15, seed)
+    assert_same_as_custom(centres, directions, prefactor=1.7, platform=platform)
+
+
+def test_non_unit_orientation_vectors_match_custom_force(plugin):
+    # Off the unit sphere the m-derivative is tested in every direction, not only the tangential one.
+    centres, directions = random_configuration(10, seed=7, unit=False)
+    assert_same_as_custom(centres, directions, prefactor=0.3)
+
+
+def test_multithreaded_sizes_match_custom_force(plugin):
+    # 130 spheres = 8385 pairs: above the kernel's one-thread threshold (4000 pairs), so the rows are split.
+    centres, directions = random_configuration(130, seed=11)
+    assert_same_as_custom(centres, directions, prefactor=4 * np.pi / 9)
+    for threads in ("1", "2", "3"):
+        _, reference = evaluate(forces.dipole_force(130, 1.0), np.vstack([centres, directions]))
+        _, split = evaluate(native_dipole_force(130, 1.0), np.vstack([centres, directions]),
+                            properties={"Threads": threads})
+        assert relative_error(split, reference) <= ROUND_OFF
+
+
+@pytest.mark.parametrize("n", [12, 100])
+def test_ring_matches_custom_force_and_numpy_sums(plugin, n):
+    centres, directions = ring_of_spheres(n)
+    k = 4 * np.pi / 9
+    energy, force = assert_same_as_custom(centres, directions, prefactor=k)
+    # Independent truth: the exact numpy sums of omm_magnets.dipolar (natural units, same prefactor).
+    assert energy == pytest.approx(dipolar.dipole_energy(centres, directions, k), rel=ROUND_OFF)
+    assert relative_error(force[:n], dipolar.dipole_forces(centres, directions, k)) <= ROUND_OFF
+    torque = np.cross(directions, force[n:])
+    scale = torque_scale(directions, force[n:])
+    assert relative_error(torque, dipolar.dipole_torques(centres, directions, k), scale) <= ROUND_OFF
+
+
+def test_prefactor_is_a_settable_global_parameter(plugin):
+    centres, directions = random_configuration(8, seed=5)
+    positions = np.vstack([centres, directions])
+    e1, f1 = evaluate(native_dipole_force(8, 1.0), positions)
+    e3, f3 = evaluate(native_dipole_force(8, 1.0), positions, parameters={"k_dip": 3.0})
+    assert e3 == pytest.approx(3 * e1, rel=1e-15)         # linear in k: one multiplication, exact to an ulp
+    assert relative_error(f3, 3 * f1) <= 1e-15
+
+
+def test_force_group_and_system_serialisation(plugin):
+    centres, directions = random_configuration(6, seed=9)
+    n = len(centres)
+    system = openmm.System()
+    for _ in range(2 * n):
+        system.addParticle(1.0)
+    force = native_dipole_force(n, 2.0)
+    force.setForceGroup(5)
+    system.addForce(force)
+    clone = openmm.XmlSerializer.deserialize(openmm.XmlSerializer.serialize(system))
+    context = openmm.Context(clone, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("CPU"))
+    context.setPositions(np.vstack([centres, directions]))
+    in_group = context.getState(getEnergy=True, groups={5}).getPotentialEnergy()._value
+    other = context.getState(getEnergy=True, groups={0}).getPotentialEnergy()._value
+    assert other == 0.0
+    assert in_group == pytest.approx(dipolar.dipole_energy(centres, directions, 2.0), rel=ROUND_OFF)
+
+
+def test_bad_input(plugin):
+    with pytest.raises(InputError, match="n must be"):
+        native_dipole_force(-1, 1.0)
+    with pytest.raises(InputError, match="prefactor"):
+        native_dipole_force(3, float("nan"))
+    system = openmm.System()
+    system.addParticle(1.0)
+    system.addForce(native_dipole_force(3, 1.0))
+    with pytest.raises(openmm.OpenMMException, match="at least 2 n particles"):
+        openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("CPU"))
+
+
+def use_native_dipole(msys):
+    """Swap the engine's custom dipole force for the native one (same group, same prefactor)."""
+    system = msys.system
+    index = next(i for i in range(system.getNumForces()) if system.getForce(i).getName() == "dipole")
+    custom = system.getForce(index)   # the Python wrapper already has the derived type
+    group, prefactor = custom.getForceGroup(), custom.getGlobalParameterDefaultValue(0)
+    system.removeForce(index)
+    native = native_dipole_force(msys.n_spheres, prefactor)
+    native.setForceGroup(group)
+    system.addForce(native)
+
+
+def test_rigid_dipole_dynamics_same_trajectory(plugin):
+    # A pinched ring with Hertz contacts: the dipole torques and forces drive a nontrivial motion in 100 steps.
+    centres, directions = ring_of_spheres(16)
+    phi = np.arctan2(centres[:, 1], centres[:, 0])
+    centres[:, :2] *= 1.02 * (1 + 0.02 * np.cos(2 * phi))[:, None]
+    directions[:, 2] += 0.1 * np.sin(3 * phi)     # out of the plane, so all three torque components act
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    states = []
+    for engine in ("custom", "native"):
+        msys = build_magnet_system(SphereAssembly.from_natural(centres, directions, 3e-3, 1.195),
+                                   contact_stiffness=4.4e6)
+        if engine == "native":
+            use_native_dipole(msys)
+        simulation = create_simulation(msys, dt=2e-6, platform="CPU")
+        simulation.step(100)
+        state = simulation.context.getState(getPositions=True, getVelocities=True)
+        states.append((state.getPositions(asNumpy=True)._value, state.getVelocities(asNumpy=True)._value))
+    (x_custom, v_custom), (x_native, v_native) = states
+    moved = np.max(np.abs(x_custom - np.vstack([centres * 3.0, directions])))
+    assert moved > 1e-6                                   # the comparison is about a real motion
+    assert relative_error(x_native, x_custom) <= 1e-10    # round-off grown over 100 steps stays far below 1e-10
+    assert relative_error(v_native[:16], v_custom[:16]) <= 1e-10
+    assert relative_error(v_native[16:32], v_custom[16:32]) <= 1e-10
+
+
+BUILD_SCRIPT = textwrap.dedent("""
+    import sys, time
+    time.sleep(float(sys.argv[1]))
+    from omm_magnets.native.build import ensure_built
+    path, built = ensure_built()
+    print(path, built)
+""")
+
+
+def test_build_cache_is_locked_and_reused(tmp_path):
+    _toolchain_or_skip()
+    env = dict(os.environ, OMM_MAGNETS_CACHE=str(tmp_path))
+    # Two processes race on an empty cache: the lock lets exactly one compile, the other reuses its library.
+    racers = [subprocess.Popen([sys.executable, "-c", BUILD_SCRIPT, delay], env=env, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE) for delay in ("0", "0.5")]
+    results = [racer.communicate(timeout=300) for racer in racers]
+    assert all(racer.returncode == 0 for racer in racers), [err for _, err in results]
+    lines = [out.split() for out, _ in results]
+    assert lines[0][0] == lines[1][0]
+    assert sorted(line[1] for line in lines) == ["False", "True"]
+    library = lines[0][0]
+    mtime = os.stat(library).st_mtime_ns
+    # A third build in this process finds it: no compiler run, the file untouched.
+    old = os.environ.get("OMM_MAGNETS_CACHE")
+    os.environ["OMM_MAGNETS_CACHE"] = str(tmp_path)
+    try:
+        path, built = build.ensure_built()
+    finally:
+        if old is None:
+            del os.environ["OMM_MAGNETS_CACHE"]
+        else:
+            os.environ["OMM_MAGNETS_CACHE"] = old
+    assert (str(path), built) == (library, False)
+    assert os.stat(library).st_mtime_ns == mtime
+
+
+def test_build_key_follows_source_and_openmm_version(monkeypatch, tmp_path):
+    toolchain = _toolchain_or_skip()
+    key = build.build_key(toolchain)
+    for source in build.source_files():
+        (tmp_path / source.name).write_bytes(source.read_bytes() + b"// edited\n")
+    monkeypatch.setattr(build, "SOURCE_DIR", tmp_path)
+    assert build.build_key(toolchain) != key
+    monkeypatch.undo()
+    monkeypatch.setattr(openmm.version, "full_version", openmm.version.full_version + "-other")
+    assert build.build_key(toolchain) != key
+    monkeypatch.undo()
+    assert build.build_key(toolchain) == key
+    monkeypatch.setattr(build, "CXX_FLAGS", build.CXX_FLAGS + ("-g",))
+    assert build.build_key(toolchain) != key
+
+
+def test_missing_compiler_gives_reason(monkeypatch):
+    monkeypatch.setenv("CXX", "no-such-compiler-xyz")
+    with pytest.raises(build.NativeBuildError, match="no C\\+\\+ compiler"):
+        build.find_toolchain()
