@@ -264,3 +264,17 @@ def test_missing_compiler_gives_reason(monkeypatch):
     monkeypatch.setenv("CXX", "no-such-compiler-xyz")
     with pytest.raises(build.NativeBuildError, match="no C\\+\\+ compiler"):
         build.find_toolchain()
+
+
+def test_single_sphere_has_no_pairs(plugin):
+    energy, force = evaluate(native_dipole_force(1, 1.0), np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    assert energy == 0.0 and not np.any(force)
+
+
+def test_unavailable_reports_reason_in_fresh_process(tmp_path):
+    # With no compiler and an empty cache the caller gets (False, reason) and no exception.
+    env = dict(os.environ, OMM_MAGNETS_CACHE=str(tmp_path), CXX="no-such-compiler-xyz")
+    script = "from omm_magnets.native import native_available; print(native_available())"
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("(False, ") and "no C++ compiler" in out.stdout

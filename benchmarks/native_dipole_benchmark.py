@@ -1,0 +1,123 @@
+"""Native MagnetDipoleForce plugin against the CustomCompoundBondForce: pair evaluations per second against N.
+
+    python benchmarks/native_dipole_benchmark.py [--sizes 25 100 400] [--seconds 2] [--threads 2]
+
+Two measurements on the CPU platform, both engines timed in the same run, alternately, so that the ratios are
+meaningful on a loaded machine (absolute rates are not):
+
+* ``force only``: a System holding only the dipole force; one evaluation = setPositions + getState(getForces).
+  The native force is timed with the CPU platform's ``Threads`` = ``--threads`` and = 1.
+* ``engine step``: the full engine (pinched ring of N touching spheres, a = 3 mm, B = 1.195 T, Hertz contact
+  1e-3 x NdFeB, rigid-dipole integrator), with the engine's dipole force swapped for the native one. Pair
+  evaluations count the N(N-1)/2 dipole pairs per step, as ``benchmarks/engine_benchmark.py`` does; the
+  all-pairs contact force is evaluated too and is not made faster.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import openmm
+
+from omm_magnets import forces
+from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
+from omm_magnets.native import native_available, native_dipole_force
+from omm_magnets.systems.geometry import ring_of_spheres
+
+
+def pinched_ring(n, radius=3e-3, remanence=1.195):
+    """The ring of ``benchmarks/engine_benchmark.py``: N touching spheres, pinched by 2 %."""
+    x, m = ring_of_spheres(n)
+    phi = np.arctan2(x[:, 1], x[:, 0])
+    x[:, :2] *= 1.03 * (1 + 0.02 * np.cos(2 * phi))[:, None]
+    return SphereAssembly.from_natural(x, m, radius, remanence)
+
+
+def force_context(force, positions, threads):
+    system = openmm.System()
+    for _ in range(len(positions)):
+        system.addParticle(1.0)
+    system.addForce(force)
+    context = openmm.Context(system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName("CPU"),
+                             {"Threads": str(threads)})
+    context.setPositions(positions)
+    return context
+
+
+def rate(action, seconds):
+    """Calls of ``action`` per second over about ``seconds`` of wall time (after one warm-up call)."""
+    action()
+    calls, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        action()
+        calls += 1
+    return calls / (time.perf_counter() - start)
+
+
+def force_only_rates(n, seconds, threads):
+    x, m = ring_of_spheres(n)
+    positions = np.vstack([1.03 * x, m])
+    contexts = {
+        "custom": force_context(forces.dipole_force(n, 1.0), positions, threads),
+        "native": force_context(native_dipole_force(n, 1.0), positions, threads),
+        "native 1 thread": force_context(native_dipole_force(n, 1.0), positions, 1),
+    }
+
+    def evaluate(context):
+        return lambda: (context.setPositions(positions), context.getState(getForces=True))
+
+    return {name: rate(evaluate(context), seconds) * n * (n - 1) / 2 for name, context in contexts.items()}
+
+
+def swap_in_native_dipole(msys):
+    """Replace the engine's custom dipole force by the native one, same group and prefactor."""
+    system = msys.system
+    index = next(i for i in range(system.getNumForces()) if system.getForce(i).getName() == "dipole")
+    custom = system.getForce(index)
+    native = native_dipole_force(msys.n_spheres, custom.getGlobalParameterDefaultValue(0))
+    native.setForceGroup(custom.getForceGroup())
+    system.removeForce(index)
+    system.addForce(native)
+
+
+def engine_step_rates(n, seconds, threads):
+    simulations = {}
+    for engine in ("custom", "native"):
+        msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6)
+        if engine == "native":
+            swap_in_native_dipole(msys)
+        simulations[engine] = create_simulation(msys, dt=2e-6, platform="CPU", threads=threads)
+    return {engine: rate(lambda: sim.step(10), seconds) * 10 for engine, sim in simulations.items()}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[25, 100, 400])
+    parser.add_argument("--seconds", type=float, default=2.0, help="wall time per measurement (s)")
+    parser.add_argument("--threads", type=int, default=2, help="CPU platform threads")
+    args = parser.parse_args(argv)
+    ok, reason = native_available()
+    if not ok:
+        print(f"native plugin unavailable: {reason}")
+        return 1
+    print(f"native plugin: {reason}\nCPU platform, {args.threads} threads; both engines timed in this run\n")
+    print("force only: pair evaluations/s (setPositions + getState(getForces))")
+    print("| N | custom | native | native 1 thread | native/custom | 2-thread/1-thread |\n|---|---|---|---|---|---|")
+    for n in args.sizes:
+        r = force_only_rates(n, args.seconds, args.threads)
+        print(f"| {n} | {r['custom']:.3g} | {r['native']:.3g} | {r['native 1 thread']:.3g} "
+              f"| {r['native'] / r['custom']:.1f} | {r['native'] / r['native 1 thread']:.2f} |", flush=True)
+    print("\nengine step (dipole + Hertz contact + rigid-dipole integrator): steps/s and dipole pairs/s")
+    print("| N | custom steps/s | native steps/s | custom pairs/s | native pairs/s | native/custom |")
+    print("|---|---|---|---|---|---|")
+    for n in args.sizes:
+        r = engine_step_rates(n, args.seconds, args.threads)
+        pairs = n * (n - 1) / 2
+        print(f"| {n} | {r['custom']:.0f} | {r['native']:.0f} | {r['custom'] * pairs:.3g} | {r['native'] * pairs:.3g} "
+              f"| {r['native'] / r['custom']:.1f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
