@@ -81,6 +81,10 @@ class _SpheresArtist:
         arrows = self.trajectory.directions[frame][:, [i, j]] * self.arrow_length * self.radius_mm
         return centres, arrows
 
+    def remove(self) -> None:
+        self.circles.remove()
+        self.quiver.remove()
+
     def update(self, frame: int) -> None:
         centres, arrows = self._geometry(frame)
         self.circles.set_offsets(centres)
@@ -110,12 +114,13 @@ def _writer(out_path: Path, fps: float):
 def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 15, max_frames: int = 150,
                        dpi: int = 80, size_inches: float = 4.0, arrow_length: float = 1.6,
                        title: str | None = None) -> Path:
-    """Animate the spheres of a trajectory in one coordinate plane.
+    """Animate the spheres of a trajectory, or of consecutive stages with different sphere counts, in one plane.
 
     Parameters
     ----------
-    traj_or_path : MagnetTrajectory or path
-        The trajectory, or the ``.h5`` file to read it from.
+    traj_or_path : MagnetTrajectory, path, or a sequence of them
+        The trajectory, or the ``.h5`` file to read it from; a list plays its stages one after another (a column
+        that grows by one sphere per stage, say), on common axes.
     out_path : path
         ``.gif`` (Pillow) or ``.mp4`` (needs ffmpeg).
     plane : str
@@ -123,7 +128,7 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
     fps : float
         Frames per second of the movie.
     max_frames : int
-        At most this many frames, evenly spread over the run (subsampling keeps the movie small and fast).
+        At most this many frames in all, evenly spread over each stage (subsampling keeps the movie small and fast).
     dpi, size_inches : float
         Resolution and (square) figure size.
     arrow_length : float
@@ -143,21 +148,28 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
     writer = _writer(out_path, fps)
     if not (isinstance(max_frames, (int, np.integer)) and max_frames >= 1):
         raise InputError(f"max_frames must be an integer >= 1, got {max_frames!r}")
-    trajectory = _as_trajectory(traj_or_path, max_frames)
-    frames = _frame_indices(trajectory, max_frames)
+    sources = list(traj_or_path) if isinstance(traj_or_path, (list, tuple)) else [traj_or_path]
+    if not sources:
+        raise InputError("traj_or_path: no trajectory to animate")
+    per_stage = max(1, int(max_frames) // len(sources))
+    stages = [_as_trajectory(source, per_stage) for source in sources]
+    frames = [_frame_indices(stage, per_stage) for stage in stages]
     fig = Figure(figsize=(size_inches, size_inches), dpi=dpi)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    spheres = _SpheresArtist(ax, trajectory, axes, frames[0], arrow_length=arrow_length)
-    _style_axes(ax, plane, *_limits(trajectory.positions[frames] * _MM, axes, spheres.radius_mm))
-    label = title or (trajectory.scene or "omm-magnets")
+    every_position = np.concatenate([stage.positions[f].reshape(-1, 3) for stage, f in zip(stages, frames)])
+    _style_axes(ax, plane, *_limits(every_position * _MM, axes, stages[0].radius * _MM))
+    label = title or (stages[0].scene or "omm-magnets")
     text = ax.set_title(" ")
     fig.tight_layout()
     with writer.saving(fig, str(out_path), dpi):
-        for frame in frames:
-            spheres.update(frame)
-            text.set_text(f"{label}   t = {trajectory.time[frame]:.4f} s")
-            writer.grab_frame()
+        for stage, stage_frames in zip(stages, frames):
+            spheres = _SpheresArtist(ax, stage, axes, stage_frames[0], arrow_length=arrow_length)
+            for frame in stage_frames:
+                spheres.update(frame)
+                text.set_text(f"{label}   N = {stage.n_spheres}   t = {stage.time[frame]:.4f} s")
+                writer.grab_frame()
+            spheres.remove()
     return out_path
 
 

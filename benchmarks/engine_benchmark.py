@@ -24,8 +24,8 @@ def pinched_ring(n, radius=3e-3, remanence=1.195):
     return SphereAssembly.from_natural(x, m, radius, remanence)
 
 
-def throughput(n, platform, seconds, dt=2e-6):
-    msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6)
+def throughput(n, platform, seconds, engine, dt=2e-6):
+    msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6, dipole_engine=engine)
     simulation = create_simulation(msys, dt=dt, platform=platform)
     simulation.step(5)
     steps, start = 0, time.perf_counter()
@@ -37,7 +37,7 @@ def throughput(n, platform, seconds, dt=2e-6):
 
 
 def drift(n, dt, platform, duration=2e-3):
-    msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6)
+    msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6, dipole_engine="custom")
     simulation = create_simulation(msys, dt=dt, platform=platform)
     e0 = msys.energies(simulation.context)
     worst = 0.0
@@ -53,12 +53,15 @@ def main(argv=None):
     parser.add_argument("--platform", default="CPU")
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--dts", type=float, nargs="+", default=[8e-6, 4e-6, 2e-6, 1e-6])
+    parser.add_argument("--engines", nargs="+", default=["custom", "native"], choices=["custom", "native"])
     args = parser.parse_args(argv)
-    print(f"platform {args.platform}; dipole engine: CustomCompoundBondForce (all pairs, double precision)")
-    print("| N | steps/s | pair evaluations/s |\n|---|---|---|")
+    print(f"platform {args.platform}; dipole engines: custom = CustomCompoundBondForce, native = omm_magnets.native "
+          f"(both all pairs, double precision); whole engine steps (dipoles + Hertz contact + integrator)")
+    print("| N | engine | steps/s | dipole pair evaluations/s |\n|---|---|---|---|")
     for n in args.sizes:
-        rate, pairs = throughput(n, args.platform, args.seconds)
-        print(f"| {n} | {rate:.0f} | {pairs:.3g} |", flush=True)
+        for engine in args.engines:
+            rate, pairs = throughput(n, args.platform, args.seconds, engine)
+            print(f"| {n} | {engine} | {rate:.0f} | {pairs:.3g} |", flush=True)
     print("\nenergy drift max|E(t)-E(0)|/|U_dip| over 2 ms, ring of 20:\n| dt (s) | drift |\n|---|---|")
     for dt in args.dts:
         print(f"| {dt:g} | {drift(20, dt, args.platform):.3g} |", flush=True)

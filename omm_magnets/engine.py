@@ -19,6 +19,9 @@ from .integrators import rigid_dipole_integrator, set_particle_masks
 from .restitution import damping_for_restitution
 
 PLATFORMS = ("Reference", "CPU", "OpenCL", "CUDA")
+DIPOLE_ENGINES = ("auto", "native", "custom")
+#: Platforms with a kernel for the native dipole force (omm_magnets.native).
+NATIVE_PLATFORMS = ("Reference", "CPU")
 PRECISIONS = ("single", "mixed", "double")
 
 # Force groups. Physical terms report energies; the two auxiliary groups exist only for dissipation.
@@ -60,6 +63,7 @@ class MagnetSystem:
     planar: bool
     drag_rate: float
     parameters: dict = field(default_factory=dict)
+    dipole_engine: str = "custom"
 
     @property
     def n_spheres(self) -> int:
@@ -143,7 +147,7 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
                         gravity: float | None = None, field: tuple | None = None,
                         table: TableSettings | dict | None = None, restitution: float | None = None,
                         drag: float | None = None, planar: bool = False, scene: str = "custom",
-                        extra_parameters: dict | None = None) -> MagnetSystem:
+                        dipole_engine: str = "auto", extra_parameters: dict | None = None) -> MagnetSystem:
     """Build the OpenMM system of ``assembly`` with the terms a scene asks for.
 
     Parameters
@@ -168,6 +172,10 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
         Global viscous damping rate, 1/s (>= 0), for relaxation runs.
     planar : bool
         Lock the motion to the xy plane.
+    dipole_engine : {"auto", "native", "custom"}
+        ``"custom"``: a ``CustomCompoundBondForce`` (any platform). ``"native"``: the compiled
+        :mod:`omm_magnets.native` force (CPU and Reference platforms, 10-30x faster, equal to 1e-12).
+        ``"auto"``: native where it builds, the custom force otherwise or on a GPU platform.
     """
     n, a = assembly.n_spheres, assembly.radius
     sphere = assembly.units
@@ -177,6 +185,7 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
     require(contact_offset >= 0, "contact_offset", ">= 0 (m)", contact_offset)
     require(gravity is None or (math.isfinite(gravity) and gravity >= 0), "gravity", ">= 0 (m/s^2)", gravity)
     require(drag is None or (math.isfinite(drag) and drag >= 0), "drag", ">= 0 (1/s)", drag)
+    require(dipole_engine in DIPOLE_ENGINES, "dipole_engine", f"one of {', '.join(DIPOLE_ENGINES)}", dipole_engine)
     if restitution is not None:
         require(contact is not None, "restitution", "used only with a contact law (contact='hertz')", restitution)
         require(0 < restitution <= 1, "restitution", "in (0, 1]", restitution)
@@ -200,9 +209,10 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
             system.addParticle(1.0)   # slots are never kicked; any mass > 0 keeps the integrator updating them
 
     terms = {}
+    engine_used = "custom"
     if dipoles:
         prefactor = units.energy_to_omm(sphere.dipole_prefactor) / units.OMM_LENGTH**3
-        terms["dipole"] = forces.dipole_force(n, prefactor)
+        terms["dipole"], engine_used = _dipole_term(n, prefactor, dipole_engine)
     if contact:
         terms["contact"] = forces.hertz_contact_force(n, diameter, k, assembly.clamped, offset)
     if gravity:
@@ -245,8 +255,39 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
         "planar": planar, "clamped": list(assembly.clamped),
     }
     parameters.update(extra_parameters or {})
+    parameters["dipole_engine"] = engine_used if dipoles else None
     return MagnetSystem(system, _topology(n, dissipative), assembly, force_groups, tuple(force_groups.values()),
-                        dissipative, planar, 0.0 if drag is None else drag * units.OMM_TIME, parameters)
+                        dissipative, planar, 0.0 if drag is None else drag * units.OMM_TIME, parameters,
+                        engine_used if dipole_engine != "auto" or engine_used == "custom" else "auto-native")
+
+
+def _dipole_term(n, prefactor, dipole_engine):
+    """The dipole force and which engine it is: native when asked for (or on "auto" when it builds)."""
+    if dipole_engine == "custom":
+        return forces.dipole_force(n, prefactor), "custom"
+    from .native import native_available, native_dipole_force
+    available, reason = native_available()
+    if available:
+        return native_dipole_force(n, prefactor), "native"
+    if dipole_engine == "native":
+        raise InputError(f"dipole_engine: the native dipole force is not available here ({reason}); "
+                         f"use dipole_engine='custom'")
+    return forces.dipole_force(n, prefactor), "custom"
+
+
+def _use_custom_dipoles(msys: MagnetSystem) -> None:
+    """Swap a native dipole force for the equivalent custom force (for platforms without a native kernel)."""
+    system = msys.system
+    for index, force in enumerate(system.getForces()):
+        if force.getForceGroup() == GROUPS["dipole"] and force.getName() == "dipole":
+            prefactor = units.energy_to_omm(msys.units.dipole_prefactor) / units.OMM_LENGTH**3
+            custom = forces.dipole_force(msys.n_spheres, prefactor)
+            custom.setForceGroup(GROUPS["dipole"])
+            system.removeForce(index)
+            system.addForce(custom)
+            break
+    msys.dipole_engine = "custom"
+    msys.parameters["dipole_engine"] = "custom"
 
 
 def get_platform(name: str = "CPU", precision: str | None = None):
@@ -280,6 +321,12 @@ def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str = "CPU
     """
     require(math.isfinite(dt) and dt > 0, "dt", "a time step > 0 (s)", dt)
     omm_platform, properties = get_platform(platform, precision)
+    if platform not in NATIVE_PLATFORMS:
+        if msys.dipole_engine == "native":
+            raise InputError(f"platform: the native dipole force runs on {', '.join(NATIVE_PLATFORMS)} only; "
+                             f"build the system with dipole_engine='custom' (or 'auto') for {platform}")
+        if msys.dipole_engine == "auto-native":
+            _use_custom_dipoles(msys)
     if threads and platform == "CPU":
         properties["Threads"] = str(threads)
     integrator = rigid_dipole_integrator(

@@ -10,37 +10,50 @@ then evolves for ``--time-per-sphere``; it has buckled when the top centre has m
 Time scales: the buckling mode grows as ``exp(sigma t)`` with ``sigma`` -> 0 at threshold, so a column only
 just past ``G_c`` may need longer than ``--time-per-sphere`` to fall; the summary records the tip's history so
 this can be seen.
+
+Outputs in ``--out``: ``stages/nNN.h5`` (one trajectory per column length, loadable by ``mdtraj.load``),
+``growth.gif`` (the whole growth, side view), ``tip_deflection.png`` and ``summary.json``;
+``omm-magnets analyze DIR`` rebuilds the summary from the stage trajectories alone.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
 
 import numpy as np
+import openmm
 
-from omm_magnets.errors import require
+from omm_magnets.arguments import bounded
+from omm_magnets.errors import InputError, SimulationDiverged, require
 
 SCENE = "column-growth"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--radius", type=float, default=4e-3, help="sphere radius, m (default 4e-3)")
-    parser.add_argument("--remanence", type=float, default=1.195, help="remanent field B, T (default 1.195)")
-    parser.add_argument("--density", type=float, default=7500.0, help="density, kg/m^3 (default 7500)")
-    parser.add_argument("--gravity", type=float, default=9.81, help="gravity along -z, m/s^2 (default 9.81)")
-    parser.add_argument("--start", type=int, default=4, help="spheres in the first column, clamped one included")
-    parser.add_argument("--max-n", type=int, default=30, help="give up after this many spheres")
-    parser.add_argument("--time-per-sphere", type=float, default=1.5, help="simulated time per sphere, s")
-    parser.add_argument("--dt", type=float, default=2e-5, help="time step, s (default 2e-5)")
-    parser.add_argument("--drag", type=float, default=2.0, help="viscous damping rate, 1/s (default 2)")
-    parser.add_argument("--contact-stiffness", type=float, default=None,
+    parser.add_argument("--radius", type=bounded(unit="m"), default=4e-3, help="sphere radius, m (default 4e-3)")
+    parser.add_argument("--remanence", type=bounded(unit="T"), default=1.195, help="remanent field B, T (default 1.195)")
+    parser.add_argument("--density", type=bounded(unit="kg/m^3"), default=7500.0, help="density, kg/m^3 (default 7500)")
+    parser.add_argument("--gravity", type=bounded(unit="m/s^2"), default=9.81, help="gravity along -z, m/s^2 (default 9.81)")
+    parser.add_argument("--start", type=bounded(int, 2, low_inclusive=True), default=4,
+                        help="spheres in the first column, clamped one included (>= 2; default 4)")
+    parser.add_argument("--max-n", type=bounded(int, 2, low_inclusive=True), default=30,
+                        help="give up after this many spheres (default 30)")
+    parser.add_argument("--time-per-sphere", type=bounded(unit="s"), default=1.5,
+                        help="simulated time per sphere, s (default 1.5)")
+    parser.add_argument("--dt", type=bounded(unit="s"), default=2e-5, help="time step, s (default 2e-5)")
+    parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=2.0,
+                        help="viscous damping rate, 1/s (default 2)")
+    parser.add_argument("--contact-stiffness", type=bounded(unit="N/m^1.5"), default=None,
                         help="Hertz constant, N/m^1.5 (default: NdFeB / 1000, which allows dt = 2e-5 s)")
-    parser.add_argument("--seed-tilt", type=float, default=0.01, help="lean of each new sphere, rad (default 0.01)")
-    parser.add_argument("--buckled-deflection", type=float, default=2.0,
+    parser.add_argument("--seed-tilt", type=bounded(unit="rad"), default=0.01,
+                        help="lean of each new sphere, rad (default 0.01)")
+    parser.add_argument("--buckled-deflection", type=bounded(), default=2.0,
                         help="sideways tip displacement, in radii, that counts as buckled (default 2)")
-    parser.add_argument("--platform", default="CPU", help="OpenMM platform (default CPU)")
+    parser.add_argument("--platform", choices=("Reference", "CPU", "OpenCL", "CUDA"), default="CPU",
+                        help="OpenMM platform (default CPU)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
 
 
@@ -79,10 +92,20 @@ def _reproject(state, spacing):
     return np.vstack([state.positions[:1], state.positions[0] + np.cumsum(spacing * bonds, axis=0)])
 
 
+def tip_deflection(positions, radius):
+    """Sideways distance of the top sphere from the clamp's vertical, in radii, per frame (positions (f, n, 3))."""
+    positions = np.asarray(positions)
+    return np.hypot(positions[:, -1, 0] - positions[:, 0, 0], positions[:, -1, 1] - positions[:, 0, 1]) / radius
+
+
 def grow(column, start, max_n, time_per_sphere, dt, drag, contact_stiffness, seed_tilt, buckled_deflection,
-         platform="CPU", samples=50, log=print):
-    """Grow ``column`` from ``start`` spheres until it buckles; returns the per-N history (list of dicts)."""
+         stage_directory, platform="CPU", samples=50, progress=True, log=print):
+    """Grow ``column`` from ``start`` spheres until it buckles, one trajectory per stage in ``stage_directory``.
+
+    Returns the paths of the stage trajectories and the final state.
+    """
     from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
+    from omm_magnets.reporters import HDF5Reporter, ProgressReporter
     from omm_magnets.units import hertz_stiffness
 
     a = column.radius
@@ -92,63 +115,125 @@ def grow(column, start, max_n, time_per_sphere, dt, drag, contact_stiffness, see
     positions, directions, velocities, spins = _add_sphere(
         SphereAssembly(assembly.positions[:-1], assembly.directions[:-1], a, column.remanence, column.density,
                        clamped=(0,)), seed_tilt)
-    history = []
     steps_per_sample = max(1, int(round(time_per_sphere / dt / samples)))
+    bar = ProgressReporter((max_n - start + 1) * samples * steps_per_sample, steps_per_sample,
+                           description="column steps") if progress else None
+    paths = []
     for n in range(start, max_n + 1):
         assembly = SphereAssembly(positions, directions, a, column.remanence, column.density,
                                   velocities=velocities, angular_velocities=spins, clamped=(0,))
         msys = build_magnet_system(assembly, dipoles=True, contact="hertz", contact_stiffness=k,
-                                   contact_offset=_static_overlap(column, n, k),
-                                   gravity=column.gravity, drag=drag, scene=SCENE)
+                                   contact_offset=_static_overlap(column, n, k), gravity=column.gravity, drag=drag,
+                                   scene=SCENE, extra_parameters={"buckled_deflection": buckled_deflection,
+                                                                  "seed_tilt": seed_tilt, "stage_n": n})
         sim = create_simulation(msys, dt=dt, platform=platform)
-        tip, clock = [], time.perf_counter()
-        for _ in range(samples):
-            sim.step(steps_per_sample)
-            state = msys.read_state(sim.context)
-            tip.append(float(np.hypot(*state.positions[-1, :2]) / a))
-            if not np.all(np.isfinite(state.positions)):
-                raise RuntimeError(f"integration diverged at N = {n}")
-            if tip[-1] > buckled_deflection:
-                break
-        buckled = tip[-1] > buckled_deflection
-        history.append({"n": n, "buckled": buckled, "tip_deflection_a": tip, "final_tip_deflection_a": tip[-1],
-                        "simulated_time_s": len(tip) * steps_per_sample * dt,
-                        "wall_s": time.perf_counter() - clock})
-        log(f"N = {n:2d}: tip {tip[-1]:.3g} a after {history[-1]['simulated_time_s']:.3g} s -> "
-            f"{'BUCKLES' if buckled else 'stands'} ({history[-1]['wall_s']:.1f} s wall)")
-        if buckled:
-            return history, state
+        paths.append(stage_directory / f"n{n:03d}.h5")
+        writer = HDF5Reporter(paths[-1], steps_per_sample, msys, overwrite=True)
+        writer.report(sim, sim.context.getState(getPositions=True, getVelocities=True))
+        sim.reporters.append(writer)
+        if bar is not None:
+            sim.reporters.append(bar)
+        clock = time.perf_counter()
+        try:
+            for _ in range(samples):
+                sim.step(steps_per_sample)
+                state = msys.read_state(sim.context)
+                tip = tip_deflection(state.positions[None], a)[0]
+                if tip > buckled_deflection:
+                    break
+        except openmm.OpenMMException as error:
+            raise SimulationDiverged(f"the column of {n} diverged ({error}); reduce --dt or soften "
+                                     f"--contact-stiffness; stages written so far are kept") from error
+        finally:
+            writer.close()
+            sim.reporters.clear()
+        log(f"N = {n:2d}: tip {tip:.3g} a after {sim.context.getTime()._value * 1e-3:.3g} s -> "
+            f"{'BUCKLES' if tip > buckled_deflection else 'stands'} ({time.perf_counter() - clock:.1f} s wall)")
+        if tip > buckled_deflection:
+            break
         # The soft contacts leave spacings a fraction of a percent off 2a; put the spheres back exactly in touch
         # (the assembly refuses overlaps) before adding the next one.
         state.positions = _reproject(state, 2.0 * a * (1.0 + 2e-6))
         positions, directions, velocities, spins = _add_sphere(state, seed_tilt)
-    return history, state
+    if bar is not None:
+        bar.close()
+    return paths, state
+
+
+def analyze(directory) -> dict:
+    """The growth history, recomputed from the stage trajectories in ``directory/stages``."""
+    from omm_magnets.analysis.buckling import critical_g
+    from omm_magnets.systems.column import MagneticColumn
+    from omm_magnets.trajectory import load_trajectory
+
+    paths = sorted(Path(directory, "stages").glob("n*.h5"))
+    if not paths:
+        raise InputError(f"DIR: {directory} has no stages/n*.h5 trajectories of a column-growth run")
+    history = []
+    for path in paths:
+        trajectory = load_trajectory(path)
+        threshold = trajectory.parameters["buckled_deflection"]
+        tip = tip_deflection(trajectory.positions, trajectory.radius)
+        history.append({"n": trajectory.n_spheres, "buckled": bool(tip[-1] > threshold),
+                        "final_tip_deflection_a": float(tip[-1]), "simulated_time_s": float(trajectory.time[-1]),
+                        "tip_deflection_a": tip.tolist(), "time_s": trajectory.time.tolist()})
+    p = trajectory.parameters
+    column = MagneticColumn(history[-1]["n"], p["radius"], p["remanence"], p["density"], p["gravity"])
+    exact_stands = max([n for n in range(2, max(40, history[-1]["n"]) + 1) if column.G < critical_g(n).g_c],
+                       default=None)
+    return {"scene": SCENE, "G": column.G,
+            "buckled_at_n": history[-1]["n"] if history[-1]["buckled"] else None,
+            "exact_largest_standing_n": exact_stands, "paper_N_c": column.paper_critical_n(),
+            "stages": [str(path.relative_to(directory)) for path in paths], "history": history,
+            "final_positions_m": trajectory.positions[-1].tolist(),
+            "final_directions": trajectory.directions[-1].tolist()}
+
+
+def tip_figure(summary, out_png) -> None:
+    """Tip deflection against time for every column length."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for stage in summary["history"]:
+        ax.semilogy(stage["time_s"], np.maximum(stage["tip_deflection_a"], 1e-6), label=f"N = {stage['n']}")
+    ax.set_xlabel("time since the sphere was added (s)")
+    ax.set_ylabel("tip deflection / a")
+    ax.set_title(f"G = {summary['G']:.3g}: buckles at N = {summary['buckled_at_n']}, "
+                 f"exact: stands up to {summary['exact_largest_standing_n']}")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out_png)
 
 
 def main(args) -> int:
-    from omm_magnets.analysis.buckling import critical_g
+    from omm_magnets.analysis.animation import animate_trajectory
+    from omm_magnets.simulation import prepare_output_directory, write_json
     from omm_magnets.systems.column import MagneticColumn
 
-    require(2 <= args.start <= args.max_n, "--start", f"an integer in [2, --max-n = {args.max_n}]", args.start)
-    for name in ("time_per_sphere", "dt", "buckled_deflection", "seed_tilt"):
-        value = getattr(args, name)
-        require(math.isfinite(value) and value > 0, f"--{name.replace('_', '-')}", "a finite number > 0", value)
-    require(math.isfinite(args.drag) and args.drag >= 0, "--drag", "a finite rate >= 0 (1/s)", args.drag)
+    require(args.start <= args.max_n, "--start", f"an integer in [2, --max-n = {args.max_n}]", args.start)
     column = MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity)
-    history, final = grow(column, args.start, args.max_n, args.time_per_sphere, args.dt, args.drag,
-                          args.contact_stiffness, args.seed_tilt, args.buckled_deflection, args.platform)
-    exact_stands = max([n for n in range(2, args.max_n + 1) if column.G < critical_g(n).g_c], default=None)
-    buckled_at = history[-1]["n"] if history[-1]["buckled"] else None
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    summary = {"scene": SCENE, "parameters": {**column.describe(), **{k: (str(v) if isinstance(v, Path) else v)
-                                                                     for k, v in vars(args).items()
-                                                                     if k != "func"}},
-               "buckled_at_n": buckled_at, "exact_largest_standing_n": exact_stands,
-               "paper_N_c": column.paper_critical_n(), "history": history,
-               "final_positions_m": final.positions.tolist(), "final_directions": final.directions.tolist()}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"G = {column.G:.4g}: dynamics buckles at N = {buckled_at}; exact linear stability: stands up to "
-          f"N = {exact_stands}; paper N_c = {column.paper_critical_n():.2f}")
-    print(f"wrote {out / 'summary.json'}")
+    out = prepare_output_directory(args.out, args.overwrite)
+    if any((out / "stages").glob("n*.h5")) and not args.overwrite:
+        raise InputError(f"--out: {out} already holds a column-growth run; choose another directory or --overwrite")
+    (out / "stages").mkdir(exist_ok=True)
+    for stale in (out / "stages").glob("n*.h5"):
+        stale.unlink()
+    clock = time.perf_counter()
+    paths, _ = grow(column, args.start, args.max_n, args.time_per_sphere, args.dt, args.drag,
+                    args.contact_stiffness, args.seed_tilt, args.buckled_deflection, out / "stages",
+                    args.platform, progress=not args.no_progress)
+    summary = analyze(out)
+    summary["timing"] = {"wall_seconds": time.perf_counter() - clock}
+    summary["parameters"] = {**column.describe(), **{key: (str(value) if isinstance(value, Path) else value)
+                                                     for key, value in vars(args).items() if key != "func"}}
+    write_json(out / "summary.json", summary)
+    tip_figure(summary, out / "tip_deflection.png")
+    animate_trajectory(paths, out / "growth.gif", plane="xz", max_frames=40 * len(paths), fps=20,
+                       title="column growth")
+    print(f"G = {column.G:.4g}: dynamics buckles at N = {summary['buckled_at_n']}; exact linear stability: "
+          f"stands up to N = {summary['exact_largest_standing_n']}; paper N_c = {column.paper_critical_n():.2f}")
+    print(f"wrote {out / 'summary.json'}, {out / 'growth.gif'}, {out / 'tip_deflection.png'}")
     return 0

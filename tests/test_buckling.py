@@ -186,3 +186,7 @@ def test_growing_column_buckles_where_linear_stability_says(tmp_path):
     assert scene.main(args) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["buckled_at_n"] == summary["exact_largest_standing_n"] + 1 == 8
+    # The summary is the analysis of the stage trajectories: rebuilt from the files alone, it is the same.
+    rebuilt = scene.analyze(tmp_path)
+    assert rebuilt["history"] == summary["history"] and rebuilt["buckled_at_n"] == 8
+    assert (tmp_path / "growth.gif").stat().st_size > 0

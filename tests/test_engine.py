@@ -40,12 +40,16 @@ def pair_system(m1, m2, distance, **kwargs):
     return build_magnet_system(assembly, contact=None, **kwargs)
 
 
+DIPOLE_ENGINES = ["custom", "native"]
+
+
+@pytest.mark.parametrize("engine", DIPOLE_ENGINES)
 @pytest.mark.parametrize("platform", DOUBLE_PLATFORMS)
 @pytest.mark.parametrize("separation", [2.0, 2.5, 4.0, 10.0])
 @pytest.mark.parametrize("case", REFERENCE["cases"], ids=[c["name"] for c in REFERENCE["cases"]])
-def test_two_spheres_match_hand_derived_pairs(case, separation, platform):
+def test_two_spheres_match_hand_derived_pairs(case, separation, platform, engine):
     r = separation * RADIUS
-    msys = pair_system(case["m1"], case["m2"], r)
+    msys = pair_system(case["m1"], case["m2"], r, dipole_engine=engine)
     energy, force, torque = group_state(msys, context_of(msys, platform), "dipole")
     k = units.energy_to_omm(msys.units.dipole_prefactor) / units.OMM_LENGTH**3
     r_mm = units.length_to_omm(r)
@@ -69,13 +73,14 @@ def random_configuration(rng, n, spread=6.0, min_distance=2.2):
     return np.array(positions), directions / np.linalg.norm(directions, axis=1)[:, None]
 
 
+@pytest.mark.parametrize("engine", DIPOLE_ENGINES)
 @pytest.mark.parametrize("platform", DOUBLE_PLATFORMS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_random_configurations_match_numpy_sums(seed, platform):
+def test_random_configurations_match_numpy_sums(seed, platform, engine):
     from omm_magnets.dipolar import dipole_forces, dipole_torques
     x, m = random_configuration(np.random.default_rng(seed), 6)
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
-    msys = build_magnet_system(assembly, contact=None)
+    msys = build_magnet_system(assembly, contact=None, dipole_engine=engine)
     energy, force, torque = group_state(msys, context_of(msys, platform), "dipole")
     sphere = msys.units
     e_scale = units.energy_to_omm(sphere.energy)
@@ -119,7 +124,7 @@ def all_terms_system(seed):
 
 @pytest.mark.parametrize("term", ["dipole", "contact", "gravity", "field", "table"])
 def test_forces_and_torques_are_minus_energy_gradients(term):
-    msys = all_terms_system(3)
+    msys = all_terms_system(3)       # "auto": the native dipole force where it builds
     context = context_of(msys)
     energy, force, torque = group_state(msys, context, term)
     positions = context.getState(getPositions=True).getPositions(asNumpy=True)._value
@@ -301,6 +306,20 @@ def test_bad_assembly_input_names_the_parameter(kwargs, parameter):
     arguments.update(kwargs)
     with pytest.raises(InputError, match=parameter):
         SphereAssembly(**arguments)
+
+
+def test_auto_engine_falls_back_to_the_custom_force_with_equal_energy():
+    from omm_magnets.engine import _use_custom_dipoles
+    x, m = ring_of_spheres(9)
+    msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), dipole_engine="auto")
+    before = msys.energies(context_of(msys))["dipole"]
+    _use_custom_dipoles(msys)          # what create_simulation does on a GPU platform
+    assert msys.dipole_engine == "custom"
+    names = [f.getName() for f in msys.system.getForces()]
+    assert names.count("dipole") == 1 and isinstance(msys.system.getForce(names.index("dipole")),
+                                                     openmm.CustomCompoundBondForce)
+    # Same formula, same double-precision sums: equal to 1e-12.
+    assert msys.energies(context_of(msys))["dipole"] == pytest.approx(before, rel=1e-12)
 
 
 def test_unknown_platform_is_a_clear_error():
