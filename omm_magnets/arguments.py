@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from .engine import PLATFORMS, PRECISIONS
+from .engine import DIPOLE_ENGINES, PLATFORMS, PRECISIONS
 from .units import DEFAULT_DENSITY
 
 
@@ -45,6 +45,9 @@ def add_engine_arguments(parser, dt=1e-5, contact_stiffness=None):
     parser.add_argument("--platform", choices=PLATFORMS, default="CPU", help="OpenMM platform (default CPU)")
     parser.add_argument("--precision", choices=PRECISIONS, default=None,
                         help="precision on platforms that offer it (CUDA, OpenCL)")
+    parser.add_argument("--dipole-engine", choices=DIPOLE_ENGINES, default="auto",
+                        help="dipole force: 'native' (compiled, CPU/Reference), 'custom' (OpenMM custom force, any "
+                             "platform) or 'auto' (native where it builds and the platform allows; default)")
     parser.add_argument("--report-interval", type=bounded(int, 1, low_inclusive=True), default=None,
                         help="steps between trajectory frames")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")

@@ -62,7 +62,7 @@ def main(args) -> int:
     table = None if args.table_friction is None else TableSettings(friction=args.table_friction)
     msys = build_magnet_system(assembly, contact_stiffness=args.contact_stiffness, gravity=args.gravity,
                                field=args.field, table=table, restitution=args.restitution, drag=args.drag,
-                               scene=SCENE)
+                               scene=SCENE, dipole_engine=args.dipole_engine)
     simulation = create_simulation(msys, dt=args.dt, platform=args.platform, precision=args.precision)
     n_steps = max(1, int(math.ceil(args.duration / args.dt)))
     interval = args.report_interval or max(1, n_steps // 200)
