@@ -47,7 +47,7 @@ TABLE_N = (8, 12, 20, 40)
 AMPLITUDES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3)
 STIFFNESS_FACTORS = (1.0, 1e-1, 1e-2, 1e-3, 1e-4)
 DT_FRACTIONS = (0.1, 0.25, 0.5, 1.0)
-#: Small pinch used for the accuracy studies: the amplitude shift (about -0.27 eps^2) is then < 2e-4 relative.
+#: Small pinch used for the accuracy studies: the amplitude shift (about -0.24 eps^2) is then about 1e-4 relative.
 SMALL_AMPLITUDE = 0.02
 
 

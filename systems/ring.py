@@ -199,10 +199,10 @@ class RingScene:
         mode = ring_normal_modes(self.n).mode(2)
         u, rot = mode.displacement, mode.rotation
         radial = u[:, 0] * np.cos(theta) + u[:, 1] * np.sin(theta)
-        c2 = 2.0 / self.n * np.sum(radial * np.exp(-2j * theta))   # radial = |c2| cos(2 theta - arg c2)
+        c2 = 2.0 / self.n * np.sum(radial * np.exp(-2j * theta))   # radial = |c2| cos 2(theta - beta), c2 = |c2| e^{-2i beta}
         # the degenerate pair may come out at any pinch axis: rotate it onto x (the ring itself is N-fold symmetric,
         # so turning the displacement field by -beta equals taking the member of the pair aligned with x)
-        beta = 0.5 * np.angle(c2)
+        beta = -0.5 * np.angle(c2)
         return u / abs(c2), rot / abs(c2), beta
 
     def natural_configuration(self):

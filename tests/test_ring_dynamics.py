@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from omm_magnets import cli
-from omm_magnets.analysis.ring_frequency import aspect_ratio, fft_peak, fit_frequency, quadrupole, radial_fourier2
+from omm_magnets.analysis.ring_frequency import aspect_ratio, fft_peak, fit_frequency, pinch_axis, quadrupole, radial_fourier2
 from omm_magnets.analysis.ring_modes import ring_normal_modes
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.errors import InputError
@@ -44,6 +44,10 @@ def test_pinched_ring_touches_everywhere(n, shape):
     assert min(non_neighbours) > 2.0
     assert np.allclose(np.linalg.norm(directions, axis=1), 1.0, atol=1e-15)
     assert np.allclose(positions.mean(axis=0), 0.0, atol=1e-12)
+    # pinched along x: prolate axis on x, the second-moment tensor's major axis at 0 rad (measured 3e-6 rad for
+    # the mode shape: the projection onto touching contacts adds O(eps^2) displacements; 1e-4 rad is invisible)
+    assert np.ptp(positions[:, 0]) > np.ptp(positions[:, 1])
+    assert abs(pinch_axis(positions)) < 1e-4
 
 
 def test_inextensible_pinch_quadrupole():
