@@ -136,7 +136,7 @@ def _store_timing(path, timing) -> None:
 
 
 def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="CPU", precision=None,
-             report_interval=None, progress=True, overwrite=False, threads=None) -> dict:
+             report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto") -> dict:
     """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
 
     The simulation is built before ``out`` is touched, so bad input leaves no file behind.
@@ -148,7 +148,7 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
     n_steps = max(1, int(math.ceil(periods * period / dt)))
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
     msys = scene.build(extra_parameters={"ring": scene.describe(), "periods": periods, "report_interval": interval,
-                                         "n_steps": n_steps})
+                                         "n_steps": n_steps}, dipole_engine=dipole_engine)
     simulation = create_simulation(msys, dt=dt, platform=platform, precision=precision, threads=threads)
     out = prepare_output_directory(out, overwrite)
     trajectory = out / "trajectory.h5"
@@ -166,7 +166,8 @@ def main(args) -> int:
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
-                       progress=not args.no_progress, overwrite=args.overwrite)
+                       progress=not args.no_progress, overwrite=args.overwrite,
+                       dipole_engine=getattr(args, "dipole_engine", "auto"))
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "
