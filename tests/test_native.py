@@ -171,18 +171,6 @@ def test_bad_input(plugin):
         openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("CPU"))
 
 
-def use_native_dipole(msys):
-    """Swap the engine's custom dipole force for the native one (same group, same prefactor)."""
-    system = msys.system
-    index = next(i for i in range(system.getNumForces()) if system.getForce(i).getName() == "dipole")
-    custom = system.getForce(index)   # the Python wrapper already has the derived type
-    group, prefactor = custom.getForceGroup(), custom.getGlobalParameterDefaultValue(0)
-    system.removeForce(index)
-    native = native_dipole_force(msys.n_spheres, prefactor)
-    native.setForceGroup(group)
-    system.addForce(native)
-
-
 def test_rigid_dipole_dynamics_same_trajectory(plugin):
     # A pinched ring with Hertz contacts: the dipole torques and forces drive a nontrivial motion in 100 steps.
     centres, directions = ring_of_spheres(16)
@@ -193,9 +181,8 @@ def test_rigid_dipole_dynamics_same_trajectory(plugin):
     states = []
     for engine in ("custom", "native"):
         msys = build_magnet_system(SphereAssembly.from_natural(centres, directions, 3e-3, 1.195),
-                                   contact_stiffness=4.4e6)
-        if engine == "native":
-            use_native_dipole(msys)
+                                   contact_stiffness=4.4e6, dipole_engine=engine)
+        assert msys.parameters["dipole_engine"] == engine
         simulation = create_simulation(msys, dt=2e-6, platform="CPU")
         simulation.step(100)
         state = simulation.context.getState(getPositions=True, getVelocities=True)
