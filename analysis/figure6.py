@@ -115,6 +115,27 @@ def study_specs(name: str, quick: bool) -> list:
     raise ValueError(f"unknown study {name!r}")
 
 
+def _simulate_all(todo, client) -> list:
+    """``simulate`` every spec, on the Dask ``client`` when given, with a progress bar (rate, time left)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), desc="ring runs", unit="run")
+    if client is None:
+        results = []
+        for spec in todo:
+            results.append(simulate(spec))
+            bar.update()
+    else:
+        from dask.distributed import as_completed
+
+        futures = client.map(simulate, todo, pure=False)
+        for _ in as_completed(futures):
+            bar.update()
+        results = client.gather(futures)
+    bar.close()
+    return results
+
+
 def run_points(specs, client, cache_path: Path) -> list:
     """Simulate the points not yet in the cache (in parallel on ``client``) and return all of them."""
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
@@ -123,8 +144,7 @@ def run_points(specs, client, cache_path: Path) -> list:
         # costliest first (pairs ~ N^2, steps ~ N^2 periods / dt, dt ~ k^(-1/3)) so the workers finish together
         todo.sort(key=lambda s: -s["n"] ** 4 * s["periods"] * s["stiffness_factor"] ** (1 / 3) / s["dt_fraction"])
         print(f"simulating {len(todo)} ring points ({len(specs) - len(todo)} cached)", flush=True)
-        futures = client.map(simulate, todo, pure=False) if client is not None else None
-        results = client.gather(futures) if client is not None else [simulate(s) for s in todo]
+        results = _simulate_all(todo, client)
         for spec, result in zip(todo, results):
             cache[_key(spec)] = result
             print(f"  N = {spec['n']:3d} a = {spec['radius'] * 1e3:.1f} mm B = {spec['remanence']:.3f} T "
