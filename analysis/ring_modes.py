@@ -294,9 +294,15 @@ def hertz_equilibrium_spacing(n: int, stiffness: float) -> float:
     pos, phi, _ = regular_ring(n)
     u_touching = dipole_energy_2d(pos, phi)
     balance = lambda s: stiffness * (2.0 - s) ** 1.5 + 3.0 * u_touching * (2.0 / s) ** 3 / (n * s)  # noqa: E731
-    require(balance(1.0) > 0, "contact_stiffness", "large enough that the ring compresses by less than 1 a",
+    # The stable spacing is the sign change nearest to touching (for soft contacts a second, unstable one lies
+    # deeper, where the s^-4 dipole force wins again): scan the overlap 2 - s upwards geometrically.
+    overlaps = np.geomspace(1e-14, 1.0, 300)
+    positive = np.flatnonzero([balance(2.0 - d) > 0 for d in overlaps])
+    require(positive.size > 0, "contact_stiffness", "large enough that the ring compresses by less than 1 a",
             stiffness)
-    return brentq(balance, 1.0, 2.0, xtol=1e-15, rtol=1e-15)
+    first = positive[0]
+    low, high = 2.0 - overlaps[first], 2.0 - (overlaps[first - 1] if first else 0.0)
+    return brentq(balance, low, high, xtol=1e-15, rtol=1e-15)
 
 
 # --------------------------------------------------------------------------------------------------------
