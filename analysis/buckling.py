@@ -462,14 +462,17 @@ CONVERGED_GRADIENT = 1e-9
 
 
 def relax_column(n: int, g: float, tilt: float = math.pi / 100, gtol: float = 1e-11,
-                 max_iterations: int = 2000) -> RelaxedColumn:
+                 max_iterations: int = 2000, callback=None) -> RelaxedColumn:
     """Minimise the column's energy over bond and dipole angles from a start tilted by ``tilt`` (rad).
 
     All free bonds and dipoles start at ``tilt`` from the vertical (the paper's straight, tilted chain with
     aligned dipoles); the clamped sphere stays vertical. Exact gradient and Hessian drive scipy's
     ``trust-exact`` Newton method, which converges quadratically even where the lowest mode is soft.
+    ``callback(q)``, if given, sees the start and every iterate (to record the minimisation path).
     """
     q0 = np.full(2 * (n - 1), float(tilt))
+    if callback is not None:
+        callback(q0)
 
     cache = {}
     def derivatives(q):
@@ -482,8 +485,11 @@ def relax_column(n: int, g: float, tilt: float = math.pi / 100, gtol: float = 1e
     result = scipy.optimize.minimize(
         lambda q: derivatives(q).energy(g), q0, method="trust-exact",
         jac=lambda q: derivatives(q).gradient(g), hess=lambda q: derivatives(q).hessian(g),
-        options={"gtol": gtol, "maxiter": max_iterations})
+        options={"gtol": gtol, "maxiter": max_iterations},
+        callback=None if callback is None else (lambda xk: callback(np.array(xk))))
     q = _newton_polish(result.x, derivatives, g)
+    if callback is not None:
+        callback(q)
     centres, phi = column_geometry(n, q)
     final = derivatives(q)
     lowest = float(np.linalg.eigvalsh(final.hessian(g))[0])

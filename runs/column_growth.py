@@ -71,20 +71,6 @@ def _add_sphere(assembly, seed_tilt):
             np.vstack([assembly.angular_velocities, assembly.angular_velocities[-1]]))
 
 
-def _static_overlap(column, n, k):
-    """Mean Hertz overlap (m) of the contacts of a straight ``n`` column: ``delta = (F / k)^(2/3)``.
-
-    ``F`` across contact ``l`` sums the head-to-tail pair forces ``6 k_d / r^4`` of all pairs straddling it plus
-    the weight above; the contact law is shifted by the mean overlap so that loaded centres stay ~2a apart
-    (a 1000x softer contact would otherwise overlap by ~3 % of a diameter and shorten the column).
-    """
-    units = column.units
-    i, j = np.triu_indices(n, 1)
-    pair = 6.0 * units.dipole_prefactor / (2.0 * column.radius * (j - i)) ** 4
-    forces = [pair[(i < l) & (l <= j)].sum() + (n - l) * units.mass * column.gravity for l in range(1, n)]
-    return float(np.mean((np.asarray(forces) / k) ** (2.0 / 3.0)))
-
-
 def _reproject(state, spacing):
     """Centres rebuilt along the current bond directions at exactly ``spacing`` (m), from the clamped sphere."""
     bonds = np.diff(state.positions, axis=0)
@@ -123,7 +109,7 @@ def grow(column, start, max_n, time_per_sphere, dt, drag, contact_stiffness, see
         assembly = SphereAssembly(positions, directions, a, column.remanence, column.density,
                                   velocities=velocities, angular_velocities=spins, clamped=(0,))
         msys = build_magnet_system(assembly, dipoles=True, contact="hertz", contact_stiffness=k,
-                                   contact_offset=_static_overlap(column, n, k), gravity=column.gravity, drag=drag,
+                                   contact_offset=column.static_contact_overlap(k, n), gravity=column.gravity, drag=drag,
                                    scene=SCENE, extra_parameters={"buckled_deflection": buckled_deflection,
                                                                   "seed_tilt": seed_tilt, "stage_n": n})
         sim = create_simulation(msys, dt=dt, platform=platform)

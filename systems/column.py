@@ -129,6 +129,26 @@ class MagneticColumn:
                               radius=self.radius, remanence=self.remanence, density=self.density,
                               clamped=self.clamped)
 
+    def static_contact_overlap(self, stiffness: float, n_spheres: int | None = None) -> float:
+        """Mean Hertz overlap (m) of the contacts of the straight column: ``delta = (F / k)^(2/3)``.
+
+        ``F`` across contact ``l`` sums the head-to-tail pair forces ``6 k_d / r^4`` of all pairs straddling it
+        plus the weight above. Shifting the contact law by it keeps loaded centres ~2a apart (a contact 1000x
+        softer than NdFeB would otherwise overlap by ~3 % of a diameter and shorten the column).
+
+        Parameters
+        ----------
+        stiffness : float
+            Hertz constant ``k``, N / m^1.5.
+        n_spheres : int, optional
+            Column length (default ``n``).
+        """
+        n = self.n if n_spheres is None else int(n_spheres)
+        i, j = np.triu_indices(n, 1)
+        pair = 6.0 * self.units.dipole_prefactor / (2.0 * self.radius * (j - i)) ** 4
+        forces = [pair[(i < l) & (l <= j)].sum() + (n - l) * self.units.mass * self.gravity for l in range(1, n)]
+        return float(np.mean((np.asarray(forces) / stiffness) ** (2.0 / 3.0)))
+
     def describe(self) -> dict:
         """Parameters (SI) and dimensionless numbers, for summaries."""
         return {"n": self.n, "radius_m": self.radius, "remanence_T": self.remanence, "density_kg_m3": self.density,

@@ -171,8 +171,35 @@ def test_run_column_writes_summary_and_picture(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["outcome"] == "buckles" == summary["linear_stability_predicts"]
     assert (tmp_path / "shape.png").stat().st_size > 0
-    with pytest.raises(InputError, match="radius"):
-        scene.main(parser.parse_args(["--n", "5", "--radius", "-1", "--out", str(tmp_path)]))
+    # The summary is the analysis of the trajectory (the minimiser's path, ending at the relaxed shape).
+    rebuilt = scene.analyze(tmp_path)
+    assert rebuilt["tip_deflection_a"] == summary["tip_deflection_a"] and rebuilt["frames"] > 2
+    import mdtraj
+    assert mdtraj.load(str(tmp_path / "trajectory.h5")).n_atoms == 12
+
+
+def test_run_column_refuses_bad_input_before_writing(tmp_path):
+    from omm_magnets.cli import main
+
+    out = tmp_path / "column"
+    for bad in (["--n", "1"], ["--n", "5", "--radius", "-1"], ["--n", "5", "--tilt", "2"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["run", "column", *bad, "--out", str(out)])
+        assert exit_info.value.code == 2
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_column_relaxed_by_dynamics_agrees_with_linear_stability(tmp_path):
+    # a = 2.5 mm, B = 1.195 T: G = 1.62e-4 lies between G_c(9) = 1.58e-4 and G_c(8) = 2.30e-4.
+    from omm_magnets.cli import main
+
+    for n, expected in ((8, "stands"), (9, "buckles")):
+        out = tmp_path / f"n{n}"
+        assert main(["run", "column", "--n", str(n), "--method", "dynamics", "--duration", "1.5", "--no-progress",
+                     "--out", str(out)]) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["outcome"] == expected == summary["linear_stability_predicts"]
 
 
 @pytest.mark.slow
