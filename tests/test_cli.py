@@ -54,3 +54,12 @@ def test_spheres_run_writes_trajectory_and_summary(tmp_path):
     again = omm_magnets("run", "spheres", "--input", str(source), "--out", str(out), "--duration", "2e-5",
                         "--no-progress")
     assert again.returncode != 0 and "--overwrite" in again.stderr
+
+
+def test_analyze_rebuilds_the_spheres_summary_errors_on_missing_run(tmp_path):
+    result = omm_magnets("analyze", str(tmp_path / "nowhere"))
+    assert result.returncode == 2 and "DIR" in result.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = omm_magnets("analyze", str(empty))
+    assert result.returncode == 2 and "no trajectory" in result.stderr

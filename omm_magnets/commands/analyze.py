@@ -9,11 +9,23 @@ from ..trajectory import MagnetTrajectoryFile
 from .run import scene_modules
 
 
-def analyze_directory(directory) -> dict:
-    directory = Path(directory)
+def _a_trajectory_of(directory: Path) -> Path:
+    """``DIR/trajectory.h5``, or the first trajectory below DIR (multi-stage runs keep one file per stage)."""
     path = directory / "trajectory.h5"
-    if not path.exists():
-        raise InputError(f"DIR: {directory} has no trajectory.h5")
+    if path.exists():
+        return path
+    found = sorted(directory.rglob("*.h5"))
+    if not found:
+        raise InputError(f"DIR: {directory} holds no trajectory (.h5) of an omm-magnets run")
+    return found[0]
+
+
+def analyze_directory(directory) -> dict:
+    """The summary of the run in ``directory``, recomputed by its scene's ``analyze`` from the trajectories."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise InputError(f"DIR: {directory} is not a directory")
+    path = _a_trajectory_of(directory)
     with MagnetTrajectoryFile(path, "r") as trajectory:
         scene = trajectory.scene
     module = scene_modules().get(scene)
