@@ -36,6 +36,20 @@ def read_spheres_csv(path):
     return data[:, :3], data[:, 3:6], velocities, spins
 
 
+def analyze(directory) -> dict:
+    """Frames, duration and the energies (J) at the start and the end, from ``directory/trajectory.h5``."""
+    from pathlib import Path
+
+    from ..trajectory import load_trajectory
+
+    trajectory = load_trajectory(Path(directory) / "trajectory.h5")
+    first = {name: float(values[0]) for name, values in trajectory.energies.items()}
+    last = {name: float(values[-1]) for name, values in trajectory.energies.items()}
+    return {"scene": SCENE, "parameters": trajectory.parameters, "frames": int(trajectory.time.size),
+            "duration_s": float(trajectory.time[-1] - trajectory.time[0]),
+            "energies_initial_J": first, "energies_final_J": last}
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--input", required=True, help="CSV of spheres (x,y,z,mx,my,mz[,vx,vy,vz[,wx,wy,wz]]), SI")
     parser.add_argument("--duration", type=bounded(unit="s"), default=1e-3, help="simulated time, s (default 1e-3)")
@@ -64,14 +78,14 @@ def main(args) -> int:
                                field=args.field, table=table, restitution=args.restitution, drag=args.drag,
                                scene=SCENE, dipole_engine=args.dipole_engine)
     simulation = create_simulation(msys, dt=args.dt, platform=args.platform, precision=args.precision)
-    n_steps = max(1, int(math.ceil(args.duration / args.dt)))
+    n_steps = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))   # 2e-5/1e-6 is 20.000000000000004
     interval = args.report_interval or max(1, n_steps // 200)
+    n_steps = interval * int(math.ceil(n_steps / interval))     # the last step is a frame: analyze sees the end
     # Everything is validated before the output directory is touched: bad input leaves nothing behind.
     out = prepare_output_directory(args.out, args.overwrite)
     timing = integrate(simulation, n_steps, out / "trajectory.h5", interval, progress=not args.no_progress,
                        overwrite=args.overwrite)
-    summary = {"scene": SCENE, "parameters": msys.parameters, "energies_final_J": msys.energies(simulation.context),
-               "timing": timing}
+    summary = {**analyze(out), "timing": timing}
     write_json(out / "summary.json", summary)
     print(f"{assembly.n_spheres} spheres, {n_steps} steps, {timing['steps_per_second']:.0f} steps/s; "
           f"total energy {summary['energies_final_J']['total']:.6g} J -> {out}")

@@ -1,4 +1,5 @@
 """The command line: version, help, and bad input that fails cleanly (clear message, non-zero exit, no output left)."""
+import json
 import subprocess
 import sys
 
@@ -50,6 +51,12 @@ def test_spheres_run_writes_trajectory_and_summary(tmp_path):
                          "--dt", "1e-6", "--no-progress")
     assert result.returncode == 0, result.stderr
     assert (out / "trajectory.h5").exists() and (out / "summary.json").exists()
+    written = json.loads((out / "summary.json").read_text())
+    rebuilt = json.loads(omm_magnets("analyze", str(out)).stdout)
+    written.pop("timing")
+    assert rebuilt == written
+    # Two attracting spheres 6.1 mm apart for 20 us: the final energy is the simulation's end state.
+    assert written["duration_s"] == pytest.approx(2e-5, rel=1e-9)
     # A second run into the same directory would clobber it: refused unless --overwrite.
     again = omm_magnets("run", "spheres", "--input", str(source), "--out", str(out), "--duration", "2e-5",
                         "--no-progress")
