@@ -20,7 +20,7 @@ from .restitution import damping_for_restitution
 
 PLATFORMS = ("Reference", "CPU", "OpenCL", "CUDA")
 DIPOLE_ENGINES = ("auto", "native", "custom")
-#: Platforms with a kernel for the native dipole force (omm_magnets.native).
+#: Platforms with kernels for the native dipole and contact forces (omm_magnets.native).
 NATIVE_PLATFORMS = ("Reference", "CPU")
 PRECISIONS = ("single", "mixed", "double")
 
@@ -173,9 +173,12 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
     planar : bool
         Lock the motion to the xy plane.
     dipole_engine : {"auto", "native", "custom"}
-        ``"custom"``: a ``CustomCompoundBondForce`` (any platform). ``"native"``: the compiled
-        :mod:`omm_magnets.native` force (CPU and Reference platforms, 10-30x faster, equal to 1e-12).
-        ``"auto"``: native where it builds, the custom force otherwise or on a GPU platform.
+        Engine of the dipole and the Hertz contact forces. ``"custom"``: a ``CustomCompoundBondForce`` and a
+        ``CustomBondForce`` over all pairs (any platform). ``"native"``: the compiled :mod:`omm_magnets.native`
+        forces (CPU and Reference platforms; all-pairs dipoles 10-30x faster, contacts by cell list; equal to the
+        custom forces to 1e-12). ``"auto"``: native where the plugin builds, and swapped for the custom forces by
+        :func:`create_simulation` on a GPU platform. ``parameters["dipole_engine"]`` records the one used (None
+        when the system has neither term).
     """
     n, a = assembly.n_spheres, assembly.radius
     sphere = assembly.units
@@ -209,12 +212,12 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
             system.addParticle(1.0)   # slots are never kicked; any mass > 0 keeps the integrator updating them
 
     terms = {}
-    engine_used = "custom"
+    native = bool(dipoles or contact) and _native_engine(dipole_engine)
+    engine_used = "native" if native else "custom"
     if dipoles:
-        prefactor = units.energy_to_omm(sphere.dipole_prefactor) / units.OMM_LENGTH**3
-        terms["dipole"], engine_used = _dipole_term(n, prefactor, dipole_engine)
+        terms["dipole"] = _dipole_term(n, sphere, native)
     if contact:
-        terms["contact"] = forces.hertz_contact_force(n, diameter, k, assembly.clamped, offset)
+        terms["contact"] = _contact_term(n, diameter, k, assembly.clamped, offset, native)
     if gravity:
         terms["gravity"] = forces.gravity_force(n, mass * units.acceleration_to_omm(gravity), assembly.clamped)
     if field is not None:
@@ -255,39 +258,60 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
         "planar": planar, "clamped": list(assembly.clamped),
     }
     parameters.update(extra_parameters or {})
-    parameters["dipole_engine"] = engine_used if dipoles else None
+    parameters["dipole_engine"] = engine_used if dipoles or contact else None
     return MagnetSystem(system, _topology(n, dissipative), assembly, force_groups, tuple(force_groups.values()),
                         dissipative, planar, 0.0 if drag is None else drag * units.OMM_TIME, parameters,
                         engine_used if dipole_engine != "auto" or engine_used == "custom" else "auto-native")
 
 
-def _dipole_term(n, prefactor, dipole_engine):
-    """The dipole force and which engine it is: native when asked for (or on "auto" when it builds)."""
+def _native_engine(dipole_engine):
+    """Whether to build the native forces: on "native" (an error if the plugin is unavailable), or "auto" if it builds."""
     if dipole_engine == "custom":
-        return forces.dipole_force(n, prefactor), "custom"
-    from .native import native_available, native_dipole_force
+        return False
+    from .native import native_available
     available, reason = native_available()
-    if available:
-        return native_dipole_force(n, prefactor), "native"
-    if dipole_engine == "native":
-        raise InputError(f"dipole_engine: the native dipole force is not available here ({reason}); "
+    if not available and dipole_engine == "native":
+        raise InputError(f"dipole_engine: the native forces are not available here ({reason}); "
                          f"use dipole_engine='custom'")
-    return forces.dipole_force(n, prefactor), "custom"
+    return available
 
 
-def _use_custom_dipoles(msys: MagnetSystem) -> None:
-    """Swap a native dipole force for the equivalent custom force (for platforms without a native kernel)."""
-    system = msys.system
-    for index, force in enumerate(system.getForces()):
-        if force.getForceGroup() == GROUPS["dipole"] and force.getName() == "dipole":
-            prefactor = units.energy_to_omm(msys.units.dipole_prefactor) / units.OMM_LENGTH**3
-            custom = forces.dipole_force(msys.n_spheres, prefactor)
-            custom.setForceGroup(GROUPS["dipole"])
+def _dipole_term(n, sphere, native):
+    """The all-pairs dipole force, native or custom (same energy), prefactor ``mu0 |m|^2 / 4 pi`` in mJ mm^3."""
+    prefactor = units.energy_to_omm(sphere.dipole_prefactor) / units.OMM_LENGTH**3
+    if native:
+        from .native import native_dipole_force
+        return native_dipole_force(n, prefactor)
+    return forces.dipole_force(n, prefactor)
+
+
+def _contact_term(n, diameter, stiffness, clamped, offset, native):
+    """The Hertz contact force, native (cell list) or custom (all pairs), same energy; internal units."""
+    if native:
+        from .native import native_contact_force
+        return native_contact_force(n, diameter, stiffness, clamped, offset)
+    return forces.hertz_contact_force(n, diameter, stiffness, clamped, offset)
+
+
+def _use_custom_forces(msys: MagnetSystem) -> None:
+    """Swap the native dipole and contact forces for their custom equivalents (platforms without native kernels)."""
+    system, n, a = msys.system, msys.n_spheres, msys.assembly.radius
+    custom = {"dipole": lambda: _dipole_term(n, msys.units, native=False),
+              "contact": lambda: _contact_term(
+                  n, units.length_to_omm(2 * a), units.hertz_stiffness_to_omm(msys.parameters["contact_stiffness"]),
+                  msys.assembly.clamped, units.length_to_omm(msys.parameters["contact_offset"]), native=False)}
+    for index in reversed(range(system.getNumForces())):
+        force = system.getForce(index)
+        if type(force) is openmm.Force and force.getName() in custom:   # a plugin force: Python sees the base class
+            replacement = custom[force.getName()]()
+            replacement.setForceGroup(force.getForceGroup())
             system.removeForce(index)
-            system.addForce(custom)
-            break
+            system.addForce(replacement)
     msys.dipole_engine = "custom"
     msys.parameters["dipole_engine"] = "custom"
+
+
+_use_custom_dipoles = _use_custom_forces    # the earlier name (tests/test_engine.py)
 
 
 def get_platform(name: str = "CPU", precision: str | None = None):
@@ -323,10 +347,10 @@ def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str = "CPU
     omm_platform, properties = get_platform(platform, precision)
     if platform not in NATIVE_PLATFORMS:
         if msys.dipole_engine == "native":
-            raise InputError(f"platform: the native dipole force runs on {', '.join(NATIVE_PLATFORMS)} only; "
-                             f"build the system with dipole_engine='custom' (or 'auto') for {platform}")
+            raise InputError(f"platform: the native dipole and contact forces run on {', '.join(NATIVE_PLATFORMS)} "
+                             f"only; build the system with dipole_engine='custom' (or 'auto') for {platform}")
         if msys.dipole_engine == "auto-native":
-            _use_custom_dipoles(msys)
+            _use_custom_forces(msys)
     if threads and platform == "CPU":
         properties["Threads"] = str(threads)
     integrator = rigid_dipole_integrator(

@@ -1,4 +1,5 @@
-"""The native MagnetDipoleForce plugin against the CustomCompoundBondForce it replaces (and the numpy sums).
+"""The native plugin forces against the custom forces they replace: MagnetDipoleForce against the
+CustomCompoundBondForce (and the numpy sums), MagnetHertzContactForce against the all-pairs CustomBondForce.
 
 Every comparison is between two double-precision evaluations of the same closed form that differ only in the
 order of the floating-point operations, so they agree to a few hundred ulps: hence the 1e-12 relative tolerances.
@@ -17,7 +18,7 @@ import pytest
 from omm_magnets import dipolar, forces
 from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
 from omm_magnets.errors import InputError
-from omm_magnets.native import build, native_available, native_dipole_force
+from omm_magnets.native import build, native_available, native_contact_force, native_dipole_force
 from omm_magnets.systems.geometry import ring_of_spheres
 
 ROUND_OFF = 1e-12   # two orderings of the same double-precision sum over <= 1e4 pairs
@@ -265,3 +266,187 @@ def test_unavailable_reports_reason_in_fresh_process(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("(False, ") and "no C++ compiler" in out.stdout
+
+
+# --- MagnetHertzContactForce against the CustomBondForce it replaces -------------------------------------------
+
+def overlapping_configuration(n, seed, clamped_fraction=0.3):
+    """Centres uniform in a cube packed so that about one sphere in two overlaps a neighbour (diameter 2), some
+    clamped; orientation particles placed on top of the centres, so a force that wrongly used them would show."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(0, 1.9 * n ** (1 / 3), (n, 3))
+    clamped = sorted(rng.choice(n, int(clamped_fraction * n), replace=False).tolist())
+    orientations = centres + rng.normal(scale=0.1, size=(n, 3))
+    return np.vstack([centres, orientations]), clamped
+
+
+def overlapping_pairs(centres, d0, clamped=()):
+    """(all overlapping pairs, overlapping pairs with both spheres clamped), by brute force."""
+    i, j = np.triu_indices(len(centres), 1)
+    close = np.linalg.norm(centres[j] - centres[i], axis=1) < d0
+    both = np.isin(i, clamped) & np.isin(j, clamped)
+    return int(np.sum(close)), int(np.sum(close & both))
+
+
+def assert_contact_same_as_custom(positions, n, diameter, stiffness, clamped=(), offset=0.0, platform="CPU",
+                                  parameters=None, properties=None, **search):
+    native = native_contact_force(n, diameter, stiffness, clamped, offset, **search)
+    e_native, f_native = evaluate(native, positions, platform, parameters, properties)
+    custom = forces.hertz_contact_force(n, diameter, stiffness, clamped, offset)
+    e_custom, f_custom = evaluate(custom, positions, platform, parameters)
+    assert e_custom > 0                                        # the comparison is about real contacts
+    assert abs(e_native - e_custom) <= ROUND_OFF * abs(e_custom)
+    assert relative_error(f_native[:n], f_custom[:n]) <= ROUND_OFF
+    assert not np.any(f_native[n:])                            # orientation (and other) particles untouched
+    return e_native, f_native
+
+
+@pytest.mark.parametrize("platform", ["CPU", "Reference"])
+@pytest.mark.parametrize("n,seed", [(10, 1), (60, 2), (150, 3)])
+def test_contact_random_overlaps_match_custom_force(plugin, platform, n, seed):
+    # n = 10 takes the all-pairs path (< 32 spheres), 60 and 150 the cell list.
+    positions, clamped = overlapping_configuration(n, seed)
+    total, both_clamped = overlapping_pairs(positions[:n], 2.0, clamped)
+    assert total >= n // 4 and (n < 60 or both_clamped > 0)   # overlaps present, and the clamped exclusion matters
+    assert_contact_same_as_custom(positions, n, 2.0, 3.7, clamped, offset=0.05, platform=platform)
+
+
+@pytest.mark.parametrize("threads", ["1", "2", "3"])
+def test_contact_threaded_cell_search_matches_custom_force(plugin, threads):
+    # threads_above=0 sends 200 spheres through the threaded cell search (the default starts above 4096).
+    positions, clamped = overlapping_configuration(200, seed=4)
+    assert_contact_same_as_custom(positions, 200, 2.0, 1.3, clamped, properties={"Threads": threads},
+                                  threads_above=0)
+
+
+def test_contact_all_pairs_and_cell_list_agree(plugin):
+    positions, clamped = overlapping_configuration(80, seed=5)
+    e_cells, f_cells = evaluate(native_contact_force(80, 2.0, 1.0, clamped, all_pairs_below=0), positions)
+    e_all, f_all = evaluate(native_contact_force(80, 2.0, 1.0, clamped, all_pairs_below=10**9), positions)
+    assert e_cells == pytest.approx(e_all, rel=ROUND_OFF)
+    assert relative_error(f_cells, f_all) <= ROUND_OFF
+
+
+def test_contact_spread_out_spheres_use_wider_cells(plugin):
+    # One sphere 1e6 diameters away would need ~1e18 cells of width d0: the grid widens its cells instead and must
+    # still find every overlapping pair of the cluster.
+    positions, clamped = overlapping_configuration(100, seed=6)
+    positions[99] = [2e6, -1e6, 3e6]
+    assert_contact_same_as_custom(positions, 100, 2.0, 2.0, clamped)
+
+
+@pytest.mark.parametrize("n", [12, 200])
+def test_contact_compressed_ring_matches_custom_force_and_closed_form(plugin, n):
+    centres, directions = ring_of_spheres(n)
+    centres *= 0.99                                           # every neighbour pair overlaps by 1 % of 2a
+    positions = np.vstack([centres, directions])
+    k, d0 = 2.5, 2.0
+    energy, force = assert_contact_same_as_custom(positions, n, d0, k, clamped=[0, 1])
+    # Independent truth: n - 1 equal neighbour overlaps (the clamped pair 0-1 is skipped), closed form.
+    spacing = np.linalg.norm(centres[1] - centres[0])
+    assert energy == pytest.approx((n - 1) * 0.4 * k * (d0 - spacing) ** 2.5, rel=ROUND_OFF)
+    assert np.sum(force[:n], axis=0) == pytest.approx(np.zeros(3), abs=ROUND_OFF * np.max(np.abs(force)))
+
+
+def test_contact_parameters_are_settable_global_parameters(plugin):
+    # A larger d0 brings new pairs into contact: the search must use the context's d0, not the default.
+    positions, clamped = overlapping_configuration(70, seed=8)
+    before, _ = overlapping_pairs(positions[:70], 2.0)
+    after, _ = overlapping_pairs(positions[:70], 2.6)
+    assert after > before
+    assert_contact_same_as_custom(positions, 70, 2.0, 1.0, clamped, parameters={"k_hertz": 4.5, "d0": 2.6})
+    e1, f1 = evaluate(native_contact_force(70, 2.0, 1.0, clamped), positions)
+    e3, f3 = evaluate(native_contact_force(70, 2.0, 1.0, clamped), positions, parameters={"k_hertz": 3.0})
+    assert e3 == pytest.approx(3 * e1, rel=1e-15)             # linear in k: one multiplication, exact to an ulp
+    assert relative_error(f3, 3 * f1) <= 1e-15
+
+
+def test_contact_system_serialisation_keeps_clamps_and_group(plugin):
+    positions, clamped = overlapping_configuration(40, seed=9)
+    system = openmm.System()
+    for _ in range(80):
+        system.addParticle(1.0)
+    force = native_contact_force(40, 2.0, 1.5, clamped, offset=0.1)
+    force.setForceGroup(3)
+    system.addForce(force)
+    clone = openmm.XmlSerializer.deserialize(openmm.XmlSerializer.serialize(system))
+    context = openmm.Context(clone, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("CPU"))
+    context.setPositions(positions)
+    assert context.getState(getEnergy=True, groups={0}).getPotentialEnergy()._value == 0.0
+    in_group = context.getState(getEnergy=True, groups={3}).getPotentialEnergy()._value
+    expected, _ = evaluate(forces.hertz_contact_force(40, 2.0, 1.5, clamped, 0.1), positions)
+    assert in_group == pytest.approx(expected, rel=ROUND_OFF)
+
+
+def test_contact_bad_input(plugin):
+    with pytest.raises(InputError, match="clamped"):
+        native_contact_force(3, 2.0, 1.0, clamped=[3])
+    with pytest.raises(InputError, match="stiffness"):
+        native_contact_force(3, 2.0, -1.0)
+    with pytest.raises(InputError, match="diameter"):
+        native_contact_force(3, float("inf"), 1.0)
+    system = openmm.System()
+    system.addParticle(1.0)
+    system.addForce(native_contact_force(3, 2.0, 1.0))
+    with pytest.raises(openmm.OpenMMException, match="at least n particles"):
+        openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("CPU"))
+
+
+CONTACT_OFFSET = 1.5e-4    # m: d0 = 2a + 5 % of a = 3 mm, so the (non-overlapping) pinched ring's contacts are loaded
+
+
+def compressed_ring_assembly(n=16, stretch=1.011):
+    """A ring pinched by 1 %, all centres >= 2a apart, dipoles tilted out of the plane; two spheres clamped."""
+    centres, directions = ring_of_spheres(n)
+    phi = np.arctan2(centres[:, 1], centres[:, 0])
+    centres[:, :2] *= stretch * (1 + 0.01 * np.cos(2 * phi))[:, None]
+    directions[:, 2] += 0.1 * np.sin(3 * phi)
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    return SphereAssembly.from_natural(centres, directions, 3e-3, 1.195, clamped=(0, 1)), centres, directions
+
+
+def test_engine_fallback_swaps_both_native_forces_with_equal_energies(plugin):
+    from omm_magnets.engine import _use_custom_forces
+    assembly, _, _ = compressed_ring_assembly()
+    msys = build_magnet_system(assembly, contact_stiffness=4.4e6, contact_offset=CONTACT_OFFSET,
+                               dipole_engine="auto")
+    assert msys.dipole_engine == "auto-native"
+    native_types = {f.getName(): type(f) for f in msys.system.getForces()}
+    assert native_types["dipole"] is openmm.Force and native_types["contact"] is openmm.Force
+    before = msys.energies(_ctx(msys))
+    _use_custom_forces(msys)                     # what create_simulation does on a GPU platform
+    swapped = {f.getName(): f for f in msys.system.getForces()}
+    assert isinstance(swapped["dipole"], openmm.CustomCompoundBondForce)
+    assert isinstance(swapped["contact"], openmm.CustomBondForce)
+    assert swapped["contact"].getForceGroup() == msys.force_groups["contact"]
+    after = msys.energies(_ctx(msys))
+    assert before["contact"] > 0
+    for term in ("dipole", "contact"):           # same closed forms, double precision: equal to round-off
+        assert after[term] == pytest.approx(before[term], rel=ROUND_OFF)
+
+
+def _ctx(msys):
+    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName("CPU"))
+    msys.set_state(context)
+    return context
+
+
+def test_dynamics_with_both_native_forces_same_trajectory(plugin):
+    # Loaded contacts (d0 > 2a), a clamped pair and out-of-plane dipoles: 100 steps move every term.
+    assembly, centres, directions = compressed_ring_assembly()
+    states = []
+    for engine in ("custom", "native"):
+        msys = build_magnet_system(assembly, contact_stiffness=4.4e6, contact_offset=CONTACT_OFFSET,
+                                   dipole_engine=engine)
+        contact = next(f for f in msys.system.getForces() if f.getName() == "contact")
+        assert (type(contact) is openmm.Force) == (engine == "native")
+        simulation = create_simulation(msys, dt=2e-6, platform="CPU")
+        assert msys.energies(simulation.context)["contact"] > 0
+        simulation.step(100)
+        state = simulation.context.getState(getPositions=True, getVelocities=True)
+        states.append((state.getPositions(asNumpy=True)._value, state.getVelocities(asNumpy=True)._value))
+    (x_custom, v_custom), (x_native, v_native) = states
+    assert np.max(np.abs(x_custom - np.vstack([centres * 3.0, directions]))) > 1e-6
+    assert relative_error(x_native, x_custom) <= 1e-10    # round-off grown over 100 steps stays far below 1e-10
+    assert relative_error(v_native[:16], v_custom[:16]) <= 1e-10
+    assert relative_error(v_native[16:32], v_custom[16:32]) <= 1e-10

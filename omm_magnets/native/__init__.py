@@ -1,4 +1,4 @@
-r"""A native OpenMM plugin for the all-pairs dipole force (C++, multi-threaded, CPU and Reference platforms).
+r"""A native OpenMM plugin for the all-pairs dipole force and the Hertz contact (C++, CPU and Reference platforms).
 
 ``MagnetDipoleForce`` computes exactly what :func:`omm_magnets.forces.dipole_force` computes, for centres
 ``0..n-1`` and orientation particles ``n..2n-1`` (position = dipole direction :math:`\hat m_i`):
@@ -8,6 +8,15 @@ r"""A native OpenMM plugin for the all-pairs dipole force (C++, multi-threaded, 
 with forces ``-dU/dr`` on the centres and ``-dU/dm`` on the orientation particles, in double precision, no cutoff,
 the pairs split over the CPU platform's threads. ``k`` is the context global parameter ``k_dip`` (the same name as
 the custom force's), so ``context.setParameter("k_dip", k)`` changes it.
+
+``MagnetHertzContactForce`` (:func:`native_contact_force`) computes exactly what
+:func:`omm_magnets.forces.hertz_contact_force` computes, on the centres only:
+
+.. math:: U = \sum_{i<j} \tfrac{2}{5} k \max(0, d_0 - r_{ij})^{5/2}
+
+over the pairs that are not both clamped, with the global parameters ``k_hertz`` and ``d0`` of the custom force.
+It finds the overlapping pairs with a cell list rebuilt at every evaluation (cells at least ``d0`` wide, so no
+overlapping pair is missed and no cutoff is added), all pairs below 32 spheres, the pool threads above 4096.
 
 The plugin has no SWIG wrapper. The library is compiled on first use (see :mod:`omm_magnets.native.build`),
 loaded with ``openmm.Platform.loadPluginLibrary`` (which runs its ``registerKernelFactories``; its serialization
@@ -19,6 +28,7 @@ Usage::
 
     ok, reason = native_available()
     force = native_dipole_force(n, prefactor) if ok else forces.dipole_force(n, prefactor)
+    contact = native_contact_force(n, diameter, k) if ok else forces.hertz_contact_force(n, diameter, k)
 """
 from __future__ import annotations
 
@@ -32,10 +42,14 @@ import openmm
 from omm_magnets.errors import require
 from omm_magnets.native.build import NativeBuildError, ensure_built
 
-__all__ = ["native_available", "native_dipole_force", "load_plugin", "NativeBuildError", "FORCE_TYPE"]
+__all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
+           "FORCE_TYPE", "CONTACT_FORCE_TYPE"]
 
 FORCE_TYPE = "MagnetDipoleForce"
 DEFAULT_PARAMETER = "k_dip"
+CONTACT_FORCE_TYPE = "MagnetHertzContactForce"
+#: Pair search of the contact force: all pairs below this many spheres, the CPU platform's threads above the other.
+ALL_PAIRS_BELOW, THREADS_ABOVE = 32, 4096
 
 _lock = threading.Lock()
 _loaded: dict = {}          # "path" -> library loaded into this process, or "error" -> why it cannot be
@@ -102,4 +116,55 @@ def native_dipole_force(n, prefactor, parameter=DEFAULT_PARAMETER) -> openmm.For
     load_plugin()
     force = openmm.XmlSerializer.deserialize(force_xml(n, prefactor, parameter))
     force.setName("dipole")
+    return force
+
+
+def contact_force_xml(n, stiffness, contact_distance, clamped=(), name="contact", group=0,
+                      all_pairs_below=ALL_PAIRS_BELOW, threads_above=THREADS_ABOVE) -> str:
+    """The XML that ``openmm.XmlSerializer`` turns into a ``MagnetHertzContactForce``."""
+    spheres = "".join(f'<Sphere index="{int(i)}"/>' for i in clamped)
+    return ('<?xml version="1.0" ?>\n'
+            f'<Force type="{CONTACT_FORCE_TYPE}" version="1" forceGroup="{int(group)}" name={quoteattr(name)} '
+            f'numSpheres="{int(n)}" stiffness="{float(stiffness)!r}" contactDistance="{float(contact_distance)!r}" '
+            f'stiffnessParameter="k_hertz" distanceParameter="d0" allPairsBelow="{int(all_pairs_below)}" '
+            f'threadsAbove="{int(threads_above)}"><Clamped>{spheres}</Clamped></Force>\n')
+
+
+def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_pairs_below=ALL_PAIRS_BELOW,
+                         threads_above=THREADS_ABOVE) -> openmm.Force:
+    r"""The native Hertz contact force, a drop-in for :func:`omm_magnets.forces.hertz_contact_force`.
+
+    .. math:: U = \tfrac{2}{5} k\,\delta^{5/2},\quad F = k\,\delta^{3/2},\quad \delta = \max(0,\ d_0 - r)
+
+    over every pair of centres ``0..n-1`` except those whose both spheres are clamped.
+
+    Parameters
+    ----------
+    n : int
+        Number of spheres (>= 0); particles ``n..`` (orientation, slots) are not touched.
+    diameter : float
+        ``2a``, mm.
+    stiffness : float
+        Hertz constant ``k``, N / mm^1.5: the default of the global parameter ``k_hertz``.
+    clamped : sequence of int
+        Clamped spheres (in ``0..n-1``): pairs of two clamped spheres are left out.
+    offset : float
+        Added to the contact distance, mm: ``d0 = diameter + offset`` is the default of the global parameter ``d0``.
+    all_pairs_below, threads_above : int
+        Pair search: test all pairs below this many spheres; split the cell search over the CPU platform's threads
+        above that many (results are exact either way; these only move the cost).
+
+    Raises :class:`NativeBuildError` if the plugin is unavailable (see :func:`native_available`).
+    """
+    require(isinstance(n, numbers.Integral) and n >= 0, "n", "an integer >= 0", n)
+    require(math.isfinite(diameter) and diameter > 0, "diameter", "a finite number > 0 (mm)", diameter)
+    require(math.isfinite(stiffness) and stiffness > 0, "stiffness", "a finite number > 0 (N/mm^1.5)", stiffness)
+    require(math.isfinite(offset) and offset >= 0, "offset", "a finite number >= 0 (mm)", offset)
+    clamped = sorted({int(i) for i in clamped})
+    require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
+    load_plugin()
+    xml = contact_force_xml(n, stiffness, diameter + offset, clamped, all_pairs_below=all_pairs_below,
+                            threads_above=threads_above)
+    force = openmm.XmlSerializer.deserialize(xml)
+    force.setName("contact")
     return force

@@ -221,9 +221,13 @@ public:
     }
 };
 
+// Defined in magnet_contact_force.cpp (the Hertz contact force, same library).
+void registerContactKernelFactory(OpenMM::Platform& platform);
+void registerContactSerializationProxy();
+
 }  // namespace MagnetPlugin
 
-/* Hooks. OpenMM's Platform::loadPluginLibrary calls registerPlatforms() and then registerKernelFactories() of a
+/* Hooks of the whole library (both forces). OpenMM's Platform::loadPluginLibrary calls registerPlatforms() and then registerKernelFactories() of a
  * plugin; the serialization proxy is registered when the library is loaded (the way OpenMM's own plugins do it). */
 extern "C" __attribute__((visibility("default"))) void registerPlatforms() {}
 
@@ -233,6 +237,7 @@ extern "C" __attribute__((visibility("default"))) void registerKernelFactories()
             OpenMM::Platform& platform = OpenMM::Platform::getPlatformByName(name);
             platform.registerKernelFactory(MagnetPlugin::CalcMagnetDipoleForceKernel::Name(),
                                            new MagnetPlugin::MagnetKernelFactory());
+            MagnetPlugin::registerContactKernelFactory(platform);
         } catch (const std::exception&) {
             // This platform is not installed: nothing to register for it.
         }
@@ -242,7 +247,8 @@ extern "C" __attribute__((visibility("default"))) void registerKernelFactories()
 extern "C" __attribute__((visibility("default"), constructor)) void registerMagnetSerializationProxies() {
     OpenMM::SerializationProxy::registerProxy(typeid(MagnetPlugin::MagnetDipoleForce),
                                               new MagnetPlugin::MagnetDipoleForceProxy());
+    MagnetPlugin::registerContactSerializationProxy();
 }
 
 /* Lets Python check that the loaded library is the one it built. */
-extern "C" __attribute__((visibility("default"))) int magnetDipolePluginAbiVersion() { return 1; }
+extern "C" __attribute__((visibility("default"))) int magnetDipolePluginAbiVersion() { return 2; }
