@@ -1,16 +1,18 @@
-"""Native MagnetDipoleForce plugin against the CustomCompoundBondForce: pair evaluations per second against N.
+"""Native plugin forces against the custom forces: dipole and contact evaluations, and engine steps, against N.
 
     python benchmarks/native_dipole_benchmark.py [--sizes 25 100 400] [--seconds 2] [--threads 2]
 
 Two measurements on the CPU platform, both engines timed in the same run, alternately, so that the ratios are
 meaningful on a loaded machine (absolute rates are not):
 
-* ``force only``: a System holding only the dipole force; one evaluation = setPositions + getState(getForces).
-  The native force is timed with the CPU platform's ``Threads`` = ``--threads`` and = 1.
+* ``dipole force only``: a System holding only the dipole force; one evaluation = setPositions +
+  getState(getForces). The native force is timed with the CPU platform's ``Threads`` = ``--threads`` and = 1.
+* ``contact force only``: the same for the Hertz contact of a ring squeezed by 1 % (every neighbour in contact):
+  the all-pairs ``CustomBondForce`` against the native cell-list force; evaluations/s.
 * ``engine step``: the full engine (pinched ring of N touching spheres, a = 3 mm, B = 1.195 T, Hertz contact
-  1e-3 x NdFeB, rigid-dipole integrator), with the engine's dipole force swapped for the native one. Pair
-  evaluations count the N(N-1)/2 dipole pairs per step, as ``benchmarks/engine_benchmark.py`` does; the
-  all-pairs contact force is evaluated too and is not made faster.
+  1e-3 x NdFeB, rigid-dipole integrator) built with ``dipole_engine="custom"``, with ``"native"`` (both native
+  forces), and with ``"native"`` but the contact swapped back to the custom force (the engine before the native
+  contact existed). Pair evaluations count the N(N-1)/2 dipole pairs per step, as ``benchmarks/engine_benchmark.py``.
 """
 from __future__ import annotations
 
@@ -20,9 +22,9 @@ import time
 import numpy as np
 import openmm
 
-from omm_magnets import forces
+from omm_magnets import forces, units
 from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
-from omm_magnets.native import native_available, native_dipole_force
+from omm_magnets.native import native_available, native_contact_force, native_dipole_force
 from omm_magnets.systems.geometry import ring_of_spheres
 
 
@@ -70,25 +72,44 @@ def force_only_rates(n, seconds, threads):
     return {name: rate(evaluate(context), seconds) * n * (n - 1) / 2 for name, context in contexts.items()}
 
 
-def swap_in_native_dipole(msys):
-    """Replace the engine's custom dipole force by the native one, same group and prefactor."""
+def contact_only_rates(n, seconds, threads):
+    x, m = ring_of_spheres(n)
+    positions = np.vstack([0.99 * x, m])
+    contexts = {
+        "custom": force_context(forces.hertz_contact_force(n, 2.0, 1.0), positions, threads),
+        "native": force_context(native_contact_force(n, 2.0, 1.0), positions, threads),
+    }
+
+    def evaluate(context):
+        return lambda: (context.setPositions(positions), context.getState(getForces=True))
+
+    return {name: rate(evaluate(context), seconds) for name, context in contexts.items()}
+
+
+def swap_in_custom_contact(msys):
+    """Replace the engine's native contact force by the custom one, same group and parameters."""
     system = msys.system
-    index = next(i for i in range(system.getNumForces()) if system.getForce(i).getName() == "dipole")
-    custom = system.getForce(index)
-    native = native_dipole_force(msys.n_spheres, custom.getGlobalParameterDefaultValue(0))
-    native.setForceGroup(custom.getForceGroup())
+    index = next(i for i in range(system.getNumForces()) if system.getForce(i).getName() == "contact")
+    custom = forces.hertz_contact_force(
+        msys.n_spheres, units.length_to_omm(2 * msys.assembly.radius),
+        units.hertz_stiffness_to_omm(msys.parameters["contact_stiffness"]), msys.assembly.clamped)
+    custom.setForceGroup(system.getForce(index).getForceGroup())
     system.removeForce(index)
-    system.addForce(native)
+    system.addForce(custom)
+
+
+ENGINE_VARIANTS = ("custom", "native dipole + custom contact", "native")
 
 
 def engine_step_rates(n, seconds, threads):
     simulations = {}
-    for engine in ("custom", "native"):
-        msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6)
-        if engine == "native":
-            swap_in_native_dipole(msys)
-        simulations[engine] = create_simulation(msys, dt=2e-6, platform="CPU", threads=threads)
-    return {engine: rate(lambda: sim.step(10), seconds) * 10 for engine, sim in simulations.items()}
+    for variant in ENGINE_VARIANTS:
+        msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6,
+                                   dipole_engine="custom" if variant == "custom" else "native")
+        if variant == "native dipole + custom contact":
+            swap_in_custom_contact(msys)
+        simulations[variant] = create_simulation(msys, dt=2e-6, platform="CPU", threads=threads)
+    return {variant: rate(lambda: sim.step(10), seconds) * 10 for variant, sim in simulations.items()}
 
 
 def main(argv=None):
@@ -102,20 +123,25 @@ def main(argv=None):
         print(f"native plugin unavailable: {reason}")
         return 1
     print(f"native plugin: {reason}\nCPU platform, {args.threads} threads; both engines timed in this run\n")
-    print("force only: pair evaluations/s (setPositions + getState(getForces))")
+    print("dipole force only: pair evaluations/s (setPositions + getState(getForces))")
     print("| N | custom | native | native 1 thread | native/custom | 2-thread/1-thread |\n|---|---|---|---|---|---|")
     for n in args.sizes:
         r = force_only_rates(n, args.seconds, args.threads)
         print(f"| {n} | {r['custom']:.3g} | {r['native']:.3g} | {r['native 1 thread']:.3g} "
               f"| {r['native'] / r['custom']:.1f} | {r['native'] / r['native 1 thread']:.2f} |", flush=True)
-    print("\nengine step (dipole + Hertz contact + rigid-dipole integrator): steps/s and dipole pairs/s")
-    print("| N | custom steps/s | native steps/s | custom pairs/s | native pairs/s | native/custom |")
+    print("\ncontact force only (ring squeezed 1 %): evaluations/s\n| N | custom | native | native/custom |")
+    print("|---|---|---|---|")
+    for n in args.sizes:
+        r = contact_only_rates(n, args.seconds, args.threads)
+        print(f"| {n} | {r['custom']:.4g} | {r['native']:.4g} | {r['native'] / r['custom']:.1f} |", flush=True)
+    print("\nengine step (dipole + Hertz contact + rigid-dipole integrator): steps/s")
+    print("| N | custom | native dipole + custom contact | native (both) | native/custom | both/dipole-only |")
     print("|---|---|---|---|---|---|")
     for n in args.sizes:
         r = engine_step_rates(n, args.seconds, args.threads)
-        pairs = n * (n - 1) / 2
-        print(f"| {n} | {r['custom']:.0f} | {r['native']:.0f} | {r['custom'] * pairs:.3g} | {r['native'] * pairs:.3g} "
-              f"| {r['native'] / r['custom']:.1f} |", flush=True)
+        custom, before, after = (r[v] for v in ENGINE_VARIANTS)
+        print(f"| {n} | {custom:.0f} | {before:.0f} | {after:.0f} | {after / custom:.1f} | {after / before:.1f} |",
+              flush=True)
     return 0
 
 
