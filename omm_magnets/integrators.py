@@ -49,10 +49,16 @@ def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, diss
     dissipative = copy_group is not None and dissipative_group is not None
 
     def half_kick():
-        # OpenMM allows one force group per computation step, so the conservative force is accumulated.
-        integrator.addComputePerDof("fc", "0")
-        for group in conservative_groups:
-            integrator.addComputePerDof("fc", f"fc + f{group}")
+        if dissipative:
+            # The auxiliary groups must stay out of the motion, and OpenMM allows one force group per
+            # computation step, so the conservative force is accumulated group by group.
+            integrator.addComputePerDof("fc", "0")
+            for group in conservative_groups:
+                integrator.addComputePerDof("fc", f"fc + f{group}")
+        else:
+            # Every group is physical: "f" is one evaluation, which OpenMM caches from the end of one step to
+            # the start of the next (per-group sums would evaluate each group twice a step).
+            integrator.addComputePerDof("fc", "f")
         integrator.addComputePerDof("v", "v + kick*0.5*dt*((1 - is_rot)*fc + is_rot*cross(x, fc))/m")
 
     def drift(fraction):
