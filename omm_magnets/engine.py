@@ -91,8 +91,8 @@ class MagnetSystem:
         masses = np.array([self.system.getParticleMass(i)._value for i in range(2 * self.n_spheres)])
         v, w = velocities[: self.n_spheres], velocities[self.n_spheres: 2 * self.n_spheres]
         n = self.n_spheres
-        result["kinetic_translational"] = units.energy_from_omm(0.5 * np.sum(masses[:n, None] * v**2))
-        result["kinetic_rotational"] = units.energy_from_omm(0.5 * np.sum(masses[n:2 * n, None] * w**2))
+        result["kinetic_translational"] = float(units.energy_from_omm(0.5 * np.sum(masses[:n, None] * v**2)))
+        result["kinetic_rotational"] = float(units.energy_from_omm(0.5 * np.sum(masses[n:2 * n, None] * w**2)))
         result["potential"] = sum(result[name] for name in self.force_groups)
         result["kinetic"] = result["kinetic_translational"] + result["kinetic_rotational"]
         result["total"] = result["potential"] + result["kinetic"]
