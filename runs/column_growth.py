@@ -24,16 +24,14 @@ from pathlib import Path
 import numpy as np
 import openmm
 
-from omm_magnets.arguments import bounded
+from omm_magnets.arguments import add_sphere_arguments, bounded
 from omm_magnets.errors import InputError, SimulationDiverged, require
 
 SCENE = "column-growth"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--radius", type=bounded(unit="m"), default=4e-3, help="sphere radius, m (default 4e-3)")
-    parser.add_argument("--remanence", type=bounded(unit="T"), default=1.195, help="remanent field B, T (default 1.195)")
-    parser.add_argument("--density", type=bounded(unit="kg/m^3"), default=7500.0, help="density, kg/m^3 (default 7500)")
+    add_sphere_arguments(parser, radius=4e-3)
     parser.add_argument("--gravity", type=bounded(unit="m/s^2"), default=9.81, help="gravity along -z, m/s^2 (default 9.81)")
     parser.add_argument("--start", type=bounded(int, 2, low_inclusive=True), default=4,
                         help="spheres in the first column, clamped one included (>= 2; default 4)")
