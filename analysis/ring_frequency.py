@@ -21,10 +21,11 @@ log-magnitude around the highest bin).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.optimize import curve_fit
+from scipy.optimize import OptimizeWarning, curve_fit
 
 from omm_magnets.errors import InputError
 
@@ -146,7 +147,10 @@ def fit_frequency(time, signal, omega_guess: float | None = None) -> FrequencyFi
     offset0 = float(np.mean(y))
     phase0 = math.atan2(-np.sum((y - offset0) * np.sin(omega0 * t)), np.sum((y - offset0) * np.cos(omega0 * t)))
     p0 = [amplitude0, omega0, phase0, 0.0, offset0]
-    params, cov = curve_fit(_damped_cosine, t, y, p0=p0, maxfev=20000)
+    with warnings.catch_warnings():
+        # A degenerate Jacobian gives an infinite covariance; it is reported as a NaN error, not a warning.
+        warnings.simplefilter("ignore", OptimizeWarning)
+        params, cov = curve_fit(_damped_cosine, t, y, p0=p0, maxfev=20000)
     amplitude, omega, phase, gamma, offset = params
     if amplitude < 0:   # the same curve with a positive amplitude
         amplitude, phase = -amplitude, phase + math.pi
@@ -157,7 +161,7 @@ def fit_frequency(time, signal, omega_guess: float | None = None) -> FrequencyFi
                          f"frequency; at least half a period is needed (run longer: --periods)")
     residual = y - _damped_cosine(t, *params)
     return FrequencyFit(
-        omega=float(omega), omega_error=float(math.sqrt(max(cov[1, 1], 0.0))), amplitude=float(amplitude),
+        omega=float(omega), omega_error=float(math.sqrt(cov[1, 1])) if np.isfinite(cov[1, 1]) and cov[1, 1] >= 0 else math.nan, amplitude=float(amplitude),
         phase=float(phase), decay_rate=float(gamma), offset=float(offset), omega_fft=float(omega_fft),
         fft_relative_difference=float(omega_fft / omega - 1.0), fft_resolution=float(2 * math.pi / duration),
         residual_rms=float(np.sqrt(np.mean(residual**2))), periods_observed=float(omega * duration / (2 * math.pi)))
