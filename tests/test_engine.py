@@ -122,13 +122,12 @@ def all_terms_system(seed):
                                contact_stiffness=1e8)
 
 
-@pytest.mark.parametrize("term", ["dipole", "contact", "gravity", "field", "table"])
-def test_forces_and_torques_are_minus_energy_gradients(term):
-    msys = all_terms_system(3)       # "auto": the native dipole force where it builds
+def finite_difference_check(msys, term, h=1e-6):
+    """Engine forces and torques of one group against central differences of its energy (moves and rotations)."""
     context = context_of(msys)
     energy, force, torque = group_state(msys, context, term)
     positions = context.getState(getPositions=True).getPositions(asNumpy=True)._value
-    n, h = msys.n_spheres, 1e-6
+    n = msys.n_spheres
     group = {msys.force_groups[term]}
 
     def energy_at(new_positions):
@@ -149,12 +148,26 @@ def test_forces_and_torques_are_minus_energy_gradients(term):
                 copy[n + i] = (u * math.cos(h) + np.cross(sign * axis, u) * math.sin(h)
                                + axis * np.dot(axis, u) * (1 - math.cos(h)))
             fd_torque[i, k] = -(energy_at(rotated[0]) - energy_at(rotated[1])) / (2 * h)
-    scale_f = max(np.abs(force).max(), 1e-300)
-    scale_t = max(np.abs(torque).max(), 1e-300)
     # Central differences with h = 1e-6 mm (rad): truncation ~ h^2 U''' and round-off ~ eps U / h, both < 1e-6.
-    np.testing.assert_allclose(force, fd_force, atol=1e-6 * scale_f)
-    np.testing.assert_allclose(torque, fd_torque, atol=1e-6 * scale_t)
-    assert scale_f > 0 or term == "field"
+    np.testing.assert_allclose(force, fd_force, atol=1e-6 * max(np.abs(force).max(), 1e-300))
+    np.testing.assert_allclose(torque, fd_torque, atol=1e-6 * max(np.abs(torque).max(), 1e-300))
+    return force, torque
+
+
+@pytest.mark.parametrize("term", ["dipole", "contact", "gravity", "field", "table"])
+def test_forces_and_torques_are_minus_energy_gradients(term):
+    force, torque = finite_difference_check(all_terms_system(3), term)   # dipole "auto": native where it builds
+    assert np.abs(force).max() > 0 or term == "field"                    # every term but the field pushes
+    assert np.abs(torque).max() > 0 or term in ("contact", "gravity", "table")
+
+
+@pytest.mark.parametrize("engine", DIPOLE_ENGINES)
+@pytest.mark.parametrize("seed", [10, 11, 12])
+def test_dipole_forces_and_torques_match_finite_differences_on_random_configurations(seed, engine):
+    x, m = random_configuration(np.random.default_rng(seed), 7, spread=5.0)
+    msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), contact=None,
+                               dipole_engine=engine)
+    finite_difference_check(msys, "dipole")
 
 
 @pytest.mark.parametrize("platform", DOUBLE_PLATFORMS)
