@@ -173,3 +173,27 @@ def ring_frequency(trajectory, descriptor: str = "quadrupole", omega_guess: floa
     if descriptor not in signals:
         raise InputError(f"descriptor must be one of {sorted(signals)}, got {descriptor!r}")
     return fit_frequency(trajectory.time, signals[descriptor](trajectory.positions), omega_guess)
+
+
+def frequency_figure(trajectory, fit: FrequencyFit, out_png, title: str = "") -> None:
+    """The descriptor against time with the fitted damped cosine, and the residual (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    t = trajectory.time - trajectory.time[0]
+    q = quadrupole(trajectory.positions)
+    model = _damped_cosine(t, fit.amplitude, fit.omega, fit.phase, fit.decay_rate, fit.offset)
+    fig = Figure(figsize=(6, 4.2), dpi=100)
+    FigureCanvasAgg(fig)
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": (3, 1)})
+    top.plot(t * 1e3, q, ".", ms=3, label="simulated quadrupole")
+    top.plot(t * 1e3, model, "-", lw=1,
+             label=rf"fit: $\omega$ = {fit.omega:.5g} $\pm$ {fit.omega_error:.2g} rad/s")
+    top.set_ylabel("signed quadrupole")
+    top.legend(fontsize=8)
+    top.set_title(title, fontsize=9)
+    bottom.plot(t * 1e3, q - model, ".", ms=2, color="0.4")
+    bottom.set_xlabel("time (ms)")
+    bottom.set_ylabel("residual")
+    fig.tight_layout()
+    fig.savefig(out_png)

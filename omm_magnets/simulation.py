@@ -75,6 +75,9 @@ def write_json(path, data) -> None:
     """Write ``data`` as JSON atomically (a crash never leaves half a file)."""
     path = Path(path)
     handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)            # mkstemp makes the file private; a summary is an ordinary file
     with os.fdopen(handle, "w") as stream:
         json.dump(data, stream, indent=2, default=float)
         stream.write("\n")

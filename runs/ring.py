@@ -39,6 +39,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--shape", choices=("mode", "inextensible"), default="mode",
                         help="initial pinch: the n = 2 normal mode (default) or the inextensible continuum shape")
     add_engine_arguments(parser, dt=DEFAULTS["dt"])
+    parser.add_argument("--no-pictures", action="store_true",
+                        help="skip DIR/frequency.png and the animation DIR/ring.gif")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
 
 
@@ -136,7 +138,8 @@ def _store_timing(path, timing) -> None:
 
 
 def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="CPU", precision=None,
-             report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto") -> dict:
+             report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto",
+             pictures=False) -> dict:
     """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
 
     The simulation is built before ``out`` is touched, so bad input leaves no file behind.
@@ -157,7 +160,24 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
     _store_timing(trajectory, timing)
     summary = analyze(out)
     write_json(out / "summary.json", summary)
+    if pictures:
+        draw_pictures(out, scene, summary)
     return summary
+
+
+def draw_pictures(out, scene, summary) -> None:
+    """``out/frequency.png`` (descriptor and fit) and ``out/ring.gif`` (the oscillation, top view)."""
+    from omm_magnets.analysis.animation import animate_trajectory
+    from omm_magnets.analysis.ring_frequency import frequency_figure, ring_frequency
+    from omm_magnets.trajectory import load_trajectory
+
+    trajectory = load_trajectory(Path(out) / "trajectory.h5")
+    fit = ring_frequency(trajectory, "quadrupole", omega_guess=summary["theory"]["omega_modes_rad_s"])
+    r = summary["results"]
+    frequency_figure(trajectory, fit, Path(out) / "frequency.png",
+                     title=f"ring N = {scene.n}: Omega N^2 = {r['Omega_N2']:.5f} "
+                           f"(modes {summary['theory']['Omega_N2_modes']:.5f}, paper 8.94403)")
+    animate_trajectory(trajectory, Path(out) / "ring.gif", plane="xy", max_frames=120, title=f"ring N = {scene.n}")
 
 
 def main(args) -> int:
@@ -167,7 +187,7 @@ def main(args) -> int:
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
                        progress=not args.no_progress, overwrite=args.overwrite,
-                       dipole_engine=getattr(args, "dipole_engine", "auto"))
+                       dipole_engine=getattr(args, "dipole_engine", "auto"), pictures=not args.no_pictures)
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "
@@ -176,6 +196,6 @@ def main(args) -> int:
           f"({100 * r['relative_difference_modes']:+.3f} %)   paper {t['Omega_N2_continuum']:.5f} "
           f"({100 * r['relative_difference_continuum']:+.2f} %)   FFT peak {r['Omega_N2_fft']:.4f}")
     print(f"{timing['steps']} steps in {timing['wall_seconds']:.1f} s ({timing['steps_per_second']:.0f} steps/s); "
-          f"energy drift {r['relative_energy_drift']:.1e}; wrote {Path(args.out) / 'trajectory.h5'} and "
-          f"{Path(args.out) / 'summary.json'}")
+          f"energy drift {r['relative_energy_drift']:.1e}; wrote {Path(args.out) / 'trajectory.h5'}, "
+          f"{Path(args.out) / 'summary.json'}" + ("" if args.no_pictures else ", frequency.png and ring.gif"))
     return 0

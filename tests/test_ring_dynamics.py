@@ -190,6 +190,7 @@ def test_cli_run_and_analyze_round_trip(tmp_path, capsys):
     for key in ("omega_rad_s", "Omega", "Omega_N2"):
         assert math.isfinite(written["results"][key])
     assert {"Omega_N2_continuum", "Omega_N2_modes"} <= set(written["theory"])
+    assert (out / "frequency.png").stat().st_size > 0 and (out / "ring.gif").stat().st_size > 0
     assert cli.main(["analyze", str(out)]) == 0
     assert json.loads(capsys.readouterr().out) == written
     # a second run into the same directory is refused and leaves the first intact
