@@ -65,6 +65,8 @@ def add_arguments(parser) -> None:
                         help="global viscous damping rate, 1/s")
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
     parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--plane", default="xy", help="projection plane of DIR/animation.gif (default xy)")
+    parser.add_argument("--no-pictures", action="store_true", help="skip the animation DIR/animation.gif")
     add_sphere_arguments(parser)
     add_engine_arguments(parser, dt=1e-6)
 
@@ -73,6 +75,8 @@ def main(args) -> int:
     positions, directions, velocities, spins = read_spheres_csv(args.input)
     assembly = SphereAssembly(positions, directions, args.radius, args.remanence, args.density,
                               velocities, spins, tuple(args.clamp))
+    from ..analysis.animation import plane_axes
+    plane_axes(args.plane)                                       # a bad --plane fails before anything is written
     table = None if args.table_friction is None else TableSettings(friction=args.table_friction)
     msys = build_magnet_system(assembly, contact_stiffness=args.contact_stiffness, gravity=args.gravity,
                                field=args.field, table=table, restitution=args.restitution, drag=args.drag,
@@ -87,6 +91,9 @@ def main(args) -> int:
                        overwrite=args.overwrite)
     summary = {**analyze(out), "timing": timing}
     write_json(out / "summary.json", summary)
+    if not args.no_pictures:
+        from ..analysis.animation import animate_trajectory
+        animate_trajectory(out / "trajectory.h5", out / "animation.gif", plane=args.plane, title=SCENE)
     print(f"{assembly.n_spheres} spheres, {n_steps} steps, {timing['steps_per_second']:.0f} steps/s; "
           f"total energy {summary['energies_final_J']['total']:.6g} J -> {out}")
     return 0
