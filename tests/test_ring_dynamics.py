@@ -237,3 +237,13 @@ def test_full_comparison_with_normal_modes(tmp_path, n):
     # finite rings are slower than the paper's formula, and the gap closes as N grows (modes: -15 % at N = 8,
     # -0.7 % at N = 40)
     assert summary["results"]["Omega_N2"] < OMEGA_N2_CONTINUUM
+
+
+def test_speed_accuracy_points_cost_and_error():
+    from omm_magnets.analysis.speed_accuracy import settings_points
+    runs = {"a": {"n": 12, "amplitude": 0.02, "steps": 1200, "periods": 3.0, "relative_difference_modes": -2e-4,
+                  "stiffness_factor": 1e-3, "dt_fraction": 0.4, "offset": "auto"},
+            "b": {"n": 20, "amplitude": 0.02, "steps": 10, "periods": 1.0, "relative_difference_modes": 0.1,
+                  "stiffness_factor": 1.0, "dt_fraction": 0.4, "offset": "none"}}
+    # only the N = 12 run is kept; its cost is steps per period and its error the magnitude
+    assert settings_points(runs) == [(400.0, 2e-4, "k x 0.001, dt 0.4 t_c", "auto")]
