@@ -54,17 +54,51 @@ def main(argv=None):
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--dts", type=float, nargs="+", default=[8e-6, 4e-6, 2e-6, 1e-6])
     parser.add_argument("--engines", nargs="+", default=["custom", "native"], choices=["custom", "native"])
+    parser.add_argument("--plot", default=None, help="also write the two panels (speed vs N, drift vs dt) to this PNG")
     args = parser.parse_args(argv)
+    rates, drifts = {}, {}
     print(f"platform {args.platform}; dipole engines: custom = CustomCompoundBondForce, native = omm_magnets.native "
           f"(both all pairs, double precision); whole engine steps (dipoles + Hertz contact + integrator)")
     print("| N | engine | steps/s | dipole pair evaluations/s |\n|---|---|---|---|")
     for n in args.sizes:
         for engine in args.engines:
             rate, pairs = throughput(n, args.platform, args.seconds, engine)
+            rates[engine, n] = rate
             print(f"| {n} | {engine} | {rate:.0f} | {pairs:.3g} |", flush=True)
     print("\nenergy drift max|E(t)-E(0)|/|U_dip| over 2 ms, ring of 20:\n| dt (s) | drift |\n|---|---|")
     for dt in args.dts:
-        print(f"| {dt:g} | {drift(20, dt, args.platform):.3g} |", flush=True)
+        drifts[dt] = drift(20, dt, args.platform)
+        print(f"| {dt:g} | {drifts[dt]:.3g} |", flush=True)
+    if args.plot:
+        plot(rates, drifts, args)
+
+
+def plot(rates, drifts, args):
+    """Left: steps/s against N per engine; right: energy drift against dt with the dt^2 line."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 3.4), dpi=110)
+    FigureCanvasAgg(fig)
+    left, right = fig.subplots(1, 2)
+    for engine in args.engines:
+        sizes = [n for n in args.sizes if (engine, n) in rates]
+        left.loglog(sizes, [rates[engine, n] for n in sizes], "o-", label=engine)
+    left.set_xlabel("N (spheres)")
+    left.set_ylabel("steps / s")
+    left.legend(fontsize=8)
+    dts = sorted(drifts)
+    right.loglog(dts, [drifts[dt] for dt in dts], "o", label="ring of 20")
+    right.loglog(dts, [drifts[dts[0]] * (dt / dts[0]) ** 2 for dt in dts], "k:", label=r"$\propto dt^2$")
+    right.set_xlabel("dt (s)")
+    right.set_ylabel(r"max $|E(t)-E(0)|/|U_{dip}|$")
+    right.legend(fontsize=8)
+    from matplotlib.ticker import NullFormatter
+    for ax in (left, right):
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    fig.tight_layout()
+    fig.savefig(args.plot)
+    print(f"wrote {args.plot}")
 
 
 if __name__ == "__main__":
