@@ -353,3 +353,28 @@ def test_blow_up_stops_with_advice_and_keeps_frames(tmp_path):
         integrate(simulation, 2000, path, report_interval=1, progress=False)
     frames = load_trajectory(path)
     assert frames.positions.shape[0] >= 1 and np.all(np.isfinite(frames.positions))
+
+
+def drift_with_idle_dissipation(dt, duration=2e-3):
+    """The perturbed ring floating 1 a above a frictional table (no gravity): the dissipative machinery runs every
+    step (copy, overwrite, Rayleigh kick, BAOAB order) but the friction's normal load is zero."""
+    assembly = perturbed_ring()
+    assembly.positions[:, 2] = 2 * RADIUS
+    msys = build_magnet_system(assembly, contact_stiffness=4.4e6, table=TableSettings(friction=0.5))
+    assert msys.dissipative
+    simulation = create_simulation(msys, dt=dt, platform="CPU")
+    e0 = msys.energies(simulation.context)
+    drift = 0.0
+    for _ in range(20):
+        simulation.step(int(round(duration / dt / 20)))
+        drift = max(drift, abs(msys.energies(simulation.context)["total"] - e0["total"]))
+    return drift / abs(e0["dipole"])
+
+
+def test_dissipative_scheme_stays_second_order_when_dissipation_vanishes():
+    coarse, fine = drift_with_idle_dissipation(2e-6), drift_with_idle_dissipation(1e-6)
+    # The same bounds as the purely conservative scheme: splitting the drift around the dissipative kick keeps it
+    # symmetric, so the energy error is still O(dt^2).
+    assert coarse < 1e-5
+    assert 3.0 < coarse / fine < 5.0
+    assert coarse == pytest.approx(energy_drift(2e-6), rel=0.2)   # and as small as without the machinery
