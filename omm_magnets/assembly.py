@@ -45,6 +45,9 @@ class SphereAssembly:
         Angular velocities, rad / s (default zero).
     clamped : sequence of int
         Spheres whose position and dipole are held fixed.
+    allowed_overlap : float
+        Overlap, m, that initial spheres may have (the compression of loaded contacts, for a start in contact
+        equilibrium); in [0, 2 radius). Default 0: initial spheres may touch but not interpenetrate.
     """
 
     positions: np.ndarray
@@ -55,6 +58,7 @@ class SphereAssembly:
     velocities: np.ndarray | None = None
     angular_velocities: np.ndarray | None = None
     clamped: tuple = field(default_factory=tuple)
+    allowed_overlap: float = 0.0
 
     def __post_init__(self):
         for name, allowed in (("radius", "a finite length > 0 (m)"), ("remanence", "a finite field > 0 (T)"),
@@ -80,6 +84,8 @@ class SphereAssembly:
         for i in clamped:
             require(0 <= i < n, "clamped", f"sphere indices in [0, {n - 1}]", i)
         self.clamped = clamped
+        require(np.isfinite(self.allowed_overlap) and 0 <= self.allowed_overlap < 2 * self.radius, "allowed_overlap",
+                f"in [0, 2 * radius = {2 * self.radius:g}) (m)", self.allowed_overlap)
         self._check_overlaps()
 
     def _check_overlaps(self):
@@ -88,11 +94,11 @@ class SphereAssembly:
         distances = squareform(pdist(self.positions))
         np.fill_diagonal(distances, np.inf)
         i, j = np.unravel_index(np.argmin(distances), distances.shape)
-        diameter = 2.0 * self.radius
-        if distances[i, j] < diameter * (1.0 - TOUCHING_TOLERANCE):
+        closest = 2.0 * self.radius - self.allowed_overlap
+        if distances[i, j] < closest * (1.0 - TOUCHING_TOLERANCE):
             raise InputError(
                 f"positions: spheres {min(i, j)} and {max(i, j)} overlap (centre distance {distances[i, j]:.6g} m "
-                f"< diameter {diameter:.6g} m); initial centres must be at least 2 * radius apart")
+                f"< {closest:.6g} m); initial centres must be at least 2 * radius - allowed_overlap apart")
 
     @property
     def n_spheres(self) -> int:

@@ -178,6 +178,31 @@ class RingScene:
         """A time step, s: ``fraction`` of :attr:`contact_time` (0.25 keeps the stretch modes well resolved)."""
         return fraction * self.contact_time
 
+    @property
+    def loaded_spacing(self) -> float:
+        """Centre spacing (units of ``a``) at which the contacts of the regular ring balance the dipoles' pull.
+
+        Solves ``k (2 + o - s)^{3/2} = lambda (2/s)^4``: the ring's dipole energy scales as ``s^{-3}``, so the
+        contact load at spacing ``s`` is that at 2a (:func:`ring_contact_force`) times ``(2/s)^4``; ``o`` is the
+        contact offset in ``a``. Exactly 2 for ``contact_offset="auto"``, ``2 - delta`` for the plain contact.
+        The stable root is the one nearest to touching.
+        """
+        from scipy.optimize import brentq
+
+        offset, k = self.contact_offset / self.radius, self.contact_stiffness_natural
+        load = ring_contact_force(self.n)
+
+        def balance(s):
+            return k * max(2.0 + offset - s, 0.0) ** 1.5 - load * (2.0 / s) ** 4
+        overlaps = np.geomspace(1e-15, 1.0, 400)
+        positive = np.flatnonzero([balance(2.0 + offset - d) > 0 for d in overlaps])
+        require(positive.size > 0, "contact_stiffness", "large enough that the ring compresses by less than 1 a",
+                self.contact_stiffness)
+        first = positive[0]
+        low = 2.0 + offset - overlaps[first]
+        high = 2.0 + offset - (overlaps[first - 1] if first else 0.0)
+        return brentq(balance, low, high, xtol=1e-15, rtol=1e-15)
+
     def _offset(self, value) -> float:
         if isinstance(value, str):
             require(value in ("auto", "none"), "contact_offset", "'auto', 'none' or a length >= 0 (m)", value)
@@ -206,10 +231,15 @@ class RingScene:
         return u / abs(c2), rot / abs(c2), beta
 
     def natural_configuration(self):
-        """Pinched ring in natural units: centres (n, 3) in ``a``, unit dipoles (n, 3); pinch axis along x."""
-        centres, _ = ring_of_spheres(self.n)
+        """Pinched ring in natural units: centres (n, 3) in ``a``, unit dipoles (n, 3); pinch axis along x.
+
+        Neighbours sit at :attr:`loaded_spacing`, so the ring starts in contact equilibrium (exactly 2 apart with
+        the default contact offset, pre-compressed with a plain contact).
+        """
+        spacing = self.loaded_spacing
+        centres, _ = ring_of_spheres(self.n, spacing=spacing)
         theta = 2.0 * np.pi * np.arange(self.n) / self.n
-        big_r = 1.0 / math.sin(math.pi / self.n)
+        big_r = 0.5 * spacing / math.sin(math.pi / self.n)
         eps_r = self.amplitude * big_r
         if self.shape == "mode":
             u, rot, beta = self._mode_shape(centres, theta)
@@ -225,7 +255,7 @@ class RingScene:
             xy = centres[:, :2] + radial[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1) \
                 + tangential[:, None] * np.stack([-np.sin(theta), np.cos(theta)], 1)
             phi = None
-        xy = project_to_contacts(xy)
+        xy = project_to_contacts(xy, spacing=spacing)
         xy -= xy.mean(axis=0)
         if phi is None:
             phi = tangent_angles(xy)
@@ -238,7 +268,9 @@ class RingScene:
         from omm_magnets.engine import SphereAssembly
 
         positions, directions = self.natural_configuration()
-        return SphereAssembly.from_natural(positions, directions, self.radius, self.remanence, self.density)
+        compression = max(0.0, 2.0 - self.loaded_spacing) * self.radius
+        return SphereAssembly.from_natural(positions, directions, self.radius, self.remanence, self.density,
+                                           allowed_overlap=1.001 * compression)
 
     def build(self, **overrides):
         """The engine's :class:`~omm_magnets.engine.MagnetSystem`: dipoles, Hertz contacts, in-plane motion.

@@ -9,7 +9,7 @@ import pytest
 
 from omm_magnets import cli
 from omm_magnets.analysis.ring_frequency import aspect_ratio, fft_peak, fit_frequency, pinch_axis, quadrupole, radial_fourier2
-from omm_magnets.analysis.ring_modes import ring_normal_modes
+from omm_magnets.analysis.ring_modes import hertz_equilibrium_spacing, ring_normal_modes
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.errors import InputError
 from omm_magnets.runs.ring import analyze, run_ring
@@ -247,3 +247,18 @@ def test_speed_accuracy_points_cost_and_error():
                   "stiffness_factor": 1.0, "dt_fraction": 0.4, "offset": "none"}}
     # only the N = 12 run is kept; its cost is steps per period and its error the magnitude
     assert settings_points(runs) == [(400.0, 2e-4, "k x 0.001, dt 0.4 t_c", "auto")]
+
+
+def test_plain_soft_contact_starts_compressed_and_matches_hertz_modes():
+    # Without the offset a 1000x softer contact shortens the ring by 2.2 %; starting at the loaded spacing (the
+    # assembly accepts that overlap) the simulation must follow the Hertz-contact normal modes, not the rigid ones.
+    scene = RingScene(8, amplitude=0.02, contact_stiffness=1e-3 * hertz_stiffness(3e-3), contact_offset="none")
+    assert scene.loaded_spacing == pytest.approx(
+        hertz_equilibrium_spacing(8, scene.contact_stiffness_natural), rel=1e-12)   # two independent solves
+    import tempfile
+    with tempfile.TemporaryDirectory() as out:
+        summary = run_ring(scene, out, periods=2.0, dt=0.4 * scene.contact_time, progress=False)
+    hertz_modes = summary["theory"]["Omega_N2_modes_hertz_no_offset"]
+    # 1e-3: the finite amplitude lowers the frequency by 0.24 eps^2 ~ 1e-4; an uncompressed start was 0.3 % off
+    assert summary["results"]["Omega_N2"] == pytest.approx(hertz_modes, rel=1e-3)
+    assert hertz_modes / ring_normal_modes(8).Omega_N2 - 1 > 0.04                       # the softening is real
