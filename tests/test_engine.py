@@ -378,3 +378,14 @@ def test_dissipative_scheme_stays_second_order_when_dissipation_vanishes():
     assert coarse < 1e-5
     assert 3.0 < coarse / fine < 5.0
     assert coarse == pytest.approx(energy_drift(2e-6), rel=0.2)   # and as small as without the machinery
+
+
+def test_allowed_overlap_admits_loaded_contacts_only():
+    close = [[0, 0, 0], [1.99 * RADIUS, 0, 0]]                      # overlap 0.01 a
+    with pytest.raises(InputError, match="overlap"):
+        SphereAssembly(close, [[1, 0, 0]] * 2, RADIUS, REMANENCE)
+    SphereAssembly(close, [[1, 0, 0]] * 2, RADIUS, REMANENCE, allowed_overlap=0.011 * RADIUS)
+    with pytest.raises(InputError, match="overlap"):
+        SphereAssembly(close, [[1, 0, 0]] * 2, RADIUS, REMANENCE, allowed_overlap=0.009 * RADIUS)
+    with pytest.raises(InputError, match="allowed_overlap"):
+        SphereAssembly(close, [[1, 0, 0]] * 2, RADIUS, REMANENCE, allowed_overlap=-1.0)
