@@ -235,19 +235,15 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
         force_groups[name] = GROUPS[name]
 
     if dissipative:
-        copy = forces.position_copy_force(n)
-        copy.setForceGroup(COPY_GROUP)
-        system.addForce(copy)
+        dissipation = [forces.position_copy_force(n)]
         if friction:
-            force = forces.table_friction_dissipation(
-                n, units.length_to_omm(a), k_table, table.friction, mass, assembly.clamped)
-            force.setForceGroup(DISSIPATION_GROUP)
-            system.addForce(force)
+            dissipation.append(forces.table_friction_dissipation(
+                n, units.length_to_omm(a), k_table, table.friction, mass, assembly.clamped))
         if damping:
-            reduced_mass = 0.5 * mass
-            coefficient = damping_for_restitution(restitution) * math.sqrt(reduced_mass * k)
-            force = forces.contact_damping_dissipation(n, diameter, coefficient, assembly.clamped, offset)
-            force.setForceGroup(DISSIPATION_GROUP)
+            coefficient = damping_for_restitution(restitution) * math.sqrt(0.5 * mass * k)   # reduced mass m/2
+            dissipation.append(forces.contact_damping_dissipation(n, diameter, coefficient, assembly.clamped, offset))
+        for force in dissipation:
+            force.setForceGroup(COPY_GROUP if force is dissipation[0] else DISSIPATION_GROUP)
             system.addForce(force)
 
     parameters = {
@@ -309,9 +305,6 @@ def _use_custom_forces(msys: MagnetSystem) -> None:
             system.addForce(replacement)
     msys.dipole_engine = "custom"
     msys.parameters["dipole_engine"] = "custom"
-
-
-_use_custom_dipoles = _use_custom_forces    # the earlier name (tests/test_engine.py)
 
 
 def get_platform(name: str = "CPU", precision: str | None = None):

@@ -322,11 +322,11 @@ def test_bad_assembly_input_names_the_parameter(kwargs, parameter):
 
 
 def test_auto_engine_falls_back_to_the_custom_force_with_equal_energy():
-    from omm_magnets.engine import _use_custom_dipoles
+    from omm_magnets.engine import _use_custom_forces
     x, m = ring_of_spheres(9)
     msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), dipole_engine="auto")
     before = msys.energies(context_of(msys))["dipole"]
-    _use_custom_dipoles(msys)          # what create_simulation does on a GPU platform
+    _use_custom_forces(msys)          # what create_simulation does on a GPU platform
     assert msys.dipole_engine == "custom"
     names = [f.getName() for f in msys.system.getForces()]
     assert names.count("dipole") == 1 and isinstance(msys.system.getForce(names.index("dipole")),
