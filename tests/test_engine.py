@@ -389,3 +389,34 @@ def test_allowed_overlap_admits_loaded_contacts_only():
         SphereAssembly(close, [[1, 0, 0]] * 2, RADIUS, REMANENCE, allowed_overlap=0.009 * RADIUS)
     with pytest.raises(InputError, match="allowed_overlap"):
         SphereAssembly(close, [[1, 0, 0]] * 2, RADIUS, REMANENCE, allowed_overlap=-1.0)
+
+
+def momenta(msys, simulation):
+    """Total linear momentum and angular momentum (orbital + spin) about the origin, SI."""
+    state = msys.read_state(simulation.context)
+    m, inertia = msys.units.mass, msys.units.moment_of_inertia
+    linear = m * state.velocities.sum(axis=0)
+    angular = m * np.cross(state.positions, state.velocities).sum(axis=0) + inertia * state.angular_velocities.sum(0)
+    return linear, angular
+
+
+@pytest.mark.parametrize("engine", DIPOLE_ENGINES)
+def test_linear_and_angular_momentum_are_conserved_by_the_scheme(engine):
+    # Kicks conserve both (the forces and torques of a rotation-invariant energy balance at fixed positions), the
+    # drift moves each centre along its own velocity and turns dipoles without changing omega: exact to round-off,
+    # through collisions included.
+    x, m = random_configuration(np.random.default_rng(5), 6, spread=3.0)
+    spin = np.random.default_rng(6).normal(scale=50.0, size=(6, 3))
+    assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, angular_velocities=spin)
+    msys = build_magnet_system(assembly, contact_stiffness=4.4e7, dipole_engine=engine)
+    simulation = create_simulation(msys, dt=1e-6, platform="CPU")
+    p0, l0 = momenta(msys, simulation)
+    simulation.step(3000)
+    p1, l1 = momenta(msys, simulation)
+    state = msys.read_state(simulation.context)
+    assert np.abs(state.velocities).max() > 0.1          # the spheres really moved (they snap together)
+    scale_p = msys.units.mass * np.abs(state.velocities).max()
+    scale_l = scale_p * np.abs(state.positions).max() + msys.units.moment_of_inertia * np.abs(spin).max()
+    # measured ~1e-14 of the scales after 3000 steps; 1e-12 leaves room for round-off growth, not for a physics error
+    np.testing.assert_allclose(p1, p0, atol=1e-12 * scale_p)
+    np.testing.assert_allclose(l1, l0, atol=1e-12 * scale_l)
