@@ -190,15 +190,19 @@ def perturbed_ring(n=20):
     return SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
 
 
-def energy_drift(dt, duration=2e-3):
-    msys = build_magnet_system(perturbed_ring(), contact_stiffness=4.4e6)
+def max_energy_drift(msys, dt, duration=2e-3, samples=20):
+    """``max |E(t) - E(0)| / |U_dip(0)|`` over ``duration`` (s) at step ``dt``, sampled ``samples`` times."""
     simulation = create_simulation(msys, dt=dt, platform="CPU")
     e0 = msys.energies(simulation.context)
     drift = 0.0
-    for _ in range(20):
-        simulation.step(int(round(duration / dt / 20)))
+    for _ in range(samples):
+        simulation.step(int(round(duration / dt / samples)))
         drift = max(drift, abs(msys.energies(simulation.context)["total"] - e0["total"]))
     return drift / abs(e0["dipole"])
+
+
+def energy_drift(dt):
+    return max_energy_drift(build_magnet_system(perturbed_ring(), contact_stiffness=4.4e6), dt)
 
 
 def test_energy_conservation_is_second_order():
@@ -355,20 +359,14 @@ def test_blow_up_stops_with_advice_and_keeps_frames(tmp_path):
     assert frames.positions.shape[0] >= 1 and np.all(np.isfinite(frames.positions))
 
 
-def drift_with_idle_dissipation(dt, duration=2e-3):
+def drift_with_idle_dissipation(dt):
     """The perturbed ring floating 1 a above a frictional table (no gravity): the dissipative machinery runs every
     step (copy, overwrite, Rayleigh kick, BAOAB order) but the friction's normal load is zero."""
     assembly = perturbed_ring()
     assembly.positions[:, 2] = 2 * RADIUS
     msys = build_magnet_system(assembly, contact_stiffness=4.4e6, table=TableSettings(friction=0.5))
     assert msys.dissipative
-    simulation = create_simulation(msys, dt=dt, platform="CPU")
-    e0 = msys.energies(simulation.context)
-    drift = 0.0
-    for _ in range(20):
-        simulation.step(int(round(duration / dt / 20)))
-        drift = max(drift, abs(msys.energies(simulation.context)["total"] - e0["total"]))
-    return drift / abs(e0["dipole"])
+    return max_energy_drift(msys, dt)
 
 
 def test_dissipative_scheme_stays_second_order_when_dissipation_vanishes():
