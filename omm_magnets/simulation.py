@@ -85,10 +85,12 @@ def write_json(path, data) -> None:
 
 
 def prepare_output_directory(directory, overwrite: bool = False) -> Path:
-    """Create ``directory``; refuse to clobber an earlier run's trajectory unless ``overwrite``."""
+    """Create ``directory``; refuse to clobber an earlier run's trajectories (any ``.h5`` below it) unless
+    ``overwrite``."""
     directory = Path(directory)
-    if (directory / "trajectory.h5").exists() and not overwrite:
-        raise InputError(f"--out: {directory} already holds a trajectory.h5; choose another directory or "
-                         f"pass --overwrite")
+    earlier = sorted(directory.rglob("*.h5")) if directory.is_dir() else []
+    if earlier and not overwrite:
+        raise InputError(f"--out: {directory} already holds a run ({earlier[0].relative_to(directory)}); choose "
+                         f"another directory or pass --overwrite")
     directory.mkdir(parents=True, exist_ok=True)
     return directory

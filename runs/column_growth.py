@@ -25,6 +25,7 @@ import numpy as np
 import openmm
 
 from omm_magnets.arguments import add_sphere_arguments, bounded
+from omm_magnets.engine import PLATFORMS
 from omm_magnets.errors import InputError, SimulationDiverged, require
 
 SCENE = "column-growth"
@@ -48,7 +49,7 @@ def add_arguments(parser) -> None:
                         help="lean of each new sphere, rad (default 0.01)")
     parser.add_argument("--buckled-deflection", type=bounded(), default=2.0,
                         help="sideways tip displacement, in radii, that counts as buckled (default 2)")
-    parser.add_argument("--platform", choices=("Reference", "CPU", "OpenCL", "CUDA"), default="CPU",
+    parser.add_argument("--platform", choices=PLATFORMS, default="CPU",
                         help="OpenMM platform (default CPU)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
@@ -200,8 +201,6 @@ def main(args) -> int:
     require(args.start <= args.max_n, "--start", f"an integer in [2, --max-n = {args.max_n}]", args.start)
     column = MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity)
     out = prepare_output_directory(args.out, args.overwrite)
-    if any((out / "stages").glob("n*.h5")) and not args.overwrite:
-        raise InputError(f"--out: {out} already holds a column-growth run; choose another directory or --overwrite")
     (out / "stages").mkdir(exist_ok=True)
     for stale in (out / "stages").glob("n*.h5"):
         stale.unlink()
