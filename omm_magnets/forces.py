@@ -73,26 +73,27 @@ def hertz_contact_force(n, diameter, stiffness, clamped=(), offset=0.0):
     return force
 
 
+def _external_force(name, expression, parameters, particles):
+    """A ``CustomExternalForce`` named ``name`` with global ``parameters`` acting on ``particles``."""
+    force = openmm.CustomExternalForce(expression)
+    for parameter, value in parameters.items():
+        force.addGlobalParameter(parameter, float(value))
+    for i in particles:
+        force.addParticle(i, [])
+    force.setName(name)
+    return force
+
+
 def gravity_force(n, weight, clamped=()):
     """Uniform gravity along -z: ``U = m g z`` for each free centre. ``weight`` is ``m g`` in N."""
-    force = openmm.CustomExternalForce("weight*z")
-    force.addGlobalParameter("weight", weight)
-    for i in range(n):
-        if i not in clamped:
-            force.addParticle(i, [])
-    force.setName("gravity")
-    return force
+    free = [i for i in range(n) if i not in clamped]
+    return _external_force("gravity", "weight*z", {"weight": weight}, free)
 
 
 def field_force(n, moment_field):
     """Uniform external field: ``U = -m . B`` on each orientation particle; ``moment_field = |m| B`` in mJ."""
-    force = openmm.CustomExternalForce("-(mBx*x + mBy*y + mBz*z)")
-    for name, value in zip(("mBx", "mBy", "mBz"), moment_field):
-        force.addGlobalParameter(name, float(value))
-    for i in range(n):
-        force.addParticle(n + i, [])
-    force.setName("field")
-    return force
+    parameters = dict(zip(("mBx", "mBy", "mBz"), moment_field))
+    return _external_force("field", "-(mBx*x + mBy*y + mBz*z)", parameters, range(n, 2 * n))
 
 
 def table_force(n, radius, stiffness, clamped=()):
@@ -100,14 +101,9 @@ def table_force(n, radius, stiffness, clamped=()):
 
     ``stiffness`` is ``k_t`` in N / mm^1.5 (sphere on a flat of the same material: ``sqrt(2)`` times the pair constant).
     """
-    force = openmm.CustomExternalForce("0.4*k_table*max(0, a_table - z)^2.5")
-    force.addGlobalParameter("k_table", stiffness)
-    force.addGlobalParameter("a_table", radius)
-    for i in range(n):
-        if i not in clamped:
-            force.addParticle(i, [])
-    force.setName("table")
-    return force
+    free = [i for i in range(n) if i not in clamped]
+    return _external_force("table", "0.4*k_table*max(0, a_table - z)^2.5",
+                           {"k_table": stiffness, "a_table": radius}, free)
 
 
 def position_copy_force(n):

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from omm_magnets.arguments import add_sphere_arguments, bounded
+from omm_magnets.engine import PLATFORMS
 from omm_magnets.errors import require
 
 SCENE = "column"
@@ -45,7 +46,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--dt", type=bounded(unit="s"), default=2e-5, help="dynamics: time step, s (default 2e-5)")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=5.0,
                         help="dynamics: viscous damping rate, 1/s (default 5)")
-    parser.add_argument("--platform", choices=("Reference", "CPU", "OpenCL", "CUDA"), default="CPU")
+    parser.add_argument("--platform", choices=PLATFORMS, default="CPU", help="OpenMM platform (default CPU)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
