@@ -43,7 +43,10 @@ from omm_magnets.errors import require
 from omm_magnets.native.build import NativeBuildError, ensure_built
 
 __all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
-           "FORCE_TYPE", "CONTACT_FORCE_TYPE"]
+           "FORCE_TYPE", "CONTACT_FORCE_TYPE",
+           # the native rigid-dipole integrator (omm_magnets.native.integrator)
+           "native_rigid_dipole_integrator", "native_integrator_for_system", "Dissipation", "TableFriction",
+           "ContactDamping", "fastest_platform", "INTEGRATOR_TYPE"]
 
 FORCE_TYPE = "MagnetDipoleForce"
 DEFAULT_PARAMETER = "k_dip"
@@ -168,3 +171,9 @@ def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_
     force = openmm.XmlSerializer.deserialize(xml)
     force.setName("contact")
     return force
+
+
+# The native integrator lives in its own module (it imports load_plugin from here).
+from omm_magnets.native.integrator import (  # noqa: E402
+    INTEGRATOR_TYPE, ContactDamping, Dissipation, TableFriction, fastest_platform, native_integrator_for_system,
+    native_rigid_dipole_integrator)

@@ -224,6 +224,9 @@ public:
 // Defined in magnet_contact_force.cpp (the Hertz contact force, same library).
 void registerContactKernelFactory(OpenMM::Platform& platform);
 void registerContactSerializationProxy();
+// Defined in magnet_integrator.cpp (the rigid-dipole Integrator, same library).
+void registerIntegratorKernelFactory(OpenMM::Platform& platform);
+void registerIntegratorSerializationProxy();
 
 }  // namespace MagnetPlugin
 
@@ -238,6 +241,7 @@ extern "C" __attribute__((visibility("default"))) void registerKernelFactories()
             platform.registerKernelFactory(MagnetPlugin::CalcMagnetDipoleForceKernel::Name(),
                                            new MagnetPlugin::MagnetKernelFactory());
             MagnetPlugin::registerContactKernelFactory(platform);
+            MagnetPlugin::registerIntegratorKernelFactory(platform);
         } catch (const std::exception&) {
             // This platform is not installed: nothing to register for it.
         }
@@ -248,7 +252,8 @@ extern "C" __attribute__((visibility("default"), constructor)) void registerMagn
     OpenMM::SerializationProxy::registerProxy(typeid(MagnetPlugin::MagnetDipoleForce),
                                               new MagnetPlugin::MagnetDipoleForceProxy());
     MagnetPlugin::registerContactSerializationProxy();
+    MagnetPlugin::registerIntegratorSerializationProxy();
 }
 
 /* Lets Python check that the loaded library is the one it built. */
-extern "C" __attribute__((visibility("default"))) int magnetDipolePluginAbiVersion() { return 2; }
+extern "C" __attribute__((visibility("default"))) int magnetDipolePluginAbiVersion() { return 3; }

@@ -1,0 +1,241 @@
+r"""The native rigid-dipole integrator: one compiled OpenMM ``Integrator`` step (CPU and Reference platforms).
+
+It performs exactly the step of :func:`omm_magnets.integrators.rigid_dipole_integrator` (same operations, same
+order, so the two agree to round-off) in one C++ call per step instead of ~30 interpreted per-DOF computations,
+and computes the velocity-dependent forces (table friction, contact damping) itself from the velocities, so a
+dissipative system needs no slot particles and no Rayleigh-function force groups.
+
+Particle layout (:mod:`omm_magnets.forces`): for ``n`` spheres, particles ``0..n-1`` are centres (mass ``m``),
+``n..2n-1`` orientation particles: position = unit dipole :math:`\hat m`, velocity slot = angular velocity
+:math:`\omega`, mass = moment of inertia ``I``. Particles ``2n..`` (slot particles, if the system has them) are
+never moved. Equations of motion of an isotropic rigid sphere:
+
+.. math:: \dot r = v,\quad m\dot v = F + F_d,\qquad \dot{\hat m} = \omega\times\hat m,\quad
+          I\dot\omega = \hat m\times f_{\hat m} + T_d,
+
+``F`` and ``f_m`` the forces of the integration force groups on the centre and on the orientation particle,
+``F_d, T_d`` the dissipative force and torque. One step of size ``h`` (``K`` the kick mask: 0 for a clamped
+sphere; with ``planar`` the centres move in x, y and omega is about z only):
+
+1. ``v += K (h/2) F/m``, ``omega += K (h/2) (m_hat x f_m)/I``;
+2. drift ``h/2``: ``x += (h/2) v``, ``m_hat <- R(omega, h/2) m_hat`` (exact Rodrigues rotation by
+   ``|omega| h/2`` about omega);
+3. dissipative kick (only with ``dissipation``): ``v += K h F_d/m``, ``omega += K h T_d/I``;
+4. drag: ``v, omega *= exp(-drag_rate h)``;
+5. drift ``h/2``; forces at the new positions (the only force evaluation of the step: the integrator keeps the
+   forces for the next step's first kick); 6. the second half kick.
+
+Without dissipation steps 2-5 are one full drift followed by the drag, as in the ``CustomIntegrator``. The
+conservative scheme is symplectic and second order (energy error ~ h^2).
+
+Dissipation (:class:`Dissipation`), at the mid-step positions and with the velocities after step 1: the same
+forces as the Rayleigh functions of :func:`omm_magnets.forces.table_friction_dissipation` (Coulomb friction at
+each free sphere's table contact as the exact stick-slip impulse, kappa = 7/(2m)) and
+:func:`omm_magnets.forces.contact_damping_dissipation` (normal damping ``F = -c (d0 - r)^{1/4} v_n n`` at sphere
+contacts, pairs not both clamped).
+
+Units are OpenMM's internal units as used by :mod:`omm_magnets.forces` (mm, ms, g; N, mJ): the time step in ms,
+rates in 1/ms, lengths in mm, Hertz constants in N/mm^1.5.
+
+The integrator is created by deserialising its XML with ``openmm.XmlSerializer`` (there is no SWIG wrapper), so
+Python sees an ``openmm.Integrator``: ``step``, ``getStepSize``/``setStepSize`` (the friction impulse follows the
+current step size) and ``get/setIntegrationForceGroups`` work, and ``openmm.Context`` and ``openmm.app.Simulation``
+take it. Its other settings are fixed at creation. It needs the CPU or Reference platform and a system with no
+constraints and no virtual sites.
+
+Usage::
+
+    from omm_magnets.native import native_integrator_for_system
+    integrator = native_integrator_for_system(msys, dt=2e-6)       # SI step, settings from the MagnetSystem
+    simulation = openmm.app.Simulation(msys.topology, msys.system, integrator, platform)
+    msys.set_state(simulation.context)
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
+
+import openmm
+
+from omm_magnets.errors import require
+from omm_magnets.native import load_plugin
+
+__all__ = ["INTEGRATOR_TYPE", "TableFriction", "ContactDamping", "Dissipation", "native_rigid_dipole_integrator",
+           "native_integrator_for_system", "integrator_xml", "fastest_platform", "REFERENCE_BELOW"]
+
+INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
+
+#: Below this many spheres the Reference platform runs the native integrator faster than the CPU platform (the CPU
+#: platform's fixed cost per force evaluation outweighs its threads); measured in docs/native_integrator.md.
+REFERENCE_BELOW = 400
+
+
+@dataclass(frozen=True)
+class TableFriction:
+    """Coulomb friction at the table contact of each free sphere (internal units).
+
+    Parameters
+    ----------
+    coefficient : float
+        Coulomb ``mu`` (> 0).
+    stiffness : float
+        Hertz constant of the sphere-table contact ``k_t``, N/mm^1.5: normal force ``N = k_t max(0, a - z)^{3/2}``.
+    radius : float
+        Sphere radius ``a``, mm (the table is ``z = 0``, the contact point ``-a z_hat`` from the centre).
+    mass : float
+        Sphere mass ``m``, g: an impulse ``J`` at the contact point changes the slip by ``kappa J``,
+        ``kappa = 1/m + a^2/I = 7/(2m)``.
+    """
+
+    coefficient: float
+    stiffness: float
+    radius: float
+    mass: float
+
+    def __post_init__(self):
+        for name in ("coefficient", "stiffness", "radius", "mass"):
+            value = getattr(self, name)
+            require(isinstance(value, numbers.Real) and math.isfinite(value) and value > 0,
+                    f"table_friction.{name}", "a finite number > 0", value)
+
+
+@dataclass(frozen=True)
+class ContactDamping:
+    """Normal damping at sphere-sphere contacts, ``F_j = -F_i = -c (d0 - r)^{1/4} v_n n`` for ``r < d0``.
+
+    Parameters
+    ----------
+    coefficient : float
+        ``c`` (internal units: g / (ms mm^{1/4})), e.g. ``damping_for_restitution(e) * sqrt(m k / 2)``.
+    contact_distance : float
+        ``d0 = 2a + offset``, mm (the contact force's).
+    """
+
+    coefficient: float
+    contact_distance: float
+
+    def __post_init__(self):
+        for name in ("coefficient", "contact_distance"):
+            value = getattr(self, name)
+            require(isinstance(value, numbers.Real) and math.isfinite(value) and value > 0,
+                    f"contact_damping.{name}", "a finite number > 0", value)
+
+
+@dataclass(frozen=True)
+class Dissipation:
+    """The velocity-dependent forces the native integrator applies between its half drifts (either may be None)."""
+
+    table_friction: TableFriction | None = None
+    contact_damping: ContactDamping | None = None
+
+
+def _group_mask(groups):
+    if groups is None:
+        return -1
+    mask = 0
+    for group in groups:
+        require(isinstance(group, numbers.Integral) and 0 <= group < 32, "groups", "force groups in 0..31", group)
+        mask |= 1 << int(group)
+    return mask - (1 << 32) if mask >= 1 << 31 else mask      # the C++ int of the bit mask
+
+
+def integrator_xml(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0, groups=None,
+                   dissipation: Dissipation | None = None) -> str:
+    """The XML that ``openmm.XmlSerializer`` turns into a ``MagnetRigidDipoleIntegrator``."""
+    friction = dissipation.table_friction if dissipation else None
+    damping = dissipation.contact_damping if dissipation else None
+    spheres = "".join(f'<Sphere index="{int(i)}"/>' for i in clamped)
+    attributes = {
+        "version": 1, "stepSize": float(timestep), "constraintTolerance": 1e-5,
+        "integrationForceGroups": _group_mask(groups), "numSpheres": int(n_spheres), "planar": int(bool(planar)),
+        "dragRate": float(drag_rate),
+        "frictionCoefficient": friction.coefficient if friction else 0.0,
+        "tableStiffness": friction.stiffness if friction else 0.0,
+        "radius": friction.radius if friction else 0.0,
+        "kappa": 3.5 / friction.mass if friction else 0.0,
+        "dampingCoefficient": damping.coefficient if damping else 0.0,
+        "contactDistance": damping.contact_distance if damping else 0.0,
+    }
+    text = " ".join(f"{key}={quoteattr(repr(value) if isinstance(value, float) else str(value))}"
+                    for key, value in attributes.items())
+    return (f'<?xml version="1.0" ?>\n<Integrator type="{INTEGRATOR_TYPE}" {text}>'
+            f'<Clamped>{spheres}</Clamped></Integrator>\n')
+
+
+def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0, groups=None,
+                                   dissipation: Dissipation | None = None) -> openmm.Integrator:
+    """The native rigid-dipole integrator (see the module docstring for the step), internal units.
+
+    Parameters
+    ----------
+    timestep : float
+        Step ``h``, ms (> 0).
+    n_spheres : int
+        Number of spheres ``n``: centres ``0..n-1``, orientation particles ``n..2n-1``.
+    clamped : sequence of int
+        Spheres whose centre and dipole never move (kick mask 0; their velocities must be zero, as
+        :meth:`MagnetSystem.set_state` sets them). Table friction skips them; damping skips pairs of two.
+    planar : bool
+        Lock the centres to their plane (no z kick) and the angular velocities to z.
+    drag_rate : float
+        Global viscous drag, 1/ms (>= 0): every velocity decays as ``exp(-drag_rate t)``.
+    groups : iterable of int, optional
+        Force groups that drive the motion (``MagnetSystem.conservative_groups``); default all groups. A system
+        built with slot particles and Rayleigh-function groups (``msys.dissipative``) must pass its conservative
+        groups, or the auxiliary forces would act.
+    dissipation : Dissipation, optional
+        Table friction and/or contact damping computed in the kernel.
+
+    Returns an ``openmm.Integrator`` (the base class in Python). Raises :class:`NativeBuildError` if the plugin
+    is unavailable (see :func:`omm_magnets.native.native_available`).
+    """
+    require(isinstance(timestep, numbers.Real) and math.isfinite(timestep) and timestep > 0,
+            "timestep", "a finite number > 0 (ms)", timestep)
+    require(isinstance(n_spheres, numbers.Integral) and n_spheres >= 0, "n_spheres", "an integer >= 0", n_spheres)
+    require(isinstance(drag_rate, numbers.Real) and math.isfinite(drag_rate) and drag_rate >= 0,
+            "drag_rate", "a finite number >= 0 (1/ms)", drag_rate)
+    clamped = sorted({int(i) for i in clamped})
+    require(all(0 <= i < n_spheres for i in clamped), "clamped", f"sphere indices in 0..{n_spheres - 1}", clamped)
+    require(dissipation is None or isinstance(dissipation, Dissipation), "dissipation", "a Dissipation or None",
+            dissipation)
+    load_plugin()
+    return openmm.XmlSerializer.deserialize(
+        integrator_xml(timestep, n_spheres, clamped, planar, drag_rate, groups, dissipation))
+
+
+def native_integrator_for_system(msys, dt: float) -> openmm.Integrator:
+    """The native integrator of a :class:`omm_magnets.engine.MagnetSystem`, time step ``dt`` in s.
+
+    Reads the planar lock, clamps, drag, integration groups and the dissipative terms (table friction, restitution)
+    from ``msys`` and its ``parameters``, with the same constants as :func:`omm_magnets.engine.build_magnet_system`
+    gives the custom path's Rayleigh forces, so the two integrators run the same model.
+    """
+    from omm_magnets import units
+    from omm_magnets.restitution import damping_for_restitution
+
+    p = msys.parameters
+    sphere = msys.units
+    a = msys.assembly.radius
+    mass = units.mass_to_omm(sphere.mass)
+    friction = damping = None
+    table = p.get("table")
+    if table and table.get("friction", 0) > 0:
+        k_table_si = table.get("stiffness") or math.sqrt(2) * p["contact_stiffness"]
+        friction = TableFriction(table["friction"], units.hertz_stiffness_to_omm(k_table_si),
+                                 units.length_to_omm(a), mass)
+    restitution = p.get("restitution")
+    if restitution is not None and restitution < 1:
+        k = units.hertz_stiffness_to_omm(p["contact_stiffness"])
+        coefficient = damping_for_restitution(restitution) * math.sqrt(0.5 * mass * k)   # reduced mass m/2
+        damping = ContactDamping(coefficient, units.length_to_omm(2 * a) + units.length_to_omm(p.get("contact_offset", 0.0)))
+    dissipation = Dissipation(friction, damping) if friction or damping else None
+    return native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.assembly.clamped, msys.planar,
+                                          msys.drag_rate, msys.conservative_groups, dissipation)
+
+
+def fastest_platform(n_spheres: int) -> str:
+    """"Reference" below :data:`REFERENCE_BELOW` spheres, else "CPU": the faster platform for the native forces
+    and integrator at that size (the CPU platform's fixed cost per force evaluation only pays at large N)."""
+    return "Reference" if n_spheres < REFERENCE_BELOW else "CPU"

@@ -1,0 +1,403 @@
+/* MagnetRigidDipoleIntegrator: the rigid-dipole step of omm_magnets.integrators.rigid_dipole_integrator as a native
+ * OpenMM Integrator (CPU and Reference platforms), with table friction and normal contact damping computed in the
+ * kernel from the velocities (no slot particles, no Rayleigh-function force groups).
+ *
+ * Particle layout (omm_magnets.forces): centres 0..n-1 (mass m_i), orientation particles n..2n-1 whose position is
+ * the unit dipole m_hat, whose velocity slot holds the angular velocity omega and whose mass is the moment of
+ * inertia I. Particles 2n.. (slot particles of the custom dissipative path) are never moved.
+ *
+ * One step of size h (OpenMM's stepSize), F the forces of the integration force groups, f_m the force on m_hat:
+ *
+ *   v     += K (h/2) F / m                  (centres)     omega += K (h/2) (m_hat x f_m) / I   (orientations)
+ *   x     += (h/2) v                        (centres)     m_hat  = R(omega, h/2) m_hat          (exact Rodrigues)
+ *   v     += K h F_d / m,  omega += K h T_d / I            (dissipative kick; only with friction or damping)
+ *   v, omega *= exp(-drag h)                                (global drag)
+ *   x     += (h/2) v                                      m_hat  = R(omega, h/2) m_hat
+ *   F <- forces at the new positions
+ *   v     += K (h/2) F / m,  omega += K (h/2) (m_hat x f_m) / I
+ *
+ * Without dissipation the two half drifts are one full drift (as in the CustomIntegrator). K is the per-component
+ * kick mask: 0 for clamped spheres; with the planar lock centres move in x, y and omega turns about z only.
+ * R(omega, t) m = m cos(w t) + (omega x m) sin(w t)/w + omega (omega.m)(1 - cos(w t))/w^2, w = |omega|.
+ *
+ * Dissipation, evaluated at the mid-step positions with the velocities after the first half kick, exactly the
+ * forces -dR/dv of the Rayleigh functions of omm_magnets.forces:
+ *   table friction (forces.table_friction_dissipation): slip s = (v_x - a w_y, v_y + a w_x) of the contact point,
+ *     N = k_t max(0, a - z)^{3/2}, s* = kappa mu N h, kappa = 7/(2 m) (= 3.5/m); F = -s/(kappa h) if |s| <= s*
+ *     (sticking exactly) else -mu N s/|s|; the torque is (-a z_hat) x F.
+ *   contact damping (forces.contact_damping_dissipation): for r = |x_j - x_i| < d0, n = (x_j - x_i)/r,
+ *     v_n = (v_j - v_i).n, F_j = -F_i = -c (d0 - r)^{1/4} v_n n.
+ *
+ * The integrator keeps the forces of its last evaluation, so a step costs one force evaluation (the positions or
+ * parameters changing through the Context invalidates them). Python creates it by deserialising its XML (the
+ * serialization proxy below); there is no SWIG wrapper.
+ */
+#include "openmm/Integrator.h"
+#include "openmm/KernelImpl.h"
+#include "openmm/KernelFactory.h"
+#include "openmm/OpenMMException.h"
+#include "openmm/Platform.h"
+#include "openmm/System.h"
+#include "openmm/Vec3.h"
+#include "openmm/internal/ContextImpl.h"
+#include "openmm/reference/ReferencePlatform.h"
+#include "openmm/serialization/SerializationNode.h"
+#include "openmm/serialization/SerializationProxy.h"
+
+#include <cmath>
+#include <string>
+#include <typeinfo>
+#include <vector>
+
+namespace MagnetPlugin {
+
+using OpenMM::ContextImpl;
+using OpenMM::Vec3;
+
+/** Settings of the integrator (everything but the step size and force groups, which the base class keeps). */
+struct RigidDipoleSettings {
+    int numSpheres = 0;
+    bool planar = false;
+    double dragRate = 0.0;               // 1/time
+    std::vector<int> clamped;
+    // Table friction (mu <= 0: none).
+    double frictionCoefficient = 0.0, tableStiffness = 0.0, radius = 0.0, kappa = 0.0;
+    // Normal damping at sphere contacts (coefficient <= 0: none).
+    double dampingCoefficient = 0.0, contactDistance = 0.0;
+};
+
+class MagnetRigidDipoleIntegrator;
+
+class IntegrateMagnetRigidDipoleStepKernel : public OpenMM::KernelImpl {
+public:
+    static std::string Name() { return "IntegrateMagnetRigidDipoleStep"; }
+    IntegrateMagnetRigidDipoleStepKernel(std::string name, const OpenMM::Platform& platform)
+        : KernelImpl(name, platform) {}
+    virtual void initialize(const OpenMM::System& system, const RigidDipoleSettings& settings) = 0;
+    virtual void execute(ContextImpl& context, double stepSize, int groups, int steps) = 0;
+    virtual void invalidateForces() = 0;
+    virtual double computeKineticEnergy(ContextImpl& context) = 0;
+};
+
+class MagnetRigidDipoleIntegrator : public OpenMM::Integrator {
+public:
+    MagnetRigidDipoleIntegrator(double stepSize, const RigidDipoleSettings& settings) : settings(settings) {
+        if (settings.numSpheres < 0)
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: numSpheres must be >= 0");
+        for (int i : settings.clamped)
+            if (i < 0 || i >= settings.numSpheres)
+                throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: clamped sphere index out of range");
+        setStepSize(stepSize);
+        setConstraintTolerance(1e-5);
+    }
+    const RigidDipoleSettings& getSettings() const { return settings; }
+    void step(int steps) override {
+        if (context == nullptr)
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: not bound to a Context");
+        if (steps > 0)
+            kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().execute(*context, getStepSize(),
+                                                                          getIntegrationForceGroups(), steps);
+    }
+protected:
+    void initialize(ContextImpl& contextRef) override {
+        const OpenMM::System& system = contextRef.getSystem();
+        if (system.getNumParticles() < 2 * settings.numSpheres)
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the System needs at least 2 n particles");
+        if (system.getNumConstraints() > 0)
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the System must have no constraints");
+        for (int i = 0; i < system.getNumParticles(); i++)
+            if (system.isVirtualSite(i))
+                throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the System must have no virtual sites");
+        for (int i = 0; i < 2 * settings.numSpheres; i++)
+            if (system.getParticleMass(i) <= 0)
+                throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: centres and orientation particles "
+                                              "need mass > 0");
+        if (owner != nullptr && &contextRef.getOwner() != owner)
+            throw OpenMM::OpenMMException("This Integrator is already bound to a context");
+        context = &contextRef;
+        owner = &contextRef.getOwner();
+        kernel = contextRef.getPlatform().createKernel(IntegrateMagnetRigidDipoleStepKernel::Name(), contextRef);
+        kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().initialize(system, settings);
+        hasKernel = true;
+    }
+    void cleanup() override {
+        kernel = OpenMM::Kernel();
+        hasKernel = false;
+    }
+    std::vector<std::string> getKernelNames() override { return {IntegrateMagnetRigidDipoleStepKernel::Name()}; }
+    void stateChanged(OpenMM::State::DataType changed) override {
+        if (changed != OpenMM::State::Velocities && hasKernel)
+            kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().invalidateForces();
+    }
+    double computeKineticEnergy() override {
+        return kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().computeKineticEnergy(*context);
+    }
+    bool kineticEnergyRequiresForce() const override { return false; }
+private:
+    RigidDipoleSettings settings;
+    OpenMM::Kernel kernel;
+    bool hasKernel = false;
+};
+
+/** Rotate m about omega by the angle |omega| h (the CustomIntegrator's expression, same operation order). */
+static inline Vec3 rotate(const Vec3& m, const Vec3& w, double h) {
+    const double wn = std::sqrt(w.dot(w));
+    double c, s1, s2;
+    if (wn != 0.0) {
+        const double angle = wn * h;
+        c = std::cos(angle);
+        s1 = std::sin(angle) / wn;
+        s2 = (1.0 - c) / (wn * wn);
+    } else {
+        c = 1.0;
+        s1 = h;
+        s2 = 0.5 * h * h;
+    }
+    return m * c + w.cross(m) * s1 + w * w.dot(m) * s2;
+}
+
+/** The kernel for the CPU and Reference platforms (both keep positions, velocities and forces in
+ *  ReferencePlatform::PlatformData, in double precision). */
+class CpuIntegrateMagnetRigidDipoleStepKernel : public IntegrateMagnetRigidDipoleStepKernel {
+public:
+    CpuIntegrateMagnetRigidDipoleStepKernel(std::string name, const OpenMM::Platform& platform)
+        : IntegrateMagnetRigidDipoleStepKernel(name, platform) {}
+
+    void initialize(const OpenMM::System& system, const RigidDipoleSettings& s) override {
+        settings = s;
+        const int n = s.numSpheres;
+        numParticles = system.getNumParticles();
+        mass.resize(2 * n);
+        for (int i = 0; i < 2 * n; i++)
+            mass[i] = system.getParticleMass(i);
+        kick.assign(2 * n, Vec3(1, 1, 1));
+        if (s.planar)
+            for (int i = 0; i < n; i++) {
+                kick[i] = Vec3(1, 1, 0);
+                kick[n + i] = Vec3(0, 0, 1);
+            }
+        isClamped.assign(n, 0);
+        for (int i : s.clamped) {
+            isClamped[i] = 1;
+            kick[i] = Vec3(0, 0, 0);
+            kick[n + i] = Vec3(0, 0, 0);
+        }
+        friction = s.frictionCoefficient > 0;
+        damping = s.dampingCoefficient > 0;
+        dissipation.assign(2 * n, Vec3());
+        savedForces.assign(numParticles, Vec3());
+        forcesValid = false;
+    }
+
+    void invalidateForces() override { forcesValid = false; }
+
+    double computeKineticEnergy(ContextImpl& context) override {
+        auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
+        const std::vector<Vec3>& vel = *data->velocities;
+        double energy = 0.0;
+        for (size_t i = 0; i < mass.size(); i++)
+            energy += mass[i] * vel[i].dot(vel[i]);
+        return 0.5 * energy;
+    }
+
+    void execute(ContextImpl& context, double dt, int groups, int steps) override {
+        auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
+        std::vector<Vec3>& pos = *data->positions;
+        std::vector<Vec3>& vel = *data->velocities;
+        std::vector<Vec3>& force = *data->forces;
+        const int n = settings.numSpheres;
+        const bool dissipative = friction || damping;
+        const double dragFactor = settings.dragRate != 0.0 ? std::exp(-settings.dragRate * dt) : 1.0;
+        for (int step = 0; step < steps; step++) {
+            if (context.updateContextState())
+                forcesValid = false;
+            if (!forcesValid || groups != forceGroups) {
+                context.calcForcesAndEnergy(true, false, groups);
+                savedForces = force;
+                forceGroups = groups;
+            }
+            halfKick(pos, vel, dt);
+            if (dissipative) {
+                drift(pos, vel, 0.5 * dt);
+                dissipativeKick(pos, vel, dt);
+                if (dragFactor != 1.0)
+                    applyDrag(vel, dragFactor);
+                drift(pos, vel, 0.5 * dt);
+            } else {
+                drift(pos, vel, 1.0 * dt);
+                if (dragFactor != 1.0)
+                    applyDrag(vel, dragFactor);
+            }
+            context.calcForcesAndEnergy(true, false, groups);
+            savedForces = force;
+            forceGroups = groups;
+            forcesValid = true;
+            halfKick(pos, vel, dt);
+            data->time += dt;
+            data->stepCount++;
+        }
+    }
+
+private:
+    void halfKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt) const {
+        const int n = settings.numSpheres;
+        const double half = 0.5 * dt;
+        for (int i = 0; i < n; i++) {
+            const Vec3& k = kick[i];
+            const Vec3& f = savedForces[i];
+            for (int d = 0; d < 3; d++)
+                vel[i][d] = vel[i][d] + k[d] * half * f[d] / mass[i];
+        }
+        for (int i = n; i < 2 * n; i++) {
+            const Vec3& k = kick[i];
+            const Vec3 torque = pos[i].cross(savedForces[i]);
+            for (int d = 0; d < 3; d++)
+                vel[i][d] = vel[i][d] + k[d] * half * torque[d] / mass[i];
+        }
+    }
+
+    void drift(std::vector<Vec3>& pos, const std::vector<Vec3>& vel, double h) const {
+        const int n = settings.numSpheres;
+        for (int i = 0; i < n; i++)
+            pos[i] = pos[i] + vel[i] * h;
+        for (int i = n; i < 2 * n; i++)
+            pos[i] = rotate(pos[i], vel[i], h);
+    }
+
+    static void applyDrag(std::vector<Vec3>& vel, double factor) {
+        // Every particle, as the CustomIntegrator's "v = v*exp(-rate*dt)" (slot particles have v = 0).
+        for (Vec3& v : vel)
+            v = v * factor;
+    }
+
+    void dissipativeKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt) {
+        const int n = settings.numSpheres;
+        for (int i = 0; i < 2 * n; i++)
+            dissipation[i] = Vec3();
+        if (friction) {
+            const double a = settings.radius, mu = settings.frictionCoefficient, kappa = settings.kappa;
+            for (int i = 0; i < n; i++) {
+                if (isClamped[i])
+                    continue;
+                const double depth = a - pos[i][2];
+                if (!(depth > 0))
+                    continue;
+                const double normal = settings.tableStiffness * depth * std::sqrt(depth);
+                const Vec3& v = vel[i];
+                const Vec3& w = vel[n + i];
+                const double sx = v[0] - a * w[1], sy = v[1] + a * w[0];
+                const double slip2 = sx * sx + sy * sy;
+                const double slip = std::sqrt(slip2 + 1e-300);
+                const double sStar = kappa * mu * normal * dt;
+                // dR/ds: sticking (the impulse stops the slip exactly) or sliding (Coulomb).
+                const double g = slip <= sStar ? 1.0 / (kappa * dt) : mu * normal / slip;
+                const double gx = g * sx, gy = g * sy;
+                dissipation[i] += Vec3(-gx, -gy, 0.0);
+                dissipation[n + i] += Vec3(-a * gy, a * gx, 0.0);    // -dR/domega = (-a z) x F
+            }
+        }
+        if (damping) {
+            const double d0 = settings.contactDistance, d0Squared = d0 * d0, c = settings.dampingCoefficient;
+            for (int i = 0; i < n; i++) {
+                const Vec3 xi = pos[i], vi = vel[i];
+                for (int j = i + 1; j < n; j++) {
+                    const Vec3 r = pos[j] - xi;
+                    const double r2 = r.dot(r);
+                    if (!(r2 < d0Squared) || (isClamped[i] && isClamped[j]))
+                        continue;
+                    const double dist = std::sqrt(r2);
+                    if (dist == 0.0)
+                        continue;
+                    const double vn = (vel[j] - vi).dot(r) / dist;
+                    const double delta = d0 - dist;
+                    const Vec3 f = r * (c * std::sqrt(std::sqrt(delta)) * vn / dist);
+                    dissipation[i] += f;
+                    dissipation[j] -= f;
+                }
+            }
+        }
+        for (int i = 0; i < 2 * n; i++) {
+            const Vec3& k = kick[i];
+            for (int d = 0; d < 3; d++)
+                if (k[d] != 0.0)
+                    vel[i][d] = vel[i][d] + dt * dissipation[i][d] / mass[i];
+        }
+    }
+
+    RigidDipoleSettings settings;
+    int numParticles = 0;
+    std::vector<double> mass;
+    std::vector<Vec3> kick, dissipation, savedForces;
+    std::vector<char> isClamped;
+    bool friction = false, damping = false, forcesValid = false;
+    int forceGroups = 0;
+};
+
+class MagnetIntegratorKernelFactory : public OpenMM::KernelFactory {
+public:
+    OpenMM::KernelImpl* createKernelImpl(std::string name, const OpenMM::Platform& platform,
+                                         ContextImpl& context) const override {
+        if (name == IntegrateMagnetRigidDipoleStepKernel::Name())
+            return new CpuIntegrateMagnetRigidDipoleStepKernel(name, platform);
+        throw OpenMM::OpenMMException("MagnetIntegratorKernelFactory: unknown kernel " + name);
+    }
+};
+
+class MagnetRigidDipoleIntegratorProxy : public OpenMM::SerializationProxy {
+public:
+    MagnetRigidDipoleIntegratorProxy() : SerializationProxy("MagnetRigidDipoleIntegrator") {}
+    void serialize(const void* object, OpenMM::SerializationNode& node) const override {
+        const auto& integrator = *reinterpret_cast<const MagnetRigidDipoleIntegrator*>(object);
+        const RigidDipoleSettings& s = integrator.getSettings();
+        node.setIntProperty("version", 1);
+        node.setDoubleProperty("stepSize", integrator.getStepSize());
+        node.setDoubleProperty("constraintTolerance", integrator.getConstraintTolerance());
+        node.setIntProperty("integrationForceGroups", integrator.getIntegrationForceGroups());
+        node.setIntProperty("numSpheres", s.numSpheres);
+        node.setBoolProperty("planar", s.planar);
+        node.setDoubleProperty("dragRate", s.dragRate);
+        node.setDoubleProperty("frictionCoefficient", s.frictionCoefficient);
+        node.setDoubleProperty("tableStiffness", s.tableStiffness);
+        node.setDoubleProperty("radius", s.radius);
+        node.setDoubleProperty("kappa", s.kappa);
+        node.setDoubleProperty("dampingCoefficient", s.dampingCoefficient);
+        node.setDoubleProperty("contactDistance", s.contactDistance);
+        OpenMM::SerializationNode& clamped = node.createChildNode("Clamped");
+        for (int i : s.clamped)
+            clamped.createChildNode("Sphere").setIntProperty("index", i);
+    }
+    void* deserialize(const OpenMM::SerializationNode& node) const override {
+        if (node.getIntProperty("version") != 1)
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: unsupported serialization version");
+        RigidDipoleSettings s;
+        s.numSpheres = node.getIntProperty("numSpheres");
+        s.planar = node.getBoolProperty("planar", false);
+        s.dragRate = node.getDoubleProperty("dragRate", 0.0);
+        s.frictionCoefficient = node.getDoubleProperty("frictionCoefficient", 0.0);
+        s.tableStiffness = node.getDoubleProperty("tableStiffness", 0.0);
+        s.radius = node.getDoubleProperty("radius", 0.0);
+        s.kappa = node.getDoubleProperty("kappa", 0.0);
+        s.dampingCoefficient = node.getDoubleProperty("dampingCoefficient", 0.0);
+        s.contactDistance = node.getDoubleProperty("contactDistance", 0.0);
+        if (node.hasProperty("numSpheres"))
+            for (const auto& child : node.getChildren())
+                if (child.getName() == "Clamped")
+                    for (const auto& sphere : child.getChildren())
+                        s.clamped.push_back(sphere.getIntProperty("index"));
+        auto* integrator = new MagnetRigidDipoleIntegrator(node.getDoubleProperty("stepSize"), s);
+        integrator->setConstraintTolerance(node.getDoubleProperty("constraintTolerance", 1e-5));
+        integrator->setIntegrationForceGroups(node.getIntProperty("integrationForceGroups", -1));
+        return integrator;
+    }
+};
+
+void registerIntegratorKernelFactory(OpenMM::Platform& platform) {
+    platform.registerKernelFactory(IntegrateMagnetRigidDipoleStepKernel::Name(), new MagnetIntegratorKernelFactory());
+}
+
+void registerIntegratorSerializationProxy() {
+    OpenMM::SerializationProxy::registerProxy(typeid(MagnetRigidDipoleIntegrator),
+                                              new MagnetRigidDipoleIntegratorProxy());
+}
+
+}  // namespace MagnetPlugin

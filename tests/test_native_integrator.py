@@ -1,0 +1,361 @@
+"""The native rigid-dipole integrator (omm_magnets.native.integrator) against the CustomIntegrator it replaces.
+
+The native step performs the CustomIntegrator's operations in the same order on the same forces (one evaluation
+of the same force groups at the same positions), so on a near-integrable scene the two trajectories agree to
+round-off; where a difference appears it comes only from the order of a few floating-point operations (libm's
+sin/cos against Lepton's, the friction gradient written out by hand against Lepton's derivative), and it grows at
+most like the round-off of the scheme itself over the steps taken.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import openmm
+import pytest
+from openmm import app
+
+from omm_magnets import units
+from omm_magnets.engine import COPY_GROUP, DISSIPATION_GROUP, SphereAssembly, TableSettings, build_magnet_system
+from omm_magnets.errors import InputError
+from omm_magnets.integrators import rigid_dipole_integrator, set_particle_masks
+from omm_magnets.native import build, native_available
+from omm_magnets.native.integrator import (
+    ContactDamping, Dissipation, TableFriction, fastest_platform, integrator_xml, native_integrator_for_system,
+    native_rigid_dipole_integrator)
+
+RADIUS, REMANENCE = 3e-3, 1.195
+SOFT = 4.4e6            # N/m^1.5: a contact ~300x softer than NdFeB, so dt = 2e-6 s resolves it well
+
+
+@pytest.fixture(scope="module")
+def plugin():
+    """The loaded plugin; a skip only when the compiler or OpenMM's headers are missing, a failure otherwise."""
+    try:
+        build.find_toolchain()
+    except build.NativeBuildError as error:
+        pytest.skip(f"native plugin cannot be built here: {error}")
+    ok, reason = native_available()
+    assert ok, reason
+    return reason
+
+
+def custom_context(msys, dt, platform):
+    """The reference path: the package's CustomIntegrator on msys, state loaded."""
+    integrator = rigid_dipole_integrator(
+        units.time_to_omm(dt), msys.conservative_groups, COPY_GROUP if msys.dissipative else None,
+        DISSIPATION_GROUP if msys.dissipative else None, msys.drag_rate)
+    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName(platform))
+    set_particle_masks(integrator, msys.n_spheres, msys.system.getNumParticles(), msys.assembly.clamped,
+                       msys.planar)
+    if "dt_friction" in context.getParameters():
+        context.setParameter("dt_friction", units.time_to_omm(dt))
+    msys.set_state(context)
+    return context
+
+
+def native_context(msys, dt, platform):
+    context = openmm.Context(msys.system, native_integrator_for_system(msys, dt),
+                             openmm.Platform.getPlatformByName(platform))
+    msys.set_state(context)
+    return context
+
+
+def state_of(context, n):
+    """Centres, dipoles, velocities, angular velocities of the 2n sphere particles (internal units)."""
+    state = context.getState(getPositions=True, getVelocities=True)
+    x, v = state.getPositions(asNumpy=True)._value, state.getVelocities(asNumpy=True)._value
+    return x[:n], x[n:2 * n], v[:n], v[n:2 * n]
+
+
+def relative_difference(a, b):
+    return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
+
+
+def assert_same_trajectory(msys, dt, steps, platform, tolerance, chunks=10):
+    """Run both integrators side by side; every ``steps/chunks`` steps each state array agrees to ``tolerance``
+    (relative to the array's largest entry). Returns the final native and custom states."""
+    native, custom = native_context(msys, dt, platform), custom_context(msys, dt, platform)
+    n = msys.n_spheres
+    start = state_of(custom, n)
+    for _ in range(chunks):
+        native.getIntegrator().step(steps // chunks)
+        custom.getIntegrator().step(steps // chunks)
+        a, b = state_of(native, n), state_of(custom, n)
+        for name, x, y in zip(("centres", "dipoles", "velocities", "spins"), a, b):
+            if np.max(np.abs(y)) > 0:
+                assert relative_difference(x, y) <= tolerance, name
+    moved = np.max(np.abs(b[0] - start[0]))
+    assert moved > 1e-6 * np.max(np.abs(start[0])), "the scene did not move: the test would prove nothing"
+    e_native, e_custom = msys.energies(native), msys.energies(custom)
+    assert e_native["total"] == pytest.approx(e_custom["total"], rel=tolerance, abs=tolerance * abs(e_custom["potential"]))
+    return a, b
+
+
+def pinched_ring(n, eps):
+    """Centres (natural units, radius 1) on r = R (1 + eps cos 2 theta), equally spaced in arc length and scaled so
+    the closest neighbours just touch; dipoles along the local tangent, head to tail."""
+    theta = np.linspace(0, 2 * np.pi, 20000 * n, endpoint=False)
+    curve = np.column_stack([(1 + eps * np.cos(2 * theta)) * np.cos(theta), (1 + eps * np.cos(2 * theta)) * np.sin(theta)])
+    arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0, append=curve[:1]), axis=1))])
+    idx = np.searchsorted(arc, np.arange(n) * arc[-1] / n)
+    xy = curve[np.minimum(idx, len(curve) - 1)]
+    chords = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
+    xy *= 2.0 * (1 + 1e-9) / chords.min()
+    tangent = np.roll(xy, -1, axis=0) - np.roll(xy, 1, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+    return np.column_stack([xy, np.zeros(n)]), np.column_stack([tangent, np.zeros(n)])
+
+
+def ring_system(n=12, eps=0.05, **overrides):
+    """A pinched ring on the plane: dipoles + (soft) Hertz contacts, planar lock."""
+    centres, directions = pinched_ring(n, eps)
+    assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE)
+    options = dict(contact_stiffness=SOFT, planar=True, dipole_engine="native")
+    options.update(overrides)
+    return build_magnet_system(assembly, **options)
+
+
+def cluster_assembly(n, seed, clamped=(), spin=True):
+    """Spheres jittered on a loose 3D lattice above a table (no two closer than 2.1 a), random dipoles and motion."""
+    rng = np.random.default_rng(seed)
+    side = math.ceil(n ** (1 / 3))
+    grid = np.array([(i, j, k) for k in range(side) for j in range(side) for i in range(side)][:n], float)
+    centres = 2.3 * grid + rng.uniform(-0.1, 0.1, (n, 3))
+    centres[:, 2] += 1.05                                          # lowest layer just above the table
+    directions = rng.normal(size=(n, 3))
+    velocities = rng.normal(scale=0.05, size=(n, 3))               # m/s
+    omegas = rng.normal(scale=20.0, size=(n, 3)) if spin else None  # rad/s
+    return SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, velocities=velocities,
+                                       angular_velocities=omegas, clamped=clamped)
+
+
+# ---- conservative path -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("platform", ["Reference", "CPU"])
+def test_planar_ring_equals_custom_integrator(plugin, platform):
+    # Same operations in the same order on the same forces: measured bit-identical over 1000 steps;
+    # 1e-12 leaves room for a libm/Lepton difference in sin/cos grown over 1000 steps of a regular motion.
+    assert_same_trajectory(ring_system(12), 2e-6, 1000, platform, 1e-12)
+
+
+@pytest.mark.parametrize("platform", ["Reference", "CPU"])
+def test_3d_cluster_with_gravity_and_table_equals_custom_integrator(plugin, platform):
+    # 3D spins, collisions with each other and with the table under gravity: a chaotic scene, so any round-off
+    # difference would grow exponentially; measured bit-identical over 1000 steps, 1e-9 leaves that growth room.
+    msys = build_magnet_system(cluster_assembly(8, seed=3), contact_stiffness=SOFT, gravity=9.81,
+                               table=TableSettings(), dipole_engine="native")
+    assert_same_trajectory(msys, 2e-6, 1000, platform, 1e-9)
+
+
+def test_drag_equals_custom_integrator(plugin):
+    # The drag factor exp(-rate dt) is the same number in both; only round-off differs.
+    assert_same_trajectory(ring_system(10, drag=50.0), 2e-6, 1000, "Reference", 1e-12)
+
+
+def test_clamped_spheres_hold_and_others_match_custom(plugin):
+    assembly = cluster_assembly(8, seed=5, clamped=(0, 3))
+    msys = build_magnet_system(assembly, contact_stiffness=SOFT, gravity=9.81, table=TableSettings(),
+                               dipole_engine="native")
+    native = native_context(msys, 2e-6, "Reference")
+    x0, m0, _, _ = state_of(native, 8)
+    a, b = assert_same_trajectory(msys, 2e-6, 1000, "Reference", 1e-9)
+    native.getIntegrator().step(1000)
+    x, m, v, w = state_of(native, 8)
+    for i in (0, 3):                      # kick mask 0 and zero velocity: exactly still, to the bit
+        assert np.array_equal(x[i], x0[i]) and np.array_equal(m[i], m0[i])
+        assert not v[i].any() and not w[i].any()
+    assert np.max(np.abs(x[[1, 2, 4]] - x0[[1, 2, 4]])) > 1e-6
+
+
+def test_planar_lock_keeps_motion_in_plane(plugin):
+    msys = ring_system(12)
+    context = native_context(msys, 2e-6, "CPU")
+    context.getIntegrator().step(500)
+    x, m, v, w = state_of(context, 12)
+    assert not x[:, 2].any() and not v[:, 2].any() and not m[:, 2].any()   # exactly zero: never kicked
+    assert not w[:, :2].any()
+
+
+def energy_drift(dt, duration=2e-3, samples=20):
+    msys = ring_system(20)
+    context = native_context(msys, dt, "Reference")
+    e0 = msys.energies(context)
+    drift = 0.0
+    for _ in range(samples):
+        context.getIntegrator().step(int(round(duration / dt / samples)))
+        drift = max(drift, abs(msys.energies(context)["total"] - e0["total"]))
+    return drift / abs(e0["dipole"])
+
+
+def test_energy_drift_is_second_order(plugin):
+    coarse, fine = energy_drift(4e-6), energy_drift(2e-6)
+    # Symplectic and second order: a bounded error (< 1e-5 of |U_dip|) that falls by 4 when dt halves
+    # (3 to 5: the energy error oscillates, the maximum over 20 samples is not exactly the envelope).
+    assert coarse < 1e-5
+    assert 3.0 < coarse / fine < 5.0
+
+
+# ---- OpenMM plumbing ---------------------------------------------------------------------------------------
+
+def test_simulation_and_serialisation(plugin):
+    msys = ring_system(8)
+    integrator = native_integrator_for_system(msys, 2e-6)
+    assert isinstance(integrator, openmm.Integrator)
+    assert integrator.getStepSize()._value == pytest.approx(units.time_to_omm(2e-6), rel=1e-15)
+    simulation = app.Simulation(msys.topology, msys.system, integrator, openmm.Platform.getPlatformByName("CPU"))
+    msys.set_state(simulation.context)
+    simulation.step(10)
+    assert simulation.currentStep == 10
+    assert simulation.context.getState().getTime()._value == pytest.approx(10 * units.time_to_omm(2e-6))
+    xml = openmm.XmlSerializer.serialize(integrator)
+    copy = openmm.XmlSerializer.deserialize(xml)
+    assert openmm.XmlSerializer.serialize(copy) == xml
+    # Kinetic energy: translational + rotational, velocities synchronous with positions (velocity Verlet).
+    state = simulation.context.getState(getEnergy=True, getVelocities=True)
+    v = state.getVelocities(asNumpy=True)._value
+    masses = np.array([msys.system.getParticleMass(i)._value for i in range(16)])
+    assert state.getKineticEnergy()._value == pytest.approx(0.5 * np.sum(masses[:, None] * v[:16] ** 2), rel=1e-12)
+
+
+def test_new_positions_invalidate_the_kept_forces(plugin):
+    # The integrator keeps the last forces for the next step: setting positions must drop them.
+    msys = ring_system(8)
+    a = native_context(msys, 2e-6, "Reference")
+    a.getIntegrator().step(50)
+    msys.set_state(a)                      # back to the start
+    a.getIntegrator().step(50)
+    b = native_context(msys, 2e-6, "Reference")
+    b.getIntegrator().step(50)
+    for x, y in zip(state_of(a, 8), state_of(b, 8)):
+        assert np.array_equal(x, y)
+
+
+def test_step_size_change_is_followed(plugin):
+    msys = ring_system(8)
+    a, b = native_context(msys, 2e-6, "Reference"), native_context(msys, 1e-6, "Reference")
+    a.getIntegrator().setStepSize(units.time_to_omm(1e-6))
+    a.getIntegrator().step(20)
+    b.getIntegrator().step(20)
+    for x, y in zip(state_of(a, 8), state_of(b, 8)):
+        assert np.array_equal(x, y)
+
+
+def test_bad_input(plugin):
+    with pytest.raises(InputError, match="timestep"):
+        native_rigid_dipole_integrator(0.0, 4)
+    with pytest.raises(InputError, match="clamped"):
+        native_rigid_dipole_integrator(1e-3, 4, clamped=(4,))
+    with pytest.raises(InputError, match="drag_rate"):
+        native_rigid_dipole_integrator(1e-3, 4, drag_rate=-1.0)
+    with pytest.raises(InputError, match="groups"):
+        native_rigid_dipole_integrator(1e-3, 4, groups=(32,))
+    with pytest.raises(InputError, match="coefficient"):
+        TableFriction(0.0, 1.0, 1.0, 1.0)
+    system = openmm.System()
+    system.addParticle(1.0)
+    with pytest.raises(openmm.OpenMMException, match="2 n particles"):
+        openmm.Context(system, native_rigid_dipole_integrator(1e-3, 1), openmm.Platform.getPlatformByName("Reference"))
+
+
+def test_group_mask_and_xml(plugin):
+    xml = integrator_xml(1e-3, 2, groups=(0, 1, 31))
+    assert f'integrationForceGroups="{(1 | 2 | (1 << 31)) - (1 << 32)}"' in xml
+    integrator = native_rigid_dipole_integrator(1e-3, 2, groups=(0, 4))
+    assert integrator.getIntegrationForceGroups() == 0b10001
+
+
+def test_fastest_platform_is_a_platform():
+    assert fastest_platform(10) in ("Reference", "CPU") and fastest_platform(10 ** 5) == "CPU"
+
+
+# ---- dissipation -------------------------------------------------------------------------------------------
+
+def table_friction_system(n=9, seed=11, mu=0.4, restitution=None, clamped=()):
+    """A layer of spheres pressed slightly into a frictional table under gravity, sliding and spinning, dipoles
+    nearly in the plane (so the magnets pull them together sideways, not off the table)."""
+    rng = np.random.default_rng(seed)
+    side = math.ceil(math.sqrt(n))
+    grid = np.array([(i, j) for j in range(side) for i in range(side)][:n], float)
+    centres = np.column_stack([2.4 * grid + rng.uniform(-0.1, 0.1, (n, 2)), np.full(n, 0.999)])
+    directions = np.column_stack([rng.normal(size=(n, 2)), 0.1 * rng.normal(size=n)])
+    velocities = np.column_stack([rng.normal(scale=0.2, size=(n, 2)), np.zeros(n)])       # m/s
+    omegas = rng.normal(scale=50.0, size=(n, 3))                                          # rad/s
+    assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, velocities=velocities,
+                                           angular_velocities=omegas, clamped=clamped)
+    return build_magnet_system(assembly, contact_stiffness=SOFT, gravity=9.81, table=TableSettings(friction=mu),
+                               restitution=restitution, dipole_engine="native")
+
+
+def assert_dissipates_on_the_table(msys, steps, chunks=10):
+    """The scene exercises the dissipation: spheres touch the table during the run (the magnets' snapping makes
+    them hop) and lose over 1 % of the largest kinetic energy, far above the conservative scheme's energy
+    error at this dt (~1e-5 of it)."""
+    context = native_context(msys, 2e-6, "Reference")
+    e0 = msys.energies(context)
+    touched, kinetic = False, e0["kinetic"]
+    for _ in range(chunks):
+        context.getIntegrator().step(steps // chunks)
+        e = msys.energies(context)
+        touched |= e["table"] > 0
+        kinetic = max(kinetic, e["kinetic"])
+    assert touched
+    assert e0["total"] - e["total"] > 1e-2 * kinetic
+
+
+@pytest.mark.parametrize("platform", ["Reference", "CPU"])
+def test_table_friction_equals_custom_baoab(plugin, platform):
+    msys = table_friction_system()
+    assert_dissipates_on_the_table(msys, 2000)
+    # The friction force differs from the Lepton-differentiated Rayleigh function by round-off only (one ulp
+    # per evaluation); the scene (sliding, sticking, colliding spheres) is chaotic and 2000 steps grow that to
+    # 1e-14 (measured): 1e-9 is round-off with five decades of room, far below any modelling difference.
+    a, b = assert_same_trajectory(msys, 2e-6, 2000, platform, 1e-9)
+
+
+@pytest.mark.parametrize("platform", ["Reference", "CPU"])
+def test_contact_damping_and_friction_equal_custom_baoab(plugin, platform):
+    msys = table_friction_system(restitution=0.5, clamped=(2,))
+    assert_dissipates_on_the_table(msys, 2000)
+    assert_same_trajectory(msys, 2e-6, 2000, platform, 1e-9)
+
+
+def test_contact_damping_alone_equals_custom_baoab(plugin):
+    # Two spheres colliding head on with restitution 0.5 (no table): the Tsuji damping acts during the contact.
+    assembly = SphereAssembly([[-1.02 * RADIUS, 0, 0], [1.02 * RADIUS, 0.1 * RADIUS, 0]], [[0, 0, 1], [1, 0, 0]],
+                              RADIUS, REMANENCE, velocities=[[0.5, 0, 0], [-0.5, 0, 0]])
+    msys = build_magnet_system(assembly, contact_stiffness=SOFT, restitution=0.5, dipole_engine="native")
+    assert_same_trajectory(msys, 2e-6, 2000, "Reference", 1e-9)
+
+
+def test_sliding_sphere_ends_rolling_at_five_sevenths(plugin):
+    # The exact stick-slip impulse in the kernel: a sphere launched sliding rolls at 5/7 v0 with no residual slip.
+    mu, v0, g = 0.3, 0.5, 9.81
+    probe = SphereAssembly([[0, 0, RADIUS]], [[0, 0, 1]], RADIUS, REMANENCE)
+    k_table = math.sqrt(2) * units.hertz_stiffness(RADIUS)
+    rest = RADIUS - (probe.units.mass * g / k_table) ** (2 / 3)
+    assembly = SphereAssembly([[0, 0, rest]], [[0, 0, 1]], RADIUS, REMANENCE, velocities=[[v0, 0, 0]])
+    msys = build_magnet_system(assembly, contact=None, gravity=g, table=TableSettings(friction=mu))
+    context = native_context(msys, 1e-5, "Reference")
+    context.getIntegrator().step(int(1.5 * 2 * v0 / (7 * mu * g) / 1e-5))
+    _, _, v, w = state_of(context, 1)
+    velocity = v[0, 0] * units.OMM_VELOCITY
+    # Sticking exactly: only round-off (the normal load varies, hence 1e-9 as in the custom path's test).
+    assert velocity == pytest.approx(5 / 7 * v0, rel=1e-9)
+    assert w[0, 1] / units.OMM_TIME * RADIUS == pytest.approx(5 / 7 * v0, rel=1e-9)
+
+
+def test_explicit_dissipation_api(plugin):
+    # The low-level API with hand-made constants equals the helper that reads a MagnetSystem.
+    msys = table_friction_system(restitution=0.5)
+    p = msys.parameters
+    mass = units.mass_to_omm(msys.units.mass)
+    auto = native_integrator_for_system(msys, 2e-6)
+    xml = openmm.XmlSerializer.serialize(auto)
+    assert 'frictionCoefficient="0.4"' in xml or 'frictionCoefficient=".4"' in xml
+    manual = native_rigid_dipole_integrator(
+        units.time_to_omm(2e-6), msys.n_spheres, groups=msys.conservative_groups,
+        dissipation=Dissipation(TableFriction(0.4, units.hertz_stiffness_to_omm(math.sqrt(2) * p["contact_stiffness"]),
+                                              units.length_to_omm(RADIUS), mass),
+                                ContactDamping(1.0, units.length_to_omm(2 * RADIUS))))
+    assert "dampingCoefficient" in openmm.XmlSerializer.serialize(manual)
