@@ -1,0 +1,320 @@
+r"""Reductions of a self-assembling-cylinder trajectory (paper section 4b): spheres wound, axis speed, chain
+consumption, terminal velocity with an uncertainty, rolled/stalled, energy budget.
+
+Every function takes plain arrays: ``positions`` ``(frames, n, 3)`` in m, ``times`` ``(frames,)`` in s, and the
+scene's numbers (``radius`` a, ``n_seed`` P, ``n_per_turn`` N). Spheres ``0..P-1`` are the seed, ``P..n-1`` the
+straight chain in order, the last one clamped.
+
+*Wound* is decided by contacts, not height (the free chain arches and wanders; the cylinder drifts): chain sphere
+``i`` is wound once it touches a sphere of an earlier turn, i.e. some sphere ``j <= i - 2`` (its chain neighbour
+``i - 1`` does not count). On the chain it touches only ``i +- 1``; wound, it touches ``i - N`` and ``i - N - 1``.
+Joining means a centre distance below ``2a (1 + 1e-4)``: loaded contacts are compressed; a sphere once wound stays wound until
+it is more than 2 % of the diameter away (hysteresis for a sphere bouncing off for a moment).
+
+The cylinder's speed is that of its axis: the horizontal velocity, perpendicular to the axis, of the centroid of
+the wound spheres. The axis direction is measured from the spheres themselves: in the contact helix
+``r_{k+N} - r_k`` and ``r_{k+N+1} - r_k`` are one axial step (about ``2 sin(60 deg)`` a) up the axis with
+azimuthal parts that cancel over a turn, so their mean over the wound spheres is along the axis.
+
+Terminal velocity: the speed is averaged over a *steady window* (by default from the moment a quarter of the chain
+is wound until 90 % of the chain is wound or the run ends), as the slope of a straight-line fit of the axis
+position; its uncertainty is half the difference of the slopes fitted on the window's two halves (a cylinder still
+accelerating shows up there), combined with the fits' standard errors. Because the cylinder's mass grows, the speed
+approaches its limit only as the seed's share of the mass falls; :func:`terminal_velocity` also extrapolates
+``v^2`` linearly in ``1/(wound spheres)`` to an infinitely long cylinder (the energy balance
+``d(M v^2)/dx = const`` gives exactly ``v^2 = v_inf^2 (1 - M_0/M)``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, asdict
+
+import numpy as np
+
+DEFAULT_CONTACT_TOLERANCE = 0.02
+
+
+# ------------------------------------------------------------------------------------------------ contacts
+def contact_matrix(positions, radius, tolerance=DEFAULT_CONTACT_TOLERANCE):
+    """Boolean ``(frames, n, n)``: centres closer than ``2a (1 + tolerance)`` (diagonal False)."""
+    x = np.asarray(positions, float)
+    if x.ndim == 2:
+        x = x[None]
+    distance = np.linalg.norm(x[:, :, None, :] - x[:, None, :, :], axis=-1)
+    touching = distance < 2.0 * radius * (1.0 + tolerance)
+    index = np.arange(x.shape[1])
+    touching[:, index, index] = False
+    return touching
+
+
+def contact_numbers(positions, radius, tolerance=DEFAULT_CONTACT_TOLERANCE):
+    """Contacts of each sphere, ``(frames, n)``."""
+    return contact_matrix(positions, radius, tolerance).sum(axis=-1)
+
+
+JOIN_TOLERANCE = 1e-4
+
+
+def wound_mask(positions, radius, n_seed, tolerance=JOIN_TOLERANCE, release_tolerance=DEFAULT_CONTACT_TOLERANCE):
+    """``(frames, n)``: seed spheres always True; chain sphere ``i`` becomes True when it touches some
+    ``j <= i - 2`` (centre distance below ``2a (1 + tolerance)``; default 1e-4: touching, loaded contacts are compressed), and
+    stays True until that distance exceeds ``2a (1 + release_tolerance)`` (hysteresis: a wound sphere bouncing off
+    for a moment stays wound). The join tolerance must stay below the initial gap between the first chain sphere
+    and the seed's previous turn (``CylinderGeometry.min_gap``: 6e-4 of the diameter at N = 16, 3e-4 at N = 20)."""
+    x = np.asarray(positions, float)
+    if x.ndim == 2:
+        x = x[None]
+    frames, n, _ = x.shape
+    index = np.arange(n)
+    earlier = index[None, :] <= index[:, None] - 2          # [i, j]: j <= i - 2
+    wound = np.zeros((frames, n), bool)
+    state = np.zeros(n, bool)
+    for f in range(frames):
+        distance = np.linalg.norm(x[f, :, None] - x[f, None], axis=-1)
+        closest = np.where(earlier, distance, np.inf).min(axis=1)
+        join = closest < 2.0 * radius * (1.0 + tolerance)
+        keep = closest < 2.0 * radius * (1.0 + release_tolerance)
+        state = join | (state & keep)
+        state[:n_seed] = True
+        wound[f] = state
+    return wound
+
+
+def wound_count(wound):
+    """Spheres in the cylinder per frame: the seed plus the chain spheres wound *in sequence* from it (the front:
+    the first chain sphere not wound stops the count, so a stray touch far down the chain is not counted)."""
+    wound = np.asarray(wound, bool)
+    unwound = ~wound
+    # index of the first unwound sphere, or n if all wound
+    first = np.where(unwound.any(axis=1), unwound.argmax(axis=1), wound.shape[1])
+    return first
+
+
+# ------------------------------------------------------------------------------------------------- axis
+def axis_directions(positions, count, n_per_turn):
+    """Unit axis direction per frame from the wound spheres ``0..count-1`` (module docstring), horizontal part
+    oriented along ``-y`` (the scene's initial orientation; the sign is a convention)."""
+    x = np.asarray(positions, float)
+    n = int(n_per_turn)
+    result = np.zeros((x.shape[0], 3))
+    for f in range(x.shape[0]):
+        c = int(count[f])
+        if c < n + 2:
+            result[f] = np.nan
+            continue
+        k = np.arange(0, c - n - 1)
+        step = (x[f, k + n] - x[f, k]) + (x[f, k + n + 1] - x[f, k])
+        axis = step.mean(axis=0)
+        axis /= np.linalg.norm(axis)
+        if axis[1] > 0:
+            axis = -axis
+        result[f] = axis
+    return result
+
+
+def rolling_directions(axes):
+    """Horizontal unit vectors perpendicular to the axes, oriented towards ``+x`` (the chain)."""
+    axes = np.asarray(axes, float)
+    rolling = np.cross(axes, [0.0, 0.0, 1.0])
+    rolling[:, 2] = 0.0
+    rolling /= np.linalg.norm(rolling, axis=1, keepdims=True)
+    rolling *= np.sign(rolling[:, :1] + 1e-300)
+    return rolling
+
+
+def axis_positions(positions, count, n_per_turn, rolling=None):
+    """Position of the cylinder along its rolling direction, ``(frames,)`` m: the centroid of the wound spheres
+    projected on the horizontal direction perpendicular to the axis. ``rolling`` fixes that direction (one vector
+    for all frames); default: from the axis of each frame."""
+    x = np.asarray(positions, float)
+    count = np.asarray(count, int)
+    centroids = np.array([x[f, :count[f]].mean(axis=0) for f in range(x.shape[0])])
+    if rolling is None:
+        directions = rolling_directions(axis_directions(x, count, n_per_turn))
+    else:
+        directions = np.broadcast_to(np.asarray(rolling, float), centroids.shape)
+    return np.einsum("fi,fi->f", centroids, directions)
+
+
+def speed(times, values):
+    """Time derivative by second-order finite differences (``numpy.gradient``)."""
+    return np.gradient(np.asarray(values, float), np.asarray(times, float))
+
+
+# ---------------------------------------------------------------------------------------- terminal velocity
+@dataclass
+class LineFit:
+    slope: float
+    slope_error: float
+    intercept: float
+    points: int
+
+
+def line_fit(t, y) -> LineFit:
+    """Least-squares straight line with the slope's standard error (residual-scaled)."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    if len(t) < 3:
+        return LineFit(float("nan"), float("nan"), float("nan"), len(t))
+    design = np.column_stack([t - t.mean(), np.ones_like(t)])
+    coefficients, residual, *_ = np.linalg.lstsq(design, y, rcond=None)
+    dof = max(len(t) - 2, 1)
+    sigma2 = float(np.sum((y - design @ coefficients) ** 2) / dof)
+    slope_error = math.sqrt(sigma2 / np.sum((t - t.mean()) ** 2))
+    return LineFit(float(coefficients[0]), slope_error, float(coefficients[1] - coefficients[0] * t.mean()), len(t))
+
+
+@dataclass
+class TerminalVelocity:
+    """Speed over the steady window and how it was obtained (SI)."""
+
+    v_inf: float                  # slope of the axis position over the window, m/s
+    v_inf_error: float            # half the two halves' difference and the fit errors, in quadrature
+    first_half: float
+    second_half: float
+    consumption_speed: float      # 2a x (spheres wound per second) over the window, m/s
+    consumption_speed_error: float
+    v_inf_extrapolated: float | None   # sqrt of the v^2 vs 1/count extrapolation to an infinite cylinder
+    window: tuple                 # (t_start, t_end), s
+    window_counts: tuple          # wound spheres at the window's ends
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def steady_window(times, count, n_seed, n_chain, start_fraction=0.25, end_fraction=0.9):
+    """``(i0, i1)`` frame indices of the steady window: from ``start_fraction`` of the chain wound to
+    ``end_fraction`` (or the last frame). ``None`` if the chain never reaches ``start_fraction``."""
+    wound_chain = np.asarray(count) - n_seed
+    start = np.flatnonzero(wound_chain >= start_fraction * n_chain)
+    if not len(start):
+        return None
+    i0 = int(start[0])
+    end = np.flatnonzero(wound_chain >= end_fraction * n_chain)
+    i1 = int(end[0]) if len(end) else len(times) - 1
+    if i1 - i0 < 6:
+        return None
+    return i0, i1
+
+
+def terminal_velocity(times, axis_position, count, radius, n_seed, n_chain, window=None,
+                      start_fraction=0.25, end_fraction=0.9) -> TerminalVelocity | None:
+    """Terminal velocity from the steady window (module docstring); ``None`` if there is no such window."""
+    times = np.asarray(times, float)
+    window = window or steady_window(times, count, n_seed, n_chain, start_fraction, end_fraction)
+    if window is None:
+        return None
+    i0, i1 = window
+    t, s = times[i0:i1 + 1], np.asarray(axis_position, float)[i0:i1 + 1]
+    c = np.asarray(count, float)[i0:i1 + 1]
+    middle = len(t) // 2
+    whole = line_fit(t, s)
+    halves = line_fit(t[:middle + 1], s[:middle + 1]), line_fit(t[middle:], s[middle:])
+    error = math.sqrt((0.5 * (halves[1].slope - halves[0].slope)) ** 2 + whole.slope_error**2)
+    consumption = line_fit(t, 2.0 * radius * c)
+    consumption_halves = line_fit(t[:middle + 1], 2 * radius * c[:middle + 1]), line_fit(t[middle:],
+                                                                                       2 * radius * c[middle:])
+    consumption_error = math.sqrt((0.5 * (consumption_halves[1].slope - consumption_halves[0].slope)) ** 2
+                                  + consumption.slope_error**2)
+    extrapolated = _extrapolate(t, s, c)
+    return TerminalVelocity(whole.slope, error, halves[0].slope, halves[1].slope, consumption.slope,
+                            consumption_error, extrapolated, (float(t[0]), float(t[-1])), (int(c[0]), int(c[-1])))
+
+
+def _extrapolate(t, s, c, pieces=4):
+    """``sqrt(A)`` of ``v^2 = A + B / count`` fitted to the speed of ``pieces`` consecutive parts of the window."""
+    if len(t) < 4 * pieces:
+        return None
+    edges = np.linspace(0, len(t), pieces + 1).astype(int)
+    v2, inverse = [], []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        fit = line_fit(t[lo:hi], s[lo:hi])
+        v2.append(fit.slope**2)
+        inverse.append(1.0 / np.mean(c[lo:hi]))
+    slope, intercept = np.polyfit(inverse, v2, 1)
+    return float(math.sqrt(intercept)) if intercept > 0 else None
+
+
+# ------------------------------------------------------------------------------------------ rolled / stalled
+def rolled(count, n_seed, n_per_turn) -> bool:
+    """The cylinder rolled: it wound at least one full turn (``N`` spheres) of the chain."""
+    return bool(np.max(count) - n_seed >= n_per_turn)
+
+
+def stalled(times, count, stall_time) -> bool:
+    """No new sphere wound during the last ``stall_time`` seconds of the record (and the record is that long)."""
+    times, count = np.asarray(times, float), np.asarray(count)
+    if times[-1] - times[0] < stall_time:
+        return False
+    recent = times >= times[-1] - stall_time
+    return bool(np.max(count[recent]) <= count[recent][0])
+
+
+def reached_clamp(count, n_spheres, margin=2) -> bool:
+    """The front is within ``margin`` spheres of the clamped end."""
+    return bool(np.max(count) >= n_spheres - margin)
+
+
+# ---------------------------------------------------------------------------------------------- energy budget
+CONSERVATIVE_ELASTIC = ("contact", "table")
+
+
+def energy_budget(energies: dict, dissipated: dict | None = None) -> dict:
+    """Energy budget over time, J, each entry ``(frames,)``, relative to the first frame.
+
+    Parameters
+    ----------
+    energies : dict of arrays
+        ``dipole`` (required), ``kinetic_translational``, ``kinetic_rotational``, and any of ``gravity``,
+        ``contact``, ``table``, ``field``.
+    dissipated : dict of arrays, optional
+        Cumulative energy removed by each dissipative mechanism (>= 0, J), e.g. from integrating each
+        mechanism's power along the run.
+
+    Returns ``magnetic_released`` (``U_dip(0) - U_dip(t)``), ``kinetic_translational``, ``kinetic_rotational``,
+    ``potential_gravity``, ``elastic`` (contact + table, changes), ``dissipated_total`` (``E(0) - E(t)`` of the
+    total energy), ``dissipated_<mechanism>``, ``unattributed`` (dissipated_total minus the mechanisms, if given)
+    and ``closure``: ``released - (kinetic + gravity + elastic + field + dissipated_total)``, zero by construction
+    when ``dissipated_total`` is taken from the energies; with mechanisms given, ``closure_mechanisms`` uses their
+    sum instead, and ``closure_relative`` divides it by the largest magnetic energy released.
+    """
+    def delta(name):
+        value = np.asarray(energies.get(name, 0.0), float)
+        return value - (value[0] if value.ndim else value)
+
+    released = -delta("dipole")
+    kt, kr = delta("kinetic_translational"), delta("kinetic_rotational")
+    gravity = delta("gravity")
+    elastic = sum(delta(name) for name in CONSERVATIVE_ELASTIC)
+    field = delta("field")
+    stored = kt + kr + gravity + elastic + field
+    result = {
+        "magnetic_released": released,
+        "kinetic_translational": kt,
+        "kinetic_rotational": kr,
+        "potential_gravity": gravity,
+        "elastic": np.broadcast_to(elastic, released.shape).copy(),
+        "dissipated_total": released - stored,
+    }
+    scale = float(np.max(np.abs(released))) or 1.0
+    if dissipated:
+        total = np.zeros_like(released)
+        for name, value in dissipated.items():
+            value = np.asarray(value, float)
+            result[f"dissipated_{name}"] = value
+            total = total + value
+        result["unattributed"] = result["dissipated_total"] - total
+        result["closure_mechanisms"] = released - stored - total
+        result["closure_relative"] = float(np.max(np.abs(result["closure_mechanisms"])) / scale)
+    return result
+
+
+def cumulative_work(times, power):
+    """Trapezoidal cumulative integral of a sampled power, starting at 0 (J if power is in W)."""
+    times, power = np.asarray(times, float), np.asarray(power, float)
+    increments = 0.5 * (power[1:] + power[:-1]) * np.diff(times)
+    return np.concatenate([[0.0], np.cumsum(increments)])
+
+
+def v2_scaled(v_inf, remanence, density):
+    """``v^2 mu0 rho / B^2``."""
+    return float(v_inf) ** 2 * 4e-7 * math.pi * density / remanence**2
