@@ -25,7 +25,7 @@ import openmm.version
 
 SOURCE_DIR = Path(__file__).resolve().parent
 LIBRARY_NAME = "libMagnetDipolePlugin.so"
-CXX_FLAGS = ("-O3", "-std=c++17", "-shared", "-fPIC", "-Wall")
+CXX_FLAGS = ("-O3", "-std=c++17", "-shared", "-fPIC", "-Wall", "-fopenmp-simd")
 # Headers the plugin needs beyond the public API: the wheel must ship the internal and Reference-platform ones.
 REQUIRED_HEADERS = ("openmm/Force.h", "openmm/internal/ContextImpl.h", "openmm/internal/ThreadPool.h",
                     "openmm/reference/ReferencePlatform.h", "openmm/serialization/SerializationProxy.h")

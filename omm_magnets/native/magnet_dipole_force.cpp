@@ -102,9 +102,69 @@ private:
 
 OpenMM::ForceImpl* MagnetDipoleForce::createImpl() const { return new MagnetDipoleForceImpl(*this); }
 
-/** Energy of the pairs (i, j > i) for the rows assigned to one thread; forces added into `force` (2n entries). */
-static double accumulateRows(const std::vector<Vec3>& pos, int n, int thread, int numThreads, double k,
-                             std::vector<Vec3>& force) {
+/** Structure-of-arrays copy of the centres and dipoles (filled once per evaluation) and one thread's force sums. */
+struct DipoleArrays {
+    std::vector<double> x, y, z, mx, my, mz;
+    void reset(int n) {   // n zeros in each array (no allocation once the capacity is there)
+        for (auto* v : {&x, &y, &z, &mx, &my, &mz})
+            v->assign(n, 0.0);
+    }
+};
+
+/** Energy of the pairs (i, j) for j = i+1 .. n-1, forces (without k) added into f: one row of the triangle.
+ *  The j loop is a SIMD loop (OpenMP simd reductions: vectorised without -ffast-math; the build compiles it for
+ *  AVX-512, AVX2+FMA and plain x86-64 and picks the widest the CPU has at load time). */
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+static double dipoleRow(int i, int n, const double* __restrict x, const double* __restrict y,
+                        const double* __restrict z, const double* __restrict mx, const double* __restrict my,
+                        const double* __restrict mz, double* __restrict fx, double* __restrict fy,
+                        double* __restrict fz, double* __restrict gx, double* __restrict gy, double* __restrict gz) {
+    const double xi = x[i], yi = y[i], zi = z[i], mxi = mx[i], myi = my[i], mzi = mz[i];
+    double energy = 0.0, fxi = 0.0, fyi = 0.0, fzi = 0.0, gxi = 0.0, gyi = 0.0, gzi = 0.0;
+#pragma omp simd reduction(+ : energy, fxi, fyi, fzi, gxi, gyi, gzi)
+    for (int j = i + 1; j < n; j++) {
+        const double rx = x[j] - xi, ry = y[j] - yi, rz = z[j] - zi;
+        const double r2 = rx * rx + ry * ry + rz * rz;
+        const double invR = 1.0 / std::sqrt(r2);
+        const double invR2 = invR * invR;
+        const double invR3 = invR2 * invR;
+        const double invR5 = invR3 * invR2;
+        const double a = mxi * mx[j] + myi * my[j] + mzi * mz[j];
+        const double b = mxi * rx + myi * ry + mzi * rz;
+        const double c = mx[j] * rx + my[j] * ry + mz[j] * rz;
+        energy += a * invR3 - 3.0 * b * c * invR5;
+        // dU/dr / k (force on j is -dU/dr, on i +dU/dr)
+        const double s = (-3.0 * a + 15.0 * b * c * invR2) * invR5, t = 3.0 * invR5;
+        const double dx = rx * s - (mxi * c + mx[j] * b) * t;
+        const double dy = ry * s - (myi * c + my[j] * b) * t;
+        const double dz = rz * s - (mzi * c + mz[j] * b) * t;
+        fxi += dx;
+        fyi += dy;
+        fzi += dz;
+        fx[j] -= dx;
+        fy[j] -= dy;
+        fz[j] -= dz;
+        // dU/dm_i / k = m_j/r^3 - 3 c r/r^5, dU/dm_j / k = m_i/r^3 - 3 b r/r^5
+        const double tc = 3.0 * c * invR5, tb = 3.0 * b * invR5;
+        gxi -= mx[j] * invR3 - rx * tc;
+        gyi -= my[j] * invR3 - ry * tc;
+        gzi -= mz[j] * invR3 - rz * tc;
+        gx[j] -= mxi * invR3 - rx * tb;
+        gy[j] -= myi * invR3 - ry * tb;
+        gz[j] -= mzi * invR3 - rz * tb;
+    }
+    fx[i] += fxi;
+    fy[i] += fyi;
+    fz[i] += fzi;
+    gx[i] += gxi;
+    gy[i] += gyi;
+    gz[i] += gzi;
+    return energy;
+}
+
+/** Energy (without k) of the rows assigned to one thread; forces (without k) into `f` (centres) and `g` (dipoles). */
+static double accumulateRows(const DipoleArrays& p, int n, int thread, int numThreads, DipoleArrays& f,
+                             DipoleArrays& g) {
     double energy = 0.0;
     // Rows are dealt out boustrophedon (0, 1, ..., T-1, T-1, ..., 0, ...) so the triangle's work is balanced
     // and every thread's share is fixed: the sums are the same from one call to the next.
@@ -113,33 +173,13 @@ static double accumulateRows(const std::vector<Vec3>& pos, int n, int thread, in
         const int slot = i % period;
         if (slot != thread && slot != period - 1 - thread)
             continue;
-        const Vec3 xi = pos[i], mi = pos[n + i];
-        Vec3 fxi(0, 0, 0), fmi(0, 0, 0);
-        for (int j = i + 1; j < n; j++) {
-            const Vec3 r = pos[j] - xi;
-            const Vec3& mj = pos[n + j];
-            const double r2 = r.dot(r);
-            const double invR2 = 1.0 / r2;
-            const double invR3 = invR2 / std::sqrt(r2);
-            const double invR5 = invR3 * invR2;
-            const double a = mi.dot(mj), b = mi.dot(r), c = mj.dot(r);
-            energy += a * invR3 - 3.0 * b * c * invR5;
-            // dU/dr / k
-            const Vec3 dUdr = r * ((-3.0 * a + 15.0 * b * c * invR2) * invR5) - (mi * c + mj * b) * (3.0 * invR5);
-            fxi += dUdr;
-            force[j] -= dUdr;
-            fmi -= mj * invR3 - r * (3.0 * c * invR5);
-            force[n + j] -= mi * invR3 - r * (3.0 * b * invR5);
-        }
-        force[i] += fxi;
-        force[n + i] += fmi;
+        energy += dipoleRow(i, n, p.x.data(), p.y.data(), p.z.data(), p.mx.data(), p.my.data(), p.mz.data(),
+                            f.x.data(), f.y.data(), f.z.data(), g.x.data(), g.y.data(), g.z.data());
     }
-    for (int p = 0; p < 2 * n; p++)
-        force[p] *= k;
-    return k * energy;
+    return energy;
 }
 
-/** The kernel for the CPU and Reference platforms. */
+/** The kernel for the CPU and Reference platforms. No allocation after the first call. */
 class CpuCalcMagnetDipoleForceKernel : public CalcMagnetDipoleForceKernel {
 public:
     CpuCalcMagnetDipoleForceKernel(std::string name, const OpenMM::Platform& platform)
@@ -147,6 +187,7 @@ public:
     void initialize(const OpenMM::System& system, const MagnetDipoleForce& force) override {
         numSpheres = force.getNumSpheres();
         parameterName = force.getParameterName();
+        arrays.reset(numSpheres);
     }
     double execute(ContextImpl& context, bool includeForces, bool includeEnergy) override {
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
@@ -155,36 +196,58 @@ public:
         const double k = context.getParameter(parameterName);
         const int n = numSpheres;
         const long long pairs = (long long) n * (n - 1) / 2;
-        // Waking the pool costs tens of microseconds: below a few thousand pairs one thread is faster.
-        int numThreads = pairs < 4000 ? 1 : data->threads.getNumThreads();
+        // Waking the pool costs tens of microseconds: below this many pairs one thread is faster.
+        int numThreads = pairs < THREAD_PAIRS ? 1 : data->threads.getNumThreads();
         if (numThreads > n / 2)
             numThreads = n / 2 > 0 ? n / 2 : 1;
-        threadForce.resize(numThreads);
+        if ((int) threadCentre.size() < numThreads) {
+            threadCentre.resize(numThreads);
+            threadDipole.resize(numThreads);
+        }
         threadEnergy.assign(numThreads, 0.0);
-        for (auto& f : threadForce)
-            f.assign(2 * n, Vec3());
+        for (int i = 0; i < n; i++) {
+            arrays.x[i] = pos[i][0];
+            arrays.y[i] = pos[i][1];
+            arrays.z[i] = pos[i][2];
+            arrays.mx[i] = pos[n + i][0];
+            arrays.my[i] = pos[n + i][1];
+            arrays.mz[i] = pos[n + i][2];
+        }
+        for (int t = 0; t < numThreads; t++) {
+            threadCentre[t].reset(n);
+            threadDipole[t].reset(n);
+        }
         if (numThreads == 1) {
-            threadEnergy[0] = accumulateRows(pos, n, 0, 1, k, threadForce[0]);
+            threadEnergy[0] = accumulateRows(arrays, n, 0, 1, threadCentre[0], threadDipole[0]);
         } else {
             data->threads.execute([&](OpenMM::ThreadPool& pool, int thread) {
                 if (thread < numThreads)
-                    threadEnergy[thread] = accumulateRows(pos, n, thread, numThreads, k, threadForce[thread]);
+                    threadEnergy[thread] = accumulateRows(arrays, n, thread, numThreads, threadCentre[thread],
+                                                          threadDipole[thread]);
             });
             data->threads.waitForThreads();
         }
         double energy = 0.0;
         for (int t = 0; t < numThreads; t++) {
             energy += threadEnergy[t];
-            if (includeForces)
-                for (int p = 0; p < 2 * n; p++)
-                    forces[p] += threadForce[t][p];
+            if (includeForces) {
+                const DipoleArrays& f = threadCentre[t];
+                const DipoleArrays& g = threadDipole[t];
+                for (int i = 0; i < n; i++) {
+                    forces[i] += Vec3(f.x[i], f.y[i], f.z[i]) * k;
+                    forces[n + i] += Vec3(g.x[i], g.y[i], g.z[i]) * k;
+                }
+            }
         }
-        return includeEnergy ? energy : 0.0;
+        return includeEnergy ? k * energy : 0.0;
     }
+    /** Pairs below which the pair loop runs on the calling thread only. */
+    static constexpr long long THREAD_PAIRS = 4000;
 private:
     int numSpheres;
     std::string parameterName;
-    std::vector<std::vector<Vec3>> threadForce;
+    DipoleArrays arrays;
+    std::vector<DipoleArrays> threadCentre, threadDipole;   // per thread: forces on centres (x,y,z) and on dipoles
     std::vector<double> threadEnergy;
 };
 
