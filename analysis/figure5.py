@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omm_magnets.analysis.buckling import (PAPER_PREFACTOR, critical_g, critical_g_by_minimisation,
+from omm_magnets.theory.buckling import (PAPER_PREFACTOR, critical_g, critical_g_by_minimisation,
                                            discrete_elastica_critical_g, paper_critical_g, relax_column)
 from omm_magnets.systems.column import MagneticColumn
 

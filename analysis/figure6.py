@@ -169,7 +169,7 @@ def _pyplot():
 
 def plot_figure6(points, path) -> None:
     """Main panel omega vs B/(sqrt(mu0 rho) a N^2); inset Omega vs N^-2 with the paper's line and the modes."""
-    from omm_magnets.analysis.ring_modes import ring_normal_modes
+    from omm_magnets.theory.ring_modes import ring_normal_modes
     from omm_magnets.systems.ring import OMEGA_N2_CONTINUUM
 
     plt = _pyplot()

@@ -1,10 +1,11 @@
-"""argparse helpers shared by the run scripts: typed, range-checked options in SI units."""
+"""The command line's shared options, each declared once: typed, range-checked, SI units."""
 from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
-from .engine import DIPOLE_ENGINES, PLATFORMS, PRECISIONS
+from .engine import DIPOLE_ENGINES, PLATFORMS, PRECISIONS, EngineOptions
 from .units import DEFAULT_DENSITY
 
 
@@ -38,17 +39,37 @@ def add_sphere_arguments(parser, radius=3e-3, remanence=1.195, density=DEFAULT_D
                         help=f"density, kg/m^3 (default {density})")
 
 
-def add_engine_arguments(parser, dt=1e-5, contact_stiffness=None):
+def add_engine_arguments(parser, dt=1e-5, contact_stiffness=None, contact=True, dipole_engine=True) -> None:
+    """``--dt``, ``--contact-stiffness`` (with ``contact``), ``--platform``, ``--precision``, ``--dipole-engine``."""
     parser.add_argument("--dt", type=bounded(unit="s"), default=dt, help=f"time step, s (default {dt})")
-    parser.add_argument("--contact-stiffness", type=bounded(unit="N/m^1.5"), default=contact_stiffness,
-                        help="Hertz constant k of F = k delta^1.5, N/m^1.5 (default: NdFeB, about 4e9 for a = 3 mm)")
+    if contact:
+        parser.add_argument("--contact-stiffness", type=bounded(unit="N/m^1.5"), default=contact_stiffness,
+                            help="Hertz constant k of F = k delta^1.5, N/m^1.5 (default: NdFeB, about 4e9 for "
+                                 "a = 3 mm)" if contact_stiffness is None else
+                                 f"Hertz constant k of F = k delta^1.5, N/m^1.5 (default {contact_stiffness:g})")
     parser.add_argument("--platform", choices=PLATFORMS, default="CPU", help="OpenMM platform (default CPU)")
     parser.add_argument("--precision", choices=PRECISIONS, default=None,
                         help="precision on platforms that offer it (CUDA, OpenCL)")
-    parser.add_argument("--dipole-engine", choices=DIPOLE_ENGINES, default="auto",
-                        help="dipole force: 'native' (compiled, CPU/Reference), 'custom' (OpenMM custom force, any "
-                             "platform) or 'auto' (native where it builds and the platform allows; default)")
-    parser.add_argument("--report-interval", type=bounded(int, 1, low_inclusive=True), default=None,
-                        help="steps between trajectory frames")
+    if dipole_engine:
+        parser.add_argument("--dipole-engine", choices=DIPOLE_ENGINES, default="auto",
+                            help="dipole and contact kernels: 'native' (compiled, CPU/Reference), 'custom' (OpenMM "
+                                 "custom forces, any platform) or 'auto' (native where it builds and the platform "
+                                 "allows; default)")
+
+
+def add_output_arguments(parser, report_interval=True, pictures: str | None = None) -> None:
+    """``--out`` (required), ``--overwrite``, ``--no-progress``; ``--report-interval``; ``--no-pictures``."""
+    if report_interval:
+        parser.add_argument("--report-interval", type=bounded(int, 1, low_inclusive=True), default=None,
+                            help="steps between trajectory frames")
+    if pictures:
+        parser.add_argument("--no-pictures", action="store_true", help=f"skip {pictures}")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+
+
+def engine_options(args) -> EngineOptions:
+    """The :class:`~omm_magnets.engine.EngineOptions` of parsed engine arguments."""
+    return EngineOptions(args.platform, getattr(args, "precision", None), getattr(args, "dipole_engine", "auto"),
+                         getattr(args, "threads", None))

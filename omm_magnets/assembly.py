@@ -112,3 +112,11 @@ class SphereAssembly:
     def from_natural(cls, positions, directions, radius, remanence, density=DEFAULT_DENSITY, **kwargs):
         """Build from centres in units of the radius (touching neighbours 2 apart)."""
         return cls(np.asarray(positions, float) * radius, directions, radius, remanence, density, **kwargs)
+
+    def with_state(self, positions, directions, velocities, angular_velocities) -> "SphereAssembly":
+        """A copy with a new state (SI), skipping the overlap check: spheres in contact overlap slightly."""
+        new = object.__new__(SphereAssembly)
+        new.__dict__.update(self.__dict__)
+        new.positions, new.directions = np.array(positions, float), np.array(directions, float)
+        new.velocities, new.angular_velocities = np.array(velocities, float), np.array(angular_velocities, float)
+        return new

@@ -1,69 +1,124 @@
-"""Turn a :class:`SphereAssembly` into an OpenMM System and Simulation, and read physical energies back.
+"""Turn a :class:`SphereAssembly` and a list of force terms into an OpenMM System and Simulation.
 
-Data flow: ``SphereAssembly`` (SI) -> :func:`build_magnet_system` -> :class:`MagnetSystem` (an ``openmm.System``
-with one force group per physical term) -> :func:`create_simulation` -> ``openmm.app.Simulation``.
+Data flow: ``SphereAssembly`` (SI) + ``[ForceTerm, ...]`` (:mod:`omm_magnets.terms`) + :class:`EngineOptions`
+(platform, precision, dipole engine: chosen once, before anything is built) -> :func:`build_system` ->
+:class:`MagnetSystem` (an ``openmm.System``, one force group per conservative term) -> :func:`create_simulation`
+-> :class:`MagnetSimulation` (an ``openmm.app.Simulation`` that knows its MagnetSystem). Nothing is swapped or
+mutated after it is built: asking for another platform builds a new MagnetSystem from the same terms.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import openmm
 from openmm import app
 
-from . import forces, units
+from . import units
 from .assembly import SphereAssembly
 from .errors import InputError, require
 from .integrators import rigid_dipole_integrator, set_particle_masks
-from .restitution import damping_for_restitution
+from .terms import (COPY_GROUP, DISSIPATION_GROUP, ContactDamping, Dipoles, Drag, ForceTerm, Gravity, HertzContact,
+                    PlanarMotion, Table, TableFriction, TermContext, UniformField, check_terms,
+                    default_table_stiffness)
+from .validation import one_of, positive
+from . import forces
 
 PLATFORMS = ("Reference", "CPU", "OpenCL", "CUDA")
 DIPOLE_ENGINES = ("auto", "native", "custom")
 #: Platforms with kernels for the native dipole and contact forces (omm_magnets.native).
 NATIVE_PLATFORMS = ("Reference", "CPU")
 PRECISIONS = ("single", "mixed", "double")
-
-# Force groups. Physical terms report energies; the two auxiliary groups exist only for dissipation.
-GROUPS = {"dipole": 0, "contact": 1, "gravity": 2, "field": 3, "table": 4}
-COPY_GROUP = 30
-DISSIPATION_GROUP = 31
+#: Force group of each built-in conservative term (kept for readers of older code; the terms own them).
+GROUPS = {term.name: term.group for term in (Dipoles, HertzContact, Gravity, UniformField, Table)}
 
 
-@dataclass
-class TableSettings:
-    """A horizontal table at ``z = 0``.
+@dataclass(frozen=True)
+class EngineOptions:
+    """How a system runs, fixed before it is built.
 
     Parameters
     ----------
-    friction : float
-        Coulomb friction coefficient ``mu`` (>= 0; 0 is a smooth table).
-    stiffness : float, optional
-        Hertz constant of the sphere-table contact, N / m^1.5 (default ``sqrt(2)`` times the pair constant).
+    platform : {"Reference", "CPU", "OpenCL", "CUDA"}
+    precision : {"single", "mixed", "double"}, optional
+        Where the platform offers the choice (CUDA, OpenCL); Reference is double only.
+    dipole_engine : {"auto", "native", "custom"}
+        Dipole and Hertz contact kernels: ``"custom"`` OpenMM custom forces (every platform); ``"native"`` the
+        compiled plugin (:mod:`omm_magnets.native`, Reference and CPU; an error elsewhere or where it cannot be
+        built); ``"auto"`` native where both hold, custom otherwise.
+    threads : int, optional
+        CPU platform threads.
     """
 
-    friction: float = 0.0
-    stiffness: float | None = None
+    platform: str = "CPU"
+    precision: str | None = None
+    dipole_engine: str = "auto"
+    threads: int | None = None
 
     def __post_init__(self):
-        require(math.isfinite(self.friction) and self.friction >= 0, "table.friction", ">= 0", self.friction)
-        require(self.stiffness is None or self.stiffness > 0, "table.stiffness", "> 0 (N/m^1.5)", self.stiffness)
+        one_of("platform", self.platform, PLATFORMS)
+        one_of("dipole_engine", self.dipole_engine, DIPOLE_ENGINES)
+        if self.precision is not None:
+            one_of("precision", self.precision, PRECISIONS)
+            if self.platform == "Reference" and self.precision != "double":
+                raise InputError("precision: the Reference platform is double precision only")
+        if self.dipole_engine == "native" and self.platform not in NATIVE_PLATFORMS:
+            raise InputError(f"platform: the native dipole and contact forces run on {', '.join(NATIVE_PLATFORMS)} "
+                             f"only; use dipole_engine='custom' (or 'auto') for {self.platform}")
+        require(self.threads is None or (isinstance(self.threads, int) and self.threads >= 1), "threads",
+                "an integer >= 1", self.threads)
+
+    def use_native(self) -> bool:
+        """Whether the native kernels are used: resolved here, once."""
+        if self.dipole_engine == "custom" or self.platform not in NATIVE_PLATFORMS:
+            return False
+        from .native import native_available
+        available, reason = native_available()
+        if not available and self.dipole_engine == "native":
+            raise InputError(f"dipole_engine: the native forces are not available here ({reason}); "
+                             f"use dipole_engine='custom'")
+        return available
+
+    def platform_and_properties(self):
+        """The OpenMM platform object and its properties; a clear error if it is missing here."""
+        available = [openmm.Platform.getPlatform(i).getName() for i in range(openmm.Platform.getNumPlatforms())]
+        if self.platform not in available:
+            raise InputError(f"platform {self.platform!r} is not available on this machine "
+                             f"(available: {', '.join(available)})")
+        properties = {}
+        if self.precision is not None and self.platform in ("CUDA", "OpenCL"):
+            properties["Precision"] = self.precision
+        if self.threads and self.platform == "CPU":
+            properties["Threads"] = str(self.threads)
+        return openmm.Platform.getPlatformByName(self.platform), properties
 
 
 @dataclass
 class MagnetSystem:
-    """An ``openmm.System`` of magnetic spheres and what is needed to read it (see :mod:`omm_magnets.forces`)."""
+    """An ``openmm.System`` of magnetic spheres built from ``terms``, and what is needed to read it."""
 
     system: openmm.System
     topology: app.Topology
     assembly: SphereAssembly
+    terms: tuple
+    options: EngineOptions
+    native: bool
     force_groups: dict
-    conservative_groups: tuple
-    dissipative: bool
+    clamped: tuple
     planar: bool
-    drag_rate: float
+    drag_rate: float                 # 1/ms (internal)
+    dissipative: bool
     parameters: dict = field(default_factory=dict)
-    dipole_engine: str = "custom"
+
+    @property
+    def conservative_groups(self) -> tuple:
+        return tuple(self.force_groups.values())
+
+    @property
+    def dipole_engine(self) -> str | None:
+        """The kernels in use: ``"native"`` or ``"custom"`` (None when neither dipoles nor contacts are present)."""
+        return self.parameters.get("dipole_engine")
 
     @property
     def n_spheres(self) -> int:
@@ -81,16 +136,26 @@ class MagnetSystem:
     def orientation_indices(self) -> np.ndarray:
         return np.arange(self.n_spheres, 2 * self.n_spheres)
 
+    def term(self, name: str) -> ForceTerm | None:
+        """The term called ``name``, or None."""
+        return next((t for t in self.terms if t.name == name), None)
+
+    def with_options(self, options: EngineOptions) -> MagnetSystem:
+        """A new MagnetSystem of the same assembly and terms for other engine options (this one is unchanged)."""
+        metadata = {k: v for k, v in self.parameters.items() if k not in _BUILT_KEYS}
+        return build_system(self.assembly, self.terms, options, scene=self.parameters.get("scene", "custom"),
+                            metadata=metadata)
+
     def energies(self, context: openmm.Context) -> dict:
-        """Physical energies in J: one entry per force group, kinetic terms, ``potential`` and ``total``."""
+        """Physical energies in J: one entry per conservative term, kinetic terms, ``potential`` and ``total``."""
         result = {}
         for name, group in self.force_groups.items():
             state = context.getState(getEnergy=True, groups={group})
             result[name] = units.energy_from_omm(state.getPotentialEnergy().value_in_unit(openmm.unit.kilojoule_per_mole))
         velocities = context.getState(getVelocities=True).getVelocities(asNumpy=True)._value
-        masses = np.array([self.system.getParticleMass(i)._value for i in range(2 * self.n_spheres)])
-        v, w = velocities[: self.n_spheres], velocities[self.n_spheres: 2 * self.n_spheres]
         n = self.n_spheres
+        masses = np.array([self.system.getParticleMass(i)._value for i in range(2 * n)])
+        v, w = velocities[:n], velocities[n:2 * n]
         result["kinetic_translational"] = float(units.energy_from_omm(0.5 * np.sum(masses[:n, None] * v**2)))
         result["kinetic_rotational"] = float(units.energy_from_omm(0.5 * np.sum(masses[n:2 * n, None] * w**2)))
         result["potential"] = sum(result[name] for name in self.force_groups)
@@ -107,7 +172,7 @@ class MagnetSystem:
         if self.system.getNumParticles() > 2 * self.n_spheres:
             positions.append(centres)
             velocities.append(np.zeros_like(centres))
-        for i in assembly.clamped:
+        for i in self.clamped:
             velocities[0][i] = 0.0
             velocities[1][i] = 0.0
         context.setPositions(np.concatenate(positions))
@@ -119,18 +184,13 @@ class MagnetSystem:
         x = state.getPositions(asNumpy=True)._value
         v = state.getVelocities(asNumpy=True)._value
         n = self.n_spheres
-        asm = self.assembly
-        return _unchecked_assembly(
-            asm, units.length_from_omm(x[:n]), x[n:2 * n], v[:n] * units.OMM_VELOCITY, v[n:2 * n] / units.OMM_TIME)
+        return self.assembly.with_state(units.length_from_omm(x[:n]), x[n:2 * n], v[:n] * units.OMM_VELOCITY,
+                                        v[n:2 * n] / units.OMM_TIME)
 
 
-def _unchecked_assembly(template, positions, directions, velocities, angular_velocities):
-    """A copy of ``template`` with a new state, skipping the overlap check (spheres in contact overlap slightly)."""
-    new = object.__new__(SphereAssembly)
-    new.__dict__.update(template.__dict__)
-    new.positions, new.directions = np.array(positions), np.array(directions)
-    new.velocities, new.angular_velocities = np.array(velocities), np.array(angular_velocities)
-    return new
+#: Keys of ``MagnetSystem.parameters`` that :func:`build_system` writes itself.
+_BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "terms", "planar", "clamped",
+               "dipole_engine", "platform", "precision")
 
 
 def _topology(n, with_slots):
@@ -142,230 +202,215 @@ def _topology(n, with_slots):
     return topology
 
 
-def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact: str | None = "hertz",
-                        contact_stiffness: float | None = None, contact_offset: float = 0.0,
-                        gravity: float | None = None, field: tuple | None = None,
-                        table: TableSettings | dict | None = None, restitution: float | None = None,
-                        drag: float | None = None, planar: bool = False, scene: str = "custom",
-                        dipole_engine: str = "auto", extra_parameters: dict | None = None) -> MagnetSystem:
-    """Build the OpenMM system of ``assembly`` with the terms a scene asks for.
+def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None = None, scene: str = "custom",
+                 metadata: dict | None = None) -> MagnetSystem:
+    """The OpenMM system of ``assembly`` with the force ``terms``, for the engine ``options``.
+
+    Conservative terms get their own force group and report their energy by name; dissipative terms are
+    evaluated in :data:`~omm_magnets.terms.DISSIPATION_GROUP` with slot particles (see
+    :mod:`omm_magnets.integrators`); motion terms set clamps, the planar lock and drag. ``metadata`` is stored in
+    ``parameters`` beside what the build records (the scene's own parameters, for the trajectory file).
+    """
+    options = options or EngineOptions()
+    terms = check_terms(terms)
+    n = assembly.n_spheres
+    clamped = tuple(sorted(set(assembly.clamped).union(*(t.clamped_spheres() for t in terms))))
+    require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
+    pair_kernels = any(isinstance(t, (Dipoles, HertzContact)) for t in terms)
+    native = pair_kernels and options.use_native()
+    context = TermContext(assembly, native, clamped)
+    dissipative_terms = [t for t in terms if t.kind == "dissipative"]
+    dissipation = [f for t in dissipative_terms for f in t.forces(context)]
+
+    sphere = assembly.units
+    system = openmm.System()
+    for _ in range(n):
+        system.addParticle(units.mass_to_omm(sphere.mass))
+    for _ in range(n):
+        system.addParticle(units.mass_to_omm(sphere.moment_of_inertia) / units.OMM_LENGTH**2)
+    if dissipation:
+        for _ in range(n):
+            system.addParticle(1.0)   # slots are never kicked; any mass > 0 keeps the integrator updating them
+
+    force_groups = {}
+    for term in terms:
+        if term.kind != "conservative":
+            continue
+        for force in term.forces(context):
+            force.setForceGroup(term.group)
+            system.addForce(force)
+        force_groups[term.name] = term.group
+    if dissipation:
+        copy = forces.position_copy_force(n)
+        copy.setForceGroup(COPY_GROUP)
+        system.addForce(copy)
+        for force in dissipation:
+            force.setForceGroup(DISSIPATION_GROUP)
+            system.addForce(force)
+
+    planar = any(t.planar() for t in terms)
+    drag = sum(t.drag_rate() for t in terms)
+    parameters = {"scene": scene, "n_spheres": n, "radius": assembly.radius, "remanence": assembly.remanence,
+                  "density": assembly.density, "terms": [t.parameters() for t in terms], "planar": planar,
+                  "clamped": list(clamped), **(metadata or {}),
+                  "dipole_engine": ("native" if native else "custom") if pair_kernels else None,
+                  "platform": options.platform, "precision": options.precision}
+    return MagnetSystem(system, _topology(n, bool(dissipation)), assembly, tuple(terms), options, native,
+                        force_groups, clamped, planar, drag * units.OMM_TIME, bool(dissipation), parameters)
+
+
+@dataclass
+class TableSettings:
+    """A horizontal table at ``z = 0`` for :func:`build_magnet_system`.
 
     Parameters
     ----------
-    dipoles : bool
-        All-pairs point-dipole interaction (no cutoff).
-    contact : {"hertz", None}
-        Sphere-sphere contact law.
-    contact_stiffness : float, optional
-        Hertz constant ``k`` in ``F = k delta^1.5``, N / m^1.5 (> 0; default: NdFeB, :func:`units.hertz_stiffness`).
-    contact_offset : float
-        Contact distance beyond ``2a``, m (>= 0).
-    gravity : float, optional
-        Gravitational acceleration along -z, m / s^2 (>= 0).
-    field : (3,) sequence, optional
-        Uniform external field, T.
-    table : TableSettings or dict, optional
-        A table at z = 0 with optional Coulomb friction at the contact point.
-    restitution : float, optional
-        Coefficient of restitution of sphere-sphere contacts, in (0, 1] (needs ``contact``).
-    drag : float, optional
-        Global viscous damping rate, 1/s (>= 0), for relaxation runs.
-    planar : bool
-        Lock the motion to the xy plane.
-    dipole_engine : {"auto", "native", "custom"}
-        Engine of the dipole and the Hertz contact forces. ``"custom"``: a ``CustomCompoundBondForce`` and a
-        ``CustomBondForce`` over all pairs (any platform). ``"native"``: the compiled :mod:`omm_magnets.native`
-        forces (CPU and Reference platforms; all-pairs dipoles 10-30x faster, contacts by cell list; equal to the
-        custom forces to 1e-12). ``"auto"``: native where the plugin builds, and swapped for the custom forces by
-        :func:`create_simulation` on a GPU platform. ``parameters["dipole_engine"]`` records the one used (None
-        when the system has neither term).
+    friction : float
+        Coulomb friction coefficient ``mu`` (>= 0; 0 is a smooth table).
+    stiffness : float, optional
+        Hertz constant of the sphere-table contact, N / m^1.5 (default ``sqrt(2)`` times the pair constant).
     """
-    n, a = assembly.n_spheres, assembly.radius
-    sphere = assembly.units
-    k_si = units.hertz_stiffness(a) if contact_stiffness is None else contact_stiffness
-    require(math.isfinite(k_si) and k_si > 0, "contact_stiffness", "a finite Hertz constant > 0 (N/m^1.5)", k_si)
-    require(contact in ("hertz", None), "contact", "'hertz' or None", contact)
-    require(contact_offset >= 0, "contact_offset", ">= 0 (m)", contact_offset)
+
+    friction: float = 0.0
+    stiffness: float | None = None
+
+    def __post_init__(self):
+        require(math.isfinite(self.friction) and self.friction >= 0, "table.friction", ">= 0", self.friction)
+        require(self.stiffness is None or self.stiffness > 0, "table.stiffness", "> 0 (N/m^1.5)", self.stiffness)
+
+
+def standard_terms(radius: float, dipoles: bool = True, contact: str | None = "hertz",
+                   contact_stiffness: float | None = None, contact_offset: float = 0.0,
+                   gravity: float | None = None, field=None, table: TableSettings | dict | None = None,
+                   restitution: float | None = None, drag: float | None = None, planar: bool = False) -> list:
+    """The term list of the usual flags (the options of ``omm-magnets run spheres``), SI.
+
+    ``contact_stiffness`` defaults to NdFeB (:func:`omm_magnets.units.hertz_stiffness`); the table's stiffness
+    to ``sqrt(2)`` times the pair constant; ``restitution`` needs ``contact``.
+    """
+    k = units.hertz_stiffness(radius) if contact_stiffness is None else contact_stiffness
+    positive("contact_stiffness", k, "N/m^1.5")
+    one_of("contact", contact, ("hertz", None))
     require(gravity is None or (math.isfinite(gravity) and gravity >= 0), "gravity", ">= 0 (m/s^2)", gravity)
-    require(drag is None or (math.isfinite(drag) and drag >= 0), "drag", ">= 0 (1/s)", drag)
-    require(dipole_engine in DIPOLE_ENGINES, "dipole_engine", f"one of {', '.join(DIPOLE_ENGINES)}", dipole_engine)
     if restitution is not None:
         require(contact is not None, "restitution", "used only with a contact law (contact='hertz')", restitution)
         require(0 < restitution <= 1, "restitution", "in (0, 1]", restitution)
     if isinstance(table, dict):
         table = TableSettings(**table)
-    k = units.hertz_stiffness_to_omm(k_si)
-    diameter, offset = units.length_to_omm(2 * a), units.length_to_omm(contact_offset)
-    mass = units.mass_to_omm(sphere.mass)
-    inertia = units.mass_to_omm(sphere.moment_of_inertia) / units.OMM_LENGTH**2
-    friction = table is not None and table.friction > 0
-    damping = restitution is not None and restitution < 1
-    dissipative = friction or damping
-
-    system = openmm.System()
-    for _ in range(n):
-        system.addParticle(mass)
-    for _ in range(n):
-        system.addParticle(inertia)
-    if dissipative:
-        for _ in range(n):
-            system.addParticle(1.0)   # slots are never kicked; any mass > 0 keeps the integrator updating them
-
-    terms = {}
-    native = bool(dipoles or contact) and _native_engine(dipole_engine)
-    engine_used = "native" if native else "custom"
+    terms = []
     if dipoles:
-        terms["dipole"] = _dipole_term(n, sphere, native)
+        terms.append(Dipoles())
     if contact:
-        terms["contact"] = _contact_term(n, diameter, k, assembly.clamped, offset, native)
+        terms.append(HertzContact(k, contact_offset))
+    else:
+        require(contact_offset >= 0, "contact_offset", ">= 0 (m)", contact_offset)
     if gravity:
-        terms["gravity"] = forces.gravity_force(n, mass * units.acceleration_to_omm(gravity), assembly.clamped)
+        terms.append(Gravity(gravity))
     if field is not None:
-        field = np.asarray(field, float)
-        require(field.shape == (3,) and np.all(np.isfinite(field)), "field", "a finite 3-vector (T)", field)
-        moment_field = units.energy_to_omm(sphere.dipole_moment * field)
-        terms["field"] = forces.field_force(n, moment_field)
+        terms.append(UniformField(field))
     if table is not None:
-        k_table = units.hertz_stiffness_to_omm(table.stiffness if table.stiffness else math.sqrt(2) * k_si)
-        terms["table"] = forces.table_force(n, units.length_to_omm(a), k_table, assembly.clamped)
-    force_groups = {}
-    for name, force in terms.items():
-        force.setForceGroup(GROUPS[name])
-        system.addForce(force)
-        force_groups[name] = GROUPS[name]
-
-    if dissipative:
-        dissipation = [forces.position_copy_force(n)]
-        if friction:
-            dissipation.append(forces.table_friction_dissipation(
-                n, units.length_to_omm(a), k_table, table.friction, mass, assembly.clamped))
-        if damping:
-            coefficient = damping_for_restitution(restitution) * math.sqrt(0.5 * mass * k)   # reduced mass m/2
-            dissipation.append(forces.contact_damping_dissipation(n, diameter, coefficient, assembly.clamped, offset))
-        for force in dissipation:
-            force.setForceGroup(COPY_GROUP if force is dissipation[0] else DISSIPATION_GROUP)
-            system.addForce(force)
-
-    parameters = {
-        "scene": scene, "n_spheres": n, "radius": a, "remanence": assembly.remanence, "density": assembly.density,
-        "dipoles": dipoles, "contact": contact, "contact_stiffness": k_si, "contact_offset": contact_offset,
-        "gravity": gravity, "field": None if field is None else list(map(float, field)),
-        "table": None if table is None else vars(table), "restitution": restitution, "drag": drag,
-        "planar": planar, "clamped": list(assembly.clamped),
-    }
-    parameters.update(extra_parameters or {})
-    parameters["dipole_engine"] = engine_used if dipoles or contact else None
-    return MagnetSystem(system, _topology(n, dissipative), assembly, force_groups, tuple(force_groups.values()),
-                        dissipative, planar, 0.0 if drag is None else drag * units.OMM_TIME, parameters,
-                        engine_used if dipole_engine != "auto" or engine_used == "custom" else "auto-native")
+        k_table = table.stiffness if table.stiffness else default_table_stiffness(radius, k)
+        terms.append(Table(k_table))
+        if table.friction > 0:
+            terms.append(TableFriction(table.friction, k_table))
+    if restitution is not None and restitution < 1:
+        terms.append(ContactDamping(restitution, k, contact_offset))
+    if drag is not None:
+        terms.append(Drag(drag))
+    if planar:
+        terms.append(PlanarMotion())
+    return terms
 
 
-def _native_engine(dipole_engine):
-    """Whether to build the native forces: on "native" (an error if the plugin is unavailable), or "auto" if it builds."""
-    if dipole_engine == "custom":
-        return False
-    from .native import native_available
-    available, reason = native_available()
-    if not available and dipole_engine == "native":
-        raise InputError(f"dipole_engine: the native forces are not available here ({reason}); "
-                         f"use dipole_engine='custom'")
-    return available
+def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact: str | None = "hertz",
+                        contact_stiffness: float | None = None, contact_offset: float = 0.0,
+                        gravity: float | None = None, field: tuple | None = None,
+                        table: TableSettings | dict | None = None, restitution: float | None = None,
+                        drag: float | None = None, planar: bool = False, scene: str = "custom",
+                        dipole_engine: str = "auto", extra_parameters: dict | None = None,
+                        platform: str = "CPU", precision: str | None = None) -> MagnetSystem:
+    """Shorthand: :func:`build_system` of :func:`standard_terms` (see there for the flags).
+
+    The file parameters also carry the flags themselves (``contact_stiffness``, ``gravity``, ``table``, ...), as
+    earlier versions wrote them.
+    """
+    if isinstance(table, dict):
+        table = TableSettings(**table)
+    terms = standard_terms(assembly.radius, dipoles, contact, contact_stiffness, contact_offset, gravity, field,
+                           table, restitution, drag, planar)
+    k = units.hertz_stiffness(assembly.radius) if contact_stiffness is None else contact_stiffness
+    flags = {"dipoles": dipoles, "contact": contact, "contact_stiffness": k, "contact_offset": contact_offset,
+             "gravity": gravity, "field": None if field is None else [float(b) for b in field],
+             "table": None if table is None else vars(table), "restitution": restitution, "drag": drag}
+    options = EngineOptions(platform, precision, dipole_engine)
+    return build_system(assembly, terms, options, scene, {**flags, **(extra_parameters or {})})
 
 
-def _dipole_term(n, sphere, native):
-    """The all-pairs dipole force, native or custom (same energy), prefactor ``mu0 |m|^2 / 4 pi`` in mJ mm^3."""
-    prefactor = units.energy_to_omm(sphere.dipole_prefactor) / units.OMM_LENGTH**3
-    if native:
-        from .native import native_dipole_force
-        return native_dipole_force(n, prefactor)
-    return forces.dipole_force(n, prefactor)
+class MagnetSimulation(app.Simulation):
+    """An ``openmm.app.Simulation`` of a :class:`MagnetSystem` with the rigid-dipole integrator, state loaded.
 
+    ``magnet_system`` reads energies and states back; ``dt`` is the time step in s.
+    """
 
-def _contact_term(n, diameter, stiffness, clamped, offset, native):
-    """The Hertz contact force, native (cell list) or custom (all pairs), same energy; internal units."""
-    if native:
-        from .native import native_contact_force
-        return native_contact_force(n, diameter, stiffness, clamped, offset)
-    return forces.hertz_contact_force(n, diameter, stiffness, clamped, offset)
+    def __init__(self, magnet_system: MagnetSystem, dt: float):
+        self.magnet_system = magnet_system
+        self.dt = dt
+        platform, properties = magnet_system.options.platform_and_properties()
+        integrator = rigid_dipole_integrator(
+            units.time_to_omm(dt), magnet_system.conservative_groups,
+            COPY_GROUP if magnet_system.dissipative else None,
+            DISSIPATION_GROUP if magnet_system.dissipative else None, magnet_system.drag_rate)
+        super().__init__(magnet_system.topology, magnet_system.system, integrator, platform, properties)
+        set_particle_masks(integrator, magnet_system.n_spheres, magnet_system.system.getNumParticles(),
+                           magnet_system.clamped, magnet_system.planar)
+        if "dt_friction" in self.context.getParameters():
+            self.context.setParameter("dt_friction", units.time_to_omm(dt))
+        magnet_system.set_state(self.context)
 
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return self.context.getTime().value_in_unit(openmm.unit.picosecond) * units.OMM_TIME
 
-def _use_custom_forces(msys: MagnetSystem) -> None:
-    """Swap the native dipole and contact forces for their custom equivalents (platforms without native kernels)."""
-    system, n, a = msys.system, msys.n_spheres, msys.assembly.radius
-    custom = {"dipole": lambda: _dipole_term(n, msys.units, native=False),
-              "contact": lambda: _contact_term(
-                  n, units.length_to_omm(2 * a), units.hertz_stiffness_to_omm(msys.parameters["contact_stiffness"]),
-                  msys.assembly.clamped, units.length_to_omm(msys.parameters["contact_offset"]), native=False)}
-    for index in reversed(range(system.getNumForces())):
-        force = system.getForce(index)
-        if type(force) is openmm.Force and force.getName() in custom:   # a plugin force: Python sees the base class
-            replacement = custom[force.getName()]()
-            replacement.setForceGroup(force.getForceGroup())
-            system.removeForce(index)
-            system.addForce(replacement)
-    msys.dipole_engine = "custom"
-    msys.parameters["dipole_engine"] = "custom"
+    def energies(self) -> dict:
+        return self.magnet_system.energies(self.context)
+
+    def run_parameters(self) -> dict:
+        """What the trajectory file records about this run: the system's parameters and the time step."""
+        return {**self.magnet_system.parameters, "dt": self.dt}
 
 
 def get_platform(name: str = "CPU", precision: str | None = None):
     """The OpenMM platform ``name`` and its properties; a clear error if it is unknown or missing here."""
-    require(name in PLATFORMS, "platform", f"one of {', '.join(PLATFORMS)}", name)
-    available = [openmm.Platform.getPlatform(i).getName() for i in range(openmm.Platform.getNumPlatforms())]
-    if name not in available:
-        raise InputError(f"platform {name!r} is not available on this machine (available: {', '.join(available)})")
-    platform = openmm.Platform.getPlatformByName(name)
-    properties = {}
-    if precision is not None:
-        require(precision in PRECISIONS, "precision", f"one of {', '.join(PRECISIONS)}", precision)
-        if name in ("CUDA", "OpenCL"):
-            properties["Precision"] = precision
-        elif precision != "double" and name == "Reference":
-            raise InputError("precision: the Reference platform is double precision only")
-    return platform, properties
+    return EngineOptions(name, precision, "custom").platform_and_properties()
 
 
-def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str = "CPU",
-                      precision: str | None = None, threads: int | None = None) -> app.Simulation:
-    """An ``openmm.app.Simulation`` of ``msys`` with the rigid-dipole integrator, state loaded.
+def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str | None = None,
+                      precision: str | None = None, threads: int | None = None) -> MagnetSimulation:
+    """A :class:`MagnetSimulation` of ``msys`` at time step ``dt`` (s, > 0).
 
-    Parameters
-    ----------
-    dt : float
-        Time step, s (> 0).
-    platform : {"Reference", "CPU", "OpenCL", "CUDA"}
-    precision : {"single", "mixed", "double"}, optional
-        Where the platform has the choice (CUDA, OpenCL).
+    ``platform``, ``precision`` and ``threads`` default to the options ``msys`` was built for; other values build
+    a new MagnetSystem from the same terms for them (``msys`` itself is never changed).
     """
-    require(math.isfinite(dt) and dt > 0, "dt", "a time step > 0 (s)", dt)
-    omm_platform, properties = get_platform(platform, precision)
-    if platform not in NATIVE_PLATFORMS:
-        if msys.dipole_engine == "native":
-            raise InputError(f"platform: the native dipole and contact forces run on {', '.join(NATIVE_PLATFORMS)} "
-                             f"only; build the system with dipole_engine='custom' (or 'auto') for {platform}")
-        if msys.dipole_engine == "auto-native":
-            _use_custom_forces(msys)
-    if threads and platform == "CPU":
-        properties["Threads"] = str(threads)
-    integrator = rigid_dipole_integrator(
-        units.time_to_omm(dt), msys.conservative_groups,
-        COPY_GROUP if msys.dissipative else None, DISSIPATION_GROUP if msys.dissipative else None,
-        msys.drag_rate)
-    simulation = app.Simulation(msys.topology, msys.system, integrator, omm_platform, properties)
-    set_particle_masks(integrator, msys.n_spheres, msys.system.getNumParticles(), msys.assembly.clamped,
-                       msys.planar)
-    if "dt_friction" in simulation.context.getParameters():
-        simulation.context.setParameter("dt_friction", units.time_to_omm(dt))
-    msys.set_state(simulation.context)
-    simulation.magnet_system = msys
-    msys.parameters.update({"dt": dt, "platform": platform, "precision": precision})
-    return simulation
+    require(isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0, "dt", "a time step > 0 (s)", dt)
+    wanted = replace(msys.options, platform=platform or msys.options.platform,
+                     precision=precision if precision is not None else msys.options.precision,
+                     threads=threads if threads is not None else msys.options.threads)
+    if wanted != msys.options:
+        wanted.platform_and_properties()              # an unknown or missing platform fails before the rebuild
+        msys = msys.with_options(wanted)
+    return MagnetSimulation(msys, dt)
 
 
 def dipole_energy_openmm(positions, directions, platform: str = "Reference") -> float:
     """Dipolar energy of a configuration (centres in units of ``a``) computed by the engine, in ``E0``."""
-    radius, remanence = 1e-3, 1.0
-    assembly = SphereAssembly.from_natural(positions, directions, radius, remanence)
-    msys = build_magnet_system(assembly, dipoles=True, contact=None)
-    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-6), get_platform(platform)[0])
+    assembly = SphereAssembly.from_natural(positions, directions, 1e-3, 1.0)
+    msys = build_system(assembly, [Dipoles()], EngineOptions(platform))
+    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-6), msys.options.platform_and_properties()[0])
     msys.set_state(context)
     return msys.energies(context)["dipole"] / assembly.units.energy
+
+
+__all__ = ["EngineOptions", "MagnetSystem", "MagnetSimulation", "build_system", "build_magnet_system",
+           "standard_terms", "create_simulation", "get_platform", "TableSettings", "SphereAssembly", "PLATFORMS",
+           "DIPOLE_ENGINES", "NATIVE_PLATFORMS", "PRECISIONS", "GROUPS", "dipole_energy_openmm"]

@@ -51,6 +51,8 @@ class HDF5Reporter:
         In mode ``"w"``, replace an existing file.
     compress : bool
         zlib-compress the datasets (see :class:`MagnetTrajectoryFile`).
+    parameters : dict, optional
+        The run's parameters for the file's header (default: ``magnet_system.parameters``).
 
     Notes
     -----
@@ -60,7 +62,7 @@ class HDF5Reporter:
     """
 
     def __init__(self, file, reportInterval, magnet_system=None, mode: str = "w", overwrite: bool = False,
-                 compress: bool = False):
+                 compress: bool = False, parameters: dict | None = None):
         self._interval = _check_interval(reportInterval)
         if isinstance(file, MagnetTrajectoryFile):
             if file.mode not in ("w", "a"):
@@ -73,6 +75,7 @@ class HDF5Reporter:
             self._file = MagnetTrajectoryFile(file, mode, overwrite=overwrite, compress=compress)
         self.path = self._file.path
         self._magnet_system = None
+        self._parameters = parameters
         self._frames_written = 0
         if magnet_system is not None:   # header now, so even a run that fails before its first frame leaves one
             try:
@@ -88,8 +91,9 @@ class HDF5Reporter:
             "steps": _steps_to_next_report(simulation, self._interval),
             # never wrap: orientation particles live near the origin and must stay unit vectors
             "periodic": False,
-            # no "energy": the State's energy sums every integration group, auxiliary ones included (DESIGN
-            # pitfall 4), and would cost a force evaluation; physical energies come from magnet_system.energies
+            # no "energy": the State's energy sums every force group, the auxiliary dissipation groups included
+            # (their "energies" are not physical), and would cost a force evaluation; physical energies come from
+            # magnet_system.energies, one group at a time
             "include": ["positions", "velocities"],
         }
 
@@ -111,13 +115,16 @@ class HDF5Reporter:
             system = getattr(simulation, "magnet_system", None)
             if system is None:
                 raise InputError("HDF5Reporter needs magnet_system (or a simulation with .magnet_system)")
+            if self._parameters is None and hasattr(simulation, "run_parameters"):
+                self._parameters = simulation.run_parameters()        # the system's parameters and dt
             self._use_system(system)
         return self._magnet_system
 
     def _use_system(self, system) -> None:
         """Adopt ``system``: write the file's header, or check that an appended file holds the same spheres."""
         if not self._file.has_header:
-            parameters = dict(getattr(system, "parameters", {}) or {})
+            parameters = dict(self._parameters if self._parameters is not None
+                              else getattr(system, "parameters", {}) or {})
             self._file.write_header(int(system.n_spheres), system.units, parameters)
         elif self._file.n_spheres != int(system.n_spheres):
             raise InputError(f"cannot append a system of {system.n_spheres} spheres to {self.path!r}, "
@@ -147,8 +154,7 @@ class HDF5Reporter:
         n_saved = self._file.n_frames
         last = ""
         if n_saved:
-            last_time = float(self._file._handle.root.time[-1]) * OMM_TIME
-            last = f", the last at t = {last_time:.6g} s"
+            last = f", the last at t = {self._file.last_time:.6g} s"
         self.close()
         raise SimulationDiverged(
             f"simulation diverged: {problem} at t = {time:.6g} s (step {frame['step']}). "

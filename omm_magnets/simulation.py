@@ -10,9 +10,9 @@ from pathlib import Path
 
 import openmm
 
-from . import units
 from .errors import InputError, SimulationDiverged
 from .reporters import HDF5Reporter, ProgressReporter
+from .trajectory import MagnetTrajectoryFile
 
 DIVERGENCE_ADVICE = "reduce the time step (--dt) or soften the contact (--contact-stiffness)"
 
@@ -22,21 +22,30 @@ def _energy_scale(energies) -> float:
 
 
 def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 100, progress: bool = True,
-              overwrite: bool = False, description: str = "steps", energy_rise_limit: float = 0.1) -> dict:
-    """Advance ``simulation`` by ``n_steps``, writing frames (the initial state included) to ``trajectory``.
+              overwrite: bool = False, description: str = "steps", energy_rise_limit: float = 0.1,
+              stop=None, metadata: dict | None = None) -> dict:
+    """Advance ``simulation`` (a :class:`~omm_magnets.engine.MagnetSimulation`) by ``n_steps``, writing frames
+    (the initial state included) to ``trajectory``: every run goes through here.
 
     The total energy can only fall (every force is conservative or dissipative), so a rise by more than
     ``energy_rise_limit`` of the initial energy scale (the sum of the magnitudes of its terms) means the
     integration is unstable. On that, or on a NaN that OpenMM or the reporter finds, this raises
     :class:`SimulationDiverged` saying what diverged and what to change; frames written before it stay in the
-    file. Returns the timing: wall seconds, steps and steps per second.
+    file. ``stop(simulation) -> bool``, checked between chunks of steps (at least every ``report_interval``
+    steps), ends the run early (a column that buckled, a cylinder that reached its clamp). ``metadata`` is
+    written to the file's header beside the simulation's own parameters.
+
+    Returns the timing (wall seconds, steps done, steps per second, ``stopped_early``), also recorded in the
+    trajectory file (:attr:`MagnetTrajectoryFile.run_timing`).
     """
     if not (isinstance(n_steps, int) and n_steps >= 1):
         raise InputError(f"n_steps must be an integer >= 1, got {n_steps!r}")
     msys = simulation.magnet_system
+    parameters = {**simulation.run_parameters(), **(metadata or {})}
     reporters = []
+    writer = None
     if trajectory is not None:
-        writer = HDF5Reporter(trajectory, report_interval, msys, overwrite=overwrite)
+        writer = HDF5Reporter(trajectory, report_interval, msys, overwrite=overwrite, parameters=parameters)
         writer.report(simulation, simulation.context.getState(getPositions=True, getVelocities=True))
         reporters.append(writer)
     if progress:
@@ -44,31 +53,35 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
     simulation.reporters.extend(reporters)
     initial = msys.energies(simulation.context)
     limit = energy_rise_limit * _energy_scale(initial)
-    chunk = max(report_interval, n_steps // 50, 1)
+    chunk = max(1, min(max(report_interval, n_steps // 50), report_interval if stop else n_steps))
     start = time.perf_counter()
+    done, stopped = 0, False
     try:
-        done = 0
-        while done < n_steps:
+        while done < n_steps and not stopped:
             steps = min(chunk, n_steps - done)
             simulation.step(steps)
             done += steps
             total = msys.energies(simulation.context)["total"]
             if not math.isfinite(total) or total - initial["total"] > limit:
-                t = simulation.context.getTime()._value * units.OMM_TIME
                 raise SimulationDiverged(
-                    f"the integration diverged at t = {t:.6g} s (step {done}): the total energy rose from "
-                    f"{initial['total']:.6g} J to {total:.6g} J; {DIVERGENCE_ADVICE} (dt now "
-                    f"{msys.parameters.get('dt')} s); frames written so far are kept")
+                    f"the integration diverged at t = {simulation.time:.6g} s (step {done}): the total energy rose "
+                    f"from {initial['total']:.6g} J to {total:.6g} J; {DIVERGENCE_ADVICE} (dt now "
+                    f"{simulation.dt} s); frames written so far are kept")
+            stopped = bool(stop and stop(simulation))
     except openmm.OpenMMException as error:
-        t = simulation.context.getTime()._value * units.OMM_TIME
-        raise SimulationDiverged(f"the integration diverged at t = {t:.6g} s ({error}); {DIVERGENCE_ADVICE}; "
-                                 f"frames written so far are kept") from error
+        raise SimulationDiverged(f"the integration diverged at t = {simulation.time:.6g} s ({error}); "
+                                 f"{DIVERGENCE_ADVICE}; frames written so far are kept") from error
     finally:
         for reporter in reporters:
             reporter.close()
             simulation.reporters.remove(reporter)
     wall = time.perf_counter() - start
-    return {"wall_seconds": wall, "steps": n_steps, "steps_per_second": n_steps / wall if wall > 0 else math.inf}
+    timing = {"wall_seconds": wall, "steps": done, "steps_per_second": done / wall if wall > 0 else math.inf,
+              "stopped_early": stopped}
+    if writer is not None:
+        with MagnetTrajectoryFile(writer.path, "a") as file:
+            file.write_run_timing(timing)
+    return timing
 
 
 def write_json(path, data) -> None:

@@ -51,6 +51,8 @@ __all__ = ["MagnetTrajectory", "MagnetTrajectoryFile", "load_trajectory"]
 
 FORMAT_NAME = "omm-magnets-trajectory"
 FORMAT_VERSION = 1
+#: Root attribute that keeps the run's wall-clock timing, so a summary can be rebuilt from the file alone.
+TIMING_ATTRIBUTE = "run_timing"
 
 #: Per-sphere vector datasets that may be present besides the required ``directions``.
 _OPTIONAL_VECTORS = ("velocities", "angular_velocities")
@@ -348,6 +350,27 @@ class MagnetTrajectoryFile:
     def scene(self) -> str:
         self._require_header()
         return str(self._handle.root._v_attrs.scene)
+
+    @property
+    def run_timing(self) -> dict | None:
+        """The run's wall-clock timing (``wall_seconds``, ``steps``, ``steps_per_second``), if recorded."""
+        self._require_header()
+        attrs = self._handle.root._v_attrs
+        return json.loads(attrs[TIMING_ATTRIBUTE]) if TIMING_ATTRIBUTE in attrs._v_attrnames else None
+
+    def write_run_timing(self, timing: dict) -> None:
+        """Record the run's timing (JSON-serialisable dict) beside the header."""
+        self._require_header()
+        self._require_mode(("w", "a"), "write to")
+        self._handle.root._v_attrs[TIMING_ATTRIBUTE] = _parameters_to_json(timing)
+        self._handle.flush()
+
+    @property
+    def last_time(self) -> float | None:
+        """Time of the last frame, s (None when there is no frame)."""
+        if not self.n_frames:
+            return None
+        return float(self._handle.root.time[-1]) * OMM_TIME
 
     @property
     def n_frames(self) -> int:

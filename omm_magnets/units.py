@@ -174,3 +174,12 @@ class SphereUnits:
 
 #: ``mu0 |m|^2 / (4 pi)`` in natural units (energy E0, length a).
 DIPOLE_PREFACTOR_NATURAL = 4.0 * math.pi / 9.0
+
+
+def natural_contact_stiffness(k_si: float, radius: float, remanence: float) -> float:
+    r"""Hertz constant in natural units: ``k_nat = k a^{3/2} / (E0 / a) = k mu0 / (B^2 sqrt(a))``.
+
+    ``k_si`` in N / m^1.5 (force ``k delta^1.5``), ``radius`` ``a`` in m, ``remanence`` ``B`` in T; the natural
+    force unit is ``B^2 a^2 / mu0`` and the length unit ``a``.
+    """
+    return k_si * MU0 / (remanence**2 * math.sqrt(radius))

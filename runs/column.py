@@ -21,9 +21,20 @@ from pathlib import Path
 
 import numpy as np
 
-from omm_magnets.arguments import add_sphere_arguments, bounded
-from omm_magnets.engine import PLATFORMS
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
+                                   engine_options)
+from omm_magnets.dipolar import dipole_energy
+from omm_magnets.engine import create_simulation
 from omm_magnets.errors import require
+from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.systems.column import MagneticColumn
+from omm_magnets.systems.scene import PARAMETERS_KEY, scene_of_trajectory
+from omm_magnets.theory.buckling import BUCKLING_TOLERANCE, column_geometry, relax_column
+from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
 
 SCENE = "column"
 #: Tip deflection, in radii, above which a column relaxed by dynamics counts as buckled. Straight columns keep
@@ -43,21 +54,14 @@ def add_arguments(parser) -> None:
                         help="relax by energy minimisation (default) or by damped dynamics on the OpenMM engine")
     parser.add_argument("--duration", type=bounded(unit="s"), default=2.0,
                         help="dynamics: simulated time, s (default 2)")
-    parser.add_argument("--dt", type=bounded(unit="s"), default=2e-5, help="dynamics: time step, s (default 2e-5)")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=5.0,
                         help="dynamics: viscous damping rate, 1/s (default 5)")
-    parser.add_argument("--platform", choices=PLATFORMS, default="CPU", help="OpenMM platform (default CPU)")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    add_engine_arguments(parser, dt=2e-5, contact=False, dipole_engine=False)
+    add_output_arguments(parser, report_interval=False)
 
 
 def plot_shape(centres, dipole_angles, column, verdict, tip, path) -> None:
     """Draw the final column (spheres and dipole arrows, xz plane) in mm, with the straight column faint behind."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Circle
-
     a_mm = column.radius * 1e3
     fig = Figure(figsize=(4, 6))
     FigureCanvasAgg(fig)
@@ -80,8 +84,6 @@ def plot_shape(centres, dipole_angles, column, verdict, tip, path) -> None:
 
 def _frame_of(n, q):
     """Centres (n, 3) in a and unit dipoles (n, 3) of the planar column coordinates ``q`` (xz plane)."""
-    from omm_magnets.analysis.buckling import column_geometry
-
     centres, phi = column_geometry(n, q)
     positions = np.stack([centres[:, 0], np.zeros(n), centres[:, 1]], axis=1)
     return positions, np.stack([np.sin(phi), np.zeros(n), np.cos(phi)], axis=1)
@@ -89,15 +91,12 @@ def _frame_of(n, q):
 
 def relax_by_minimisation(column, tilt, path) -> None:
     """Minimise from the tilted start; write every iterate as a frame of ``path``."""
-    from omm_magnets.analysis.buckling import relax_column
-    from omm_magnets.trajectory import MagnetTrajectoryFile
-
     iterates = []
     relax_column(column.n, column.G, tilt=tilt, callback=iterates.append)
     with MagnetTrajectoryFile(path, "w", overwrite=True) as trajectory:
-        trajectory.write_header(column.n, column.units, {**column.describe(), "scene": SCENE, "method": "minimise",
-                                                         "tilt": tilt, "frame_axis": "minimiser iterate"},
-                                scene=SCENE)
+        trajectory.write_header(column.n, column.units, {PARAMETERS_KEY: column.to_dict(), "scene": SCENE,
+                                                         "method": "minimise", "tilt": tilt,
+                                                         "frame_axis": "minimiser iterate"}, scene=SCENE)
         for k, q in enumerate(iterates):
             positions, directions = _frame_of(column.n, q)
             trajectory.write(float(k), positions * column.radius, directions)
@@ -105,45 +104,30 @@ def relax_by_minimisation(column, tilt, path) -> None:
 
 def relax_by_dynamics(column, args, path) -> dict:
     """Damped dynamics on the OpenMM engine from the tilted start; returns the timing."""
-    from omm_magnets.engine import build_magnet_system, create_simulation
-    from omm_magnets.simulation import integrate
-    from omm_magnets.units import hertz_stiffness
-
-    stiffness = hertz_stiffness(column.radius) / 1000.0    # allows dt = 2e-5 s; the offset keeps spacing 2a
-    msys = build_magnet_system(column.assembly(tilt=args.tilt), contact_stiffness=stiffness,
-                               contact_offset=column.static_contact_overlap(stiffness), gravity=column.gravity,
-                               drag=args.drag, scene=SCENE,
-                               extra_parameters={**column.describe(), "method": "dynamics", "tilt": args.tilt})
-    simulation = create_simulation(msys, dt=args.dt, platform=args.platform)
+    simulation = create_simulation(column.build(engine_options(args)), dt=args.dt)
     n_steps = max(1, int(math.ceil(args.duration / args.dt)))
     return integrate(simulation, n_steps, path, max(1, n_steps // 200), progress=not args.no_progress,
-                     overwrite=True)
+                     overwrite=True, metadata={"method": "dynamics", "tilt": args.tilt})
 
 
 def analyze(directory) -> dict:
     """The verdict, the final shape and the energies, recomputed from ``directory/trajectory.h5``."""
-    from omm_magnets.analysis.buckling import BUCKLING_TOLERANCE, critical_g
-    from omm_magnets.dipolar import dipole_energy
-    from omm_magnets.systems.column import MagneticColumn
-    from omm_magnets.trajectory import load_trajectory
-
     trajectory = load_trajectory(Path(directory) / "trajectory.h5")
     p = trajectory.parameters
-    column = MagneticColumn(trajectory.n_spheres, trajectory.radius, trajectory.remanence, trajectory.density,
-                            p["gravity_m_s2"] if "gravity_m_s2" in p else p["gravity"])
+    column = scene_of_trajectory(p)
     centres = trajectory.positions[-1] / column.radius
     directions = trajectory.directions[-1]
     tip = float(np.hypot(*(centres[-1, :2] - centres[0, :2])))
     tolerance = BUCKLING_TOLERANCE if p["method"] == "minimise" else DYNAMICS_BUCKLED_DEFLECTION
     energy = dipole_energy(centres, directions) + 4 * math.pi / 3 * column.G * centres[1:, 2].sum()
-    threshold = critical_g(column.n)
+    theory = column.theory()
     return {
         "scene": SCENE, "parameters": p, "method": p["method"],
         "outcome": "buckles" if tip > tolerance else "stands",
         "tip_deflection_a": tip, "tip_deflection_m": tip * column.radius, "buckled_deflection_threshold_a": tolerance,
         "energy_E0": float(energy), "energy_J": float(energy * column.units.energy),
-        "exact_G_c": threshold.g_c, "linear_stability_predicts": "buckles" if column.G > threshold.g_c else "stands",
-        "paper_predicts": "buckles" if column.paper_predicts_buckling() else "stands",
+        "exact_G_c": theory["exact_G_c"], "linear_stability_predicts": theory["linear_stability_predicts"],
+        "paper_predicts": theory["paper_predicts"],
         "frames": int(trajectory.positions.shape[0]),
         "shape_centres_a": centres[:, [0, 2]].tolist(),
         "shape_dipole_angles_rad": np.arctan2(directions[:, 0], directions[:, 2]).tolist(),
@@ -151,11 +135,9 @@ def analyze(directory) -> dict:
 
 
 def main(args) -> int:
-    from omm_magnets.simulation import prepare_output_directory, write_json
-    from omm_magnets.systems.column import MagneticColumn
-
     require(args.tilt > 0, "--tilt", "in (0, pi/4] (rad)", args.tilt)
-    column = MagneticColumn(args.n, args.radius, args.remanence, args.density, args.gravity)
+    column = MagneticColumn(args.n, args.radius, args.remanence, args.density, args.gravity, drag=args.drag,
+                            tilt=args.tilt)
     out = prepare_output_directory(args.out, args.overwrite)
     clock = time.perf_counter()
     if args.method == "minimise":

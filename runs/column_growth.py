@@ -5,7 +5,7 @@ Each new sphere is set on the top sphere, touching it, along the top bond's dire
 towards +x (a perfectly straight column would stay up at any N by symmetry), its dipole along that bond. The column
 then evolves for ``--time-per-sphere``; it has buckled when the top centre has moved sideways by more than
 ``--buckled-deflection`` radii. The reported N is compared with the exact linear-stability threshold
-(:func:`omm_magnets.analysis.buckling.critical_g`) and the paper's ``0.4817 G^(-1/3)``.
+(:func:`omm_magnets.theory.buckling.critical_g`) and the paper's ``0.4817 G^(-1/3)``.
 
 Time scales: the buckling mode grows as ``exp(sigma t)`` with ``sigma`` -> 0 at threshold, so a column only
 just past ``G_c`` may need longer than ``--time-per-sphere`` to fall; the summary records the tip's history so
@@ -17,16 +17,26 @@ Outputs in ``--out``: ``stages/nNN.h5`` (one trajectory per column length, loada
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
 
 import numpy as np
-import openmm
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-from omm_magnets.arguments import add_sphere_arguments, bounded
-from omm_magnets.engine import PLATFORMS
-from omm_magnets.errors import InputError, SimulationDiverged, require
+from omm_magnets.analysis.animation import animate_trajectory
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
+                                   engine_options)
+from omm_magnets.assembly import SphereAssembly
+from omm_magnets.engine import create_simulation
+from omm_magnets.errors import InputError, require
+from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.systems.column import MagneticColumn
+from omm_magnets.systems.scene import scene_of_trajectory
+from omm_magnets.theory.buckling import critical_g
+from omm_magnets.trajectory import load_trajectory
 
 SCENE = "column-growth"
 
@@ -40,20 +50,14 @@ def add_arguments(parser) -> None:
                         help="give up after this many spheres (default 30)")
     parser.add_argument("--time-per-sphere", type=bounded(unit="s"), default=1.5,
                         help="simulated time per sphere, s (default 1.5)")
-    parser.add_argument("--dt", type=bounded(unit="s"), default=2e-5, help="time step, s (default 2e-5)")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=2.0,
                         help="viscous damping rate, 1/s (default 2)")
-    parser.add_argument("--contact-stiffness", type=bounded(unit="N/m^1.5"), default=None,
-                        help="Hertz constant, N/m^1.5 (default: NdFeB / 1000, which allows dt = 2e-5 s)")
     parser.add_argument("--seed-tilt", type=bounded(unit="rad"), default=0.01,
                         help="lean of each new sphere, rad (default 0.01)")
     parser.add_argument("--buckled-deflection", type=bounded(), default=2.0,
                         help="sideways tip displacement, in radii, that counts as buckled (default 2)")
-    parser.add_argument("--platform", choices=PLATFORMS, default="CPU",
-                        help="OpenMM platform (default CPU)")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    add_engine_arguments(parser, dt=2e-5, dipole_engine=False)
+    add_output_arguments(parser, report_interval=False)
 
 
 def _add_sphere(assembly, seed_tilt):
@@ -83,56 +87,39 @@ def tip_deflection(positions, radius):
     return np.hypot(positions[:, -1, 0] - positions[:, 0, 0], positions[:, -1, 1] - positions[:, 0, 1]) / radius
 
 
-def grow(column, start, max_n, time_per_sphere, dt, drag, contact_stiffness, seed_tilt, buckled_deflection,
-         stage_directory, platform="CPU", samples=50, progress=True, log=print):
+def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflection, stage_directory,
+         options=None, samples=50, progress=True, log=print):
     """Grow ``column`` from ``start`` spheres until it buckles, one trajectory per stage in ``stage_directory``.
 
-    Returns the paths of the stage trajectories and the final state.
+    Each stage is the scene with ``n`` spheres built on the state of the last one plus a leaned sphere, run by
+    :func:`~omm_magnets.simulation.integrate` until the tip passes ``buckled_deflection`` radii or
+    ``time_per_sphere`` is up. Returns the paths of the stage trajectories and the final state.
     """
-    from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
-    from omm_magnets.reporters import HDF5Reporter, ProgressReporter
-    from omm_magnets.units import hertz_stiffness
-
     a = column.radius
-    k = hertz_stiffness(a) / 1000.0 if contact_stiffness is None else contact_stiffness
     assembly = column.assembly(tilt=0.0, n_spheres=start)
     # Seed the first column like every later sphere: lean its top sphere.
     positions, directions, velocities, spins = _add_sphere(
         SphereAssembly(assembly.positions[:-1], assembly.directions[:-1], a, column.remanence, column.density,
                        clamped=(0,)), seed_tilt)
     steps_per_sample = max(1, int(round(time_per_sphere / dt / samples)))
-    bar = ProgressReporter((max_n - start + 1) * samples * steps_per_sample, steps_per_sample,
-                           description="column steps") if progress else None
     paths = []
     for n in range(start, max_n + 1):
+        stage = dataclasses.replace(column, n=n)
         assembly = SphereAssembly(positions, directions, a, column.remanence, column.density,
                                   velocities=velocities, angular_velocities=spins, clamped=(0,))
-        msys = build_magnet_system(assembly, dipoles=True, contact="hertz", contact_stiffness=k,
-                                   contact_offset=column.static_contact_overlap(k, n), gravity=column.gravity, drag=drag,
-                                   scene=SCENE, extra_parameters={"buckled_deflection": buckled_deflection,
-                                                                  "seed_tilt": seed_tilt, "stage_n": n})
-        sim = create_simulation(msys, dt=dt, platform=platform)
+        simulation = create_simulation(stage.build(options, assembly=assembly), dt=dt)
         paths.append(stage_directory / f"n{n:03d}.h5")
-        writer = HDF5Reporter(paths[-1], steps_per_sample, msys, overwrite=True)
-        writer.report(sim, sim.context.getState(getPositions=True, getVelocities=True))
-        sim.reporters.append(writer)
-        if bar is not None:
-            sim.reporters.append(bar)
+
+        def buckled(sim):
+            return tip_deflection(sim.magnet_system.read_state(sim.context).positions[None], a)[0] > buckled_deflection
+
         clock = time.perf_counter()
-        try:
-            for _ in range(samples):
-                sim.step(steps_per_sample)
-                state = msys.read_state(sim.context)
-                tip = tip_deflection(state.positions[None], a)[0]
-                if tip > buckled_deflection:
-                    break
-        except openmm.OpenMMException as error:
-            raise SimulationDiverged(f"the column of {n} diverged ({error}); reduce --dt or soften "
-                                     f"--contact-stiffness; stages written so far are kept") from error
-        finally:
-            writer.close()
-            sim.reporters.clear()
-        log(f"N = {n:2d}: tip {tip:.3g} a after {sim.context.getTime()._value * 1e-3:.3g} s -> "
+        integrate(simulation, samples * steps_per_sample, paths[-1], steps_per_sample, progress=progress,
+                  overwrite=True, description=f"column N={n}", stop=buckled,
+                  metadata={"buckled_deflection": buckled_deflection, "seed_tilt": seed_tilt, "stage_n": n})
+        state = simulation.magnet_system.read_state(simulation.context)
+        tip = tip_deflection(state.positions[None], a)[0]
+        log(f"N = {n:2d}: tip {tip:.3g} a after {simulation.time:.3g} s -> "
             f"{'BUCKLES' if tip > buckled_deflection else 'stands'} ({time.perf_counter() - clock:.1f} s wall)")
         if tip > buckled_deflection:
             break
@@ -140,17 +127,11 @@ def grow(column, start, max_n, time_per_sphere, dt, drag, contact_stiffness, see
         # (the assembly refuses overlaps) before adding the next one.
         state.positions = _reproject(state, 2.0 * a * (1.0 + 2e-6))
         positions, directions, velocities, spins = _add_sphere(state, seed_tilt)
-    if bar is not None:
-        bar.close()
     return paths, state
 
 
 def analyze(directory) -> dict:
     """The growth history, recomputed from the stage trajectories in ``directory/stages``."""
-    from omm_magnets.analysis.buckling import critical_g
-    from omm_magnets.systems.column import MagneticColumn
-    from omm_magnets.trajectory import load_trajectory
-
     paths = sorted(Path(directory, "stages").glob("n*.h5"))
     if not paths:
         raise InputError(f"DIR: {directory} has no stages/n*.h5 trajectories of a column-growth run")
@@ -162,8 +143,7 @@ def analyze(directory) -> dict:
         history.append({"n": trajectory.n_spheres, "buckled": bool(tip[-1] > threshold),
                         "final_tip_deflection_a": float(tip[-1]), "simulated_time_s": float(trajectory.time[-1]),
                         "tip_deflection_a": tip.tolist(), "time_s": trajectory.time.tolist()})
-    p = trajectory.parameters
-    column = MagneticColumn(history[-1]["n"], p["radius"], p["remanence"], p["density"], p["gravity"])
+    column = scene_of_trajectory(trajectory.parameters)
     exact_stands = max([n for n in range(2, max(40, history[-1]["n"]) + 1) if column.G < critical_g(n).g_c],
                        default=None)
     return {"scene": SCENE, "G": column.G,
@@ -176,9 +156,6 @@ def analyze(directory) -> dict:
 
 def tip_figure(summary, out_png) -> None:
     """Tip deflection against time for every column length."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(6, 4), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -194,24 +171,20 @@ def tip_figure(summary, out_png) -> None:
 
 
 def main(args) -> int:
-    from omm_magnets.analysis.animation import animate_trajectory
-    from omm_magnets.simulation import prepare_output_directory, write_json
-    from omm_magnets.systems.column import MagneticColumn
-
     require(args.start <= args.max_n, "--start", f"an integer in [2, --max-n = {args.max_n}]", args.start)
-    column = MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity)
+    column = MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
+                            contact_stiffness=args.contact_stiffness, drag=args.drag)
     out = prepare_output_directory(args.out, args.overwrite)
     (out / "stages").mkdir(exist_ok=True)
     for stale in (out / "stages").glob("n*.h5"):
         stale.unlink()
     clock = time.perf_counter()
-    paths, _ = grow(column, args.start, args.max_n, args.time_per_sphere, args.dt, args.drag,
-                    args.contact_stiffness, args.seed_tilt, args.buckled_deflection, out / "stages",
-                    args.platform, progress=not args.no_progress)
+    paths, _ = grow(column, args.start, args.max_n, args.time_per_sphere, args.dt, args.seed_tilt,
+                    args.buckled_deflection, out / "stages", engine_options(args), progress=not args.no_progress)
     summary = analyze(out)
     summary["timing"] = {"wall_seconds": time.perf_counter() - clock}
-    summary["parameters"] = {**column.describe(), **{key: (str(value) if isinstance(value, Path) else value)
-                                                     for key, value in vars(args).items() if key != "func"}}
+    summary["parameters"] = {**column.to_dict(), **{key: (str(value) if isinstance(value, Path) else value)
+                                                    for key, value in vars(args).items() if key != "func"}}
     write_json(out / "summary.json", summary)
     tip_figure(summary, out / "tip_deflection.png")
     animate_trajectory(paths, out / "growth.gif", plane="xz", max_frames=40 * len(paths), fps=20,

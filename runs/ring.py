@@ -8,19 +8,22 @@ integrates in-plane rigid-sphere dynamics on the OpenMM engine, writes ``DIR/tra
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from omm_magnets.arguments import add_engine_arguments, add_sphere_arguments, bounded
-from omm_magnets.errors import InputError
+from omm_magnets.analysis.animation import animate_trajectory
+from omm_magnets.analysis.ring_frequency import aspect_ratio, frequency_figure, quadrupole, ring_frequency
+from omm_magnets.arguments import add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded
+from omm_magnets.engine import EngineOptions, create_simulation
+from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.systems.ring import RingScene
+from omm_magnets.systems.scene import scene_of_trajectory
+from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
 
 SCENE = "ring"
 DEFAULTS = {"n": 12, "periods": 3.0, "dt": 5e-6, "frames_per_period": 100}
-#: Root attribute of trajectory.h5 that keeps the run's wall-clock timing, so the summary can be rebuilt from the file.
-TIMING_ATTRIBUTE = "run_timing"
 
 
 def add_arguments(parser) -> None:
@@ -39,52 +42,18 @@ def add_arguments(parser) -> None:
     parser.add_argument("--shape", choices=("mode", "inextensible"), default="mode",
                         help="initial pinch: the n = 2 normal mode (default) or the inextensible continuum shape")
     add_engine_arguments(parser, dt=DEFAULTS["dt"])
-    parser.add_argument("--no-pictures", action="store_true",
-                        help="skip DIR/frequency.png and the animation DIR/ring.gif")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
-
-
-def _scene_from_parameters(ring: dict):
-    from omm_magnets.systems.ring import RingScene
-
-    return RingScene(ring["n"], ring["radius"], ring["remanence"], ring["density"], ring["contact_stiffness"],
-                     ring["contact_offset"], ring["amplitude"], ring["damping"], ring["shape"])
-
-
-def theory(scene) -> dict:
-    """Predictions for ``scene``: the paper's formula and the normal modes (rigid and this scene's Hertz contact)."""
-    modes = scene.Omega_N2_modes()
-    try:
-        modes_hertz = scene.Omega_N2_modes(contact="hertz")
-    except InputError:   # ring_modes finds no compressed equilibrium for very soft contacts (k < ~1e-4 NdFeB)
-        modes_hertz = None
-    softening = 2.5 * (scene.static_overlap - scene.contact_offset) / (2 * scene.radius)
-    return {
-        "Omega_N2_continuum": scene.Omega_N2_continuum,
-        "Omega_N2_modes": modes,
-        "Omega_N2_modes_hertz_no_offset": modes_hertz,
-        "omega_continuum_rad_s": scene.omega_continuum(),
-        "omega_modes_rad_s": scene.omega_modes(),
-        "frequency_unit_rad_s": scene.frequency_unit,
-        "static_overlap_over_2a": scene.static_overlap / (2 * scene.radius),
-        "contact_softening_estimate": max(softening, 0.0),
-        "modes_method": "linear normal modes of the discrete ring: rigid contacts as constraints, free dipoles, "
-                        "rotational inertia (omm_magnets.analysis.ring_modes)",
-    }
+    add_output_arguments(parser, pictures="DIR/frequency.png and the animation DIR/ring.gif")
 
 
 def analyze(directory) -> dict:
     """Rebuild the run's summary from ``directory/trajectory.h5`` alone."""
-    import tables
-
-    from omm_magnets.analysis.ring_frequency import aspect_ratio, quadrupole, ring_frequency
-    from omm_magnets.trajectory import load_trajectory
-
     path = Path(directory) / "trajectory.h5"
+    with MagnetTrajectoryFile(path, "r") as file:
+        timing = file.run_timing
     trajectory = load_trajectory(path)
     parameters = trajectory.parameters
-    scene = _scene_from_parameters(parameters["ring"])
-    predicted = theory(scene)
+    scene = scene_of_trajectory(parameters)
+    predicted = scene.theory()
     n, unit = scene.n, scene.frequency_unit
     fit = ring_frequency(trajectory, "quadrupole", omega_guess=predicted["omega_modes_rad_s"])
     fourier = ring_frequency(trajectory, "fourier", omega_guess=predicted["omega_modes_rad_s"])
@@ -116,9 +85,6 @@ def analyze(directory) -> dict:
         "descriptor": "signed quadrupole of the second-moment tensor along the pinch axis (oscillates at omega)",
         "fit": "A exp(-gamma t) cos(omega t + phi) + c, scipy curve_fit; error = sqrt(cov) (residual-scaled)",
     }
-    with tables.open_file(str(path), "r") as handle:
-        attrs = handle.root._v_attrs
-        timing = json.loads(attrs[TIMING_ATTRIBUTE]) if TIMING_ATTRIBUTE in attrs._v_attrnames else None
     return {
         "scene": SCENE,
         "parameters": parameters,
@@ -130,13 +96,6 @@ def analyze(directory) -> dict:
     }
 
 
-def _store_timing(path, timing) -> None:
-    import tables
-
-    with tables.open_file(str(path), "a") as handle:
-        handle.root._v_attrs[TIMING_ATTRIBUTE] = json.dumps(timing)
-
-
 def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="CPU", precision=None,
              report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto",
              pictures=False) -> dict:
@@ -144,20 +103,15 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
 
     The simulation is built before ``out`` is touched, so bad input leaves no file behind.
     """
-    from omm_magnets.engine import create_simulation
-    from omm_magnets.simulation import integrate, prepare_output_directory, write_json
-
     period = scene.predicted_period()
     n_steps = max(1, int(math.ceil(periods * period / dt)))
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
-    msys = scene.build(extra_parameters={"ring": scene.describe(), "periods": periods, "report_interval": interval,
-                                         "n_steps": n_steps}, dipole_engine=dipole_engine)
-    simulation = create_simulation(msys, dt=dt, platform=platform, precision=precision, threads=threads)
+    options = EngineOptions(platform, precision, dipole_engine, threads)
+    simulation = create_simulation(scene.build(options), dt=dt)
     out = prepare_output_directory(out, overwrite)
-    trajectory = out / "trajectory.h5"
-    timing = integrate(simulation, n_steps, trajectory=trajectory, report_interval=interval, progress=progress,
-                       overwrite=overwrite, description=f"ring N={scene.n}")
-    _store_timing(trajectory, timing)
+    integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
+              overwrite=overwrite, description=f"ring N={scene.n}",
+              metadata={"periods": periods, "report_interval": interval, "n_steps": n_steps})
     summary = analyze(out)
     write_json(out / "summary.json", summary)
     if pictures:
@@ -167,10 +121,6 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
 
 def draw_pictures(out, scene, summary) -> None:
     """``out/frequency.png`` (descriptor and fit) and ``out/ring.gif`` (the oscillation, top view)."""
-    from omm_magnets.analysis.animation import animate_trajectory
-    from omm_magnets.analysis.ring_frequency import frequency_figure, ring_frequency
-    from omm_magnets.trajectory import load_trajectory
-
     trajectory = load_trajectory(Path(out) / "trajectory.h5")
     fit = ring_frequency(trajectory, "quadrupole", omega_guess=summary["theory"]["omega_modes_rad_s"])
     r = summary["results"]
@@ -181,13 +131,11 @@ def draw_pictures(out, scene, summary) -> None:
 
 
 def main(args) -> int:
-    from omm_magnets.systems.ring import RingScene
-
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
-                       progress=not args.no_progress, overwrite=args.overwrite,
-                       dipole_engine=getattr(args, "dipole_engine", "auto"), pictures=not args.no_pictures)
+                       progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,
+                       pictures=not args.no_pictures)
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "

@@ -6,14 +6,18 @@ followed by ``vx,vy,vz`` (m/s) and ``wx,wy,wz`` (rad/s).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
-from ..arguments import add_engine_arguments, add_sphere_arguments, bounded
-from ..assembly import SphereAssembly
-from ..engine import TableSettings, build_magnet_system, create_simulation
-from ..errors import InputError
-from ..simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.analysis.animation import animate_trajectory, plane_axes
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
+                                   engine_options)
+from omm_magnets.engine import create_simulation
+from omm_magnets.errors import InputError
+from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.systems.spheres import SpheresScene
+from omm_magnets.trajectory import load_trajectory
 
 SCENE = "spheres"
 
@@ -38,10 +42,6 @@ def read_spheres_csv(path):
 
 def analyze(directory) -> dict:
     """Frames, duration and the energies (J) at the start and the end, from ``directory/trajectory.h5``."""
-    from pathlib import Path
-
-    from ..trajectory import load_trajectory
-
     trajectory = load_trajectory(Path(directory) / "trajectory.h5")
     first = {name: float(values[0]) for name, values in trajectory.energies.items()}
     last = {name: float(values[-1]) for name, values in trajectory.energies.items()}
@@ -64,24 +64,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=None,
                         help="global viscous damping rate, 1/s")
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
-    parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--plane", default="xy", help="projection plane of DIR/animation.gif (default xy)")
-    parser.add_argument("--no-pictures", action="store_true", help="skip the animation DIR/animation.gif")
     add_sphere_arguments(parser)
     add_engine_arguments(parser, dt=1e-6)
+    add_output_arguments(parser, pictures="the animation DIR/animation.gif")
 
 
 def main(args) -> int:
     positions, directions, velocities, spins = read_spheres_csv(args.input)
-    assembly = SphereAssembly(positions, directions, args.radius, args.remanence, args.density,
-                              velocities, spins, tuple(args.clamp))
-    from ..analysis.animation import plane_axes
+    scene = SpheresScene(positions, directions, args.radius, args.remanence, args.density, velocities, spins,
+                         tuple(args.clamp), args.contact_stiffness, args.gravity, args.field, args.table_friction,
+                         args.restitution, args.drag)
     plane_axes(args.plane)                                       # a bad --plane fails before anything is written
-    table = None if args.table_friction is None else TableSettings(friction=args.table_friction)
-    msys = build_magnet_system(assembly, contact_stiffness=args.contact_stiffness, gravity=args.gravity,
-                               field=args.field, table=table, restitution=args.restitution, drag=args.drag,
-                               scene=SCENE, dipole_engine=args.dipole_engine)
-    simulation = create_simulation(msys, dt=args.dt, platform=args.platform, precision=args.precision)
+    simulation = create_simulation(scene.build(engine_options(args)), dt=args.dt)
     n_steps = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))   # 2e-5/1e-6 is 20.000000000000004
     interval = args.report_interval or max(1, n_steps // 200)
     n_steps = interval * int(math.ceil(n_steps / interval))     # the last step is a frame: analyze sees the end
@@ -92,8 +87,7 @@ def main(args) -> int:
     summary = {**analyze(out), "timing": timing}
     write_json(out / "summary.json", summary)
     if not args.no_pictures:
-        from ..analysis.animation import animate_trajectory
         animate_trajectory(out / "trajectory.h5", out / "animation.gif", plane=args.plane, title=SCENE)
-    print(f"{assembly.n_spheres} spheres, {n_steps} steps, {timing['steps_per_second']:.0f} steps/s; "
+    print(f"{len(scene.positions)} spheres, {n_steps} steps, {timing['steps_per_second']:.0f} steps/s; "
           f"total energy {summary['energies_final_J']['total']:.6g} J -> {out}")
     return 0

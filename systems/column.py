@@ -12,26 +12,32 @@ magneto-gravitational number ``G = mu0 rho g a / B^2``: a sphere at height ``z``
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from omm_magnets.assembly import SphereAssembly
 from omm_magnets.errors import require
-from omm_magnets.units import DEFAULT_DENSITY, SphereUnits
+from omm_magnets.systems.scene import Scene
+from omm_magnets.terms import Clamp, Dipoles, Drag, Gravity, HertzContact
+from omm_magnets.theory.buckling import critical_g
+from omm_magnets.theory.constants import PAPER_PREFACTOR
+from omm_magnets.units import DEFAULT_DENSITY, SphereUnits, hertz_stiffness
+from omm_magnets.validation import integer_at_least, non_negative, positive
 
 #: SI defaults: the paper's 6 mm spheres of 1.195 T (N42) and the documented NdFeB density.
 DEFAULT_RADIUS = 2.5e-3
 DEFAULT_REMANENCE = 1.195
 DEFAULT_GRAVITY = 9.81
-#: The paper's prefactor, ``N_c ~ 0.4817 G^(-1/3)``.
-PAPER_PREFACTOR = 0.4817
 
 
-def _positive(name, value, unit):
-    require(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name,
-            f"a finite number > 0 ({unit})", value)
+#: The dynamic scenes soften the NdFeB contact by this factor (allows dt = 2e-5 s; the offset keeps spacing 2a).
+CONTACT_SOFTENING = 1000.0
 
 
-class MagneticColumn:
+@dataclass(frozen=True)
+class MagneticColumn(Scene):
     """Vertical column of ``n`` touching NdFeB spheres, clamped at the bottom (openmmtools test-system style).
 
     Parameters
@@ -49,24 +55,54 @@ class MagneticColumn:
     clamp : bool
         Clamp sphere 0 (position and dipole). Without a clamp the column is not a buckling problem; the flag
         exists for dynamics that want to hold the base some other way.
+    contact_stiffness : float, optional
+        Hertz constant of the dynamic scenes, N/m^1.5 (default NdFeB / :data:`CONTACT_SOFTENING`); the contact is
+        shifted by the static overlap (:meth:`static_contact_overlap`) so loaded centres stay 2a apart.
+    drag : float
+        Viscous damping rate of the dynamic scenes, 1/s (>= 0).
+    tilt : float
+        Initial lean of every bond towards +x, rad (the paper starts its minimisation at pi/100).
     """
 
-    def __init__(self, n: int, radius: float = DEFAULT_RADIUS, remanence: float = DEFAULT_REMANENCE,
-                 density: float = DEFAULT_DENSITY, gravity: float = DEFAULT_GRAVITY, clamp: bool = True):
-        require(isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 2, "n",
-                "an integer >= 2 (spheres, the clamped one included)", n)
-        _positive("radius", radius, "m")
-        _positive("remanence", remanence, "T")
-        _positive("density", density, "kg/m^3")
-        require(isinstance(gravity, (int, float)) and math.isfinite(gravity) and gravity >= 0, "gravity",
-                "a finite number >= 0 (m/s^2)", gravity)
-        self.n = int(n)
-        self.radius = float(radius)
-        self.remanence = float(remanence)
-        self.density = float(density)
-        self.gravity = float(gravity)
-        self.clamp = bool(clamp)
-        self.units = SphereUnits(self.radius, self.remanence, self.density)
+    n: int
+    radius: float = DEFAULT_RADIUS
+    remanence: float = DEFAULT_REMANENCE
+    density: float = DEFAULT_DENSITY
+    gravity: float = DEFAULT_GRAVITY
+    clamp: bool = True
+    contact_stiffness: float | None = None
+    drag: float = 0.0
+    tilt: float = 0.0
+    name: ClassVar[str] = "column"
+
+    def __post_init__(self):
+        integer_at_least("n", self.n, 2)
+        object.__setattr__(self, "n", int(self.n))
+        for name, unit in (("radius", "m"), ("remanence", "T"), ("density", "kg/m^3")):
+            object.__setattr__(self, name, positive(name, getattr(self, name), unit))
+        object.__setattr__(self, "gravity", non_negative("gravity", self.gravity, "m/s^2"))
+        object.__setattr__(self, "clamp", bool(self.clamp))
+        stiffness = (hertz_stiffness(self.radius) / CONTACT_SOFTENING if self.contact_stiffness is None
+                     else self.contact_stiffness)
+        object.__setattr__(self, "contact_stiffness", positive("contact_stiffness", stiffness, "N/m^1.5"))
+        object.__setattr__(self, "drag", non_negative("drag", self.drag, "1/s"))
+        object.__setattr__(self, "tilt", non_negative("tilt", self.tilt, "rad"))
+
+    @property
+    def units(self) -> SphereUnits:
+        return SphereUnits(self.radius, self.remanence, self.density)
+
+    def terms(self) -> list:
+        """Dipoles, the softened Hertz contact shifted by the static overlap, gravity, drag; the clamp."""
+        return [Dipoles(), HertzContact(self.contact_stiffness, self.static_contact_overlap(self.contact_stiffness)),
+                Gravity(self.gravity), Drag(self.drag), Clamp(self.clamped)]
+
+    def theory(self) -> dict:
+        """The exact linear-stability threshold beside the paper's formula."""
+        g_c = critical_g(self.n).g_c
+        return {"G": self.G, "exact_G_c": g_c, "linear_stability_predicts": "buckles" if self.G > g_c else "stands",
+                "paper_N_c": self.paper_critical_n(), "paper_G_c": self.paper_critical_g(),
+                "paper_predicts": "buckles" if self.paper_predicts_buckling() else "stands"}
 
     # ---- dimensionless numbers ------------------------------------------------------------------------------
     @property
@@ -115,13 +151,13 @@ class MagneticColumn:
         """Unit dipoles of the straight column (all ``+z``)."""
         return self.straight_state()[1]
 
-    def assembly(self, tilt: float = 0.0, n_spheres: int | None = None):
-        """:class:`omm_magnets.engine.SphereAssembly` of the column (SI) for the dynamic scenes.
+    def assembly(self, tilt: float | None = None, n_spheres: int | None = None):
+        """:class:`omm_magnets.assembly.SphereAssembly` of the column (SI) for the dynamic scenes.
 
-        ``n_spheres`` (default ``n``) builds only the bottom part, for growing the column one sphere at a time.
+        ``tilt`` defaults to the scene's; ``n_spheres`` (default ``n``) builds only the bottom part, for growing
+        the column one sphere at a time.
         """
-        from omm_magnets.engine import SphereAssembly
-
+        tilt = self.tilt if tilt is None else tilt
         count = self.n if n_spheres is None else int(n_spheres)
         require(2 <= count <= self.n, "n_spheres", f"an integer in [2, {self.n}]", n_spheres)
         positions, directions = self.straight_state(tilt)
@@ -148,9 +184,3 @@ class MagneticColumn:
         pair = 6.0 * self.units.dipole_prefactor / (2.0 * self.radius * (j - i)) ** 4
         forces = [pair[(i < l) & (l <= j)].sum() + (n - l) * self.units.mass * self.gravity for l in range(1, n)]
         return float(np.mean((np.asarray(forces) / stiffness) ** (2.0 / 3.0)))
-
-    def describe(self) -> dict:
-        """Parameters (SI) and dimensionless numbers, for summaries."""
-        return {"n": self.n, "radius_m": self.radius, "remanence_T": self.remanence, "density_kg_m3": self.density,
-                "gravity_m_s2": self.gravity, "G": self.G, "paper_N_c": self.paper_critical_n(),
-                "paper_G_c": self.paper_critical_g()}

@@ -8,7 +8,7 @@ touching its two neighbours, dipoles head to tail along the ring. The ring is pi
           = \pi^2\sqrt{\tfrac35\left(\zeta(3)+\tfrac16\right)}\,N^{-2} \approx 8.944\,N^{-2}
 
 according to the paper (eq. 4.3: Hoppe's elastic ring with the bending stiffness ``K_eff``). The discrete
-model's linear normal modes (:mod:`omm_magnets.analysis.ring_modes`) are the exact small-amplitude prediction
+model's linear normal modes (:mod:`omm_magnets.theory.ring_modes`) are the exact small-amplitude prediction
 for the model that the engine integrates.
 
 The scene needs only in-plane motion: no gravity, no table (a smooth table exerts no in-plane force), Hertz
@@ -33,29 +33,29 @@ contact law is shifted outwards by ``delta0`` (``d0 = 2a + delta0``), so that th
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from omm_magnets.assembly import SphereAssembly
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.errors import InputError, require
-from omm_magnets.units import DEFAULT_DENSITY, MU0, SphereUnits, hertz_stiffness
+from omm_magnets.systems.scene import Scene
+from omm_magnets.terms import Dipoles, Drag, HertzContact, PlanarMotion
+from omm_magnets.theory.ring_modes import ring_normal_modes
+from omm_magnets.validation import integer_at_least, non_negative, one_of, positive
+from omm_magnets.units import DEFAULT_DENSITY, SphereUnits, hertz_stiffness, natural_contact_stiffness
 from omm_magnets.systems.geometry import ring_of_spheres
+from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
 
 #: SI defaults: 6 mm spheres of N42 (the paper's figure 6 uses several sizes), documented NdFeB density.
 DEFAULT_RADIUS = 3e-3
 DEFAULT_REMANENCE = 1.195
 DEFAULT_AMPLITUDE = 0.05
-#: The paper's ``Omega N^2 = pi^2 sqrt((3/5)(zeta(3) + 1/6))`` (eq. 4.3).
-ZETA3 = 1.2020569031595942
-OMEGA_N2_CONTINUUM = math.pi**2 * math.sqrt(0.6 * (ZETA3 + 1.0 / 6.0))
 SHAPES = ("mode", "inextensible")
 #: Smallest ring with an n = 2 bending mode (a triangle of touching spheres is rigid).
 MIN_SPHERES = 4
-
-
-def _positive(name, value, unit):
-    require(isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-            and math.isfinite(value) and value > 0, name, f"a finite number > 0 ({unit})", value)
 
 
 def ring_contact_force(n: int) -> float:
@@ -100,7 +100,8 @@ def tangent_angles(positions):
     return np.arctan2(t[:, 1], t[:, 0])
 
 
-class RingScene:
+@dataclass(frozen=True)
+class RingScene(Scene):
     """A ring of ``n`` touching magnetic spheres pinched into its n = 2 shape (openmmtools test-system style).
 
     Parameters
@@ -117,7 +118,7 @@ class RingScene:
         Hertz constant ``k`` of ``F = k delta^1.5``, N / m^1.5 (> 0; default NdFeB, :func:`hertz_stiffness`).
     contact_offset : {"auto", "none"} or float
         ``"auto"``: shift the contact law by the static overlap ``delta0`` so the loaded spacing is 2a;
-        ``"none"``: plain Hertz contact at ``2a``; a float: the shift in m (>= 0).
+        ``"none"``: plain Hertz contact at ``2a``; a float: the shift in m (>= 0). Stored as the float.
     amplitude : float
         Pinch amplitude ``eps`` (relative n = 2 radial amplitude, 0 < eps <= 0.5; default 0.05).
     damping : float
@@ -126,38 +127,40 @@ class RingScene:
         Initial pinched shape (see the module docstring).
     """
 
-    def __init__(self, n: int, radius: float = DEFAULT_RADIUS, remanence: float = DEFAULT_REMANENCE,
-                 density: float = DEFAULT_DENSITY, contact_stiffness: float | None = None,
-                 contact_offset="auto", amplitude: float = DEFAULT_AMPLITUDE, damping: float = 0.0,
-                 shape: str = "mode"):
-        require(isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= MIN_SPHERES, "n",
-                f"an integer >= {MIN_SPHERES} (a ring needs 4 spheres for an n = 2 bending mode)", n)
-        _positive("radius", radius, "m")
-        _positive("remanence", remanence, "T")
-        _positive("density", density, "kg/m^3")
-        if contact_stiffness is not None:
-            _positive("contact_stiffness", contact_stiffness, "N/m^1.5")
-        require(isinstance(amplitude, (int, float)) and math.isfinite(amplitude) and 0 < amplitude <= 0.5,
-                "amplitude", "a relative pinch amplitude in (0, 0.5]", amplitude)
-        require(isinstance(damping, (int, float)) and math.isfinite(damping) and damping >= 0, "damping",
-                "a finite rate >= 0 (1/s)", damping)
-        require(shape in SHAPES, "shape", f"one of {SHAPES}", shape)
-        self.n = int(n)
-        self.radius = float(radius)
-        self.remanence = float(remanence)
-        self.density = float(density)
-        self.contact_stiffness = float(hertz_stiffness(radius) if contact_stiffness is None else contact_stiffness)
-        self.amplitude = float(amplitude)
-        self.damping = float(damping)
-        self.shape = shape
-        self.units = SphereUnits(self.radius, self.remanence, self.density)
-        self.contact_offset = self._offset(contact_offset)
+    n: int
+    radius: float = DEFAULT_RADIUS
+    remanence: float = DEFAULT_REMANENCE
+    density: float = DEFAULT_DENSITY
+    contact_stiffness: float | None = None
+    contact_offset: object = "auto"
+    amplitude: float = DEFAULT_AMPLITUDE
+    damping: float = 0.0
+    shape: str = "mode"
+    name: ClassVar[str] = "ring"
+
+    def __post_init__(self):
+        integer_at_least("n", self.n, MIN_SPHERES)
+        for name, unit in (("radius", "m"), ("remanence", "T"), ("density", "kg/m^3")):
+            object.__setattr__(self, name, positive(name, getattr(self, name), unit))
+        stiffness = hertz_stiffness(self.radius) if self.contact_stiffness is None else self.contact_stiffness
+        object.__setattr__(self, "n", int(self.n))
+        object.__setattr__(self, "contact_stiffness", positive("contact_stiffness", stiffness, "N/m^1.5"))
+        require(isinstance(self.amplitude, (int, float)) and math.isfinite(self.amplitude)
+                and 0 < self.amplitude <= 0.5, "amplitude", "a relative pinch amplitude in (0, 0.5]", self.amplitude)
+        object.__setattr__(self, "amplitude", float(self.amplitude))
+        object.__setattr__(self, "damping", non_negative("damping", self.damping, "1/s"))
+        one_of("shape", self.shape, SHAPES)
+        object.__setattr__(self, "contact_offset", self._offset(self.contact_offset))
+
+    @property
+    def units(self) -> SphereUnits:
+        return SphereUnits(self.radius, self.remanence, self.density)
 
     # ---- contact --------------------------------------------------------------------------------------------
     @property
     def contact_stiffness_natural(self) -> float:
         """Hertz constant in natural units ``k mu0 / (B^2 sqrt(a))`` (force ``B^2 a^2/mu0``, length ``a``)."""
-        return self.contact_stiffness * MU0 / (self.remanence**2 * math.sqrt(self.radius))
+        return natural_contact_stiffness(self.contact_stiffness, self.radius, self.remanence)
 
     @property
     def static_overlap(self) -> float:
@@ -219,8 +222,6 @@ class RingScene:
 
     def _mode_shape(self, centres, theta):
         """Displacements (n, 2) and dipole rotations (n,) of the n = 2 bending mode, radial amplitude 1 a, along x."""
-        from omm_magnets.analysis.ring_modes import ring_normal_modes
-
         mode = ring_normal_modes(self.n).mode(2)
         u, rot = mode.displacement, mode.rotation
         radial = u[:, 0] * np.cos(theta) + u[:, 1] * np.sin(theta)
@@ -264,26 +265,37 @@ class RingScene:
         return positions, directions
 
     def assembly(self):
-        """The pinched ring at rest as a :class:`~omm_magnets.engine.SphereAssembly` (SI)."""
-        from omm_magnets.engine import SphereAssembly
-
+        """The pinched ring at rest as a :class:`~omm_magnets.assembly.SphereAssembly` (SI)."""
         positions, directions = self.natural_configuration()
         compression = max(0.0, 2.0 - self.loaded_spacing) * self.radius
         return SphereAssembly.from_natural(positions, directions, self.radius, self.remanence, self.density,
                                            allowed_overlap=1.001 * compression)
 
-    def build(self, **overrides):
-        """The engine's :class:`~omm_magnets.engine.MagnetSystem`: dipoles, Hertz contacts, in-plane motion.
+    def terms(self) -> list:
+        """Dipoles, Hertz contacts (shifted by the offset), in-plane motion; drag when ``damping`` > 0."""
+        terms = [Dipoles(), HertzContact(self.contact_stiffness, self.contact_offset), PlanarMotion()]
+        return terms + ([Drag(self.damping)] if self.damping else [])
 
-        ``overrides`` go to :func:`~omm_magnets.engine.build_magnet_system` (e.g. ``restitution``).
-        """
-        from omm_magnets.engine import build_magnet_system
-
-        options = dict(dipoles=True, contact="hertz", contact_stiffness=self.contact_stiffness,
-                       contact_offset=self.contact_offset, drag=self.damping or None, planar=True, scene="ring",
-                       extra_parameters={"ring": self.describe()})
-        options.update(overrides)
-        return build_magnet_system(self.assembly(), **options)
+    def theory(self) -> dict:
+        """Predictions: the paper's formula and the normal modes (rigid and this scene's Hertz contact)."""
+        modes = self.Omega_N2_modes()
+        try:
+            modes_hertz = self.Omega_N2_modes(contact="hertz")
+        except InputError:   # ring_modes finds no compressed equilibrium for very soft contacts (k < ~1e-4 NdFeB)
+            modes_hertz = None
+        softening = 2.5 * (self.static_overlap - self.contact_offset) / (2 * self.radius)
+        return {
+            "Omega_N2_continuum": self.Omega_N2_continuum,
+            "Omega_N2_modes": modes,
+            "Omega_N2_modes_hertz_no_offset": modes_hertz,
+            "omega_continuum_rad_s": self.omega_continuum(),
+            "omega_modes_rad_s": self.omega_modes(),
+            "frequency_unit_rad_s": self.frequency_unit,
+            "static_overlap_over_2a": self.static_overlap / (2 * self.radius),
+            "contact_softening_estimate": max(softening, 0.0),
+            "modes_method": "linear normal modes of the discrete ring: rigid contacts as constraints, free dipoles, "
+                            "rotational inertia (omm_magnets.theory.ring_modes)",
+        }
 
     # ---- predictions ----------------------------------------------------------------------------------------
     Omega_N2_continuum = OMEGA_N2_CONTINUUM
@@ -299,8 +311,6 @@ class RingScene:
 
     def Omega_N2_modes(self, contact: str = "constraint") -> float:  # noqa: N802 - the paper's symbol
         """``Omega N^2`` of the n = 2 normal mode of the discrete ring (rigid contacts, or this scene's Hertz)."""
-        from omm_magnets.analysis.ring_modes import ring_normal_modes
-
         if contact == "constraint":
             return ring_normal_modes(self.n).Omega_N2
         return ring_normal_modes(self.n, contact="hertz", contact_stiffness=self.contact_stiffness_natural).Omega_N2
@@ -316,11 +326,3 @@ class RingScene:
         except ImportError:
             omega = self.omega_continuum()
         return 2.0 * math.pi / omega
-
-    def describe(self) -> dict:
-        return {
-            "n": self.n, "radius": self.radius, "remanence": self.remanence, "density": self.density,
-            "contact_stiffness": self.contact_stiffness, "contact_offset": self.contact_offset,
-            "static_overlap": self.static_overlap, "amplitude": self.amplitude, "damping": self.damping,
-            "shape": self.shape,
-        }

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from omm_magnets.analysis import buckling as bk
+from omm_magnets.theory import buckling as bk
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.errors import InputError
 from omm_magnets.systems.column import MagneticColumn

@@ -8,7 +8,7 @@ import mpmath
 import numpy as np
 import pytest
 
-from omm_magnets.analysis import energetics as en
+from omm_magnets.theory import energetics as en
 from omm_magnets.cli import main as cli_main
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
@@ -124,12 +124,12 @@ def test_error_of_paper_asymptote_scales_as_minus_three():
 
 
 def test_ftilde_limit_and_paper_value():
-    assert en.FTILDE_LIMIT == pytest.approx(en.RING_EXCESS_COEFFICIENTS[0] / math.pi**2, rel=1e-15)
-    assert en.FTILDE_LIMIT == pytest.approx(0.239, abs=5e-4)       # paper eq. 2.16 quotes 3 digits
+    assert en.K_EFF_NATURAL == pytest.approx(en.RING_EXCESS_COEFFICIENTS[0] / math.pi**2, rel=1e-15)
+    assert en.K_EFF_NATURAL == pytest.approx(0.239, abs=5e-4)       # paper eq. 2.16 quotes 3 digits
     n = 400   # ftilde - limit = A3 / (pi^2 N^2) + O(N^-4)
-    assert float(en.ftilde(n, dps=30)) - en.FTILDE_LIMIT == pytest.approx(
+    assert float(en.ftilde(n, dps=30)) - en.K_EFF_NATURAL == pytest.approx(
         en.RING_EXCESS_COEFFICIENTS[1] / (math.pi**2 * n**2), rel=1e-3)   # A5 term: relative 1e-5 at N = 400
-    assert en.ftilde_circumradius(n) == pytest.approx(en.FTILDE_LIMIT, rel=1e-4)  # same limit, O(N^-2) apart
+    assert en.ftilde_circumradius(n) == pytest.approx(en.K_EFF_NATURAL, rel=1e-4)  # same limit, O(N^-2) apart
 
 
 def test_ring_against_the_two_reference_states():

@@ -325,18 +325,19 @@ def test_bad_assembly_input_names_the_parameter(kwargs, parameter):
         SphereAssembly(**arguments)
 
 
-def test_auto_engine_falls_back_to_the_custom_force_with_equal_energy():
-    from omm_magnets.engine import _use_custom_forces
+def test_auto_engine_on_a_gpu_platform_builds_the_custom_force_with_equal_energy():
+    from omm_magnets.engine import EngineOptions
     x, m = ring_of_spheres(9)
     msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), dipole_engine="auto")
     before = msys.energies(context_of(msys))["dipole"]
-    _use_custom_forces(msys)          # what create_simulation does on a GPU platform
-    assert msys.dipole_engine == "custom"
-    names = [f.getName() for f in msys.system.getForces()]
-    assert names.count("dipole") == 1 and isinstance(msys.system.getForce(names.index("dipole")),
+    # what create_simulation does for a GPU platform: a new system from the same terms, the first one untouched
+    gpu = msys.with_options(EngineOptions("OpenCL", dipole_engine="auto"))
+    assert gpu.dipole_engine == "custom" and msys.dipole_engine in ("native", "custom")
+    names = [f.getName() for f in gpu.system.getForces()]
+    assert names.count("dipole") == 1 and isinstance(gpu.system.getForce(names.index("dipole")),
                                                      openmm.CustomCompoundBondForce)
     # Same formula, same double-precision sums: equal to 1e-12.
-    assert msys.energies(context_of(msys))["dipole"] == pytest.approx(before, rel=1e-12)
+    assert gpu.energies(context_of(gpu))["dipole"] == pytest.approx(before, rel=1e-12)
 
 
 def test_unknown_platform_is_a_clear_error():

@@ -405,21 +405,22 @@ def compressed_ring_assembly(n=16, stretch=1.011):
     return SphereAssembly.from_natural(centres, directions, 3e-3, 1.195, clamped=(0, 1)), centres, directions
 
 
-def test_engine_fallback_swaps_both_native_forces_with_equal_energies(plugin):
-    from omm_magnets.engine import _use_custom_forces
+def test_engine_fallback_builds_both_custom_forces_with_equal_energies(plugin):
+    from omm_magnets.engine import EngineOptions
     assembly, _, _ = compressed_ring_assembly()
     msys = build_magnet_system(assembly, contact_stiffness=4.4e6, contact_offset=CONTACT_OFFSET,
                                dipole_engine="auto")
-    assert msys.dipole_engine == "auto-native"
+    assert msys.dipole_engine == "native"
     native_types = {f.getName(): type(f) for f in msys.system.getForces()}
     assert native_types["dipole"] is openmm.Force and native_types["contact"] is openmm.Force
     before = msys.energies(_ctx(msys))
-    _use_custom_forces(msys)                     # what create_simulation does on a GPU platform
-    swapped = {f.getName(): f for f in msys.system.getForces()}
+    gpu = msys.with_options(EngineOptions("CUDA", dipole_engine="auto"))   # what create_simulation does on a GPU
+    assert gpu.dipole_engine == "custom" and msys.dipole_engine == "native"   # a new system; the first is untouched
+    swapped = {f.getName(): f for f in gpu.system.getForces()}
     assert isinstance(swapped["dipole"], openmm.CustomCompoundBondForce)
     assert isinstance(swapped["contact"], openmm.CustomBondForce)
-    assert swapped["contact"].getForceGroup() == msys.force_groups["contact"]
-    after = msys.energies(_ctx(msys))
+    assert swapped["contact"].getForceGroup() == gpu.force_groups["contact"] == msys.force_groups["contact"]
+    after = gpu.energies(_ctx(gpu))
     assert before["contact"] > 0
     for term in ("dipole", "contact"):           # same closed forms, double precision: equal to round-off
         assert after[term] == pytest.approx(before[term], rel=ROUND_OFF)

@@ -9,7 +9,7 @@ import pytest
 
 from omm_magnets import cli
 from omm_magnets.analysis.ring_frequency import aspect_ratio, fft_peak, fit_frequency, pinch_axis, quadrupole, radial_fourier2
-from omm_magnets.analysis.ring_modes import hertz_equilibrium_spacing, ring_normal_modes
+from omm_magnets.theory.ring_modes import hertz_equilibrium_spacing, ring_normal_modes
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.errors import InputError
 from omm_magnets.runs.ring import analyze, run_ring

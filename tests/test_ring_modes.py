@@ -1,4 +1,4 @@
-"""Normal modes of the discrete magnetic ring (analysis/ring_modes.py) against independent checks."""
+"""Normal modes of the discrete magnetic ring (omm_magnets/theory/ring_modes.py) against independent checks."""
 import json
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from omm_magnets import dipolar
-from omm_magnets.analysis import ring_modes as rm
+from omm_magnets.theory import ring_modes as rm
 from omm_magnets.cli import main as cli_main
 from omm_magnets.units import SphereUnits
 

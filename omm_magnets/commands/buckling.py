@@ -22,7 +22,7 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    from omm_magnets.analysis.buckling import critical_g, critical_g_by_minimisation
+    from omm_magnets.theory.buckling import critical_g, critical_g_by_minimisation
 
     require(args.n >= 2, "--n", "an integer >= 2 (spheres, the clamped one included)", args.n)
     result = critical_g(args.n)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 import math
 
-from omm_magnets.analysis import energetics as en
+from omm_magnets.theory import energetics as en
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.errors import InputError, require
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
@@ -58,7 +58,7 @@ def _ring(n):
             "delta_u_infinite_chain": en.ring_excess_energy(n),
             "delta_u_finite_chain": en.ring_excess_over_finite_chain(n),
             "delta_u_asymptotic": float(en.ring_excess_asymptotic(n)),
-            "ftilde": en.ftilde(n), "ftilde_limit": en.FTILDE_LIMIT}
+            "ftilde": en.ftilde(n), "ftilde_limit": en.K_EFF_NATURAL}
 
 
 def _lattice(n):

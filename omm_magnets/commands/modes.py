@@ -39,7 +39,7 @@ def register(subparsers) -> None:
 
 
 def _result(args) -> dict:
-    from ..analysis import ring_modes as rm   # imported lazily: keeps `omm-magnets --help` fast
+    from ..theory import ring_modes as rm   # imported lazily: keeps `omm-magnets --help` fast
 
     require(args.n >= 4, "--n", "an integer >= 4", args.n)
     require(args.count >= 1, "--count", "an integer >= 1", args.count)

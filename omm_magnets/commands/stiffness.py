@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omm_magnets.analysis import energetics as en
+from omm_magnets.theory import energetics as en
 from omm_magnets.errors import require
 
 FIT_N_MIN = 10  # the error's exponent is fitted over N >= 10, where the next order (N^-5) is below 1 %
@@ -52,7 +52,7 @@ def stiffness_table(n_min: int, n_max: int):
             "error_predicted_A3": en.RING_EXCESS_COEFFICIENTS[1] / n**3,
             "ftilde": en.ftilde(n),
             "ftilde_circumradius": en.ftilde_circumradius(n),
-            "ftilde_limit": en.FTILDE_LIMIT,
+            "ftilde_limit": en.K_EFF_NATURAL,
         })
     return rows
 
@@ -66,7 +66,7 @@ def summarise(rows):
         "n_min": rows[0]["n"], "n_max": last["n"],
         "error_exponent": exponent, "error_prefactor": -prefactor, "fit_n_min": FIT_N_MIN,
         "error_prefactor_predicted": en.RING_EXCESS_COEFFICIENTS[1],
-        "ftilde_n_max": last["ftilde"], "ftilde_limit": en.FTILDE_LIMIT,
+        "ftilde_n_max": last["ftilde"], "ftilde_limit": en.K_EFF_NATURAL,
         "ring_unfavourable_vs_infinite_chain": [r["n"] for r in rows if r["delta_u_infinite_chain"] > 0],
         "ring_favourable_vs_finite_chain": [r["n"] for r in rows if r["delta_u_finite_chain"] < 0],
     }
@@ -105,7 +105,7 @@ def plot_figure4(rows, summary, out: Path):
 
     fig, ax = plt.subplots(figsize=(4.6, 3.6), dpi=110)
     ax.plot(n, [r["ftilde"] for r in rows], "o", ms=3.5, label=r"exact $\tilde f(N) = N\Delta U_N/\pi^2$")
-    ax.axhline(en.FTILDE_LIMIT, ls="--", color="k", lw=1, label=r"$\frac{\pi}{18}(\zeta(3)+\frac{1}{6})$")
+    ax.axhline(en.K_EFF_NATURAL, ls="--", color="k", lw=1, label=r"$\frac{\pi}{18}(\zeta(3)+\frac{1}{6})$")
     ax.set_xlabel("$N$")
     ax.set_ylabel(r"$\tilde f(N)$")
     ax.set_title("(b) dimensionless bending stiffness", fontsize=10)

@@ -54,16 +54,10 @@ import scipy.linalg
 import scipy.optimize
 
 from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL
+from omm_magnets.theory.constants import ZETA3, K_EFF_NATURAL, PAPER_PREFACTOR, GREENHILL_CONSTANT
 
 #: Gravitational energy per sphere per unit height, in E0 / a per unit G: ``(4 pi / 3) G z``.
 GRAVITY_COEFFICIENT = 4.0 * math.pi / 3.0
-#: Greenhill's heavy-column constant: a clamped-free rod buckles at ``rho_l g L^3 / K = 7.8373`` (Wang 1986).
-GREENHILL_CONSTANT = 7.837347
-#: The paper's bending stiffness in units of ``B^2 a^4 / mu0``: ``(pi / 18) (zeta(3) + 1/6)``.
-ZETA3 = 1.2020569031595942
-K_EFF_NATURAL = math.pi / 18.0 * (ZETA3 + 1.0 / 6.0)
-#: The paper's prefactor as printed, ``N_c ~ 0.4817 G^(-1/3)``.
-PAPER_PREFACTOR = 0.4817
 
 
 def paper_prefactor_from_theory() -> float:

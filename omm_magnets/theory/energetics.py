@@ -35,14 +35,10 @@ from omm_magnets.errors import require
 from omm_magnets.systems.helix import ContactHelix, contact_helix, finite_helix
 from omm_magnets.systems.lattice import AREA_PER_SPHERE, ROW_SPACING, lattice_disc
 from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL
+from omm_magnets.theory.constants import ZETA3, K_EFF_NATURAL, PAPER_ALPHA, INFINITE_CHAIN_ENERGY_PER_SPHERE
 
 #: ``k = mu0 |m|^2 / 4 pi`` in units of ``E0 a^3``.
 K_DIPOLE = DIPOLE_PREFACTOR_NATURAL
-ZETA3 = float(zeta(3.0))
-#: Per-sphere energy of the infinite straight chain, ``-pi zeta(3) / 9`` (E0), paper eq. (2.8).
-INFINITE_CHAIN_ENERGY_PER_SPHERE = -math.pi * ZETA3 / 9.0
-#: Limit of the dimensionless bending stiffness, ``(pi / 18)(zeta(3) + 1/6)`` (paper eq. 2.16).
-FTILDE_LIMIT = math.pi / 18.0 * (ZETA3 + 1.0 / 6.0)
 #: Coefficients ``A_1, A_3, A_5`` of ``dU_N = A_1/N + A_3/N^3 + A_5/N^5 + ...`` (E0). ``A_1`` is the paper's
 #: ``(pi^3/18)(zeta(3) + 1/6)``; ``A_3`` and ``A_5`` follow from the Navot (zeta-regularised) Euler-Maclaurin
 #: expansion of the ring sum: the summand is odd about both ends of the interval, with no ``1/y`` term, so only odd
@@ -52,8 +48,6 @@ RING_EXCESS_COEFFICIENTS = (
     -math.pi**5 * (53.0 + 156.0 * ZETA3) / 12960.0,
     math.pi**7 * (583.0 + 1230.0 * ZETA3) / 816480.0,
 )
-#: The paper's value of alpha (section 4b), for comparison only.
-PAPER_ALPHA = 0.295
 
 
 # --------------------------------------------------------------------------------------------- straight chain
@@ -125,7 +119,7 @@ def ftilde(n: int, dps: int | None = None):
 
     The ring's excess energy is identified with that of an elastic ring of length ``L = 2 a N``,
     ``U_B = 2 pi^2 K / L``, so ``K = dU_N L / (2 pi^2)`` and, in natural units, ``ftilde = N dU_N / pi^2``.
-    Tends to :data:`FTILDE_LIMIT` ``= (pi/18)(zeta(3) + 1/6) = 0.23892``.
+    Tends to :data:`K_EFF_NATURAL` ``= (pi/18)(zeta(3) + 1/6) = 0.23892``.
     """
     excess = ring_excess_energy(n, dps)
     return excess * n / (mpmath.pi**2 if dps is not None else math.pi**2)

@@ -52,19 +52,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 from scipy.optimize import brentq
-from scipy.special import zeta
 
 from omm_magnets.errors import require
-from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL, MU0, SphereUnits, hertz_stiffness
+from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL, SphereUnits, hertz_stiffness, natural_contact_stiffness
+from omm_magnets.theory.constants import K_EFF_NATURAL, OMEGA_N2_CONTINUUM, ZETA3
 
 #: Sphere mass ``(4/3) pi a^3 rho`` in natural units (mass unit ``rho a^3``).
 SPHERE_MASS = 4.0 * math.pi / 3.0
 #: Moment of inertia ``(2/5) m a^2`` in natural units.
 SPHERE_INERTIA = 0.4 * SPHERE_MASS
-#: Effective bending stiffness ``K_eff / (B^2 a^4 / mu0) = (pi/18)(zeta(3) + 1/6)`` (paper eq. 2.13).
-K_EFF_NATURAL = math.pi / 18.0 * (float(zeta(3.0)) + 1.0 / 6.0)
-#: The paper's ``Omega N^2 = pi^2 sqrt((3/5)(zeta(3) + 1/6))`` for the n = 2 mode (eq. 4.3).
-OMEGA_N2_CONTINUUM = math.pi**2 * math.sqrt(0.6 * (float(zeta(3.0)) + 1.0 / 6.0))
 
 CONTACTS = ("constraint", "hertz")
 DIPOLE_TREATMENTS = ("free", "clamped")
@@ -77,21 +73,6 @@ def hoppe_omega_n2(n: int = 2) -> float:
     """
     rho_l = SPHERE_MASS / 2.0
     return math.sqrt(K_EFF_NATURAL / rho_l * math.pi**4 * n**2 * (n**2 - 1) ** 2 / (n**2 + 1))
-
-
-def natural_contact_stiffness(k_si: float, radius: float, remanence: float) -> float:
-    r"""Hertz constant in natural units: ``k_nat = k a^{3/2} / (E0 / a) = k mu0 / (B^2 sqrt(a))``.
-
-    Parameters
-    ----------
-    k_si : float
-        Hertz constant, N / m^1.5 (force ``k delta^1.5``).
-    radius : float
-        Sphere radius ``a``, m.
-    remanence : float
-        Remanence ``B``, T.
-    """
-    return k_si * MU0 / (remanence**2 * math.sqrt(radius))
 
 
 def ndfeb_contact_stiffness_natural(radius: float = 3e-3, remanence: float = 1.195) -> float:
@@ -609,7 +590,7 @@ def uniform_ring_stiffness(n: int) -> float:
     (paper eq. 2.12); ``K(N) -> K_eff`` with a relative correction of about ``-2.41 / N^2``.
     """
     positions, angles, _ = regular_ring(int(n))
-    delta_u = dipole_energy_2d(positions, angles) + n * math.pi * float(zeta(3.0)) / 9.0
+    delta_u = dipole_energy_2d(positions, angles) + n * math.pi * ZETA3 / 9.0
     return delta_u * n / math.pi**2
 
 

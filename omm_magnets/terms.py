@@ -1,0 +1,325 @@
+r"""Force terms: each physical interaction of a scene as one object, HOOMD ``integrator.forces`` style.
+
+A scene's system is a list of terms. Each term
+
+* declares the OpenMM force(s) it adds, for the engine variant chosen before the System is built
+  (``TermContext.native``: the compiled kernels of :mod:`omm_magnets.native`, or the custom forces that run on
+  every platform);
+* has a force group: a *conservative* term gets its own group, named by :attr:`ForceTerm.name`, whose energy is
+  reported under that name; a *dissipative* term is a Rayleigh dissipation function evaluated in the shared
+  :data:`DISSIPATION_GROUP` (see :mod:`omm_magnets.integrators`); a *motion* term adds no force and sets what the
+  integrator holds fixed or damps (clamps, the planar lock, drag);
+* reports its parameters for the trajectory file (:meth:`ForceTerm.parameters`).
+
+Adding an interaction is adding a subclass here (or in a module of its own) with a unique ``name`` and ``group``:
+the engine needs no edit. Every value is SI; conversion to OpenMM's internal units (mm, ms, g) happens in
+:meth:`ForceTerm.forces` through :mod:`omm_magnets.units`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+import numpy as np
+import openmm
+
+from . import forces, units
+from .assembly import SphereAssembly
+from .errors import require
+from .restitution import damping_for_restitution
+from .validation import finite_vector, non_negative, positive, unit_interval
+
+#: Group of the position-copy force and of every Rayleigh dissipation function (they never drive the motion).
+COPY_GROUP = 30
+DISSIPATION_GROUP = 31
+
+
+@dataclass(frozen=True)
+class TermContext:
+    """What a term needs to build its forces: the assembly (SI), the engine variant, the clamped spheres."""
+
+    assembly: SphereAssembly
+    native: bool
+    clamped: tuple
+
+    @property
+    def n(self) -> int:
+        return self.assembly.n_spheres
+
+    @property
+    def radius(self) -> float:
+        return self.assembly.radius
+
+    @property
+    def mass_omm(self) -> float:
+        """Sphere mass, g."""
+        return units.mass_to_omm(self.assembly.units.mass)
+
+    @property
+    def diameter_omm(self) -> float:
+        return units.length_to_omm(2 * self.assembly.radius)
+
+
+class ForceTerm:
+    """Base class of every term. Subclasses are frozen dataclasses of SI parameters."""
+
+    #: Energy name in the file and in :meth:`MagnetSystem.energies`; also the name of the OpenMM force.
+    name: ClassVar[str] = ""
+    #: Force group of a conservative term (unique per term class); dissipative terms use ``DISSIPATION_GROUP``.
+    group: ClassVar[int | None] = None
+    kind: ClassVar[str] = "conservative"     # "conservative", "dissipative" or "motion"
+
+    def forces(self, context: TermContext) -> list:
+        """The OpenMM forces of this term (internal units), groups not yet set."""
+        return []
+
+    def parameters(self) -> dict:
+        """The term's parameters (SI) as written to the trajectory file."""
+        return {"term": self.name, **{f.name: _plain(getattr(self, f.name)) for f in fields(self)}}
+
+    # motion terms override these
+    def clamped_spheres(self) -> tuple:
+        return ()
+
+    def drag_rate(self) -> float:
+        return 0.0
+
+    def planar(self) -> bool:
+        return False
+
+
+def _plain(value):
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+def default_pair_stiffness(radius: float) -> float:
+    """Hertz constant of two NdFeB spheres of ``radius`` (N/m^1.5): :func:`omm_magnets.units.hertz_stiffness`."""
+    return units.hertz_stiffness(radius)
+
+
+def default_table_stiffness(radius: float, pair_stiffness: float | None = None) -> float:
+    """Sphere on a flat of the same material: ``sqrt(2)`` times the pair constant (N/m^1.5)."""
+    return math.sqrt(2) * (pair_stiffness if pair_stiffness is not None else default_pair_stiffness(radius))
+
+
+@dataclass(frozen=True)
+class Dipoles(ForceTerm):
+    r"""All-pairs point dipoles, no cutoff: ``U = (mu0/4pi) sum_{i<j} [m_i.m_j/r^3 - 3(m_i.r)(m_j.r)/r^5]``."""
+
+    name: ClassVar[str] = "dipole"
+    group: ClassVar[int] = 0
+
+    def forces(self, context):
+        prefactor = units.energy_to_omm(context.assembly.units.dipole_prefactor) / units.OMM_LENGTH**3
+        if context.native:
+            from .native import native_dipole_force
+            return [native_dipole_force(context.n, prefactor)]
+        return [forces.dipole_force(context.n, prefactor)]
+
+    def parameters(self):
+        return {"term": self.name}
+
+
+@dataclass(frozen=True)
+class HertzContact(ForceTerm):
+    r"""Hertz contact between every pair of spheres: ``F = k delta^{3/2}``, ``delta = max(0, 2a + offset - r)``.
+
+    Parameters
+    ----------
+    stiffness : float, optional
+        ``k``, N/m^1.5 (> 0; default NdFeB, :func:`omm_magnets.units.hertz_stiffness`).
+    offset : float
+        Contact distance beyond ``2a``, m (>= 0): a loaded contact then rests at exactly ``2a``.
+    """
+
+    stiffness: float | None = None
+    offset: float = 0.0
+    name: ClassVar[str] = "contact"
+    group: ClassVar[int] = 1
+
+    def __post_init__(self):
+        if self.stiffness is not None:
+            positive("contact_stiffness", self.stiffness, "N/m^1.5")
+        non_negative("contact_offset", self.offset, "m")
+
+    def stiffness_for(self, radius: float) -> float:
+        return self.stiffness if self.stiffness is not None else default_pair_stiffness(radius)
+
+    def forces(self, context):
+        k = units.hertz_stiffness_to_omm(self.stiffness_for(context.radius))
+        offset = units.length_to_omm(self.offset)
+        if context.native:
+            from .native import native_contact_force
+            return [native_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
+        return [forces.hertz_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
+
+
+@dataclass(frozen=True)
+class Gravity(ForceTerm):
+    """Uniform gravity along -z on every free centre: ``U = m g z``. ``acceleration`` in m/s^2 (>= 0)."""
+
+    acceleration: float = 9.81
+    name: ClassVar[str] = "gravity"
+    group: ClassVar[int] = 2
+
+    def __post_init__(self):
+        non_negative("gravity", self.acceleration, "m/s^2")
+
+    def forces(self, context):
+        weight = context.mass_omm * units.acceleration_to_omm(self.acceleration)
+        return [forces.gravity_force(context.n, weight, context.clamped)]
+
+
+@dataclass(frozen=True)
+class UniformField(ForceTerm):
+    """Uniform external field ``B`` (T, a 3-vector): ``U = -m . B`` on every dipole."""
+
+    field: tuple = (0.0, 0.0, 0.0)
+    name: ClassVar[str] = "field"
+    group: ClassVar[int] = 3
+
+    def __post_init__(self):
+        object.__setattr__(self, "field", tuple(float(b) for b in finite_vector("field", self.field, 3, "T")))
+
+    def forces(self, context):
+        moment_field = units.energy_to_omm(context.assembly.units.dipole_moment * np.asarray(self.field))
+        return [forces.field_force(context.n, moment_field)]
+
+
+@dataclass(frozen=True)
+class Table(ForceTerm):
+    """A table at ``z = 0``: Hertz contact ``U = (2/5) k_t max(0, a - z)^{5/2}`` of each free sphere.
+
+    ``stiffness`` is ``k_t`` in N/m^1.5 (default ``sqrt(2)`` times the NdFeB pair constant).
+    """
+
+    stiffness: float | None = None
+    name: ClassVar[str] = "table"
+    group: ClassVar[int] = 4
+
+    def __post_init__(self):
+        if self.stiffness is not None:
+            positive("table.stiffness", self.stiffness, "N/m^1.5")
+
+    def stiffness_for(self, radius: float) -> float:
+        return self.stiffness if self.stiffness is not None else default_table_stiffness(radius)
+
+    def forces(self, context):
+        k = units.hertz_stiffness_to_omm(self.stiffness_for(context.radius))
+        return [forces.table_force(context.n, units.length_to_omm(context.radius), k, context.clamped)]
+
+
+@dataclass(frozen=True)
+class TableFriction(ForceTerm):
+    """Coulomb friction ``mu`` at each sphere's table contact, an exact stick-slip impulse per step
+    (:func:`omm_magnets.forces.table_friction_dissipation`); ``stiffness`` must equal the :class:`Table`'s."""
+
+    friction: float = 0.5
+    stiffness: float | None = None
+    name: ClassVar[str] = "table_friction"
+    kind: ClassVar[str] = "dissipative"
+
+    def __post_init__(self):
+        non_negative("table.friction", self.friction)
+        if self.stiffness is not None:
+            positive("table.stiffness", self.stiffness, "N/m^1.5")
+
+    def forces(self, context):
+        k = units.hertz_stiffness_to_omm(
+            self.stiffness if self.stiffness is not None else default_table_stiffness(context.radius))
+        return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius), k, self.friction,
+                                                  context.mass_omm, context.clamped)]
+
+
+@dataclass(frozen=True)
+class ContactDamping(ForceTerm):
+    """Normal damping at sphere-sphere contacts giving the coefficient of restitution ``restitution`` in (0, 1)
+    for the Hertz law ``stiffness`` (N/m^1.5), ``offset`` (m): the damped Hertz (Tsuji) form of
+    :func:`omm_magnets.forces.contact_damping_dissipation`."""
+
+    restitution: float = 0.5
+    stiffness: float | None = None
+    offset: float = 0.0
+    name: ClassVar[str] = "contact_damping"
+    kind: ClassVar[str] = "dissipative"
+
+    def __post_init__(self):
+        unit_interval("restitution", self.restitution, open_high=False)
+        if self.stiffness is not None:
+            positive("contact_stiffness", self.stiffness, "N/m^1.5")
+        non_negative("contact_offset", self.offset, "m")
+
+    def forces(self, context):
+        if self.restitution >= 1:
+            return []
+        k = units.hertz_stiffness_to_omm(
+            self.stiffness if self.stiffness is not None else default_pair_stiffness(context.radius))
+        coefficient = damping_for_restitution(self.restitution) * math.sqrt(0.5 * context.mass_omm * k)  # m* = m/2
+        return [forces.contact_damping_dissipation(context.n, context.diameter_omm, coefficient, context.clamped,
+                                                   units.length_to_omm(self.offset))]
+
+
+@dataclass(frozen=True)
+class Clamp(ForceTerm):
+    """Hold spheres ``spheres`` fixed (position and dipole); pairs of two clamped spheres are left out of forces."""
+
+    spheres: tuple = ()
+    name: ClassVar[str] = "clamp"
+    kind: ClassVar[str] = "motion"
+
+    def clamped_spheres(self):
+        return tuple(int(i) for i in self.spheres)
+
+
+@dataclass(frozen=True)
+class Drag(ForceTerm):
+    """Global viscous drag: velocities and angular velocities decay as ``exp(-rate t)``; ``rate`` in 1/s (>= 0)."""
+
+    rate: float = 0.0
+    name: ClassVar[str] = "drag"
+    kind: ClassVar[str] = "motion"
+
+    def __post_init__(self):
+        non_negative("drag", self.rate, "1/s")
+
+    def drag_rate(self):
+        return self.rate
+
+
+@dataclass(frozen=True)
+class PlanarMotion(ForceTerm):
+    """Lock centres to the xy plane and angular velocities to z (the in-plane scenes: ring, confinement)."""
+
+    name: ClassVar[str] = "planar"
+    kind: ClassVar[str] = "motion"
+
+    def planar(self):
+        return True
+
+    def parameters(self):
+        return {"term": self.name}
+
+
+def check_terms(terms) -> list:
+    """Validate a term list: instances of :class:`ForceTerm`, unique names and conservative groups."""
+    terms = list(terms)
+    names, groups = set(), set()
+    for term in terms:
+        require(isinstance(term, ForceTerm), "terms", "ForceTerm instances", term)
+        require(term.name not in names, "terms", f"at most one {term.name!r} term", term.name)
+        names.add(term.name)
+        if term.kind == "conservative":
+            require(term.group is not None and 0 <= term.group < COPY_GROUP and term.group not in groups,
+                    f"{type(term).__name__}.group", f"a unique force group in 0..{COPY_GROUP - 1}", term.group)
+            groups.add(term.group)
+    return terms
+
+
+__all__ = ["ForceTerm", "TermContext", "Dipoles", "HertzContact", "Gravity", "UniformField", "Table",
+           "TableFriction", "ContactDamping", "Clamp", "Drag", "PlanarMotion", "check_terms", "COPY_GROUP",
+           "DISSIPATION_GROUP", "default_pair_stiffness", "default_table_stiffness"]
