@@ -62,21 +62,10 @@ def test_two_spheres_match_hand_derived_pairs(case, separation, platform, engine
     np.testing.assert_allclose(torque[1], np.array(case["torque_on_2"]) * scale_e, rtol=1e-10, atol=1e-12 * scale_e)
 
 
-def random_configuration(rng, n, spread=6.0, min_distance=2.2):
-    """``n`` non-overlapping spheres (natural units) with random dipoles."""
-    positions = []
-    while len(positions) < n:
-        trial = rng.uniform(-spread, spread, 3)
-        if all(np.linalg.norm(trial - p) > min_distance for p in positions):
-            positions.append(trial)
-    directions = rng.normal(size=(n, 3))
-    return np.array(positions), directions / np.linalg.norm(directions, axis=1)[:, None]
-
-
 @pytest.mark.parametrize("engine", DIPOLE_ENGINES)
 @pytest.mark.parametrize("platform", DOUBLE_PLATFORMS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_random_configurations_match_numpy_sums(seed, platform, engine):
+def test_random_configurations_match_numpy_sums(seed, platform, engine, random_configuration):
     from omm_magnets.dipolar import dipole_forces, dipole_torques
     x, m = random_configuration(np.random.default_rng(seed), 6)
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
@@ -91,11 +80,11 @@ def test_random_configurations_match_numpy_sums(seed, platform, engine):
     np.testing.assert_allclose(torque, dipole_torques(x, m) * e_scale, rtol=1e-10, atol=1e-10 * np.abs(torque).max())
 
 
-def test_two_uniform_spheres_match_magpylib():
+def test_two_uniform_spheres_match_magpylib(random_configuration):
     magpy = pytest.importorskip("magpylib")
     rng = np.random.default_rng(7)
     for _ in range(3):
-        x, m = random_configuration(rng, 2, spread=3.0)
+        x, m = random_configuration(rng, 2, -3.0, 3.0)
         assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
         msys = build_magnet_system(assembly, contact=None)
         _, force, torque = group_state(msys, context_of(msys), "dipole")
@@ -163,8 +152,9 @@ def test_forces_and_torques_are_minus_energy_gradients(term):
 
 @pytest.mark.parametrize("engine", DIPOLE_ENGINES)
 @pytest.mark.parametrize("seed", [10, 11, 12])
-def test_dipole_forces_and_torques_match_finite_differences_on_random_configurations(seed, engine):
-    x, m = random_configuration(np.random.default_rng(seed), 7, spread=5.0)
+def test_dipole_forces_and_torques_match_finite_differences_on_random_configurations(seed, engine,
+                                                                                   random_configuration):
+    x, m = random_configuration(np.random.default_rng(seed), 7, -5.0, 5.0)
     msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), contact=None,
                                dipole_engine=engine)
     finite_difference_check(msys, "dipole")
@@ -400,11 +390,11 @@ def momenta(msys, simulation):
 
 
 @pytest.mark.parametrize("engine", DIPOLE_ENGINES)
-def test_linear_and_angular_momentum_are_conserved_by_the_scheme(engine):
+def test_linear_and_angular_momentum_are_conserved_by_the_scheme(engine, random_configuration):
     # Kicks conserve both (the forces and torques of a rotation-invariant energy balance at fixed positions), the
     # drift moves each centre along its own velocity and turns dipoles without changing omega: exact to round-off,
     # through collisions included.
-    x, m = random_configuration(np.random.default_rng(5), 6, spread=3.0)
+    x, m = random_configuration(np.random.default_rng(5), 6, -3.0, 3.0)
     spin = np.random.default_rng(6).normal(scale=50.0, size=(6, 3))
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, angular_velocities=spin)
     msys = build_magnet_system(assembly, contact_stiffness=4.4e7, dipole_engine=engine)

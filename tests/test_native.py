@@ -55,19 +55,9 @@ def evaluate(force, positions, platform="CPU", parameters=None, properties=None)
     return state.getPotentialEnergy()._value, state.getForces(asNumpy=True)._value
 
 
-def random_configuration(n, seed, unit=True, box=None):
-    """Centres uniform in a cube with no two closer than 2 (rejection), directions random."""
-    rng = np.random.default_rng(seed)
-    box = box or 3.0 * n ** (1 / 3)
-    centres = []
-    while len(centres) < n:
-        candidate = rng.uniform(0, box, 3)
-        if all(np.linalg.norm(candidate - c) >= 2.0 for c in centres):
-            centres.append(candidate)
-    directions = rng.normal(size=(n, 3))
-    if unit:
-        directions /= np.linalg.norm(directions, axis=1)[:, None]
-    return np.array(centres), directions
+def native_configuration(random_configuration, n, seed, unit=True, box=None):
+    """Centres uniform in a cube of side ``3 n^(1/3)`` with no two closer than 2, directions random."""
+    return random_configuration(np.random.default_rng(seed), n, 0.0, box or 3.0 * n ** (1 / 3), 2.0, unit)
 
 
 def relative_error(a, b, scale=None):
@@ -98,20 +88,20 @@ def assert_same_as_custom(centres, directions, prefactor, platform="CPU"):
 
 @pytest.mark.parametrize("platform", ["CPU", "Reference"])
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_random_configurations_match_custom_force(plugin, platform, seed):
-    centres, directions = random_configuration(15, seed)
+def test_random_configurations_match_custom_force(plugin, platform, seed, random_configuration):
+    centres, directions = native_configuration(random_configuration, 15, seed)
     assert_same_as_custom(centres, directions, prefactor=1.7, platform=platform)
 
 
-def test_non_unit_orientation_vectors_match_custom_force(plugin):
+def test_non_unit_orientation_vectors_match_custom_force(plugin, random_configuration):
     # Off the unit sphere the m-derivative is tested in every direction, not only the tangential one.
-    centres, directions = random_configuration(10, seed=7, unit=False)
+    centres, directions = native_configuration(random_configuration, 10, seed=7, unit=False)
     assert_same_as_custom(centres, directions, prefactor=0.3)
 
 
-def test_multithreaded_sizes_match_custom_force(plugin):
+def test_multithreaded_sizes_match_custom_force(plugin, random_configuration):
     # 130 spheres = 8385 pairs: above the kernel's one-thread threshold (4000 pairs), so the rows are split.
-    centres, directions = random_configuration(130, seed=11)
+    centres, directions = native_configuration(random_configuration, 130, seed=11)
     assert_same_as_custom(centres, directions, prefactor=4 * np.pi / 9)
     for threads in ("1", "2", "3"):
         _, reference = evaluate(forces.dipole_force(130, 1.0), np.vstack([centres, directions]))
@@ -133,8 +123,8 @@ def test_ring_matches_custom_force_and_numpy_sums(plugin, n):
     assert relative_error(torque, dipolar.dipole_torques(centres, directions, k), scale) <= ROUND_OFF
 
 
-def test_prefactor_is_a_settable_global_parameter(plugin):
-    centres, directions = random_configuration(8, seed=5)
+def test_prefactor_is_a_settable_global_parameter(plugin, random_configuration):
+    centres, directions = native_configuration(random_configuration, 8, seed=5)
     positions = np.vstack([centres, directions])
     e1, f1 = evaluate(native_dipole_force(8, 1.0), positions)
     e3, f3 = evaluate(native_dipole_force(8, 1.0), positions, parameters={"k_dip": 3.0})
@@ -142,8 +132,8 @@ def test_prefactor_is_a_settable_global_parameter(plugin):
     assert relative_error(f3, 3 * f1) <= 1e-15
 
 
-def test_force_group_and_system_serialisation(plugin):
-    centres, directions = random_configuration(6, seed=9)
+def test_force_group_and_system_serialisation(plugin, random_configuration):
+    centres, directions = native_configuration(random_configuration, 6, seed=9)
     n = len(centres)
     system = openmm.System()
     for _ in range(2 * n):
