@@ -16,7 +16,8 @@ the custom force's), so ``context.setParameter("k_dip", k)`` changes it.
 
 over the pairs that are not both clamped, with the global parameters ``k_hertz`` and ``d0`` of the custom force.
 It finds the overlapping pairs with a cell list rebuilt at every evaluation (cells at least ``d0`` wide, so no
-overlapping pair is missed and no cutoff is added), all pairs below 32 spheres, the pool threads above 4096.
+overlapping pair is missed and no cutoff is added), all pairs below 200 spheres (a vector distance filter: cheaper
+than binning up to about 200-300 spheres, measured in docs/native_integrator.md), the pool threads above 4096.
 
 The plugin has no SWIG wrapper. The library is compiled on first use (see :mod:`omm_magnets.native.build`),
 loaded with ``openmm.Platform.loadPluginLibrary`` (which runs its ``registerKernelFactories``; its serialization
@@ -52,7 +53,7 @@ FORCE_TYPE = "MagnetDipoleForce"
 DEFAULT_PARAMETER = "k_dip"
 CONTACT_FORCE_TYPE = "MagnetHertzContactForce"
 #: Pair search of the contact force: all pairs below this many spheres, the CPU platform's threads above the other.
-ALL_PAIRS_BELOW, THREADS_ABOVE = 32, 4096
+ALL_PAIRS_BELOW, THREADS_ABOVE = 200, 4096
 
 _lock = threading.Lock()
 _loaded: dict = {}          # "path" -> library loaded into this process, or "error" -> why it cannot be

@@ -32,6 +32,8 @@
 #include "openmm/serialization/SerializationNode.h"
 #include "openmm/serialization/SerializationProxy.h"
 
+#include <immintrin.h>
+
 #include <algorithm>
 #include <cmath>
 #include <map>
@@ -65,7 +67,7 @@ public:
     const std::vector<int>& getClamped() const { return clamped; }
     const std::string& getStiffnessParameter() const { return stiffnessParameter; }
     const std::string& getDistanceParameter() const { return distanceParameter; }
-    int allPairsBelow = 32;     // fewer spheres than this: test all pairs (cheaper than binning)
+    int allPairsBelow = 200;    // fewer spheres than this: test all pairs (cheaper than binning)
     int threadsAbove = 4096;    // more spheres than this: split the search over the thread pool
     bool usesPeriodicBoundaryConditions() const override { return false; }
 protected:
@@ -143,6 +145,8 @@ static inline void addPair(const std::vector<Vec3>& pos, const std::vector<char>
     }
 }
 
+static const bool HAS_AVX512_CONTACT = __builtin_cpu_supports("avx512f");
+
 /** The kernel for the CPU and Reference platforms (positions and forces of ReferencePlatform::PlatformData). */
 class CpuCalcMagnetHertzContactForceKernel : public CalcMagnetHertzContactForceKernel {
 public:
@@ -175,9 +179,7 @@ public:
         }
         const double d0Squared = d0 * d0 * (1.0 + 1e-12);
         if (n < allPairsBelow || !binCentres(pos, d0)) {
-            for (int i = 0; i < n - 1; i++)
-                for (int j = i + 1; j < n; j++)
-                    addPair(pos, clamped, i, j, d0, d0Squared, sums[0]);
+            allPairs(pos, d0, d0Squared, sums[0]);
         } else if (numThreads == 1) {
             searchCells(pos, d0, d0Squared, 0, 1, sums[0]);
         } else {
@@ -198,6 +200,49 @@ public:
     }
 
 private:
+    /** Every pair (i < j) in order; with AVX-512 a vector test of 8 distances at a time finds the candidates, which
+     *  addPair then decides exactly (the filter's threshold is wider, so it never drops a contact): the same pairs
+     *  in the same order as the plain double loop, hence the same sums to the bit. */
+    void allPairs(const std::vector<Vec3>& pos, double d0, double d0Squared, ContactSums& out) {
+        if (!HAS_AVX512_CONTACT) {
+            for (int i = 0; i < n - 1; i++)
+                for (int j = i + 1; j < n; j++)
+                    addPair(pos, clamped, i, j, d0, d0Squared, out);
+            return;
+        }
+        sx.resize(n);
+        sy.resize(n);
+        sz.resize(n);
+        for (int i = 0; i < n; i++) {
+            sx[i] = pos[i][0];
+            sy[i] = pos[i][1];
+            sz[i] = pos[i][2];
+        }
+        for (int i = 0; i < n - 1; i++)
+            candidatesAvx512(pos, i, d0, d0Squared, out);
+    }
+
+    __attribute__((target("avx512f")))
+    void candidatesAvx512(const std::vector<Vec3>& pos, int i, double d0, double d0Squared, ContactSums& out) {
+        const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
+        const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
+        for (int j = i + 1; j < n; j += 8) {
+            const int rem = n - j;
+            const __mmask8 valid = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
+            const __m512d rx = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sx.data() + j), xi);
+            const __m512d ry = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sy.data() + j), yi);
+            const __m512d rz = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sz.data() + j), zi);
+            const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
+                                             _mm512_mul_pd(rz, rz));
+            unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
+            while (hits) {
+                const int lane = __builtin_ctz(hits);
+                hits &= hits - 1;
+                addPair(pos, clamped, i, j + lane, d0, d0Squared, out);
+            }
+        }
+    }
+
     /** Counting-sorts the centres into cells at least d0 wide; false (use all pairs) if a position is not finite. */
     bool binCentres(const std::vector<Vec3>& pos, double d0) {
         Vec3 lo = pos[0], hi = pos[0];
@@ -276,7 +321,7 @@ private:
         }
     }
 
-    int n = 0, allPairsBelow = 32, threadsAbove = 4096;
+    int n = 0, allPairsBelow = 200, threadsAbove = 4096;
     std::string stiffnessParameter, distanceParameter;
     std::vector<char> clamped;
     std::vector<ContactSums> sums;
@@ -284,6 +329,7 @@ private:
     Vec3 origin;
     double cellWidth = 1.0;
     std::vector<int> cellOf, cellStart, sorted;
+    std::vector<double> sx, sy, sz;      // structure-of-arrays centres for the vector all-pairs filter
 };
 
 class MagnetContactKernelFactory : public OpenMM::KernelFactory {
