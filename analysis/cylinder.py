@@ -55,16 +55,18 @@ def contact_numbers(positions, radius, tolerance=DEFAULT_CONTACT_TOLERANCE):
 JOIN_TOLERANCE = 1e-4
 
 
-def wound_mask(positions, radius, n_seed, tolerance=JOIN_TOLERANCE, release_tolerance=DEFAULT_CONTACT_TOLERANCE):
+def wound_mask(positions, radius, n_seed, tolerance=JOIN_TOLERANCE, release_tolerance=None):
     """``(frames, n)``: seed spheres always True; chain sphere ``i`` becomes True when it touches some
     ``j <= i - 2`` (centre distance below ``2a (1 + tolerance)``; default 1e-4: touching, loaded contacts are compressed), and
-    stays True until that distance exceeds ``2a (1 + release_tolerance)`` (hysteresis: a wound sphere bouncing off
-    for a moment stays wound). The join tolerance must stay below the initial gap between the first chain sphere
+    stays True until that distance exceeds ``2a (1 + release_tolerance)`` (default ``tolerance + 0.02``;
+    hysteresis: a wound sphere bouncing off for a moment stays wound). The join tolerance must stay below the initial gap between the first chain sphere
     and the seed's previous turn (``CylinderGeometry.min_gap``: 6e-4 of the diameter at N = 16, 3e-4 at N = 20)."""
     x = np.asarray(positions, float)
     if x.ndim == 2:
         x = x[None]
     frames, n, _ = x.shape
+    if release_tolerance is None:
+        release_tolerance = tolerance + DEFAULT_CONTACT_TOLERANCE
     index = np.arange(n)
     earlier = index[None, :] <= index[:, None] - 2          # [i, j]: j <= i - 2
     wound = np.zeros((frames, n), bool)

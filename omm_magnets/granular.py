@@ -146,6 +146,11 @@ def band_pairs(n, width):
     return [(i, j) for i in range(n) for j in range(i + 1, min(n, i + width + 1))]
 
 
+def offset_pairs(n, offsets):
+    """Pairs ``(i, i + d)`` for ``d`` in ``offsets``: a helix with N a turn touches at ``d = 1, N, N + 1``."""
+    return sorted({(i, i + int(d)) for d in offsets for i in range(n - int(d)) if int(d) > 0})
+
+
 def table_friction_dissipation(n, radius, stiffness, friction_coefficient, mass, clamped=(),
                                relaxation=DEFAULT_RELAXATION):
     """Coulomb friction at the table contact, :func:`omm_magnets.forces.table_friction_dissipation` with the
@@ -246,3 +251,187 @@ def pair_slip(v_i, v_j, w_i, w_j, s_i, s_j, radius=None):
     lever = 0.5 * np.linalg.norm(d)
     u = np.asarray(v_j, float) - np.asarray(v_i, float) - lever * np.cross(np.add(w_i, w_j), normal)
     return u - np.dot(u, normal) * normal
+
+
+# ---------------------------------------------------------------------------------------------- force terms
+# The scene interface of omm_magnets.terms: each mechanism as a ForceTerm (SI parameters, switched off by leaving
+# the term out). Imported lazily by name so that the force builders above stay usable on their own.
+from dataclasses import dataclass  # noqa: E402
+from typing import ClassVar  # noqa: E402
+
+from . import units  # noqa: E402
+from .terms import ForceTerm, default_pair_stiffness, default_table_stiffness  # noqa: E402
+from .validation import non_negative, positive, unit_interval  # noqa: E402
+
+
+def _pairs(context, band):
+    """``band``: None (all pairs), an int (pairs up to that index distance) or a tuple of index offsets."""
+    if band is None:
+        return None
+    if isinstance(band, (tuple, list)):
+        return offset_pairs(context.n, band)
+    return band_pairs(context.n, int(band))
+
+
+@dataclass(frozen=True)
+class PairFriction(ForceTerm):
+    """Coulomb friction ``friction`` at sphere-sphere contacts (stick-slip impulse, :func:`pair_friction_dissipation`).
+
+    ``stiffness`` (N/m^1.5) and ``offset`` (m) must be the :class:`~omm_magnets.terms.HertzContact`'s (they give
+    the normal load). ``band``: only pairs ``0 < j - i <= band`` (a chain winding in sequence); None = all pairs.
+    ``relaxation`` is ``zeta`` (module docstring).
+    """
+
+    friction: float = 0.5
+    stiffness: float | None = None
+    offset: float = 0.0
+    band: int | None = None
+    relaxation: float = DEFAULT_RELAXATION
+    name: ClassVar[str] = "pair_friction"
+    kind: ClassVar[str] = "dissipative"
+
+    def __post_init__(self):
+        non_negative("friction", self.friction)
+        if self.stiffness is not None:
+            positive("contact_stiffness", self.stiffness, "N/m^1.5")
+        non_negative("contact_offset", self.offset, "m")
+        require_relaxation(self.relaxation)
+
+    def forces(self, context):
+        if self.friction == 0:
+            return []
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_pair_stiffness(context.radius))
+        return [pair_friction_dissipation(context.n, units.length_to_omm(context.radius), k, self.friction,
+                                          context.mass_omm, _pairs(context, self.band), context.clamped,
+                                          units.length_to_omm(self.offset), self.relaxation)]
+
+
+@dataclass(frozen=True)
+class RelaxedTableFriction(ForceTerm):
+    """Table Coulomb friction with the multi-contact relaxation ``zeta`` (:func:`table_friction_dissipation`): use it
+    instead of :class:`~omm_magnets.terms.TableFriction` (same name, so not both) when spheres on the table also
+    carry sphere-sphere friction. ``stiffness`` must be the :class:`~omm_magnets.terms.Table`'s."""
+
+    friction: float = 0.5
+    stiffness: float | None = None
+    relaxation: float = DEFAULT_RELAXATION
+    name: ClassVar[str] = "table_friction"
+    kind: ClassVar[str] = "dissipative"
+
+    def __post_init__(self):
+        non_negative("table.friction", self.friction)
+        if self.stiffness is not None:
+            positive("table.stiffness", self.stiffness, "N/m^1.5")
+        require_relaxation(self.relaxation)
+
+    def forces(self, context):
+        if self.friction == 0:
+            return []
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_table_stiffness(context.radius))
+        return [table_friction_dissipation(context.n, units.length_to_omm(context.radius), k, self.friction,
+                                           context.mass_omm, context.clamped, self.relaxation)]
+
+
+@dataclass(frozen=True)
+class TableDamping(ForceTerm):
+    """Normal damping at the table contact with restitution ``restitution`` in (0, 1] against the table
+    (:func:`table_damping_dissipation`); ``stiffness`` must be the Table's."""
+
+    restitution: float = 0.5
+    stiffness: float | None = None
+    name: ClassVar[str] = "table_damping"
+    kind: ClassVar[str] = "dissipative"
+
+    def __post_init__(self):
+        unit_interval("table restitution", self.restitution, open_high=False)
+        if self.stiffness is not None:
+            positive("table.stiffness", self.stiffness, "N/m^1.5")
+
+    def forces(self, context):
+        if self.restitution >= 1:
+            return []
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_table_stiffness(context.radius))
+        coefficient = table_damping_coefficient(self.restitution, context.mass_omm, k)
+        return [table_damping_dissipation(context.n, units.length_to_omm(context.radius), coefficient,
+                                          context.clamped)]
+
+
+@dataclass(frozen=True)
+class BandContactDamping(ForceTerm):
+    """Sphere-sphere normal damping (:func:`omm_magnets.forces.contact_damping_dissipation`, restitution
+    ``restitution``) on the pairs of ``band`` only (as in :class:`PairFriction`): :class:`~omm_magnets.terms.ContactDamping` for a
+    chain whose contacts are known to stay within the band (a cylinder winding in sequence), at a fraction of the
+    cost. Same name as ContactDamping: one or the other."""
+
+    restitution: float = 0.5
+    stiffness: float | None = None
+    offset: float = 0.0
+    band: int | tuple = 1
+    name: ClassVar[str] = "contact_damping"
+    kind: ClassVar[str] = "dissipative"
+
+    def __post_init__(self):
+        unit_interval("restitution", self.restitution, open_high=False)
+        if self.stiffness is not None:
+            positive("contact_stiffness", self.stiffness, "N/m^1.5")
+        non_negative("contact_offset", self.offset, "m")
+
+    def forces(self, context):
+        if self.restitution >= 1:
+            return []
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_pair_stiffness(context.radius))
+        coefficient = pair_damping_coefficient(self.restitution, context.mass_omm, k)
+        return [band_contact_damping_dissipation(context.n, context.diameter_omm, coefficient,
+                                                 _pairs(context, self.band), context.clamped,
+                                                 units.length_to_omm(self.offset))]
+
+
+@dataclass(frozen=True)
+class RollingResistance(ForceTerm):
+    """Rolling resistance at the table, lever arm ``coefficient * a`` (:func:`rolling_resistance_dissipation`)."""
+
+    coefficient: float = 0.0
+    stiffness: float | None = None
+    relaxation: float = DEFAULT_RELAXATION
+    name: ClassVar[str] = "rolling_resistance"
+    kind: ClassVar[str] = "dissipative"
+
+    def __post_init__(self):
+        non_negative("rolling_resistance", self.coefficient)
+        require_relaxation(self.relaxation)
+
+    def forces(self, context):
+        if self.coefficient == 0:
+            return []
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_table_stiffness(context.radius))
+        inertia = units.mass_to_omm(context.assembly.units.moment_of_inertia) / units.OMM_LENGTH**2
+        return [rolling_resistance_dissipation(context.n, units.length_to_omm(context.radius), k, self.coefficient,
+                                               inertia, context.clamped, self.relaxation)]
+
+
+def require_relaxation(value):
+    from .errors import require
+
+    require(isinstance(value, (int, float)) and math.isfinite(value) and value >= 1, "relaxation",
+            ">= 1 (1: exact single-contact stick; 4: stable for packed spheres)", value)
+
+
+def band_contact_damping_dissipation(n, diameter, coefficient, pairs, clamped=(), offset=0.0):
+    """:func:`omm_magnets.forces.contact_damping_dissipation` on the given pairs only (same expression)."""
+    from .forces import contact_damping_dissipation
+
+    force = contact_damping_dissipation(2, diameter, coefficient, (), offset)   # expression and parameters
+    result = openmm.CustomCompoundBondForce(4, force.getEnergyFunction())
+    for index in range(force.getNumGlobalParameters()):
+        result.addGlobalParameter(force.getGlobalParameterName(index), force.getGlobalParameterDefaultValue(index))
+    clamped = set(clamped)
+    for i, j in pairs:
+        if not (i in clamped and j in clamped):
+            result.addBond([i, j, 2 * n + i, 2 * n + j], [])
+    result.setName("contact-damping")
+    return result

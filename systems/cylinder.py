@@ -15,33 +15,43 @@ Every other seed sphere lies above the table (``z = 1 + R (1 - cos(phi_k - phi_l
 spheres do not touch the seed's previous turn (checked: the closest non-neighbour gap is reported by
 :func:`cylinder_geometry` and must be >= 0).
 
-Theory (paper eq. 4.5 and the exact energetics of :mod:`omm_magnets.analysis.energetics`) is in
+Theory (paper eq. 4.5 and the exact energetics of :mod:`omm_magnets.theory.energetics`) is in
 :func:`theory`; the paper's constants are collected in :data:`PAPER`.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from omm_magnets.assembly import SphereAssembly
 from omm_magnets.errors import require
+from omm_magnets.granular import DEFAULT_RELAXATION
+from omm_magnets.systems.scene import Scene
+from omm_magnets.units import DEFAULT_DENSITY, DIPOLE_PREFACTOR_NATURAL, NDFEB_YOUNG_MODULUS, SphereUnits, hertz_stiffness
+from omm_magnets.validation import integer_at_least, non_negative, positive, unit_interval
 from omm_magnets.systems.helix import ContactHelix, contact_helix, helix_directions, helix_positions
+from omm_magnets.theory import energetics
+from omm_magnets.theory.constants import (EXPERIMENT_CYLINDER_THRESHOLD_N, PAPER_ALPHA,
+                                          PAPER_CYLINDER_THRESHOLD_N, ZETA3)
 
-#: The paper's numbers for the self-assembling cylinder (section 4b).
+#: The paper's numbers for the self-assembling cylinder (section 4b) that are not in
+#: :mod:`omm_magnets.theory.constants`: its N_c of eq. (4.5) as printed, and what its text derives from it.
 PAPER = {
-    "alpha": 0.295,                 # triangular-lattice constant of eq. (4.4)
-    "critical_turn_theory": 6.17,   # N_c where eq. (4.5) vanishes: "N = 7 is the minimal number"
-    "minimal_turn_theory": 7,
-    "minimal_turn_experiment": 9,   # "N >= 9 +- 1 is required"
-    "minimal_turn_experiment_error": 1,
-    "efficiency": (6.17 / 9.0) ** 2,   # E ~ 47 %: alpha -> alpha E fits the experiments' threshold
-    "theory_over_experiment_speed": 2.0,   # "v_theo ~ 2 v_expo" after the alpha E correction
-    "seed_turns_needed": 6,         # P/N > 6 for constant force and torque
-    "straight_needed": 15,          # M > 15
+    "alpha": PAPER_ALPHA,
+    "critical_turn_theory": 6.17,          # "we find that gamma ~ 6.17^-2"
+    "minimal_turn_theory": PAPER_CYLINDER_THRESHOLD_N,
+    "minimal_turn_experiment": EXPERIMENT_CYLINDER_THRESHOLD_N[0],
+    "minimal_turn_experiment_error": EXPERIMENT_CYLINDER_THRESHOLD_N[1],
+    "efficiency": (6.17 / EXPERIMENT_CYLINDER_THRESHOLD_N[0]) ** 2,   # "E ~ (6.17/9)^2 = 47 %": alpha -> alpha E
+    "theory_over_experiment_speed": 2.0,   # "v_theo ~ 2 v_expo" even after the alpha E correction
+    "seed_turns_needed": 6,                # "P/N > 6": force and torque constant
+    "straight_needed": 15,                 # "M > 15"
 }
-#: The exact discrete energetics' threshold (no dissipation): the gain per sphere changes sign at N_c = 4.21
-#: (docs/energetics.md; recomputed by :func:`exact_critical_turn`).
+#: The exact discrete energetics' threshold (no dissipation), docs/energetics.md; :func:`exact_critical_turn`
+#: recomputes it (the tests check the two agree).
 EXACT_CRITICAL_TURN = 4.21
 DEFAULT_STRAIGHT = 80
 
@@ -139,35 +149,25 @@ def cylinder_geometry(n_per_turn: int, n_seed: int | None = None, n_straight: in
 
 
 # ------------------------------------------------------------------------------------------------ theory
-def _energetics():
-    """The exact-energetics module (being moved from ``analysis`` to ``omm_magnets.theory``)."""
-    try:
-        from omm_magnets.theory import energetics
-    except ImportError:
-        from omm_magnets.analysis import energetics
-    return energetics
-
-
 def paper_v2_scaled(n_per_turn, alpha: float = PAPER["alpha"], efficiency: float = 1.0):
     """Paper eq. (4.5): ``v^2 mu0 rho / B^2 = (1/144)[6 alpha E zeta(3) - pi^2 (6 zeta(3) + 1) / N^2]``.
 
     ``efficiency`` ``E`` multiplies alpha (the paper's dotted line in figure 8 uses ``E = (6.17/9)^2``).
     Negative where the theory predicts no rolling.
     """
-    return _energetics().paper_terminal_velocity_squared(n_per_turn, alpha * efficiency)
+    return energetics.paper_terminal_velocity_squared(n_per_turn, alpha * efficiency)
 
 
 def exact_v2_scaled(n_per_turn: int) -> float:
     """The same energy balance with the exact discrete energies: gain per sphere ``u_chain - u_helix(N)`` of the
     infinite chain and the infinite contact helix (tangent dipoles), ``v^2 mu0 rho / B^2 = 3 gain / (4 pi)``."""
-    energetics = _energetics()
     gain = energetics.infinite_chain_energy_per_sphere() - energetics.infinite_helix_energy(int(n_per_turn)).value
     return float(energetics.terminal_velocity_squared(gain))
 
 
 def exact_critical_turn(n_range=range(3, 8)) -> float:
     """``N_c`` of the exact energetics (tangent dipoles), interpolated linearly in ``N^-2`` (about 4.21)."""
-    return _energetics().critical_turn({n: exact_v2_scaled(n) for n in n_range})
+    return energetics.critical_turn({n: exact_v2_scaled(n) for n in n_range})
 
 
 def velocity_unit(remanence: float, density: float) -> float:
@@ -202,3 +202,185 @@ def theory(n_per_turn: int, remanence: float, density: float) -> dict:
                    "(paper eq. 4.5); 'efficiency': alpha -> alpha (6.17/9)^2; 'exact energetics': "
                    "3 (u_chain - u_helix(N)) / (4 pi) with exact infinite sums",
     }
+
+
+# ------------------------------------------------------------------------------------------------ the scene
+def chain_contact_force_natural() -> float:
+    """Compressive force at a contact deep in an infinite straight chain, ``E0 / a``: every pair straddling the
+    contact, ``sum_d d * 6k/(2d)^4 = (3k/8) zeta(3)`` with ``k = 4 pi / 9``: about 0.629."""
+    return 3.0 / 8.0 * DIPOLE_PREFACTOR_NATURAL * ZETA3
+
+
+#: Default contact: NdFeB's Young's modulus times this (softened for speed; docs/cylinder.md measures the effect).
+DEFAULT_SOFTENING = 1e-3
+DEFAULT_FRICTION = 0.3
+DEFAULT_RESTITUTION = 0.5
+DEFAULT_RADIUS = 3e-3
+DEFAULT_REMANENCE = 1.195
+DEFAULT_GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class CylinderScene(Scene):
+    """The seed helix and the straight chain on a table (module docstring), with the granular contact model.
+
+    Parameters
+    ----------
+    n : int
+        ``N``, spheres a turn of the seed (>= 3).
+    seed : int, optional
+        ``P``, seed spheres (>= N + 2; default 3N).
+    straight : int
+        ``M``, spheres of the straight chain (>= 2; default 80); the last one is clamped.
+    radius, remanence, density : float
+        ``a`` (m), ``B`` (T), ``rho`` (kg/m^3).
+    friction : float
+        Coulomb coefficient between spheres and at the table (>= 0; default 0.3).
+    restitution : float
+        Coefficient of restitution of sphere-sphere and sphere-table impacts, (0, 1] (default 0.5).
+    youngs_modulus : float, optional
+        Young's modulus of the Hertz contacts, Pa (default 1e-3 of NdFeB's 160 GPa: softened for speed).
+    gravity : float
+        m/s^2 (>= 0).
+    rolling_resistance : float
+        Lever arm of the table's rolling resistance in units of a (>= 0; default 0: none).
+    dissipation : bool
+        False: no friction, no damping (restitution 1), a conservative run.
+    contact_offset : {"auto", "none"} or float
+        ``"auto"``: shift the Hertz law by the static overlap of a contact in a long chain, so the loaded chain
+        rests at exactly 2a (as in the ring scene); ``"none"``: plain Hertz; a float in m. Stored as the float.
+    relaxation : float
+        ``zeta`` of the stick-slip impulses (omm_magnets.granular).
+    """
+
+    n: int
+    seed: int | None = None
+    straight: int = DEFAULT_STRAIGHT
+    radius: float = DEFAULT_RADIUS
+    remanence: float = DEFAULT_REMANENCE
+    density: float = DEFAULT_DENSITY
+    friction: float = DEFAULT_FRICTION
+    restitution: float = DEFAULT_RESTITUTION
+    youngs_modulus: float | None = None
+    gravity: float = DEFAULT_GRAVITY
+    rolling_resistance: float = 0.0
+    dissipation: bool = True
+    contact_offset: object = "auto"
+    relaxation: float = DEFAULT_RELAXATION
+    name: ClassVar[str] = "cylinder"
+
+    def __post_init__(self):
+        integer_at_least("n", self.n, 3)
+        object.__setattr__(self, "n", int(self.n))
+        seed = default_seed(self.n) if self.seed is None else self.seed
+        integer_at_least("seed", seed, self.n + 2)
+        object.__setattr__(self, "seed", int(seed))
+        integer_at_least("straight", self.straight, 2)
+        object.__setattr__(self, "straight", int(self.straight))
+        for name, unit in (("radius", "m"), ("remanence", "T"), ("density", "kg/m^3")):
+            object.__setattr__(self, name, positive(name, getattr(self, name), unit))
+        object.__setattr__(self, "friction", non_negative("friction", self.friction))
+        unit_interval("restitution", self.restitution, open_high=False)
+        object.__setattr__(self, "restitution", float(self.restitution))
+        modulus = DEFAULT_SOFTENING * NDFEB_YOUNG_MODULUS if self.youngs_modulus is None else self.youngs_modulus
+        object.__setattr__(self, "youngs_modulus", positive("youngs_modulus", modulus, "Pa"))
+        object.__setattr__(self, "gravity", non_negative("gravity", self.gravity, "m/s^2"))
+        object.__setattr__(self, "rolling_resistance", non_negative("rolling_resistance", self.rolling_resistance))
+        object.__setattr__(self, "dissipation", bool(self.dissipation))
+        require(isinstance(self.relaxation, (int, float)) and self.relaxation >= 1, "relaxation", ">= 1",
+                self.relaxation)
+        object.__setattr__(self, "contact_offset", self._offset(self.contact_offset))
+
+    # ---- contact ------------------------------------------------------------------------------------------
+    @property
+    def units(self) -> SphereUnits:
+        return SphereUnits(self.radius, self.remanence, self.density)
+
+    @property
+    def contact_stiffness(self) -> float:
+        """Hertz constant of a sphere pair, N/m^1.5, for :attr:`youngs_modulus` (Poisson ratio of NdFeB)."""
+        return hertz_stiffness(self.radius, self.youngs_modulus)
+
+    @property
+    def table_stiffness(self) -> float:
+        """Sphere on a flat of the same material: sqrt(2) times the pair constant."""
+        return math.sqrt(2.0) * self.contact_stiffness
+
+    @property
+    def chain_overlap(self) -> float:
+        """Static overlap of a loaded contact in a long straight chain, m (Hertz: ``(F/k)^(2/3)``)."""
+        force = chain_contact_force_natural() * self.units.force
+        return (force / self.contact_stiffness) ** (2.0 / 3.0)
+
+    def _offset(self, value) -> float:
+        if value == "auto":
+            return float(self.chain_overlap)
+        if value == "none":
+            return 0.0
+        return non_negative("contact_offset", value, "m")
+
+    def contact_time(self) -> float:
+        """Duration of a Hertz impact at the chain's contact load scale, s: ``sqrt(m*/k_eff)`` of the loaded
+        contact, ``k_eff = 1.5 k delta^(1/2)``, ``m* = m/2`` (sets the time step)."""
+        k_eff = 1.5 * self.contact_stiffness * math.sqrt(self.chain_overlap)
+        return math.sqrt(0.5 * self.units.mass / k_eff)
+
+    def suggested_dt(self, fraction: float = 0.2) -> float:
+        return fraction * self.contact_time()
+
+    # ---- geometry and system ------------------------------------------------------------------------------
+    def geometry(self) -> CylinderGeometry:
+        return cylinder_geometry(self.n, self.seed, self.straight)
+
+    @property
+    def n_spheres(self) -> int:
+        return self.seed + self.straight
+
+    @property
+    def contact_offsets(self) -> tuple:
+        """Index offsets of the pairs that carry friction and damping: a helix with N a turn touches at 1, N, N+1;
+        N - 1 and N + 2 cover a distorted turn. Other pairs keep the Hertz contact (all pairs) but no friction."""
+        return (1, self.n - 1, self.n, self.n + 1, self.n + 2)
+
+    def assembly(self):
+        g = self.geometry()
+        return SphereAssembly.from_natural(g.positions, g.directions, self.radius, self.remanence, self.density,
+                                           clamped=g.clamped)
+
+    def terms(self) -> list:
+        from omm_magnets import granular
+        from omm_magnets.terms import Clamp, Dipoles, Gravity, HertzContact, Table
+
+        k, kt = self.contact_stiffness, self.table_stiffness
+        terms = [Dipoles(), HertzContact(k, self.contact_offset), Table(kt), Clamp(self.geometry().clamped)]
+        if self.gravity:
+            terms.append(Gravity(self.gravity))
+        if self.dissipation:
+            if self.friction:
+                terms += [granular.PairFriction(self.friction, k, self.contact_offset, self.contact_offsets,
+                                                self.relaxation),
+                          granular.RelaxedTableFriction(self.friction, kt, self.relaxation)]
+            if self.restitution < 1:
+                terms += [granular.BandContactDamping(self.restitution, k, self.contact_offset, self.contact_offsets),
+                          granular.TableDamping(self.restitution, kt)]
+            if self.rolling_resistance:
+                terms.append(granular.RollingResistance(self.rolling_resistance, kt, self.relaxation))
+        return terms
+
+    # ---- predictions --------------------------------------------------------------------------------------
+    @property
+    def velocity_unit(self) -> float:
+        return velocity_unit(self.remanence, self.density)
+
+    def stall_time(self) -> float:
+        """No sphere wound for this long (s) means stalled: the time to wind three spheres at
+        ``v^2 mu0 rho / B^2 = 1e-3`` (a third of the paper's value at N = 7, below every speed measured in the
+        paper's figure 8), ``3 * 2a / (sqrt(1e-3) B / sqrt(mu0 rho))``: 46 ms for 3 mm spheres."""
+        return 3.0 * 2.0 * self.radius / (math.sqrt(1e-3) * self.velocity_unit)
+
+    def theory(self) -> dict:
+        return {**theory(self.n, self.remanence, self.density),
+                "magneto_gravitational_number": self.units.magneto_gravitational_number(self.gravity)
+                if self.gravity else 0.0,
+                "contact_time_s": self.contact_time(),
+                "chain_overlap_over_2a": self.chain_overlap / (2 * self.radius)}
