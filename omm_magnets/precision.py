@@ -18,14 +18,14 @@ What limits this package in float32 (measured on OpenCL, POCL, ``benchmarks/open
   resolves a coordinate of 12 mm to 1e-6 mm: the contact force of such a contact is off by 2.5e-4 at the origin,
   3e-3 at 60 mm and 2.6 % at 0.9 m (single and mixed alike: both evaluate forces from float32 positions).
 * In single precision the position update ``x + v dt`` is rounded to the float32 spacing of ``x`` at every step;
-  with the small steps that stiff contacts need, ``v dt`` is only ~100 spacings, so the motion itself is
-  rounded. The ring's frequency error against the Reference run grows with N: 7e-7 (N = 8), 4e-6 (12), 2e-5 (20),
+  with the small steps that stiff contacts need, ``v dt`` is only 80 to 700 spacings (ring, N = 20 to 8), so the
+  motion itself is rounded. The ring's frequency error against the Reference run grows with N: 7e-7 (N = 8), 4e-6 (12), 2e-5 (20),
   and its energy drift is 1e-6 to 6e-6; mixed precision (double integration) stays at 2e-7 to 4e-7 with the
   same float32 forces. So it is the integration, not the force, that single precision cannot hold.
 
 Policy (:data:`SCENE_PRECISION`): every scene whose results rest on stiff Hertz contacts refuses single precision
 and defaults to mixed, the cheapest precision measured to keep the ring's accuracy (on GPUs mixed costs about what
-single does; double is 2x to 64x slower on most cards). Scenes without a stated accuracy (``spheres``, ``custom``,
+single does; float64 runs at 1/2 to 1/64 of the float32 rate, depending on the card). Scenes without a stated accuracy (``spheres``, ``custom``,
 ``None``) default to mixed and accept any precision. CPU and Reference have no choice: ``None``.
 """
 from __future__ import annotations

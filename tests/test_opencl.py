@@ -251,7 +251,9 @@ def ring_reference(tmp_path_factory):
     return ring_run(tmp_path_factory.mktemp("ring-reference"), "Reference")
 
 
-@pytest.mark.parametrize("precision", PRECISIONS)
+# mixed (the policy's default) in the default run; double is also covered there by the fallback test's ring
+@pytest.mark.parametrize("precision", [pytest.param("single", marks=pytest.mark.slow), "mixed",
+                                       pytest.param("double", marks=pytest.mark.slow)])
 def test_ring_run_on_opencl_matches_the_reference_run(opencl, ring_reference, tmp_path, precision):
     summary = ring_run(tmp_path, "OpenCL", precision)
     assert summary["parameters"]["platform"] == "OpenCL" and summary["parameters"]["precision"] == precision
@@ -332,15 +334,17 @@ def test_dissipative_run_on_opencl(opencl, dissipative_reference, precision):
 
 
 # ------------------------------------------------------------------------------------------ native-force fallback
-def fallback_assembly():
-    from omm_magnets.systems.geometry import ring_of_spheres
-    x, m = ring_of_spheres(6)
-    x[:, :2] *= 1.03                             # opened by 3 %: the spheres snap together during the run
-    return SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
+def fallback_system(dipole_engine):
+    """The ring of the ring run through the public builder (the same kernels as its double run)."""
+    from omm_magnets.systems.ring import RingScene
+    scene = RingScene(RING_N, amplitude=0.02)
+    return build_magnet_system(scene.assembly(), contact_stiffness=scene.contact_stiffness,
+                               contact_offset=scene.contact_offset, planar=True, scene="ring",
+                               dipole_engine=dipole_engine)
 
 
 def test_auto_engine_runs_the_custom_forces_on_opencl(opencl):
-    msys = build_magnet_system(fallback_assembly(), contact_stiffness=4.4e6, dipole_engine="auto")
+    msys = fallback_system("auto")
     simulation = create_simulation(msys, dt=2e-6, platform="OpenCL", precision="double")
     used = simulation.magnet_system
     assert used.dipole_engine == "custom"
@@ -348,12 +352,11 @@ def test_auto_engine_runs_the_custom_forces_on_opencl(opencl):
     assert isinstance(names["dipole"], openmm.CustomCompoundBondForce)
     assert isinstance(names["contact"], openmm.CustomBondForce)
     integrate(simulation, 400, progress=False)
-    reference = create_simulation(build_magnet_system(fallback_assembly(), contact_stiffness=4.4e6,
-                                                      dipole_engine="auto"), dt=2e-6, platform="Reference")
+    reference = create_simulation(fallback_system("auto"), dt=2e-6, platform="Reference")
     integrate(reference, 400, progress=False)
     moved = used.read_state(simulation.context)
     expected = reference.magnet_system.read_state(reference.context)
-    assert np.abs(moved.velocities).max() > 1e-3          # the spheres moved
+    assert np.abs(moved.velocities).max() > 1e-3          # the pinched ring moves
     # double precision on both; OpenCL's fixed-point force sums (2^-32 N of ~1 N) and the native forces (equal to
     # the custom ones to 1e-12) are all that differ: 1e-8 of the motion bounds it
     np.testing.assert_allclose(moved.positions, expected.positions, rtol=0, atol=1e-8 * RADIUS)
@@ -366,8 +369,8 @@ def test_native_engine_on_opencl_is_a_clear_error(opencl):
     available, reason = native_available()
     if not available:
         with pytest.raises(InputError, match="native"):
-            build_magnet_system(fallback_assembly(), dipole_engine="native")
+            fallback_system("native")
         return
-    msys = build_magnet_system(fallback_assembly(), dipole_engine="native")
+    msys = fallback_system("native")
     with pytest.raises(InputError, match=r"native[\s\S]*OpenCL"):
         create_simulation(msys, dt=2e-6, platform="OpenCL")
