@@ -94,18 +94,21 @@ OPEN_SCENE = ScenePrecision(accuracy="none stated (the user's own arrangement)",
 
 
 def _scene_name(scene) -> str | None:
-    """A scene name from a name, or from anything with a ``parameters`` dict (a ``MagnetSystem``)."""
+    """A scene name from a name, a ``MagnetSystem`` (its ``parameters["scene"]``) or a scene object (its ``name``)."""
     if scene is None or isinstance(scene, str):
         return scene
     parameters = getattr(scene, "parameters", None)
     if isinstance(parameters, dict):
         return parameters.get("scene")
+    name = getattr(scene, "name", None)
+    if isinstance(name, str):
+        return name
     raise InputError(f"scene must be a scene name (one of {', '.join(SCENE_PRECISION)}, or any other name for a "
-                     f"scene without a stated accuracy) or a MagnetSystem, got {scene!r}")
+                     f"scene without a stated accuracy), a MagnetSystem or a scene, got {scene!r}")
 
 
 def scene_precision(scene=None) -> ScenePrecision:
-    """The :class:`ScenePrecision` of ``scene`` (a name or a MagnetSystem; unknown names get :data:`OPEN_SCENE`)."""
+    """The :class:`ScenePrecision` of ``scene`` (a name, MagnetSystem or scene; unknown names get :data:`OPEN_SCENE`)."""
     return SCENE_PRECISION.get(_scene_name(scene), OPEN_SCENE)
 
 
@@ -126,6 +129,7 @@ def check_precision(platform: str, precision: str | None, scene=None) -> str | N
     ``None`` means :func:`default_precision`. Raises :class:`~omm_magnets.errors.InputError` naming ``precision``
     and the allowed values when the value is not a precision, when Reference is asked for less than double, and on
     CUDA/OpenCL when the scene's stated accuracy needs more than ``precision`` (single for the contact scenes).
+    ``scene``: a scene name, a ``MagnetSystem`` or a scene object (``RingScene(...)``).
     On CPU the value is checked and returned, but the platform has no precision property to set.
     """
     if precision is not None and precision not in PRECISIONS:

@@ -85,3 +85,5 @@ def test_a_real_ring_system_is_recognised():
     assert msys.parameters["scene"] == "ring"
     with pytest.raises(InputError, match="precision"):
         check_precision("CUDA", "single", msys)
+    if isinstance(getattr(scene, "name", None), str):      # a scene object names itself
+        assert scene_precision(scene) is SCENE_PRECISION["ring"]
