@@ -80,9 +80,10 @@ def main(args) -> int:
               f"{r['v2_scaled']:.4g}   paper eq. 4.5: {t['v2_scaled_paper']:.4g}, with its efficiency: "
               f"{t['v2_scaled_paper_efficiency']:.4g}, exact energetics: {t['v2_scaled_exact_energetics']:.4g}")
     budget = r["energy_budget"]
+    closure = ("" if budget["closure_relative"] is None else
+               f" (the mechanisms account for it to {100 * budget['closure_relative']:.2g} % of the release)")
     print(f"energy: magnetic released {budget['magnetic_released_J']:.4g} J, kinetic "
-          f"{budget['kinetic_J']:.3g} J, dissipated {budget['dissipated_total_J']:.4g} J "
-          f"(mechanisms close it to {100 * budget['closure_relative']:.2g} %)")
+          f"{budget['kinetic_J']:.3g} J, dissipated {budget['dissipated_total_J']:.4g} J{closure}")
     print(f"{timing['steps']} steps in {timing['wall_seconds']:.1f} s ({timing['steps_per_second']:.0f} steps/s); "
           f"wrote {Path(args.out) / 'trajectory.h5'}, {Path(args.out) / 'summary.json'}"
           + ("" if args.no_pictures else ", cylinder.png"))
@@ -243,7 +244,9 @@ def analyze(directory, mechanisms: bool = True) -> dict:
     predicted = scene.theory()
     times, x = trajectory.time, trajectory.positions
     wound = reduce.wound_mask(x, scene.radius, scene.seed, join_tolerance(scene))
-    count = reduce.wound_count(wound)
+    # The front as a running maximum: a wound sphere knocked loose for a frame (and the crowding at the clamp at
+    # the end) must not move the cylinder's centroid set back and forth; a cylinder does not unwind here.
+    count = np.maximum.accumulate(reduce.wound_count(wound))
     geometry = scene.geometry()
     rolling = reduce.rolling_directions(geometry.axis_direction[None])[0]
     axis_position = reduce.axis_positions(x, count, scene.n, rolling=rolling)
@@ -268,7 +271,9 @@ def analyze(directory, mechanisms: bool = True) -> dict:
         **{f"{name}_J": value for name, value in last.items() if name.startswith("dissipated_")
            and name != "dissipated_total"},
         "unattributed_J": last.get("unattributed"),
-        "closure_relative": budget.get("closure_relative", 0.0),
+        "closure_relative": budget.get("closure_relative"),
+        "total_energy_change_relative": float(-last["dissipated_total"] / max(abs(released), 1e-300))
+        if not dissipated else None,
         "method": "released = U_dip(0) - U_dip(t) = kinetic + gravity + elastic + dissipated; dissipated_total from "
                   "the total energy; each mechanism from its own impulse at every frame (trapezoid in time)",
     }

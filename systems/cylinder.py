@@ -189,6 +189,8 @@ def theory(n_per_turn: int, remanence: float, density: float) -> dict:
         "v_inf_paper_m_s": speed(paper),
         "v_inf_paper_efficiency_m_s": speed(corrected),
         "v_inf_exact_energetics_m_s": speed(exact),
+        "v2_scaled_exact_inelastic_capture": 0.5 * exact,
+        "v_inf_exact_inelastic_capture_m_s": speed(0.5 * exact),
         "rolls_paper": paper > 0,
         "rolls_exact_energetics": exact > 0,
         "critical_turn_paper": PAPER["critical_turn_theory"],
@@ -200,7 +202,9 @@ def theory(n_per_turn: int, remanence: float, density: float) -> dict:
         "velocity_unit_m_s": unit,
         "formula": "v^2 mu0 rho / B^2 = (1/144)[6 alpha zeta(3) - pi^2 (6 zeta(3) + 1) N^-2], alpha = 0.295 "
                    "(paper eq. 4.5); 'efficiency': alpha -> alpha (6.17/9)^2; 'exact energetics': "
-                   "3 (u_chain - u_helix(N)) / (4 pi) with exact infinite sums",
+                   "3 (u_chain - u_helix(N)) / (4 pi) with exact infinite sums; 'inelastic capture': the momentum "
+                   "balance d(2 M v)/dt = F + tau/R = gamma of a cylinder picking up chain at rest, v^2 = gamma / "
+                   "(2 rho_l): half the energy released goes into the capture of each sphere (docs/cylinder.md)",
     }
 
 
@@ -373,10 +377,16 @@ class CylinderScene(Scene):
         return velocity_unit(self.remanence, self.density)
 
     def stall_time(self) -> float:
-        """No sphere wound for this long (s) means stalled: the time to wind three spheres at
-        ``v^2 mu0 rho / B^2 = 1e-3`` (a third of the paper's value at N = 7, below every speed measured in the
-        paper's figure 8), ``3 * 2a / (sqrt(1e-3) B / sqrt(mu0 rho))``: 46 ms for 3 mm spheres."""
-        return 3.0 * 2.0 * self.radius / (math.sqrt(1e-3) * self.velocity_unit)
+        """No sphere wound for this long (s) means stalled.
+
+        The slowest rolling worth the name is taken as ``v^2 mu0 rho / B^2 = 1e-3`` (a third of the paper's value
+        at N = 7, below every speed in its figure 8): ``v_min = sqrt(1e-3) B / sqrt(mu0 rho)``. From rest, a
+        cylinder of P spheres (rolling inertia ``2 P m``) driven by the force ``m v^2 / 2a`` that such a speed
+        implies needs ``4 a sqrt(P) / v_min`` to wind its first sphere; then three spheres take ``6a / v_min``.
+        The sum: 0.23 s for P = 36 spheres of 3 mm.
+        """
+        v_min = math.sqrt(1e-3) * self.velocity_unit
+        return (4.0 * self.radius * math.sqrt(self.seed) + 6.0 * self.radius) / v_min
 
     def theory(self) -> dict:
         return {**theory(self.n, self.remanence, self.density),

@@ -192,3 +192,17 @@ def test_energy_budget_of_a_short_cylinder_run_closes_to_one_percent(tmp_path):
     # acting on the same sphere in one step, and the trapezoid rule) must be below 1 % of the energy dissipated.
     assert budget["dissipated_total_J"] > 0
     assert abs(budget["unattributed_J"]) < 0.01 * budget["dissipated_total_J"]
+
+
+@pytest.mark.slow
+def test_regression_a_tight_seed_stalls(tmp_path):
+    """N = 4 is below the exact energetics' threshold (4.21): winding costs energy, the seed cannot roll, and the
+    run ends itself on the stall rule well before its duration."""
+    from omm_magnets.runs import cylinder as run
+    from omm_magnets.systems.cylinder import CylinderScene
+
+    scene = CylinderScene(4, seed=12, straight=10)
+    summary = run.run_cylinder(scene, tmp_path / "stall", duration=0.5, dt=2e-5, progress=False)
+    r = summary["results"]
+    assert not r["rolled"] and r["stalled"] and r["v_inf_m_s"] is None
+    assert summary["duration_s"] < 0.5

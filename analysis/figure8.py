@@ -1,0 +1,117 @@
+"""Figure 8 of the paper from a sweep: ``v_inf^2 mu0 rho / B^2`` against ``N^-2`` for the self-assembling
+cylinder, several sphere sizes, with and without dissipation, beside the paper's line (eq. 4.5), its line with the
+efficiency ``alpha -> alpha (6.17/9)^2``, and the exact-energetics line.
+
+    python -m omm_magnets.analysis.figure8 --n 6 8 10 12 14 16 --radii 3e-3 6e-3 --straight 30 \\
+        --duration 0.5 --out out/figure8
+
+Each point is one ``omm-magnets run cylinder`` (through :func:`omm_magnets.runs.cylinder.run_cylinder`) in
+``OUT/<label>/``; a finished run is reused (its ``summary.json``), so the sweep can be resumed. The results go
+to ``OUT/figure8.json`` and the figure to ``OUT/fig8_v2_vs_N-2.png`` (``--figure`` to put it elsewhere, e.g.
+``docs/figures/``). How long it takes here: see ``docs/cylinder.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from omm_magnets.engine import EngineOptions
+from omm_magnets.runs.cylinder import run_cylinder
+from omm_magnets.simulation import write_json
+from omm_magnets.systems.cylinder import CylinderScene, exact_v2_scaled, paper_v2_scaled, PAPER
+
+
+def label(n, radius, dissipation):
+    return f"N{n}_a{radius * 1e3:g}mm_{'full' if dissipation else 'nodiss'}"
+
+
+def sweep(ns, radii, out, straight=30, duration=0.5, dt=None, dissipation=(True, False), platform="Reference",
+          **scene_options) -> list:
+    """Run (or reuse) every point; return one record per run."""
+    out = Path(out)
+    records = []
+    for dissipative in dissipation:
+        for radius in radii:
+            for n in ns:
+                directory = out / label(n, radius, dissipative)
+                summary_path = directory / "summary.json"
+                start = time.perf_counter()
+                if summary_path.exists():
+                    summary = json.loads(summary_path.read_text())
+                else:
+                    scene = CylinderScene(n, straight=straight, radius=radius, dissipation=dissipative,
+                                          **scene_options)
+                    summary = run_cylinder(scene, directory, duration, dt,
+                                           EngineOptions(platform=platform, dipole_engine="auto"), progress=False,
+                                           overwrite=True)
+                r = summary["results"]
+                records.append({"n": n, "radius": radius, "dissipation": dissipative, "rolled": r["rolled"],
+                                "v2_scaled": r["v2_scaled"], "v2_scaled_error": r["v2_scaled_error"],
+                                "v_inf_m_s": r["v_inf_m_s"], "fraction_wound": r["fraction_wound"],
+                                "ending": r["ending"], "wall_seconds": summary["timing"]["wall_seconds"],
+                                "reused": summary_path.exists() and time.perf_counter() - start < 1.0})
+                print(json.dumps(records[-1]), flush=True)
+    write_json(out / "figure8.json", {"records": records})
+    return records
+
+
+def figure(records, path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    x = np.linspace(0, 1 / 36, 100)
+    n = np.where(x > 0, x, np.nan) ** -0.5
+    ax.plot(x, paper_v2_scaled(n), "k--", label="paper eq. 4.5")
+    ax.plot(x, paper_v2_scaled(n, efficiency=PAPER["efficiency"]), "k:", label="eq. 4.5, alpha x 0.47")
+    ns = np.arange(4, 25)
+    ax.plot(ns**-2.0, [exact_v2_scaled(int(k)) for k in ns], "g-", lw=1, label="exact energetics")
+    markers, seen = {}, set()
+    for record in records:
+        key = (record["radius"], record["dissipation"])
+        style = markers.setdefault(key, "osD^v"[len(markers) % 5])
+        rolled = record["rolled"] and record["v2_scaled"] is not None
+        name = f"a = {record['radius'] * 1e3:g} mm, {'full model' if record['dissipation'] else 'no dissipation'}"
+        ax.errorbar(record["n"] ** -2.0, record["v2_scaled"] if rolled else 0.0,
+                    yerr=record["v2_scaled_error"] if rolled else None, marker=style, ls="none",
+                    color="tab:red" if record["dissipation"] else "tab:blue", mfc=None if rolled else "none",
+                    label=None if key in seen else name)
+        seen.add(key)
+    ax.axhline(0, color="grey", lw=0.5)
+    ax.set_xlabel("N^-2")
+    ax.set_ylabel("v_inf^2 mu0 rho / B^2")
+    ax.set_ylim(-0.002, 0.016)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title("self-assembling cylinder (open: did not roll, plotted at 0)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--n", type=int, nargs="+", default=list(range(6, 17, 2)))
+    parser.add_argument("--radii", type=float, nargs="+", default=[3e-3, 6e-3])
+    parser.add_argument("--straight", type=int, default=30)
+    parser.add_argument("--duration", type=float, default=0.5)
+    parser.add_argument("--dt", type=float, default=None)
+    parser.add_argument("--full-only", action="store_true", help="skip the runs without dissipation")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--figure", type=Path, default=None)
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    records = sweep(args.n, args.radii, args.out, args.straight, args.duration, args.dt,
+                    (True,) if args.full_only else (True, False))
+    figure(records, args.figure or args.out / "fig8_v2_vs_N-2.png")
+    print(f"{len(records)} runs in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
