@@ -22,9 +22,11 @@ Honesty check before timing: both codes run the same 500 steps from the same sta
 the trajectory (max centre difference against the largest displacement) and on the total energy; the differences
 left are LAMMPS's dipole update (first order, renormalised, against the exact rotation) and the tabulated contact.
 
-Timing: each code runs alone in this process, alternately, best of ``--repeats`` runs of about ``--seconds`` of
-steps each (the loop only: LAMMPS ``run K pre no post no``, OpenMM ``integrator.step(K)``), so a loaded machine
-affects both alike; ratios are the meaningful numbers. Pairs/s counts N(N-1)/2 dipole pairs per step.
+Timing: each code runs alone in this process, the three alternately (3 rounds), best of the runs of about
+``--seconds``/3 of steps each (the loop only: LAMMPS ``run K pre no post no``, OpenMM ``integrator.step(K)``), so a
+loaded machine affects all alike; ratios are the meaningful numbers. Wall-clock rates for all three, and CPU-time
+rates for the two single-threaded ones (LAMMPS serial, Reference), which other jobs on the machine disturb far
+less. Pairs/s counts N(N-1)/2 dipole pairs per step.
 """
 from __future__ import annotations
 
@@ -59,6 +61,7 @@ from omm_magnets.engine import SphereAssembly, build_magnet_system  # noqa: E402
 from omm_magnets.native import fastest_platform, native_integrator_for_system  # noqa: E402
 
 RADIUS, REMANENCE, DENSITY, DT, PINCH = 3e-3, 1.195, 7500.0, 2e-6, 0.02
+ROUNDS = 3          # alternations of the three codes per size
 # Tabulated Hertz pair: TABLE_POINTS points on [TABLE_INNER d0, d0] (an overlap of 2.5 % of d0 = 150 um carries
 # 8e3 N, far beyond any contact here; the loaded overlap is ~1 um, spanned by ~100 table intervals).
 TABLE_INNER, TABLE_POINTS = 0.975, 100000
@@ -184,18 +187,24 @@ class LammpsRing:
 # ---- measurement ---------------------------------------------------------------------------------------------
 
 def steps_per_second(code, seconds, repeats):
-    """Best rate over ``repeats`` runs of about ``seconds`` each (a probe run sizes them)."""
+    """Best rates over ``repeats`` runs of about ``seconds`` each (a probe run sizes them): (wall clock, CPU time).
+
+    The CPU-time rate (process time of this process) is the robust one for the single-threaded codes (LAMMPS
+    serial, the Reference platform) on a machine that other jobs load: it leaves out the time slices they take.
+    It is meaningless for the multithreaded CPU platform (it sums the threads), where only the wall rate counts.
+    """
     probe = 5
     start = time.perf_counter()
     code.step(probe)
     elapsed = time.perf_counter() - start
     steps = max(probe, int(seconds * probe / max(elapsed, 1e-9)))
-    best = 0.0
+    wall = cpu = 0.0
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         code.step(steps)
-        best = max(best, steps / (time.perf_counter() - start))
-    return best
+        wall = max(wall, steps / (time.perf_counter() - start))
+        cpu = max(cpu, steps / max(time.process_time() - start_cpu, 1e-9))
+    return wall, cpu
 
 
 def verify(n, workdir, steps=500):
@@ -234,9 +243,12 @@ def measure(n, workdir, seconds, repeats):
              "omm_cpu": lambda: OmmRing(n, "CPU")}
     built = {name: make() for name, make in codes.items()}
     rates = {name: 0.0 for name in codes}
-    for _ in range(2):                                   # alternate the codes: contention hits all alike
+    cpu_rates = {name: 0.0 for name in codes}
+    for _ in range(ROUNDS):                              # alternate the codes: contention hits all alike
         for name, code in built.items():
-            rates[name] = max(rates[name], steps_per_second(code, seconds / 2, repeats))
+            wall, cpu = steps_per_second(code, seconds / ROUNDS, repeats)
+            rates[name] = max(rates[name], wall)
+            cpu_rates[name] = max(cpu_rates[name], cpu)
     auto = "omm_reference" if fastest_platform(n) == "Reference" else "omm_cpu"
     row = {"n": n, "pairs_per_step": pairs, "auto_platform": fastest_platform(n)}
     for name, rate in rates.items():
@@ -246,6 +258,10 @@ def measure(n, workdir, seconds, repeats):
     row["ratio_auto"] = rates[auto] / rates["lammps"]
     row["ratio_best"] = max(rates["omm_reference"], rates["omm_cpu"]) / rates["lammps"]
     row["measured_crossover_platform"] = "Reference" if rates["omm_reference"] >= rates["omm_cpu"] else "CPU"
+    # single-threaded codes by CPU time (robust to other jobs on the machine)
+    row["cpu_time_lammps_steps_per_s"] = cpu_rates["lammps"]
+    row["cpu_time_omm_reference_steps_per_s"] = cpu_rates["omm_reference"]
+    row["cpu_time_ratio_reference"] = cpu_rates["omm_reference"] / cpu_rates["lammps"]
     return row
 
 
@@ -265,6 +281,7 @@ def plot(rows, path):
     left.set_title("pinched NdFeB ring, dt = 2 us, all-pairs dipoles")
     right.semilogx(n, [r["ratio_auto"] for r in rows], "o-", label="auto platform / LAMMPS")
     right.semilogx(n, [r["ratio_best"] for r in rows], "x--", label="best platform / LAMMPS")
+    right.semilogx(n, [r["cpu_time_ratio_reference"] for r in rows], "s:", label="Reference / LAMMPS, CPU time")
     right.axhline(1.0, color="k", lw=0.8)
     right.axhline(2.0, color="k", lw=0.8, ls=":")
     right.set_xlabel("N spheres")
@@ -285,6 +302,7 @@ def main(argv=None):
     parser.add_argument("--json", default="benchmarks/lammps_ring_benchmark.json")
     parser.add_argument("--plot", default="docs/figures/lammps_ratio.png")
     args = parser.parse_args(argv)
+    load_start = os.getloadavg()
     with tempfile.TemporaryDirectory() as workdir:
         checks = []
         for n in args.verify_sizes:
@@ -296,13 +314,14 @@ def main(argv=None):
             r = rows[-1]
             print(f"N={n:5d}  LAMMPS {r['lammps_steps_per_s']:9.3g}  omm Reference {r['omm_reference_steps_per_s']:9.3g}"
                   f"  CPU {r['omm_cpu_steps_per_s']:9.3g}  auto/LAMMPS {r['ratio_auto']:.2f}"
+                  f"  (CPU time: Reference/LAMMPS {r['cpu_time_ratio_reference']:.2f})"
                   f"  pairs/s omm {r['omm_auto_steps_per_s'] * r['pairs_per_step']:.3g}"
                   f" LAMMPS {r['lammps_pairs_per_s']:.3g}", flush=True)
     import lammps
     result = {
         "scene": {"radius_m": RADIUS, "remanence_T": REMANENCE, "density": DENSITY, "dt_s": DT, "pinch": PINCH,
                   "contact_stiffness_N_per_m1.5": units.hertz_stiffness(RADIUS)},
-        "machine": {"cpus": os.cpu_count(), "processor": pyplatform.processor(), "python": sys.version.split()[0],
+        "machine": {"cpus": os.cpu_count(), "load_average_start_end": [load_start[0], os.getloadavg()[0]], "processor": pyplatform.processor(), "python": sys.version.split()[0],
                     "openmm": openmm.__version__, "lammps": lammps.__version__ if hasattr(lammps, "__version__")
                     else None},
         "timing": {"seconds_per_run": args.seconds, "repeats": args.repeats, "clock": "wall, best of runs"},

@@ -265,8 +265,13 @@ def test_group_mask_and_xml(plugin):
     assert integrator.getIntegrationForceGroups() == 0b10001
 
 
-def test_fastest_platform_is_a_platform():
-    assert fastest_platform(10) in ("Reference", "CPU") and fastest_platform(10 ** 5) == "CPU"
+def test_fastest_platform_follows_the_documented_threshold():
+    from omm_magnets.native.integrator import REFERENCE_BELOW
+    assert fastest_platform(10) == "Reference"
+    assert fastest_platform(REFERENCE_BELOW, threads=2) == "CPU"
+    assert fastest_platform(10 ** 5, threads=1) == "Reference"     # one thread: the CPU platform never pays
+    with pytest.raises(InputError):
+        fastest_platform(-1)
 
 
 # ---- dissipation -------------------------------------------------------------------------------------------

@@ -67,9 +67,12 @@ __all__ = ["INTEGRATOR_TYPE", "TableFriction", "ContactDamping", "Dissipation", 
 
 INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
 
-#: Below this many spheres the Reference platform runs the native integrator faster than the CPU platform (the CPU
-#: platform's fixed cost per force evaluation outweighs its threads); measured in docs/native_integrator.md.
-REFERENCE_BELOW = 400
+#: Below this many spheres the Reference platform runs the native forces and integrator faster than the CPU platform:
+#: the CPU platform costs ~70-90 us of fixed overhead per force evaluation, which its second thread (dipole pairs
+#: split over the pool) repays only from a few hundred spheres on. Measured on the 2-core development machine
+#: (docs/native_integrator.md): Reference 6-9x faster at N = 20-40, 1.3-1.5x at N = 100-200, the CPU platform
+#: 1.6x faster at N = 400 and 2.3x at N = 1000 (run at load ~9), within 15 % either way at N = 300-400 otherwise.
+REFERENCE_BELOW = 300
 
 
 @dataclass(frozen=True)
@@ -235,7 +238,15 @@ def native_integrator_for_system(msys, dt: float) -> openmm.Integrator:
                                           msys.drag_rate, msys.conservative_groups, dissipation)
 
 
-def fastest_platform(n_spheres: int) -> str:
-    """"Reference" below :data:`REFERENCE_BELOW` spheres, else "CPU": the faster platform for the native forces
-    and integrator at that size (the CPU platform's fixed cost per force evaluation only pays at large N)."""
-    return "Reference" if n_spheres < REFERENCE_BELOW else "CPU"
+def fastest_platform(n_spheres: int, threads: int | None = None) -> str:
+    """The faster platform, "Reference" or "CPU", for the native forces and integrator with ``n_spheres`` spheres.
+
+    "Reference" below :data:`REFERENCE_BELOW` spheres, else "CPU" (its fixed cost per force evaluation pays only at
+    large N, through its threads); with a single thread (``threads=1``, or a one-core machine) the CPU platform
+    never pays and the answer is always "Reference". For 'auto' platform choice in the engine.
+    """
+    import os
+
+    require(isinstance(n_spheres, numbers.Integral) and n_spheres >= 0, "n_spheres", "an integer >= 0", n_spheres)
+    threads = (os.cpu_count() or 1) if threads is None else threads
+    return "Reference" if n_spheres < REFERENCE_BELOW or threads < 2 else "CPU"

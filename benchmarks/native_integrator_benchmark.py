@@ -1,0 +1,132 @@
+"""Where a step's time goes with the native rigid-dipole integrator, and what it buys over the CustomIntegrator.
+
+    python benchmarks/native_integrator_benchmark.py [--sizes 20 40 100 200 400] [--seconds 1]
+        [--json benchmarks/native_integrator_benchmark.json]
+
+Three measurements, every code timed alternately in the same run (best of runs, wall clock) so that the ratios
+hold on a loaded machine:
+
+* ``breakdown``: the pinched NdFeB ring of ``benchmarks/lammps_ring_benchmark.py`` (planar, dt = 2 us) on the
+  Reference platform with the native integrator and (a) no forces, (b) dipoles only, (c) contact only, (d) both;
+  the per-step cost of each part is the difference in microseconds.
+* ``platforms``: the full ring on Reference and on CPU (``Threads`` default): the crossover ``fastest_platform``
+  encodes.
+* ``integrators``: the same system stepped by the package's ``CustomIntegrator`` and by the native one
+  (Reference), and a 3D dissipative scene: 120 spheres in a line lying on a table, gravity, table friction 0.3,
+  restitution 0.5 (the cylinder issue's load), custom BAOAB path against the native dissipation.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import openmm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from lammps_ring_benchmark import RADIUS, REMANENCE, DENSITY, DT, pinched_ring  # noqa: E402
+from omm_magnets import units  # noqa: E402
+from omm_magnets.engine import (COPY_GROUP, DISSIPATION_GROUP, SphereAssembly, TableSettings,  # noqa: E402
+                                build_magnet_system)
+from omm_magnets.integrators import rigid_dipole_integrator, set_particle_masks  # noqa: E402
+from omm_magnets.native import native_integrator_for_system  # noqa: E402
+
+
+def custom_integrator(msys, dt):
+    return rigid_dipole_integrator(units.time_to_omm(dt), msys.conservative_groups,
+                                   COPY_GROUP if msys.dissipative else None,
+                                   DISSIPATION_GROUP if msys.dissipative else None, msys.drag_rate)
+
+
+class Stepper:
+    def __init__(self, msys, dt, platform="Reference", native=True):
+        self.integrator = native_integrator_for_system(msys, dt) if native else custom_integrator(msys, dt)
+        self.context = openmm.Context(msys.system, self.integrator, openmm.Platform.getPlatformByName(platform))
+        if not native:
+            set_particle_masks(self.integrator, msys.n_spheres, msys.system.getNumParticles(),
+                               msys.assembly.clamped, msys.planar)
+            if "dt_friction" in self.context.getParameters():
+                self.context.setParameter("dt_friction", units.time_to_omm(dt))
+        msys.set_state(self.context)
+
+    def rate(self, seconds):
+        start = time.perf_counter()
+        self.integrator.step(3)
+        steps = max(3, int(seconds * 3 / max(time.perf_counter() - start, 1e-9)))
+        start = time.perf_counter()
+        self.integrator.step(steps)
+        return steps / (time.perf_counter() - start)
+
+
+def best_rates(steppers, seconds, rounds=3):
+    rates = {name: 0.0 for name in steppers}
+    for _ in range(rounds):
+        for name, stepper in steppers.items():
+            rates[name] = max(rates[name], stepper.rate(seconds / rounds))
+    return rates
+
+
+def ring(n, **kwargs):
+    centres, directions = pinched_ring(n)
+    assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, DENSITY)
+    return build_magnet_system(assembly, planar=True, dipole_engine="native", **kwargs)
+
+
+def line_on_table(n=120, dt=1e-5):
+    """n spheres in a touching line along x lying on the table (static overlap), dipoles head to tail."""
+    probe = SphereAssembly([[0, 0, RADIUS]], [[1, 0, 0]], RADIUS, REMANENCE, DENSITY)
+    k_table = np.sqrt(2) * units.hertz_stiffness(RADIUS)
+    rest = RADIUS - (probe.units.mass * 9.81 / k_table) ** (2 / 3)
+    x = np.column_stack([2 * RADIUS * np.arange(n), np.zeros(n), np.full(n, rest)])
+    m = np.tile([1.0, 0.0, 0.0], (n, 1))
+    v = np.zeros((n, 3))
+    v[:, 1] = 0.05 * np.sin(np.arange(n))                     # some sideways motion: friction works
+    assembly = SphereAssembly(x, m, RADIUS, REMANENCE, DENSITY, velocities=v, clamped=(0,))
+    return build_magnet_system(assembly, gravity=9.81, table=TableSettings(friction=0.3), restitution=0.5,
+                               dipole_engine="native")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[20, 40, 100, 200, 400])
+    parser.add_argument("--seconds", type=float, default=1.0)
+    parser.add_argument("--json", default="benchmarks/native_integrator_benchmark.json")
+    args = parser.parse_args(argv)
+    breakdown, platforms, integrators = [], [], []
+    for n in args.sizes:
+        steppers = {"none": Stepper(ring(n, dipoles=False, contact=None), DT),
+                    "dipoles": Stepper(ring(n, contact=None), DT),
+                    "contact": Stepper(ring(n, dipoles=False), DT),
+                    "full": Stepper(ring(n), DT)}
+        us = {name: 1e6 / rate for name, rate in best_rates(steppers, args.seconds).items()}
+        row = {"n": n, "step_us": us, "integrator_us": us["none"], "dipole_us": us["dipoles"] - us["none"],
+               "contact_us": us["contact"] - us["none"],
+               "ns_per_dipole_pair": 1e3 * (us["dipoles"] - us["none"]) / (n * (n - 1) / 2)}
+        breakdown.append(row)
+        print(json.dumps(row), flush=True)
+        rates = best_rates({"Reference": Stepper(ring(n), DT, "Reference"), "CPU": Stepper(ring(n), DT, "CPU")},
+                           args.seconds)
+        platforms.append({"n": n, "steps_per_s": rates, "cpu_over_reference": rates["CPU"] / rates["Reference"]})
+        print(json.dumps(platforms[-1]), flush=True)
+        if n <= 100:
+            rates = best_rates({"custom": Stepper(ring(n), DT, native=False), "native": Stepper(ring(n), DT)},
+                               args.seconds)
+            integrators.append({"scene": f"ring {n}", "steps_per_s": rates,
+                                "native_over_custom": rates["native"] / rates["custom"]})
+            print(json.dumps(integrators[-1]), flush=True)
+    msys = line_on_table()
+    rates = best_rates({"custom": Stepper(msys, 1e-5, native=False), "native": Stepper(msys, 1e-5)}, args.seconds)
+    integrators.append({"scene": "120 spheres on a table: gravity, friction 0.3, restitution 0.5 (Reference)",
+                        "steps_per_s": rates, "native_over_custom": rates["native"] / rates["custom"]})
+    print(json.dumps(integrators[-1]), flush=True)
+    result = {"breakdown_reference": breakdown, "platforms": platforms, "integrators": integrators}
+    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
