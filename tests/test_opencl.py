@@ -192,7 +192,8 @@ def tolerances(term, precision, x_nat, m_nat, reference, sphere):
     # gravity (m g z per sphere) and field (-m.B per sphere): one product per sphere, summed
     e_terms = abs(energy) + (np.abs(force).sum() * np.abs(x_mm).max() if term == "gravity" else
                              np.linalg.norm(torque, axis=1).sum())
-    return arith * e_terms, arith * np.linalg.norm(force, axis=1) + fixed, arith * np.linalg.norm(torque, axis=1) + fixed
+    return (arith * e_terms, arith * np.linalg.norm(force, axis=1) + fixed,
+            arith * np.linalg.norm(torque, axis=1) + fixed)
 
 
 @pytest.mark.parametrize("name", CONFIGURATIONS)
@@ -297,7 +298,8 @@ def dissipative_run(platform, precision=None):
     """Final state, energies sampled 10 times, and the initial energy of 1.5 slip times (Coulomb: 2 v0 / 7 mu g)."""
     simulation = simulation_on(dissipative_system(), platform, precision, dt=DT_DISSIPATIVE)
     msys = simulation.magnet_system
-    assert msys.dissipative
+    if platform == "OpenCL":
+        assert msys.dissipative          # the CustomIntegrator's Rayleigh groups and slot particles are in use
     steps = int(1.5 * 2 * V_SLIDE / (7 * MU * G) / DT_DISSIPATIVE)
     energies = [msys.energies(simulation.context)["total"]]
     for _ in range(10):
@@ -334,13 +336,13 @@ def test_dissipative_run_on_opencl(opencl, dissipative_reference, precision):
 
 
 # ------------------------------------------------------------------------------------------ native-force fallback
-def fallback_system(dipole_engine):
+def fallback_system(dipole_engine, **options):
     """The ring of the ring run through the public builder (the same kernels as its double run)."""
     from omm_magnets.systems.ring import RingScene
     scene = RingScene(RING_N, amplitude=0.02)
     return build_magnet_system(scene.assembly(), contact_stiffness=scene.contact_stiffness,
                                contact_offset=scene.contact_offset, planar=True, scene="ring",
-                               dipole_engine=dipole_engine)
+                               dipole_engine=dipole_engine, **options)
 
 
 def test_auto_engine_runs_the_custom_forces_on_opencl(opencl):
@@ -368,9 +370,10 @@ def test_native_engine_on_opencl_is_a_clear_error(opencl):
     from omm_magnets.native import native_available
     available, reason = native_available()
     if not available:
-        with pytest.raises(InputError, match="native"):
-            fallback_system("native")
-        return
-    msys = fallback_system("native")
+        pytest.skip(f"the native forces do not build here ({reason}): there is nothing for OpenCL to refuse")
+    msys = fallback_system("native", platform="CPU")
+    assert msys.dipole_engine == "native"
     with pytest.raises(InputError, match=r"native[\s\S]*OpenCL"):
         create_simulation(msys, dt=2e-6, platform="OpenCL")
+    with pytest.raises(InputError, match=r"native[\s\S]*OpenCL"):
+        fallback_system("native", platform="OpenCL")
