@@ -10,6 +10,8 @@ offset that keeps the loaded spacing at 2a, dt = 0.4 contact times) and each pla
 * ``Omega_N2`` from :func:`omm_magnets.runs.ring.run_ring` (the user's path: trajectory, fit), its relative
   difference from the normal modes (``RingScene.Omega_N2_modes()``) and from the Reference run of the same
   scene, and the run's relative energy drift;
+* ``integrator``: the engine's choice for the platform (``native``: the compiled step, Reference/CPU only;
+  ``custom``: the ``CustomIntegrator``, the only one on OpenCL);
 * ``steps_per_second``: steady-state throughput of a warm simulation (kernels compiled, one ``getState`` at the
   end so that the OpenCL queue is drained), and ``setup_seconds``: building the context and the first 10 steps
   (POCL compiles the kernels then; it caches binaries under ``~/.cache/pocl``, so a second run is cheaper);
@@ -72,7 +74,8 @@ def throughput(scene, dt, platform, precision, seconds):
     device = None
     if platform in ("OpenCL", "CUDA"):
         device = simulation.context.getPlatform().getPropertyValue(simulation.context, "DeviceName")
-    return setup, rate, device
+    integrator = "native" if getattr(simulation.magnet_system, "native_integrator", False) else "custom"
+    return setup, rate, device, integrator
 
 
 def ring_case(n, factor, periods, amplitude, platforms, seconds):
@@ -88,9 +91,10 @@ def ring_case(n, factor, periods, amplitude, platforms, seconds):
         with tempfile.TemporaryDirectory() as out:
             summary = run_ring(scene, out, periods=periods, dt=dt, platform=name, precision=precision,
                                progress=False, dipole_engine="custom")
-        setup, rate, device = throughput(scene, dt, name, precision, seconds)
+        setup, rate, device, integrator = throughput(scene, dt, name, precision, seconds)
         r = summary["results"]
         row = {"n": n, "stiffness_factor": factor, "platform": name, "precision": precision, "device": device,
+               "integrator": integrator,
                "dt_s": dt, "steps": summary["timing"]["steps"], "Omega_N2": r["Omega_N2"],
                "Omega_N2_error_fit": r["Omega_N2_error"], "Omega_N2_modes": modes,
                "relative_difference_modes": r["relative_difference_modes"],
@@ -114,7 +118,8 @@ def markdown(rows):
              "x Reference |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ref = r["relative_difference_reference"]
-        lines.append(f"| {r['n']} | {r['stiffness_factor']:g} x NdFeB | {r['platform']} | {r['precision'] or 'double'} | "
+        lines.append(f"| {r['n']} | {r['stiffness_factor']:g} x NdFeB | {r['platform']} | "
+                     f"{r['precision'] or 'double'} | "
                      f"{r['Omega_N2']:.5f} | {100 * r['relative_difference_modes']:+.3f} % | "
                      f"{'-' if ref is None else f'{ref:+.1e}'} | {r['relative_energy_drift']:.1e} | "
                      f"{r['steps_per_second']:.0f} | {r['speed_vs_reference']:.2f} |")
