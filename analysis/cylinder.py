@@ -82,14 +82,23 @@ def wound_mask(positions, radius, n_seed, tolerance=JOIN_TOLERANCE, release_tole
     return wound
 
 
-def wound_count(wound):
-    """Spheres in the cylinder per frame: the seed plus the chain spheres wound *in sequence* from it (the front:
-    the first chain sphere not wound stops the count, so a stray touch far down the chain is not counted)."""
-    wound = np.asarray(wound, bool)
-    unwound = ~wound
-    # index of the first unwound sphere, or n if all wound
-    first = np.where(unwound.any(axis=1), unwound.argmax(axis=1), wound.shape[1])
-    return first
+def wound_count(wound, gap=2):
+    """Spheres in the cylinder per frame: the seed plus the chain wound *in sequence* from it, up to the last
+    wound sphere before a run of more than ``gap`` unwound ones (a sphere or two knocked loose inside the cylinder
+    does not cut it short; a stray touch far down the chain is not counted)."""
+    wound = np.atleast_2d(np.asarray(wound, bool))
+    counts = np.zeros(wound.shape[0], int)
+    for f, row in enumerate(wound):
+        front, misses = 0, 0
+        for i, is_wound in enumerate(row):
+            if is_wound:
+                front, misses = i + 1, 0
+            else:
+                misses += 1
+                if misses > gap:
+                    break
+        counts[f] = front
+    return counts
 
 
 # ------------------------------------------------------------------------------------------------- axis
@@ -277,7 +286,8 @@ def energy_budget(energies: dict, dissipated: dict | None = None) -> dict:
     total energy), ``dissipated_<mechanism>``, ``unattributed`` (dissipated_total minus the mechanisms, if given)
     and ``closure``: ``released - (kinetic + gravity + elastic + field + dissipated_total)``, zero by construction
     when ``dissipated_total`` is taken from the energies; with mechanisms given, ``closure_mechanisms`` uses their
-    sum instead, and ``closure_relative`` divides it by the largest magnetic energy released.
+    sum instead, and ``closure_relative`` divides it by the larger of the magnetic energy released and the
+    energy dissipated (their largest values over the run).
     """
     def delta(name):
         value = np.asarray(energies.get(name, 0.0), float)
@@ -297,7 +307,7 @@ def energy_budget(energies: dict, dissipated: dict | None = None) -> dict:
         "elastic": np.broadcast_to(elastic, released.shape).copy(),
         "dissipated_total": released - stored,
     }
-    scale = float(np.max(np.abs(released))) or 1.0
+    scale = max(float(np.max(np.abs(released))), float(np.max(np.abs(result["dissipated_total"])))) or 1.0
     if dissipated:
         total = np.zeros_like(released)
         for name, value in dissipated.items():

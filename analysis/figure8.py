@@ -40,7 +40,6 @@ def sweep(ns, radii, out, straight=30, duration=0.5, dt=None, dissipation=(True,
             for n in ns:
                 directory = out / label(n, radius, dissipative)
                 summary_path = directory / "summary.json"
-                start = time.perf_counter()
                 if summary_path.exists():
                     summary = json.loads(summary_path.read_text())
                 else:
@@ -49,15 +48,29 @@ def sweep(ns, radii, out, straight=30, duration=0.5, dt=None, dissipation=(True,
                     summary = run_cylinder(scene, directory, duration, dt,
                                            EngineOptions(platform=platform, dipole_engine="auto"), progress=False,
                                            overwrite=True)
-                r = summary["results"]
-                records.append({"n": n, "radius": radius, "dissipation": dissipative, "rolled": r["rolled"],
-                                "v2_scaled": r["v2_scaled"], "v2_scaled_error": r["v2_scaled_error"],
-                                "v_inf_m_s": r["v_inf_m_s"], "fraction_wound": r["fraction_wound"],
-                                "ending": r["ending"], "wall_seconds": summary["timing"]["wall_seconds"],
-                                "reused": summary_path.exists() and time.perf_counter() - start < 1.0})
+                records.append(record_of(summary))
                 print(json.dumps(records[-1]), flush=True)
     write_json(out / "figure8.json", {"records": records})
     return records
+
+
+def record_of(summary: dict) -> dict:
+    """One point of the figure from a run's summary.json."""
+    scene = summary["parameters"]["scene_parameters"]
+    r = summary["results"]
+    return {"n": scene["n"], "radius": scene["radius"], "dissipation": scene["dissipation"],
+            "contact_model": scene.get("contact_model", "full"), "youngs_modulus": scene["youngs_modulus"],
+            "straight": scene["straight"], "rolled": r["rolled"], "v2_scaled": r["v2_scaled"],
+            "v2_scaled_error": r["v2_scaled_error"], "v_inf_m_s": r["v_inf_m_s"],
+            "v_inf_error_m_s": r["v_inf_error_m_s"], "fraction_wound": r["fraction_wound"], "ending": r["ending"],
+            "duration_s": summary["duration_s"], "wall_seconds": summary["timing"]["wall_seconds"],
+            "steps_per_second": summary["timing"]["steps_per_second"]}
+
+
+def collect(directories) -> list:
+    """Records of finished runs (any directories holding a summary.json)."""
+    return [record_of(json.loads((Path(d) / "summary.json").read_text())) for d in directories
+            if (Path(d) / "summary.json").exists()]
 
 
 def figure(records, path) -> None:
@@ -71,16 +84,21 @@ def figure(records, path) -> None:
     ax.plot(x, paper_v2_scaled(n), "k--", label="paper eq. 4.5")
     ax.plot(x, paper_v2_scaled(n, efficiency=PAPER["efficiency"]), "k:", label="eq. 4.5, alpha x 0.47")
     ns = np.arange(4, 25)
-    ax.plot(ns**-2.0, [exact_v2_scaled(int(k)) for k in ns], "g-", lw=1, label="exact energetics")
+    exact = np.array([exact_v2_scaled(int(k)) for k in ns])
+    ax.plot(ns**-2.0, exact, "g-", lw=1, label="exact energetics (energy balance)")
+    ax.plot(ns**-2.0, 0.5 * exact, "g--", lw=1, label="exact, inelastic capture (v^2 / 2)")
     markers, seen = {}, set()
     for record in records:
-        key = (record["radius"], record["dissipation"])
+        key = (record["radius"], record["dissipation"], record.get("contact_model", "full"))
         style = markers.setdefault(key, "osD^v"[len(markers) % 5])
         rolled = record["rolled"] and record["v2_scaled"] is not None
-        name = f"a = {record['radius'] * 1e3:g} mm, {'full model' if record['dissipation'] else 'no dissipation'}"
+        model = (f"{record.get('contact_model', 'full')} contact model" if record["dissipation"]
+                 else "no dissipation")
+        name = f"a = {record['radius'] * 1e3:g} mm, {model}"
         ax.errorbar(record["n"] ** -2.0, record["v2_scaled"] if rolled else 0.0,
                     yerr=record["v2_scaled_error"] if rolled else None, marker=style, ls="none",
-                    color="tab:red" if record["dissipation"] else "tab:blue", mfc=None if rolled else "none",
+                    color={"full": "tab:red", "native": "tab:orange"}.get(record.get("contact_model", "full"))
+                    if record["dissipation"] else "tab:blue", mfc=None if rolled else "none",
                     label=None if key in seen else name)
         seen.add(key)
     ax.axhline(0, color="grey", lw=0.5)
@@ -102,10 +120,18 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=0.5)
     parser.add_argument("--dt", type=float, default=None)
     parser.add_argument("--full-only", action="store_true", help="skip the runs without dissipation")
+    parser.add_argument("--collect", type=Path, nargs="+", default=None,
+                        help="draw the figure from these finished run directories instead of running a sweep")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--figure", type=Path, default=None)
     args = parser.parse_args(argv)
     start = time.perf_counter()
+    if args.collect:
+        records = collect(args.collect)
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_json(args.out / "figure8.json", {"records": records})
+        figure(records, args.figure or args.out / "fig8_v2_vs_N-2.png")
+        return 0
     records = sweep(args.n, args.radii, args.out, args.straight, args.duration, args.dt,
                     (True,) if args.full_only else (True, False))
     figure(records, args.figure or args.out / "fig8_v2_vs_N-2.png")

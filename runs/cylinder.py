@@ -54,6 +54,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--duration", type=bounded(unit="s"), default=DEFAULTS["duration"],
                         help=f"longest simulated time, s; the run stops earlier at the clamp or on a stall "
                              f"(default {DEFAULTS['duration']})")
+    parser.add_argument("--contact-model", choices=("full", "native"), default="full",
+                        help="'full': sphere-sphere and table friction, damping at spheres and table (default); "
+                             "'native': table friction and sphere damping only, on the compiled integrator (fast)")
+    parser.add_argument("--stall-time", type=bounded(unit="s"), default=None,
+                        help="stop when no sphere was wound for this long, s (default: the scene's, "
+                             "CylinderScene.stall_time: 0.23 s for N = 12, a = 3 mm)")
     add_engine_arguments(parser, dt=None, contact=False)
     add_output_arguments(parser, pictures="DIR/cylinder.png")
 
@@ -61,14 +67,14 @@ def add_arguments(parser) -> None:
 def scene_from_args(args) -> CylinderScene:
     return CylinderScene(args.n, args.seed, args.straight, args.radius, args.remanence, args.density, args.friction,
                          args.restitution, args.youngs_modulus, args.gravity, args.rolling_resistance,
-                         not args.no_dissipation)
+                         not args.no_dissipation, contact_model=args.contact_model)
 
 
 def main(args) -> int:
     scene = scene_from_args(args)
     summary = run_cylinder(scene, args.out, args.duration, args.dt, EngineOptions(
         args.platform, args.precision, args.dipole_engine), args.report_interval, progress=not args.no_progress,
-        overwrite=args.overwrite, pictures=not args.no_pictures)
+        overwrite=args.overwrite, pictures=not args.no_pictures, stall_time=args.stall_time)
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     state = "rolled" if r["rolled"] else "did not roll"
     print(f"cylinder N = {scene.n}, P = {scene.seed}, M = {scene.straight} (a = {scene.radius * 1e3:g} mm, "
@@ -106,8 +112,9 @@ def join_tolerance(scene) -> float:
 class StopRule:
     """Stop when the front is within two spheres of the clamp, or when no sphere was wound for ``stall_time``."""
 
-    def __init__(self, scene):
+    def __init__(self, scene, stall_time=None):
         self.scene = scene
+        self.stall_time = stall_time or scene.stall_time()
         self.best, self.since = -1, 0.0
         self.reason = "duration reached"
 
@@ -118,25 +125,28 @@ class StopRule:
         if count >= self.scene.n_spheres - 2:
             self.reason = "reached the clamp"
             return True
-        if now - self.since >= self.scene.stall_time():
+        if now - self.since >= self.stall_time:
             self.reason = "stalled"
             return True
         return False
 
 
 def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=None, report_interval=None,
-                 progress=True, overwrite=False, pictures=False) -> dict:
-    """Integrate ``scene`` for at most ``duration`` s into ``out/trajectory.h5``; return the summary."""
+                 progress=True, overwrite=False, pictures=False, stall_time=None) -> dict:
+    """Integrate ``scene`` for at most ``duration`` s into ``out/trajectory.h5``; return the summary (with
+    ``results.stop_rule``: why the run ended, as the stop rule saw it)."""
     dt = dt or scene.suggested_dt()
     n_steps = max(1, int(math.ceil(duration / dt)))
     interval = report_interval or max(1, int(round(1.0 / (DEFAULTS["frames_per_second"] * dt))))
     simulation = create_simulation(scene.build(options or EngineOptions()), dt=dt)
     out = prepare_output_directory(out, overwrite)
-    rule = StopRule(scene)
+    rule = StopRule(scene, stall_time)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
               overwrite=overwrite, description=f"cylinder N={scene.n}", stop=rule,
-              metadata={"duration": duration, "report_interval": interval, "n_steps": n_steps})
+              metadata={"duration": duration, "report_interval": interval, "n_steps": n_steps,
+                        "stall_time": rule.stall_time})
     summary = analyze(out)
+    summary["results"]["stop_rule"] = rule.reason
     write_json(out / "summary.json", summary)
     if pictures:
         draw_pictures(out, summary)
@@ -252,7 +262,7 @@ def analyze(directory, mechanisms: bool = True) -> dict:
     axis_position = reduce.axis_positions(x, count, scene.n, rolling=rolling)
     velocity = reduce.terminal_velocity(times, axis_position, count, scene.radius, scene.seed, scene.straight)
     rolled = reduce.rolled(count, scene.seed, scene.n)
-    stalled = reduce.stalled(times, count, scene.stall_time())
+    stalled = reduce.stalled(times, count, parameters.get("stall_time") or scene.stall_time())
     reached = reduce.reached_clamp(count, scene.n_spheres)
     dt = parameters.get("dt")
     stride = parameters.get("report_interval", 1)

@@ -222,6 +222,7 @@ DEFAULT_RESTITUTION = 0.5
 DEFAULT_RADIUS = 3e-3
 DEFAULT_REMANENCE = 1.195
 DEFAULT_GRAVITY = 9.81
+CONTACT_MODELS = ("full", "native")
 
 
 @dataclass(frozen=True)
@@ -255,6 +256,11 @@ class CylinderScene(Scene):
         rests at exactly 2a (as in the ring scene); ``"none"``: plain Hertz; a float in m. Stored as the float.
     relaxation : float
         ``zeta`` of the stick-slip impulses (omm_magnets.granular).
+    contact_model : {"full", "native"}
+        ``"full"``: sphere-sphere friction, table friction (relaxed), normal damping at spheres and table
+        (custom forces, the rigid-dipole ``CustomIntegrator``); ``"native"``: only what the compiled integrator
+        carries, table friction (exact single-contact impulse) and sphere-sphere normal damping, no
+        sphere-sphere friction and no table damping (20x faster; docs/cylinder.md compares the two).
     """
 
     n: int
@@ -271,6 +277,7 @@ class CylinderScene(Scene):
     dissipation: bool = True
     contact_offset: object = "auto"
     relaxation: float = DEFAULT_RELAXATION
+    contact_model: str = "full"
     name: ClassVar[str] = "cylinder"
 
     def __post_init__(self):
@@ -294,6 +301,8 @@ class CylinderScene(Scene):
         require(isinstance(self.relaxation, (int, float)) and self.relaxation >= 1, "relaxation", ">= 1",
                 self.relaxation)
         object.__setattr__(self, "contact_offset", self._offset(self.contact_offset))
+        require(self.contact_model in CONTACT_MODELS, "contact_model", f"one of {', '.join(CONTACT_MODELS)}",
+                self.contact_model)
 
     # ---- contact ------------------------------------------------------------------------------------------
     @property
@@ -359,7 +368,13 @@ class CylinderScene(Scene):
         terms = [Dipoles(), HertzContact(k, self.contact_offset), Table(kt), Clamp(self.geometry().clamped)]
         if self.gravity:
             terms.append(Gravity(self.gravity))
-        if self.dissipation:
+        if self.dissipation and self.contact_model == "native":
+            from omm_magnets.terms import ContactDamping, TableFriction
+            if self.friction:
+                terms.append(TableFriction(self.friction, kt))
+            if self.restitution < 1:
+                terms.append(ContactDamping(self.restitution, k, self.contact_offset))
+        elif self.dissipation:
             if self.friction:
                 terms += [granular.PairFriction(self.friction, k, self.contact_offset, self.contact_offsets,
                                                 self.relaxation),

@@ -102,6 +102,13 @@ def test_a_lifted_chain_sphere_is_not_wound_and_a_stray_touch_does_not_advance_t
     stray[0, p + 20] = stray[0, 5] + [0.0, 0.0, 2.0 * A]   # a far chain sphere touching the seed from above
     wound = analysis.wound_mask(stray, A, p)
     assert wound[0, p + 20] and analysis.wound_count(wound)[0] == p + 3
+    # A sphere knocked loose inside the cylinder (up to two in a row) does not cut the count short.
+    frames, _ = rolled_frames(n, p, m, [12])
+    wound = analysis.wound_mask(frames, A, p)
+    wound[0, p + 4] = wound[0, p + 5] = False
+    assert analysis.wound_count(wound)[0] == p + 12
+    wound[0, p + 6] = False
+    assert analysis.wound_count(wound)[0] == p + 4
 
 
 def test_axis_direction_and_speed_of_a_rolling_cylinder():
