@@ -19,14 +19,16 @@ What limits this package in float32 (measured on OpenCL, POCL, ``benchmarks/open
   3e-3 at 60 mm and 2.6 % at 0.9 m (single and mixed alike: both evaluate forces from float32 positions).
 * In single precision the position update ``x + v dt`` is rounded to the float32 spacing of ``x`` at every step;
   with the small steps that stiff contacts need, ``v dt`` is only 80 to 700 spacings (ring, N = 20 to 8), so the
-  motion itself is rounded. The ring's frequency error against the Reference run grows with N: 7e-7 (N = 8), 4e-6 (12), 2e-5 (20),
-  and its energy drift is 1e-6 to 6e-6; mixed precision (double integration) stays at 2e-7 to 4e-7 with the
-  same float32 forces. So it is the integration, not the force, that single precision cannot hold.
+  motion itself is rounded. The ring's frequency error against the Reference run grows with N: 7e-7 (N = 8),
+  4e-6 (12), 2e-5 (20), 1.2e-4 (40: 60 % of the scene's 2e-4 accuracy), its energy drift 1e-6 to 3e-5; mixed
+  precision (double integration) stays at 2e-7 to 3e-6 with the same float32 forces. So it is the integration,
+  not the force, that single precision cannot hold.
 
 Policy (:data:`SCENE_PRECISION`): every scene whose results rest on stiff Hertz contacts refuses single precision
 and defaults to mixed, the cheapest precision measured to keep the ring's accuracy (on GPUs mixed costs about what
-single does; float64 runs at 1/2 to 1/64 of the float32 rate, depending on the card). Scenes without a stated accuracy (``spheres``, ``custom``,
-``None``) default to mixed and accept any precision. CPU and Reference have no choice: ``None``.
+single does; float64 runs at 1/2 to 1/64 of the float32 rate, depending on the card). Scenes without a stated
+accuracy (``spheres``, ``custom``, ``None``) default to mixed and accept any precision. CPU and Reference have no
+choice: ``None``.
 """
 from __future__ import annotations
 
@@ -72,8 +74,8 @@ SCENE_PRECISION = {
         accuracy="Omega N^2 within 0.02 % of the discrete ring's normal modes (docs/ring_dynamics.md)",
         allowed=("mixed", "double"),
         evidence="measured on OpenCL (POCL), NdFeB contacts, eps = 0.02: relative difference of Omega N^2 from the "
-                 "Reference run single 7e-7 / 4e-6 / 2e-5 at N = 8 / 12 / 20 (growing as about N^3), mixed 2e-7 to "
-                 "4e-7, double 1e-8; " + _CONTACT_REASON),
+                 "Reference run single 7e-7 / 4e-6 / 2e-5 / 1.2e-4 at N = 8 / 12 / 20 / 40 (about N^3), mixed 2e-7 "
+                 "to 3e-6, double 1e-8; " + _CONTACT_REASON),
     "column": ScenePrecision(
         accuracy="stands or buckles as the exact linear-stability threshold says (docs/buckling.md)",
         allowed=("mixed", "double"),
@@ -108,7 +110,7 @@ def _scene_name(scene) -> str | None:
 
 
 def scene_precision(scene=None) -> ScenePrecision:
-    """The :class:`ScenePrecision` of ``scene`` (a name, MagnetSystem or scene; unknown names get :data:`OPEN_SCENE`)."""
+    """The :class:`ScenePrecision` of ``scene`` (a name, MagnetSystem or scene; others get :data:`OPEN_SCENE`)."""
     return SCENE_PRECISION.get(_scene_name(scene), OPEN_SCENE)
 
 
