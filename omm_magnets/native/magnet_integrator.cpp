@@ -44,6 +44,8 @@
 #include "openmm/serialization/SerializationNode.h"
 #include "openmm/serialization/SerializationProxy.h"
 
+#include <immintrin.h>
+
 #include <cmath>
 #include <string>
 #include <typeinfo>
@@ -156,6 +158,8 @@ static inline Vec3 rotate(const Vec3& m, const Vec3& w, double h) {
     return m * c + w.cross(m) * s1 + w * w.dot(m) * s2;
 }
 
+static const bool HAS_AVX512_INTEGRATOR = __builtin_cpu_supports("avx512f");
+
 /** The kernel for the CPU and Reference platforms (both keep positions, velocities and forces in
  *  ReferencePlatform::PlatformData, in double precision). */
 class CpuIntegrateMagnetRigidDipoleStepKernel : public IntegrateMagnetRigidDipoleStepKernel {
@@ -185,6 +189,9 @@ public:
         friction = s.frictionCoefficient > 0;
         damping = s.dampingCoefficient > 0;
         dissipation.assign(2 * n, Vec3());
+        sx.assign(n, 0.0);
+        sy.assign(n, 0.0);
+        sz.assign(n, 0.0);
         savedForces.assign(numParticles, Vec3());
         forcesValid = false;
     }
@@ -297,23 +304,19 @@ private:
             }
         }
         if (damping) {
-            const double d0 = settings.contactDistance, d0Squared = d0 * d0, c = settings.dampingCoefficient;
-            for (int i = 0; i < n; i++) {
-                const Vec3 xi = pos[i], vi = vel[i];
-                for (int j = i + 1; j < n; j++) {
-                    const Vec3 r = pos[j] - xi;
-                    const double r2 = r.dot(r);
-                    if (!(r2 < d0Squared) || (isClamped[i] && isClamped[j]))
-                        continue;
-                    const double dist = std::sqrt(r2);
-                    if (dist == 0.0)
-                        continue;
-                    const double vn = (vel[j] - vi).dot(r) / dist;
-                    const double delta = d0 - dist;
-                    const Vec3 f = r * (c * std::sqrt(std::sqrt(delta)) * vn / dist);
-                    dissipation[i] += f;
-                    dissipation[j] -= f;
+            const double d0Squared = settings.contactDistance * settings.contactDistance;
+            if (HAS_AVX512_INTEGRATOR) {
+                for (int i = 0; i < n; i++) {
+                    sx[i] = pos[i][0];
+                    sy[i] = pos[i][1];
+                    sz[i] = pos[i][2];
                 }
+                for (int i = 0; i < n - 1; i++)
+                    dampingCandidatesAvx512(pos, vel, i, d0Squared);
+            } else {
+                for (int i = 0; i < n - 1; i++)
+                    for (int j = i + 1; j < n; j++)
+                        dampPair(pos, vel, i, j, d0Squared);
             }
         }
         for (int i = 0; i < 2 * n; i++) {
@@ -324,7 +327,50 @@ private:
         }
     }
 
+    /** Normal damping of the pair (i, j) if it is in contact (r < d0) and not two clamped spheres. */
+    inline void dampPair(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, int i, int j,
+                         double d0Squared) {
+        const Vec3 r = pos[j] - pos[i];
+        const double r2 = r.dot(r);
+        if (!(r2 < d0Squared) || (isClamped[i] && isClamped[j]))
+            return;
+        const double dist = std::sqrt(r2);
+        if (dist == 0.0)
+            return;
+        const double vn = (vel[j] - vel[i]).dot(r) / dist;
+        const double delta = settings.contactDistance - dist;
+        const Vec3 f = r * (settings.dampingCoefficient * std::sqrt(std::sqrt(delta)) * vn / dist);
+        dissipation[i] += f;
+        dissipation[j] -= f;
+    }
+
+    /** Row i of the pair search with an AVX-512 distance filter (a wider threshold, so no contact is dropped):
+     *  the same pairs in the same order as the plain loop, so the same sums to the bit. */
+    __attribute__((target("avx512f")))
+    void dampingCandidatesAvx512(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, int i,
+                                 double d0Squared) {
+        const int n = settings.numSpheres;
+        const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
+        const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
+        for (int j = i + 1; j < n; j += 8) {
+            const int rem = n - j;
+            const __mmask8 valid = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
+            const __m512d rx = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sx.data() + j), xi);
+            const __m512d ry = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sy.data() + j), yi);
+            const __m512d rz = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sz.data() + j), zi);
+            const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
+                                             _mm512_mul_pd(rz, rz));
+            unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
+            while (hits) {
+                const int lane = __builtin_ctz(hits);
+                hits &= hits - 1;
+                dampPair(pos, vel, i, j + lane, d0Squared);
+            }
+        }
+    }
+
     RigidDipoleSettings settings;
+    std::vector<double> sx, sy, sz;     // structure-of-arrays centres for the vector contact filter
     int numParticles = 0;
     std::vector<double> mass;
     std::vector<Vec3> kick, dissipation, savedForces;
