@@ -1,0 +1,611 @@
+r"""A chain of magnetic spheres clamped at both ends and compressed (paper figure 1: the magneto-elastica).
+
+``N`` touching spheres (radius ``a``) lie along ``x``. Sphere ``0`` and sphere ``N - 1`` are clamped: centre
+held, dipole held along ``+x`` (along the chain). The clamps are brought together by ``dL``; the paper reports
+``dL / (2 a N)`` = 0.19, 0.56, 0.68, 0.80 for ``N = 25`` and sets each shape beside the classical clamped-clamped
+elastica with the same end shortening (:mod:`omm_magnets.theory.elastica`). The clamped centres are
+``D = 2a(N - 1) - dL`` apart.
+
+Which length is the elastica's
+------------------------------
+A chain of ``N - 1`` rigid bonds between two clamped tangents bends at ``N`` joints (the ``N - 2`` free spheres
+and the two clamps), so in the continuum limit it is a rod of length ``L = 2aN`` whose ends lie one radius
+beyond the clamped centres, on the clamp axis. The nearest-neighbour chain with joint stiffness ``K / 2a``
+buckles exactly at ``P = (4 pi^2 K / L^2) [sin(pi/N) / (pi/N)]^2`` with ``L = 2aN`` (0.5 % low at N = 25), and its
+end shortening is the rod's to the same order, so the paper's ``dL / (2aN)`` is the rod's ``dL / L`` and the
+elastica is drawn from ``x = -a`` to ``x = D + a``. The chain's centre-line for the comparison is the same
+length: the polyline through the centres, extended by ``a`` along the clamp axis beyond each clamped centre.
+
+The quasi-static path: minimisation, not dynamics
+-------------------------------------------------
+Each compression step is an exact constrained energy minimisation in the plane:
+
+* coordinates ``q = (theta_1 .. theta_{N-1}, phi_1 .. phi_{N-2})``: bond angles from ``x`` (neighbour contacts
+  are rigid, centres ``2a`` apart: NdFeB contacts overlap by ~1e-4 a under the chain's own load) and the free
+  dipoles' angles; the clamps fix ``phi_0 = phi_{N-1} = 0``;
+* energy: every dipole pair (no cutoff; ``pair_range`` keeps only pairs up to that many neighbours apart, a
+  diagnostic of the long-range part), including the pair of clamped spheres (its force acts on the clamps);
+* constraints: the clamp at ``(D, 0)`` (two equalities), and ``|r_i - r_j| >= 2a`` for every non-neighbour pair
+  (inequalities), so self-contact at large compression is real;
+* a Newton method on the Karush-Kuhn-Tucker system with the exact Hessian (hyper-dual numbers,
+  :func:`omm_magnets.theory.buckling.column_derivatives`) and an active set of touching pairs, started from a
+  linear extrapolation of the two previous steps; where Newton cannot continue (a fold of the branch, a new
+  contact) ``scipy``'s SLSQP minimises from the last state, which is the jump the real chain makes.
+
+Why minimisation: the figure is a sequence of equilibria, and minimisation gives each one exactly (rigid contacts,
+no kinetic energy, no rate dependence, no contact softening), and it gives the end force exactly as the
+Lagrange multiplier of the clamp (envelope theorem: ``P = -dE*/dD``). Damped dynamics on the OpenMM engine would
+need the NdFeB contact (dt ~ 1e-6 s), a compression rate slow against the chain's lowest bending mode and a
+drag that removes the kinetic energy at each step, and would still carry an O(rate) force error; it would buy
+nothing the figure needs. The engine's terms of the scene (:meth:`ConfinementScene.terms`) are kept so that any
+state of the path can be loaded into OpenMM (the tests check the engine's energy of a minimised state).
+
+The path starts from the straight chain tilted out of line along the first symmetric mode
+(``theta_l = perturbation sin(2 pi l / N)``, which shortens it by ``dL / 2aN = perturbation^2 / 4``), minimised
+at that shortening, and steps up to the largest requested compression (``step`` in ``dL / 2aN``, with a
+geometric ramp below the first step); every requested compression is a step, so several compressions reuse one
+path. The end force is the clamp's multiplier here; :func:`omm_magnets.analysis.confinement.end_force_by_balance`
+recomputes it from the Cartesian forces on the clamped sphere (numpy dipole forces plus the contact forces that
+balance every free sphere), and the tests check the two against each other and against ``dE*/dD``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from omm_magnets.assembly import SphereAssembly
+from omm_magnets.errors import InputError, require
+from omm_magnets.systems.scene import Scene
+from omm_magnets.terms import Clamp, Dipoles, HertzContact, PlanarMotion
+from omm_magnets.theory.buckling import column_derivatives
+from omm_magnets.theory.constants import K_EFF_NATURAL
+from omm_magnets.theory.elastica import EULER_CLAMPED, MAX_COMPRESSION, clamped_elastica
+from omm_magnets.theory.energetics import ftilde
+from omm_magnets.units import DEFAULT_DENSITY, DIPOLE_PREFACTOR_NATURAL, SphereUnits
+from omm_magnets.validation import integer_at_least, positive
+
+#: Figure 1 of the paper: 25 spheres of diameter 6 mm, B = 1.195 T, four end shortenings dL / (2 a N).
+DEFAULT_N = 25
+DEFAULT_RADIUS = 3e-3
+DEFAULT_REMANENCE = 1.195
+PAPER_COMPRESSIONS = (0.19, 0.56, 0.68, 0.80)
+#: Default out-of-line tilt of the start (rad): it shortens the chain by dL/2aN = 1e-4, far below any target.
+DEFAULT_PERTURBATION = 0.02
+#: Default compression step of the path (dL / 2aN).
+DEFAULT_STEP = 0.01
+#: Newton converges when the largest KKT residual (gradient in E0/rad, constraints in a) is below this: energies
+#: are O(N) E0, so this is ~1e3 rounding units; the end force (~4e-3 E0/a at N = 25) is then good to ~1e-9.
+KKT_TOLERANCE = 1e-11
+#: A non-neighbour pair whose centres are closer than 2a (1 + CONTACT_TOLERANCE) counts as touching.
+CONTACT_TOLERANCE = 1e-9
+#: Pairs within this gap (a) of contact are constrained in a descent (SLSQP) step.
+NEAR_GAP = 1.0
+
+
+# ------------------------------------------------------------------------------------------------ the model
+def chain_state(n: int, q):
+    """Centres ``(n, 2)`` (a) and dipole angles ``(n,)`` (rad from ``x``) of the planar coordinates ``q``."""
+    q = np.asarray(q, dtype=float)
+    theta = q[: n - 1]
+    bonds = 2.0 * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    centres = np.vstack([[0.0, 0.0], np.cumsum(bonds, axis=0)])
+    phi = np.concatenate([[0.0], q[n - 1:], [0.0]])
+    return centres, phi
+
+
+def coordinates_of(centres, directions):
+    """Inverse of :func:`chain_state`: ``q`` from centres (a, any origin, chain along x) and dipoles (n, 2|3)."""
+    centres = np.asarray(centres, dtype=float)[:, :2]
+    directions = np.asarray(directions, dtype=float)[:, :2]
+    bonds = np.diff(centres, axis=0)
+    theta = np.arctan2(bonds[:, 1], bonds[:, 0])
+    phi = np.arctan2(directions[1:-1, 1], directions[1:-1, 0])
+    return np.concatenate([theta, phi])
+
+
+def pair_mask(n: int, pair_range: int | None = None) -> np.ndarray:
+    """``(n, n)`` bool: pairs that interact (``i != j`` and ``|i - j| <= pair_range`` when given)."""
+    index = np.arange(n)
+    separation = np.abs(index[:, None] - index[None, :])
+    mask = separation > 0
+    if pair_range is not None:
+        mask &= separation <= pair_range
+    return mask
+
+
+def planar_dipole_forces(centres, phi, mask=None, prefactor=DIPOLE_PREFACTOR_NATURAL):
+    """Energy (E0), ``dE/dr`` ``(n, 2)`` (E0/a) and ``dE/dphi`` ``(n,)`` (E0/rad) of planar point dipoles.
+
+    ``U_ij = k [m_i.m_j - 3 (m_i.u)(m_j.u)] / r^3`` over the pairs of ``mask`` (default: all).
+    """
+    n = len(phi)
+    mask = pair_mask(n) if mask is None else mask
+    d = centres[None, :, :] - centres[:, None, :]                   # d_ij = r_j - r_i
+    r2 = np.where(mask, (d * d).sum(-1), 1.0)
+    inv3 = np.where(mask, r2**-1.5, 0.0)
+    inv5 = inv3 / r2
+    m = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    t = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+    mimj = m @ m.T
+    mid = np.einsum("ik,ijk->ij", m, d)
+    mjd = np.einsum("jk,ijk->ij", m, d)
+    energy = 0.5 * prefactor * float((mimj * inv3 - 3.0 * mid * mjd * inv5).sum())
+    # dU_ij / d d_ij for every ordered pair (i, j).
+    coefficient = -3.0 * mimj * inv5 + 15.0 * mid * mjd * inv5 / r2
+    dudd = prefactor * (coefficient[..., None] * d
+                        - 3.0 * inv5[..., None] * (mjd[..., None] * m[:, None, :] + mid[..., None] * m[None, :, :]))
+    grad_r = 0.5 * (dudd.sum(axis=0) - dudd.sum(axis=1))             # E = (1/2) sum over ordered pairs
+    tid = np.einsum("ik,ijk->ij", t, d)
+    dudphi = prefactor * ((t @ m.T) * inv3 - 3.0 * tid * mjd * inv5)  # dU_ij / dphi_i
+    grad_phi = dudphi.sum(axis=1)
+    return energy, grad_r, grad_phi
+
+
+@dataclass
+class ChainModel:
+    """The clamped chain of ``n`` spheres in planar coordinates (natural units): energy, derivatives, constraints."""
+
+    n: int
+    pair_range: int | None = None
+    mask: np.ndarray = field(init=False, repr=False)
+    contact_pairs: np.ndarray = field(init=False, repr=False)
+    between: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self.mask = pair_mask(self.n, self.pair_range)
+        i, j = np.triu_indices(self.n, 2)
+        keep = ~((i == 0) & (j == self.n - 1))           # the clamped pair is held at D
+        self.contact_pairs = np.stack([i[keep], j[keep]], axis=1)
+        bonds = np.arange(1, self.n)
+        self.between = ((self.contact_pairs[:, :1] < bonds[None, :]) & (bonds[None, :] <= self.contact_pairs[:, 1:]))
+
+    @property
+    def size(self) -> int:
+        return 2 * self.n - 3
+
+    def energy_gradient(self, q):
+        """Energy (E0) and its gradient in ``q`` (E0/rad)."""
+        n = self.n
+        centres, phi = chain_state(n, q)
+        energy, grad_r, grad_phi = planar_dipole_forces(centres, phi, self.mask)
+        tail = np.cumsum(grad_r[::-1], axis=0)[::-1]     # sum_{k >= l} dE/dr_k: bond l moves spheres l .. n-1
+        theta = np.asarray(q[: n - 1])
+        dbond = 2.0 * np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+        return energy, np.concatenate([(tail[1:] * dbond).sum(axis=1), grad_phi[1:-1]])
+
+    def energy(self, q) -> float:
+        return self.energy_gradient(q)[0]
+
+    def hessian(self, q) -> np.ndarray:
+        """Exact Hessian in ``q`` (hyper-dual numbers through the clamped column's coordinates, see below).
+
+        :func:`omm_magnets.theory.buckling.column_derivatives` measures angles from ``z`` with the chain along
+        ``z`` and sphere 0 clamped; swapping the axes is a reflection, which leaves the dipole energy unchanged,
+        so ``E(theta, phi) = E_column(theta, (phi, 0))`` and the Hessian is the column's without the last
+        dipole (clamped here).
+        """
+        n = self.n
+        column_q = np.concatenate([np.asarray(q, float), [0.0]])
+        hess = column_derivatives(n, column_q, max_separation=self.pair_range).magnetic_hessian
+        return hess[:-1, :-1]
+
+    # ---- constraints: c(q) = 0 for the clamp, gap(q) >= 0 for non-neighbours ---------------------------------
+    def clamp(self, q, separation):
+        theta = np.asarray(q[: self.n - 1])
+        value = np.array([2.0 * np.cos(theta).sum() - separation, 2.0 * np.sin(theta).sum()])
+        jac = np.zeros((2, self.size))
+        jac[0, : self.n - 1] = -2.0 * np.sin(theta)
+        jac[1, : self.n - 1] = 2.0 * np.cos(theta)
+        return value, jac
+
+    def clamp_hessians(self, q):
+        theta = np.asarray(q[: self.n - 1])
+        hx, hy = np.zeros((self.size, self.size)), np.zeros((self.size, self.size))
+        nb = self.n - 1
+        hx[:nb, :nb] = np.diag(-2.0 * np.cos(theta))
+        hy[:nb, :nb] = np.diag(-2.0 * np.sin(theta))
+        return hx, hy
+
+    def gaps(self, q, pairs=None):
+        """``|r_i - r_j| - 2`` (a) for the non-neighbour ``pairs`` (indices into :attr:`contact_pairs`)."""
+        centres, _ = chain_state(self.n, q)
+        p = self.contact_pairs if pairs is None else self.contact_pairs[pairs]
+        return np.linalg.norm(centres[p[:, 1]] - centres[p[:, 0]], axis=1) - 2.0
+
+    def gap_derivatives(self, q, pairs):
+        """Values, Jacobian ``(m, size)`` and Hessians ``(m, size, size)`` of the gaps of ``pairs``."""
+        n, nb = self.n, self.n - 1
+        centres, _ = chain_state(n, q)
+        theta = np.asarray(q[:nb])
+        bond = 2.0 * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        dbond = np.stack([-bond[:, 1], bond[:, 0]], axis=1)
+        p = self.contact_pairs[pairs]
+        between = self.between[pairs].astype(float)
+        d = centres[p[:, 1]] - centres[p[:, 0]]
+        dist = np.linalg.norm(d, axis=1)
+        u = d / dist[:, None]
+        udb = between * (u @ dbond.T)                                    # d|d| / dtheta_l
+        jac = np.zeros((len(p), self.size))
+        jac[:, :nb] = udb
+        hess = np.zeros((len(p), self.size, self.size))
+        gram = dbond @ dbond.T
+        hess[:, :nb, :nb] = (between[:, :, None] * between[:, None, :] * gram[None] - udb[:, :, None] * udb[:, None, :]
+                             ) / dist[:, None, None]
+        diag = between * (u @ (-bond).T)
+        hess[:, np.arange(nb), np.arange(nb)] += diag
+        return dist - 2.0, jac, hess
+
+
+@dataclass
+class Equilibrium:
+    """One converged step of the path (natural units).
+
+    ``compression``: ``dL / 2aN``; ``q``: coordinates; ``energy`` (E0); ``end_force``: ``P = -dE*/dD`` (E0/a,
+    compressive positive), the clamp's multiplier; ``transverse_force``: the clamp's ``y`` multiplier (E0/a);
+    ``contacts``: touching non-neighbour pairs ``(i, j)`` and their contact forces (E0/a);
+    ``lowest_eigenvalue``: of the Hessian of the Lagrangian on the constraints' tangent space (> 0: a strict
+    local minimum); ``method``: ``"newton"`` or ``"jump"`` (SLSQP from the previous state).
+    """
+
+    compression: float
+    q: np.ndarray = field(repr=False)
+    energy: float
+    end_force: float
+    transverse_force: float
+    contacts: list
+    contact_forces: list
+    lowest_eigenvalue: float
+    kkt_residual: float
+    method: str
+
+    def state(self, n):
+        return chain_state(n, self.q)
+
+
+def _null_space(jac):
+    if jac.shape[0] == 0:
+        return np.eye(jac.shape[1])
+    return scipy.linalg.null_space(jac)
+
+
+class QuasiStaticSolver:
+    """Constrained minimisation of :class:`ChainModel` at given clamp separations (see the module docstring)."""
+
+    def __init__(self, model: ChainModel):
+        self.model = model
+
+    def _kkt(self, q, lam, separation, active):
+        model = self.model
+        energy, grad = model.energy_gradient(q)
+        cval, cjac = model.clamp(q, separation)
+        if len(active):
+            gval, gjac, ghess = model.gap_derivatives(q, active)
+        else:
+            gval, gjac, ghess = np.zeros(0), np.zeros((0, model.size)), np.zeros((0, model.size, model.size))
+        jac = np.vstack([cjac, gjac])
+        residual = np.concatenate([grad - jac.T @ lam, cval, gval])
+        return energy, grad, jac, residual, ghess
+
+    def _lagrangian_hessian(self, q, lam, active, magnetic=None):
+        model = self.model
+        hx, hy = model.clamp_hessians(q)
+        lagrangian = (model.hessian(q) if magnetic is None else magnetic) - lam[0] * hx - lam[1] * hy
+        if len(active):
+            lagrangian = lagrangian - np.einsum("p,pab->ab", lam[2:], model.gap_derivatives(q, active)[2])
+        return lagrangian
+
+    def newton(self, q, lam, separation, active, max_iterations=40):
+        """Newton's method on the KKT system with ``active`` contacts; returns ``(q, lam, residual)`` or None.
+
+        The exact Hessian is refreshed only when an iteration fails to halve the residual (a chord method: the
+        predictor starts close, and the Hessian is the costly part).
+        """
+        model = self.model
+        q, lam = np.array(q, float), np.array(lam, float)
+        lagrangian, previous = None, math.inf
+        for _ in range(max_iterations):
+            _, _, jac, residual, _ = self._kkt(q, lam, separation, active)
+            norm = float(np.abs(residual).max())
+            if not math.isfinite(norm):
+                return None
+            if norm < KKT_TOLERANCE:
+                return q, lam, norm
+            if lagrangian is None or norm > 0.5 * previous:
+                lagrangian = self._lagrangian_hessian(q, lam, active)
+            previous = norm
+            m = jac.shape[0]
+            kkt = np.block([[lagrangian, -jac.T], [jac, np.zeros((m, m))]])
+            try:
+                step = np.linalg.solve(kkt, -residual)
+            except np.linalg.LinAlgError:
+                return None
+            if not np.all(np.isfinite(step)) or np.abs(step[: model.size]).max() > 0.5:
+                return None
+            q, lam = q + step[: model.size], lam + step[model.size:]
+        return None
+
+    def lowest_eigenvalue(self, q, lam, active):
+        """Lowest eigenvalue of the Lagrangian's Hessian on the tangent space of the active constraints."""
+        model = self.model
+        jac = model.clamp(q, 0.0)[1]
+        if len(active):
+            jac = np.vstack([jac, model.gap_derivatives(q, active)[1]])
+        z = _null_space(jac)
+        return float(np.linalg.eigvalsh(z.T @ self._lagrangian_hessian(q, lam, active) @ z)[0])
+
+    def minimise(self, q, separation):
+        """SLSQP from ``q`` with the clamp and the non-neighbour gaps as constraints; returns ``q``.
+
+        Only pairs within :data:`NEAR_GAP` of contact at the start are constrained (the rest cannot close in one
+        descent); any other pair found overlapping at the end is added and the descent repeated. The objective is
+        the energy above the start's: SLSQP stops on an absolute change (1e-12 E0 here, far above the rounding of
+        E ~ 1e-14 E0), and Newton then polishes the result to the KKT tolerance.
+        """
+        model = self.model
+        reference = model.energy(q)
+        start = np.asarray(q, float)
+        pairs = np.flatnonzero(model.gaps(start) < NEAR_GAP)
+        for _ in range(len(model.contact_pairs)):
+            constraints = [{"type": "eq", "fun": lambda x: model.clamp(x, separation)[0],
+                            "jac": lambda x: model.clamp(x, separation)[1]}]
+            if len(pairs):
+                constraints.append({"type": "ineq", "fun": lambda x, p=pairs: model.gaps(x, p),
+                                    "jac": lambda x, p=pairs: model.gap_derivatives(x, p)[1]})
+            result = scipy.optimize.minimize(lambda x: (lambda e, g: (e - reference, g))(*model.energy_gradient(x)),
+                                             start, jac=True, method="SLSQP", constraints=constraints,
+                                             options={"ftol": 1e-12, "maxiter": 1000})
+            overlapping = np.setdiff1d(np.flatnonzero(model.gaps(result.x) < -CONTACT_TOLERANCE), pairs)
+            if not len(overlapping):
+                return result.x
+            pairs = np.union1d(pairs, overlapping)
+        return result.x
+
+    def multipliers(self, q, separation, active):
+        """Least-squares multipliers of the active constraints at ``q``: ``grad E = J^T lam``."""
+        _, grad = self.model.energy_gradient(q)
+        jac = self.model.clamp(q, separation)[1]
+        if len(active):
+            jac = np.vstack([jac, self.model.gap_derivatives(q, active)[1]])
+        return np.linalg.lstsq(jac.T, grad, rcond=None)[0]
+
+    def solve(self, compression, q_guess, lam_guess=None, active=()):
+        """The equilibrium at ``compression`` (``dL / 2aN``) nearest ``q_guess``: an :class:`Equilibrium`."""
+        model = self.model
+        n = model.n
+        separation = 2.0 * (n - 1) - 2.0 * n * compression
+        active = np.array(sorted(active), dtype=int)
+        method = "newton"
+        if lam_guess is None or len(lam_guess) != 2 + len(active):
+            lam_guess = self.multipliers(q_guess, separation, active)
+        for _attempt in range(2 * len(model.contact_pairs) + 2):
+            found = self.newton(q_guess, lam_guess, separation, active)
+            if found is None or self.lowest_eigenvalue(found[0], found[1], active) <= 0:
+                # No nearby minimum on this active set: the branch ends (a fold or a new contact). Minimise from
+                # the last state; the new active set is what touches there.
+                method = "jump"
+                q_guess = self.minimise(q_guess, separation)
+                active = np.flatnonzero(model.gaps(q_guess) < 1e-7)
+                lam_guess = self.multipliers(q_guess, separation, active)
+                found = self.newton(q_guess, lam_guess, separation, active)
+                if found is None:
+                    raise InputError(f"compression: no equilibrium found at dL/2aN = {compression:g}")
+            q, lam, residual = found
+            gaps = model.gaps(q)
+            violated = np.setdiff1d(np.flatnonzero(gaps < -CONTACT_TOLERANCE), active)
+            released = active[lam[2:] < 0]
+            if not len(violated) and not len(released):
+                break
+            active = np.array(sorted(set(active.tolist()) - set(released.tolist()) | set(violated.tolist())), int)
+            q_guess = q
+            lam_guess = self.multipliers(q, separation, active)
+        else:
+            raise InputError(f"compression: the contact set did not settle at dL/2aN = {compression:g}")
+        energy = model.energy(q)
+        return Equilibrium(float(compression), q, energy, float(-lam[0]), float(lam[1]),
+                           [tuple(int(v) for v in model.contact_pairs[p]) for p in active],
+                           [float(v) for v in lam[2:]], self.lowest_eigenvalue(q, lam, active), residual, method), \
+            lam, active
+
+
+def path_compressions(targets, perturbation: float = DEFAULT_PERTURBATION, step: float = DEFAULT_STEP,
+                      ramp: int = 3):
+    """The compressions of the path: the start ``perturbation^2 / 4``, a geometric ramp to ``step``, then
+    multiples of ``step`` up to the largest target, and every target."""
+    targets = sorted(float(c) for c in np.atleast_1d(targets))
+    start = perturbation**2 / 4.0
+    values = set(np.geomspace(start, step, ramp + 2)[1:-1].tolist())
+    values |= {round(step * k, 12) for k in range(1, int(targets[-1] / step + 1e-9) + 1)}
+    values |= set(targets)
+    return sorted(v for v in values if v <= targets[-1] + 1e-15)
+
+
+def quasi_static_path(n: int, compressions, perturbation: float = DEFAULT_PERTURBATION, step: float = DEFAULT_STEP,
+                      pair_range: int | None = None, start=None, callback=None) -> list:
+    """Equilibria of the clamped chain along the path to ``max(compressions)`` (list of :class:`Equilibrium`).
+
+    ``start``: the out-of-line start ``q`` (default: the straight chain tilted along the first symmetric mode,
+    ``theta_l = perturbation sin(2 pi l / n)``, dipoles along ``x``); its shortening sets the first step.
+    ``callback(equilibrium)`` sees every step.
+    """
+    model = ChainModel(n, pair_range)
+    solver = QuasiStaticSolver(model)
+    bonds = np.arange(1, n)
+    if start is None:
+        start = np.concatenate([perturbation * np.sin(2.0 * math.pi * bonds / n), np.zeros(n - 2)])
+    start = np.asarray(start, float)
+    first = (2.0 * (n - 1) - 2.0 * np.cos(start[: n - 1]).sum()) / (2.0 * n)
+    levels = [first] + [c for c in path_compressions(compressions, perturbation, step) if c > first * (1 + 1e-9)]
+    path, previous, lam, active = [], [], None, ()
+    q_guess = start
+    for c in levels:
+        if len(previous) == 2:
+            (c0, q0), (c1, q1) = previous
+            q_guess = q1 + (q1 - q0) * (c - c1) / (c1 - c0)
+        equilibrium, lam, active = solver.solve(c, q_guess, lam, active)
+        path.append(equilibrium)
+        if callback is not None:
+            callback(equilibrium)
+        # After a jump the last two states lie on different branches: restart the extrapolation.
+        previous = [(c, equilibrium.q)] if equilibrium.method == "jump" else (previous + [(c, equilibrium.q)])[-2:]
+        q_guess = equilibrium.q
+    return path
+
+
+def euler_load(n: int, pair_range: int | None = None):
+    """Buckling load of the straight clamped chain (E0/a) and its mode: exact linear stability.
+
+    Hessian of the straight chain (hyper-dual, :func:`column_derivatives`), the clamped end dipole removed, the
+    free dipoles eliminated (Schur complement), restricted to ``sum theta_l = 0`` (the clamp's transverse
+    position). The end shortening is ``sum 2 (1 - cos theta_l) ~ sum theta_l^2``, so ``P_c`` is half the lowest
+    eigenvalue. Returns ``(P_c, theta_mode)``.
+    """
+    nb = n - 1
+    hess = column_derivatives(n, np.zeros(2 * nb), max_separation=pair_range).magnetic_hessian[:-1, :-1]
+    h_tt, h_tp, h_pp = hess[:nb, :nb], hess[:nb, nb:], hess[nb:, nb:]
+    stiffness = h_tt - h_tp @ np.linalg.solve(h_pp, h_tp.T) if n > 2 else h_tt
+    z = _null_space(np.ones((1, nb)))
+    values, vectors = np.linalg.eigh(z.T @ (0.5 * (stiffness + stiffness.T)) @ z)
+    return 0.5 * float(values[0]), z @ vectors[:, 0]
+
+
+# ------------------------------------------------------------------------------------------------ the scene
+@dataclass(frozen=True)
+class ConfinementScene(Scene):
+    """A chain of ``n`` spheres clamped at both ends and compressed by ``dL`` (paper figure 1).
+
+    Parameters
+    ----------
+    n : int
+        Spheres, both clamped ones included (>= 3; default 25).
+    radius : float
+        Sphere radius ``a``, m (> 0; default 3 mm).
+    remanence : float
+        Remanent field ``B``, T (> 0; default 1.195 T).
+    density : float
+        Density, kg/m^3 (> 0; default 7500; enters only the engine's masses).
+    compressions : tuple of float
+        End shortenings ``dL / 2aN`` (each in ``(0, min(0.9, (n - 2)/n))``: the elastica solver's range and
+        clamped spheres at least touching); default the paper's four.
+    perturbation : float
+        Out-of-line tilt of the start along the first symmetric mode, rad (in (0, 0.2]; default 0.02).
+    step : float
+        Compression step of the quasi-static path, ``dL / 2aN`` (in (0, 0.05]; default 0.01).
+    pair_range : int or None
+        Keep only dipole pairs at most this many neighbours apart (>= 1), a diagnostic; None: all pairs.
+    """
+
+    n: int = DEFAULT_N
+    radius: float = DEFAULT_RADIUS
+    remanence: float = DEFAULT_REMANENCE
+    density: float = DEFAULT_DENSITY
+    compressions: tuple = PAPER_COMPRESSIONS
+    perturbation: float = DEFAULT_PERTURBATION
+    step: float = DEFAULT_STEP
+    pair_range: int | None = None
+    name: ClassVar[str] = "confinement"
+
+    def __post_init__(self):
+        integer_at_least("n", self.n, 3)
+        object.__setattr__(self, "n", int(self.n))
+        self._validate_material()
+        values = tuple(float(c) for c in np.atleast_1d(self.compressions))
+        require(len(values) > 0, "compression", "at least one value", self.compressions)
+        high = self.max_compression
+        for c in values:
+            require(math.isfinite(c) and 0 < c < high, "compression",
+                    f"an end shortening dL/(2aN) in (0, {high:.6g}) for n = {self.n}", c)
+        object.__setattr__(self, "compressions", tuple(sorted(set(values))))
+        p = positive("perturbation", self.perturbation, "rad")
+        require(p <= 0.2, "perturbation", "in (0, 0.2] (rad)", p)
+        object.__setattr__(self, "perturbation", p)
+        s = positive("step", self.step)
+        require(s <= 0.05, "step", "in (0, 0.05] (dL/2aN)", s)
+        object.__setattr__(self, "step", s)
+        require(self.perturbation**2 / 4 < min(self.compressions) and self.perturbation**2 / 4 < self.step,
+                "perturbation", "small enough that its shortening perturbation^2/4 is below the first step "
+                "and the smallest compression", self.perturbation)
+        if self.pair_range is not None:
+            object.__setattr__(self, "pair_range", integer_at_least("pair_range", self.pair_range, 1))
+
+    @property
+    def max_compression(self) -> float:
+        """Largest allowed ``dL / 2aN``: the elastica's range (0.9) and the clamped spheres' contact."""
+        return min(MAX_COMPRESSION, (self.n - 2.0) / self.n)
+
+    @property
+    def units(self) -> SphereUnits:
+        return SphereUnits(self.radius, self.remanence, self.density)
+
+    @property
+    def length(self) -> float:
+        """The elastica's length ``L = 2aN``, m."""
+        return 2.0 * self.radius * self.n
+
+    @property
+    def clamped(self) -> tuple:
+        return (0, self.n - 1)
+
+    def separation(self, compression: float) -> float:
+        """Clamped centres' distance ``D = 2a(N - 1) - dL``, m."""
+        return 2.0 * self.radius * (self.n - 1) - compression * self.length
+
+    def terms(self) -> list:
+        """Dipoles, NdFeB Hertz contact, both end spheres clamped, in-plane motion (the engine's model)."""
+        return [Dipoles(), HertzContact(), Clamp(self.clamped), PlanarMotion()]
+
+    def state_assembly(self, q) -> SphereAssembly:
+        """The :class:`SphereAssembly` (SI) of planar coordinates ``q`` (xy plane, sphere 0 at the origin)."""
+        centres, phi = chain_state(self.n, q)
+        positions = np.column_stack([centres, np.zeros(self.n)]) * self.radius
+        directions = np.column_stack([np.cos(phi), np.sin(phi), np.zeros(self.n)])
+        return SphereAssembly(positions=positions, directions=directions, radius=self.radius,
+                              remanence=self.remanence, density=self.density, clamped=self.clamped)
+
+    def assembly(self) -> SphereAssembly:
+        """The path's start: the straight chain tilted out of line by ``perturbation`` along the first mode."""
+        bonds = np.arange(1, self.n)
+        return self.state_assembly(np.concatenate([self.perturbation * np.sin(2 * math.pi * bonds / self.n),
+                                                   np.zeros(self.n - 2)]))
+
+    def path(self, callback=None) -> list:
+        """The quasi-static path to ``max(compressions)`` (:func:`quasi_static_path`)."""
+        return quasi_static_path(self.n, self.compressions, self.perturbation, self.step, self.pair_range,
+                                 callback=callback)
+
+    def euler_load(self) -> float:
+        """Exact buckling load of the straight chain, N (:func:`euler_load`)."""
+        return euler_load(self.n, self.pair_range)[0] * self.units.force
+
+    def elastica(self, n_points: int = 401) -> list:
+        """Classical elastica (``K = K_eff``, ``L = 2aN``) at each compression: dicts with the end force (N,
+        and ``P L^2 / K``) and the shape in the chain's frame (m; from ``(-a, 0)`` to ``(D + a, 0)``)."""
+        stiffness = K_EFF_NATURAL * self.units.force * self.radius**2        # B^2 a^4 / mu0, N m^2
+        out = []
+        for shape in clamped_elastica(self.compressions, n_points=n_points):
+            out.append({"compression": shape.compression, "force_PL2_over_K": shape.force,
+                        "end_force_N": shape.force * stiffness / self.length**2,
+                        "s_m": shape.s * self.length, "x_m": shape.x * self.length - self.radius,
+                        "y_m": shape.y * self.length, "theta_rad": shape.theta})
+        return out
+
+    def theory(self) -> dict:
+        """The elastica's end force at each compression (K = K_eff), its Euler load, and the chain's exact one."""
+        stiffness = K_EFF_NATURAL * self.units.force * self.radius**2
+        euler_continuum = EULER_CLAMPED * stiffness / self.length**2
+        euler_discrete = self.euler_load()
+        return {
+            "K_eff_natural": K_EFF_NATURAL, "K_eff_N_m2": stiffness, "ftilde_N": float(ftilde(self.n)),
+            "length_m": self.length,
+            "elastica_euler_load_N": euler_continuum,
+            "chain_euler_load_N": euler_discrete,
+            "chain_euler_load_over_elastica": euler_discrete / euler_continuum,
+            "stiffness_from_chain_euler_load_natural": euler_discrete / self.units.force * (2 * self.n) ** 2
+            / EULER_CLAMPED,
+            "elastica": [{"compression": e["compression"], "elastica_end_force_N": e["end_force_N"],
+                          "elastica_force_PL2_over_K": e["force_PL2_over_K"]} for e in self.elastica()],
+        }
