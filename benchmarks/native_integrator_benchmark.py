@@ -3,8 +3,8 @@
     python benchmarks/native_integrator_benchmark.py [--sizes 20 40 100 200 400] [--seconds 1]
         [--json benchmarks/native_integrator_benchmark.json]
 
-Three measurements, every code timed alternately in the same run (best of runs, wall clock) so that the ratios
-hold on a loaded machine:
+Three measurements, every code timed alternately in the same run (best of runs) so that the ratios hold on a
+loaded machine; single-threaded runs (Reference) by process CPU time, the platform comparison by wall clock:
 
 * ``breakdown``: the pinched NdFeB ring of ``benchmarks/lammps_ring_benchmark.py`` (planar, dt = 2 us) on the
   Reference platform with the native integrator and (a) no forces, (b) dipoles only, (c) contact only, (d) both;
@@ -53,20 +53,23 @@ class Stepper:
                 self.context.setParameter("dt_friction", units.time_to_omm(dt))
         msys.set_state(self.context)
 
-    def rate(self, seconds):
-        start = time.perf_counter()
+    def rate(self, seconds, clock):
+        start = clock()
         self.integrator.step(3)
-        steps = max(3, int(seconds * 3 / max(time.perf_counter() - start, 1e-9)))
-        start = time.perf_counter()
+        steps = max(3, int(seconds * 3 / max(clock() - start, 1e-9)))
+        start = clock()
         self.integrator.step(steps)
-        return steps / (time.perf_counter() - start)
+        return steps / max(clock() - start, 1e-9)
 
 
-def best_rates(steppers, seconds, rounds=3):
+def best_rates(steppers, seconds, rounds=3, clock=time.process_time):
+    """Best rate of each stepper, alternating. ``time.process_time`` (default) for the single-threaded Reference
+    platform: other jobs' time slices on a loaded machine are left out; ``time.perf_counter`` (wall) for anything
+    multithreaded (the CPU platform), where process time would sum the threads."""
     rates = {name: 0.0 for name in steppers}
     for _ in range(rounds):
         for name, stepper in steppers.items():
-            rates[name] = max(rates[name], stepper.rate(seconds / rounds))
+            rates[name] = max(rates[name], stepper.rate(seconds / rounds, clock))
     return rates
 
 
@@ -109,7 +112,7 @@ def main(argv=None):
         breakdown.append(row)
         print(json.dumps(row), flush=True)
         rates = best_rates({"Reference": Stepper(ring(n), DT, "Reference"), "CPU": Stepper(ring(n), DT, "CPU")},
-                           args.seconds)
+                           args.seconds, clock=time.perf_counter)
         platforms.append({"n": n, "steps_per_s": rates, "cpu_over_reference": rates["CPU"] / rates["Reference"]})
         print(json.dumps(platforms[-1]), flush=True)
         if n <= 100:

@@ -22,7 +22,7 @@ from omm_magnets.integrators import rigid_dipole_integrator, set_particle_masks
 from omm_magnets.native import build, native_available
 from omm_magnets.native.integrator import (
     ContactDamping, Dissipation, TableFriction, fastest_platform, integrator_xml, native_integrator_for_system,
-    native_rigid_dipole_integrator)
+    native_rigid_dipole_integrator, ring_neighbour_constraints)
 
 RADIUS, REMANENCE = 3e-3, 1.195
 SOFT = 4.4e6            # N/m^1.5: a contact ~300x softer than NdFeB, so dt = 2e-6 s resolves it well
@@ -364,3 +364,88 @@ def test_explicit_dissipation_api(plugin):
                                               units.length_to_omm(RADIUS), mass),
                                 ContactDamping(1.0, units.length_to_omm(2 * RADIUS))))
     assert "dampingCoefficient" in openmm.XmlSerializer.serialize(manual)
+
+
+# ---- distance constraints (RATTLE) -------------------------------------------------------------------------
+
+def project_ring(centres, spacing=2.0, iterations=20):
+    """Gauss-Newton, minimum-norm steps: neighbour distances of the closed ring exactly ``spacing``."""
+    xy = centres[:, :2].copy()
+    n = len(xy)
+    for _ in range(iterations):
+        r = np.roll(xy, -1, axis=0) - xy
+        length = np.linalg.norm(r, axis=1)
+        jac = np.zeros((n, 2 * n))
+        for i in range(n):
+            j = (i + 1) % n
+            jac[i, 2 * j:2 * j + 2] += r[i] / length[i]
+            jac[i, 2 * i:2 * i + 2] -= r[i] / length[i]
+        xy -= np.linalg.lstsq(jac, length - spacing, rcond=None)[0].reshape(n, 2)
+    return np.column_stack([xy, centres[:, 2]])
+
+
+def constrained_ring(n=12, eps=0.05, **overrides):
+    centres, directions = pinched_ring(n, eps)
+    centres = project_ring(centres)
+    assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE)
+    options = dict(planar=True, dipole_engine="native")      # NdFeB Hertz contact: exerts nothing at d = 2a
+    options.update(overrides)
+    msys = build_magnet_system(assembly, **options)
+    return msys, ring_neighbour_constraints(n, units.length_to_omm(2 * RADIUS))
+
+
+def constrained_context(msys, constraints, dt, platform="Reference"):
+    integrator = native_integrator_for_system(msys, dt, distance_constraints=constraints)
+    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName(platform))
+    msys.set_state(context)
+    return context
+
+
+def test_ring_constraints_hold_neighbour_distances(plugin):
+    msys, constraints = constrained_ring()
+    dt = 2e-5      # 10x the step the NdFeB Hertz contact allows: the constraint carries the contact
+    context = constrained_context(msys, constraints, dt)
+    e0 = msys.energies(context)
+    x_start = state_of(context, 12)[0]
+    context.getIntegrator().step(2000)
+    x, _, v, _ = state_of(context, 12)
+    r = np.roll(x, -1, axis=0) - x
+    # SHAKE iterates to 1e-10 relative (the tolerance); velocity stage removes the normal relative speed
+    assert np.max(np.abs(np.linalg.norm(r, axis=1) / units.length_to_omm(2 * RADIUS) - 1)) < 1e-9
+    vn = np.sum(r * (np.roll(v, -1, axis=0) - v), axis=1) / np.linalg.norm(r, axis=1)
+    assert np.max(np.abs(vn)) < 1e-8 * np.max(np.abs(v))
+    assert np.max(np.abs(x - x_start)) > 1e-3                 # mm: the ring oscillates
+    e = msys.energies(context)
+    # the Hertz contact engages only within the SHAKE tolerance (overlap <= 1e-10 d): 0.4 k delta^2.5 ~ 1e-21 J
+    assert e["contact"] < 1e-15 * abs(e["dipole"])
+    assert abs(e["total"] - e0["total"]) < 1e-5 * abs(e0["dipole"])
+    # momentum: constraint impulses act in equal and opposite pairs
+    masses = np.array([msys.system.getParticleMass(i)._value for i in range(12)])
+    assert np.max(np.abs(np.sum(masses[:, None] * v, axis=0))) < 1e-12 * np.sum(masses) * np.max(np.abs(v))
+
+
+def constrained_drift(dt, duration=4e-3, samples=20):
+    msys, constraints = constrained_ring(20)
+    context = constrained_context(msys, constraints, dt)
+    e0 = msys.energies(context)
+    drift = 0.0
+    for _ in range(samples):
+        context.getIntegrator().step(int(round(duration / dt / samples)))
+        drift = max(drift, abs(msys.energies(context)["total"] - e0["total"]))
+    return drift / abs(e0["dipole"])
+
+
+def test_constrained_energy_error_is_second_order(plugin):
+    coarse, fine = constrained_drift(4e-5), constrained_drift(2e-5)
+    # RATTLE is symplectic and second order: bounded error that falls 4x when dt halves (3 to 5, as above)
+    assert coarse < 1e-4
+    assert 3.0 < coarse / fine < 5.0
+
+
+def test_constraints_serialise_and_check_input(plugin):
+    integrator = native_rigid_dipole_integrator(1e-3, 3, distance_constraints=[(0, 1, 6.0), (1, 2, 6.0)])
+    xml = openmm.XmlSerializer.serialize(integrator)
+    assert xml.count("<Pair") == 2
+    assert openmm.XmlSerializer.serialize(openmm.XmlSerializer.deserialize(xml)) == xml
+    with pytest.raises(InputError, match="distance_constraints"):
+        native_rigid_dipole_integrator(1e-3, 3, distance_constraints=[(0, 0, 6.0)])

@@ -47,7 +47,7 @@ __all__ = ["native_available", "native_dipole_force", "native_contact_force", "l
            "FORCE_TYPE", "CONTACT_FORCE_TYPE",
            # the native rigid-dipole integrator (omm_magnets.native.integrator)
            "native_rigid_dipole_integrator", "native_integrator_for_system", "Dissipation", "TableFriction",
-           "ContactDamping", "fastest_platform", "INTEGRATOR_TYPE"]
+           "ContactDamping", "fastest_platform", "INTEGRATOR_TYPE", "ring_neighbour_constraints"]
 
 FORCE_TYPE = "MagnetDipoleForce"
 DEFAULT_PARAMETER = "k_dip"
@@ -177,4 +177,4 @@ def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_
 # The native integrator lives in its own module (it imports load_plugin from here).
 from omm_magnets.native.integrator import (  # noqa: E402
     INTEGRATOR_TYPE, ContactDamping, Dissipation, TableFriction, fastest_platform, native_integrator_for_system,
-    native_rigid_dipole_integrator)
+    native_rigid_dipole_integrator, ring_neighbour_constraints)

@@ -63,7 +63,8 @@ from omm_magnets.errors import require
 from omm_magnets.native import load_plugin
 
 __all__ = ["INTEGRATOR_TYPE", "TableFriction", "ContactDamping", "Dissipation", "native_rigid_dipole_integrator",
-           "native_integrator_for_system", "integrator_xml", "fastest_platform", "REFERENCE_BELOW"]
+           "native_integrator_for_system", "integrator_xml", "fastest_platform", "REFERENCE_BELOW",
+           "ring_neighbour_constraints"]
 
 INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
 
@@ -145,13 +146,14 @@ def _group_mask(groups):
 
 
 def integrator_xml(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0, groups=None,
-                   dissipation: Dissipation | None = None) -> str:
+                   dissipation: Dissipation | None = None, distance_constraints=(),
+                   constraint_tolerance=1e-10) -> str:
     """The XML that ``openmm.XmlSerializer`` turns into a ``MagnetRigidDipoleIntegrator``."""
     friction = dissipation.table_friction if dissipation else None
     damping = dissipation.contact_damping if dissipation else None
     spheres = "".join(f'<Sphere index="{int(i)}"/>' for i in clamped)
     attributes = {
-        "version": 1, "stepSize": float(timestep), "constraintTolerance": 1e-5,
+        "version": 1, "stepSize": float(timestep), "constraintTolerance": float(constraint_tolerance),
         "integrationForceGroups": _group_mask(groups), "numSpheres": int(n_spheres), "planar": int(bool(planar)),
         "dragRate": float(drag_rate),
         "frictionCoefficient": friction.coefficient if friction else 0.0,
@@ -163,12 +165,14 @@ def integrator_xml(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0,
     }
     text = " ".join(f"{key}={quoteattr(repr(value) if isinstance(value, float) else str(value))}"
                     for key, value in attributes.items())
+    pairs = "".join(f'<Pair i="{int(i)}" j="{int(j)}" distance="{float(d)!r}"/>' for i, j, d in distance_constraints)
     return (f'<?xml version="1.0" ?>\n<Integrator type="{INTEGRATOR_TYPE}" {text}>'
-            f'<Clamped>{spheres}</Clamped></Integrator>\n')
+            f'<Clamped>{spheres}</Clamped><Constraints>{pairs}</Constraints></Integrator>\n')
 
 
 def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0, groups=None,
-                                   dissipation: Dissipation | None = None) -> openmm.Integrator:
+                                   dissipation: Dissipation | None = None, distance_constraints=(),
+                                   constraint_tolerance=1e-10) -> openmm.Integrator:
     """The native rigid-dipole integrator (see the module docstring for the step), internal units.
 
     Parameters
@@ -190,6 +194,14 @@ def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False
         groups, or the auxiliary forces would act.
     dissipation : Dissipation, optional
         Table friction and/or contact damping computed in the kernel.
+    distance_constraints : sequence of (i, j, d)
+        Rigid distances ``|x_j - x_i| = d`` (mm) between centres, kept by RATTLE (SHAKE after each drift along
+        the pre-drift pair axes, velocity projection at the end of the step): the least model of contacts that
+        never open (ring neighbours, :func:`ring_neighbour_constraints`), so the step is set by the magnetic
+        motion and not by the contact stiffness. Valid while every constrained contact stays closed (its
+        constraint force compressive); a Hertz contact on the same pair at ``d0 <= d`` exerts nothing.
+    constraint_tolerance : float
+        Relative tolerance of the constrained distances and of the removed normal relative velocity.
 
     Returns an ``openmm.Integrator`` (the base class in Python). Raises :class:`NativeBuildError` if the plugin
     is unavailable (see :func:`omm_magnets.native.native_available`).
@@ -203,17 +215,32 @@ def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False
     require(all(0 <= i < n_spheres for i in clamped), "clamped", f"sphere indices in 0..{n_spheres - 1}", clamped)
     require(dissipation is None or isinstance(dissipation, Dissipation), "dissipation", "a Dissipation or None",
             dissipation)
+    distance_constraints = [(int(i), int(j), float(d)) for i, j, d in distance_constraints]
+    for i, j, d in distance_constraints:
+        require(0 <= i < n_spheres and 0 <= j < n_spheres and i != j and math.isfinite(d) and d > 0,
+                "distance_constraints", f"(i, j, d) with two different spheres in 0..{n_spheres - 1} and d > 0 (mm)",
+                (i, j, d))
+    require(math.isfinite(constraint_tolerance) and 0 < constraint_tolerance < 1, "constraint_tolerance",
+            "in (0, 1)", constraint_tolerance)
     load_plugin()
     return openmm.XmlSerializer.deserialize(
-        integrator_xml(timestep, n_spheres, clamped, planar, drag_rate, groups, dissipation))
+        integrator_xml(timestep, n_spheres, clamped, planar, drag_rate, groups, dissipation, distance_constraints,
+                       constraint_tolerance))
 
 
-def native_integrator_for_system(msys, dt: float) -> openmm.Integrator:
+def ring_neighbour_constraints(n_spheres, distance):
+    """``[(i, i + 1 mod n, distance)]``: the neighbour distances of a closed ring, mm."""
+    return [(i, (i + 1) % n_spheres, float(distance)) for i in range(n_spheres)]
+
+
+def native_integrator_for_system(msys, dt: float, distance_constraints=(),
+                                 constraint_tolerance: float = 1e-10) -> openmm.Integrator:
     """The native integrator of a :class:`omm_magnets.engine.MagnetSystem`, time step ``dt`` in s.
 
     Reads the planar lock, clamps, drag, integration groups and the dissipative terms (table friction, restitution)
     from ``msys`` and its ``parameters``, with the same constants as :func:`omm_magnets.engine.build_magnet_system`
-    gives the custom path's Rayleigh forces, so the two integrators run the same model.
+    gives the custom path's Rayleigh forces, so the two integrators run the same model. ``distance_constraints``
+    (mm) and ``constraint_tolerance`` go to :func:`native_rigid_dipole_integrator`.
     """
     from omm_magnets import units
     from omm_magnets.restitution import damping_for_restitution
@@ -235,7 +262,8 @@ def native_integrator_for_system(msys, dt: float) -> openmm.Integrator:
         damping = ContactDamping(coefficient, units.length_to_omm(2 * a) + units.length_to_omm(p.get("contact_offset", 0.0)))
     dissipation = Dissipation(friction, damping) if friction or damping else None
     return native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.assembly.clamped, msys.planar,
-                                          msys.drag_rate, msys.conservative_groups, dissipation)
+                                          msys.drag_rate, msys.conservative_groups, dissipation,
+                                          distance_constraints, constraint_tolerance)
 
 
 def fastest_platform(n_spheres: int, threads: int | None = None) -> str:

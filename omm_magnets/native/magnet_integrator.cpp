@@ -16,7 +16,10 @@
  *   F <- forces at the new positions
  *   v     += K (h/2) F / m,  omega += K (h/2) (m_hat x f_m) / I
  *
- * Without dissipation the two half drifts are one full drift (as in the CustomIntegrator). K is the per-component
+ * Without dissipation the two half drifts are one full drift (as in the CustomIntegrator). With distance
+ * constraints |x_j - x_i| = d between centres (optional; e.g. ring neighbours whose contacts never open) each drift
+ * is followed by SHAKE along the pre-drift pair axes (velocities corrected alike) and the step ends with the RATTLE
+ * velocity projection: still symplectic and second order, the contact no longer sets the time step. K is the per-component
  * kick mask: 0 for clamped spheres; with the planar lock centres move in x, y and omega turns about z only.
  * R(omega, t) m = m cos(w t) + (omega x m) sin(w t)/w + omega (omega.m)(1 - cos(w t))/w^2, w = |omega|.
  *
@@ -66,6 +69,9 @@ struct RigidDipoleSettings {
     double frictionCoefficient = 0.0, tableStiffness = 0.0, radius = 0.0, kappa = 0.0;
     // Normal damping at sphere contacts (coefficient <= 0: none).
     double dampingCoefficient = 0.0, contactDistance = 0.0;
+    // Rigid distance constraints |x_j - x_i| = d between centres (RATTLE), e.g. ring neighbours.
+    std::vector<int> constraintFirst, constraintSecond;
+    std::vector<double> constraintDistance;
 };
 
 class MagnetRigidDipoleIntegrator;
@@ -76,7 +82,7 @@ public:
     IntegrateMagnetRigidDipoleStepKernel(std::string name, const OpenMM::Platform& platform)
         : KernelImpl(name, platform) {}
     virtual void initialize(const OpenMM::System& system, const RigidDipoleSettings& settings) = 0;
-    virtual void execute(ContextImpl& context, double stepSize, int groups, int steps) = 0;
+    virtual void execute(ContextImpl& context, double stepSize, int groups, int steps, double tolerance) = 0;
     virtual void invalidateForces() = 0;
     virtual double computeKineticEnergy(ContextImpl& context) = 0;
 };
@@ -89,6 +95,13 @@ public:
         for (int i : settings.clamped)
             if (i < 0 || i >= settings.numSpheres)
                 throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: clamped sphere index out of range");
+        for (size_t c = 0; c < settings.constraintFirst.size(); c++) {
+            const int i = settings.constraintFirst[c], j = settings.constraintSecond[c];
+            if (i < 0 || j < 0 || i >= settings.numSpheres || j >= settings.numSpheres || i == j ||
+                !(settings.constraintDistance[c] > 0))
+                throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: a distance constraint needs two "
+                                              "different sphere indices and a distance > 0");
+        }
         setStepSize(stepSize);
         setConstraintTolerance(1e-5);
     }
@@ -97,8 +110,8 @@ public:
         if (context == nullptr)
             throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: not bound to a Context");
         if (steps > 0)
-            kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().execute(*context, getStepSize(),
-                                                                          getIntegrationForceGroups(), steps);
+            kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().execute(
+                *context, getStepSize(), getIntegrationForceGroups(), steps, getConstraintTolerance());
     }
 protected:
     void initialize(ContextImpl& contextRef) override {
@@ -193,6 +206,10 @@ public:
         sy.assign(n, 0.0);
         sz.assign(n, 0.0);
         savedForces.assign(numParticles, Vec3());
+        reference.assign(n, Vec3());
+        inverseMass.assign(n, 0.0);
+        for (int i = 0; i < n; i++)
+            inverseMass[i] = isClamped[i] ? 0.0 : 1.0 / mass[i];
         forcesValid = false;
     }
 
@@ -207,7 +224,7 @@ public:
         return 0.5 * energy;
     }
 
-    void execute(ContextImpl& context, double dt, int groups, int steps) override {
+    void execute(ContextImpl& context, double dt, int groups, int steps, double tolerance) override {
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
         std::vector<Vec3>& pos = *data->positions;
         std::vector<Vec3>& vel = *data->velocities;
@@ -225,13 +242,13 @@ public:
             }
             halfKick(pos, vel, dt);
             if (dissipative) {
-                drift(pos, vel, 0.5 * dt);
+                constrainedDrift(pos, vel, 0.5 * dt, tolerance);
                 dissipativeKick(pos, vel, dt);
                 if (dragFactor != 1.0)
                     applyDrag(vel, dragFactor);
-                drift(pos, vel, 0.5 * dt);
+                constrainedDrift(pos, vel, 0.5 * dt, tolerance);
             } else {
-                drift(pos, vel, 1.0 * dt);
+                constrainedDrift(pos, vel, 1.0 * dt, tolerance);
                 if (dragFactor != 1.0)
                     applyDrag(vel, dragFactor);
             }
@@ -240,6 +257,8 @@ public:
             forceGroups = groups;
             forcesValid = true;
             halfKick(pos, vel, dt);
+            if (!settings.constraintFirst.empty())
+                projectVelocities(pos, vel, tolerance);
             data->time += dt;
             data->stepCount++;
         }
@@ -270,6 +289,74 @@ private:
         for (int i = n; i < 2 * n; i++)
             pos[i] = rotate(pos[i], vel[i], h);
     }
+
+    /** Drift, then (with constraints) SHAKE: move the centres along the constraint directions of the positions
+     *  before the drift until every |x_j - x_i| = d to the relative tolerance, and give the velocities the same
+     *  correction over h (the position stage of RATTLE). */
+    void constrainedDrift(std::vector<Vec3>& pos, std::vector<Vec3>& vel, double h, double tolerance) {
+        const int n = settings.numSpheres;
+        const size_t numConstraints = settings.constraintFirst.size();
+        if (numConstraints == 0) {
+            drift(pos, vel, h);
+            return;
+        }
+        for (int i = 0; i < n; i++)
+            reference[i] = pos[i];
+        drift(pos, vel, h);
+        for (int iteration = 0; iteration < MAX_ITERATIONS; iteration++) {
+            bool converged = true;
+            for (size_t c = 0; c < numConstraints; c++) {
+                const int i = settings.constraintFirst[c], j = settings.constraintSecond[c];
+                const double wi = inverseMass[i], wj = inverseMass[j];
+                if (wi + wj == 0.0)
+                    continue;
+                const double d = settings.constraintDistance[c];
+                const Vec3 r = pos[j] - pos[i];
+                const double diff = d * d - r.dot(r);
+                if (std::fabs(diff) <= 2.0 * tolerance * d * d)
+                    continue;
+                converged = false;
+                const Vec3 old = reference[j] - reference[i];
+                const double g = diff / (2.0 * (wi + wj) * old.dot(r));
+                pos[i] -= old * (g * wi);
+                pos[j] += old * (g * wj);
+                vel[i] -= old * (g * wi / h);
+                vel[j] += old * (g * wj / h);
+            }
+            if (converged)
+                return;
+        }
+        throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the distance constraints did not converge");
+    }
+
+    /** The velocity stage of RATTLE: remove every constrained pair's relative velocity along its axis. */
+    void projectVelocities(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double tolerance) {
+        const size_t numConstraints = settings.constraintFirst.size();
+        for (int iteration = 0; iteration < MAX_ITERATIONS; iteration++) {
+            bool converged = true;
+            for (size_t c = 0; c < numConstraints; c++) {
+                const int i = settings.constraintFirst[c], j = settings.constraintSecond[c];
+                const double wi = inverseMass[i], wj = inverseMass[j];
+                if (wi + wj == 0.0)
+                    continue;
+                const Vec3 r = pos[j] - pos[i];
+                const Vec3 dv = vel[j] - vel[i];
+                const double r2 = r.dot(r), rv = r.dot(dv);
+                // |v_n| below tolerance x (the relative speed scale |dv| or 1e-300)
+                if (std::fabs(rv) <= tolerance * std::sqrt(r2) * std::max(std::sqrt(dv.dot(dv)), 1e-300))
+                    continue;
+                converged = false;
+                const double k = rv / (r2 * (wi + wj));
+                vel[i] += r * (k * wi);
+                vel[j] -= r * (k * wj);
+            }
+            if (converged)
+                return;
+        }
+        throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the velocity constraints did not converge");
+    }
+
+    static constexpr int MAX_ITERATIONS = 10000;
 
     static void applyDrag(std::vector<Vec3>& vel, double factor) {
         // Every particle, as the CustomIntegrator's "v = v*exp(-rate*dt)" (slot particles have v = 0).
@@ -373,7 +460,8 @@ private:
     std::vector<double> sx, sy, sz;     // structure-of-arrays centres for the vector contact filter
     int numParticles = 0;
     std::vector<double> mass;
-    std::vector<Vec3> kick, dissipation, savedForces;
+    std::vector<Vec3> kick, dissipation, savedForces, reference;
+    std::vector<double> inverseMass;     // 1/m of the centres, 0 for clamped spheres (constraints)
     std::vector<char> isClamped;
     bool friction = false, damping = false, forcesValid = false;
     int forceGroups = 0;
@@ -411,6 +499,10 @@ public:
         OpenMM::SerializationNode& clamped = node.createChildNode("Clamped");
         for (int i : s.clamped)
             clamped.createChildNode("Sphere").setIntProperty("index", i);
+        OpenMM::SerializationNode& constraints = node.createChildNode("Constraints");
+        for (size_t c = 0; c < s.constraintFirst.size(); c++)
+            constraints.createChildNode("Pair").setIntProperty("i", s.constraintFirst[c])
+                .setIntProperty("j", s.constraintSecond[c]).setDoubleProperty("distance", s.constraintDistance[c]);
     }
     void* deserialize(const OpenMM::SerializationNode& node) const override {
         if (node.getIntProperty("version") != 1)
@@ -427,9 +519,16 @@ public:
         s.contactDistance = node.getDoubleProperty("contactDistance", 0.0);
         if (node.hasProperty("numSpheres"))
             for (const auto& child : node.getChildren())
-                if (child.getName() == "Clamped")
+                if (child.getName() == "Clamped") {
                     for (const auto& sphere : child.getChildren())
                         s.clamped.push_back(sphere.getIntProperty("index"));
+                } else if (child.getName() == "Constraints") {
+                    for (const auto& pair : child.getChildren()) {
+                        s.constraintFirst.push_back(pair.getIntProperty("i"));
+                        s.constraintSecond.push_back(pair.getIntProperty("j"));
+                        s.constraintDistance.push_back(pair.getDoubleProperty("distance"));
+                    }
+                }
         auto* integrator = new MagnetRigidDipoleIntegrator(node.getDoubleProperty("stepSize"), s);
         integrator->setConstraintTolerance(node.getDoubleProperty("constraintTolerance", 1e-5));
         integrator->setIntegrationForceGroups(node.getIntProperty("integrationForceGroups", -1));
