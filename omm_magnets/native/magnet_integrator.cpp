@@ -210,7 +210,110 @@ public:
         inverseMass.assign(n, 0.0);
         for (int i = 0; i < n; i++)
             inverseMass[i] = isClamped[i] ? 0.0 : 1.0 / mass[i];
+        detectChain();
         forcesValid = false;
+    }
+
+    /** Whether constraint c couples (shares a sphere) only with c - 1 and c + 1 (cyclically when closed): a chain
+     *  or a ring of links in order, whose Newton systems are (cyclic) tridiagonal and solved directly. */
+    void detectChain() {
+        const std::vector<int>& a = settings.constraintFirst;
+        const std::vector<int>& b = settings.constraintSecond;
+        const int m = (int) a.size();
+        chain = m >= 3;
+        closed = false;
+        auto shares = [&](int c, int d) { return a[c] == a[d] || a[c] == b[d] || b[c] == a[d] || b[c] == b[d]; };
+        for (int c = 0; c < m && chain; c++)
+            for (int d = 0; d < m && chain; d++) {
+                if (d == c || !shares(c, d))
+                    continue;
+                const bool adjacent = d == c - 1 || d == c + 1 || (c == 0 && d == m - 1) || (c == m - 1 && d == 0);
+                if (!adjacent)
+                    chain = false;
+                if ((c == 0 && d == m - 1) || (c == m - 1 && d == 0))
+                    closed = true;
+            }
+        sub.assign(m, 0.0);
+        diag.assign(m, 0.0);
+        sup.assign(m, 0.0);
+        rhs.assign(m, 0.0);
+        work.assign(m, 0.0);
+        z.assign(m, 0.0);
+    }
+
+    /** d(s_c . (x_j - x_i))/d lambda_d: the coupling of constraint d's impulse along `q_d` to constraint c's axis
+     *  `s_c` (zero unless they share a sphere). */
+    double coupling(int c, int d, const Vec3& sc, const Vec3& qd) const {
+        const int ic = settings.constraintFirst[c], jc = settings.constraintSecond[c];
+        const int id = settings.constraintFirst[d], jd = settings.constraintSecond[d];
+        auto sigma = [&](int k) { return k == jd ? 1.0 : (k == id ? -1.0 : 0.0); };
+        return sc.dot(qd) * (sigma(jc) * inverseMass[jc] - sigma(ic) * inverseMass[ic]);
+    }
+
+    /** Solves the (cyclic) tridiagonal system in sub/diag/sup (corners sub[0] = A[0][m-1], sup[m-1] = A[m-1][0]
+     *  when closed) for rhs, in place (Thomas algorithm; Sherman-Morrison for the corners). */
+    void solveTridiagonal(std::vector<double>& x) {
+        const int m = (int) diag.size();
+        auto thomas = [&](const std::vector<double>& d, std::vector<double>& r) {
+            // r is overwritten by the solution; work holds the modified super-diagonal
+            double beta = d[0];
+            r[0] /= beta;
+            for (int c = 1; c < m; c++) {
+                work[c] = sup[c - 1] / beta;
+                beta = d[c] - sub[c] * work[c];
+                r[c] = (r[c] - sub[c] * r[c - 1]) / beta;
+            }
+            for (int c = m - 2; c >= 0; c--)
+                r[c] -= work[c + 1] * r[c + 1];
+        };
+        if (!closed) {
+            thomas(diag, x);
+            return;
+        }
+        const double alpha = sup[m - 1], beta = sub[0];     // A[m-1][0], A[0][m-1]
+        const double gamma = -diag[0];
+        modified = diag;
+        modified[0] -= gamma;
+        modified[m - 1] -= alpha * beta / gamma;
+        const double s0 = sub[0], sm = sup[m - 1];
+        sub[0] = 0.0;
+        sup[m - 1] = 0.0;
+        thomas(modified, x);
+        std::fill(z.begin(), z.end(), 0.0);
+        z[0] = gamma;
+        z[m - 1] = alpha;
+        thomas(modified, z);
+        const double factor = (x[0] + beta * x[m - 1] / gamma) / (1.0 + z[0] + beta * z[m - 1] / gamma);
+        for (int c = 0; c < m; c++)
+            x[c] -= factor * z[c];
+        sub[0] = s0;
+        sup[m - 1] = sm;
+    }
+
+    /** Fills sub/diag/sup with coupling(c, d) of axes s (rows) and impulse directions q (columns). */
+    void assemble(const std::vector<Vec3>& s, const std::vector<Vec3>& q) {
+        const int m = (int) diag.size();
+        for (int c = 0; c < m; c++) {
+            const int prev = c == 0 ? m - 1 : c - 1, next = c == m - 1 ? 0 : c + 1;
+            diag[c] = coupling(c, c, s[c], q[c]);
+            sub[c] = (c > 0 || closed) ? coupling(c, prev, s[c], q[prev]) : 0.0;
+            sup[c] = (c < m - 1 || closed) ? coupling(c, next, s[c], q[next]) : 0.0;
+        }
+    }
+
+    /** Adds w_k sum_d lambda_d q_d sigma_dk to x (and the same over h to v when h > 0). */
+    void applyImpulses(const std::vector<double>& lambda, const std::vector<Vec3>& q, std::vector<Vec3>& x,
+                       std::vector<Vec3>* v, double h) {
+        for (size_t c = 0; c < lambda.size(); c++) {
+            const int i = settings.constraintFirst[c], j = settings.constraintSecond[c];
+            const Vec3 dq = q[c] * lambda[c];
+            x[i] -= dq * inverseMass[i];
+            x[j] += dq * inverseMass[j];
+            if (v != nullptr) {
+                (*v)[i] -= dq * (inverseMass[i] / h);
+                (*v)[j] += dq * (inverseMass[j] / h);
+            }
+        }
     }
 
     void invalidateForces() override { forcesValid = false; }
@@ -303,6 +406,30 @@ private:
         for (int i = 0; i < n; i++)
             reference[i] = pos[i];
         drift(pos, vel, h);
+        if (chain) {
+            // Newton on g_c = |s_c|^2 - d_c^2 with impulses along the pre-drift axes q_c: a direct solve per iteration
+            const int m = (int) numConstraints;
+            axes.resize(m);
+            olds.resize(m);
+            for (int c = 0; c < m; c++)
+                olds[c] = reference[settings.constraintSecond[c]] - reference[settings.constraintFirst[c]];
+            for (int iteration = 0; iteration < 100; iteration++) {
+                bool converged = true;
+                for (int c = 0; c < m; c++) {
+                    axes[c] = pos[settings.constraintSecond[c]] - pos[settings.constraintFirst[c]];
+                    const double d = settings.constraintDistance[c];
+                    rhs[c] = 0.5 * (d * d - axes[c].dot(axes[c]));
+                    if (std::fabs(rhs[c]) > tolerance * d * d)
+                        converged = false;
+                }
+                if (converged)
+                    return;
+                assemble(axes, olds);
+                solveTridiagonal(rhs);
+                applyImpulses(rhs, olds, pos, &vel, h);
+            }
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the distance constraints did not converge");
+        }
         for (int iteration = 0; iteration < MAX_ITERATIONS; iteration++) {
             bool converged = true;
             for (size_t c = 0; c < numConstraints; c++) {
@@ -317,7 +444,7 @@ private:
                     continue;
                 converged = false;
                 const Vec3 old = reference[j] - reference[i];
-                const double g = diff / (2.0 * (wi + wj) * old.dot(r));
+                const double g = OVER_RELAXATION * diff / (2.0 * (wi + wj) * old.dot(r));
                 pos[i] -= old * (g * wi);
                 pos[j] += old * (g * wj);
                 vel[i] -= old * (g * wi / h);
@@ -332,6 +459,21 @@ private:
     /** The velocity stage of RATTLE: remove every constrained pair's relative velocity along its axis. */
     void projectVelocities(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double tolerance) {
         const size_t numConstraints = settings.constraintFirst.size();
+        if (chain) {
+            // linear in the multipliers: one direct solve, a second for the round-off
+            const int m = (int) numConstraints;
+            axes.resize(m);
+            for (int c = 0; c < m; c++)
+                axes[c] = pos[settings.constraintSecond[c]] - pos[settings.constraintFirst[c]];
+            assemble(axes, axes);
+            for (int iteration = 0; iteration < 2; iteration++) {
+                for (int c = 0; c < m; c++)
+                    rhs[c] = -axes[c].dot(vel[settings.constraintSecond[c]] - vel[settings.constraintFirst[c]]);
+                solveTridiagonal(rhs);
+                applyImpulses(rhs, axes, vel, nullptr, 0.0);
+            }
+            return;
+        }
         for (int iteration = 0; iteration < MAX_ITERATIONS; iteration++) {
             bool converged = true;
             for (size_t c = 0; c < numConstraints; c++) {
@@ -346,7 +488,7 @@ private:
                 if (std::fabs(rv) <= tolerance * std::sqrt(r2) * std::max(std::sqrt(dv.dot(dv)), 1e-300))
                     continue;
                 converged = false;
-                const double k = rv / (r2 * (wi + wj));
+                const double k = OVER_RELAXATION * rv / (r2 * (wi + wj));
                 vel[i] += r * (k * wi);
                 vel[j] -= r * (k * wj);
             }
@@ -357,6 +499,9 @@ private:
     }
 
     static constexpr int MAX_ITERATIONS = 10000;
+    /** Successive over-relaxation of the SHAKE/RATTLE sweeps (1 = plain Gauss-Seidel). A closed ring of stiff
+     *  links converges slowly under plain sweeps; over-relaxation cuts the sweeps several-fold. */
+    static constexpr double OVER_RELAXATION = 1.8;
 
     static void applyDrag(std::vector<Vec3>& vel, double factor) {
         // Every particle, as the CustomIntegrator's "v = v*exp(-rate*dt)" (slot particles have v = 0).
@@ -462,6 +607,9 @@ private:
     std::vector<double> mass;
     std::vector<Vec3> kick, dissipation, savedForces, reference;
     std::vector<double> inverseMass;     // 1/m of the centres, 0 for clamped spheres (constraints)
+    bool chain = false, closed = false;  // constraints form a chain (ring when closed) of links in order
+    std::vector<double> sub, diag, sup, rhs, work, z, modified;
+    std::vector<Vec3> axes, olds;
     std::vector<char> isClamped;
     bool friction = false, damping = false, forcesValid = false;
     int forceGroups = 0;
