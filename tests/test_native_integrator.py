@@ -394,8 +394,9 @@ def constrained_ring(n=12, eps=0.05, **overrides):
     return msys, ring_neighbour_constraints(n, units.length_to_omm(2 * RADIUS))
 
 
-def constrained_context(msys, constraints, dt, platform="Reference"):
-    integrator = native_integrator_for_system(msys, dt, distance_constraints=constraints)
+def constrained_context(msys, constraints, dt, platform="Reference", tolerance=1e-10):
+    integrator = native_integrator_for_system(msys, dt, distance_constraints=constraints,
+                                              constraint_tolerance=tolerance)
     context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName(platform))
     msys.set_state(context)
     return context
@@ -449,3 +450,19 @@ def test_constraints_serialise_and_check_input(plugin):
     assert openmm.XmlSerializer.serialize(openmm.XmlSerializer.deserialize(xml)) == xml
     with pytest.raises(InputError, match="distance_constraints"):
         native_rigid_dipole_integrator(1e-3, 3, distance_constraints=[(0, 0, 6.0)])
+
+
+def test_constraints_out_of_chain_order_use_shake_and_agree(plugin):
+    # Listed out of ring order, the constraints are not a chain of links in order: the kernel falls back to
+    # over-relaxed SHAKE sweeps instead of the tridiagonal Newton solve. Both stop within the tolerance (1e-13
+    # here) of the same exact constrained step, whose difference, divided by dt in the velocity correction and
+    # summed over 200 steps, stays below ~1e-10 (measured 1.5e-8 at tolerance 1e-10, which scales with it).
+    msys, constraints = constrained_ring(12)
+    shuffled = [constraints[k] for k in (0, 6, 3, 9, 1, 7, 4, 10, 2, 8, 5, 11)]
+    a = constrained_context(msys, constraints, 2e-5, tolerance=1e-13)
+    b = constrained_context(msys, shuffled, 2e-5, tolerance=1e-13)
+    a.getIntegrator().step(200)
+    b.getIntegrator().step(200)
+    for x, y in zip(state_of(a, 12), state_of(b, 12)):
+        if np.max(np.abs(y)) > 0:
+            assert relative_difference(x, y) < 1e-9
