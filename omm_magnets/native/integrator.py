@@ -71,8 +71,8 @@ INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
 #: Below this many spheres the Reference platform runs the native forces and integrator faster than the CPU platform:
 #: the CPU platform costs ~70-90 us of fixed overhead per force evaluation, which its second thread (dipole pairs
 #: split over the pool) repays only from a few hundred spheres on. Measured on the 2-core development machine
-#: (docs/native_integrator.md): Reference 6-9x faster at N = 20-40, 1.3-1.5x at N = 100-200, the CPU platform
-#: 1.6x faster at N = 400 and 2.3x at N = 1000 (run at load ~9), within 15 % either way at N = 300-400 otherwise.
+#: (docs/native_integrator.md, wall clock): Reference 4-11x faster at N = 20-40, 1.5-2x at N = 100-200, the two
+#: within +-20 % at N = 300-400 (the leader changing with the machine's load), the CPU platform 2.1x at N = 1000.
 REFERENCE_BELOW = 300
 
 
