@@ -31,6 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
+from tqdm import tqdm
+
+from omm_magnets.analysis.animation import animate_trajectory, snapshot_figure
+from omm_magnets.runs.ring import run_ring
+from omm_magnets.systems.ring import RingScene
+from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
+from omm_magnets.theory.ring_modes import ring_normal_modes
+from omm_magnets.trajectory import load_trajectory
 from omm_magnets.units import DEFAULT_DENSITY, MU0, hertz_stiffness
 
 #: Settings of the figure-6 sweep: chosen from the stiffness and time-step studies (docs/ring_dynamics.md):
@@ -66,8 +74,6 @@ def _key(spec: dict) -> str:
 
 def simulate(spec: dict, keep: str | None = None) -> dict:
     """Run one ring point and return its settings with the measured and predicted frequencies and the timing."""
-    from omm_magnets.runs.ring import run_ring
-    from omm_magnets.systems.ring import RingScene
 
     scene = RingScene(spec["n"], spec["radius"], spec["remanence"], spec["density"],
                       spec["stiffness_factor"] * hertz_stiffness(spec["radius"]), spec["offset"], spec["amplitude"],
@@ -117,7 +123,6 @@ def study_specs(name: str, quick: bool) -> list:
 
 def _simulate_all(todo, client) -> list:
     """``simulate`` every spec, on the Dask ``client`` when given, with a progress bar (rate, time left)."""
-    from tqdm import tqdm
 
     bar = tqdm(total=len(todo), desc="ring runs", unit="run")
     if client is None:
@@ -126,7 +131,7 @@ def _simulate_all(todo, client) -> list:
             results.append(simulate(spec))
             bar.update()
     else:
-        from dask.distributed import as_completed
+        from dask.distributed import as_completed   # dask is the optional 'sweep' extra
 
         futures = client.map(simulate, todo, pure=False)
         for _ in as_completed(futures):
@@ -167,10 +172,14 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_figure6(points, path) -> None:
     """Main panel omega vs B/(sqrt(mu0 rho) a N^2); inset Omega vs N^-2 with the paper's line and the modes."""
-    from omm_magnets.theory.ring_modes import ring_normal_modes
-    from omm_magnets.systems.ring import OMEGA_N2_CONTINUUM
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 5.0))
@@ -207,9 +216,7 @@ def plot_figure6(points, path) -> None:
     inset.set_xlim(0, 1 / 36)
     inset.set_ylim(0, None)
     inset.text(0.02, 0.2, "— paper\n-- normal modes", fontsize=6, transform=inset.transAxes, va="bottom")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_amplitude(points, path) -> None:
@@ -228,9 +235,7 @@ def plot_amplitude(points, path) -> None:
     ax.set_xlabel(r"pinch amplitude $\varepsilon$")
     ax.set_ylabel(r"$\Omega N^2$ / normal modes $- 1$  (%)")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_stiffness(points, path) -> None:
@@ -253,9 +258,7 @@ def plot_stiffness(points, path) -> None:
     ax.set_ylabel(r"$\Omega N^2$ / rigid-contact modes $- 1$  (%)")
     ax.set_title(f"N = {points[0]['n']}, " + rf"$\varepsilon$ = {points[0]['amplitude']:g}", fontsize=9)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_timestep(points, path) -> None:
@@ -270,17 +273,12 @@ def plot_timestep(points, path) -> None:
     for ax in axes:
         ax.set_xlabel(r"$dt / \sqrt{m/k_{\rm lin}}$")
     fig.suptitle(f"N = {sel[0]['n']}, k = {sel[0]['stiffness_factor']:g} NdFeB with offset", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def figure2b(out: Path, quick: bool) -> dict:
     """Paper figure 2b: shapes of a pinched ring (2a = 5 mm, B = 1.195 T) every 0.021 s, and a GIF of one period."""
-    from omm_magnets.analysis.animation import animate_trajectory, snapshot_figure
-    from omm_magnets.trajectory import load_trajectory
 
-    from omm_magnets.systems.ring import RingScene
 
     n = 16 if quick else 20
     period = RingScene(n, 2.5e-3, 1.195).predicted_period()
@@ -317,7 +315,7 @@ def main(argv=None) -> int:
     cache = out / ("ring_studies_quick.json" if args.quick else "ring_studies.json")
     client = cluster = None
     if not args.serial and any(s != "fig2b" for s in studies):
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client, LocalCluster   # dask is the optional 'sweep' extra
         if args.scheduler:
             client = Client(args.scheduler)
         else:

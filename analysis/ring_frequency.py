@@ -25,6 +25,8 @@ import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from scipy.optimize import OptimizeWarning, curve_fit
 
 from omm_magnets.errors import InputError
@@ -177,9 +179,6 @@ def ring_frequency(trajectory, descriptor: str = "quadrupole", omega_guess: floa
 
 def frequency_figure(trajectory, fit: FrequencyFit, out_png, title: str = "") -> None:
     """The descriptor against time with the fitted damped cosine, and the residual (PNG)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     t = trajectory.time - trajectory.time[0]
     q = quadrupole(trajectory.positions)
     model = _damped_cosine(t, fit.amplitude, fit.omega, fit.phase, fit.decay_rate, fit.offset)

@@ -14,6 +14,9 @@ import json
 from pathlib import Path
 
 from omm_magnets.errors import InputError
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 DEFAULT_STUDIES = Path("docs/figures/ring_studies.json")
 
@@ -33,9 +36,6 @@ def settings_points(studies: dict, n: int = 12, amplitude: float = 0.02) -> list
 
 
 def speed_accuracy_figure(points, out_png) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(6.4, 4.4), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -45,7 +45,6 @@ def speed_accuracy_figure(points, out_png) -> None:
         for steps, error, label, _ in chosen:
             ax.annotate(label, (steps, 100 * error), fontsize=6, xytext=(3, 3), textcoords="offset points")
     ax.axhline(0.5, color="0.5", lw=0.8, ls="--", label="issue's 0.5 % bound")
-    from matplotlib.ticker import NullFormatter
     ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("integration steps per oscillation period (cost)")
     ax.set_ylabel(r"|$\Omega N^2$ / rigid-contact modes $- 1$|  (%)")

@@ -3,9 +3,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
-from .engine import DIPOLE_ENGINES, PLATFORMS, PRECISIONS, EngineOptions
+if sys.version_info >= (3, 11):
+    import tomllib
+else:                                      # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+from .engine import DIPOLE_ENGINES, INTEGRATORS, PLATFORMS, PRECISIONS, EngineOptions
+from .errors import InputError
 from .units import DEFAULT_DENSITY
 
 
@@ -47,9 +54,13 @@ def add_engine_arguments(parser, dt=1e-5, contact_stiffness=None, contact=True, 
                             help="Hertz constant k of F = k delta^1.5, N/m^1.5 (default: NdFeB, about 4e9 for "
                                  "a = 3 mm)" if contact_stiffness is None else
                                  f"Hertz constant k of F = k delta^1.5, N/m^1.5 (default {contact_stiffness:g})")
-    parser.add_argument("--platform", choices=PLATFORMS, default="CPU", help="OpenMM platform (default CPU)")
+    parser.add_argument("--platform", choices=PLATFORMS, default="auto",
+                        help="OpenMM platform; 'auto' (default) takes the faster of Reference and CPU for the size")
     parser.add_argument("--precision", choices=PRECISIONS, default=None,
                         help="precision on platforms that offer it (CUDA, OpenCL)")
+    parser.add_argument("--integrator", choices=INTEGRATORS, default="auto",
+                        help="'native' (compiled one-call step, Reference/CPU), 'custom' (OpenMM CustomIntegrator, "
+                             "any platform) or 'auto' (native where it runs and carries every term; default)")
     if dipole_engine:
         parser.add_argument("--dipole-engine", choices=DIPOLE_ENGINES, default="auto",
                             help="dipole and contact kernels: 'native' (compiled, CPU/Reference), 'custom' (OpenMM "
@@ -72,4 +83,50 @@ def add_output_arguments(parser, report_interval=True, pictures: str | None = No
 def engine_options(args) -> EngineOptions:
     """The :class:`~omm_magnets.engine.EngineOptions` of parsed engine arguments."""
     return EngineOptions(args.platform, getattr(args, "precision", None), getattr(args, "dipole_engine", "auto"),
-                         getattr(args, "threads", None))
+                         getattr(args, "threads", None), getattr(args, "integrator", "auto"))
+
+
+def load_config(path) -> dict:
+    """A scene file (TOML, one flat table of option names in SI) as a dict; a clear error when unreadable."""
+    try:
+        with open(path, "rb") as stream:
+            data = tomllib.load(stream)
+    except OSError as error:
+        raise InputError(f"--config: cannot read {path}: {error}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise InputError(f"--config: {path} is not valid TOML ({error})") from None
+    nested = sorted(k for k, v in data.items() if isinstance(v, dict))
+    if nested:
+        raise InputError(f"--config: {path}: tables are not options ({', '.join(nested)}); use flat KEY = VALUE")
+    return data
+
+
+def config_tokens(parser: argparse.ArgumentParser, config: dict, source: str = "--config") -> list:
+    """Command-line tokens that set ``config``'s options on ``parser``; an unknown key is an error naming it.
+
+    Placed before the user's own tokens, they are overridden by any option given on the command line (argparse
+    keeps the last value of an option).
+    """
+    actions = {action.dest: action for action in parser._actions if action.option_strings}
+    tokens = []
+    for key, value in config.items():
+        dest = key.replace("-", "_")
+        action = actions.get(dest)
+        if action is None or dest in ("help", "config", "out"):
+            known = ", ".join(sorted(d for d in actions if d not in ("help", "config", "out")))
+            raise InputError(f"{source}: unknown key {key!r} (known: {known})")
+        flag = action.option_strings[-1]
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            if not isinstance(value, bool):
+                raise InputError(f"{source}: {key} must be true or false, got {value!r}")
+            if value == isinstance(action, argparse._StoreTrueAction):
+                tokens.append(flag)
+        elif isinstance(value, list):
+            if isinstance(action, argparse._AppendAction):
+                for item in value:
+                    tokens += [flag, str(item)]
+            else:
+                tokens += [flag, *map(str, value)]
+        else:
+            tokens += [flag, str(value)]
+    return tokens

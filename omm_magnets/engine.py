@@ -19,17 +19,22 @@ from . import units
 from .assembly import SphereAssembly
 from .errors import InputError, require
 from .integrators import rigid_dipole_integrator, set_particle_masks
+from .native import native_available
+from .precision import check_precision
+from .native.integrator import Dissipation, fastest_platform, native_rigid_dipole_integrator
 from .terms import (COPY_GROUP, DISSIPATION_GROUP, ContactDamping, Dipoles, Drag, ForceTerm, Gravity, HertzContact,
                     PlanarMotion, Table, TableFriction, TermContext, UniformField, check_terms,
                     default_table_stiffness)
 from .validation import one_of, positive
 from . import forces
 
-PLATFORMS = ("Reference", "CPU", "OpenCL", "CUDA")
+PLATFORMS = ("auto", "Reference", "CPU", "OpenCL", "CUDA")
 DIPOLE_ENGINES = ("auto", "native", "custom")
 #: Platforms with kernels for the native dipole and contact forces (omm_magnets.native).
 NATIVE_PLATFORMS = ("Reference", "CPU")
 PRECISIONS = ("single", "mixed", "double")
+#: Integrators: the compiled one-call step (omm_magnets.native, Reference and CPU) or the CustomIntegrator (any).
+INTEGRATORS = ("auto", "native", "custom")
 #: Force group of each built-in conservative term (kept for readers of older code; the terms own them).
 GROUPS = {term.name: term.group for term in (Dipoles, HertzContact, Gravity, UniformField, Table)}
 
@@ -40,7 +45,10 @@ class EngineOptions:
 
     Parameters
     ----------
-    platform : {"Reference", "CPU", "OpenCL", "CUDA"}
+    platform : {"auto", "Reference", "CPU", "OpenCL", "CUDA"}
+        ``"auto"`` (default) takes the faster of Reference and CPU for the system's size
+        (:func:`omm_magnets.native.fastest_platform`: the CPU platform's fixed cost per force evaluation only pays
+        for large systems), resolved when the system is built; GPU platforms are used only when named.
     precision : {"single", "mixed", "double"}, optional
         Where the platform offers the choice (CUDA, OpenCL); Reference is double only.
     dipole_engine : {"auto", "native", "custom"}
@@ -49,35 +57,69 @@ class EngineOptions:
         built); ``"auto"`` native where both hold, custom otherwise.
     threads : int, optional
         CPU platform threads.
+    integrator : {"auto", "native", "custom"}
+        ``"native"``: the compiled rigid-dipole step (:mod:`omm_magnets.native.integrator`; Reference and CPU,
+        velocity-dependent terms computed in the kernel, no slot particles); ``"custom"``: the
+        ``CustomIntegrator`` of :mod:`omm_magnets.integrators` (every platform, the reference the native step is
+        tested against); ``"auto"``: native where it runs and carries every dissipative term, custom otherwise.
     """
 
-    platform: str = "CPU"
+    platform: str = "auto"
     precision: str | None = None
     dipole_engine: str = "auto"
     threads: int | None = None
+    integrator: str = "auto"
 
     def __post_init__(self):
         one_of("platform", self.platform, PLATFORMS)
         one_of("dipole_engine", self.dipole_engine, DIPOLE_ENGINES)
+        one_of("integrator", self.integrator, INTEGRATORS)
+        if self.integrator == "native" and self.platform not in NATIVE_PLATFORMS + ("auto",):
+            raise InputError(f"integrator: the native integrator runs on {', '.join(NATIVE_PLATFORMS)} only; use "
+                             f"integrator='custom' (or 'auto') for {self.platform}")
         if self.precision is not None:
             one_of("precision", self.precision, PRECISIONS)
-            if self.platform == "Reference" and self.precision != "double":
-                raise InputError("precision: the Reference platform is double precision only")
-        if self.dipole_engine == "native" and self.platform not in NATIVE_PLATFORMS:
+            if self.platform in ("Reference", "auto") and self.precision != "double":
+                raise InputError(f"precision: the {self.platform} platform is double precision only (a precision "
+                                 f"is chosen on CUDA and OpenCL)")
+        if self.dipole_engine == "native" and self.platform not in NATIVE_PLATFORMS + ("auto",):
             raise InputError(f"platform: the native dipole and contact forces run on {', '.join(NATIVE_PLATFORMS)} "
                              f"only; use dipole_engine='custom' (or 'auto') for {self.platform}")
         require(self.threads is None or (isinstance(self.threads, int) and self.threads >= 1), "threads",
                 "an integer >= 1", self.threads)
 
+    def resolved(self, n_spheres: int) -> "EngineOptions":
+        """These options with ``platform="auto"`` replaced by the platform chosen for ``n_spheres`` spheres."""
+        if self.platform != "auto":
+            return self
+        native = self.dipole_engine != "custom" and native_available()[0]
+        return replace(self, platform=fastest_platform(n_spheres) if native else "CPU")
+
     def use_native(self) -> bool:
         """Whether the native kernels are used: resolved here, once."""
         if self.dipole_engine == "custom" or self.platform not in NATIVE_PLATFORMS:
             return False
-        from .native import native_available
         available, reason = native_available()
         if not available and self.dipole_engine == "native":
             raise InputError(f"dipole_engine: the native forces are not available here ({reason}); "
                              f"use dipole_engine='custom'")
+        return available
+
+    def use_native_integrator(self, dissipative_terms) -> bool:
+        """Whether the native integrator runs these options (resolved once, before the build)."""
+        carried = all(term.native_dissipation is not None for term in dissipative_terms)
+        if self.integrator == "custom" or self.platform not in NATIVE_PLATFORMS:
+            return False
+        if self.integrator == "native" and not carried:
+            names = [t.name for t in dissipative_terms if t.native_dissipation is None]
+            raise InputError(f"integrator: the native integrator does not carry the term(s) {', '.join(names)}; "
+                             f"use integrator='custom' (or 'auto')")
+        if not carried:
+            return False
+        available, reason = native_available()
+        if not available and self.integrator == "native":
+            raise InputError(f"integrator: the native integrator is not available here ({reason}); "
+                             f"use integrator='custom'")
         return available
 
     def platform_and_properties(self):
@@ -108,8 +150,10 @@ class MagnetSystem:
     clamped: tuple
     planar: bool
     drag_rate: float                 # 1/ms (internal)
-    dissipative: bool
+    dissipative: bool                # Rayleigh-function groups and slot particles present (custom integrator)
     parameters: dict = field(default_factory=dict)
+    native_integrator: bool = False
+    native_dissipation: object = None    # omm_magnets.native.integrator.Dissipation for the native step
 
     @property
     def conservative_groups(self) -> tuple:
@@ -189,7 +233,7 @@ class MagnetSystem:
 
 
 #: Keys of ``MagnetSystem.parameters`` that :func:`build_system` writes itself.
-_BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "terms", "planar", "clamped",
+_BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "terms", "planar", "clamped", "integrator",
                "dipole_engine", "platform", "precision")
 
 
@@ -211,16 +255,21 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
     :mod:`omm_magnets.integrators`); motion terms set clamps, the planar lock and drag. ``metadata`` is stored in
     ``parameters`` beside what the build records (the scene's own parameters, for the trajectory file).
     """
-    options = options or EngineOptions()
-    terms = check_terms(terms)
     n = assembly.n_spheres
+    options = (options or EngineOptions()).resolved(n)
+    # on GPU platforms: the cheapest precision that keeps the scene's stated accuracy, single refused where it can't
+    options = replace(options, precision=check_precision(options.platform, options.precision, scene))
+    terms = check_terms(terms)
     clamped = tuple(sorted(set(assembly.clamped).union(*(t.clamped_spheres() for t in terms))))
     require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
     pair_kernels = any(isinstance(t, (Dipoles, HertzContact)) for t in terms)
     native = pair_kernels and options.use_native()
     context = TermContext(assembly, native, clamped)
     dissipative_terms = [t for t in terms if t.kind == "dissipative"]
-    dissipation = [f for t in dissipative_terms for f in t.forces(context)]
+    native_step = options.use_native_integrator(dissipative_terms)
+    dissipation = [] if native_step else [f for t in dissipative_terms for f in t.forces(context)]
+    native_dissipation = Dissipation(**{k: v for t in dissipative_terms
+                                        for k, v in t.native_dissipation(context).items()}) if native_step else None
 
     sphere = assembly.units
     system = openmm.System()
@@ -254,9 +303,11 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
                   "density": assembly.density, "terms": [t.parameters() for t in terms], "planar": planar,
                   "clamped": list(clamped), **(metadata or {}),
                   "dipole_engine": ("native" if native else "custom") if pair_kernels else None,
+                  "integrator": "native" if native_step else "custom",
                   "platform": options.platform, "precision": options.precision}
     return MagnetSystem(system, _topology(n, bool(dissipation)), assembly, tuple(terms), options, native,
-                        force_groups, clamped, planar, drag * units.OMM_TIME, bool(dissipation), parameters)
+                        force_groups, clamped, planar, drag * units.OMM_TIME, bool(dissipation), parameters,
+                        native_step, native_dissipation)
 
 
 @dataclass
@@ -328,11 +379,14 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
                         table: TableSettings | dict | None = None, restitution: float | None = None,
                         drag: float | None = None, planar: bool = False, scene: str = "custom",
                         dipole_engine: str = "auto", extra_parameters: dict | None = None,
-                        platform: str = "CPU", precision: str | None = None) -> MagnetSystem:
+                        platform: str = "auto", precision: str | None = None,
+                        integrator: str = "custom") -> MagnetSystem:
     """Shorthand: :func:`build_system` of :func:`standard_terms` (see there for the flags).
 
-    The file parameters also carry the flags themselves (``contact_stiffness``, ``gravity``, ``table``, ...), as
-    earlier versions wrote them.
+    Kept for code written against earlier versions: the file parameters also carry the flags themselves
+    (``contact_stiffness``, ``gravity``, ``table``, ...), and the integrator defaults to the ``CustomIntegrator``,
+    with the dissipative terms as Rayleigh force groups in the System, as before. Scenes and the command line use
+    :func:`build_system` with ``EngineOptions(integrator="auto")``, the native step where it runs.
     """
     if isinstance(table, dict):
         table = TableSettings(**table)
@@ -342,7 +396,7 @@ def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact:
     flags = {"dipoles": dipoles, "contact": contact, "contact_stiffness": k, "contact_offset": contact_offset,
              "gravity": gravity, "field": None if field is None else [float(b) for b in field],
              "table": None if table is None else vars(table), "restitution": restitution, "drag": drag}
-    options = EngineOptions(platform, precision, dipole_engine)
+    options = EngineOptions(platform, precision, dipole_engine, integrator=integrator)
     return build_system(assembly, terms, options, scene, {**flags, **(extra_parameters or {})})
 
 
@@ -356,13 +410,19 @@ class MagnetSimulation(app.Simulation):
         self.magnet_system = magnet_system
         self.dt = dt
         platform, properties = magnet_system.options.platform_and_properties()
-        integrator = rigid_dipole_integrator(
-            units.time_to_omm(dt), magnet_system.conservative_groups,
-            COPY_GROUP if magnet_system.dissipative else None,
-            DISSIPATION_GROUP if magnet_system.dissipative else None, magnet_system.drag_rate)
-        super().__init__(magnet_system.topology, magnet_system.system, integrator, platform, properties)
-        set_particle_masks(integrator, magnet_system.n_spheres, magnet_system.system.getNumParticles(),
-                           magnet_system.clamped, magnet_system.planar)
+        msys = magnet_system
+        if msys.native_integrator:
+            integrator = native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.clamped,
+                                                        msys.planar, msys.drag_rate, msys.conservative_groups,
+                                                        msys.native_dissipation)
+        else:
+            integrator = rigid_dipole_integrator(units.time_to_omm(dt), msys.conservative_groups,
+                                                 COPY_GROUP if msys.dissipative else None,
+                                                 DISSIPATION_GROUP if msys.dissipative else None, msys.drag_rate)
+        super().__init__(msys.topology, msys.system, integrator, platform, properties)
+        if not msys.native_integrator:
+            set_particle_masks(integrator, msys.n_spheres, msys.system.getNumParticles(), msys.clamped,
+                               msys.planar)
         if "dt_friction" in self.context.getParameters():
             self.context.setParameter("dt_friction", units.time_to_omm(dt))
         magnet_system.set_state(self.context)
@@ -382,7 +442,7 @@ class MagnetSimulation(app.Simulation):
 
 def get_platform(name: str = "CPU", precision: str | None = None):
     """The OpenMM platform ``name`` and its properties; a clear error if it is unknown or missing here."""
-    return EngineOptions(name, precision, "custom").platform_and_properties()
+    return EngineOptions(name, precision, "custom", integrator="custom").platform_and_properties()
 
 
 def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str | None = None,
@@ -393,6 +453,8 @@ def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str | None
     a new MagnetSystem from the same terms for them (``msys`` itself is never changed).
     """
     require(isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0, "dt", "a time step > 0 (s)", dt)
+    if platform == "auto":
+        platform = replace(msys.options, platform="auto").resolved(msys.n_spheres).platform
     wanted = replace(msys.options, platform=platform or msys.options.platform,
                      precision=precision if precision is not None else msys.options.precision,
                      threads=threads if threads is not None else msys.options.threads)
@@ -411,6 +473,6 @@ def dipole_energy_openmm(positions, directions, platform: str = "Reference") -> 
     return msys.energies(context)["dipole"] / assembly.units.energy
 
 
-__all__ = ["EngineOptions", "MagnetSystem", "MagnetSimulation", "build_system", "build_magnet_system",
+__all__ = ["INTEGRATORS", "EngineOptions", "MagnetSystem", "MagnetSimulation", "build_system", "build_magnet_system",
            "standard_terms", "create_simulation", "get_platform", "TableSettings", "SphereAssembly", "PLATFORMS",
            "DIPOLE_ENGINES", "NATIVE_PLATFORMS", "PRECISIONS", "GROUPS", "dipole_energy_openmm"]

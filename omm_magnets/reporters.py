@@ -15,6 +15,7 @@ import sys
 
 import numpy as np
 from openmm import unit
+from tqdm import tqdm
 
 from .errors import InputError, SimulationDiverged
 from .trajectory import MagnetTrajectoryFile
@@ -216,7 +217,6 @@ class ProgressReporter:
     """
 
     def __init__(self, total_steps, reportInterval, file=None, force: bool = False, description: str = "steps"):
-        from tqdm import tqdm
 
         if not (isinstance(total_steps, (int, np.integer)) and total_steps >= 1):
             raise InputError(f"total_steps must be an integer >= 1, got {total_steps!r}")

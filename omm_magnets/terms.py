@@ -27,6 +27,8 @@ import openmm
 from . import forces, units
 from .assembly import SphereAssembly
 from .errors import require
+from .native import integrator as native_integrator
+from .native import native_contact_force, native_dipole_force
 from .restitution import damping_for_restitution
 from .validation import finite_vector, non_negative, positive, unit_interval
 
@@ -69,6 +71,9 @@ class ForceTerm:
     #: Force group of a conservative term (unique per term class); dissipative terms use ``DISSIPATION_GROUP``.
     group: ClassVar[int | None] = None
     kind: ClassVar[str] = "conservative"     # "conservative", "dissipative" or "motion"
+    #: A dissipative term that the native integrator computes in its kernel overrides this with a method
+    #: ``native_dissipation(context) -> {"table_friction": ...}`` (fields of ``native.integrator.Dissipation``).
+    native_dissipation: ClassVar = None
 
     def forces(self, context: TermContext) -> list:
         """The OpenMM forces of this term (internal units), groups not yet set."""
@@ -117,7 +122,6 @@ class Dipoles(ForceTerm):
     def forces(self, context):
         prefactor = units.energy_to_omm(context.assembly.units.dipole_prefactor) / units.OMM_LENGTH**3
         if context.native:
-            from .native import native_dipole_force
             return [native_dipole_force(context.n, prefactor)]
         return [forces.dipole_force(context.n, prefactor)]
 
@@ -154,7 +158,6 @@ class HertzContact(ForceTerm):
         k = units.hertz_stiffness_to_omm(self.stiffness_for(context.radius))
         offset = units.length_to_omm(self.offset)
         if context.native:
-            from .native import native_contact_force
             return [native_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
         return [forces.hertz_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
 
@@ -235,6 +238,14 @@ class TableFriction(ForceTerm):
         return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius), k, self.friction,
                                                   context.mass_omm, context.clamped)]
 
+    def native_dissipation(self, context):
+        if self.friction == 0:
+            return {}
+        k = units.hertz_stiffness_to_omm(
+            self.stiffness if self.stiffness is not None else default_table_stiffness(context.radius))
+        return {"table_friction": native_integrator.TableFriction(
+            self.friction, k, units.length_to_omm(context.radius), context.mass_omm)}
+
 
 @dataclass(frozen=True)
 class ContactDamping(ForceTerm):
@@ -257,11 +268,21 @@ class ContactDamping(ForceTerm):
     def forces(self, context):
         if self.restitution >= 1:
             return []
+        return [forces.contact_damping_dissipation(context.n, context.diameter_omm, self._coefficient(context),
+                                                   context.clamped,
+                                                   units.length_to_omm(self.offset))]
+
+    def native_dissipation(self, context):
+        if self.restitution >= 1:
+            return {}
+        return {"contact_damping": native_integrator.ContactDamping(
+            self._coefficient(context), context.diameter_omm + units.length_to_omm(self.offset))}
+
+    def _coefficient(self, context) -> float:
+        """``c = alpha(e) sqrt(m* k)``, internal units, reduced mass ``m* = m/2``."""
         k = units.hertz_stiffness_to_omm(
             self.stiffness if self.stiffness is not None else default_pair_stiffness(context.radius))
-        coefficient = damping_for_restitution(self.restitution) * math.sqrt(0.5 * context.mass_omm * k)  # m* = m/2
-        return [forces.contact_damping_dissipation(context.n, context.diameter_omm, coefficient, context.clamped,
-                                                   units.length_to_omm(self.offset))]
+        return damping_for_restitution(self.restitution) * math.sqrt(0.5 * context.mass_omm * k)
 
 
 @dataclass(frozen=True)

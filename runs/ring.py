@@ -96,9 +96,9 @@ def analyze(directory) -> dict:
     }
 
 
-def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="CPU", precision=None,
+def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="auto", precision=None,
              report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto",
-             pictures=False) -> dict:
+             pictures=False, integrator="auto") -> dict:
     """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
 
     The simulation is built before ``out`` is touched, so bad input leaves no file behind.
@@ -106,7 +106,7 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
     period = scene.predicted_period()
     n_steps = max(1, int(math.ceil(periods * period / dt)))
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
-    options = EngineOptions(platform, precision, dipole_engine, threads)
+    options = EngineOptions(platform, precision, dipole_engine, threads, integrator)
     simulation = create_simulation(scene.build(options), dt=dt)
     out = prepare_output_directory(out, overwrite)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
@@ -135,7 +135,7 @@ def main(args) -> int:
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
                        progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,
-                       pictures=not args.no_pictures)
+                       pictures=not args.no_pictures, integrator=args.integrator)
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "

@@ -78,8 +78,7 @@ class MagneticColumn(Scene):
     def __post_init__(self):
         integer_at_least("n", self.n, 2)
         object.__setattr__(self, "n", int(self.n))
-        for name, unit in (("radius", "m"), ("remanence", "T"), ("density", "kg/m^3")):
-            object.__setattr__(self, name, positive(name, getattr(self, name), unit))
+        self._validate_material()
         object.__setattr__(self, "gravity", non_negative("gravity", self.gravity, "m/s^2"))
         object.__setattr__(self, "clamp", bool(self.clamp))
         stiffness = (hertz_stiffness(self.radius) / CONTACT_SOFTENING if self.contact_stiffness is None

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
+from scipy.optimize import brentq
 
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.dipolar import dipole_energy
@@ -140,8 +141,7 @@ class RingScene(Scene):
 
     def __post_init__(self):
         integer_at_least("n", self.n, MIN_SPHERES)
-        for name, unit in (("radius", "m"), ("remanence", "T"), ("density", "kg/m^3")):
-            object.__setattr__(self, name, positive(name, getattr(self, name), unit))
+        self._validate_material()
         stiffness = hertz_stiffness(self.radius) if self.contact_stiffness is None else self.contact_stiffness
         object.__setattr__(self, "n", int(self.n))
         object.__setattr__(self, "contact_stiffness", positive("contact_stiffness", stiffness, "N/m^1.5"))
@@ -190,8 +190,6 @@ class RingScene(Scene):
         contact offset in ``a``. Exactly 2 for ``contact_offset="auto"``, ``2 - delta`` for the plain contact.
         The stable root is the one nearest to touching.
         """
-        from scipy.optimize import brentq
-
         offset, k = self.contact_offset / self.radius, self.contact_stiffness_natural
         load = ring_contact_force(self.n)
 

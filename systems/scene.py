@@ -24,6 +24,7 @@ from typing import ClassVar
 
 from omm_magnets.engine import EngineOptions, MagnetSystem, build_system
 from omm_magnets.errors import InputError
+from omm_magnets.validation import positive
 
 #: Scene name -> class, filled as scene classes are defined.
 SCENES: dict = {}
@@ -55,6 +56,11 @@ class Scene:
         return {}
 
     # ---- inherited ---------------------------------------------------------------------------------------------
+    def _validate_material(self) -> None:
+        """Check ``radius`` (m), ``remanence`` (T) and ``density`` (kg/m^3) and store them as floats."""
+        for name, unit in (("radius", "m"), ("remanence", "T"), ("density", "kg/m^3")):
+            object.__setattr__(self, name, positive(name, getattr(self, name), unit))
+
     def build(self, options: EngineOptions | None = None, metadata: dict | None = None,
               assembly=None) -> MagnetSystem:
         """The :class:`MagnetSystem` of this scene, ready to simulate, for the engine ``options``.

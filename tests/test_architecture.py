@@ -26,7 +26,8 @@ LAYERS = [
     ("scenes", ["omm_magnets.systems"]),
     ("analysis", ["omm_magnets.analysis"]),
     ("runs", ["omm_magnets.arguments", "omm_magnets.runs"]),
-    ("drivers", ["omm_magnets.analysis.figure", "omm_magnets.analysis.speed_accuracy", "omm_magnets.sweep"]),
+    ("drivers", ["omm_magnets.analysis.figure", "omm_magnets.analysis.speed_accuracy", "omm_magnets.sweep",
+                 "omm_magnets.reproduce"]),
     ("cli", ["omm_magnets.cli", "omm_magnets.commands"]),
 ]
 PREFIXES = sorted(((prefix, rank) for rank, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes),

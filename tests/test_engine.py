@@ -12,8 +12,13 @@ from omm_magnets import units
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.engine import SphereAssembly, TableSettings, build_magnet_system, create_simulation
 from omm_magnets.errors import InputError
+from omm_magnets.native import native_available
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
 
+#: Both integrators run every dynamics test: the native one-call step and the CustomIntegrator (its reference).
+INTEGRATOR_KINDS = (pytest.param("native", marks=pytest.mark.skipif(not native_available()[0],
+                                                                   reason="the native plugin cannot be built here")),
+                    "custom")
 RADIUS, REMANENCE = 3e-3, 1.195
 REFERENCE = json.loads((Path(__file__).parent / "data" / "two_dipole_reference.json").read_text())
 DOUBLE_PLATFORMS = ["Reference", "CPU"]   # both evaluate the compound-bond dipole force in double precision
@@ -191,22 +196,24 @@ def max_energy_drift(msys, dt, duration=2e-3, samples=20):
     return drift / abs(e0["dipole"])
 
 
-def energy_drift(dt):
-    return max_energy_drift(build_magnet_system(perturbed_ring(), contact_stiffness=4.4e6), dt)
+def energy_drift(dt, integrator="custom"):
+    return max_energy_drift(build_magnet_system(perturbed_ring(), contact_stiffness=4.4e6, integrator=integrator), dt)
 
 
-def test_energy_conservation_is_second_order():
-    coarse, fine = energy_drift(2e-6), energy_drift(1e-6)
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_energy_conservation_is_second_order(integrator):
+    coarse, fine = energy_drift(2e-6, integrator), energy_drift(1e-6, integrator)
     # A symplectic second-order scheme: bounded drift (<1e-5 of |U|) that falls by 4 when dt halves
     # (3 to 5 leaves room for the oscillating, not monotone, energy error).
     assert coarse < 1e-5
     assert 3.0 < coarse / fine < 5.0
 
 
-def test_free_sphere_spins_at_constant_omega():
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_free_sphere_spins_at_constant_omega(integrator):
     omega = np.array([30.0, -40.0, 120.0])
     assembly = SphereAssembly([[0, 0, 0]], [[1, 0, 0]], RADIUS, REMANENCE, angular_velocities=[omega])
-    msys = build_magnet_system(assembly, contact=None)
+    msys = build_magnet_system(assembly, contact=None, integrator=integrator)
     simulation = create_simulation(msys, dt=1e-5, platform="Reference")
     simulation.step(1000)
     state = msys.read_state(simulation.context)
@@ -221,10 +228,11 @@ def test_free_sphere_spins_at_constant_omega():
     np.testing.assert_allclose(state.directions[0], expected, atol=1e-10)
 
 
-def test_dipole_in_uniform_field_oscillates_at_sqrt_mB_over_I():
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_dipole_in_uniform_field_oscillates_at_sqrt_mB_over_I(integrator):
     theta0, field = 0.01, 0.01
     assembly = SphereAssembly([[0, 0, 0]], [[math.cos(theta0), math.sin(theta0), 0]], RADIUS, REMANENCE)
-    msys = build_magnet_system(assembly, contact=None, field=(field, 0, 0))
+    msys = build_magnet_system(assembly, contact=None, field=(field, 0, 0), integrator=integrator)
     sphere = msys.units
     omega = math.sqrt(sphere.dipole_moment * field / sphere.moment_of_inertia)
     period = 2 * math.pi / omega
@@ -243,14 +251,15 @@ def test_dipole_in_uniform_field_oscillates_at_sqrt_mB_over_I():
     assert 2 * (t_cross[1] - t_cross[0]) == pytest.approx(period, rel=1e-4)
 
 
-def test_sliding_sphere_ends_rolling_at_five_sevenths():
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_sliding_sphere_ends_rolling_at_five_sevenths(integrator):
     mu, v0, g = 0.3, 0.5, 9.81
     probe = SphereAssembly([[0, 0, RADIUS]], [[0, 0, 1]], RADIUS, REMANENCE)
     k_table = math.sqrt(2) * units.hertz_stiffness(RADIUS)
     rest = RADIUS - (probe.units.mass * g / k_table) ** (2 / 3)      # static overlap: no bouncing
     assembly = SphereAssembly([[0, 0, rest]], [[0, 0, 1]], RADIUS, REMANENCE, velocities=[[v0, 0, 0]])
     msys = build_magnet_system(assembly, contact=None, gravity=g,
-                               table=TableSettings(friction=mu))
+                               table=TableSettings(friction=mu), integrator=integrator)
     dt = 1e-5
     simulation = create_simulation(msys, dt=dt, platform="CPU")
     slip_time = 2 * v0 / (7 * mu * g)            # Coulomb: slip decelerates at (7/2) mu g
@@ -271,11 +280,12 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths():
 
 
 @pytest.mark.parametrize("restitution", [0.9, 0.5, 0.2])
-def test_damped_collision_has_the_requested_restitution(restitution):
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_damped_collision_has_the_requested_restitution(restitution, integrator):
     v0 = 1.0
     assembly = SphereAssembly([[-1.05 * RADIUS, 0, 0], [1.05 * RADIUS, 0, 0]], [[0, 0, 1], [0, 0, 1]],
                               RADIUS, REMANENCE, velocities=[[v0 / 2, 0, 0], [-v0 / 2, 0, 0]])
-    msys = build_magnet_system(assembly, dipoles=False, restitution=restitution)
+    msys = build_magnet_system(assembly, dipoles=False, restitution=restitution, integrator=integrator)
     simulation = create_simulation(msys, dt=2e-8, platform="CPU")
     simulation.step(25000)
     state = msys.read_state(simulation.context)
@@ -285,11 +295,12 @@ def test_damped_collision_has_the_requested_restitution(restitution):
     np.testing.assert_allclose(state.velocities.sum(axis=0), 0.0, atol=1e-12)   # momentum conserved exactly
 
 
-def test_clamped_sphere_holds_position_and_dipole():
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_clamped_sphere_holds_position_and_dipole(integrator):
     x, m = straight_chain(3, axis=(0, 0, 1))
     m[2] = [1.0, 0.0, 0.0]                                  # a torque on everything
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, clamped=(0,))
-    msys = build_magnet_system(assembly, gravity=9.81, contact_stiffness=4.4e7)
+    msys = build_magnet_system(assembly, gravity=9.81, contact_stiffness=4.4e7, integrator=integrator)
     simulation = create_simulation(msys, dt=1e-6, platform="CPU")
     simulation.step(2000)
     state = msys.read_state(simulation.context)
@@ -336,12 +347,13 @@ def test_unknown_platform_is_a_clear_error():
         create_simulation(msys, platform="Quantum")
 
 
-def test_blow_up_stops_with_advice_and_keeps_frames(tmp_path):
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_blow_up_stops_with_advice_and_keeps_frames(tmp_path, integrator):
     from omm_magnets.errors import SimulationDiverged
     from omm_magnets.simulation import integrate
     from omm_magnets.trajectory import load_trajectory
     assembly = SphereAssembly([[0, 0, 0], [2.2 * RADIUS, 0, 0]], [[1, 0, 0], [1, 0, 0]], RADIUS, REMANENCE)
-    msys = build_magnet_system(assembly)
+    msys = build_magnet_system(assembly, integrator=integrator)
     simulation = create_simulation(msys, dt=2e-4, platform="CPU")   # far above the contact's stable step
     path = tmp_path / "trajectory.h5"
     with pytest.raises(SimulationDiverged, match="time step"):
@@ -350,23 +362,25 @@ def test_blow_up_stops_with_advice_and_keeps_frames(tmp_path):
     assert frames.positions.shape[0] >= 1 and np.all(np.isfinite(frames.positions))
 
 
-def drift_with_idle_dissipation(dt):
+def drift_with_idle_dissipation(dt, integrator="custom"):
     """The perturbed ring floating 1 a above a frictional table (no gravity): the dissipative machinery runs every
     step (copy, overwrite, Rayleigh kick, BAOAB order) but the friction's normal load is zero."""
     assembly = perturbed_ring()
     assembly.positions[:, 2] = 2 * RADIUS
-    msys = build_magnet_system(assembly, contact_stiffness=4.4e6, table=TableSettings(friction=0.5))
-    assert msys.dissipative
+    msys = build_magnet_system(assembly, contact_stiffness=4.4e6, table=TableSettings(friction=0.5),
+                               integrator=integrator)
+    assert msys.dissipative if integrator == "custom" else msys.native_dissipation.table_friction is not None
     return max_energy_drift(msys, dt)
 
 
-def test_dissipative_scheme_stays_second_order_when_dissipation_vanishes():
-    coarse, fine = drift_with_idle_dissipation(2e-6), drift_with_idle_dissipation(1e-6)
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_dissipative_scheme_stays_second_order_when_dissipation_vanishes(integrator):
+    coarse, fine = drift_with_idle_dissipation(2e-6, integrator), drift_with_idle_dissipation(1e-6, integrator)
     # The same bounds as the purely conservative scheme: splitting the drift around the dissipative kick keeps it
     # symmetric, so the energy error is still O(dt^2).
     assert coarse < 1e-5
     assert 3.0 < coarse / fine < 5.0
-    assert coarse == pytest.approx(energy_drift(2e-6), rel=0.2)   # and as small as without the machinery
+    assert coarse == pytest.approx(energy_drift(2e-6, integrator), rel=0.2)   # and as small as without it
 
 
 def test_allowed_overlap_admits_loaded_contacts_only():
@@ -390,14 +404,15 @@ def momenta(msys, simulation):
 
 
 @pytest.mark.parametrize("engine", DIPOLE_ENGINES)
-def test_linear_and_angular_momentum_are_conserved_by_the_scheme(engine, random_configuration):
+@pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
+def test_linear_and_angular_momentum_are_conserved_by_the_scheme(engine, integrator, random_configuration):
     # Kicks conserve both (the forces and torques of a rotation-invariant energy balance at fixed positions), the
     # drift moves each centre along its own velocity and turns dipoles without changing omega: exact to round-off,
     # through collisions included.
     x, m = random_configuration(np.random.default_rng(5), 6, -3.0, 3.0)
     spin = np.random.default_rng(6).normal(scale=50.0, size=(6, 3))
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, angular_velocities=spin)
-    msys = build_magnet_system(assembly, contact_stiffness=4.4e7, dipole_engine=engine)
+    msys = build_magnet_system(assembly, contact_stiffness=4.4e7, dipole_engine=engine, integrator=integrator)
     simulation = create_simulation(msys, dt=1e-6, platform="CPU")
     p0, l0 = momenta(msys, simulation)
     simulation.step(3000)

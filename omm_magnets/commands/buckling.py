@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 from ..errors import require
+from ..theory.buckling import critical_g, critical_g_by_minimisation
 
 
 def register(subparsers) -> None:
@@ -22,8 +23,6 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    from omm_magnets.theory.buckling import critical_g, critical_g_by_minimisation
-
     require(args.n >= 2, "--n", "an integer >= 2 (spheres, the clamped one included)", args.n)
     result = critical_g(args.n)
     out = result.as_dict()

@@ -10,6 +10,7 @@ import math
 
 from omm_magnets.theory import energetics as en
 from omm_magnets.dipolar import dipole_energy
+from omm_magnets.engine import dipole_energy_openmm
 from omm_magnets.errors import InputError, require
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
 from omm_magnets.systems.helix import contact_helix, finite_helix
@@ -123,7 +124,6 @@ def main(args) -> int:
     e0 = SphereUnits(args.radius, args.remanence).energy
     result["energy_unit_joule"] = e0
     if result["energy_total"] is not None and args.openmm:
-        from omm_magnets.engine import dipole_energy_openmm  # imported late: the exact sums do not need OpenMM
         positions, directions = _structure(args)
         result["energy_total_openmm"] = float(dipole_energy_openmm(positions, directions, platform="Reference"))
     elif args.openmm:

@@ -12,6 +12,7 @@ import json
 import math
 
 from ..errors import require
+from ..theory import ring_modes as rm
 from ..units import DEFAULT_DENSITY, SphereUnits
 
 
@@ -39,8 +40,6 @@ def register(subparsers) -> None:
 
 
 def _result(args) -> dict:
-    from ..theory import ring_modes as rm   # imported lazily: keeps `omm-magnets --help` fast
-
     require(args.n >= 4, "--n", "an integer >= 4", args.n)
     require(args.count >= 1, "--count", "an integer >= 1", args.count)
     for name in ("radius", "remanence", "density"):

@@ -5,22 +5,7 @@ A scene module defines ``SCENE`` (its name on the command line), ``add_arguments
 """
 from __future__ import annotations
 
-import importlib
-import pkgutil
-
-from .. import runs
-
-
-def scene_modules() -> dict:
-    """Scene name -> module, for every run script in :mod:`omm_magnets.runs`."""
-    modules = {}
-    for info in sorted(pkgutil.iter_modules(runs.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{runs.__name__}.{info.name}")
-        if hasattr(module, "SCENE") and hasattr(module, "main"):
-            modules[module.SCENE] = module
-    return modules
+from ..runs import scene_modules
 
 
 def register(subparsers) -> None:
@@ -30,4 +15,6 @@ def register(subparsers) -> None:
         doc = (module.__doc__ or name).strip().splitlines()[0]
         scene_parser = scenes.add_parser(name, help=doc, description=module.__doc__)
         module.add_arguments(scene_parser)
+        scene_parser.add_argument("--config", metavar="FILE", help="scene file (TOML) of option values, e.g. "
+                                  "systems/ring.toml; options on the command line override it")
         scene_parser.set_defaults(func=module.main)

@@ -54,6 +54,7 @@ import scipy.linalg
 import scipy.optimize
 
 from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL
+from omm_magnets.dipolar import dipole_energy
 from omm_magnets.theory.constants import ZETA3, K_EFF_NATURAL, PAPER_PREFACTOR, GREENHILL_CONSTANT
 
 #: Gravitational energy per sphere per unit height, in E0 / a per unit G: ``(4 pi / 3) G z``.
@@ -374,8 +375,6 @@ def discrete_elastica_critical_g(n: int, stiffness: float = K_EFF_NATURAL) -> fl
 # --------------------------------------------------------------------------------------------------------------
 def _energy_3d(n: int, q, g: float) -> float:
     """Energy of the clamped column in 3D: bond ``l`` along ``(tx, ty, 1)/norm``, dipole along ``(ux, uy, 1)/norm``."""
-    from omm_magnets.dipolar import dipole_energy
-
     q = np.asarray(q, dtype=float).reshape(2, n - 1, 2)
     def unit(t):
         v = np.column_stack([t[:, 0], t[:, 1], np.ones(len(t))])

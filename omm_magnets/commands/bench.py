@@ -1,0 +1,54 @@
+"""``omm-magnets bench ring --n N``: engine speed on the pinched NdFeB ring, as one JSON object.
+
+The ring of N touching spheres (a = 3 mm, B = 1.195 T, rho = 7500 kg/m^3, pinched 2 %, Hertz contact of NdFeB
+unless ``--contact-stiffness``, in the plane) is built with the engine options given, stepped ``--warmup`` steps,
+then timed over ``--steps`` steps (best of ``--repeats``, wall clock). ``steps_per_s`` and ``pairs_per_s``
+(``N (N - 1) / 2`` dipole pairs per step) are reported with the platform, integrator and kernels the options
+resolved to. Absolute rates drift with the machine's load: compare codes within one run
+(``benchmarks/lammps_ring_benchmark.py`` times LAMMPS beside it).
+"""
+from __future__ import annotations
+
+import json
+import time
+
+from ..arguments import add_engine_arguments, bounded, engine_options
+from ..engine import create_simulation
+from ..systems.ring import RingScene
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("bench", help="engine speed on a scene, as JSON (steps/s, dipole pairs/s)")
+    scenes = parser.add_subparsers(dest="scene", metavar="SCENE", required=True)
+    ring = scenes.add_parser("ring", help="the pinched NdFeB ring of N spheres", description=__doc__)
+    ring.add_argument("--n", type=bounded(int, 4, 20000, low_inclusive=True), default=40,
+                      help="spheres, in [4, 20000] (default 40)")
+    ring.add_argument("--steps", type=bounded(int, 1, 10**8, low_inclusive=True), default=2000,
+                      help="timed steps (default 2000)")
+    ring.add_argument("--warmup", type=bounded(int, 0, 10**7, low_inclusive=True), default=200,
+                      help="untimed steps first (default 200)")
+    ring.add_argument("--repeats", type=bounded(int, 1, 100, low_inclusive=True), default=3,
+                      help="timings, the best is reported (default 3)")
+    add_engine_arguments(ring, dt=2e-6)
+    ring.add_argument("--json", action="store_true", help="print only the JSON object (the default prints it too)")
+    ring.set_defaults(func=bench_ring)
+
+
+def bench_ring(args) -> int:
+    scene = RingScene(args.n, amplitude=0.02, contact_stiffness=args.contact_stiffness, contact_offset="none")
+    msys = scene.build(engine_options(args))
+    simulation = create_simulation(msys, dt=args.dt)
+    if args.warmup:
+        simulation.step(args.warmup)
+    best = float("inf")
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        simulation.step(args.steps)
+        best = min(best, time.perf_counter() - start)
+    pairs = args.n * (args.n - 1) / 2
+    result = {"scene": "ring", "n": args.n, "dt_s": args.dt, "steps": args.steps, "wall_seconds": best,
+              "steps_per_s": args.steps / best, "pairs_per_s": pairs * args.steps / best,
+              "platform": msys.options.platform, "integrator": msys.parameters["integrator"],
+              "dipole_engine": msys.dipole_engine}
+    print(json.dumps(result))
+    return 0

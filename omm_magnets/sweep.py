@@ -1,0 +1,253 @@
+"""Parameter sweeps: the cartesian product of a scene's options, each point one ordinary ``omm-magnets run``.
+
+A point is the argument list of ``omm-magnets run SCENE`` (the fixed ``--set`` options plus one value of every
+``--param``) run in its own directory ``DIR/points/<key>``, where ``key`` hashes the scene, the options and the
+package version. A point whose ``point.json`` records that key and whose ``summary.json`` exists is finished and
+skipped; a failed point is retried once, then reported with its error while the sweep goes on. Summaries are
+written atomically by the run scripts, so a killed worker loses at most its own point. Every finished point's
+summary is flattened into one row of ``DIR/sweep.csv`` (and ``DIR/sweep.parquet`` where pyarrow is installed).
+
+Points fan out over ``dask.distributed`` (the optional ``sweep`` extra): an embedded ``LocalCluster`` of
+``workers`` single-threaded processes by default, or a running scheduler at ``scheduler`` (``tcp://host:port``)
+with nothing else changed. Without Dask, or with ``workers=0``, the points run one after another in this process.
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from . import __version__
+from .errors import InputError
+from .runs import scene_modules, scene_parser
+from .simulation import write_json
+
+#: Retries of a failed point before it is reported as failed.
+RETRIES = 1
+
+
+def parse_values(text: str) -> list:
+    """``"8:40:4"`` (start:stop:step, stop included when reached), ``"2.5e-3,3e-3"`` or ``"mode"``: a list."""
+    if text.count(":") == 2 and "," not in text:
+        start, stop, step = (float(part) for part in text.split(":"))
+        if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)) or step <= 0 or stop < start:
+            raise InputError(f"--param: a range must be start:stop:step with step > 0 and stop >= start, "
+                             f"got {text!r}")
+        count = int(math.floor((stop - start) / step + 1e-9)) + 1
+        values = [start + k * step for k in range(count)]
+        integral = all(float(v).is_integer() for v in (start, stop, step))
+        return [int(round(v)) if integral else float(v) for v in values]
+    return [_number_or_text(part) for part in text.split(",") if part != ""]
+
+
+def _number_or_text(text: str):
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_assignments(items, option: str) -> dict:
+    """``["n=8:40:4", ...]`` into ``{"n": "8:40:4", ...}``; a bad item is an error naming ``option``."""
+    result = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key.isidentifier() or value == "":
+            raise InputError(f"{option}: expected KEY=VALUE, got {item!r}")
+        if key in result:
+            raise InputError(f"{option}: {key} given twice")
+        result[key] = value.strip()
+    return result
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One run: the scene and its options (option name -> value, ``None`` for a flag)."""
+
+    scene: str
+    options: tuple
+
+    @property
+    def key(self) -> str:
+        text = json.dumps({"scene": self.scene, "options": list(self.options), "version": __version__},
+                          sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def argv(self, out: Path) -> list:
+        """The ``omm-magnets`` arguments of this point, writing into ``out``."""
+        args = ["run", self.scene]
+        for name, value in self.options:
+            flag = "--" + name.replace("_", "-")
+            if value is True or value == "true":
+                args.append(flag)
+            elif value is not False and value != "false":
+                args += [flag, str(value)]
+        return args + ["--out", str(out), "--no-progress", "--overwrite"]
+
+
+def sweep_points(scene: str, params: dict, fixed: dict) -> list:
+    """The cartesian product of ``params`` (name -> list of values) with the ``fixed`` options."""
+    clash = sorted(set(params) & set(fixed))
+    if clash:
+        raise InputError(f"--set: {', '.join(clash)} is also swept by --param")
+    names = sorted(params)
+    points = []
+    for values in itertools.product(*(params[name] for name in names)):
+        options = tuple(sorted({**fixed, **dict(zip(names, values))}.items()))
+        points.append(SweepPoint(scene, options))
+    return points
+
+
+def check_options(scene: str, options) -> None:
+    """Every option must be one the scene's run script takes: the error names the unknown key."""
+    modules = scene_modules()
+    if scene not in modules:
+        raise InputError(f"SCENE: unknown scene {scene!r} (known: {', '.join(sorted(modules))})")
+    known = {action.dest for action in scene_parser(scene, modules[scene])._actions}
+    unknown = sorted(set(options) - known - {"out"})
+    if unknown:
+        raise InputError(f"--param/--set: the {scene} scene has no option {', '.join(unknown)} "
+                         f"(known: {', '.join(sorted(known - {'help', 'out'}))})")
+
+
+def run_point(point: SweepPoint, directory: Path) -> dict:
+    """Run ``point`` in ``directory`` (skipped when already finished); returns its record."""
+    directory = Path(directory)
+    marker, summary_path = directory / "point.json", directory / "summary.json"
+    record = {"key": point.key, "scene": point.scene, "options": dict(point.options)}
+    if marker.exists() and summary_path.exists() and json.loads(marker.read_text()).get("key") == point.key:
+        return {**record, "status": "skipped", "summary": json.loads(summary_path.read_text())}
+    directory.mkdir(parents=True, exist_ok=True)
+    error = None
+    for _ in range(1 + RETRIES):
+        stream = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
+                args = scene_parser(point.scene).parse_args(point.argv(directory)[2:])
+                status = args.func(args)
+            if status == 0 and summary_path.exists():
+                write_json(marker, record)
+                return {**record, "status": "done", "summary": json.loads(summary_path.read_text())}
+            error = f"exit status {status}"
+        except SystemExit as exit_:          # argparse's rejection of a value
+            error = f"bad option (exit {exit_.code}): {stream.getvalue().strip().splitlines()[-1:]}"
+        except Exception as caught:          # noqa: BLE001 - a point's failure is reported, never fatal
+            error = f"{type(caught).__name__}: {caught}\n{traceback.format_exc(limit=3)}"
+    return {**record, "status": "failed", "error": str(error)}
+
+
+def flatten(data, prefix: str = "") -> dict:
+    """Nested dicts to ``a.b.c`` columns; lists of numbers are kept only when short (<= 8)."""
+    row = {}
+    for key, value in (data or {}).items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            row.update(flatten(value, name + "."))
+        elif isinstance(value, (list, tuple)):
+            if len(value) <= 8 and all(isinstance(v, (int, float, str, bool)) or v is None for v in value):
+                row[name] = json.dumps(value)
+        else:
+            row[name] = value
+    return row
+
+
+def write_table(records, out: Path) -> Path:
+    """``out/sweep.csv`` (and ``sweep.parquet`` with pyarrow): one row a point, options and flattened summary."""
+    rows = []
+    for record in records:
+        row = {"key": record["key"], "status": record["status"], "error": record.get("error", "")}
+        row.update({f"option.{k}": v for k, v in record["options"].items()})
+        for section in ("results", "theory", "timing"):
+            row.update(flatten((record.get("summary") or {}).get(section), f"{section}."))
+        rows.append(row)
+    columns = list(dict.fromkeys(name for row in rows for name in row))
+    path = Path(out) / "sweep.csv"
+    partial = path.with_name(".sweep.csv.partial")
+    with open(partial, "w", newline="") as stream:
+        writer = csv.DictWriter(stream, columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    partial.replace(path)
+    try:
+        import pyarrow as pa               # optional: Parquet beside the CSV
+        import pyarrow.parquet as pq
+    except ImportError:
+        return path
+    pq.write_table(pa.Table.from_pylist([{c: row.get(c) for c in columns} for row in rows]),
+                   path.with_suffix(".parquet"))
+    return path
+
+
+def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None = None, workers: int = 2,
+              progress: bool = True) -> list:
+    """Run every point of the sweep; returns the records (status ``done``, ``skipped`` or ``failed``)."""
+    points = sweep_points(scene, params, fixed)
+    if not points:
+        raise InputError("--param: the sweep has no points")
+    check_options(scene, dict(points[0].options))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    directories = [out / "points" / point.key for point in points]
+    bar = tqdm(total=len(points), desc=f"{scene} sweep", unit="point", disable=not progress)
+    records = []
+    client = _client(scheduler, workers)
+    try:
+        if client is None:
+            for point, directory in zip(points, directories):
+                records.append(run_point(point, directory))
+                bar.update()
+        else:
+            from dask.distributed import as_completed
+            futures = client.map(run_point, points, directories, pure=False)
+            done = {}
+            for future in as_completed(futures):
+                done[future.key] = future.result()
+                bar.update()
+            records = [done[f.key] for f in futures]
+    finally:
+        bar.close()
+        if client is not None and scheduler is None:
+            client.cluster.close()
+            client.close()
+    write_table(records, out)
+    return records
+
+
+def _client(scheduler, workers):
+    if scheduler is None and workers == 0:
+        return None
+    try:
+        from dask.distributed import Client, LocalCluster   # the optional 'sweep' extra
+    except ImportError:
+        if scheduler is not None:
+            raise InputError("--scheduler: dask.distributed is not installed (pip install 'omm-magnets[sweep]')")
+        return None
+    if scheduler is not None:
+        return Client(scheduler)
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster)
+
+
+def summary_table(records) -> list:
+    """Printable lines: one per point with its status and its first result."""
+    lines = []
+    for record in records:
+        results = (record.get("summary") or {}).get("results") or {}
+        first = next(((k, v) for k, v in results.items() if isinstance(v, (int, float, np.floating))), None)
+        shown = f"{first[0]} = {first[1]:.6g}" if first else record.get("error", "")[:80]
+        options = " ".join(f"{k}={v}" for k, v in record["options"].items())
+        lines.append(f"{record['status']:8s} {options}: {shown}")
+    return lines

@@ -1,0 +1,73 @@
+"""Sweeps: the grid, the skip of finished points, a failed point reported while the others go on, Dask."""
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from omm_magnets.errors import InputError
+from omm_magnets.sweep import parse_assignments, parse_values, run_sweep, sweep_points
+
+FAST = {"periods": "1", "no_pictures": "true", "dt": "2e-5", "contact_stiffness": "4.4e6"}
+
+
+def test_values_ranges_lists_and_errors():
+    assert parse_values("8:20:4") == [8, 12, 16, 20]
+    assert parse_values("8:19:4") == [8, 12, 16]                 # stop included only when reached
+    assert parse_values("2.5e-3,3e-3") == [2.5e-3, 3e-3]
+    assert parse_values("0.1:0.3:0.1") == pytest.approx([0.1, 0.2, 0.3])
+    assert parse_values("mode,inextensible") == ["mode", "inextensible"]
+    for bad in ("8:4:1", "1:2:0", "1:inf:1"):
+        with pytest.raises(InputError, match="--param"):
+            parse_values(bad)
+    with pytest.raises(InputError, match="--set"):
+        parse_assignments(["novalue"], "--set")
+    assert parse_assignments(["contact-stiffness=1e6"], "--set") == {"contact_stiffness": "1e6"}
+
+
+def test_grid_is_the_cartesian_product_with_stable_keys():
+    points = sweep_points("ring", {"n": [8, 10], "radius": [2.5e-3, 3e-3]}, {"periods": "1"})
+    assert len(points) == 4 and len({p.key for p in points}) == 4
+    again = sweep_points("ring", {"radius": [2.5e-3, 3e-3], "n": [8, 10]}, {"periods": "1"})
+    assert [p.key for p in points] == [p.key for p in again]      # the key depends on values, not on order
+    with pytest.raises(InputError, match="--set"):
+        sweep_points("ring", {"n": [8]}, {"n": "9"})
+
+
+def test_unknown_scene_or_option_is_refused_before_running(tmp_path):
+    with pytest.raises(InputError, match="no option m"):
+        run_sweep("ring", {"m": [8]}, {}, tmp_path, workers=0, progress=False)
+    with pytest.raises(InputError, match="unknown scene"):
+        run_sweep("rings", {"n": [8]}, {}, tmp_path, workers=0, progress=False)
+    assert not (tmp_path / "points").exists()
+
+
+def test_points_run_skip_and_a_failure_does_not_stop_the_sweep(tmp_path):
+    # amplitude 0.9 is outside the scene's (0, 0.5]: that point fails (twice: one retry), the others run
+    records = run_sweep("ring", {"n": [8, 10], "amplitude": [0.05, 0.9]}, FAST, tmp_path, workers=0,
+                        progress=False)
+    status = {(r["options"]["n"], r["options"]["amplitude"]): r["status"] for r in records}
+    assert status == {(8, 0.05): "done", (10, 0.05): "done", (8, 0.9): "failed", (10, 0.9): "failed"}
+    failed = [r for r in records if r["status"] == "failed"]
+    assert all("amplitude" in r["error"] for r in failed)
+    with open(tmp_path / "sweep.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    assert len(rows) == 4
+    done = {int(row["option.n"]): row for row in rows if row["status"] == "done"}
+    # the table carries each run's own summary, unchanged
+    for n, row in done.items():
+        point = next(r for r in records if r["status"] == "done" and r["options"]["n"] == n)
+        summary = json.loads((tmp_path / "points" / point["key"] / "summary.json").read_text())
+        assert float(row["results.Omega_N2"]) == pytest.approx(summary["results"]["Omega_N2"], rel=1e-12)
+    again = run_sweep("ring", {"n": [8, 10], "amplitude": [0.05]}, FAST, tmp_path, workers=0, progress=False)
+    assert [r["status"] for r in again] == ["skipped", "skipped"]
+
+
+def test_points_fan_out_on_a_local_dask_cluster(tmp_path):
+    pytest.importorskip("dask.distributed")
+    serial = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "serial", workers=0, progress=False)
+    parallel = run_sweep("ring", {"n": [8, 9]}, FAST, tmp_path / "dask", workers=2, progress=False)
+    assert [r["status"] for r in parallel] == ["done", "done"]
+    # the same point gives the same answer in a worker process as here (deterministic integration)
+    assert parallel[0]["summary"]["results"]["Omega_N2"] == serial[0]["summary"]["results"]["Omega_N2"]
