@@ -281,6 +281,10 @@ def analyze(directory, mechanisms: bool = True) -> dict:
         **{f"{name}_J": value for name, value in last.items() if name.startswith("dissipated_")
            and name != "dissipated_total"},
         "unattributed_J": last.get("unattributed"),
+        # With frames many steps apart the per-mechanism estimate misses impacts shorter than the frame spacing;
+        # its shares are still the best split of the exact total (dissipated_total_J).
+        **{f"share_{name}": last[f"dissipated_{name}"] / sum(last[f"dissipated_{m}"] for m in dissipated)
+           for name in dissipated if sum(last[f"dissipated_{m}"] for m in dissipated) > 0},
         "closure_relative": budget.get("closure_relative"),
         "total_energy_change_relative": float(-last["dissipated_total"] / max(abs(released), 1e-300))
         if not dissipated else None,
