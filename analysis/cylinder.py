@@ -11,8 +11,9 @@ straight chain in order, the last one clamped.
 Joining means a centre distance below ``2a (1 + 1e-4)``: loaded contacts are compressed; a sphere once wound stays wound until
 it is more than 2 % of the diameter away (hysteresis for a sphere bouncing off for a moment).
 
-The cylinder's speed is that of its axis: the horizontal velocity, perpendicular to the axis, of the centroid of
-the wound spheres. The axis direction is measured from the spheres themselves: in the contact helix
+The cylinder's speed is that of its axis: the horizontal speed of the centroid of the wound spheres, measured as
+the arc length of its (smoothed) path, so that a cylinder that turns as it rolls is followed
+(:func:`path_positions`); :func:`axis_positions` gives the projection on a fixed direction instead. The axis direction is measured from the spheres themselves: in the contact helix
 ``r_{k+N} - r_k`` and ``r_{k+N+1} - r_k`` are one axial step (about ``2 sin(60 deg)`` a) up the axis with
 azimuthal parts that cancel over a turn, so their mean over the wound spheres is along the axis.
 
@@ -145,6 +146,21 @@ def axis_positions(positions, count, n_per_turn, rolling=None):
     else:
         directions = np.broadcast_to(np.asarray(rolling, float), centroids.shape)
     return np.einsum("fi,fi->f", centroids, directions)
+
+
+def path_positions(positions, count, smoothing=5):
+    """Distance travelled by the cylinder, ``(frames,)`` m: the arc length of the horizontal path of the wound
+    spheres' centroid (a moving average over ``smoothing`` frames first, so that rattling does not add length).
+    Unlike :func:`axis_positions` with a fixed direction it follows a cylinder that turns as it rolls."""
+    x = np.asarray(positions, float)
+    count = np.asarray(count, int)
+    centroids = np.array([x[f, :count[f], :2].mean(axis=0) for f in range(x.shape[0])])
+    if smoothing > 1 and len(centroids) > smoothing:
+        kernel = np.ones(smoothing) / smoothing
+        padded = np.pad(centroids, ((smoothing // 2, smoothing - 1 - smoothing // 2), (0, 0)), mode="edge")
+        centroids = np.column_stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(2)])
+    steps = np.linalg.norm(np.diff(centroids, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
 
 
 def speed(times, values):

@@ -260,7 +260,9 @@ def analyze(directory, mechanisms: bool = True) -> dict:
     geometry = scene.geometry()
     rolling = reduce.rolling_directions(geometry.axis_direction[None])[0]
     axis_position = reduce.axis_positions(x, count, scene.n, rolling=rolling)
-    velocity = reduce.terminal_velocity(times, axis_position, count, scene.radius, scene.seed, scene.straight)
+    path = reduce.path_positions(x, count)
+    velocity = reduce.terminal_velocity(times, path, count, scene.radius, scene.seed, scene.straight)
+    along_initial = reduce.terminal_velocity(times, axis_position, count, scene.radius, scene.seed, scene.straight)
     rolled = reduce.rolled(count, scene.seed, scene.n)
     stalled = reduce.stalled(times, count, parameters.get("stall_time") or scene.stall_time())
     reached = reduce.reached_clamp(count, scene.n_spheres)
@@ -306,15 +308,16 @@ def analyze(directory, mechanisms: bool = True) -> dict:
         "v2_scaled_error": 2 * v_inf * velocity.v_inf_error / unit**2 if v_inf is not None else None,
         "v_inf_extrapolated_m_s": velocity.v_inf_extrapolated if v_inf is not None else None,
         "consumption_speed_m_s": velocity.consumption_speed if velocity is not None else None,
+        "v_along_initial_rolling_direction_m_s": along_initial.v_inf if along_initial is not None else None,
         "terminal_velocity": velocity.as_dict() if velocity is not None else None,
         "wound_over_time": {"t_s": times[::max(1, len(times) // 200)].tolist(),
                             "spheres": (count[::max(1, len(times) // 200)] - scene.seed).tolist()},
         "energy_budget": energy,
         "wound_by": "contacts: a chain sphere is wound once it touches a sphere two or more places before it "
                     "(the previous turn), analysis/cylinder.py",
-        "velocity_by": "slope of the wound spheres' centroid along the horizontal normal to the initial axis over "
-                       "the steady window (a quarter to 90 % of the chain wound); error: half the difference of "
-                       "the two halves' slopes and the fit error",
+        "velocity_by": "slope of the arc length of the wound spheres' (smoothed) horizontal centroid path over the "
+                       "steady window (a quarter to 90 % of the chain wound); error: half the difference of the "
+                       "two halves' slopes and the fit error",
     }
     return {"scene": SCENE, "parameters": parameters, "frames": trajectory.n_frames,
             "duration_s": float(times[-1] - times[0]), "results": results, "theory": predicted, "timing": timing}

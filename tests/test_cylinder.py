@@ -186,3 +186,19 @@ def test_energy_budget_closes_and_attributes_the_dissipation():
     assert budget["closure_relative"] < 1e-14
     assert analysis.cumulative_work(t, np.full_like(t, 3.0))[-1] == pytest.approx(3.0)
     assert analysis.v2_scaled(1.0, 1.195, 7500.0) == pytest.approx(4e-7 * math.pi * 7500 / 1.195**2)
+
+
+def test_path_follows_a_cylinder_that_turns():
+    # Centroids on a quarter circle of radius 0.1 m at constant speed: the path length grows at that speed while
+    # the projection on the initial direction falls behind.
+    frames = 200
+    angle = np.linspace(0, np.pi / 2, frames)
+    positions = np.zeros((frames, 3, 3))
+    positions[:, :, 0] = (0.1 * np.sin(angle))[:, None]
+    positions[:, :, 1] = (0.1 * (1 - np.cos(angle)))[:, None]
+    path = analysis.path_positions(positions, np.full(frames, 3))
+    # Away from the ends (where the moving average is padded) the smoothing shortens a curved path by ~ (the angle
+    # of the smoothing window)^2 / 24 = 1e-5 here.
+    step = 0.1 * np.pi / 2 / (frames - 1)
+    assert path[150] - path[50] == pytest.approx(100 * step, rel=1e-4)
+    assert analysis.axis_positions(positions, np.full(frames, 3), 8, rolling=[1.0, 0, 0])[-1] == pytest.approx(0.1)
