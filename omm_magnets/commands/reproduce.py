@@ -1,0 +1,37 @@
+"""``omm-magnets reproduce [--quick] [--scheduler ADDRESS] --out DIR``: the paper's claims from simulation.
+
+Runs the energetics, column, ring, cylinder and confinement work through the sweep machinery (points already
+finished in ``DIR`` are reused) and writes ``DIR/report.md`` and ``DIR/report.html``: a table of every claim with the
+paper's number, the simulated one and the exact discrete one, and the regenerated figures. ``--quick`` runs a few
+short points per scene.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..arguments import bounded
+from ..reproduce import SECTIONS, reproduce, write_report
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("reproduce", help="regenerate the paper's claims and figures into DIR/report.html",
+                                   description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="a few short points per scene (minutes)")
+    parser.add_argument("--only", nargs="+", choices=tuple(SECTIONS), default=tuple(SECTIONS),
+                        help="sections to run (default all)")
+    parser.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:port)")
+    parser.add_argument("--workers", type=bounded(int, 0, 256, low_inclusive=True), default=2,
+                        help="local Dask worker processes (default 2; 0 runs everything here)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.set_defaults(func=handle)
+
+
+def handle(args) -> int:
+    sections = reproduce(args.out, args.quick, args.scheduler, args.workers, args.only)
+    markdown, page = write_report(sections, Path(args.out))
+    for section in sections:
+        for claim in section.claims:
+            print(f"{claim.section:12s} {claim.claim}: paper {claim.paper}, simulated {claim.simulated}, "
+                  f"exact {claim.exact} -> {claim.verdict}")
+    print(f"wrote {markdown} and {page}")
+    return 0
