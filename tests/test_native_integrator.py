@@ -466,3 +466,53 @@ def test_constraints_out_of_chain_order_use_shake_and_agree(plugin):
     for x, y in zip(state_of(a, 12), state_of(b, 12)):
         if np.max(np.abs(y)) > 0:
             assert relative_difference(x, y) < 1e-9
+
+
+# ---- multiple time stepping (impulse r-RESPA) --------------------------------------------------------------
+
+def mts_context(msys, dt, interval, platform="Reference"):
+    integrator = native_integrator_for_system(msys, dt, slow_groups=(msys.force_groups["dipole"],),
+                                              slow_interval=interval)
+    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName(platform))
+    msys.set_state(context)
+    return context
+
+
+def test_mts_with_interval_one_is_the_plain_step(plugin):
+    # K = 1: the slow and fast kicks are the plain kick split in two sums (an ulp per step); a regular motion
+    # keeps that at round-off over 500 steps (measured 3e-13 at most, in the small spins).
+    msys = ring_system(12)
+    a, b = mts_context(msys, 2e-6, 1), native_context(msys, 2e-6, "Reference")
+    a.getIntegrator().step(500)
+    b.getIntegrator().step(500)
+    for x, y in zip(state_of(a, 12), state_of(b, 12)):
+        if np.max(np.abs(y)) > 0:
+            assert relative_difference(x, y) < 1e-11
+
+
+def mts_drift(dt, interval, duration=2e-3, samples=10):
+    msys = ring_system(20)
+    context = mts_context(msys, dt, interval)
+    e0 = msys.energies(context)
+    steps = int(round(duration / dt / samples / interval)) * interval    # sample at cycle ends only
+    drift = 0.0
+    for _ in range(samples):
+        context.getIntegrator().step(steps)
+        drift = max(drift, abs(msys.energies(context)["total"] - e0["total"]))
+    return drift / abs(e0["dipole"])
+
+
+def test_mts_energy_error_is_bounded_and_second_order(plugin):
+    # r-RESPA is symplectic and second order in the outer step K dt: at K = 4 the energy error (read at cycle
+    # ends, where velocities are synchronous) stays small and falls ~4x when dt halves (3 to 5, as above).
+    coarse, fine = mts_drift(4e-6, 4), mts_drift(2e-6, 4)
+    assert coarse < 1e-4
+    assert 3.0 < coarse / fine < 5.0
+
+
+def test_mts_serialises_and_checks_input(plugin):
+    integrator = native_rigid_dipole_integrator(1e-3, 3, slow_groups=(0,), slow_interval=5)
+    xml = openmm.XmlSerializer.serialize(integrator)
+    assert 'slowInterval="5"' in xml and 'slowGroups="1"' in xml
+    with pytest.raises(InputError, match="slow_interval"):
+        native_rigid_dipole_integrator(1e-3, 3, slow_groups=(0,), slow_interval=0)

@@ -147,7 +147,7 @@ def _group_mask(groups):
 
 def integrator_xml(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0, groups=None,
                    dissipation: Dissipation | None = None, distance_constraints=(),
-                   constraint_tolerance=1e-10) -> str:
+                   constraint_tolerance=1e-10, slow_groups=(), slow_interval=1) -> str:
     """The XML that ``openmm.XmlSerializer`` turns into a ``MagnetRigidDipoleIntegrator``."""
     friction = dissipation.table_friction if dissipation else None
     damping = dissipation.contact_damping if dissipation else None
@@ -162,6 +162,7 @@ def integrator_xml(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0,
         "kappa": 3.5 / friction.mass if friction else 0.0,
         "dampingCoefficient": damping.coefficient if damping else 0.0,
         "contactDistance": damping.contact_distance if damping else 0.0,
+        "slowGroups": _group_mask(slow_groups) if slow_groups else 0, "slowInterval": int(slow_interval),
     }
     text = " ".join(f"{key}={quoteattr(repr(value) if isinstance(value, float) else str(value))}"
                     for key, value in attributes.items())
@@ -172,7 +173,7 @@ def integrator_xml(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0,
 
 def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0, groups=None,
                                    dissipation: Dissipation | None = None, distance_constraints=(),
-                                   constraint_tolerance=1e-10) -> openmm.Integrator:
+                                   constraint_tolerance=1e-10, slow_groups=(), slow_interval=1) -> openmm.Integrator:
     """The native rigid-dipole integrator (see the module docstring for the step), internal units.
 
     Parameters
@@ -202,6 +203,14 @@ def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False
         constraint force compressive); a Hertz contact on the same pair at ``d0 <= d`` exerts nothing.
     constraint_tolerance : float
         Relative tolerance of the constrained distances and of the removed normal relative velocity.
+    slow_groups, slow_interval : iterable of int, int
+        Multiple time stepping (impulse r-RESPA): the forces of ``slow_groups`` (e.g. the all-pairs dipole group)
+        are evaluated once every ``slow_interval`` = K steps and act as a kick ``(K h/2) F_slow`` at the start and
+        at the end of each cycle of K steps; the other integration groups (contact, gravity, ...) act every step.
+        Positions and velocities are those of the multiple-time-step scheme at every step, but the velocities
+        (hence the kinetic energy) are the cycle's synchronous ones only at multiples of K steps. Setting positions
+        through the Context restarts the cycle. K must stay well below the half period of the fastest motion the
+        slow forces drive (resonance), a few contact periods at most.
 
     Returns an ``openmm.Integrator`` (the base class in Python). Raises :class:`NativeBuildError` if the plugin
     is unavailable (see :func:`omm_magnets.native.native_available`).
@@ -222,10 +231,14 @@ def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False
                 (i, j, d))
     require(math.isfinite(constraint_tolerance) and 0 < constraint_tolerance < 1, "constraint_tolerance",
             "in (0, 1)", constraint_tolerance)
+    require(isinstance(slow_interval, numbers.Integral) and slow_interval >= 1, "slow_interval", "an integer >= 1",
+            slow_interval)
+    slow_groups = tuple(slow_groups)
+    _group_mask(slow_groups)
     load_plugin()
     return openmm.XmlSerializer.deserialize(
         integrator_xml(timestep, n_spheres, clamped, planar, drag_rate, groups, dissipation, distance_constraints,
-                       constraint_tolerance))
+                       constraint_tolerance, slow_groups, slow_interval))
 
 
 def ring_neighbour_constraints(n_spheres, distance):
@@ -233,14 +246,14 @@ def ring_neighbour_constraints(n_spheres, distance):
     return [(i, (i + 1) % n_spheres, float(distance)) for i in range(n_spheres)]
 
 
-def native_integrator_for_system(msys, dt: float, distance_constraints=(),
-                                 constraint_tolerance: float = 1e-10) -> openmm.Integrator:
+def native_integrator_for_system(msys, dt: float, distance_constraints=(), constraint_tolerance: float = 1e-10,
+                                 slow_groups=(), slow_interval: int = 1) -> openmm.Integrator:
     """The native integrator of a :class:`omm_magnets.engine.MagnetSystem`, time step ``dt`` in s.
 
     Reads the planar lock, clamps, drag, integration groups and the dissipative terms (table friction, restitution)
     from ``msys`` and its ``parameters``, with the same constants as :func:`omm_magnets.engine.build_magnet_system`
     gives the custom path's Rayleigh forces, so the two integrators run the same model. ``distance_constraints``
-    (mm) and ``constraint_tolerance`` go to :func:`native_rigid_dipole_integrator`.
+    (mm), ``constraint_tolerance``, ``slow_groups`` and ``slow_interval`` go to :func:`native_rigid_dipole_integrator`.
     """
     from omm_magnets import units
     from omm_magnets.restitution import damping_for_restitution
@@ -263,7 +276,7 @@ def native_integrator_for_system(msys, dt: float, distance_constraints=(),
     dissipation = Dissipation(friction, damping) if friction or damping else None
     return native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.assembly.clamped, msys.planar,
                                           msys.drag_rate, msys.conservative_groups, dissipation,
-                                          distance_constraints, constraint_tolerance)
+                                          distance_constraints, constraint_tolerance, slow_groups, slow_interval)
 
 
 def fastest_platform(n_spheres: int, threads: int | None = None) -> str:

@@ -19,7 +19,10 @@
  * Without dissipation the two half drifts are one full drift (as in the CustomIntegrator). With distance
  * constraints |x_j - x_i| = d between centres (optional; e.g. ring neighbours whose contacts never open) each drift
  * is followed by SHAKE along the pre-drift pair axes (velocities corrected alike) and the step ends with the RATTLE
- * velocity projection: still symplectic and second order, the contact no longer sets the time step. K is the per-component
+ * velocity projection: still symplectic and second order, the contact no longer sets the time step.
+ * Multiple time stepping (optional, impulse r-RESPA): the forces of the "slow" groups (e.g. the all-pairs dipoles)
+ * give a kick of (K h/2) F_slow at the start and the end of every cycle of K steps, the other groups drive each
+ * step as above; a step whose forces were invalidated (positions set) restarts the cycle. K is the per-component
  * kick mask: 0 for clamped spheres; with the planar lock centres move in x, y and omega turns about z only.
  * R(omega, t) m = m cos(w t) + (omega x m) sin(w t)/w + omega (omega.m)(1 - cos(w t))/w^2, w = |omega|.
  *
@@ -72,6 +75,8 @@ struct RigidDipoleSettings {
     // Rigid distance constraints |x_j - x_i| = d between centres (RATTLE), e.g. ring neighbours.
     std::vector<int> constraintFirst, constraintSecond;
     std::vector<double> constraintDistance;
+    // Multiple time stepping (impulse r-RESPA): the forces of these groups kick every slowInterval steps.
+    int slowGroups = 0, slowInterval = 1;
 };
 
 class MagnetRigidDipoleIntegrator;
@@ -335,10 +340,25 @@ public:
         const int n = settings.numSpheres;
         const bool dissipative = friction || damping;
         const double dragFactor = settings.dragRate != 0.0 ? std::exp(-settings.dragRate * dt) : 1.0;
+        const int slow = groups & settings.slowGroups, fast = groups & ~settings.slowGroups;
+        const bool mts = slow != 0;
+        const int interval = settings.slowInterval;
         for (int step = 0; step < steps; step++) {
             if (context.updateContextState())
                 forcesValid = false;
-            if (!forcesValid || groups != forceGroups) {
+            if (mts) {
+                if (!forcesValid || groups != forceGroups) {
+                    context.calcForcesAndEnergy(true, false, slow);
+                    slowForces = force;
+                    context.calcForcesAndEnergy(true, false, fast);
+                    savedForces = force;
+                    forceGroups = groups;
+                    forcesValid = true;
+                    phase = 0;                         // (re)start a cycle of slow kicks
+                }
+                if (phase == 0)
+                    halfKick(pos, vel, interval * dt, slowForces);
+            } else if (!forcesValid || groups != forceGroups) {
                 context.calcForcesAndEnergy(true, false, groups);
                 savedForces = force;
                 forceGroups = groups;
@@ -355,11 +375,17 @@ public:
                 if (dragFactor != 1.0)
                     applyDrag(vel, dragFactor);
             }
-            context.calcForcesAndEnergy(true, false, groups);
+            context.calcForcesAndEnergy(true, false, mts ? fast : groups);
             savedForces = force;
             forceGroups = groups;
             forcesValid = true;
             halfKick(pos, vel, dt);
+            if (mts && ++phase == interval) {
+                context.calcForcesAndEnergy(true, false, slow);
+                slowForces = force;
+                halfKick(pos, vel, interval * dt, slowForces);
+                phase = 0;
+            }
             if (!settings.constraintFirst.empty())
                 projectVelocities(pos, vel, tolerance);
             data->time += dt;
@@ -369,17 +395,22 @@ public:
 
 private:
     void halfKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt) const {
+        halfKick(pos, vel, dt, savedForces);
+    }
+
+    void halfKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt,
+                  const std::vector<Vec3>& forces) const {
         const int n = settings.numSpheres;
         const double half = 0.5 * dt;
         for (int i = 0; i < n; i++) {
             const Vec3& k = kick[i];
-            const Vec3& f = savedForces[i];
+            const Vec3& f = forces[i];
             for (int d = 0; d < 3; d++)
                 vel[i][d] = vel[i][d] + k[d] * half * f[d] / mass[i];
         }
         for (int i = n; i < 2 * n; i++) {
             const Vec3& k = kick[i];
-            const Vec3 torque = pos[i].cross(savedForces[i]);
+            const Vec3 torque = pos[i].cross(forces[i]);
             for (int d = 0; d < 3; d++)
                 vel[i][d] = vel[i][d] + k[d] * half * torque[d] / mass[i];
         }
@@ -613,6 +644,8 @@ private:
     std::vector<char> isClamped;
     bool friction = false, damping = false, forcesValid = false;
     int forceGroups = 0;
+    int phase = 0;                       // inner steps done in the current cycle of slow kicks
+    std::vector<Vec3> slowForces;
 };
 
 class MagnetIntegratorKernelFactory : public OpenMM::KernelFactory {
@@ -644,6 +677,8 @@ public:
         node.setDoubleProperty("kappa", s.kappa);
         node.setDoubleProperty("dampingCoefficient", s.dampingCoefficient);
         node.setDoubleProperty("contactDistance", s.contactDistance);
+        node.setIntProperty("slowGroups", s.slowGroups);
+        node.setIntProperty("slowInterval", s.slowInterval);
         OpenMM::SerializationNode& clamped = node.createChildNode("Clamped");
         for (int i : s.clamped)
             clamped.createChildNode("Sphere").setIntProperty("index", i);
@@ -665,6 +700,10 @@ public:
         s.kappa = node.getDoubleProperty("kappa", 0.0);
         s.dampingCoefficient = node.getDoubleProperty("dampingCoefficient", 0.0);
         s.contactDistance = node.getDoubleProperty("contactDistance", 0.0);
+        s.slowGroups = node.getIntProperty("slowGroups", 0);
+        s.slowInterval = node.getIntProperty("slowInterval", 1);
+        if (s.slowInterval < 1)
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: slowInterval must be >= 1");
         if (node.hasProperty("numSpheres"))
             for (const auto& child : node.getChildren())
                 if (child.getName() == "Clamped") {
