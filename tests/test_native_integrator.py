@@ -9,6 +9,7 @@ most like the round-off of the scheme itself over the steps taken.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import openmm
@@ -516,3 +517,57 @@ def test_mts_serialises_and_checks_input(plugin):
     assert 'slowInterval="5"' in xml and 'slowGroups="1"' in xml
     with pytest.raises(InputError, match="slow_interval"):
         native_rigid_dipole_integrator(1e-3, 3, slow_groups=(0,), slow_interval=0)
+
+
+PORTABLE_CHECK = r"""
+import sys, numpy as np, openmm
+sys.path.insert(0, sys.argv[1])
+import test_native_integrator as t
+from omm_magnets import forces
+from omm_magnets.native import native_contact_force, native_dipole_force
+rng = np.random.default_rng(7)
+n = 61                                   # all-pairs contact path, a ragged SIMD tail
+centres = np.cumsum(rng.uniform(1.8, 2.1, (n, 3)) * [1, 0.2, 0.1], axis=0)
+directions = rng.normal(size=(n, 3))
+positions = np.vstack([centres, directions / np.linalg.norm(directions, axis=1)[:, None]])
+def evaluate(force):
+    system = openmm.System()
+    for _ in range(2 * n):
+        system.addParticle(1.0)
+    system.addForce(force)
+    context = openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("Reference"))
+    context.setPositions(positions)
+    state = context.getState(getEnergy=True, getForces=True)
+    return state.getPotentialEnergy()._value, state.getForces(asNumpy=True)._value
+worst = 0.0
+for native, custom in ((native_dipole_force(n, 3.0), forces.dipole_force(n, 3.0)),
+                       (native_contact_force(n, 2.0, 5.0), forces.hertz_contact_force(n, 2.0, 5.0))):
+    (e1, f1), (e2, f2) = evaluate(native), evaluate(custom)
+    assert e2 != 0
+    worst = max(worst, abs(e1 - e2) / abs(e2), t.relative_difference(f1, f2))
+msys = t.table_friction_system(restitution=0.5, clamped=(2,))
+a, b = t.native_context(msys, 2e-6, "Reference"), t.custom_context(msys, 2e-6, "Reference")
+a.getIntegrator().step(300)
+b.getIntegrator().step(300)
+for x, y in zip(t.state_of(a, msys.n_spheres), t.state_of(b, msys.n_spheres)):
+    worst = max(worst, t.relative_difference(x, y))
+print(worst)
+"""
+
+
+def test_portable_kernels_without_avx512(plugin, tmp_path):
+    # OMM_MAGNETS_NO_AVX512 sends the dipole rows, the contact filter and the damping search through their
+    # portable paths (what a machine without AVX-512 runs): same closed forms, so the custom forces and the
+    # CustomIntegrator are matched to round-off (1e-12 for the forces as in test_native.py; the 300 dissipative
+    # steps stay far below 1e-9, as in the AVX-512 tests above).
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "portable.py"
+    script.write_text(PORTABLE_CHECK)
+    env = dict(os.environ, OMM_MAGNETS_NO_AVX512="1")
+    result = subprocess.run([sys.executable, str(script), str(Path(__file__).resolve().parent)], env=env,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert float(result.stdout.strip().splitlines()[-1]) < 1e-9

@@ -36,6 +36,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <map>
 #include <string>
 #include <typeinfo>
@@ -145,7 +146,7 @@ static inline void addPair(const std::vector<Vec3>& pos, const std::vector<char>
     }
 }
 
-static const bool HAS_AVX512_CONTACT = __builtin_cpu_supports("avx512f");
+static const bool HAS_AVX512_CONTACT = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
 
 /** The kernel for the CPU and Reference platforms (positions and forces of ReferencePlatform::PlatformData). */
 class CpuCalcMagnetHertzContactForceKernel : public CalcMagnetHertzContactForceKernel {

@@ -34,6 +34,7 @@
 #include <immintrin.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <map>
 #include <string>
 #include <typeinfo>
@@ -216,7 +217,8 @@ static double dipoleRowAvx512(int i, int n, const double* __restrict x, const do
     gx[i] += _mm512_reduce_add_pd(gxi); gy[i] += _mm512_reduce_add_pd(gyi); gz[i] += _mm512_reduce_add_pd(gzi);
     return _mm512_reduce_add_pd(energy);
 }
-static const bool HAS_AVX512 = __builtin_cpu_supports("avx512f");
+// OMM_MAGNETS_NO_AVX512 set (any value) forces the portable paths, so that they can be tested on an AVX-512 machine.
+static const bool HAS_AVX512 = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
 
 static inline double dipoleRow(int i, int n, const double* x, const double* y, const double* z, const double* mx,
                                const double* my, const double* mz, double* fx, double* fy, double* fz, double* gx,

@@ -53,6 +53,7 @@
 #include <immintrin.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <string>
 #include <typeinfo>
 #include <vector>
@@ -176,7 +177,7 @@ static inline Vec3 rotate(const Vec3& m, const Vec3& w, double h) {
     return m * c + w.cross(m) * s1 + w * w.dot(m) * s2;
 }
 
-static const bool HAS_AVX512_INTEGRATOR = __builtin_cpu_supports("avx512f");
+static const bool HAS_AVX512_INTEGRATOR = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
 
 /** The kernel for the CPU and Reference platforms (both keep positions, velocities and forces in
  *  ReferencePlatform::PlatformData, in double precision). */
