@@ -11,9 +11,11 @@ if sys.version_info >= (3, 11):
 else:                                      # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from .checkpoint import DEFAULT_CHECKPOINT_INTERVAL
 from .engine import DIPOLE_ENGINES, INTEGRATORS, PLATFORMS, PRECISIONS, EngineOptions
 from .errors import InputError
 from .units import DEFAULT_DENSITY
+from .validation import PHYSICAL_RANGES
 
 
 def bounded(kind=float, low=0.0, high=None, low_inclusive=False, unit=""):
@@ -22,7 +24,17 @@ def bounded(kind=float, low=0.0, high=None, low_inclusive=False, unit=""):
         try:
             value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a {kind.__name__}, got {text!r}") from None
+            value = None
+            if kind is int:                  # "1e3" is an integer written as a float
+                try:
+                    number = float(text)
+                except ValueError:
+                    number = None
+                if number is not None and math.isfinite(number) and number == int(number):
+                    value = int(number)
+            if value is None:
+                noun = "an integer" if kind is int else "a number"
+                raise argparse.ArgumentTypeError(f"must be {noun}, got {text!r}") from None
         ok = math.isfinite(value)
         if low is not None:
             ok = ok and (value >= low if low_inclusive else value > low)
@@ -38,17 +50,34 @@ def bounded(kind=float, low=0.0, high=None, low_inclusive=False, unit=""):
     return parse
 
 
+def physical(name: str):
+    """The ``bounded`` type of a physical quantity of :data:`~omm_magnets.validation.PHYSICAL_RANGES`."""
+    low, high, unit = PHYSICAL_RANGES[name]
+    return bounded(float, low, high, low_inclusive=True, unit=unit)
+
+
+def output_directory(text: str) -> Path:
+    """``--out``: a non-empty path (``""`` is not the working directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must be a directory name, got ''")
+    return Path(text)
+
+
 def add_sphere_arguments(parser, radius=3e-3, remanence=1.195, density=DEFAULT_DENSITY):
-    parser.add_argument("--radius", type=bounded(unit="m"), default=radius, help=f"sphere radius, m (default {radius})")
-    parser.add_argument("--remanence", type=bounded(unit="T"), default=remanence,
-                        help=f"remanent field B, T (default {remanence})")
-    parser.add_argument("--density", type=bounded(unit="kg/m^3"), default=density,
-                        help=f"density, kg/m^3 (default {density})")
+    ranges = {name: f"in [{low:g}, {high:g}] {unit}" for name, (low, high, unit) in PHYSICAL_RANGES.items()}
+    parser.add_argument("--radius", type=physical("radius"), default=radius,
+                        help=f"sphere radius, m, {ranges['radius']} (default {radius})")
+    parser.add_argument("--remanence", type=physical("remanence"), default=remanence,
+                        help=f"remanent field B, T, {ranges['remanence']} (default {remanence})")
+    parser.add_argument("--density", type=physical("density"), default=density,
+                        help=f"density, kg/m^3, {ranges['density']} (default {density})")
 
 
 def add_engine_arguments(parser, dt=1e-5, contact_stiffness=None, contact=True, dipole_engine=True) -> None:
     """``--dt``, ``--contact-stiffness`` (with ``contact``), ``--platform``, ``--precision``, ``--dipole-engine``."""
-    parser.add_argument("--dt", type=bounded(unit="s"), default=dt, help=f"time step, s (default {dt})")
+    low, high, unit = PHYSICAL_RANGES["dt"]
+    parser.add_argument("--dt", type=bounded(float, low, high, low_inclusive=True, unit=unit), default=dt,
+                        help=f"time step, s, in [{low:g}, {high:g}] (default {dt})")
     if contact:
         parser.add_argument("--contact-stiffness", type=bounded(unit="N/m^1.5"), default=contact_stiffness,
                             help="Hertz constant k of F = k delta^1.5, N/m^1.5 (default: NdFeB, about 4e9 for "
@@ -76,8 +105,19 @@ def add_output_arguments(parser, report_interval=True, pictures: str | None = No
     if pictures:
         parser.add_argument("--no-pictures", action="store_true", help=f"skip {pictures}")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing run in --out (it is moved aside, and put back if the new run fails "
+                             "before its first checkpoint)")
+    parser.add_argument("--out", type=output_directory, required=True, help="output directory")
+    parser.add_argument("--resume", metavar="DIR", default=None,
+                        help="continue the stopped run in DIR to its requested length, from its last checkpoint "
+                             "(its own options are read back from DIR; give no others)")
+    parser.add_argument("--checkpoint-interval", type=bounded(float, 0, unit="s"),
+                        default=DEFAULT_CHECKPOINT_INTERVAL,
+                        help=f"wall seconds between checkpoints (default {DEFAULT_CHECKPOINT_INTERVAL:g}; one is also "
+                             f"written at the end and on SIGINT/SIGTERM)")
+    parser.add_argument("--force", action="store_true",
+                        help="run even when the work estimate exceeds the limit (steps or projected wall time)")
 
 
 def engine_options(args) -> EngineOptions:
@@ -112,8 +152,9 @@ def config_tokens(parser: argparse.ArgumentParser, config: dict, source: str = "
     for key, value in config.items():
         dest = key.replace("-", "_")
         action = actions.get(dest)
-        if action is None or dest in ("help", "config", "out"):
-            known = ", ".join(sorted(d for d in actions if d not in ("help", "config", "out")))
+        skip = ("help", "config", "out", "resume")
+        if action is None or dest in skip:
+            known = ", ".join(sorted(d for d in actions if d not in skip))
             raise InputError(f"{source}: unknown key {key!r} (known: {known})")
         flag = action.option_strings[-1]
         if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):

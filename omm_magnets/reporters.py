@@ -169,7 +169,21 @@ class HDF5Reporter:
 
     @property
     def frames_written(self) -> int:
+        """Frames written by this reporter."""
         return self._frames_written
+
+    @property
+    def frames_on_disk(self) -> int:
+        """Frames in the file (a resumed run's earlier frames included)."""
+        return self._file.n_frames
+
+    @property
+    def is_open(self) -> bool:
+        return self._file.is_open
+
+    def record_status(self, status: dict) -> None:
+        """Record how the run ended in the file (``MagnetTrajectoryFile.run_status``) and flush."""
+        self._file.write_run_status(status)
 
     def __enter__(self):
         return self

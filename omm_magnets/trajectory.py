@@ -53,6 +53,8 @@ FORMAT_NAME = "omm-magnets-trajectory"
 FORMAT_VERSION = 1
 #: Root attribute that keeps the run's wall-clock timing, so a summary can be rebuilt from the file alone.
 TIMING_ATTRIBUTE = "run_timing"
+#: Root attribute that keeps how the run ended ("complete", "interrupted at step k", ...), JSON.
+STATUS_ATTRIBUTE = "run_status"
 
 #: Per-sphere vector datasets that may be present besides the required ``directions``.
 _OPTIONAL_VECTORS = ("velocities", "angular_velocities")
@@ -216,16 +218,24 @@ class MagnetTrajectoryFile:
             parent = os.path.dirname(os.path.abspath(self.path))
             if not os.path.isdir(parent):
                 raise InputError(f"directory {parent!r} of trajectory file {self.path!r} does not exist")
-        if exists and mode != "w" and not tables.is_hdf5_file(self.path):
-            raise InputError(f"{self.path!r} is not an HDF5 file")
         try:
+            if exists and mode != "w" and not tables.is_hdf5_file(self.path):
+                raise InputError(f"{self.path!r} is not an HDF5 file")
             self._handle = tables.open_file(self.path, mode=mode, filters=_ZLIB if compress else None)
-        except (ValueError, OSError) as error:   # e.g. still open for writing, here or in another process
-            raise InputError(f"cannot open trajectory file {self.path!r} with mode={mode!r}: {error}") from error
+        except (ValueError, OSError, tables.HDF5ExtError) as error:
+            # still open for writing (here or in another process), or damaged (a truncated copy)
+            if isinstance(error, InputError):
+                raise
+            first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise InputError(f"cannot open trajectory file {self.path!r} with mode={mode!r}: {first}") from None
         self._has_header = self._format_attr() is not None
         if exists and mode != "w" and not self._has_header:
             self.close()
             raise InputError(f"{self.path!r} is not an omm-magnets trajectory (no {FORMAT_NAME!r} format attribute)")
+        if self._has_header and mode == "a":
+            lengths = self._frame_counts()
+            if len(set(lengths.values())) > 1:       # a write cut off between datasets: keep whole frames only
+                self.truncate(min(lengths.values()))
 
     # ------------------------------------------------------------------ context manager and lifetime
     def __enter__(self):
@@ -373,10 +383,47 @@ class MagnetTrajectoryFile:
         return float(self._handle.root.time[-1]) * OMM_TIME
 
     @property
+    def run_status(self) -> dict | None:
+        """How the run ended (``status``: "complete", "stopped_early", "interrupted"; ``step``; ``message``)."""
+        self._require_header()
+        attrs = self._handle.root._v_attrs
+        return json.loads(attrs[STATUS_ATTRIBUTE]) if STATUS_ATTRIBUTE in attrs._v_attrnames else None
+
+    def write_run_status(self, status: dict) -> None:
+        """Record how the run ended (JSON-serialisable dict) beside the header."""
+        self._require_header()
+        self._require_mode(("w", "a"), "write to")
+        self._handle.root._v_attrs[STATUS_ATTRIBUTE] = _parameters_to_json(status)
+        self._handle.flush()
+
+    def _frame_nodes(self) -> list:
+        """Every per-frame dataset of the file."""
+        handle = self._handle
+        nodes = [handle.get_node("/", name) for name in ("coordinates", "time", "positions", "directions")
+                 + _OPTIONAL_VECTORS + ("step",) if f"/{name}" in handle]
+        return nodes + [handle.get_node("/energies", name) for name in self.energy_names]
+
+    def _frame_counts(self) -> dict:
+        return {node._v_pathname: int(node.shape[0]) for node in self._frame_nodes()}
+
+    def truncate(self, n_frames: int) -> None:
+        """Keep the first ``n_frames`` frames of every dataset (a resumed run drops frames after its checkpoint)."""
+        self._require_header()
+        self._require_mode(("w", "a"), "truncate")
+        if not (isinstance(n_frames, (int, np.integer)) and n_frames >= 0):
+            raise InputError(f"n_frames must be an integer >= 0, got {n_frames!r}")
+        for node in self._frame_nodes():
+            if node.shape[0] > n_frames:
+                node.truncate(int(n_frames))
+        self._handle.flush()
+
+    @property
     def n_frames(self) -> int:
+        """Frames held by every dataset (a file cut off mid-frame counts its whole frames only)."""
         if not self._has_header:
             return 0
-        return int(self._require_open().root.coordinates.shape[0])
+        self._require_open()
+        return min(self._frame_counts().values())
 
     def __len__(self) -> int:
         return self.n_frames
@@ -443,13 +490,21 @@ class MagnetTrajectoryFile:
             self._create_optional_nodes(columns, energy_columns)
         self._check_same_quantities(columns, energy_columns)
 
-        handle.root.coordinates.append((positions / OMM_LENGTH).astype(np.float32))
-        handle.root.time.append(columns.pop("time") / OMM_TIME)
-        for name, array in columns.items():
-            handle.get_node("/", name).append(array)
-        for name, array in energy_columns.items():
-            handle.get_node("/energies", name).append(array)
-        handle.flush()
+        before = self.n_frames
+        try:                                   # a frame goes to every dataset or to none
+            handle.root.coordinates.append((positions / OMM_LENGTH).astype(np.float32))
+            handle.root.time.append(columns.pop("time") / OMM_TIME)
+            for name, array in columns.items():
+                handle.get_node("/", name).append(array)
+            for name, array in energy_columns.items():
+                handle.get_node("/energies", name).append(array)
+            handle.flush()
+        except BaseException:
+            for node in self._frame_nodes():
+                if node.shape[0] > before:
+                    node.truncate(before)
+            handle.flush()
+            raise
 
     def _create_optional_nodes(self, columns: dict, energy_columns: dict) -> None:
         handle = self._handle
@@ -487,6 +542,8 @@ class MagnetTrajectoryFile:
         self._require_header()
         if not (isinstance(stride, (int, np.integer)) and stride >= 1):
             raise InputError(f"stride must be an integer >= 1, got {stride!r}")
+        whole = self.n_frames                 # a file cut off mid-frame reads its whole frames only
+        stop = whole if stop is None else min(stop, whole)
         frames = slice(start, stop, int(stride))
 
         def optional(name):

@@ -8,7 +8,7 @@ import numbers
 
 import numpy as np
 
-from .errors import require
+from .errors import InputError, require
 
 
 def _is_real(value) -> bool:
@@ -61,3 +61,94 @@ def one_of(name: str, value, allowed) -> str:
     """``value``, which must be one of ``allowed``."""
     require(value in allowed, name, f"one of {', '.join(map(str, allowed))}", value)
     return value
+
+
+# ---------------------------------------------------------------------------------------------- physical ranges
+#: name -> (low, high, unit): the ranges every entry point accepts (inclusive). Reasons: a radius from a
+#: micrometre bead to a metre-size magnet; a remanence up to 2 T, above every permanent magnet (NdFeB reaches
+#: about 1.5 T); a density from foams (100 kg/m^3) to beyond tungsten (19300 kg/m^3); a time step from 1e-12 s
+#: (below it no run of even one simulated microsecond finishes) to 1 s.
+PHYSICAL_RANGES = {
+    "radius": (1e-6, 1.0, "m"),
+    "remanence": (1e-3, 2.0, "T"),
+    "density": (100.0, 3e4, "kg/m^3"),
+    "dt": (1e-12, 1.0, "s"),
+}
+#: An explicit step of a viscous drag ``dv/dt = -gamma v`` is stable and accurate only for ``gamma dt`` well
+#: below 1 (at 2 the velocity changes sign every step); this is the largest ``gamma dt`` accepted.
+MAX_DAMPING_STEP = 0.5
+#: Most steps one run may take without ``--force`` and the projected wall time it may need (12 h).
+MAX_STEPS = 10**9
+MAX_WALL_SECONDS = 12 * 3600.0
+#: Cost model of one step on CPU, s: a fixed part (the Python loop, reporters, integrator kernels) and all-pairs
+#: dipoles. Measured on this project's 2-core machine: ring N = 12 about 2e-5 s a step; the pair term from the
+#: native kernel's pairs/s in docs/native_integrator.md (order 1e8 pairs/s: 1e-8 s a pair). Conservative by a
+#: factor of a few; it only decides when to ask for --force.
+STEP_SECONDS_FIXED = 2e-5
+STEP_SECONDS_PER_PAIR = 1e-8
+#: Bytes a sphere pair may need at most in an all-pairs analysis or system (a few N x N float64 arrays).
+BYTES_PER_PAIR = 3 * 8
+
+
+def in_range(name: str, value, low: float, high: float, unit: str = "") -> float:
+    """``value`` as a float, which must be finite and in ``[low, high]``."""
+    require(_is_real(value) and math.isfinite(value) and low <= value <= high, name,
+            f"in [{low:g}, {high:g}]{_unit(unit)}", value)
+    return float(value)
+
+
+def physical(name: str, value, option: str | None = None) -> float:
+    """``value`` checked against :data:`PHYSICAL_RANGES` ``[name]``; the message names ``option`` (or ``name``)."""
+    low, high, unit = PHYSICAL_RANGES[name]
+    return in_range(option or name, value, low, high, unit)
+
+
+def damping_rate(name: str, rate, dt: float) -> float:
+    """A viscous damping rate (1/s) that the time step resolves: ``0 <= rate <= MAX_DAMPING_STEP / dt``."""
+    high = MAX_DAMPING_STEP / dt
+    require(_is_real(rate) and math.isfinite(rate) and 0 <= rate <= high, name,
+            f"in [0, {high:.3g}] 1/s (at most {MAX_DAMPING_STEP} / dt for dt = {dt:g} s)", rate)
+    return float(rate)
+
+
+def report_interval(name: str, interval, n_steps: int) -> int:
+    """Steps between frames: an integer in ``[1, n_steps]`` (a run needs a frame beside the initial one)."""
+    require(isinstance(interval, numbers.Integral) and 1 <= interval <= n_steps, name,
+            f"an integer in [1, {n_steps}] (the run's steps)", interval)
+    return int(interval)
+
+
+def projected_seconds(n_steps: int, n_spheres: int) -> float:
+    """Projected wall time of ``n_steps`` steps of ``n_spheres`` spheres on CPU, s (see the cost model above)."""
+    return n_steps * (STEP_SECONDS_FIXED + STEP_SECONDS_PER_PAIR * n_spheres * (n_spheres - 1) / 2)
+
+
+def work(name: str, n_steps: int, n_spheres: int, dt: float, force: bool = False) -> float:
+    """Refuse a run beyond :data:`MAX_STEPS` steps or :data:`MAX_WALL_SECONDS` projected unless ``force``;
+    the message names ``name`` (the option that sets the length), the steps and the projected time."""
+    seconds = projected_seconds(n_steps, n_spheres)
+    if not force and (n_steps > MAX_STEPS or seconds > MAX_WALL_SECONDS):
+        raise InputError(f"{name}: the run needs {n_steps:.3g} steps of dt = {dt:g} s for {n_spheres} spheres, "
+                         f"projected {seconds / 3600:.3g} h of wall time; the limit is {MAX_STEPS:.0e} steps and "
+                         f"{MAX_WALL_SECONDS / 3600:g} h: shorten the run, raise --dt, or pass --force")
+    return seconds
+
+
+def sphere_count(name: str, n, memory_bytes: int | None = None) -> int:
+    """A number of spheres the memory can hold: ``BYTES_PER_PAIR n^2`` within half the physical memory."""
+    if memory_bytes is None:
+        memory_bytes = physical_memory()
+    high = max(2, int(math.sqrt(memory_bytes / 2 / BYTES_PER_PAIR)))
+    require(isinstance(n, numbers.Integral) and not isinstance(n, bool) and 1 <= n <= high, name,
+            f"an integer in [1, {high}] (all-pairs arrays of N^2 x {BYTES_PER_PAIR} bytes in half of this "
+            f"machine's {memory_bytes / 2**30:.0f} GiB)", n)
+    return int(n)
+
+
+def physical_memory() -> int:
+    """This machine's physical memory, bytes (16 GiB when the system does not say)."""
+    try:
+        import os
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 16 * 2**30
