@@ -30,7 +30,8 @@ Each compression step is an exact constrained energy minimisation in the plane:
 * a Newton method on the Karush-Kuhn-Tucker system with the exact Hessian (hyper-dual numbers,
   :func:`omm_magnets.theory.buckling.column_derivatives`) and an active set of touching pairs, started from a
   linear extrapolation of the two previous steps; where Newton cannot continue (a fold of the branch, a new
-  contact) ``scipy``'s SLSQP minimises from the last state, which is the jump the real chain makes.
+  contact) a shifted-Newton descent on the constraint set goes downhill from the last state to the next
+  minimum, which is the jump (snap) the real chain makes.
 
 Why minimisation: the figure is a sequence of equilibria, and minimisation gives each one exactly (rigid contacts,
 no kinetic energy, no rate dependence, no contact softening), and it gives the end force exactly as the
@@ -50,13 +51,13 @@ balance every free sphere), and the tests check the two against each other and a
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.errors import InputError, require
@@ -83,8 +84,6 @@ DEFAULT_STEP = 0.01
 KKT_TOLERANCE = 1e-11
 #: A non-neighbour pair whose centres are closer than 2a (1 + CONTACT_TOLERANCE) counts as touching.
 CONTACT_TOLERANCE = 1e-9
-#: Pairs within this gap (a) of contact are constrained in a descent (SLSQP) step.
-NEAR_GAP = 1.0
 
 
 # ------------------------------------------------------------------------------------------------ the model
@@ -241,6 +240,40 @@ class ChainModel:
         return dist - 2.0, jac, hess
 
 
+class SpringChainModel(ChainModel):
+    r"""The discrete elastica: the same rigid bonds and contacts, no dipoles, angular springs at the joints.
+
+    ``E = (kappa/2) [theta_1^2 + sum_l (theta_{l+1} - theta_l)^2 + theta_{N-1}^2]`` with ``kappa = K / 2a``
+    (joints at the free spheres and at both clamps, whose tangents are held along ``x``). The ``phi`` coordinates
+    are tied to the local tangent, ``(kappa/2) sum_k (phi_k - (theta_k + theta_{k+1})/2)^2``, which is zero at
+    every equilibrium and keeps the Hessian regular. It isolates discreteness and the clamps' geometry: its shape
+    differs from the continuous elastica's by those alone (the shape does not depend on ``K``).
+    """
+
+    def __init__(self, n: int, stiffness: float = K_EFF_NATURAL):
+        super().__init__(n, None)
+        nb = n - 1
+        difference = np.zeros((nb + 1, nb))
+        difference[np.arange(nb), np.arange(nb)] = 1.0
+        difference[np.arange(1, nb + 1), np.arange(nb)] = -1.0          # rows: theta_1, theta_2 - theta_1, ...
+        tie = np.zeros((n - 2, 2 * n - 3))
+        for k in range(n - 2):
+            tie[k, k] = tie[k, k + 1] = -0.5
+            tie[k, nb + k] = 1.0
+        full = np.zeros((nb + 1, 2 * n - 3))
+        full[:, :nb] = difference
+        kappa = stiffness / 2.0
+        self._quadratic = kappa * (full.T @ full + tie.T @ tie)
+
+    def energy_gradient(self, q):
+        q = np.asarray(q, float)
+        grad = self._quadratic @ q
+        return 0.5 * float(q @ grad), grad
+
+    def hessian(self, q):
+        return self._quadratic.copy()
+
+
 @dataclass
 class Equilibrium:
     """One converged step of the path (natural units).
@@ -249,7 +282,8 @@ class Equilibrium:
     compressive positive), the clamp's multiplier; ``transverse_force``: the clamp's ``y`` multiplier (E0/a);
     ``contacts``: touching non-neighbour pairs ``(i, j)`` and their contact forces (E0/a);
     ``lowest_eigenvalue``: of the Hessian of the Lagrangian on the constraints' tangent space (> 0: a strict
-    local minimum); ``method``: ``"newton"`` or ``"jump"`` (SLSQP from the previous state).
+    local minimum); ``method``: ``"newton"`` or ``"jump"`` (descent from the previous state, see
+    :meth:`QuasiStaticSolver.minimise`).
     """
 
     compression: float
@@ -338,32 +372,75 @@ class QuasiStaticSolver:
         z = _null_space(jac)
         return float(np.linalg.eigvalsh(z.T @ self._lagrangian_hessian(q, lam, active) @ z)[0])
 
-    def minimise(self, q, separation):
-        """SLSQP from ``q`` with the clamp and the non-neighbour gaps as constraints; returns ``q``.
+    def _project(self, q, separation, active, iterations=30):
+        """Gauss-Newton (minimum-norm steps) onto the clamp and the active contacts; None if it fails."""
+        model = self.model
+        for _ in range(iterations):
+            value, jac = model.clamp(q, separation)
+            if len(active):
+                gval, gjac, _ = model.gap_derivatives(q, active)
+                value, jac = np.concatenate([value, gval]), np.vstack([jac, gjac])
+            if np.abs(value).max() < 1e-13:
+                return q
+            try:
+                q = q - jac.T @ np.linalg.solve(jac @ jac.T, value)
+            except np.linalg.LinAlgError:
+                return None
+        return q if np.abs(value).max() < 1e-10 else None
 
-        Only pairs within :data:`NEAR_GAP` of contact at the start are constrained (the rest cannot close in one
-        descent); any other pair found overlapping at the end is added and the descent repeated. The objective is
-        the energy above the start's: SLSQP stops on an absolute change (1e-12 E0 here, far above the rounding of
-        E ~ 1e-14 E0), and Newton then polishes the result to the KKT tolerance.
+    def minimise(self, q, separation, active=(), max_iterations=400):
+        """Descend in energy from ``q`` on the constraint set: returns ``(q, active)`` near a local minimum.
+
+        A Levenberg-Marquardt-shifted Newton method on the tangent space of the clamp and the touching pairs: the
+        shift keeps every step downhill and no longer than 0.05 rad; after each step the state is projected back
+        onto the constraints. A pair that a step would push into overlap becomes a contact (projected to touch);
+        a contact whose multiplier pulls is released. Only accepted steps that lower the energy are taken, so the
+        descent follows the chain's own way down after a fold (the snap of the real chain, without inertia).
+        Newton then polishes the result to the KKT tolerance.
         """
         model = self.model
-        reference = model.energy(q)
-        start = np.asarray(q, float)
-        pairs = np.flatnonzero(model.gaps(start) < NEAR_GAP)
-        for _ in range(len(model.contact_pairs)):
-            constraints = [{"type": "eq", "fun": lambda x: model.clamp(x, separation)[0],
-                            "jac": lambda x: model.clamp(x, separation)[1]}]
-            if len(pairs):
-                constraints.append({"type": "ineq", "fun": lambda x, p=pairs: model.gaps(x, p),
-                                    "jac": lambda x, p=pairs: model.gap_derivatives(x, p)[1]})
-            result = scipy.optimize.minimize(lambda x: (lambda e, g: (e - reference, g))(*model.energy_gradient(x)),
-                                             start, jac=True, method="SLSQP", constraints=constraints,
-                                             options={"ftol": 1e-12, "maxiter": 1000})
-            overlapping = np.setdiff1d(np.flatnonzero(model.gaps(result.x) < -CONTACT_TOLERANCE), pairs)
-            if not len(overlapping):
-                return result.x
-            pairs = np.union1d(pairs, overlapping)
-        return result.x
+        active = np.array(sorted(active), dtype=int)
+        q = self._project(np.asarray(q, float), separation, active)
+        if q is None:
+            raise InputError("compression: cannot meet the clamp constraint from the previous state")
+        energy, shift = model.energy(q), None
+        for _ in range(max_iterations):
+            lam = self.multipliers(q, separation, active)
+            pulling = active[lam[2:] < 0]
+            if len(pulling):
+                active = np.setdiff1d(active, pulling[np.argmin(lam[2:][lam[2:] < 0])])
+                continue
+            jac = model.clamp(q, separation)[1]
+            if len(active):
+                jac = np.vstack([jac, model.gap_derivatives(q, active)[1]])
+            z = _null_space(jac)
+            grad = z.T @ model.energy_gradient(q)[1]
+            hess = z.T @ self._lagrangian_hessian(q, lam, active) @ z
+            values = np.linalg.eigvalsh(hess)
+            if np.abs(grad).max() < 1e-9 and values[0] > 0:
+                break
+            scale = np.abs(values).max()
+            shift = max(0.0, -values[0]) + 1e-6 * scale if shift is None else max(shift, -values[0] + 1e-6 * scale)
+            for _attempt in range(60):
+                step = z @ np.linalg.solve(hess + shift * np.eye(len(hess)), -grad)
+                if np.abs(step).max() > 0.05:
+                    shift *= 4.0
+                    continue
+                trial_active = active
+                trial = self._project(q + step, separation, trial_active)
+                if trial is not None:
+                    overlapping = np.setdiff1d(np.flatnonzero(model.gaps(trial) < -CONTACT_TOLERANCE), active)
+                    if len(overlapping):
+                        trial_active = np.union1d(active, overlapping)
+                        trial = self._project(q + step, separation, trial_active)
+                if trial is not None and model.energy(trial) < energy:
+                    q, active, energy = trial, trial_active, model.energy(trial)
+                    shift *= 0.25
+                    break
+                shift = 4.0 * shift + 1e-6 * scale
+            else:
+                break
+        return q, active
 
     def multipliers(self, q, separation, active):
         """Least-squares multipliers of the active constraints at ``q``: ``grad E = J^T lam``."""
@@ -388,8 +465,7 @@ class QuasiStaticSolver:
                 # No nearby minimum on this active set: the branch ends (a fold or a new contact). Minimise from
                 # the last state; the new active set is what touches there.
                 method = "jump"
-                q_guess = self.minimise(q_guess, separation)
-                active = np.flatnonzero(model.gaps(q_guess) < 1e-7)
+                q_guess, active = self.minimise(q_guess, separation, active)
                 lam_guess = self.multipliers(q_guess, separation, active)
                 found = self.newton(q_guess, lam_guess, separation, active)
                 if found is None:
@@ -425,14 +501,15 @@ def path_compressions(targets, perturbation: float = DEFAULT_PERTURBATION, step:
 
 
 def quasi_static_path(n: int, compressions, perturbation: float = DEFAULT_PERTURBATION, step: float = DEFAULT_STEP,
-                      pair_range: int | None = None, start=None, callback=None) -> list:
+                      pair_range: int | None = None, start=None, callback=None, model: ChainModel | None = None
+                      ) -> list:
     """Equilibria of the clamped chain along the path to ``max(compressions)`` (list of :class:`Equilibrium`).
 
     ``start``: the out-of-line start ``q`` (default: the straight chain tilted along the first symmetric mode,
     ``theta_l = perturbation sin(2 pi l / n)``, dipoles along ``x``); its shortening sets the first step.
-    ``callback(equilibrium)`` sees every step.
+    ``callback(equilibrium)`` sees every step. ``model`` replaces the dipolar chain (e.g. :class:`SpringChainModel`).
     """
-    model = ChainModel(n, pair_range)
+    model = ChainModel(n, pair_range) if model is None else model
     solver = QuasiStaticSolver(model)
     bonds = np.arange(1, n)
     if start is None:
@@ -474,6 +551,12 @@ def euler_load(n: int, pair_range: int | None = None):
 
 
 # ------------------------------------------------------------------------------------------------ the scene
+@functools.lru_cache(maxsize=16)
+def _elastica_shapes(compressions: tuple, n_points: int) -> tuple:
+    """The elastica at ``compressions`` (solved once per set: a run asks for it from theory, analysis and plots)."""
+    return tuple(clamped_elastica(list(compressions), n_points=n_points))
+
+
 @dataclass(frozen=True)
 class ConfinementScene(Scene):
     """A chain of ``n`` spheres clamped at both ends and compressed by ``dL`` (paper figure 1).
@@ -586,7 +669,7 @@ class ConfinementScene(Scene):
         and ``P L^2 / K``) and the shape in the chain's frame (m; from ``(-a, 0)`` to ``(D + a, 0)``)."""
         stiffness = K_EFF_NATURAL * self.units.force * self.radius**2        # B^2 a^4 / mu0, N m^2
         out = []
-        for shape in clamped_elastica(self.compressions, n_points=n_points):
+        for shape in _elastica_shapes(self.compressions, n_points):
             out.append({"compression": shape.compression, "force_PL2_over_K": shape.force,
                         "end_force_N": shape.force * stiffness / self.length**2,
                         "s_m": shape.s * self.length, "x_m": shape.x * self.length - self.radius,
@@ -609,3 +692,30 @@ class ConfinementScene(Scene):
             "elastica": [{"compression": e["compression"], "elastica_end_force_N": e["end_force_N"],
                           "elastica_force_PL2_over_K": e["force_PL2_over_K"]} for e in self.elastica()],
         }
+
+
+def locate_fold(n: int, q, compression: float, upper: float, active=(), pair_range: int | None = None,
+                tolerance: float = 1e-6) -> tuple:
+    """Where the branch through the equilibrium ``q`` at ``compression`` ends below ``upper`` (dL / 2aN).
+
+    Bisection on the compression: a compression is on the branch when Newton, continued from the last state on it,
+    converges with the same contacts, no new overlap and a positive lowest eigenvalue. Returns ``(last on the
+    branch, first beyond, q there, lowest eigenvalue there, smallest non-neighbour gap there (a))``.
+    """
+    model = ChainModel(n, pair_range)
+    solver = QuasiStaticSolver(model)
+    active = np.array(sorted(active), dtype=int)
+    low, high, q_low = float(compression), float(upper), np.asarray(q, float)
+    lam_low = solver.multipliers(q_low, 2.0 * (n - 1) - 2.0 * n * low, active)
+    while high - low > tolerance:
+        mid = 0.5 * (low + high)
+        found = solver.newton(q_low, lam_low, 2.0 * (n - 1) - 2.0 * n * mid, active)
+        ok = (found is not None and solver.lowest_eigenvalue(found[0], found[1], active) > 0
+              and not len(np.setdiff1d(np.flatnonzero(model.gaps(found[0]) < -CONTACT_TOLERANCE), active))
+              and np.all(found[1][2:] >= 0))
+        if ok:
+            low, q_low, lam_low = mid, found[0], found[1]
+        else:
+            high = mid
+    others = np.setdiff1d(np.arange(len(model.contact_pairs)), active)
+    return low, high, q_low, solver.lowest_eigenvalue(q_low, lam_low, active), float(model.gaps(q_low, others).min())

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from omm_magnets.errors import InputError
-from omm_magnets.theory.elastica import EULER_CLAMPED, clamped_elastica, clamped_elastica_exact
+from omm_magnets.theory.elastica import (EULER_CLAMPED, MAX_COMPRESSION, clamped_elastica, clamped_elastica_exact,
+                                         nearest_approach, self_contact_compression)
 
 COMPRESSIONS = (0.19, 0.56, 0.68, 0.80)   # figure 1 of the paper
 
@@ -48,3 +49,21 @@ def test_bad_compression_names_the_parameter():
     for bad in (0.0, -0.1, 0.95, math.nan):
         with pytest.raises(InputError, match="compression"):
             clamped_elastica([bad])
+
+
+def test_nearest_approach_of_the_loop():
+    # Points less than 0.25 L apart along the rod are excluded (their chords are ~0.2 L on this curve). At
+    # dL/L = 0.5 the neck is wide open, so the minimum is such a chord; just below MAX_COMPRESSION the loop of a
+    # thin rod has nearly closed (the neck is ~(MAX_COMPRESSION - c)^(1/2)-narrow: 5.5e-5 L at 1e-3 below).
+    assert nearest_approach(0.5, 0.25) > 0.15
+    assert nearest_approach(MAX_COMPRESSION - 1e-3, 0.25) < 1e-3
+
+
+@pytest.mark.slow
+def test_self_contact_compression_of_a_thick_rod():
+    # A rod as thick as the chain of figure 1 (2a / L = 1/25) first touches itself near dL/L = 0.80; a thinner rod
+    # later, towards MAX_COMPRESSION. At the returned compression the nearest approach is the thickness.
+    thick = self_contact_compression(0.04)
+    thin = self_contact_compression(0.005)
+    assert 0.7 < thick < thin < MAX_COMPRESSION
+    assert nearest_approach(thick, 0.08) == pytest.approx(0.04, abs=1e-4)

@@ -102,3 +102,79 @@ def clamped_elastica(compressions, n_points: int = 201, tol: float = 1e-8, step:
             values = solution.sol(grid)
             shapes.append(ElasticaShape(grid, values[2], values[3], values[0], float(p[0]), current))
     return shapes
+
+
+def _continued(compressions, n_points, tol, step=0.05, start=None):
+    """Solutions (``solve_bvp`` objects) along the first symmetric mode at increasing ``compressions``.
+
+    ``start``: ``(compression, solution)`` to continue from (default: the linear mode at ``min(c, 0.01)``).
+    """
+    targets = sorted(float(c) for c in compressions)
+    if start is None:
+        c0 = min(targets[0], 0.01)
+        s = np.linspace(0.0, 1.0, n_points)
+        amplitude = 2.0 * math.sqrt(c0)
+        y = np.vstack([amplitude * np.sin(2 * math.pi * s), 2 * math.pi * amplitude * np.cos(2 * math.pi * s),
+                       s * (1 - c0), amplitude / (2 * math.pi) * (1 - np.cos(2 * math.pi * s))])
+        p = np.array([EULER_CLAMPED, 0.0])
+    else:
+        c0, solution = start
+        s, y, p = solution.x, solution.y, solution.p
+    path = sorted({round(c, 12) for c in np.arange(c0, targets[-1], step)} | set(targets))
+    out = {}
+    for c in path:
+        solution = _solve(c, s, y, p, tol)
+        s, y, p = solution.x, solution.y, solution.p
+        if c in targets:
+            out[c] = solution
+    return [out[c] for c in targets]
+
+
+def nearest_approach(compression_or_solution, exclude: float, n_points: int = 2001, tol: float = 1e-8) -> float:
+    """Smallest distance (units of ``L``) between two points of the rod more than ``exclude`` apart along it.
+
+    ``compression_or_solution``: ``dL / L`` (solved here) or a ``solve_bvp`` solution of the first mode. Points
+    close along the rod are always close in space (the chord of an arc ``exclude`` is nearly ``exclude``), so
+    ``exclude`` must exceed the distance looked for.
+    """
+    solution = compression_or_solution
+    if not hasattr(solution, "sol"):
+        solution = _continued([float(compression_or_solution)], 201, tol)[0]
+    s = np.linspace(0.0, 1.0, n_points)
+    values = solution.sol(s)
+    points = np.stack([values[2], values[3]], axis=1)
+    distance = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    apart = np.abs(s[:, None] - s[None, :]) > exclude
+    return float(distance[apart].min())
+
+
+def self_contact_compression(thickness: float, exclude: float | None = None, tolerance: float = 1e-6,
+                             tol: float = 1e-8) -> float:
+    """End shortening ``dL / L`` at which a rod of diameter ``thickness`` (units of ``L``) first touches itself.
+
+    The first symmetric mode closes a loop as it is compressed; contact is the first compression where two points
+    more than ``exclude`` apart along the rod (default ``2 thickness``: beyond the next neighbour of a chain of
+    spheres of that diameter) come within ``thickness``. Found by a scan in steps of 0.01 along the branch, then
+    bisection, each solve continued from the last one below contact.
+    """
+    require(0 < thickness < 0.5, "thickness", "a rod diameter over its length in (0, 0.5)", thickness)
+    exclude = 2.0 * thickness if exclude is None else exclude
+    grid = [round(c, 12) for c in np.arange(0.05, MAX_COMPRESSION, 0.01)]
+    solutions = _continued(grid, 201, tol, step=0.01)
+    below = None
+    for c, solution in zip(grid, solutions):
+        if nearest_approach(solution, exclude) <= thickness:
+            break
+        below = (c, solution)
+    else:
+        return math.nan
+    require(below is not None, "thickness", "thin enough that the rod is free of contact at dL/L = 0.05", thickness)
+    low, high = below[0], c
+    while high - low > tolerance:
+        mid = 0.5 * (low + high)
+        solution = _continued([mid], 201, tol, start=below)[0]
+        if nearest_approach(solution, exclude) <= thickness:
+            high = mid
+        else:
+            low, below = mid, (mid, solution)
+    return 0.5 * (low + high)
