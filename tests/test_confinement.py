@@ -107,6 +107,7 @@ def test_nearest_neighbour_chain_tends_to_its_continuum_euler_load():
     # The full chain at N = 25 (paper's figure 1): its Euler load is 3.20 % above 4 pi^2 K_eff / L^2. That is the
     # measured finite-N difference (docs/confinement.md: end stiffening as above, against the non-local pairs'
     # deficit, which wins for N >~ 45); checked here against the minimiser's own force below, not widened.
+    # The number is deterministic to ~1e-12; the 5e-5 is the rounding of the quoted 1.0320.
     p_c, mode = euler_load(N)
     assert p_c / (4 * math.pi**2 * K_EFF_NATURAL / (2 * N) ** 2) == pytest.approx(1.0320, abs=5e-5)
     np.testing.assert_allclose(mode, -mode[::-1], atol=1e-10)        # theta odd about the middle: y symmetric
