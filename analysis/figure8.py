@@ -60,11 +60,11 @@ def record_of(summary: dict) -> dict:
     r = summary["results"]
     return {"n": scene["n"], "radius": scene["radius"], "dissipation": scene["dissipation"],
             "contact_model": scene.get("contact_model", "full"), "youngs_modulus": scene["youngs_modulus"],
-            "straight": scene["straight"], "rolled": r["rolled"], "v2_scaled": r["v2_scaled"],
+            "straight": scene["straight"], "seed": scene["seed"], "rolled": r["rolled"], "v2_scaled": r["v2_scaled"],
             "v2_scaled_error": r["v2_scaled_error"], "v_inf_m_s": r["v_inf_m_s"],
             "v_inf_error_m_s": r["v_inf_error_m_s"], "fraction_wound": r["fraction_wound"], "ending": r["ending"],
-            "duration_s": summary["duration_s"], "wall_seconds": summary["timing"]["wall_seconds"],
-            "steps_per_second": summary["timing"]["steps_per_second"]}
+            "duration_s": summary["duration_s"], "wall_seconds": (summary.get("timing") or {}).get("wall_seconds"),
+            "steps_per_second": (summary.get("timing") or {}).get("steps_per_second")}
 
 
 def collect(directories) -> list:
@@ -89,16 +89,19 @@ def figure(records, path) -> None:
     ax.plot(ns**-2.0, 0.5 * exact, "g--", lw=1, label="exact, inelastic capture (v^2 / 2)")
     markers, seen = {}, set()
     for record in records:
-        key = (record["radius"], record["dissipation"], record.get("contact_model", "full"))
-        style = markers.setdefault(key, "osD^v"[len(markers) % 5])
+        turns = round(record.get("seed", 3 * record["n"]) / record["n"])
+        key = (record["radius"], record["dissipation"], record.get("contact_model", "full"), turns,
+               record["youngs_modulus"])
+        style = markers.setdefault(key, "osD^v<>p"[len(markers) % 8])
         rolled = record["rolled"] and record["v2_scaled"] is not None
         model = (f"{record.get('contact_model', 'full')} contact model" if record["dissipation"]
                  else "no dissipation")
-        name = f"a = {record['radius'] * 1e3:g} mm, {model}"
+        name = (f"a = {record['radius'] * 1e3:g} mm, {model}, P = {turns}N, "
+                f"E = {record['youngs_modulus']:.2g} Pa")
         ax.errorbar(record["n"] ** -2.0, record["v2_scaled"] if rolled else 0.0,
                     yerr=record["v2_scaled_error"] if rolled else None, marker=style, ls="none",
-                    color={"full": "tab:red", "native": "tab:orange"}.get(record.get("contact_model", "full"))
-                    if record["dissipation"] else "tab:blue", mfc=None if rolled else "none",
+                    color=({"full": "tab:red", "native": "tab:orange"}.get(record.get("contact_model", "full"))
+                           if record["dissipation"] else ("tab:blue" if turns < 5 else "tab:purple")), mfc=None if rolled else "none",
                     label=None if key in seen else name)
         seen.add(key)
     ax.axhline(0, color="grey", lw=0.5)
