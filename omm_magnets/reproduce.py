@@ -195,18 +195,17 @@ def confinement_section(out: Path, quick: bool, sweep_options: dict) -> Section:
     if "confinement" not in scene_modules():
         section.notes.append("the confinement scene is not installed")
         return section
-    records = run_sweep("confinement", {"n": [25]}, {}, out / "confinement", progress=False, **sweep_options)
+    fixed = {"compression": "0.19"} if quick else {}
+    records = run_sweep("confinement", {"n": [25]}, fixed, out / "confinement", progress=False, **sweep_options)
     for record in _done(records):
-        results = record["summary"].get("results", {})
-        per = results if isinstance(results, list) else results.get("compressions", [results])
-        for row in per if isinstance(per, list) else []:
-            if not isinstance(row, dict):
-                continue
+        for entry in record["summary"].get("compressions", []):
+            row = entry["results"]
             section.claims.append(Claim(
-                "confinement", f"dL/(2aN) = {_fmt(row.get('compression'), 3)}: shape 'remarkably alike' the elastica",
-                "qualitative", f"RMS shape distance / length {_fmt(row.get('shape_distance_over_length'), 3)}",
-                f"end force {_fmt(row.get('end_force_N'), 4)} N vs elastica {_fmt(row.get('elastica_end_force_N'), 4)} N",
-                "self-contact" if row.get("self_contact") else "no self-contact", "docs/confinement.md"))
+                "confinement", f"dL/(2aN) = {_fmt(entry['compression'], 3)}: shape 'remarkably alike' the elastica",
+                "qualitative", f"RMS shape distance {_fmt(row['shape_distance_over_length'], 3)} L; end force "
+                f"{_fmt(row['end_force_N'], 4)} N", f"elastica (K = K_eff) {_fmt(row['elastica_end_force_N'], 4)} N",
+                f"force ratio {row['end_force_N'] / row['elastica_end_force_N']:.3f}"
+                + ("; self-contact" if row["self_contact"] else ""), "docs/confinement.md"))
     return section
 
 

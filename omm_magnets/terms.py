@@ -287,7 +287,9 @@ class ContactDamping(ForceTerm):
 
 @dataclass(frozen=True)
 class Clamp(ForceTerm):
-    """Hold spheres ``spheres`` fixed (position and dipole); pairs of two clamped spheres are left out of forces."""
+    """Hold spheres ``spheres`` fixed (position and dipole). Pairs of two clamped spheres are left out of the
+    contact and damping forces (they cannot move relative to each other); the dipole pair stays in the energy, a
+    constant."""
 
     spheres: tuple = ()
     name: ClassVar[str] = "clamp"
