@@ -21,7 +21,7 @@ LAYERS = [
     ("theory", ["omm_magnets.theory"]),
     ("forces", ["omm_magnets.forces", "omm_magnets.granular", "omm_magnets.native", "omm_magnets.terms"]),
     ("integrators", ["omm_magnets.integrators"]),
-    ("engine", ["omm_magnets.engine", "omm_magnets.precision"]),
+    ("engine", ["omm_magnets.engine", "omm_magnets.precision", "omm_magnets.stability"]),
     ("io", ["omm_magnets.trajectory", "omm_magnets.reporters", "omm_magnets.simulation"]),
     ("scenes", ["omm_magnets.systems"]),
     ("analysis", ["omm_magnets.analysis"]),
