@@ -32,7 +32,11 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (``prog: error: argument --x: ...``, exit 2) and negative numbers in any
     notation (``--radius -1e-3`` is a value, refused by its range, not a missing argument)."""
 
-    _negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
+    NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = self.NEGATIVE_NUMBER
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -35,6 +35,7 @@ from omm_magnets.systems.column import MagneticColumn
 from omm_magnets.systems.scene import PARAMETERS_KEY, scene_of_trajectory
 from omm_magnets.theory.buckling import BUCKLING_TOLERANCE, column_geometry, relax_column
 from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
+from omm_magnets.validation import damping_rate, sphere_count, work
 
 SCENE = "column"
 #: Tip deflection, in radii, above which a column relaxed by dynamics counts as buckled. Straight columns keep
@@ -136,6 +137,11 @@ def analyze(directory) -> dict:
 
 def main(args) -> int:
     require(args.tilt > 0, "--tilt", "in (0, pi/4] (rad)", args.tilt)
+    sphere_count("--n", args.n)
+    if args.method == "dynamics":
+        damping_rate("--drag", args.drag, args.dt)
+        work("--duration/--dt", max(1, int(math.ceil(args.duration / args.dt))), args.n, args.dt,
+             getattr(args, "force", False))
     column = MagneticColumn(args.n, args.radius, args.remanence, args.density, args.gravity, drag=args.drag,
                             tilt=args.tilt)
     out = prepare_output_directory(args.out, args.overwrite)

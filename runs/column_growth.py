@@ -32,7 +32,9 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError, require
+from omm_magnets.checkpoint import current_run_options
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.validation import damping_rate, sphere_count, work
 from omm_magnets.systems.column import MagneticColumn
 from omm_magnets.systems.scene import scene_of_trajectory
 from omm_magnets.theory.buckling import critical_g
@@ -172,6 +174,14 @@ def tip_figure(summary, out_png) -> None:
 
 def main(args) -> int:
     require(args.start <= args.max_n, "--start", f"an integer in [2, --max-n = {args.max_n}]", args.start)
+    if current_run_options().resume is not None:
+        raise InputError("--resume: a column-growth run keeps one trajectory per stage and does not resume; "
+                         "run it again with --overwrite")
+    sphere_count("--max-n", args.max_n)
+    damping_rate("--drag", args.drag, args.dt)
+    stage_steps = int(round(args.time_per_sphere / args.dt))
+    work("--time-per-sphere/--dt", stage_steps * (args.max_n - args.start + 1), args.max_n, args.dt,
+         getattr(args, "force", False))
     column = MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
                             contact_stiffness=args.contact_stiffness, drag=args.drag)
     out = prepare_output_directory(args.out, args.overwrite)

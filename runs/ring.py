@@ -20,7 +20,10 @@ from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.ring import RingScene
 from omm_magnets.systems.scene import scene_of_trajectory
+from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
 from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
+from omm_magnets.units import SphereUnits
+from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
 
 SCENE = "ring"
 DEFAULTS = {"n": 12, "periods": 3.0, "dt": 5e-6, "frames_per_period": 100}
@@ -105,6 +108,8 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
     """
     period = scene.predicted_period()
     n_steps = max(1, int(math.ceil(periods * period / dt)))
+    if report_interval is not None:
+        check_report_interval("--report-interval", report_interval, n_steps)
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
     options = EngineOptions(platform, precision, dipole_engine, threads, integrator)
     simulation = create_simulation(scene.build(options), dt=dt)
@@ -130,7 +135,23 @@ def draw_pictures(out, scene, summary) -> None:
     animate_trajectory(trajectory, Path(out) / "ring.gif", plane="xy", max_frames=120, title=f"ring N = {scene.n}")
 
 
+def check_arguments(args) -> None:
+    """Refuse, before anything is built or written, what the run could not do: more spheres than the memory
+    holds, a damping the time step cannot resolve, a run beyond the work limit (estimated from the paper's
+    continuum period, which is within 20 % of the modes' for N >= 4; integrate() checks again with the exact
+    length), a report interval longer than the run."""
+    sphere_count("--n", args.n)
+    damping_rate("--damping", args.damping, args.dt)
+    period = 2 * math.pi * args.n**2 / OMEGA_N2_CONTINUUM * SphereUnits(args.radius, args.remanence,
+                                                                         args.density).time
+    n_steps = max(1, int(math.ceil(args.periods * period / args.dt)))
+    work("--periods/--dt", n_steps, args.n, args.dt, getattr(args, "force", False))
+    if args.report_interval is not None and args.report_interval > n_steps:
+        check_report_interval("--report-interval", args.report_interval, n_steps)
+
+
 def main(args) -> int:
+    check_arguments(args)
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,

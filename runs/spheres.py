@@ -6,6 +6,7 @@ followed by ``vx,vy,vz`` (m/s) and ``wx,wy,wz`` (rad/s).
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,12 @@ from omm_magnets.errors import InputError
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.spheres import SpheresScene
 from omm_magnets.trajectory import load_trajectory
+from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
+
+#: Columns of the CSV header (the first 6 required, then velocities and spins).
+COLUMNS = ("x", "y", "z", "mx", "my", "mz", "vx", "vy", "vz", "wx", "wy", "wz")
+#: Relative tolerance of "a sphere touches the table": the CSV's decimal digits (z = a written to 1e-9).
+TABLE_TOLERANCE = 1e-9
 
 SCENE = "spheres"
 
@@ -25,19 +32,63 @@ SCENE = "spheres"
 def read_spheres_csv(path):
     """Columns of the CSV as arrays: positions, directions, velocities or None, angular velocities or None."""
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        with open(path) as stream:
+            first = stream.readline()
+    except OSError as error:
+        raise InputError(f"--input: cannot read {path}: {error.strerror or error}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"--input: {path} is not a text CSV") from None
+    cells = [cell.strip() for cell in first.split(",")]
+    if any(_is_number(cell) for cell in cells if cell):
+        raise InputError(f"--input: {path} has no header; its first line must name the columns "
+                         f"({','.join(COLUMNS[:6])}[,vx,vy,vz[,wx,wy,wz]]), got {first.strip()[:60]!r}")
+    try:
+        with warnings.catch_warnings():          # "input contained no data": answered below, naming --input
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except OSError as error:
         raise InputError(f"--input: cannot read {path}: {error}") from None
     except ValueError as error:
         raise InputError(f"--input: {path} is not a numeric CSV ({error})") from None
     if data.size == 0:
         raise InputError(f"--input: {path} lists no spheres; at least one row (x,y,z,mx,my,mz) is needed")
+    if not np.all(np.isfinite(data)):
+        row, column = (int(i[0]) for i in np.nonzero(~np.isfinite(data)))
+        field = ("positions", "directions", "velocities", "angular velocities")[min(column // 3, 3)]
+        raise InputError(f"--input: row {row + 1} of {path}: {COLUMNS[column] if column < 12 else column} (of the "
+                         f"{field}) is {data[row, column]}, not a finite number")
     if data.shape[1] not in (6, 9, 12):
         raise InputError(f"--input: rows must have 6, 9 or 12 columns (x,y,z,mx,my,mz[,vx,vy,vz[,wx,wy,wz]]), "
                          f"got {data.shape[1]}")
     velocities = data[:, 6:9] if data.shape[1] >= 9 else None
     spins = data[:, 9:12] if data.shape[1] == 12 else None
     return data[:, :3], data[:, 3:6], velocities, spins
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def check_arguments(args, positions, n_steps) -> None:
+    """Refuse, before anything is built or written: too many spheres, spheres that start inside the table, a
+    drag the time step cannot resolve, a run beyond the work limit, a report interval longer than the run."""
+    sphere_count("--input (rows)", len(positions))
+    if args.table_friction is not None:
+        low = positions[:, 2] < args.radius * (1 - TABLE_TOLERANCE)
+        if low.any():
+            k = int(np.flatnonzero(low)[0])
+            raise InputError(f"--input: sphere {k} starts inside the table (z = {positions[k, 2]:.6g} m; a sphere "
+                             f"on the table at z = 0 needs z >= --radius = {args.radius:g} m)"
+                             + (f", and {int(low.sum()) - 1} more" if low.sum() > 1 else ""))
+    if args.drag is not None:
+        damping_rate("--drag", args.drag, args.dt)
+    work("--duration/--dt", n_steps, len(positions), args.dt, getattr(args, "force", False))
+    if args.report_interval is not None:
+        check_report_interval("--report-interval", args.report_interval, n_steps)
 
 
 def analyze(directory) -> dict:
@@ -59,8 +110,8 @@ def add_arguments(parser) -> None:
                         help="add a table at z = 0 with this Coulomb friction coefficient (0 = smooth)")
     parser.add_argument("--restitution", type=bounded(low=0, high=1), default=None,
                         help="coefficient of restitution of sphere contacts, in (0, 1]")
-    parser.add_argument("--field", type=float, nargs=3, metavar=("BX", "BY", "BZ"), default=None,
-                        help="uniform external field, T")
+    parser.add_argument("--field", type=bounded(float, -10.0, 10.0, low_inclusive=True, unit="T"), nargs=3,
+                        metavar=("BX", "BY", "BZ"), default=None, help="uniform external field, T, each in [-10, 10]")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=None,
                         help="global viscous damping rate, 1/s")
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
@@ -72,6 +123,8 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     positions, directions, velocities, spins = read_spheres_csv(args.input)
+    n_raw = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))
+    check_arguments(args, positions, n_raw)
     scene = SpheresScene(positions, directions, args.radius, args.remanence, args.density, velocities, spins,
                          tuple(args.clamp), args.contact_stiffness, args.gravity, args.field, args.table_friction,
                          args.restitution, args.drag)

@@ -53,6 +53,8 @@ def test_spheres_run_writes_trajectory_and_summary(tmp_path):
     assert (out / "trajectory.h5").exists() and (out / "summary.json").exists()
     written = json.loads((out / "summary.json").read_text())
     rebuilt = json.loads(omm_magnets("analyze", str(out)).stdout)
+    assert rebuilt.pop("status")["complete"] is True         # analyze says whether the run reached its end
+    assert json.loads((out / "summary.json").read_text())["status"]["complete"] is True   # and writes it
     written.pop("timing")
     assert rebuilt == written
     # Two attracting spheres 6.1 mm apart for 20 us: the final energy is the simulation's end state.

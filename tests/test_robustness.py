@@ -1,0 +1,497 @@
+"""Robustness (issue 12): checkpoints and --resume, output that survives SIGKILL/SIGINT/SIGTERM, one clear error
+(exit 2, one line naming the parameter, nothing written) for every bad input.
+
+``python tests/test_robustness.py`` runs every bad-input case and writes the table of inputs and messages in
+docs/robustness.md.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tables
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from omm_magnets.checkpoint import Checkpoint, checkpoint_path, read_checkpoint, write_checkpoint
+from omm_magnets.cli import main
+from omm_magnets.trajectory import MagnetTrajectoryFile
+from omm_magnets.units import SphereUnits
+from omm_magnets.validation import PHYSICAL_RANGES
+
+ROOT = Path(__file__).resolve().parents[1]
+#: A ring that runs a few seconds on the Reference platform: 8 spheres, 2585 steps a period at the default dt.
+RING = ["run", "ring", "--n", "8", "--no-pictures", "--no-progress"]
+FRAME_NODES = ("coordinates", "time", "positions", "directions", "velocities", "angular_velocities", "step")
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+def cli(argv, cwd=None):
+    """Run the CLI in this process: (exit status, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    old = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                status = main(list(argv))
+            except SystemExit as exit_:
+                status = exit_.code
+    finally:
+        os.chdir(old)
+    return status, out.getvalue(), err.getvalue()
+
+
+def tree(directory: Path) -> dict:
+    """Every path below ``directory`` with its size and modification time (to see that nothing changed)."""
+    return {str(p.relative_to(directory)): (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() else None
+            for p in sorted(directory.rglob("*"))}
+
+
+def frames(path) -> dict:
+    """Every per-frame dataset of a trajectory file as arrays."""
+    with tables.open_file(str(path)) as handle:
+        data = {name: handle.get_node("/", name).read() for name in FRAME_NODES if f"/{name}" in handle}
+        if "/energies" in handle:
+            for node in handle.root.energies:
+                data[f"energies/{node.name}"] = node.read()
+    return data
+
+
+def assert_whole_frames(path) -> int:
+    """Every dataset of ``path`` has the same number of frames, and steps increase; that number."""
+    data = frames(path)
+    lengths = {name: len(array) for name, array in data.items()}
+    assert len(set(lengths.values())) == 1, lengths
+    assert np.all(np.diff(data["step"]) > 0)
+    return next(iter(lengths.values()))
+
+
+def small_trajectory(path, n_frames=3, scene="ring"):
+    """A trajectory file of 4 spheres with ``n_frames`` frames, written directly (no simulation)."""
+    with MagnetTrajectoryFile(path, "w", overwrite=True) as file:
+        file.write_header(4, SphereUnits(3e-3, 1.195, 7500.0), {"scene": scene}, scene=scene)
+        for k in range(n_frames):
+            x = np.arange(12.0).reshape(4, 3) * 1e-3
+            file.write(time=k * 1e-3, positions=x, directions=np.tile([0.0, 0.0, 1.0], (4, 1)), step=k,
+                       velocities=np.zeros((4, 3)), energies={"total": -1.0})
+
+
+# ------------------------------------------------------------------------------------------------ bad inputs
+def make_inputs(root: Path) -> None:
+    """The files the bad-input cases name, in ``root``."""
+    (root / "a_file").write_text("not a directory\n")
+    header = "x,y,z,mx,my,mz\n"
+    (root / "ok.csv").write_text(header + "0,0,0.003,0,0,1\n0.006,0,0.003,0,0,1\n")
+    (root / "noheader.csv").write_text("0,0,0.003,0,0,1\n0.006,0,0.003,0,0,1\n")
+    (root / "intable.csv").write_text(header + "0,0,0.003,1,0,0\n0.006,0,0.001,1,0,0\n")
+    (root / "five.csv").write_text("x,y,z,mx,my\n0,0,0,0,0\n")
+    (root / "empty.csv").write_text(header)
+    (root / "text.csv").write_text(header + "0,0,zero,0,0,1\n")
+    (root / "nan.csv").write_text(header + "0,0,nan,0,0,1\n")
+    (root / "overlap.csv").write_text(header + "0,0,0.003,0,0,1\n0.001,0,0.003,0,0,1\n")
+    (root / "bad.toml").write_text("n = [\n")
+    (root / "unknown.toml").write_text("radiuss = 1e-3\n")
+    (root / "nested.toml").write_text("[ring]\nn = 5\n")
+    (root / "empty_dir").mkdir()
+    (root / "not_hdf5").mkdir()
+    (root / "not_hdf5" / "trajectory.h5").write_text("plain text\n")
+    (root / "zero_frames").mkdir()
+    small_trajectory(root / "zero_frames" / "trajectory.h5", n_frames=0)
+    (root / "one_frame").mkdir()
+    small_trajectory(root / "one_frame" / "trajectory.h5", n_frames=1)
+    (root / "truncated").mkdir()
+    small_trajectory(root / "truncated" / "trajectory.h5", n_frames=50)
+    data = (root / "truncated" / "trajectory.h5").read_bytes()
+    (root / "truncated" / "trajectory.h5").write_bytes(data[: len(data) // 2])
+    (root / "other_scene").mkdir()
+    small_trajectory(root / "other_scene" / "trajectory.h5", n_frames=3)
+    write_checkpoint(checkpoint_path(root / "other_scene" / "trajectory.h5"), Checkpoint(
+        step=2, frames=3, n_steps=10, report_interval=1, time_s=2e-3, status="running", parameters={},
+        command=["run", "ring", "--out", "other_scene"], wall_seconds=0.1, state=b""))
+    (root / "bad_checkpoint").mkdir()
+    small_trajectory(root / "bad_checkpoint" / "trajectory.h5", n_frames=3)
+    (root / "bad_checkpoint" / "trajectory.checkpoint").write_bytes(b"{\"format\": \"nope\"}\nxx")
+
+
+#: (id, argv, what the message must name). Issue 12's list first, then more of every kind.
+CASES = [
+    # issue 12
+    ("out-in-proc", ["run", "ring", "--out", "/proc/x"], "--out"),
+    ("out-is-a-file", ["run", "ring", "--out", "a_file"], "--out"),
+    ("out-empty", ["run", "ring", "--out", ""], "--out"),
+    ("radius-1e300", ["run", "ring", "--radius", "1e300", "--out", "o"], "--radius"),
+    ("radius-negative", ["run", "ring", "--radius", "-1e-3", "--out", "o"], "--radius"),
+    ("ring-n-100000", ["run", "ring", "--n", "100000", "--out", "o"], "--n"),
+    ("analyze-truncated", ["analyze", "truncated"], "trajectory"),
+    ("analyze-0-frames", ["analyze", "zero_frames"], "DIR"),
+    ("remanence-1e6", ["run", "ring", "--remanence", "1e6", "--out", "o"], "--remanence"),
+    ("damping-1e6", ["run", "ring", "--damping", "1e6", "--out", "o"], "--damping"),
+    ("report-interval-1e9", ["run", "ring", "--report-interval", "1e9", "--out", "o"], "--report-interval"),
+    ("dt-1e-15", ["run", "ring", "--dt", "1e-15", "--out", "o"], "--dt"),
+    ("column-duration-1e9", ["run", "column", "--n", "5", "--method", "dynamics", "--duration", "1e9", "--out", "o"],
+     "--duration"),
+    ("csv-without-header", ["run", "spheres", "--input", "noheader.csv", "--out", "o"], "--input"),
+    ("spheres-inside-table", ["run", "spheres", "--input", "intable.csv", "--table-friction", "0.3", "--out", "o"],
+     "--input"),
+    # ring: every option out of range or of the wrong kind
+    ("ring-n-3", ["run", "ring", "--n", "3", "--out", "o"], "--n"),
+    ("ring-n-fraction", ["run", "ring", "--n", "2.5", "--out", "o"], "--n"),
+    ("ring-n-text", ["run", "ring", "--n", "twelve", "--out", "o"], "--n"),
+    ("ring-n-negative", ["run", "ring", "--n", "-5", "--out", "o"], "--n"),
+    ("ring-amplitude-0", ["run", "ring", "--amplitude", "0", "--out", "o"], "--amplitude"),
+    ("ring-amplitude-0.6", ["run", "ring", "--amplitude", "0.6", "--out", "o"], "--amplitude"),
+    ("ring-amplitude-nan", ["run", "ring", "--amplitude", "nan", "--out", "o"], "--amplitude"),
+    ("ring-periods-0.1", ["run", "ring", "--periods", "0.1", "--out", "o"], "--periods"),
+    ("ring-periods-1e4", ["run", "ring", "--periods", "1e4", "--out", "o"], "--periods"),
+    ("ring-damping-negative", ["run", "ring", "--damping", "-1", "--out", "o"], "--damping"),
+    ("radius-0", ["run", "ring", "--radius", "0", "--out", "o"], "--radius"),
+    ("radius-inf", ["run", "ring", "--radius", "inf", "--out", "o"], "--radius"),
+    ("radius-2m", ["run", "ring", "--radius", "2", "--out", "o"], "--radius"),
+    ("remanence-0", ["run", "ring", "--remanence", "0", "--out", "o"], "--remanence"),
+    ("remanence-negative", ["run", "ring", "--remanence", "-1.2", "--out", "o"], "--remanence"),
+    ("remanence-3T", ["run", "ring", "--remanence", "3", "--out", "o"], "--remanence"),
+    ("density-0", ["run", "ring", "--density", "0", "--out", "o"], "--density"),
+    ("density-10", ["run", "ring", "--density", "10", "--out", "o"], "--density"),
+    ("density-1e6", ["run", "ring", "--density", "1e6", "--out", "o"], "--density"),
+    ("dt-0", ["run", "ring", "--dt", "0", "--out", "o"], "--dt"),
+    ("dt-negative", ["run", "ring", "--dt", "-1e-5", "--out", "o"], "--dt"),
+    ("dt-2s", ["run", "ring", "--dt", "2", "--out", "o"], "--dt"),
+    ("dt-nan", ["run", "ring", "--dt", "nan", "--out", "o"], "--dt"),
+    ("dt-1e-11-work", ["run", "ring", "--dt", "1e-11", "--out", "o"], "--periods/--dt"),
+    ("contact-stiffness-0", ["run", "ring", "--contact-stiffness", "0", "--out", "o"], "--contact-stiffness"),
+    ("contact-stiffness-negative", ["run", "ring", "--contact-stiffness", "-4e9", "--out", "o"],
+     "--contact-stiffness"),
+    ("report-interval-0", ["run", "ring", "--report-interval", "0", "--out", "o"], "--report-interval"),
+    ("report-interval-negative", ["run", "ring", "--report-interval", "-3", "--out", "o"], "--report-interval"),
+    ("report-interval-fraction", ["run", "ring", "--report-interval", "2.5", "--out", "o"], "--report-interval"),
+    ("platform-unknown", ["run", "ring", "--platform", "Nope", "--out", "o"], "--platform"),
+    ("integrator-unknown", ["run", "ring", "--integrator", "leapfrog", "--out", "o"], "--integrator"),
+    ("contact-offset-unknown", ["run", "ring", "--contact-offset", "half", "--out", "o"], "--contact-offset"),
+    ("shape-unknown", ["run", "ring", "--shape", "square", "--out", "o"], "--shape"),
+    ("checkpoint-interval-0", ["run", "ring", "--checkpoint-interval", "0", "--out", "o"], "--checkpoint-interval"),
+    ("checkpoint-interval-negative", ["run", "ring", "--checkpoint-interval", "-1", "--out", "o"],
+     "--checkpoint-interval"),
+    ("out-missing", ["run", "ring"], "--out"),
+    ("out-holds-a-run", ["run", "ring", "--out", "zero_frames"], "--out"),
+    ("config-missing", ["run", "ring", "--config", "missing.toml", "--out", "o"], "--config"),
+    ("config-not-toml", ["run", "ring", "--config", "bad.toml", "--out", "o"], "--config"),
+    ("config-unknown-key", ["run", "ring", "--config", "unknown.toml", "--out", "o"], "radiuss"),
+    ("config-nested-table", ["run", "ring", "--config", "nested.toml", "--out", "o"], "--config"),
+    ("resume-missing-dir", ["run", "ring", "--resume", "nowhere"], "--resume"),
+    ("resume-no-checkpoint", ["run", "ring", "--resume", "zero_frames"], "--resume"),
+    ("resume-other-scene", ["run", "spheres", "--resume", "other_scene"], "--resume"),
+    ("resume-with-options", ["run", "ring", "--resume", "other_scene", "--n", "5"], "--resume"),
+    ("resume-bad-checkpoint", ["run", "ring", "--resume", "bad_checkpoint"], "--resume"),
+    ("resume-empty", ["run", "ring", "--resume", ""], "--resume"),
+    # spheres
+    ("spheres-input-missing", ["run", "spheres", "--input", "missing.csv", "--out", "o"], "--input"),
+    ("spheres-five-columns", ["run", "spheres", "--input", "five.csv", "--out", "o"], "--input"),
+    ("spheres-no-rows", ["run", "spheres", "--input", "empty.csv", "--out", "o"], "--input"),
+    ("spheres-text-cell", ["run", "spheres", "--input", "text.csv", "--out", "o"], "--input"),
+    ("spheres-nan-cell", ["run", "spheres", "--input", "nan.csv", "--out", "o"], "--input"),
+    ("spheres-duration-0", ["run", "spheres", "--input", "ok.csv", "--duration", "0", "--out", "o"], "--duration"),
+    ("spheres-duration-work", ["run", "spheres", "--input", "ok.csv", "--duration", "1e6", "--out", "o"],
+     "--duration/--dt"),
+    ("spheres-field-nan", ["run", "spheres", "--input", "ok.csv", "--field", "nan", "0", "0", "--out", "o"],
+     "--field"),
+    ("spheres-field-1kT", ["run", "spheres", "--input", "ok.csv", "--field", "1e3", "0", "0", "--out", "o"],
+     "--field"),
+    ("spheres-restitution-2", ["run", "spheres", "--input", "ok.csv", "--restitution", "2", "--out", "o"],
+     "--restitution"),
+    ("spheres-drag-1e9", ["run", "spheres", "--input", "ok.csv", "--drag", "1e9", "--out", "o"], "--drag"),
+    ("spheres-table-friction-negative", ["run", "spheres", "--input", "ok.csv", "--table-friction", "-1",
+                                          "--out", "o"], "--table-friction"),
+    ("spheres-report-interval-long", ["run", "spheres", "--input", "ok.csv", "--report-interval", "100000",
+                                       "--out", "o"], "--report-interval"),
+    # column and column growth
+    ("column-n-1", ["run", "column", "--n", "1", "--out", "o"], "--n"),
+    ("column-tilt-1", ["run", "column", "--n", "5", "--tilt", "1", "--out", "o"], "--tilt"),
+    ("column-gravity-0", ["run", "column", "--n", "5", "--gravity", "0", "--out", "o"], "--gravity"),
+    ("column-drag-1e6", ["run", "column", "--n", "5", "--method", "dynamics", "--drag", "1e6", "--out", "o"],
+     "--drag"),
+    ("column-method-unknown", ["run", "column", "--n", "5", "--method", "guess", "--out", "o"], "--method"),
+    ("column-n-100000", ["run", "column", "--n", "100000", "--out", "o"], "--n"),
+    ("growth-start-above-max", ["run", "column-growth", "--start", "10", "--max-n", "5", "--out", "o"], "--start"),
+    # analyze
+    ("analyze-missing-dir", ["analyze", "nowhere"], "DIR"),
+    ("analyze-no-trajectory", ["analyze", "empty_dir"], "DIR"),
+    ("analyze-not-hdf5", ["analyze", "not_hdf5"], "not an HDF5 file"),
+    ("analyze-1-frame", ["analyze", "one_frame"], "DIR"),
+]
+
+
+def run_case(root: Path, argv):
+    """Run one bad input in ``root``: (status, stdout, stderr, whether ``root`` changed)."""
+    before = tree(root)
+    status, out, err = cli(argv, cwd=root)
+    return status, out, err, tree(root) != before
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bad_inputs")
+    make_inputs(root)
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _log_directory(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("OMM_MAGNETS_LOG_DIR", str(tmp_path_factory.mktemp("logs")))
+
+
+def check_refused(status, out, err, changed, parameter):
+    lines = err.strip().splitlines()
+    assert status == 2, (status, err)
+    assert len(lines) == 1, err
+    assert parameter in lines[0], lines[0]
+    assert "Traceback" not in err and out == ""
+    assert not changed, "a refused input wrote or changed a file"
+
+
+@pytest.mark.parametrize("argv,parameter", [case[1:] for case in CASES], ids=[case[0] for case in CASES])
+def test_bad_input_exit_2_one_line_nothing_written(inputs, argv, parameter):
+    check_refused(*run_case(inputs, argv), parameter)
+
+
+def test_at_least_40_more_than_the_issue():
+    assert len(CASES) - 15 >= 40
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(option=st.sampled_from(sorted(PHYSICAL_RANGES)), data=st.data())
+def test_generated_out_of_range_values_are_refused(inputs, option, data):
+    """Property: any value outside an option's physical range (or not finite) is refused by name."""
+    low, high, _ = PHYSICAL_RANGES[option]
+    value = data.draw(st.one_of(st.floats(max_value=low, exclude_max=True, allow_nan=False),
+                                st.floats(min_value=high, exclude_min=True, allow_nan=False),
+                                st.sampled_from([math.nan, math.inf, -math.inf])))
+    argv = ["run", "ring", f"--{option.replace('_', '-')}", repr(value), "--out", "o"]
+    check_refused(*run_case(inputs, argv), f"--{option}")
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.one_of(st.integers(max_value=3), st.integers(min_value=10**6, max_value=10**12)))
+def test_generated_sphere_counts_are_refused(inputs, n):
+    check_refused(*run_case(inputs, ["run", "ring", "--n", str(n), "--out", "o"]), "--n")
+
+
+@pytest.mark.slow          # about a minute before numpy's allocation fails
+def test_buckling_n_100000_is_one_line(inputs):
+    """``buckling --n 100000`` allocates tens of GiB: one line naming --n, exit 2 (the CLI's memory guard)."""
+    check_refused(*run_case(inputs, ["buckling", "--n", "100000"]), "--n")
+
+
+def test_internal_error_prints_one_line_and_a_log(inputs, monkeypatch, tmp_path):
+    import omm_magnets.commands.analyze as analyze
+
+    def broken(directory):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(analyze, "analyze_directory", broken)
+    monkeypatch.setenv("OMM_MAGNETS_LOG_DIR", str(tmp_path))
+    status, out, err = cli(["analyze", "zero_frames"], cwd=inputs)
+    lines = err.strip().splitlines()
+    assert status == 1 and len(lines) == 1 and "internal error: ZeroDivisionError: a bug" in lines[0]
+    log = Path(lines[0].rsplit("traceback in ", 1)[1].rstrip(")"))
+    assert log.parent == tmp_path and "Traceback" in log.read_text() and "ZeroDivisionError" in log.read_text()
+
+
+# ------------------------------------------------------------------------------------------------ trajectory
+def test_a_frame_goes_to_every_dataset_or_to_none(tmp_path, monkeypatch):
+    path = tmp_path / "t.h5"
+    small_trajectory(path, n_frames=2)
+    with MagnetTrajectoryFile(path, "a") as file:
+        real_get_node = file._handle.get_node
+
+        def failing(where, name=None):
+            node = real_get_node(where, name) if name is not None else real_get_node(where)
+            if name == "step":
+                raise OSError("disk full")
+            return node
+
+        monkeypatch.setattr(file._handle, "get_node", failing)
+        with pytest.raises(OSError):
+            file.write(time=1.0, positions=np.zeros((4, 3)), directions=np.tile([0, 0, 1.0], (4, 1)), step=9,
+                       velocities=np.zeros((4, 3)), energies={"total": -1.0})
+        monkeypatch.undo()
+        assert file.n_frames == 2
+    assert assert_whole_frames(path) == 2
+
+
+def test_a_file_cut_off_mid_frame_is_read_and_truncated_to_whole_frames(tmp_path):
+    path = tmp_path / "t.h5"
+    small_trajectory(path, n_frames=3)
+    with tables.open_file(str(path), "a") as handle:             # what SIGINT once left: one more coordinate
+        handle.root.coordinates.append(np.zeros((1, 4, 3), dtype=np.float32))
+    with MagnetTrajectoryFile(path, "r") as file:
+        assert file.n_frames == 3 and file.read().positions.shape[0] == 3
+    with MagnetTrajectoryFile(path, "a") as file:
+        assert file.n_frames == 3
+    assert assert_whole_frames(path) == 3
+
+
+def test_checkpoint_file_is_atomic_and_checked(tmp_path):
+    path = tmp_path / "run.checkpoint"
+    chk = Checkpoint(step=5, frames=2, n_steps=10, report_interval=5, time_s=1e-3, status="running",
+                     parameters={"a": 1}, command=["run", "ring"], wall_seconds=0.5, state=b"\x00\x01binary\n")
+    write_checkpoint(path, chk)
+    assert read_checkpoint(path) == chk
+    assert [p.name for p in tmp_path.iterdir()] == ["run.checkpoint"]        # no temporary file left
+    path.write_bytes(path.read_bytes()[:-3])
+    with pytest.raises(Exception, match="truncated"):
+        read_checkpoint(path)
+
+
+# ------------------------------------------------------------------------------------------------ checkpoints
+def ring_command(out, periods, platform="Reference", integrator="auto", interval="0.3"):
+    return RING + ["--periods", str(periods), "--platform", platform, "--integrator", integrator,
+                   "--checkpoint-interval", interval, "--out", str(out)]
+
+
+def start_run(argv, cwd):
+    return subprocess.Popen([sys.executable, "-m", "omm_magnets.cli", *argv], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(path: Path, process, timeout=240.0):
+    clock = time.monotonic()
+    while not path.exists():
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() - clock < timeout, f"{path} never appeared"
+        time.sleep(0.05)
+
+
+def kill_resume_compare(tmp_path, platform, integrator, periods=6):
+    """SIGKILL a ring run after its first checkpoint, check the file, resume it, compare with a whole run."""
+    killed = tmp_path / "killed"
+    process = start_run(ring_command(killed, periods, platform, integrator), tmp_path)
+    wait_for(killed / "trajectory.checkpoint", process)
+    time.sleep(0.5)
+    process.send_signal(signal.SIGKILL)
+    process.communicate()
+    assert process.returncode == -signal.SIGKILL, "the run finished before it was killed: make it longer"
+    written = assert_whole_frames(killed / "trajectory.h5")               # whole frames only, readable
+    chk = read_checkpoint(killed / "trajectory.checkpoint")
+    assert chk.status == "running" and 0 < chk.step < chk.n_steps and chk.frames <= written
+    status, _, err = cli(["run", "ring", "--resume", str(killed), "--no-progress"])
+    assert status == 0, err
+    whole = tmp_path / "whole"
+    status, _, err = cli(ring_command(whole, periods, platform, integrator, interval="60"))
+    assert status == 0, err
+    resumed, reference = frames(killed / "trajectory.h5"), frames(whole / "trajectory.h5")
+    assert sorted(resumed) == sorted(reference)
+    assert np.array_equal(resumed["step"], reference["step"])               # none missing, none twice
+    for name in reference:                                                  # bit for bit
+        assert np.array_equal(resumed[name], reference[name]), name
+    with MagnetTrajectoryFile(killed / "trajectory.h5", "r") as file:
+        assert file.run_status["status"] == "complete"
+        assert file.run_timing["resumed_at_step"] == chk.step
+    return chk
+
+
+def test_sigkill_resume_equals_an_uninterrupted_run_reference(tmp_path):
+    kill_resume_compare(tmp_path, "Reference", "auto")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("platform,integrator", [("CPU", "auto"), ("Reference", "custom"), ("CPU", "custom")])
+def test_sigkill_resume_equals_an_uninterrupted_run_more(tmp_path, platform, integrator):
+    kill_resume_compare(tmp_path, platform, integrator)
+
+
+@pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_sigint_and_sigterm_stop_cleanly(tmp_path, signum, code):
+    out = tmp_path / "run"
+    process = start_run(ring_command(out, 12, interval="600"), tmp_path)
+    wait_for(out / "trajectory.h5", process)
+    time.sleep(1.0)
+    process.send_signal(signum)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == code, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert f"by {signal.Signals(signum).name}" in lines[0]
+    assert f"resume with: omm-magnets run ring --resume {out}" in lines[0]
+    n = assert_whole_frames(out / "trajectory.h5")
+    with MagnetTrajectoryFile(out / "trajectory.h5", "r") as file:
+        status = file.run_status
+    assert status["status"] == "interrupted" and status["message"].startswith(f"interrupted at step {status['step']}")
+    chk = read_checkpoint(out / "trajectory.checkpoint")
+    assert chk.status == "interrupted" and chk.step == status["step"] and chk.frames == n
+    status_, printed, _ = cli(["analyze", str(out)])                        # analyze flags the short run
+    summary = json.loads((out / "summary.json").read_text())
+    assert status_ == 0 and summary["status"]["complete"] is False and summary["status"]["status"] == "interrupted"
+
+
+def test_overwrite_restores_the_old_run_when_the_new_one_fails_early(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    status, _, err = cli(ring_command(out, 1))
+    assert status == 0, err
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    import omm_magnets.runs.ring as ring
+    from omm_magnets.errors import InputError
+
+    def failing(*args, **kwargs):
+        raise InputError("--dt: a failure before the first checkpoint")
+
+    monkeypatch.setattr(ring, "integrate", failing)
+    status, _, err = cli(ring_command(out, 1) + ["--overwrite"])
+    assert status == 2 and "the earlier run is restored" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]           # nothing left aside
+    monkeypatch.undo()
+    (out / "stale.png").write_text("old picture")
+    status, _, err = cli(ring_command(out, 1) + ["--overwrite"])
+    assert status == 0, err
+    assert not (out / "stale.png").exists()                                # the old run is gone, not mixed in
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_resume_of_a_complete_run_changes_no_frame(tmp_path):
+    out = tmp_path / "run"
+    status, _, err = cli(ring_command(out, 1))
+    assert status == 0, err
+    before = frames(out / "trajectory.h5")
+    status, _, err = cli(["run", "ring", "--resume", str(out), "--no-progress"])
+    assert status == 0, err
+    after = frames(out / "trajectory.h5")
+    assert all(np.array_equal(before[name], after[name]) for name in before)
+
+
+# ------------------------------------------------------------------------------------------------ the docs table
+def write_table(path=ROOT / "docs" / "robustness.md") -> None:
+    """Run every bad-input case and write docs/robustness.md (inputs, exit status, message)."""
+    root = Path(tempfile.mkdtemp(prefix="omm-robustness-"))
+    try:
+        make_inputs(root)
+        rows = []
+        for name, argv, parameter in CASES:
+            status, _, err, changed = run_case(root, argv)
+            message = " ".join(err.split()).replace("|", "\\|").replace(str(root), "...")
+            rows.append(f"| {name} | `omm-magnets {' '.join(a if a else repr(a) for a in argv)}` | {status} | "
+                        f"{'yes' if changed else 'no'} | {message} |")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    text = (ROOT / "docs" / "robustness.md").read_text() if path.exists() else ""
+    marker = "<!-- table generated by tests/test_robustness.py: python tests/test_robustness.py -->"
+    head = text.split(marker)[0] if marker in text else text
+    path.write_text(head + marker + "\n\n| case | input | exit | wrote | message |\n|---|---|---|---|---|\n"
+                    + "\n".join(rows) + "\n")
+
+
+if __name__ == "__main__":
+    write_table()
