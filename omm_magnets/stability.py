@@ -387,8 +387,12 @@ def diagnose_divergence(msys: MagnetSystem, context_or_state, initial_energy: fl
     if context is not None and initial_energy is not None and not bad.any():
         total = msys.energies(context)["total"]
         scale = energy_scale if energy_scale else abs(initial_energy) or 1.0
-        if not math.isfinite(total) or total - initial_energy > ENERGY_RISE_LIMIT * scale:
-            causes.append(f"energy: the total energy rose from {initial_energy:.6g} J to {total:.6g} J "
+        conservative = not any(t.kind == "dissipative" for t in msys.terms) and msys.drag_rate == 0
+        change = total - initial_energy
+        if not math.isfinite(total) or change > ENERGY_RISE_LIMIT * scale or \
+                (conservative and abs(change) > ENERGY_RISE_LIMIT * scale):
+            verb = "rose" if not math.isfinite(total) or change > 0 else "fell (a conservative system)"
+            causes.append(f"energy: the total energy {verb} from {initial_energy:.6g} J to {total:.6g} J "
                           f"({(total - initial_energy) / scale:.3g} of its scale {scale:.3g} J); reduce --dt "
                           f"({dt_text} now, {rule_text})"
                           + (" or soften --contact-stiffness" if contact is not None or table is not None else ""))
