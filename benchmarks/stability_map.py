@@ -23,6 +23,9 @@ Scenes (all a = 3 mm, B = 1.195 T, rho = 7500 kg/m^3; stiffness as a fraction of
   impact overlap ``(5 m v^2 / (4 k_t))^{2/5}``.
 * ``collision``: two spheres (no dipoles) meeting head on at relative speed v; rule at the impact overlap with
   ``m* = m/2``.
+* ``cylinder``: the self-rolling cylinder (N = 12, P = 36, M = 80, full dissipative model: pair and table
+  friction, contact and table damping) at Young's modulus f x NdFeB, a short stretch from its start; rule at the
+  impact overlap of 1 m/s.
 * ``friction``: one sphere sliding at 1 m/s on a table with Coulomb friction mu (gravity, static table overlap),
   until it rolls; rule at the static table overlap under the weight.
 """
@@ -61,6 +64,8 @@ DURATIONS = {
             "(contact duration 2.94 delta/v)",
     "collision": "as drop: the pair starts 1 contact duration apart, 5 contact durations in all",
     "friction": "1.2 x the Coulomb slip time 2 v0 / (7 mu g) (the sphere ends rolling)",
+    "cylinder": "0.005 s (NdFeB), 0.02 s (1e-2), 0.05 s (1e-3) from the start: the chain's first contacts and "
+                "impacts, not the terminal speed",
 }
 OPTIONS = EngineOptions(platform="Reference", integrator="native")
 
@@ -129,6 +134,18 @@ def friction_system(fraction, mu, speed=1.0, gravity=9.81):
     return msys, (), 1.2 * slip_time, rule, reason
 
 
+def cylinder_system(fraction, duration, speed=1.0):
+    """The self-rolling cylinder (systems/cylinder.py, N = 12, P = 36, M = 80, full dissipative model, its own
+    engine defaults) with Young's modulus ``fraction`` x NdFeB, for a short stretch from its start (``duration``
+    s); rule at the impact overlap of ``speed`` (the fastest cylinder, docs/cylinder.md)."""
+    from omm_magnets.systems.cylinder import CylinderScene
+
+    scene = CylinderScene(12, youngs_modulus=fraction * units.NDFEB_YOUNG_MODULUS)
+    msys = scene.build(EngineOptions(platform="Reference"))
+    rule, reason = stability.auto_time_step(scene, speed=speed)
+    return msys, (), duration, rule, reason
+
+
 # ---- the map -------------------------------------------------------------------------------------------------------
 def measure(label, builder, *args, speed=None):
     """Bisect the largest stable dt of the scene ``builder(*args)``; print and return one record."""
@@ -165,6 +182,8 @@ def run(quick=False):
     for f in ((1.0,) if quick else (1.0, 1e-2)):
         for mu in mus:
             records.append(measure(f"friction f={f}", friction_system, f, mu))
+    for f, duration in (((1e-3, 0.02),) if quick else ((1.0, 0.005), (1e-2, 0.02), (1e-3, 0.05))):
+        records.append(measure("cylinder N=12", cylinder_system, f, duration, speed=1.0))
     return records
 
 
@@ -176,24 +195,29 @@ def chart(records, path):
     fig, (ax, axm) = plt.subplots(1, 2, figsize=(13, 5.2), gridspec_kw={"width_ratios": [3, 2]})
     groups = {}
     for r in records:
-        if r["route"].startswith(("ring N", "drop", "collision")):
-            groups.setdefault(r["route"], []).append(r)
+        if r["route"].startswith(("ring N", "drop", "collision", "cylinder")) or \
+                (r["route"].startswith("friction") and r["args"][1] == 0.5):
+            groups.setdefault(r["route"].split(" f=")[0] + (" mu=0.5" if "friction" in r["route"] else ""),
+                              []).append(r)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for (name, rs), colour in zip(sorted(groups.items()), colours):
-        f = [r["args"][-2] if name.startswith(("drop", "collision")) else r["args"][1] for r in rs]
-        ax.loglog(f, [r["max_stable_dt"] for r in rs], "o-", color=colour, label=f"{name}: measured")
+        f = [r["args"][1] if name.startswith("ring") else r["args"][0] for r in rs]
+        style = dict(marker="s", ms=10, fillstyle="none", lw=2.5) if name.startswith("cylinder") else dict(marker="o")
+        ax.loglog(f, [r["max_stable_dt"] for r in rs], "-", color=colour, label=f"{name}: measured", **style)
         ax.loglog(f, [r["rule_dt"] for r in rs], "--", color=colour, alpha=0.7, label=f"{name}: rule")
-    for r in records:
-        if r["route"].startswith("rattle"):
-            ax.axhline(r["max_stable_dt"], color="k", lw=1.2)
-            ax.axhline(r["rule_dt"], color="k", ls="--", lw=1)
-            ax.text(1.1e-4, r["max_stable_dt"] * 1.08, f"{r['route']} (constraints): measured", fontsize=8)
-            ax.text(1.1e-4, r["rule_dt"] * 0.8, "rule 0.5 a sqrt(mu0 rho)/B", fontsize=8)
+    rattle = [r for r in records if r["route"].startswith("rattle")]
+    for r in rattle:
+        ax.axhline(r["max_stable_dt"], color="k", lw=1.2)
+    if rattle:
+        ax.axhline(rattle[0]["rule_dt"], color="k", ls="--", lw=1)
+        ax.text(1.1e-4, rattle[0]["max_stable_dt"] * 1.1, "RATTLE ring, N = " + ", ".join(
+            r["route"].split("=")[1] for r in rattle) + ": measured (no contact force)", fontsize=8)
+        ax.text(1.1e-4, rattle[0]["rule_dt"] * 0.8, "RATTLE rule 0.5 a sqrt(mu0 rho)/B", fontsize=8)
     ax.set_xlabel("contact stiffness / NdFeB Hertz constant")
     ax.set_ylabel("largest stable dt (s)")
     ax.set_title("max stable dt (solid) and the rule (dashed)")
     ax.legend(fontsize=7, ncol=2, loc="lower left")
-    labels = [f"{r['route']} {r['args']}" for r in records if r["margin"]]
+    labels = [f"{r['route']} {[round(a, 4) for a in r['args']]}" for r in records if r["margin"]]
     margins = [r["margin"] for r in records if r["margin"]]
     axm.barh(range(len(margins)), margins, color="tab:gray")
     axm.set_yticks(range(len(margins)), labels, fontsize=6)
