@@ -12,8 +12,10 @@ import importlib
 import os
 import pkgutil
 import re
+import signal
 import sys
 import tempfile
+import threading
 import traceback
 from pathlib import Path
 
@@ -168,6 +170,9 @@ def main(argv=None) -> int:
                          command=argv if args.command == "run" else None, force=getattr(args, "force", False))
     options.cwd = os.getcwd()
     name = args.command + (f" {args.scene}" if getattr(args, "scene", None) else "")
+    previous_term = signal.getsignal(signal.SIGTERM)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)        # integrate() catches it itself while it steps
     with run_options(options):
         try:
             status = int(args.func(args) or 0)
@@ -187,10 +192,12 @@ def main(argv=None) -> int:
             print(f"omm-magnets {name}: error: not enough memory ({error or 'allocation failed'}): reduce the "
                   f"number of spheres (--n)", file=sys.stderr)
             return 2
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, Terminated) as stopped:
             options.restore_aside()
-            print(f"omm-magnets {name}: interrupted before the run started; nothing to resume", file=sys.stderr)
-            return 130
+            number = signal.SIGTERM if isinstance(stopped, Terminated) else signal.SIGINT
+            print(f"omm-magnets {name}: interrupted by {number.name} outside the integration (files are written "
+                  f"atomically; a run with a checkpoint resumes with --resume)", file=sys.stderr)
+            return 128 + int(number)
         except Exception as error:                     # a bug: one line here, the traceback in a log file
             options.restore_aside()
             log = _log_internal_error(args.command)
@@ -198,11 +205,22 @@ def main(argv=None) -> int:
             print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} (traceback in {log})",
                   file=sys.stderr)
             return 1
+        finally:
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, previous_term)
         if status == 0:
             options.discard_aside()
         else:
             options.restore_aside()
         return status
+
+
+class Terminated(Exception):
+    """SIGTERM outside the integration (which turns it into a clean stop itself)."""
+
+
+def _terminated(signum, frame):
+    raise Terminated
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -486,21 +486,21 @@ class MagnetTrajectoryFile:
         for name, array in list(columns.items()) + list(energy_columns.items()):
             if array.shape[0] != n_new:
                 raise InputError(f"{name} has {array.shape[0]} frames but positions have {n_new}")
-        if self.n_frames == 0:
+        before = int(handle.root.coordinates.shape[0])   # datasets agree: made so on open and by every write
+        if before == 0:
             self._create_optional_nodes(columns, energy_columns)
         self._check_same_quantities(columns, energy_columns)
 
-        before = self.n_frames
+        appends = [(handle.root.coordinates, (positions / OMM_LENGTH).astype(np.float32)),
+                   (handle.root.time, columns.pop("time") / OMM_TIME)]
+        appends += [(handle.get_node("/", name), array) for name, array in columns.items()]
+        appends += [(handle.get_node("/energies", name), array) for name, array in energy_columns.items()]
         try:                                   # a frame goes to every dataset or to none
-            handle.root.coordinates.append((positions / OMM_LENGTH).astype(np.float32))
-            handle.root.time.append(columns.pop("time") / OMM_TIME)
-            for name, array in columns.items():
-                handle.get_node("/", name).append(array)
-            for name, array in energy_columns.items():
-                handle.get_node("/energies", name).append(array)
+            for node, array in appends:
+                node.append(array)
             handle.flush()
         except BaseException:
-            for node in self._frame_nodes():
+            for node, _ in appends:
                 if node.shape[0] > before:
                     node.truncate(before)
             handle.flush()

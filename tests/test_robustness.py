@@ -314,16 +314,15 @@ def test_internal_error_prints_one_line_and_a_log(inputs, monkeypatch, tmp_path)
 def test_a_frame_goes_to_every_dataset_or_to_none(tmp_path, monkeypatch):
     path = tmp_path / "t.h5"
     small_trajectory(path, n_frames=2)
+    real_append = tables.EArray.append
+
+    def failing(node, rows):                   # the disk fills up half-way through a frame
+        if node.name == "step":
+            raise OSError("disk full")
+        return real_append(node, rows)
+
     with MagnetTrajectoryFile(path, "a") as file:
-        real_get_node = file._handle.get_node
-
-        def failing(where, name=None):
-            node = real_get_node(where, name) if name is not None else real_get_node(where)
-            if name == "step":
-                raise OSError("disk full")
-            return node
-
-        monkeypatch.setattr(file._handle, "get_node", failing)
+        monkeypatch.setattr(tables.EArray, "append", failing)
         with pytest.raises(OSError):
             file.write(time=1.0, positions=np.zeros((4, 3)), directions=np.tile([0, 0, 1.0], (4, 1)), step=9,
                        velocities=np.zeros((4, 3)), energies={"total": -1.0})
