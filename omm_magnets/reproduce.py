@@ -11,12 +11,15 @@ Sections, each a function of the output directory that returns its claims and fi
 * cylinder: ``omm-magnets run cylinder`` over N: whether the seed rolls, and ``v^2 mu0 rho / B^2`` against eq. 4.5;
 * confinement: ``omm-magnets run confinement`` at the figure-1 compressions against the classical elastica.
 
-``quick`` shrinks every sweep to a few short points (minutes on a laptop); the full report takes hours here.
+``quick`` shrinks every sweep to a few short points (about 3 minutes on this 2-core machine); the full report takes
+about 6 hours here, nearly all of it the cylinder sweep (N = 6..16 with the full contact model, 10-30 minutes a
+run on the CustomIntegrator path).
 """
 from __future__ import annotations
 
 import html
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,6 +56,7 @@ class Section:
     claims: list = field(default_factory=list)
     figures: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    wall_seconds: float = 0.0
 
 
 def _fmt(value, digits=5) -> str:
@@ -222,6 +226,8 @@ def write_report(sections, out: Path) -> tuple[Path, Path]:
     for section in sections:
         for c in section.claims:
             lines.append(f"| {c.section} | {c.claim} | {c.paper} | {c.simulated} | {c.exact} | {c.verdict} |")
+    lines += ["", "| section | wall time (s) |", "|---|---|"]
+    lines += [f"| {section.name} | {section.wall_seconds:.0f} |" for section in sections]
     for section in sections:
         lines += ["", f"## {section.name}", ""]
         lines += [f"- {note}" for note in section.notes]
@@ -235,6 +241,7 @@ def write_report(sections, out: Path) -> tuple[Path, Path]:
     figures = "".join(f'<figure><img src="{p.relative_to(out)}" width="480"><figcaption>{html.escape(p.stem)}'
                       f"</figcaption></figure>" for s in sections for p in s.figures)
     notes = "".join(f"<li>{html.escape(n)}</li>" for s in sections for n in s.notes)
+    notes += "".join(f"<li>{html.escape(s.name)}: {s.wall_seconds:.0f} s</li>" for s in sections)
     page = out / "report.html"
     page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>magneto-elastica reproduced</title>"
                     "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}td,th{border:1px solid #ccc;"
@@ -257,6 +264,9 @@ def reproduce(out, quick: bool = False, scheduler: str | None = None, workers: i
     for name in sections:
         log(f"reproduce: {name} ...")
         (out / name).mkdir(exist_ok=True)
-        done.append(SECTIONS[name](out / name, quick, {"scheduler": scheduler, "workers": workers}))
+        start = time.perf_counter()
+        section = SECTIONS[name](out / name, quick, {"scheduler": scheduler, "workers": workers})
+        section.wall_seconds = time.perf_counter() - start
+        done.append(section)
         write_report(done, out)             # a partial report after each section
     return done

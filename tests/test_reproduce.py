@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from PIL import Image
 
 from omm_magnets.cli import main
 from omm_magnets.errors import InputError
@@ -23,7 +24,15 @@ def test_quick_ring_and_energetics_report(tmp_path):
     alpha = next(c for c in energetics.claims if "alpha" in c.claim)
     assert float(alpha.exact) == pytest.approx(0.294853036056694, rel=1e-10)   # docs/energetics.md (mpmath)
     report = (tmp_path / "report.md").read_text()
-    assert report.count("| ring |") == 2 and (tmp_path / "report.html").exists()
+    assert report.count("| ring | ring N") == 2 and (tmp_path / "report.html").exists()
+    # every figure the report names is a valid image; every claim row has its numbers
+    for section in sections:
+        for figure in section.figures:
+            with Image.open(figure) as image:
+                image.verify()
+        for claim in section.claims:
+            assert claim.paper and claim.exact and claim.verdict and "n/a" not in (claim.paper + claim.simulated)
+    assert "wall time" in report
     assert (tmp_path / "ring" / "fig6_ring.png").exists()
     # the simulated number in the report is the one in the run's own summary
     summaries = [json.loads(p.read_text()) for p in (tmp_path / "ring" / "ring" / "points").glob("*/summary.json")]

@@ -3,6 +3,11 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
+import signal
+import subprocess
+import threading
+import time
 
 import pytest
 
@@ -69,5 +74,66 @@ def test_points_fan_out_on_a_local_dask_cluster(tmp_path):
     serial = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "serial", workers=0, progress=False)
     parallel = run_sweep("ring", {"n": [8, 9]}, FAST, tmp_path / "dask", workers=2, progress=False)
     assert [r["status"] for r in parallel] == ["done", "done"]
-    # the same point gives the same answer in a worker process as here (deterministic integration)
-    assert parallel[0]["summary"]["results"]["Omega_N2"] == serial[0]["summary"]["results"]["Omega_N2"]
+    serial += run_sweep("ring", {"n": [9]}, FAST, tmp_path / "serial", workers=0, progress=False)
+    # the same points give the same summaries in worker processes as one by one here (deterministic integration)
+    for one, other in zip(sorted(serial, key=lambda r: r["options"]["n"]), parallel):
+        assert one["summary"]["results"] == other["summary"]["results"]
+
+
+def _wait_for(condition, timeout, what):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
+    """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1; one worker is SIGKILLed mid-sweep.
+    The scheduler reruns the lost point on the other worker: every point finishes, no summary is half-written,
+    and a rerun of the finished sweep does no work."""
+    distributed = pytest.importorskip("dask.distributed")
+    dask = shutil.which("dask")
+    if dask is None:
+        pytest.skip("the dask command line is not installed")
+    scheduler_file = tmp_path / "scheduler.json"
+    common = ["--no-dashboard"]
+    processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                   "--scheduler-file", str(scheduler_file), *common],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        _wait_for(scheduler_file.exists, 60, "the scheduler file")
+        address = json.loads(scheduler_file.read_text())["address"]
+        for name in ("w0", "w1"):
+            processes.append(subprocess.Popen(
+                [dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1", "--no-nanny",
+                 "--name", name, *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with distributed.Client(address, timeout=60) as client:
+            _wait_for(lambda: len(client.scheduler_info()["workers"]) == 2, 120, "two workers")
+        out = tmp_path / "sweep"
+        result = {}
+        thread = threading.Thread(target=lambda: result.update(records=run_sweep(
+            "ring", {"n": [8, 9, 10, 11]}, FAST, out, scheduler=address, progress=False)))
+        thread.start()
+        _wait_for(lambda: any((out / "points").glob("*/trajectory.h5")) if (out / "points").exists() else False,
+                  180, "the first point to start")
+        processes[1].send_signal(signal.SIGKILL)          # worker w0 dies mid-sweep
+        thread.join(timeout=600)
+        assert not thread.is_alive()
+        records = result["records"]
+        assert [r["status"] for r in records] == ["done"] * 4
+        for record in records:
+            summary = json.loads((out / "points" / record["key"] / "summary.json").read_text())   # whole JSON
+            assert summary["results"]["Omega_N2"] == record["summary"]["results"]["Omega_N2"]
+        assert not list(out.rglob(".*.partial")) and not list(out.rglob(".summary.json.*"))
+        again = run_sweep("ring", {"n": [8, 9, 10, 11]}, FAST, out, scheduler=address, progress=False)
+        assert [r["status"] for r in again] == ["skipped"] * 4
+    finally:
+        for process in reversed(processes):
+            if process.poll() is None:
+                process.terminate()
+        for process in processes:
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                process.kill()
