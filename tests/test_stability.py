@@ -228,3 +228,11 @@ def test_past_the_limit_it_diverges_and_says_why(name):
     first = text[len("diverged: "):]
     assert first.startswith(causes), text
     assert "--dt" in text and f"{multiple * rule:.3g} s now" in text
+
+
+def test_rattle_run_on_past_the_energy_check_names_the_constraint():
+    """With the energy check off, the constrained ring at 10x its rule (2x its measured limit) breaks SHAKE."""
+    msys, constraints, duration, rule, _ = stability_map.ring_system(12, 1.0, rattle=True)
+    trial = stability.run_trial(msys, 10 * rule, 10 * duration, distance_constraints=constraints, bound=math.inf)
+    assert not trial.stable
+    assert trial.diagnosis.startswith("diverged: a distance constraint cannot be satisfied"), trial.diagnosis
