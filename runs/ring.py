@@ -17,6 +17,7 @@ from omm_magnets.analysis.animation import animate_trajectory
 from omm_magnets.analysis.ring_frequency import aspect_ratio, frequency_figure, quadrupole, ring_frequency
 from omm_magnets.arguments import add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded
 from omm_magnets.engine import EngineOptions, create_simulation
+from omm_magnets.errors import InputError
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.ring import RingScene
 from omm_magnets.systems.scene import scene_of_trajectory
@@ -150,10 +151,20 @@ def check_arguments(args) -> None:
         check_report_interval("--report-interval", args.report_interval, n_steps)
 
 
+def check_time_step(scene, dt) -> None:
+    """The explicit step is stable for the ring's fastest stretch mode (omega = 2 sqrt(k_lin/m)) only for
+    ``dt < sqrt(m / k_lin)`` (:attr:`RingScene.contact_time`): refuse a larger one, naming both options."""
+    if dt > scene.contact_time:
+        raise InputError(f"--dt must be <= {scene.contact_time:.3g} s for --contact-stiffness "
+                         f"{scene.contact_stiffness:.3g} N/m^1.5 (the loaded contact's sqrt(m/k_lin); the explicit "
+                         f"step is unstable above it; suggested {scene.suggested_dt():.3g} s), got {dt:g}")
+
+
 def main(args) -> int:
     check_arguments(args)
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
+    check_time_step(scene, args.dt)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
                        progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,
                        pictures=not args.no_pictures, integrator=args.integrator)
