@@ -52,6 +52,12 @@ FIELD_FRACTION = 0.25
 #: the pair force at ``2 a k`` is ``(pi/6) k^{-4}`` and ``k`` pairs straddle each bond, so ``(pi/6) zeta(3)``.
 #: The largest load touching spheres carry in a line; a ring of N carries less (0.605 at N = 12, 0.627 at 40).
 CHAIN_CONTACT_LOAD = math.pi / 6.0 * 1.2020569031595942
+#: Measured limit / rule of each rule (benchmarks/stability_map.json, docs/stability.md), quoted in the reasons:
+#: the safety factor each rule keeps at its default fraction. Loaded contacts: rings N = 12, 40, NdFeB to 1e-4 of
+#: it; impacts: two spheres at 0.3 and 1 m/s; table: drops at 0.3-1 m/s, a sphere resting or sliding, and the
+#: cylinder's first stretch (its rule is the table impact at 1 m/s: 4.9-7.5); magnetic: the RATTLE ring.
+MEASURED_MARGINS = {"loaded contact": (4.0, 4.65), "impact": (2.77, 2.77), "table": (3.91, 8.0),
+                    "magnetic": (4.65, 4.76)}
 #: An overlap is called diverged beyond this many times the expected overlap ...
 OVERLAP_FACTOR = 4.0
 #: ... and beyond this fraction of the radius (below it the contact is only soft, not unstable).
@@ -155,6 +161,13 @@ def _material(stiffness, radius):
     return "NdFeB" if abs(ratio - 1) < 1e-9 else f"{ratio:.3g} x NdFeB (k = {stiffness:.3g} N/m^1.5)"
 
 
+def _margin(kind, scale=1.0):
+    """``"; measured limit X-Y x this"`` for a rule of ``kind`` taken at ``scale`` times its default fraction."""
+    low, high = (m / scale for m in MEASURED_MARGINS[kind])
+    span = f"{low:.2g}" if abs(high - low) < 0.01 * low else f"{low:.2g}-{high:.2g}"
+    return f"; measured limit {span} x this (docs/stability.md)"
+
+
 def _system_parts(scene_or_system):
     """(assembly, terms) of a Scene (anything with ``assembly()`` and ``terms()``) or a MagnetSystem."""
     if isinstance(scene_or_system, MagnetSystem):
@@ -209,7 +222,9 @@ def time_step_candidates(scene_or_system, speed: float | None = None, constraine
             tc = contact_time(m, k, delta)
             loaded = "loaded " if "load" in why or "initial" in why else "impact "
             out.append(Candidate(c * tc, "contact", f"{c:g} of sqrt(m/k_lin) of the {loaded}{_material(k, a)} contact "
-                                                    f"= {c:g} x {tc:.3g} s = {c * tc:.3g} s ({why})"))
+                                                    f"= {c:g} x {tc:.3g} s = {c * tc:.3g} s ({why})"
+                                                    + _margin(("loaded contact" if loaded == "loaded " else "impact"),
+                                                            c / CONTACT_FRACTION)))
     if table is not None:
         kt = table.stiffness_for(a)
         overlaps = []
@@ -226,13 +241,15 @@ def time_step_candidates(scene_or_system, speed: float | None = None, constraine
             delta, why = max(overlaps)
             tc = contact_time(m, kt, delta)
             out.append(Candidate(c * tc, "table", f"{c:g} of sqrt(m/k_lin) of the table contact (k_t = {kt:.3g} "
-                                                  f"N/m^1.5) = {c:g} x {tc:.3g} s = {c * tc:.3g} s ({why})"))
+                                                  f"N/m^1.5) = {c:g} x {tc:.3g} s = {c * tc:.3g} s ({why})"
+                                                  + _margin("table", c / CONTACT_FRACTION)))
     if dipoles and n > 1:
         tb = magnetic_time(a, assembly.remanence, assembly.density)
         cb = CONSTRAINT_FRACTION
         out.append(Candidate(cb * tb, "magnetic", f"{cb:g} of the magnetic time a sqrt(mu0 rho)/B = {cb:g} x "
                                                   f"{tb:.3g} s = {cb * tb:.3g} s (dipole tilt modes; contacts "
-                                                  f"{'held by constraints' if constrained else 'rigid'})"))
+                                                  f"{'held by constraints' if constrained else 'rigid'})"
+                                                  + _margin("magnetic")))
     if field_term is not None and np.linalg.norm(field_term.field) > 0:
         b = float(np.linalg.norm(field_term.field))
         dt = field_time_step(a, assembly.remanence, b, assembly.density)
@@ -538,7 +555,8 @@ def _positive(name, value):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
 
 
-__all__ = ["CONTACT_FRACTION", "CONSTRAINT_FRACTION", "FIELD_FRACTION", "CHAIN_CONTACT_LOAD", "OVERLAP_FACTOR",
+__all__ = ["CONTACT_FRACTION", "CONSTRAINT_FRACTION", "FIELD_FRACTION", "CHAIN_CONTACT_LOAD", "MEASURED_MARGINS",
+           "OVERLAP_FACTOR",
            "OVERLAP_FRACTION", "ENERGY_RISE_LIMIT", "linear_contact_stiffness", "static_overlap", "impact_overlap",
            "contact_time", "contact_time_step", "magnetic_time", "constraint_time_step", "field_time_step",
            "chain_contact_load", "Candidate", "time_step_candidates", "auto_time_step", "diagnose_divergence",

@@ -236,3 +236,17 @@ def test_rattle_run_on_past_the_energy_check_names_the_constraint():
     trial = stability.run_trial(msys, 10 * rule, 10 * duration, distance_constraints=constraints, bound=math.inf)
     assert not trial.stable
     assert trial.diagnosis.startswith("diverged: a distance constraint cannot be satisfied"), trial.diagnosis
+
+
+def test_quoted_margins_are_those_the_map_measured():
+    """MEASURED_MARGINS (quoted in every reason) against benchmarks/stability_map.json, to the map's 3 % bisection."""
+    import json
+    data = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "stability_map.json").read_text())
+    kinds = {"loaded contact": ("ring N=",), "impact": ("collision",), "table": ("drop", "friction", "cylinder"),
+             "magnetic": ("rattle",)}
+    for kind, prefixes in kinds.items():
+        margins = [r["margin"] for r in data["records"] if r["route"].startswith(prefixes)
+                   and not (r["route"].startswith("friction") and r["args"][1] > 0.1)]  # short runs at mu >= 0.5
+        low, high = stability.MEASURED_MARGINS[kind]
+        assert min(margins) == pytest.approx(low, rel=0.03), kind
+        assert max(margins) == pytest.approx(high, rel=0.03), kind
