@@ -306,6 +306,18 @@ class PairFriction(ForceTerm):
                                           context.mass_omm, _pairs(context, self.band), context.clamped,
                                           units.length_to_omm(self.offset), self.relaxation)]
 
+    def native_dissipation(self, context):
+        """The same friction computed by the native integrator's kernel (same pairs, constants and formula)."""
+        if self.friction == 0:
+            return {}
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_pair_stiffness(context.radius))
+        radius = units.length_to_omm(context.radius)
+        pairs = _native_pairs(context, self.band)
+        return {"pair_friction": _native().PairFriction(
+            self.friction, k, radius, 2.0 * radius + units.length_to_omm(self.offset), context.mass_omm,
+            self.relaxation, pairs)}
+
 
 @dataclass(frozen=True)
 class RelaxedTableFriction(ForceTerm):
@@ -333,6 +345,15 @@ class RelaxedTableFriction(ForceTerm):
         return [table_friction_dissipation(context.n, units.length_to_omm(context.radius), k, self.friction,
                                            context.mass_omm, context.clamped, self.relaxation)]
 
+    def native_dissipation(self, context):
+        """The native kernel's table friction with ``kappa_e = zeta 7/(2m)`` (``TableFriction.relaxation``)."""
+        if self.friction == 0:
+            return {}
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_table_stiffness(context.radius))
+        return {"table_friction": _native().TableFriction(self.friction, k, units.length_to_omm(context.radius),
+                                                          context.mass_omm, self.relaxation)}
+
 
 @dataclass(frozen=True)
 class TableDamping(ForceTerm):
@@ -357,6 +378,15 @@ class TableDamping(ForceTerm):
         coefficient = table_damping_coefficient(self.restitution, context.mass_omm, k)
         return [table_damping_dissipation(context.n, units.length_to_omm(context.radius), coefficient,
                                           context.clamped)]
+
+    def native_dissipation(self, context):
+        """The native kernel's table damping, same coefficient."""
+        if self.restitution >= 1:
+            return {}
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_table_stiffness(context.radius))
+        coefficient = table_damping_coefficient(self.restitution, context.mass_omm, k)
+        return {"table_damping": _native().TableDamping(coefficient, units.length_to_omm(context.radius))}
 
 
 @dataclass(frozen=True)
@@ -389,6 +419,16 @@ class BandContactDamping(ForceTerm):
                                                  _pairs(context, self.band), context.clamped,
                                                  units.length_to_omm(self.offset))]
 
+    def native_dissipation(self, context):
+        """The native kernel's normal damping on the same pairs (``Dissipation.pair_damping``)."""
+        if self.restitution >= 1:
+            return {}
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_pair_stiffness(context.radius))
+        coefficient = pair_damping_coefficient(self.restitution, context.mass_omm, k)
+        return {"pair_damping": _native().PairDamping(
+            coefficient, context.diameter_omm + units.length_to_omm(self.offset), _native_pairs(context, self.band))}
+
 
 @dataclass(frozen=True)
 class RollingResistance(ForceTerm):
@@ -412,6 +452,33 @@ class RollingResistance(ForceTerm):
         inertia = units.mass_to_omm(context.assembly.units.moment_of_inertia) / units.OMM_LENGTH**2
         return [rolling_resistance_dissipation(context.n, units.length_to_omm(context.radius), k, self.coefficient,
                                                inertia, context.clamped, self.relaxation)]
+
+    def native_dissipation(self, context):
+        """The native kernel's rolling resistance, same constants."""
+        if self.coefficient == 0:
+            return {}
+        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
+                                         else default_table_stiffness(context.radius))
+        inertia = units.mass_to_omm(context.assembly.units.moment_of_inertia) / units.OMM_LENGTH**2
+        return {"rolling_resistance": _native().RollingResistance(
+            self.coefficient, k, units.length_to_omm(context.radius), inertia, self.relaxation)}
+
+
+def _native():
+    """:mod:`omm_magnets.native.integrator` (imported on use: the custom forces above need no plugin)."""
+    from .native import integrator
+
+    return integrator
+
+
+def _native_pairs(context, band):
+    """The pairs of ``band`` as the custom force adds them (all pairs for None), ``i < j``, both-clamped pairs
+    and ``i == j`` left out (the kernel skips both-clamped pairs too)."""
+    pairs = _pairs(context, band)
+    pairs = all_pairs(context.n) if pairs is None else pairs
+    clamped = set(context.clamped)
+    return tuple((int(min(i, j)), int(max(i, j))) for i, j in pairs
+                 if i != j and not (i in clamped and j in clamped))
 
 
 def require_relaxation(value):

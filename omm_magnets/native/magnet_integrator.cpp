@@ -32,7 +32,12 @@
  *     N = k_t max(0, a - z)^{3/2}, s* = kappa mu N h, kappa = 7/(2 m) (= 3.5/m); F = -s/(kappa h) if |s| <= s*
  *     (sticking exactly) else -mu N s/|s|; the torque is (-a z_hat) x F.
  *   contact damping (forces.contact_damping_dissipation): for r = |x_j - x_i| < d0, n = (x_j - x_i)/r,
- *     v_n = (v_j - v_i).n, F_j = -F_i = -c (d0 - r)^{1/4} v_n n.
+ *     v_n = (v_j - v_i).n, F_j = -F_i = -c (d0 - r)^{1/4} v_n n (all pairs, or a listed set: pair damping).
+ *   the granular terms of omm_magnets.granular (the cylinder scene's), each -dR/dv, -dR/domega of its Rayleigh
+ *   function: table friction with kappa_e = zeta 7/(2m) (the kappa above); sphere-sphere stick-slip friction on
+ *   listed pairs (contact point at the midpoint, see pairFrictionKick); table normal damping
+ *   F_z = -c (a - z)^{1/4} v_z; rolling resistance, stick-slip in (omega_x, omega_y) with mobility zeta/I and
+ *   load mu_r a k_t max(0, a - z)^{3/2}. All are summed from the same state, then applied as one kick.
  *
  * The integrator keeps the forces of its last evaluation, so a step costs one force evaluation (the positions or
  * parameters changing through the Context invalidates them). Python creates it by deserialising its XML (the
@@ -73,6 +78,18 @@ struct RigidDipoleSettings {
     double frictionCoefficient = 0.0, tableStiffness = 0.0, radius = 0.0, kappa = 0.0;
     // Normal damping at sphere contacts (coefficient <= 0: none).
     double dampingCoefficient = 0.0, contactDistance = 0.0;
+    // Sphere-sphere stick-slip friction on listed pairs (omm_magnets.granular.pair_friction_dissipation; mu <= 0:
+    // none): Coulomb mu, Hertz constant, radius a, contact distance d0, zeta/m.
+    double pairFrictionCoefficient = 0.0, pairFrictionStiffness = 0.0, pairFrictionRadius = 0.0,
+           pairFrictionDistance = 0.0, pairFrictionInverseMass = 0.0;
+    std::vector<int> frictionFirst, frictionSecond;
+    // Normal damping on listed pairs (granular.band_contact_damping_dissipation; coefficient <= 0: none).
+    double pairDampingCoefficient = 0.0, pairDampingDistance = 0.0;
+    std::vector<int> dampingFirst, dampingSecond;
+    // Table normal damping (granular.table_damping_dissipation; coefficient <= 0: none).
+    double tableDampingCoefficient = 0.0, tableDampingRadius = 0.0;
+    // Rolling resistance at the table (granular.rolling_resistance_dissipation; mu_r <= 0: none): kappa = zeta/I.
+    double rollingCoefficient = 0.0, rollingStiffness = 0.0, rollingRadius = 0.0, rollingKappa = 0.0;
     // Rigid distance constraints |x_j - x_i| = d between centres (RATTLE), e.g. ring neighbours.
     std::vector<int> constraintFirst, constraintSecond;
     std::vector<double> constraintDistance;
@@ -108,6 +125,15 @@ public:
                 throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: a distance constraint needs two "
                                               "different sphere indices and a distance > 0");
         }
+        for (const std::vector<int>* list : {&settings.frictionFirst, &settings.frictionSecond,
+                                             &settings.dampingFirst, &settings.dampingSecond})
+            for (int i : *list)
+                if (i < 0 || i >= settings.numSpheres)
+                    throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: a friction or damping pair index is "
+                                                  "out of range");
+        if (settings.frictionFirst.size() != settings.frictionSecond.size() ||
+            settings.dampingFirst.size() != settings.dampingSecond.size())
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: incomplete friction or damping pairs");
         setStepSize(stepSize);
         setConstraintTolerance(1e-5);
     }
@@ -207,6 +233,10 @@ public:
         }
         friction = s.frictionCoefficient > 0;
         damping = s.dampingCoefficient > 0;
+        pairFriction = s.pairFrictionCoefficient > 0 && !s.frictionFirst.empty();
+        pairDamping = s.pairDampingCoefficient > 0 && !s.dampingFirst.empty();
+        tableDamping = s.tableDampingCoefficient > 0;
+        rolling = s.rollingCoefficient > 0;
         dissipation.assign(2 * n, Vec3());
         sx.assign(n, 0.0);
         sy.assign(n, 0.0);
@@ -339,7 +369,7 @@ public:
         std::vector<Vec3>& vel = *data->velocities;
         std::vector<Vec3>& force = *data->forces;
         const int n = settings.numSpheres;
-        const bool dissipative = friction || damping;
+        const bool dissipative = friction || damping || pairFriction || pairDamping || tableDamping || rolling;
         const double dragFactor = settings.dragRate != 0.0 ? std::exp(-settings.dragRate * dt) : 1.0;
         const int slow = groups & settings.slowGroups, fast = groups & ~settings.slowGroups;
         const bool mts = slow != 0;
@@ -567,6 +597,43 @@ private:
                 dissipation[n + i] += Vec3(-a * gy, a * gx, 0.0);    // -dR/domega = (-a z) x F
             }
         }
+        if (rolling) {
+            // granular.rolling_resistance_dissipation: stick-slip in w = (omega_x, omega_y), mobility kappa = zeta/I,
+            // load a k_t max(0, a - z)^{3/2}
+            const double a = settings.rollingRadius, mu = settings.rollingCoefficient, kappa = settings.rollingKappa;
+            for (int i = 0; i < n; i++) {
+                if (isClamped[i])
+                    continue;
+                const double depth = a - pos[i][2];
+                if (!(depth > 0))
+                    continue;
+                const double normal = a * settings.rollingStiffness * std::pow(depth, 1.5);
+                const Vec3& w = vel[n + i];
+                const double slip = std::sqrt(w[0] * w[0] + w[1] * w[1] + 1e-300);
+                const double sStar = kappa * mu * normal * dt;
+                const double g = slip <= sStar ? 1.0 / (kappa * dt) : mu * normal / slip;
+                dissipation[n + i] += Vec3(-g * w[0], -g * w[1], 0.0);
+            }
+        }
+        if (tableDamping) {
+            // granular.table_damping_dissipation: F_z = -c (a - z)^{1/4} v_z
+            const double a = settings.tableDampingRadius, c = settings.tableDampingCoefficient;
+            for (int i = 0; i < n; i++) {
+                if (isClamped[i])
+                    continue;
+                const double depth = a - pos[i][2];
+                if (!(depth > 0))
+                    continue;
+                dissipation[i][2] -= c * std::pow(depth, 0.25) * vel[i][2];
+            }
+        }
+        if (pairFriction)
+            pairFrictionKick(pos, vel, dt);
+        if (pairDamping) {
+            const double d0 = settings.pairDampingDistance, d0Squared = d0 * d0, c = settings.pairDampingCoefficient;
+            for (size_t p = 0; p < settings.dampingFirst.size(); p++)
+                dampPair(pos, vel, settings.dampingFirst[p], settings.dampingSecond[p], d0Squared, d0, c);
+        }
         if (damping) {
             const double d0Squared = settings.contactDistance * settings.contactDistance;
             if (HAS_AVX512_INTEGRATOR) {
@@ -594,6 +661,11 @@ private:
     /** Normal damping of the pair (i, j) if it is in contact (r < d0) and not two clamped spheres. */
     inline void dampPair(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, int i, int j,
                          double d0Squared) {
+        dampPair(pos, vel, i, j, d0Squared, settings.contactDistance, settings.dampingCoefficient);
+    }
+
+    inline void dampPair(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, int i, int j,
+                         double d0Squared, double d0, double coefficient) {
         const Vec3 r = pos[j] - pos[i];
         const double r2 = r.dot(r);
         if (!(r2 < d0Squared) || (isClamped[i] && isClamped[j]))
@@ -602,10 +674,52 @@ private:
         if (dist == 0.0)
             return;
         const double vn = (vel[j] - vel[i]).dot(r) / dist;
-        const double delta = settings.contactDistance - dist;
-        const Vec3 f = r * (settings.dampingCoefficient * std::sqrt(std::sqrt(delta)) * vn / dist);
+        const double delta = d0 - dist;
+        if (!(delta > 0))
+            return;
+        const Vec3 f = r * (coefficient * std::sqrt(std::sqrt(delta)) * vn / dist);
         dissipation[i] += f;
         dissipation[j] -= f;
+    }
+
+    /** granular.pair_friction_dissipation on the listed pairs: slip of the midpoint contact
+     *  u_t = P (v_j - v_i - (r/2)(w_i + w_j) x n), load k max(0, d0 - r)^{3/2}, kappa_e = (zeta/m)(2 + 1.25 (r/a)^2);
+     *  G = dR/du = u_t/(kappa_e h) (stick, |u_t| <= kappa_e mu F_n h) or mu F_n u_t/|u_t|; F_i = -F_j = G,
+     *  T_i = T_j = -dR/dw = (r/2) n x G. */
+    void pairFrictionKick(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, double dt) {
+        const int n = settings.numSpheres;
+        const double mu = settings.pairFrictionCoefficient, k = settings.pairFrictionStiffness;
+        const double a = settings.pairFrictionRadius, d0 = settings.pairFrictionDistance;
+        const double inverseMass = settings.pairFrictionInverseMass, d0Squared = d0 * d0;
+        for (size_t p = 0; p < settings.frictionFirst.size(); p++) {
+            const int i = settings.frictionFirst[p], j = settings.frictionSecond[p];
+            if (isClamped[i] && isClamped[j])
+                continue;
+            const Vec3 d = pos[j] - pos[i];
+            const double r2 = d.dot(d);
+            if (!(r2 < d0Squared))
+                continue;
+            const double r = std::sqrt(r2);
+            const double depth = d0 - r;
+            if (!(depth > 0) || r == 0.0)
+                continue;
+            const Vec3 normalDir = d / r;
+            const Vec3 w = vel[n + i] + vel[n + j];
+            const Vec3 u = vel[j] - vel[i] - w.cross(normalDir) * (0.5 * r);
+            const Vec3 ut = u - normalDir * u.dot(normalDir);
+            const double slip = std::sqrt(ut.dot(ut) + 1e-300);
+            const double normal = k * std::pow(depth, 1.5);
+            const double ratio = r / a;
+            const double kappa = inverseMass * (2.0 + 1.25 * ratio * ratio);
+            const double sStar = kappa * mu * normal * dt;
+            const double g = slip <= sStar ? 1.0 / (kappa * dt) : mu * normal / slip;
+            const Vec3 G = ut * g;
+            dissipation[i] += G;
+            dissipation[j] -= G;
+            const Vec3 torque = normalDir.cross(G) * (0.5 * r);
+            dissipation[n + i] += torque;
+            dissipation[n + j] += torque;
+        }
     }
 
     /** Row i of the pair search with an AVX-512 distance filter (a wider threshold, so no contact is dropped):
@@ -644,6 +758,7 @@ private:
     std::vector<Vec3> axes, olds;
     std::vector<char> isClamped;
     bool friction = false, damping = false, forcesValid = false;
+    bool pairFriction = false, pairDamping = false, tableDamping = false, rolling = false;
     int forceGroups = 0;
     int phase = 0;                       // inner steps done in the current cycle of slow kicks
     std::vector<Vec3> slowForces;
@@ -678,6 +793,19 @@ public:
         node.setDoubleProperty("kappa", s.kappa);
         node.setDoubleProperty("dampingCoefficient", s.dampingCoefficient);
         node.setDoubleProperty("contactDistance", s.contactDistance);
+        node.setDoubleProperty("pairFrictionCoefficient", s.pairFrictionCoefficient);
+        node.setDoubleProperty("pairFrictionStiffness", s.pairFrictionStiffness);
+        node.setDoubleProperty("pairFrictionRadius", s.pairFrictionRadius);
+        node.setDoubleProperty("pairFrictionDistance", s.pairFrictionDistance);
+        node.setDoubleProperty("pairFrictionInverseMass", s.pairFrictionInverseMass);
+        node.setDoubleProperty("pairDampingCoefficient", s.pairDampingCoefficient);
+        node.setDoubleProperty("pairDampingDistance", s.pairDampingDistance);
+        node.setDoubleProperty("tableDampingCoefficient", s.tableDampingCoefficient);
+        node.setDoubleProperty("tableDampingRadius", s.tableDampingRadius);
+        node.setDoubleProperty("rollingCoefficient", s.rollingCoefficient);
+        node.setDoubleProperty("rollingStiffness", s.rollingStiffness);
+        node.setDoubleProperty("rollingRadius", s.rollingRadius);
+        node.setDoubleProperty("rollingKappa", s.rollingKappa);
         node.setIntProperty("slowGroups", s.slowGroups);
         node.setIntProperty("slowInterval", s.slowInterval);
         OpenMM::SerializationNode& clamped = node.createChildNode("Clamped");
@@ -687,6 +815,14 @@ public:
         for (size_t c = 0; c < s.constraintFirst.size(); c++)
             constraints.createChildNode("Pair").setIntProperty("i", s.constraintFirst[c])
                 .setIntProperty("j", s.constraintSecond[c]).setDoubleProperty("distance", s.constraintDistance[c]);
+        OpenMM::SerializationNode& frictionPairs = node.createChildNode("FrictionPairs");
+        for (size_t p = 0; p < s.frictionFirst.size(); p++)
+            frictionPairs.createChildNode("Pair").setIntProperty("i", s.frictionFirst[p])
+                .setIntProperty("j", s.frictionSecond[p]);
+        OpenMM::SerializationNode& dampingPairs = node.createChildNode("DampingPairs");
+        for (size_t p = 0; p < s.dampingFirst.size(); p++)
+            dampingPairs.createChildNode("Pair").setIntProperty("i", s.dampingFirst[p])
+                .setIntProperty("j", s.dampingSecond[p]);
     }
     void* deserialize(const OpenMM::SerializationNode& node) const override {
         if (node.getIntProperty("version") != 1)
@@ -701,6 +837,19 @@ public:
         s.kappa = node.getDoubleProperty("kappa", 0.0);
         s.dampingCoefficient = node.getDoubleProperty("dampingCoefficient", 0.0);
         s.contactDistance = node.getDoubleProperty("contactDistance", 0.0);
+        s.pairFrictionCoefficient = node.getDoubleProperty("pairFrictionCoefficient", 0.0);
+        s.pairFrictionStiffness = node.getDoubleProperty("pairFrictionStiffness", 0.0);
+        s.pairFrictionRadius = node.getDoubleProperty("pairFrictionRadius", 0.0);
+        s.pairFrictionDistance = node.getDoubleProperty("pairFrictionDistance", 0.0);
+        s.pairFrictionInverseMass = node.getDoubleProperty("pairFrictionInverseMass", 0.0);
+        s.pairDampingCoefficient = node.getDoubleProperty("pairDampingCoefficient", 0.0);
+        s.pairDampingDistance = node.getDoubleProperty("pairDampingDistance", 0.0);
+        s.tableDampingCoefficient = node.getDoubleProperty("tableDampingCoefficient", 0.0);
+        s.tableDampingRadius = node.getDoubleProperty("tableDampingRadius", 0.0);
+        s.rollingCoefficient = node.getDoubleProperty("rollingCoefficient", 0.0);
+        s.rollingStiffness = node.getDoubleProperty("rollingStiffness", 0.0);
+        s.rollingRadius = node.getDoubleProperty("rollingRadius", 0.0);
+        s.rollingKappa = node.getDoubleProperty("rollingKappa", 0.0);
         s.slowGroups = node.getIntProperty("slowGroups", 0);
         s.slowInterval = node.getIntProperty("slowInterval", 1);
         if (s.slowInterval < 1)
@@ -715,6 +864,16 @@ public:
                         s.constraintFirst.push_back(pair.getIntProperty("i"));
                         s.constraintSecond.push_back(pair.getIntProperty("j"));
                         s.constraintDistance.push_back(pair.getDoubleProperty("distance"));
+                    }
+                } else if (child.getName() == "FrictionPairs") {
+                    for (const auto& pair : child.getChildren()) {
+                        s.frictionFirst.push_back(pair.getIntProperty("i"));
+                        s.frictionSecond.push_back(pair.getIntProperty("j"));
+                    }
+                } else if (child.getName() == "DampingPairs") {
+                    for (const auto& pair : child.getChildren()) {
+                        s.dampingFirst.push_back(pair.getIntProperty("i"));
+                        s.dampingSecond.push_back(pair.getIntProperty("j"));
                     }
                 }
         auto* integrator = new MagnetRigidDipoleIntegrator(node.getDoubleProperty("stepSize"), s);
