@@ -179,11 +179,15 @@ def cylinder_section(out: Path, quick: bool, sweep_options: dict) -> Section:
         f"{PAPER_CYLINDER_THRESHOLD_N} / {EXPERIMENT_CYLINDER_THRESHOLD_N[0]} +- {EXPERIMENT_CYLINDER_THRESHOLD_N[1]}",
         f"rolled at N = {rolled} of {[n for n, _ in points]}", "4.21 (exact energetics, no dissipation)",
         "see docs/cylinder.md", "docs/cylinder.md"))
+    theories = {r["options"]["n"]: r["summary"].get("theory", {}) for r in _done(records)}
     speeds = [(n, res["v2_scaled"]) for n, res in points if res.get("v2_scaled") is not None]
     for n, v2 in speeds:
         paper = float(energetics.paper_terminal_velocity_squared(n))
+        theory = theories.get(n, {})
+        exact = (f"{_fmt(theory.get('v2_scaled_exact_energetics'), 4)} (exact energetics), "
+                 f"{_fmt(theory.get('v2_scaled_exact_inelastic_capture'), 4)} (with the inelastic capture)")
         section.claims.append(Claim("cylinder", f"N = {n}: v^2 mu0 rho / B^2 (eq. 4.5)", _fmt(paper, 4),
-                                    _fmt(v2, 4), "-", f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-",
+                                    _fmt(v2, 4), exact, f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-",
                                     "docs/cylinder.md"))
     if speeds:
         n_line = np.linspace(5, 40, 200)

@@ -19,6 +19,7 @@ import hashlib
 import io
 import itertools
 import json
+import logging
 import math
 import traceback
 from dataclasses import dataclass
@@ -219,9 +220,11 @@ def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None 
             records = [done[f.key] for f in futures]
     finally:
         bar.close()
-        if client is not None and scheduler is None:
-            client.cluster.close()
-            client.close()
+        if client is not None:
+            cluster = client.cluster if scheduler is None else None
+            client.close()                     # the client first: closing the cluster under it logs lost tasks
+            if cluster is not None:
+                cluster.close()
     write_table(records, out)
     return records
 
@@ -237,7 +240,8 @@ def _client(scheduler, workers):
         return None
     if scheduler is not None:
         return Client(scheduler)
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
     return Client(cluster)
 
 
