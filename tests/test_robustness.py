@@ -389,6 +389,9 @@ def kill_resume_compare(tmp_path, platform, integrator, periods=6):
     written = assert_whole_frames(killed / "trajectory.h5")               # whole frames only, readable
     chk = read_checkpoint(killed / "trajectory.checkpoint")
     assert chk.status == "running" and 0 < chk.step < chk.n_steps and chk.frames <= written
+    status, _, err = cli(["analyze", str(killed)])                          # flagged as cut short
+    assert status == 0 and "did not reach its requested length" in err
+    assert json.loads((killed / "summary.json").read_text())["status"]["status"] == "killed"
     status, _, err = cli(["run", "ring", "--resume", str(killed), "--no-progress"])
     assert status == 0, err
     whole = tmp_path / "whole"
