@@ -81,7 +81,8 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
     integration is unstable. On that, or on a NaN that OpenMM or the reporter finds, this raises
     :class:`SimulationDiverged` saying what diverged and what to change; frames written before it stay in the
     file. ``stop(simulation) -> bool``, checked between chunks of steps (at least every ``report_interval``
-    steps), ends the run early (a column that buckled, a cylinder that reached its clamp). ``metadata`` is
+    steps), ends the run early (a column that buckled, a cylinder that reached its clamp); its plain attributes
+    (numbers, strings: a stall clock) are kept in checkpoints and restored on resume. ``metadata`` is
     written to the file's header beside the simulation's own parameters.
 
     Checkpoints (:mod:`omm_magnets.checkpoint`): with a ``trajectory``, the context and the run's place in the
@@ -132,6 +133,9 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
     else:
         initial = msys.energies(simulation.context)
         initial_total, limit = initial["total"], energy_rise_limit * _energy_scale(initial)
+    if resume and stop is not None:
+        for name, value in (extra.get("stop_state") or {}).items():
+            setattr(stop, name, value)              # a stop rule's history (the cylinder's stall clock) goes on
     extra = {"initial_total": initial_total, "energy_limit": limit, "cwd": options.cwd or os.getcwd()}
     chunk = max(1, min(max(report_interval, n_steps // 50), report_interval if stop else n_steps))
     start = time.perf_counter()
@@ -141,6 +145,8 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
     def save(status):
         if chk_path is None or writer is None:
             return
+        if stop is not None:
+            extra["stop_state"] = _plain_state(stop)
         write_checkpoint(chk_path, Checkpoint(
             step=done, frames=writer.frames_on_disk, n_steps=n_steps, report_interval=report_interval,
             time_s=simulation.time, status=status, parameters=_json_normal(parameters), command=options.command,
@@ -202,6 +208,12 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
         with MagnetTrajectoryFile(writer.path, "a") as file:
             file.write_run_timing(timing)
     return timing
+
+
+def _plain_state(stop) -> dict:
+    """The plain attributes (numbers, strings, booleans, None) of a stop rule: its history, for a checkpoint."""
+    return {name: value for name, value in getattr(stop, "__dict__", {}).items()
+            if isinstance(value, (bool, int, float, str, type(None))) and not name.startswith("__")}
 
 
 def _resume(simulation, trajectory, chk_path, n_steps, report_interval, parameters, msys):

@@ -500,3 +500,39 @@ def write_table(path=ROOT / "docs" / "robustness.md") -> None:
 
 if __name__ == "__main__":
     write_table()
+
+
+class _CountingStop:
+    """A stop rule with history: stops at its ``limit``-th call; sends itself SIGINT at call ``interrupt_at``."""
+
+    def __init__(self, limit, interrupt_at=None):
+        self.calls, self.limit, self.interrupt_at = 0, limit, interrupt_at
+
+    def __call__(self, simulation) -> bool:
+        self.calls += 1
+        if self.calls == self.interrupt_at:
+            os.kill(os.getpid(), signal.SIGINT)           # caught by integrate(): a clean stop after this chunk
+        return self.calls >= self.limit
+
+
+def test_api_resume_keeps_the_stop_rules_history(tmp_path):
+    """integrate(resume=True) from Python: a stop rule's plain attributes go on from the checkpoint, so the
+    resumed run stops at the same step as an uninterrupted one, with the same frames."""
+    from omm_magnets.engine import EngineOptions, create_simulation
+    from omm_magnets.simulation import RunInterrupted, integrate
+    from omm_magnets.systems.ring import RingScene
+
+    def simulation():
+        scene = RingScene(8, 3e-3, 1.195, 7500.0, None, "auto", 0.05, 0.0, "mode")
+        return create_simulation(scene.build(EngineOptions("Reference")), dt=5e-6)
+
+    whole, parted = tmp_path / "whole.h5", tmp_path / "parted.h5"
+    timing = integrate(simulation(), 4000, whole, 100, progress=False, stop=_CountingStop(25))
+    assert timing["stopped_early"] and timing["steps"] == 2500
+    with pytest.raises(RunInterrupted) as stopped:
+        integrate(simulation(), 4000, parted, 100, progress=False, stop=_CountingStop(25, interrupt_at=10))
+    assert stopped.value.step == 1000 and stopped.value.exit_code == 130
+    timing = integrate(simulation(), 4000, parted, 100, progress=False, stop=_CountingStop(25), resume=True)
+    assert timing["stopped_early"] and timing["steps"] == 2500 and timing["resumed_at_step"] == 1000
+    a, b = frames(parted), frames(whole)
+    assert sorted(a) == sorted(b) and all(np.array_equal(a[name], b[name]) for name in b)
