@@ -80,11 +80,12 @@ MAX_DAMPING_STEP = 0.5
 #: Most steps one run may take without ``--force`` and the projected wall time it may need (12 h).
 MAX_STEPS = 10**9
 MAX_WALL_SECONDS = 12 * 3600.0
-#: Cost model of one step on CPU, s: a fixed part (the Python loop, reporters, integrator kernels) and all-pairs
-#: dipoles. Measured on this project's 2-core machine: ring N = 12 about 2e-5 s a step; the pair term from the
-#: native kernel's pairs/s in docs/native_integrator.md (order 1e8 pairs/s: 1e-8 s a pair). Conservative by a
-#: factor of a few; it only decides when to ask for --force.
-STEP_SECONDS_FIXED = 2e-5
+#: Cost model of one step, s: a fixed part (the Python loop, reporters, integrator kernels) and all-pairs dipoles.
+#: Measured on this project's loaded 2-core machine (Reference, native integrator, frames and energy checks
+#: included): a ring of 8 spheres 4000-4300 steps/s (2.5e-4 s a step), the 98-sphere cylinder 3900 steps/s
+#: (4753 pairs within the same 2.6e-4 s, so 1e-8 s a pair is an upper bound). It only decides when to ask for
+#: --force.
+STEP_SECONDS_FIXED = 2.5e-4
 STEP_SECONDS_PER_PAIR = 1e-8
 #: Bytes a sphere pair may need at most in an all-pairs analysis or system (a few N x N float64 arrays).
 BYTES_PER_PAIR = 3 * 8
