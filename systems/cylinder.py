@@ -257,10 +257,11 @@ class CylinderScene(Scene):
     relaxation : float
         ``zeta`` of the stick-slip impulses (omm_magnets.granular).
     contact_model : {"full", "native"}
-        ``"full"``: sphere-sphere friction, table friction (relaxed), normal damping at spheres and table
-        (custom forces, the rigid-dipole ``CustomIntegrator``); ``"native"``: only what the compiled integrator
-        carries, table friction (exact single-contact impulse) and sphere-sphere normal damping, no
-        sphere-sphere friction and no table damping (20x faster; docs/cylinder.md compares the two).
+        ``"full"``: sphere-sphere friction, table friction (relaxed), normal damping at spheres and table (all
+        carried by the compiled integrator's kernel, ~4000 steps/s at N = 12, M = 80; the ``CustomIntegrator``
+        with their Rayleigh forces is the reference it is tested against); ``"native"``: the simpler model of
+        table friction (exact single-contact impulse) and sphere-sphere normal damping only, no sphere-sphere
+        friction and no table damping (docs/cylinder.md compares the two).
     """
 
     n: int
