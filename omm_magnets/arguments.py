@@ -15,6 +15,8 @@ from .checkpoint import DEFAULT_CHECKPOINT_INTERVAL
 from .engine import DIPOLE_ENGINES, INTEGRATORS, PLATFORMS, PRECISIONS, EngineOptions
 from .errors import InputError
 from .units import DEFAULT_DENSITY
+from .simulation import announce_when_ready
+from .stability import auto_time_step
 from .validation import PHYSICAL_RANGES
 
 
@@ -73,11 +75,33 @@ def add_sphere_arguments(parser, radius=3e-3, remanence=1.195, density=DEFAULT_D
                         help=f"density, kg/m^3, {ranges['density']} (default {density})")
 
 
-def add_engine_arguments(parser, dt=1e-5, contact_stiffness=None, contact=True, dipole_engine=True) -> None:
+def time_step(low, high, unit):
+    """An argparse type for ``--dt``: ``"auto"`` or a number in ``[low, high]``."""
+    number = bounded(float, low, high, low_inclusive=True, unit=unit)
+
+    def parse(text):
+        return "auto" if text.strip().lower() == "auto" else number(text)
+    parse.__name__ = "time step"
+    return parse
+
+
+def resolve_time_step(args, scene, speed=None, rule=None) -> float:
+    """``args.dt`` as a number: with ``--dt auto`` the scene's rule (``rule() -> (dt, reason)``, default
+    :func:`omm_magnets.stability.auto_time_step`), printed with its reason; ``args.dt`` is set to it."""
+    if args.dt != "auto":
+        return args.dt
+    dt, reason = rule() if rule is not None else auto_time_step(scene, speed=speed)
+    args.dt = dt
+    announce_when_ready(f"--dt auto: {dt:.4g} s: {reason}")     # once every check has passed
+    return dt
+
+
+def add_engine_arguments(parser, dt="auto", contact_stiffness=None, contact=True, dipole_engine=True) -> None:
     """``--dt``, ``--contact-stiffness`` (with ``contact``), ``--platform``, ``--precision``, ``--dipole-engine``."""
     low, high, unit = PHYSICAL_RANGES["dt"]
-    parser.add_argument("--dt", type=bounded(float, low, high, low_inclusive=True, unit=unit), default=dt,
-                        help=f"time step, s, in [{low:g}, {high:g}] (default {dt})")
+    parser.add_argument("--dt", type=time_step(low, high, unit), default=dt,
+                        help=f"time step, s, in [{low:g}, {high:g}], or 'auto': the stability rule of the scene "
+                             f"(omm_magnets.stability, docs/stability.md), printed with its reason (default {dt})")
     if contact:
         parser.add_argument("--contact-stiffness", type=bounded(unit="N/m^1.5"), default=contact_stiffness,
                             help="Hertz constant k of F = k delta^1.5, N/m^1.5 (default: NdFeB, about 4e9 for "

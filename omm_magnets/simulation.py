@@ -16,6 +16,7 @@ import openmm
 from .checkpoint import Checkpoint, checkpoint_path, current_run_options, read_checkpoint, write_checkpoint
 from .errors import InputError, OmmMagnetsError, SimulationDiverged
 from .reporters import HDF5Reporter, ProgressReporter
+from .stability import diagnose_divergence
 from .trajectory import MagnetTrajectoryFile, _parameters_to_json
 from .validation import work
 
@@ -67,6 +68,17 @@ class _SignalCatcher:
 
 def _json_normal(data):
     return json.loads(_parameters_to_json(data))
+
+
+def _diagnosis(simulation, initial_total, limit, energy_rise_limit, error=None) -> str:
+    """What diverged, from :func:`omm_magnets.stability.diagnose_divergence` (never raises: a failed diagnosis is
+    reported as such, the divergence error itself must get out)."""
+    try:
+        return diagnose_divergence(simulation.magnet_system, simulation, initial_energy=initial_total,
+                                   energy_scale=limit / energy_rise_limit if energy_rise_limit else None,
+                                   error=error)
+    except Exception as failure:                 # noqa: BLE001 - the diagnosis must not hide the divergence
+        return f"(no diagnosis: {type(failure).__name__}: {failure})"
 
 
 def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 100, progress: bool = True,
@@ -171,7 +183,8 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
                         raise SimulationDiverged(
                             f"the integration diverged at t = {simulation.time:.6g} s (step {done}): the total energy "
                             f"rose from {initial_total:.6g} J to {total:.6g} J; {DIVERGENCE_ADVICE} (dt now "
-                            f"{simulation.dt} s); frames written so far are kept")
+                            f"{simulation.dt} s); {_diagnosis(simulation, initial_total, limit, energy_rise_limit)}; "
+                            f"frames written so far are kept")
                     stopped = bool(stop and stop(simulation))
                     if catcher.received is not None:
                         break
@@ -180,7 +193,9 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
                         last_checkpoint = time.perf_counter()
             except openmm.OpenMMException as error:
                 raise SimulationDiverged(f"the integration diverged at t = {simulation.time:.6g} s ({error}); "
-                                         f"{DIVERGENCE_ADVICE}; frames written so far are kept") from error
+                                         f"{DIVERGENCE_ADVICE}; "
+                                         f"{_diagnosis(simulation, initial_total, limit, energy_rise_limit, error)}; "
+                                         f"frames written so far are kept") from error
             if catcher.received is not None and done < n_steps and not stopped:
                 name = signal.Signals(catcher.received).name
                 save("interrupted")
@@ -258,6 +273,21 @@ def write_json(path, data) -> None:
     os.replace(tmp, path)
 
 
+#: Lines a run prints once its output directory is ready, i.e. once every check has passed (``--dt auto``'s
+#: choice): bad input prints its one error line and nothing else.
+_ANNOUNCEMENTS: list = []
+
+
+def announce_when_ready(message: str) -> None:
+    """Print ``message`` when :func:`prepare_output_directory` next succeeds."""
+    _ANNOUNCEMENTS.append(message)
+
+
+def _announce() -> None:
+    while _ANNOUNCEMENTS:
+        print(_ANNOUNCEMENTS.pop(0), flush=True)
+
+
 def prepare_output_directory(directory, overwrite: bool = False) -> Path:
     """Create ``directory``; refuse to clobber an earlier run's trajectories (any ``.h5`` below it) unless
     ``overwrite``.
@@ -275,6 +305,7 @@ def prepare_output_directory(directory, overwrite: bool = False) -> Path:
     if options.covers(directory):
         if not directory.is_dir():
             raise InputError(f"--resume: {directory} is not a directory")
+        _announce()
         return directory
     if directory.exists() and not directory.is_dir():
         raise InputError(f"--out: {directory} exists and is not a directory; choose a directory name")
@@ -295,6 +326,7 @@ def prepare_output_directory(directory, overwrite: bool = False) -> Path:
         if options.aside is not None:
             options.restore_aside()
         raise InputError(f"--out: cannot write to {directory}: {error.strerror or error}") from None
+    _announce()
     return directory
 
 

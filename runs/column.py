@@ -26,7 +26,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
-                                   engine_options)
+                                   engine_options, resolve_time_step)
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import require
@@ -57,7 +57,7 @@ def add_arguments(parser) -> None:
                         help="dynamics: simulated time, s (default 2)")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=5.0,
                         help="dynamics: viscous damping rate, 1/s (default 5)")
-    add_engine_arguments(parser, dt=2e-5, contact=False, dipole_engine=False)
+    add_engine_arguments(parser, contact=False, dipole_engine=False)
     add_output_arguments(parser, report_interval=False)
 
 
@@ -139,6 +139,8 @@ def main(args) -> int:
     require(args.tilt > 0, "--tilt", "in (0, pi/4] (rad)", args.tilt)
     sphere_count("--n", args.n)
     if args.method == "dynamics":
+        resolve_time_step(args, MagneticColumn(args.n, args.radius, args.remanence, args.density, args.gravity,
+                                               drag=args.drag, tilt=args.tilt))
         damping_rate("--drag", args.drag, args.dt)
         work("--duration/--dt", max(1, int(math.ceil(args.duration / args.dt))), args.n, args.dt,
              getattr(args, "force", False))

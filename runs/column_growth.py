@@ -28,7 +28,7 @@ from matplotlib.figure import Figure
 
 from omm_magnets.analysis.animation import animate_trajectory
 from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
-                                   engine_options)
+                                   engine_options, resolve_time_step)
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError, require
@@ -58,7 +58,7 @@ def add_arguments(parser) -> None:
                         help="lean of each new sphere, rad (default 0.01)")
     parser.add_argument("--buckled-deflection", type=bounded(), default=2.0,
                         help="sideways tip displacement, in radii, that counts as buckled (default 2)")
-    add_engine_arguments(parser, dt=2e-5, dipole_engine=False)
+    add_engine_arguments(parser, dipole_engine=False)
     add_output_arguments(parser, report_interval=False)
 
 
@@ -178,6 +178,8 @@ def main(args) -> int:
         raise InputError("--resume: a column-growth run keeps one trajectory per stage and does not resume; "
                          "run it again with --overwrite")
     sphere_count("--max-n", args.max_n)
+    resolve_time_step(args, MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
+                                           contact_stiffness=args.contact_stiffness, drag=args.drag))
     damping_rate("--drag", args.drag, args.dt)
     stage_steps = int(round(args.time_per_sphere / args.dt))
     work("--time-per-sphere/--dt", stage_steps * (args.max_n - args.start + 1), args.max_n, args.dt,

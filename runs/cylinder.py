@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from omm_magnets.analysis import cylinder as reduce
-from omm_magnets.arguments import add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
+                                   resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.cylinder import (DEFAULT_FRICTION, DEFAULT_RESTITUTION, DEFAULT_SOFTENING,
@@ -60,7 +61,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--stall-time", type=bounded(unit="s"), default=None,
                         help="stop when no sphere was wound for this long, s (default: the scene's, "
                              "CylinderScene.stall_time: 0.23 s for N = 12, a = 3 mm)")
-    add_engine_arguments(parser, dt=None, contact=False)
+    add_engine_arguments(parser, contact=False)
     add_output_arguments(parser, pictures="DIR/cylinder.png")
 
 
@@ -72,6 +73,9 @@ def scene_from_args(args) -> CylinderScene:
 
 def main(args) -> int:
     scene = scene_from_args(args)
+    resolve_time_step(args, scene, rule=lambda: (scene.suggested_dt(), (
+        f"0.2 of the cylinder's contact time {scene.contact_time():.3g} s (CylinderScene.suggested_dt; "
+        f"docs/stability.md measured a limit 4.9-7.5x the contact rule for this scene)")))
     summary = run_cylinder(scene, args.out, args.duration, args.dt, EngineOptions(
         args.platform, args.precision, args.dipole_engine), args.report_interval, progress=not args.no_progress,
         overwrite=args.overwrite, pictures=not args.no_pictures, stall_time=args.stall_time)

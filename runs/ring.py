@@ -15,7 +15,8 @@ import numpy as np
 
 from omm_magnets.analysis.animation import animate_trajectory
 from omm_magnets.analysis.ring_frequency import aspect_ratio, frequency_figure, quadrupole, ring_frequency
-from omm_magnets.arguments import add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
+                                   resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.errors import InputError
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
@@ -45,7 +46,7 @@ def add_arguments(parser) -> None:
                              "(default); 'none' is the plain Hertz contact")
     parser.add_argument("--shape", choices=("mode", "inextensible"), default="mode",
                         help="initial pinch: the n = 2 normal mode (default) or the inextensible continuum shape")
-    add_engine_arguments(parser, dt=DEFAULTS["dt"])
+    add_engine_arguments(parser)
     add_output_arguments(parser, pictures="DIR/frequency.png and the animation DIR/ring.gif")
 
 
@@ -161,9 +162,11 @@ def check_time_step(scene, dt) -> None:
 
 
 def main(args) -> int:
-    check_arguments(args)
+    sphere_count("--n", args.n)                 # before anything of that size is built
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
+    resolve_time_step(args, scene)
+    check_arguments(args)
     check_time_step(scene, args.dt)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
                        progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,

@@ -13,7 +13,7 @@ import numpy as np
 
 from omm_magnets.analysis.animation import animate_trajectory, plane_axes
 from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
-                                   engine_options)
+                                   engine_options, resolve_time_step)
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
@@ -117,17 +117,20 @@ def add_arguments(parser) -> None:
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
     parser.add_argument("--plane", default="xy", help="projection plane of DIR/animation.gif (default xy)")
     add_sphere_arguments(parser)
-    add_engine_arguments(parser, dt=1e-6)
+    add_engine_arguments(parser)
     add_output_arguments(parser, pictures="the animation DIR/animation.gif")
 
 
 def main(args) -> int:
     positions, directions, velocities, spins = read_spheres_csv(args.input)
-    n_raw = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))
-    check_arguments(args, positions, n_raw)
+    sphere_count("--input (rows)", len(positions))
     scene = SpheresScene(positions, directions, args.radius, args.remanence, args.density, velocities, spins,
                          tuple(args.clamp), args.contact_stiffness, args.gravity, args.field, args.table_friction,
                          args.restitution, args.drag)
+    speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3)
+    resolve_time_step(args, scene, speed=speed)   # the fastest initial speed sets the impact overlap
+    n_raw = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))
+    check_arguments(args, positions, n_raw)
     plane_axes(args.plane)                                       # a bad --plane fails before anything is written
     simulation = create_simulation(scene.build(engine_options(args)), dt=args.dt)
     n_steps = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))   # 2e-5/1e-6 is 20.000000000000004

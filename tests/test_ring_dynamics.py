@@ -192,10 +192,14 @@ def test_cli_run_and_analyze_round_trip(tmp_path, capsys):
     assert {"Omega_N2_continuum", "Omega_N2_modes"} <= set(written["theory"])
     assert (out / "frequency.png").stat().st_size > 0 and (out / "ring.gif").stat().st_size > 0
     assert cli.main(["analyze", str(out)]) == 0
-    assert json.loads(capsys.readouterr().out) == written
+    analyzed = json.loads(capsys.readouterr().out)
+    # analyze adds how the run ended (issue 12); the rest is the run's own summary, recomputed from the file alone
+    assert analyzed.pop("status")["complete"] is True
+    assert analyzed == written
+    rewritten = json.loads((out / "summary.json").read_text())     # analyze writes summary.json again
     # a second run into the same directory is refused and leaves the first intact
     assert cli.main(["run", "ring", "--n", "6", "--no-progress", "--out", str(out)]) == 2
-    assert json.loads((out / "summary.json").read_text()) == written
+    assert json.loads((out / "summary.json").read_text()) == rewritten
 
 
 @pytest.mark.parametrize("argv, parameter", [

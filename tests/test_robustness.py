@@ -173,7 +173,8 @@ CASES = [
     ("dt-nan", ["run", "ring", "--dt", "nan", "--out", "o"], "--dt"),
     ("dt-1e-11-work", ["run", "ring", "--dt", "1e-11", "--out", "o"], "--periods/--dt"),
     ("dt-above-contact-time", ["run", "ring", "--dt", "2e-5", "--out", "o"], "--dt"),
-    ("contact-stiffness-unresolved", ["run", "ring", "--contact-stiffness", "1e12", "--out", "o"],
+    # with a fixed step (--dt auto would adapt it to the contact): a contact too stiff for it
+    ("contact-stiffness-unresolved", ["run", "ring", "--contact-stiffness", "1e12", "--dt", "5e-6", "--out", "o"],
      "--contact-stiffness"),
     ("contact-stiffness-0", ["run", "ring", "--contact-stiffness", "0", "--out", "o"], "--contact-stiffness"),
     ("contact-stiffness-negative", ["run", "ring", "--contact-stiffness", "-4e9", "--out", "o"],
