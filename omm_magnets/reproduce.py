@@ -11,9 +11,9 @@ Sections, each a function of the output directory that returns its claims and fi
 * cylinder: ``omm-magnets run cylinder`` over N: whether the seed rolls, and ``v^2 mu0 rho / B^2`` against eq. 4.5;
 * confinement: ``omm-magnets run confinement`` at the figure-1 compressions against the classical elastica.
 
-``quick`` shrinks every sweep to a few short points (about 3 minutes on this 2-core machine); the full report takes
-about 6 hours here, nearly all of it the cylinder sweep (N = 6..16 with the full contact model, 10-30 minutes a
-run on the CustomIntegrator path).
+``quick`` shrinks every sweep to a few short points (2 min 20 s on this 2-core machine); the full report takes
+4 min 23 s here (two local Dask workers), the cylinder sweep (N = 6..16, full contact model on the compiled
+integrator) the longest part.
 """
 from __future__ import annotations
 
