@@ -173,6 +173,8 @@ CASES = [
     ("dt-nan", ["run", "ring", "--dt", "nan", "--out", "o"], "--dt"),
     ("dt-1e-11-work", ["run", "ring", "--dt", "1e-11", "--out", "o"], "--periods/--dt"),
     ("dt-above-contact-time", ["run", "ring", "--dt", "2e-5", "--out", "o"], "--dt"),
+    ("modes-n-20000", ["modes", "ring", "--n", "20000"], "--n"),
+    ("stiffness-n-min-above-n-max", ["stiffness", "--n-min", "100", "--n-max", "50", "--out", "o"], "--n-min"),
     # with a fixed step (--dt auto would adapt it to the contact): a contact too stiff for it
     ("contact-stiffness-unresolved", ["run", "ring", "--contact-stiffness", "1e12", "--dt", "5e-6", "--out", "o"],
      "--contact-stiffness"),

@@ -16,6 +16,10 @@ from ..theory import ring_modes as rm
 from ..units import DEFAULT_DENSITY, SphereUnits
 
 
+#: Largest ring the dense normal-mode problem takes here.
+MAX_RING = 2000
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "modes", help="linear normal modes (ring: Omega N^2 of the n = 2 mode)",
@@ -41,6 +45,9 @@ def register(subparsers) -> None:
 
 def _result(args) -> dict:
     require(args.n >= 4, "--n", "an integer >= 4", args.n)
+    # a dense eigenproblem of 3N coordinates: N = 2000 is 0.3 GB and about a minute here; 20000 would be 29 GB
+    require(args.n <= MAX_RING, "--n", f"an integer in [4, {MAX_RING}] (the dense normal-mode problem needs (3N)^2 "
+            f"doubles)", args.n)
     require(args.count >= 1, "--count", "an integer >= 1", args.count)
     for name in ("radius", "remanence", "density"):
         value = getattr(args, name)

@@ -127,6 +127,8 @@ def write_csv(rows, path: Path):
 
 def main(args) -> int:
     require(args.n_min >= 2, "--n-min", "an integer >= 2", args.n_min)
+    require(args.n_max < FIT_N_MIN + 2 or args.n_min <= args.n_max - 2, "--n-min",
+            f"an integer in [2, --n-max - 2 = {args.n_max - 2}]", args.n_min)
     require(args.n_max >= max(FIT_N_MIN + 2, args.n_min + 2), "--n-max",
             f"an integer >= {max(FIT_N_MIN + 2, args.n_min + 2)} (the error fit needs N >= {FIT_N_MIN})",
             args.n_max)
