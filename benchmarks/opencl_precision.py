@@ -35,7 +35,7 @@ import time
 import numpy as np
 import openmm
 
-from omm_magnets.engine import build_magnet_system, create_simulation
+from omm_magnets.engine import EngineOptions, build_magnet_system, create_simulation
 from omm_magnets.runs.ring import run_ring
 from omm_magnets.systems.ring import RingScene
 from omm_magnets.units import hertz_stiffness
@@ -61,7 +61,10 @@ def ring_system(scene):
 def throughput(scene, dt, platform, precision, seconds):
     """(setup seconds, steady steps/s, device name) of a warm simulation of ``scene``."""
     start = time.perf_counter()
-    simulation = create_simulation(ring_system(scene), dt=dt, platform=platform, precision=precision)
+    # precision_policy=False: measure single precision too, which the engine refuses for the ring by default
+    msys = ring_system(scene).with_options(EngineOptions(platform, precision, "custom", integrator="custom",
+                                                         precision_policy=False))
+    simulation = create_simulation(msys, dt=dt)
     simulation.step(10)
     simulation.context.getState(getPositions=True)
     setup = time.perf_counter() - start
@@ -90,7 +93,7 @@ def ring_case(n, factor, periods, amplitude, platforms, seconds):
         name, precision = parse_platform(spec)
         with tempfile.TemporaryDirectory() as out:
             summary = run_ring(scene, out, periods=periods, dt=dt, platform=name, precision=precision,
-                               progress=False, dipole_engine="custom")
+                               progress=False, dipole_engine="custom", precision_policy=False)
         setup, rate, device, integrator = throughput(scene, dt, name, precision, seconds)
         r = summary["results"]
         row = {"n": n, "stiffness_factor": factor, "platform": name, "precision": precision, "device": device,

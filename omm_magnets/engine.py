@@ -69,6 +69,9 @@ class EngineOptions:
     dipole_engine: str = "auto"
     threads: int | None = None
     integrator: str = "auto"
+    #: Refuse a precision that cannot hold the scene's stated accuracy (omm_magnets.precision); False only to
+    #: measure that loss (benchmarks/opencl_precision.py).
+    precision_policy: bool = True
 
     def __post_init__(self):
         one_of("platform", self.platform, PLATFORMS)
@@ -258,7 +261,8 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
     n = assembly.n_spheres
     options = (options or EngineOptions()).resolved(n)
     # on GPU platforms: the cheapest precision that keeps the scene's stated accuracy, single refused where it can't
-    options = replace(options, precision=check_precision(options.platform, options.precision, scene))
+    if options.precision_policy:
+        options = replace(options, precision=check_precision(options.platform, options.precision, scene))
     terms = check_terms(terms)
     clamped = tuple(sorted(set(assembly.clamped).union(*(t.clamped_spheres() for t in terms))))
     require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)

@@ -103,7 +103,7 @@ def analyze(directory) -> dict:
 
 def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="auto", precision=None,
              report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto",
-             pictures=False, integrator="auto") -> dict:
+             pictures=False, integrator="auto", precision_policy=True) -> dict:
     """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
 
     The simulation is built before ``out`` is touched, so bad input leaves no file behind.
@@ -113,7 +113,7 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
     if report_interval is not None:
         check_report_interval("--report-interval", report_interval, n_steps)
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
-    options = EngineOptions(platform, precision, dipole_engine, threads, integrator)
+    options = EngineOptions(platform, precision, dipole_engine, threads, integrator, precision_policy)
     simulation = create_simulation(scene.build(options), dt=dt)
     out = prepare_output_directory(out, overwrite)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,

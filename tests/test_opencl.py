@@ -243,8 +243,10 @@ def ring_run(out, platform, precision=None):
     from omm_magnets.runs.ring import run_ring
     from omm_magnets.systems.ring import RingScene
     scene = RingScene(RING_N, amplitude=0.02)
+    # precision_policy=False: single is refused for the ring by default (omm_magnets.precision); here its error is
+    # measured, which is what the policy rests on
     return run_ring(scene, out, periods=RING_PERIODS, dt=0.4 * scene.contact_time, platform=platform,
-                    precision=precision, progress=False, dipole_engine="custom")
+                    precision=precision, progress=False, dipole_engine="custom", precision_policy=False)
 
 
 @pytest.fixture(scope="module")
