@@ -260,7 +260,7 @@ from dataclasses import dataclass  # noqa: E402
 from typing import ClassVar  # noqa: E402
 
 from . import units  # noqa: E402
-from .terms import ForceTerm, default_pair_stiffness, default_table_stiffness  # noqa: E402
+from .terms import ContactDamping, ForceTerm, default_pair_stiffness, default_table_stiffness  # noqa: E402
 from .validation import non_negative, positive, unit_interval  # noqa: E402
 
 
@@ -390,32 +390,19 @@ class TableDamping(ForceTerm):
 
 
 @dataclass(frozen=True)
-class BandContactDamping(ForceTerm):
+class BandContactDamping(ContactDamping):
     """Sphere-sphere normal damping (:func:`omm_magnets.forces.contact_damping_dissipation`, restitution
     ``restitution``) on the pairs of ``band`` only (as in :class:`PairFriction`): :class:`~omm_magnets.terms.ContactDamping` for a
     chain whose contacts are known to stay within the band (a cylinder winding in sequence), at a fraction of the
-    cost. Same name as ContactDamping: one or the other."""
+    cost. Same name as ContactDamping: one or the other. Its fields, checks and damping coefficient are
+    ContactDamping's."""
 
-    restitution: float = 0.5
-    stiffness: float | None = None
-    offset: float = 0.0
     band: int | tuple = 1
-    name: ClassVar[str] = "contact_damping"
-    kind: ClassVar[str] = "dissipative"
-
-    def __post_init__(self):
-        unit_interval("restitution", self.restitution, open_high=False)
-        if self.stiffness is not None:
-            positive("contact_stiffness", self.stiffness, "N/m^1.5")
-        non_negative("contact_offset", self.offset, "m")
 
     def forces(self, context):
         if self.restitution >= 1:
             return []
-        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
-                                         else default_pair_stiffness(context.radius))
-        coefficient = pair_damping_coefficient(self.restitution, context.mass_omm, k)
-        return [band_contact_damping_dissipation(context.n, context.diameter_omm, coefficient,
+        return [band_contact_damping_dissipation(context.n, context.diameter_omm, self._coefficient(context),
                                                  _pairs(context, self.band), context.clamped,
                                                  units.length_to_omm(self.offset))]
 
@@ -423,11 +410,9 @@ class BandContactDamping(ForceTerm):
         """The native kernel's normal damping on the same pairs (``Dissipation.pair_damping``)."""
         if self.restitution >= 1:
             return {}
-        k = units.hertz_stiffness_to_omm(self.stiffness if self.stiffness is not None
-                                         else default_pair_stiffness(context.radius))
-        coefficient = pair_damping_coefficient(self.restitution, context.mass_omm, k)
         return {"pair_damping": _native().PairDamping(
-            coefficient, context.diameter_omm + units.length_to_omm(self.offset), _native_pairs(context, self.band))}
+            self._coefficient(context), context.diameter_omm + units.length_to_omm(self.offset),
+            _native_pairs(context, self.band))}
 
 
 @dataclass(frozen=True)
