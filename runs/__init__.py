@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+from pathlib import Path
 
 
 def scene_modules() -> dict:
@@ -17,6 +18,19 @@ def scene_modules() -> dict:
         if hasattr(module, "SCENE") and hasattr(module, "main"):
             modules[module.SCENE] = module
     return modules
+
+
+def load_run(directory):
+    """``(trajectory, scene, timing)`` of the run in ``directory/trajectory.h5``: its frames, its scene rebuilt from
+    the file's parameters, and its recorded wall-clock timing (None if the run recorded none)."""
+    from omm_magnets.systems.scene import scene_of_trajectory
+    from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
+
+    path = Path(directory) / "trajectory.h5"
+    with MagnetTrajectoryFile(path, "r") as file:
+        timing = file.run_timing
+    trajectory = load_trajectory(path)
+    return trajectory, scene_of_trajectory(trajectory.parameters), timing
 
 
 def scene_parser(name: str, module=None) -> argparse.ArgumentParser:

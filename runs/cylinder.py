@@ -23,8 +23,9 @@ from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.cylinder import (DEFAULT_FRICTION, DEFAULT_RESTITUTION, DEFAULT_SOFTENING,
                                           DEFAULT_STRAIGHT, CylinderScene)
+from omm_magnets.runs import load_run
 from omm_magnets.systems.scene import scene_of_trajectory
-from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
+from omm_magnets.trajectory import load_trajectory
 
 SCENE = "cylinder"
 DEFAULTS = {"n": 12, "duration": 1.0, "frames_per_second": 400}
@@ -249,12 +250,8 @@ def dissipation_by_mechanism(trajectory, scene, dt, stride, iterations=4) -> dic
 
 def analyze(directory, mechanisms: bool = True) -> dict:
     """Rebuild the run's summary from ``directory/trajectory.h5`` alone."""
-    path = Path(directory) / "trajectory.h5"
-    with MagnetTrajectoryFile(path, "r") as file:
-        timing = file.run_timing
-    trajectory = load_trajectory(path)
+    trajectory, scene, timing = load_run(directory)
     parameters = trajectory.parameters
-    scene = scene_of_trajectory(parameters)
     predicted = scene.theory()
     times, x = trajectory.time, trajectory.positions
     wound = reduce.wound_mask(x, scene.radius, scene.seed, join_tolerance(scene))

@@ -20,10 +20,10 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
 from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.errors import InputError
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.runs import load_run
 from omm_magnets.systems.ring import RingScene
-from omm_magnets.systems.scene import scene_of_trajectory
 from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
-from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
+from omm_magnets.trajectory import load_trajectory
 from omm_magnets.units import SphereUnits
 from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
 
@@ -52,12 +52,8 @@ def add_arguments(parser) -> None:
 
 def analyze(directory) -> dict:
     """Rebuild the run's summary from ``directory/trajectory.h5`` alone."""
-    path = Path(directory) / "trajectory.h5"
-    with MagnetTrajectoryFile(path, "r") as file:
-        timing = file.run_timing
-    trajectory = load_trajectory(path)
+    trajectory, scene, timing = load_run(directory)
     parameters = trajectory.parameters
-    scene = scene_of_trajectory(parameters)
     predicted = scene.theory()
     n, unit = scene.n, scene.frequency_unit
     fit = ring_frequency(trajectory, "quadrupole", omega_guess=predicted["omega_modes_rad_s"])
