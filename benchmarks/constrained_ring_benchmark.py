@@ -28,32 +28,17 @@ import time
 from pathlib import Path
 
 import numpy as np
-import openmm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from lammps_ring_benchmark import DENSITY, RADIUS, REMANENCE, pinched_ring  # noqa: E402
 from omm_magnets import units  # noqa: E402
-from omm_magnets.engine import SphereAssembly, build_magnet_system  # noqa: E402
-from omm_magnets.native import native_integrator_for_system, ring_neighbour_constraints  # noqa: E402
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation  # noqa: E402
+from omm_magnets.native import ring_neighbour_constraints  # noqa: E402
+from omm_magnets.systems.geometry import project_ring  # noqa: E402
+from omm_magnets.terms import Dipoles, HertzContact, PlanarMotion  # noqa: E402
 
 PINCH = 0.01
-
-
-def project_ring(centres, spacing=2.0, iterations=30):
-    """Gauss-Newton, minimum-norm steps: neighbour distances of the closed ring exactly ``spacing``."""
-    xy = centres[:, :2].copy()
-    n = len(xy)
-    for _ in range(iterations):
-        r = np.roll(xy, -1, axis=0) - xy
-        length = np.linalg.norm(r, axis=1)
-        jac = np.zeros((n, 2 * n))
-        for i in range(n):
-            j = (i + 1) % n
-            jac[i, 2 * j:2 * j + 2] += r[i] / length[i]
-            jac[i, 2 * i:2 * i + 2] -= r[i] / length[i]
-        xy -= np.linalg.lstsq(jac, length - spacing, rcond=None)[0].reshape(n, 2)
-    return np.column_stack([xy, centres[:, 2]])
 
 
 def predicted_omega(n, route):
@@ -67,22 +52,22 @@ def predicted_omega(n, route):
 
 
 def run(n, route, dt, periods):
-    from analysis.ring_frequency import fit_frequency, quadrupole
+    from omm_magnets.analysis.ring_frequency import fit_frequency, quadrupole
 
     centres, directions = pinched_ring(n, PINCH)
-    centres = project_ring(centres)
+    centres = project_ring(centres, iterations=30)
     assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, DENSITY)
     omega = predicted_omega(n, route)
     period = 2 * math.pi / omega
+    options = EngineOptions("Reference", dipole_engine="native", integrator="native")
     if route == "rattle":
-        msys = build_magnet_system(assembly, contact=None, planar=True, dipole_engine="native")
-        integrator = native_integrator_for_system(
-            msys, dt, distance_constraints=ring_neighbour_constraints(n, units.length_to_omm(2 * RADIUS)))
+        msys = build_system(assembly, [Dipoles(), PlanarMotion()], options)
+        native_options = {"distance_constraints": ring_neighbour_constraints(n, units.length_to_omm(2 * RADIUS))}
     else:
-        msys = build_magnet_system(assembly, planar=True, dipole_engine="native")
-        integrator = native_integrator_for_system(msys, dt)
-    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName("Reference"))
-    msys.set_state(context)
+        msys = build_system(assembly, [Dipoles(), HertzContact(), PlanarMotion()], options)
+        native_options = {}
+    context = create_simulation(msys, dt, **native_options).context
+    integrator = context.getIntegrator()
     samples_per_period = 100
     stride = max(1, int(round(period / dt / samples_per_period)))
     frames = int(periods * period / (stride * dt))

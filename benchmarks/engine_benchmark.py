@@ -13,8 +13,9 @@ import time
 
 import numpy as np
 
-from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
 from omm_magnets.systems.geometry import ring_of_spheres
+from omm_magnets.terms import Dipoles, HertzContact
 
 
 def pinched_ring(n, radius=3e-3, remanence=1.195):
@@ -25,7 +26,8 @@ def pinched_ring(n, radius=3e-3, remanence=1.195):
 
 
 def throughput(n, platform, seconds, engine, dt=2e-6):
-    msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6, dipole_engine=engine)
+    msys = build_system(pinched_ring(n), [Dipoles(), HertzContact(4.4e6)],
+                        EngineOptions(dipole_engine=engine, integrator="custom"))
     simulation = create_simulation(msys, dt=dt, platform=platform)
     simulation.step(5)
     steps, start = 0, time.perf_counter()
@@ -37,7 +39,8 @@ def throughput(n, platform, seconds, engine, dt=2e-6):
 
 
 def drift(n, dt, platform, duration=2e-3):
-    msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6, dipole_engine="custom")
+    msys = build_system(pinched_ring(n), [Dipoles(), HertzContact(4.4e6)],
+                        EngineOptions(dipole_engine="custom", integrator="custom"))
     simulation = create_simulation(msys, dt=dt, platform=platform)
     e0 = msys.energies(simulation.context)
     worst = 0.0

@@ -14,8 +14,8 @@ k = units.hertz_stiffness(a) (E = 160 GPa, nu = 0.24); dt = 2e-6 s; no damping.
   Coulomb cutoff beyond the ring, so all pairs) plus ``table`` (U = 0.4 k delta^{5/2} tabulated, linear, 20000
   points on [0.8 d0, d0]); ``dielectric qqr2e/(mu0/4pi)`` turns its electric dipole prefactor into mu0/4pi so that
   the dipole is the magnetic moment in A m^2; ``neighbor nsq``; ``fix nve/sphere update dipole``; ``fix enforce2d``.
-* omm-magnets: ``build_magnet_system(..., planar=True, dipole_engine="native")`` (native all-pairs dipoles and
-  cell-list Hertz contact) and ``native_integrator_for_system`` (one C++ call per step), on the Reference and on
+* omm-magnets: ``build_system(assembly, [Dipoles(), HertzContact(), PlanarMotion()])`` with native kernels (all-pairs
+  dipoles and cell-list Hertz contact) and the native integrator (one C++ call per step), on the Reference and on
   the CPU platform; ``auto`` is the platform ``fastest_platform(N)`` picks.
 
 Honesty check before timing: both codes run the same 500 steps from the same state (at N <= 100) and must agree on
@@ -57,8 +57,9 @@ import numpy as np  # noqa: E402
 import openmm  # noqa: E402
 
 from omm_magnets import units  # noqa: E402
-from omm_magnets.engine import SphereAssembly, build_magnet_system  # noqa: E402
-from omm_magnets.native import fastest_platform, native_integrator_for_system  # noqa: E402
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation  # noqa: E402
+from omm_magnets.native import fastest_platform  # noqa: E402
+from omm_magnets.terms import Dipoles, HertzContact, PlanarMotion  # noqa: E402
 
 RADIUS, REMANENCE, DENSITY, DT, PINCH = 3e-3, 1.195, 7500.0, 2e-6, 0.02
 ROUNDS = 3          # alternations of the three codes per size
@@ -87,10 +88,10 @@ class OmmRing:
     def __init__(self, n, platform):
         centres, directions = pinched_ring(n)
         self.assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, DENSITY)
-        self.msys = build_magnet_system(self.assembly, planar=True, dipole_engine="native")
-        self.integrator = native_integrator_for_system(self.msys, DT)
-        self.context = openmm.Context(self.msys.system, self.integrator, openmm.Platform.getPlatformByName(platform))
-        self.msys.set_state(self.context)
+        self.msys = build_system(self.assembly, [Dipoles(), HertzContact(), PlanarMotion()],
+                                 EngineOptions(platform, dipole_engine="native", integrator="native"))
+        self.context = create_simulation(self.msys, DT).context
+        self.integrator = self.context.getIntegrator()
         self.n = n
 
     def step(self, k):

@@ -18,23 +18,22 @@ import time
 from pathlib import Path
 
 import numpy as np
-import openmm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from lammps_ring_benchmark import DENSITY, DT, RADIUS, REMANENCE, pinched_ring  # noqa: E402
-from omm_magnets.engine import SphereAssembly, build_magnet_system  # noqa: E402
-from omm_magnets.native import native_integrator_for_system  # noqa: E402
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation  # noqa: E402
+from omm_magnets.terms import Dipoles, HertzContact, PlanarMotion  # noqa: E402
 
 
 def run(n, interval, steps, samples=10):
     x, m = pinched_ring(n)
-    msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, DENSITY), planar=True,
-                               dipole_engine="native")
+    msys = build_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, DENSITY),
+                        [Dipoles(), HertzContact(), PlanarMotion()],
+                        EngineOptions("Reference", dipole_engine="native", integrator="native"))
     slow = (msys.force_groups["dipole"],) if interval else ()
-    integrator = native_integrator_for_system(msys, DT, slow_groups=slow, slow_interval=max(interval, 1))
-    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName("Reference"))
-    msys.set_state(context)
+    context = create_simulation(msys, DT, slow_groups=slow, slow_interval=max(interval, 1)).context
+    integrator = context.getIntegrator()
     e0 = msys.energies(context)["total"]
     chunk = max(1, steps // samples // max(interval, 1)) * max(interval, 1)
     drift, cpu = 0.0, 0.0

@@ -23,9 +23,10 @@ import numpy as np
 import openmm
 
 from omm_magnets import forces, units
-from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
 from omm_magnets.native import native_available, native_contact_force, native_dipole_force
 from omm_magnets.systems.geometry import ring_of_spheres
+from omm_magnets.terms import Dipoles, HertzContact
 
 
 def pinched_ring(n, radius=3e-3, remanence=1.195):
@@ -92,7 +93,7 @@ def swap_in_custom_contact(msys):
     index = next(i for i in range(system.getNumForces()) if system.getForce(i).getName() == "contact")
     custom = forces.hertz_contact_force(
         msys.n_spheres, units.length_to_omm(2 * msys.assembly.radius),
-        units.hertz_stiffness_to_omm(msys.parameters["contact_stiffness"]), msys.assembly.clamped)
+        units.hertz_stiffness_to_omm(msys.term("contact").stiffness_for(msys.assembly.radius)), msys.clamped)
     custom.setForceGroup(system.getForce(index).getForceGroup())
     system.removeForce(index)
     system.addForce(custom)
@@ -104,8 +105,9 @@ ENGINE_VARIANTS = ("custom", "native dipole + custom contact", "native")
 def engine_step_rates(n, seconds, threads):
     simulations = {}
     for variant in ENGINE_VARIANTS:
-        msys = build_magnet_system(pinched_ring(n), contact_stiffness=4.4e6,
-                                   dipole_engine="custom" if variant == "custom" else "native")
+        msys = build_system(pinched_ring(n), [Dipoles(), HertzContact(4.4e6)],
+                            EngineOptions(dipole_engine="custom" if variant == "custom" else "native",
+                                          integrator="custom"))
         if variant == "native dipole + custom contact":
             swap_in_custom_contact(msys)
         simulations[variant] = create_simulation(msys, dt=2e-6, platform="CPU", threads=threads)

@@ -24,34 +24,25 @@ import time
 from pathlib import Path
 
 import numpy as np
-import openmm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from lammps_ring_benchmark import RADIUS, REMANENCE, DENSITY, DT, pinched_ring  # noqa: E402
 from omm_magnets import units  # noqa: E402
-from omm_magnets.engine import (COPY_GROUP, DISSIPATION_GROUP, SphereAssembly, TableSettings,  # noqa: E402
-                                build_magnet_system)
-from omm_magnets.integrators import rigid_dipole_integrator, set_particle_masks  # noqa: E402
-from omm_magnets.native import native_integrator_for_system  # noqa: E402
-
-
-def custom_integrator(msys, dt):
-    return rigid_dipole_integrator(units.time_to_omm(dt), msys.conservative_groups,
-                                   COPY_GROUP if msys.dissipative else None,
-                                   DISSIPATION_GROUP if msys.dissipative else None, msys.drag_rate)
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation  # noqa: E402
+from omm_magnets.terms import (ContactDamping, Dipoles, Gravity, HertzContact, PlanarMotion, Table,  # noqa: E402
+                               TableFriction)
 
 
 class Stepper:
-    def __init__(self, msys, dt, platform="Reference", native=True):
-        self.integrator = native_integrator_for_system(msys, dt) if native else custom_integrator(msys, dt)
-        self.context = openmm.Context(msys.system, self.integrator, openmm.Platform.getPlatformByName(platform))
-        if not native:
-            set_particle_masks(self.integrator, msys.n_spheres, msys.system.getNumParticles(),
-                               msys.assembly.clamped, msys.planar)
-            if "dt_friction" in self.context.getParameters():
-                self.context.setParameter("dt_friction", units.time_to_omm(dt))
-        msys.set_state(self.context)
+    """The Context of ``build_system(assembly, terms)`` on ``platform``, native kernels, the native step or the
+    CustomIntegrator (``native``), state loaded."""
+
+    def __init__(self, scene, dt, platform="Reference", native=True):
+        assembly, terms = scene
+        options = EngineOptions(platform, dipole_engine="native", integrator="native" if native else "custom")
+        self.context = create_simulation(build_system(assembly, terms, options), dt).context
+        self.integrator = self.context.getIntegrator()
 
     def rate(self, seconds, clock):
         start = clock()
@@ -73,10 +64,11 @@ def best_rates(steppers, seconds, rounds=3, clock=time.process_time):
     return rates
 
 
-def ring(n, **kwargs):
+def ring(n, dipoles=True, contact=True):
+    """(assembly, terms) of the pinched ring, in the plane, with or without dipoles and contacts."""
     centres, directions = pinched_ring(n)
     assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, DENSITY)
-    return build_magnet_system(assembly, planar=True, dipole_engine="native", **kwargs)
+    return assembly, [Dipoles()] * dipoles + [HertzContact()] * contact + [PlanarMotion()]
 
 
 def line_on_table(n=120, dt=1e-5):
@@ -89,8 +81,8 @@ def line_on_table(n=120, dt=1e-5):
     v = np.zeros((n, 3))
     v[:, 1] = 0.05 * np.sin(np.arange(n))                     # some sideways motion: friction works
     assembly = SphereAssembly(x, m, RADIUS, REMANENCE, DENSITY, velocities=v, clamped=(0,))
-    return build_magnet_system(assembly, gravity=9.81, table=TableSettings(friction=0.3), restitution=0.5,
-                               dipole_engine="native")
+    return assembly, [Dipoles(), HertzContact(), Gravity(9.81), Table(k_table), TableFriction(0.3, k_table),
+                      ContactDamping(0.5)]
 
 
 def main(argv=None):
@@ -101,8 +93,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     breakdown, platforms, integrators = [], [], []
     for n in args.sizes:
-        steppers = {"none": Stepper(ring(n, dipoles=False, contact=None), DT),
-                    "dipoles": Stepper(ring(n, contact=None), DT),
+        steppers = {"none": Stepper(ring(n, dipoles=False, contact=False), DT),
+                    "dipoles": Stepper(ring(n, contact=False), DT),
                     "contact": Stepper(ring(n, dipoles=False), DT),
                     "full": Stepper(ring(n), DT)}
         us = {name: 1e6 / rate for name, rate in best_rates(steppers, args.seconds).items()}
@@ -121,8 +113,8 @@ def main(argv=None):
             integrators.append({"scene": f"ring {n}", "steps_per_s": rates,
                                 "native_over_custom": rates["native"] / rates["custom"]})
             print(json.dumps(integrators[-1]), flush=True)
-    msys = line_on_table()
-    rates = best_rates({"custom": Stepper(msys, 1e-5, native=False), "native": Stepper(msys, 1e-5)}, args.seconds)
+    scene = line_on_table()
+    rates = best_rates({"custom": Stepper(scene, 1e-5, native=False), "native": Stepper(scene, 1e-5)}, args.seconds)
     integrators.append({"scene": "120 spheres on a table: gravity, friction 0.3, restitution 0.5 (Reference)",
                         "steps_per_s": rates, "native_over_custom": rates["native"] / rates["custom"]})
     print(json.dumps(integrators[-1]), flush=True)

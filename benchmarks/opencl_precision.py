@@ -35,7 +35,7 @@ import time
 import numpy as np
 import openmm
 
-from omm_magnets.engine import EngineOptions, build_magnet_system, create_simulation
+from omm_magnets.engine import EngineOptions, build_system, create_simulation
 from omm_magnets.runs.ring import run_ring
 from omm_magnets.systems.ring import RingScene
 from omm_magnets.units import hertz_stiffness
@@ -54,8 +54,8 @@ def available_platforms():
 
 def ring_system(scene):
     """The ring's system through the public builder (what ``run_ring`` integrates), custom forces."""
-    return build_magnet_system(scene.assembly(), contact_stiffness=scene.contact_stiffness,
-                               contact_offset=scene.contact_offset, planar=True, scene="ring", dipole_engine="custom")
+    return build_system(scene.assembly(), scene.terms(), EngineOptions(dipole_engine="custom", integrator="custom"),
+                        scene="ring")
 
 
 def throughput(scene, dt, platform, precision, seconds):

@@ -60,8 +60,9 @@ import openmm  # noqa: E402
 
 from omm_magnets import units  # noqa: E402
 from omm_magnets.analysis.ring_frequency import fit_frequency, quadrupole  # noqa: E402
-from omm_magnets.engine import EngineOptions, build_magnet_system, create_simulation  # noqa: E402
-from omm_magnets.native import native_integrator_for_system, ring_neighbour_constraints  # noqa: E402
+from omm_magnets.engine import EngineOptions, build_system, create_simulation  # noqa: E402
+from omm_magnets.native import ring_neighbour_constraints  # noqa: E402
+from omm_magnets.terms import Dipoles, PlanarMotion  # noqa: E402
 from omm_magnets.systems.ring import RingScene  # noqa: E402
 
 AMPLITUDE = 0.01            # amplitude effect ~ -0.24 eps^2 = -2.4e-5, below the 1e-4 target
@@ -92,14 +93,12 @@ class OmmRun:
     def __init__(self, scene, dt, constraints=False):
         self.n = scene.n
         if constraints:
-            msys = build_magnet_system(scene.assembly(), contact=None, planar=True, dipole_engine="native")
-            self.integrator = native_integrator_for_system(
-                msys, dt, distance_constraints=ring_neighbour_constraints(scene.n,
-                                                                          units.length_to_omm(2 * scene.radius)))
-            platform, properties = msys.options.platform_and_properties()
-            self.context = openmm.Context(msys.system, self.integrator, platform, properties)
-            msys.set_state(self.context)
-            self.platform = platform.getName()
+            msys = build_system(scene.assembly(), [Dipoles(), PlanarMotion()],
+                                EngineOptions(dipole_engine="native", integrator="native"))
+            constraints = ring_neighbour_constraints(scene.n, units.length_to_omm(2 * scene.radius))
+            self.context = create_simulation(msys, dt, distance_constraints=constraints).context
+            self.integrator = self.context.getIntegrator()
+            self.platform = self.context.getPlatform().getName()
             self._step = self.integrator.step
         else:
             msys = scene.build(EngineOptions())

@@ -22,10 +22,8 @@ from .integrators import rigid_dipole_integrator, set_particle_masks
 from .native import native_available
 from .precision import check_precision
 from .native.integrator import Dissipation, fastest_platform, native_rigid_dipole_integrator
-from .terms import (COPY_GROUP, DISSIPATION_GROUP, ContactDamping, Dipoles, Drag, ForceTerm, Gravity, HertzContact,
-                    PlanarMotion, Table, TableFriction, TermContext, UniformField, check_terms,
-                    default_table_stiffness)
-from .validation import one_of, positive
+from .terms import COPY_GROUP, DISSIPATION_GROUP, Dipoles, ForceTerm, HertzContact, TermContext, check_terms
+from .validation import one_of
 from . import forces
 
 PLATFORMS = ("auto", "Reference", "CPU", "OpenCL", "CUDA")
@@ -35,8 +33,6 @@ NATIVE_PLATFORMS = ("Reference", "CPU")
 PRECISIONS = ("single", "mixed", "double")
 #: Integrators: the compiled one-call step (omm_magnets.native, Reference and CPU) or the CustomIntegrator (any).
 INTEGRATORS = ("auto", "native", "custom")
-#: Force group of each built-in conservative term (kept for readers of older code; the terms own them).
-GROUPS = {term.name: term.group for term in (Dipoles, HertzContact, Gravity, UniformField, Table)}
 
 
 @dataclass(frozen=True)
@@ -150,13 +146,23 @@ class MagnetSystem:
     options: EngineOptions
     native: bool
     force_groups: dict
-    clamped: tuple
-    planar: bool
-    drag_rate: float                 # 1/ms (internal)
-    dissipative: bool                # Rayleigh-function groups and slot particles present (custom integrator)
+    clamped: tuple                   # from the assembly and the Clamp terms
+    planar: bool                     # from the PlanarMotion term
+    drag_rate: float                 # 1/ms (internal), from the Drag terms
+    integrator: str                  # "native" (the compiled step) or "custom" (the CustomIntegrator)
     parameters: dict = field(default_factory=dict)
-    native_integrator: bool = False
-    native_dissipation: object = None    # omm_magnets.native.integrator.Dissipation for the native step
+    native_dissipation: object = None    # omm_magnets.native.integrator.Dissipation of the dissipative terms
+
+    @property
+    def native_integrator(self) -> bool:
+        """Whether the compiled step runs this system (``integrator == "native"``)."""
+        return self.integrator == "native"
+
+    @property
+    def dissipative(self) -> bool:
+        """Whether the System carries slot particles and Rayleigh-function groups (the CustomIntegrator's
+        dissipative terms)."""
+        return self.system.getNumParticles() > 2 * self.n_spheres
 
     @property
     def conservative_groups(self) -> tuple:
@@ -193,6 +199,31 @@ class MagnetSystem:
         return build_system(self.assembly, self.terms, options, scene=self.parameters.get("scene", "custom"),
                             metadata=metadata)
 
+    def create_integrator(self, dt: float, distance_constraints=(), constraint_tolerance: float = 1e-10,
+                          slow_groups=(), slow_interval: int = 1) -> openmm.Integrator:
+        """The integrator of this system at time step ``dt`` (s), everything it holds read from the terms.
+
+        The clamps (:attr:`clamped`: the assembly's and the :class:`~omm_magnets.terms.Clamp` terms'), the planar
+        lock, the drag, the integration groups and, for the native step, the dissipative terms' kernel settings
+        (:attr:`native_dissipation`) all come from :func:`build_system`, so the two integrators run the same
+        model. ``distance_constraints`` (``(i, j, d)``, d in mm), ``constraint_tolerance``, ``slow_groups`` and
+        ``slow_interval`` are options of the native step only
+        (:func:`omm_magnets.native.integrator.native_rigid_dipole_integrator`).
+        """
+        h = units.time_to_omm(dt)
+        if self.native_integrator:
+            return native_rigid_dipole_integrator(h, self.n_spheres, self.clamped, self.planar, self.drag_rate,
+                                                  self.conservative_groups, self.native_dissipation,
+                                                  distance_constraints, constraint_tolerance, slow_groups,
+                                                  slow_interval)
+        require(not distance_constraints and not slow_groups, "integrator",
+                "'native' for distance constraints or multiple time stepping (this system runs the "
+                "CustomIntegrator)", self.integrator)
+        integrator = rigid_dipole_integrator(h, self.conservative_groups, COPY_GROUP if self.dissipative else None,
+                                             DISSIPATION_GROUP if self.dissipative else None, self.drag_rate)
+        set_particle_masks(integrator, self.n_spheres, self.system.getNumParticles(), self.clamped, self.planar)
+        return integrator
+
     def energies(self, context: openmm.Context) -> dict:
         """Physical energies in J: one entry per conservative term, kinetic terms, ``potential`` and ``total``."""
         result = {}
@@ -216,7 +247,7 @@ class MagnetSystem:
         centres = units.length_to_omm(assembly.positions)
         positions = [centres, assembly.directions]
         velocities = [assembly.velocities / units.OMM_VELOCITY, assembly.angular_velocities * units.OMM_TIME]
-        if self.system.getNumParticles() > 2 * self.n_spheres:
+        if self.dissipative:
             positions.append(centres)
             velocities.append(np.zeros_like(centres))
         for i in self.clamped:
@@ -310,123 +341,23 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
                   "integrator": "native" if native_step else "custom",
                   "platform": options.platform, "precision": options.precision}
     return MagnetSystem(system, _topology(n, bool(dissipation)), assembly, tuple(terms), options, native,
-                        force_groups, clamped, planar, drag * units.OMM_TIME, bool(dissipation), parameters,
-                        native_step, native_dissipation)
-
-
-@dataclass
-class TableSettings:
-    """A horizontal table at ``z = 0`` for :func:`build_magnet_system`.
-
-    Parameters
-    ----------
-    friction : float
-        Coulomb friction coefficient ``mu`` (>= 0; 0 is a smooth table).
-    stiffness : float, optional
-        Hertz constant of the sphere-table contact, N / m^1.5 (default ``sqrt(2)`` times the pair constant).
-    """
-
-    friction: float = 0.0
-    stiffness: float | None = None
-
-    def __post_init__(self):
-        require(math.isfinite(self.friction) and self.friction >= 0, "table.friction", ">= 0", self.friction)
-        require(self.stiffness is None or self.stiffness > 0, "table.stiffness", "> 0 (N/m^1.5)", self.stiffness)
-
-
-def standard_terms(radius: float, dipoles: bool = True, contact: str | None = "hertz",
-                   contact_stiffness: float | None = None, contact_offset: float = 0.0,
-                   gravity: float | None = None, field=None, table: TableSettings | dict | None = None,
-                   restitution: float | None = None, drag: float | None = None, planar: bool = False) -> list:
-    """The term list of the usual flags (the options of ``omm-magnets run spheres``), SI.
-
-    ``contact_stiffness`` defaults to NdFeB (:func:`omm_magnets.units.hertz_stiffness`); the table's stiffness
-    to ``sqrt(2)`` times the pair constant; ``restitution`` needs ``contact``.
-    """
-    k = units.hertz_stiffness(radius) if contact_stiffness is None else contact_stiffness
-    positive("contact_stiffness", k, "N/m^1.5")
-    one_of("contact", contact, ("hertz", None))
-    require(gravity is None or (math.isfinite(gravity) and gravity >= 0), "gravity", ">= 0 (m/s^2)", gravity)
-    if restitution is not None:
-        require(contact is not None, "restitution", "used only with a contact law (contact='hertz')", restitution)
-        require(0 < restitution <= 1, "restitution", "in (0, 1]", restitution)
-    if isinstance(table, dict):
-        table = TableSettings(**table)
-    terms = []
-    if dipoles:
-        terms.append(Dipoles())
-    if contact:
-        terms.append(HertzContact(k, contact_offset))
-    else:
-        require(contact_offset >= 0, "contact_offset", ">= 0 (m)", contact_offset)
-    if gravity:
-        terms.append(Gravity(gravity))
-    if field is not None:
-        terms.append(UniformField(field))
-    if table is not None:
-        k_table = table.stiffness if table.stiffness else default_table_stiffness(radius, k)
-        terms.append(Table(k_table))
-        if table.friction > 0:
-            terms.append(TableFriction(table.friction, k_table))
-    if restitution is not None and restitution < 1:
-        terms.append(ContactDamping(restitution, k, contact_offset))
-    if drag is not None:
-        terms.append(Drag(drag))
-    if planar:
-        terms.append(PlanarMotion())
-    return terms
-
-
-def build_magnet_system(assembly: SphereAssembly, dipoles: bool = True, contact: str | None = "hertz",
-                        contact_stiffness: float | None = None, contact_offset: float = 0.0,
-                        gravity: float | None = None, field: tuple | None = None,
-                        table: TableSettings | dict | None = None, restitution: float | None = None,
-                        drag: float | None = None, planar: bool = False, scene: str = "custom",
-                        dipole_engine: str = "auto", extra_parameters: dict | None = None,
-                        platform: str = "auto", precision: str | None = None,
-                        integrator: str = "custom") -> MagnetSystem:
-    """Shorthand: :func:`build_system` of :func:`standard_terms` (see there for the flags).
-
-    Kept for code written against earlier versions: the file parameters also carry the flags themselves
-    (``contact_stiffness``, ``gravity``, ``table``, ...), and the integrator defaults to the ``CustomIntegrator``,
-    with the dissipative terms as Rayleigh force groups in the System, as before. Scenes and the command line use
-    :func:`build_system` with ``EngineOptions(integrator="auto")``, the native step where it runs.
-    """
-    if isinstance(table, dict):
-        table = TableSettings(**table)
-    terms = standard_terms(assembly.radius, dipoles, contact, contact_stiffness, contact_offset, gravity, field,
-                           table, restitution, drag, planar)
-    k = units.hertz_stiffness(assembly.radius) if contact_stiffness is None else contact_stiffness
-    flags = {"dipoles": dipoles, "contact": contact, "contact_stiffness": k, "contact_offset": contact_offset,
-             "gravity": gravity, "field": None if field is None else [float(b) for b in field],
-             "table": None if table is None else vars(table), "restitution": restitution, "drag": drag}
-    options = EngineOptions(platform, precision, dipole_engine, integrator=integrator)
-    return build_system(assembly, terms, options, scene, {**flags, **(extra_parameters or {})})
+                        force_groups, clamped, planar, drag * units.OMM_TIME, "native" if native_step else "custom",
+                        parameters, native_dissipation)
 
 
 class MagnetSimulation(app.Simulation):
-    """An ``openmm.app.Simulation`` of a :class:`MagnetSystem` with the rigid-dipole integrator, state loaded.
+    """An ``openmm.app.Simulation`` of a :class:`MagnetSystem` with its integrator, state loaded.
 
-    ``magnet_system`` reads energies and states back; ``dt`` is the time step in s.
+    ``magnet_system`` reads energies and states back; ``dt`` is the time step in s; ``native_options`` go to
+    :meth:`MagnetSystem.create_integrator` (the native step's distance constraints and multiple time stepping).
     """
 
-    def __init__(self, magnet_system: MagnetSystem, dt: float):
+    def __init__(self, magnet_system: MagnetSystem, dt: float, **native_options):
         self.magnet_system = magnet_system
         self.dt = dt
         platform, properties = magnet_system.options.platform_and_properties()
-        msys = magnet_system
-        if msys.native_integrator:
-            integrator = native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.clamped,
-                                                        msys.planar, msys.drag_rate, msys.conservative_groups,
-                                                        msys.native_dissipation)
-        else:
-            integrator = rigid_dipole_integrator(units.time_to_omm(dt), msys.conservative_groups,
-                                                 COPY_GROUP if msys.dissipative else None,
-                                                 DISSIPATION_GROUP if msys.dissipative else None, msys.drag_rate)
-        super().__init__(msys.topology, msys.system, integrator, platform, properties)
-        if not msys.native_integrator:
-            set_particle_masks(integrator, msys.n_spheres, msys.system.getNumParticles(), msys.clamped,
-                               msys.planar)
+        integrator = magnet_system.create_integrator(dt, **native_options)
+        super().__init__(magnet_system.topology, magnet_system.system, integrator, platform, properties)
         if "dt_friction" in self.context.getParameters():
             self.context.setParameter("dt_friction", units.time_to_omm(dt))
         magnet_system.set_state(self.context)
@@ -450,11 +381,14 @@ def get_platform(name: str = "CPU", precision: str | None = None):
 
 
 def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str | None = None,
-                      precision: str | None = None, threads: int | None = None) -> MagnetSimulation:
+                      precision: str | None = None, threads: int | None = None,
+                      **native_options) -> MagnetSimulation:
     """A :class:`MagnetSimulation` of ``msys`` at time step ``dt`` (s, > 0).
 
     ``platform``, ``precision`` and ``threads`` default to the options ``msys`` was built for; other values build
-    a new MagnetSystem from the same terms for them (``msys`` itself is never changed).
+    a new MagnetSystem from the same terms for them (``msys`` itself is never changed). ``native_options``
+    (``distance_constraints``, ``constraint_tolerance``, ``slow_groups``, ``slow_interval``) go to
+    :meth:`MagnetSystem.create_integrator`.
     """
     require(isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0, "dt", "a time step > 0 (s)", dt)
     if platform == "auto":
@@ -465,7 +399,7 @@ def create_simulation(msys: MagnetSystem, dt: float = 1e-5, platform: str | None
     if wanted != msys.options:
         wanted.platform_and_properties()              # an unknown or missing platform fails before the rebuild
         msys = msys.with_options(wanted)
-    return MagnetSimulation(msys, dt)
+    return MagnetSimulation(msys, dt, **native_options)
 
 
 def dipole_energy_openmm(positions, directions, platform: str = "Reference") -> float:
@@ -477,6 +411,6 @@ def dipole_energy_openmm(positions, directions, platform: str = "Reference") -> 
     return msys.energies(context)["dipole"] / assembly.units.energy
 
 
-__all__ = ["INTEGRATORS", "EngineOptions", "MagnetSystem", "MagnetSimulation", "build_system", "build_magnet_system",
-           "standard_terms", "create_simulation", "get_platform", "TableSettings", "SphereAssembly", "PLATFORMS",
-           "DIPOLE_ENGINES", "NATIVE_PLATFORMS", "PRECISIONS", "GROUPS", "dipole_energy_openmm"]
+__all__ = ["INTEGRATORS", "EngineOptions", "MagnetSystem", "MagnetSimulation", "build_system", "create_simulation",
+           "get_platform", "SphereAssembly", "PLATFORMS", "DIPOLE_ENGINES", "NATIVE_PLATFORMS", "PRECISIONS",
+           "dipole_energy_openmm", "COPY_GROUP", "DISSIPATION_GROUP"]

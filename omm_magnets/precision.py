@@ -68,7 +68,7 @@ class ScenePrecision:
 _CONTACT_REASON = ("single precision rounds every position update x + v dt to float32, which the small time steps "
                    "of stiff Hertz contacts cannot afford")
 
-#: Per scene name (the ``scene`` of :func:`omm_magnets.engine.build_magnet_system`, ``MagnetSystem.parameters``).
+#: Per scene name (the ``scene`` of :func:`omm_magnets.engine.build_system`, ``MagnetSystem.parameters``).
 SCENE_PRECISION = {
     "ring": ScenePrecision(
         accuracy="Omega N^2 within 0.02 % of the discrete ring's normal modes (docs/ring_dynamics.md)",

@@ -39,7 +39,6 @@ import openmm
 
 from . import units
 from .engine import MagnetSystem, create_simulation
-from .native.integrator import native_rigid_dipole_integrator
 from .terms import Dipoles, Gravity, HertzContact, Table, UniformField
 
 #: ``C`` of the contact rule ``dt = C sqrt(m / k_lin)``: a quarter of the ring's linear limit (1.0).
@@ -453,17 +452,10 @@ class Trial:
 
 
 def trial_context(msys: MagnetSystem, dt: float, distance_constraints=()) -> openmm.Context:
-    """A Context of ``msys`` at time step ``dt`` (s), its state loaded: the engine's own integrator, or the native
-    one with ``distance_constraints`` (mm) for the RATTLE route."""
-    if not distance_constraints:
-        return create_simulation(msys, dt).context
-    integrator = native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.clamped, msys.planar,
-                                                msys.drag_rate, msys.conservative_groups, msys.native_dissipation,
-                                                distance_constraints=distance_constraints)
-    platform, properties = msys.options.platform_and_properties()
-    context = openmm.Context(msys.system, integrator, platform, properties)
-    msys.set_state(context)
-    return context
+    """A Context of ``msys`` at time step ``dt`` (s), its state loaded: the system's own integrator, with
+    ``distance_constraints`` (mm) for the RATTLE route (a system built for the native step)."""
+    native_options = {"distance_constraints": distance_constraints} if distance_constraints else {}
+    return create_simulation(msys, dt, **native_options).context
 
 
 def run_trial(msys: MagnetSystem, dt: float, duration: float, distance_constraints=(), samples: int = 50,

@@ -28,3 +28,24 @@ def ring_of_spheres(n: int, spacing: float = 2.0):
     positions = radius * np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], axis=1)
     directions = np.stack([-np.sin(phi), np.cos(phi), np.zeros(n)], axis=1)
     return positions, directions
+
+
+def project_ring(centres, spacing: float = 2.0, iterations: int = 20):
+    r"""The closed ring nearest ``centres`` (shape (n, 3)) with every neighbour distance exactly ``spacing``.
+
+    Gauss-Newton with minimum-norm steps on the ``n`` constraints ``|x_{i+1} - x_i| = spacing`` in the xy plane
+    (``z`` kept): each step solves ``J dx = |r| - spacing`` in the least-squares, least-norm sense (quadratic
+    convergence from a nearby ring; ``iterations`` steps). What distance-constrained (RATTLE) rings start from.
+    """
+    xy = np.asarray(centres, float)[:, :2].copy()
+    n = len(xy)
+    for _ in range(iterations):
+        r = np.roll(xy, -1, axis=0) - xy
+        length = np.linalg.norm(r, axis=1)
+        jac = np.zeros((n, 2 * n))
+        for i in range(n):
+            j = (i + 1) % n
+            jac[i, 2 * j:2 * j + 2] += r[i] / length[i]
+            jac[i, 2 * i:2 * i + 2] -= r[i] / length[i]
+        xy -= np.linalg.lstsq(jac, length - spacing, rcond=None)[0].reshape(n, 2)
+    return np.column_stack([xy, np.asarray(centres, float)[:, 2]])

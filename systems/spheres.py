@@ -7,10 +7,11 @@ from typing import ClassVar
 import numpy as np
 
 from omm_magnets.assembly import SphereAssembly
-from omm_magnets.engine import TableSettings, standard_terms
+from omm_magnets.terms import (ContactDamping, Dipoles, Drag, Gravity, HertzContact, Table, TableFriction,
+                               UniformField, default_table_stiffness)
 from omm_magnets.systems.scene import Scene
 from omm_magnets.units import DEFAULT_DENSITY
-from omm_magnets.validation import positive
+from omm_magnets.validation import positive, unit_interval
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,20 @@ class SpheresScene(Scene):
                               self.clamped)
 
     def terms(self) -> list:
-        table = None if self.table_friction is None else TableSettings(friction=self.table_friction)
-        return standard_terms(self.radius, contact_stiffness=self.contact_stiffness, gravity=self.gravity,
-                              field=self.field, table=table, restitution=self.restitution, drag=self.drag)
+        """Dipoles and Hertz contacts always; the table's stiffness is ``sqrt(2)`` times the pair constant."""
+        contact = HertzContact(self.contact_stiffness)
+        terms = [Dipoles(), contact]
+        if self.gravity:
+            terms.append(Gravity(self.gravity))
+        if self.field is not None:
+            terms.append(UniformField(self.field))
+        if self.table_friction is not None:
+            k_table = default_table_stiffness(self.radius, contact.stiffness_for(self.radius))
+            terms.append(Table(k_table))
+            if self.table_friction > 0:
+                terms.append(TableFriction(self.table_friction, k_table))
+        if self.restitution is not None and unit_interval("restitution", self.restitution, open_high=False) < 1:
+            terms.append(ContactDamping(self.restitution, contact.stiffness_for(self.radius)))
+        if self.drag is not None:
+            terms.append(Drag(self.drag))
+        return terms

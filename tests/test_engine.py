@@ -10,10 +10,12 @@ import pytest
 
 from omm_magnets import units
 from omm_magnets.dipolar import dipole_energy
-from omm_magnets.engine import SphereAssembly, TableSettings, build_magnet_system, create_simulation
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
 from omm_magnets.errors import InputError
 from omm_magnets.native import native_available
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
+from omm_magnets.terms import (ContactDamping, Dipoles, Gravity, HertzContact, Table, TableFriction, UniformField,
+                               default_table_stiffness)
 
 #: Both integrators run every dynamics test: the native one-call step and the CustomIntegrator (its reference).
 INTEGRATOR_KINDS = (pytest.param("native", marks=pytest.mark.skipif(not native_available()[0],
@@ -40,9 +42,14 @@ def group_state(msys, context, name):
     return state.getPotentialEnergy()._value, f[:n], torque
 
 
-def pair_system(m1, m2, distance, **kwargs):
+def magnet_system(assembly, terms, dipole_engine="auto", integrator="custom"):
+    """``build_system`` on the default platform; the CustomIntegrator unless a test runs both."""
+    return build_system(assembly, terms, EngineOptions(dipole_engine=dipole_engine, integrator=integrator))
+
+
+def pair_system(m1, m2, distance, dipole_engine="auto"):
     assembly = SphereAssembly([[0, 0, 0], [distance, 0, 0]], [m1, m2], RADIUS, REMANENCE)
-    return build_magnet_system(assembly, contact=None, **kwargs)
+    return magnet_system(assembly, [Dipoles()], dipole_engine)
 
 
 DIPOLE_ENGINES = ["custom", "native"]
@@ -74,7 +81,7 @@ def test_random_configurations_match_numpy_sums(seed, platform, engine, random_c
     from omm_magnets.dipolar import dipole_forces, dipole_torques
     x, m = random_configuration(np.random.default_rng(seed), 6)
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
-    msys = build_magnet_system(assembly, contact=None, dipole_engine=engine)
+    msys = magnet_system(assembly, [Dipoles()], engine)
     energy, force, torque = group_state(msys, context_of(msys, platform), "dipole")
     sphere = msys.units
     e_scale = units.energy_to_omm(sphere.energy)
@@ -91,7 +98,7 @@ def test_two_uniform_spheres_match_magpylib(random_configuration):
     for _ in range(3):
         x, m = random_configuration(rng, 2, -3.0, 3.0)
         assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
-        msys = build_magnet_system(assembly, contact=None)
+        msys = magnet_system(assembly, [Dipoles()])
         _, force, torque = group_state(msys, context_of(msys), "dipole")
         spheres = [magpy.magnet.Sphere(diameter=2 * RADIUS, polarization=REMANENCE * m[i], position=x[i] * RADIUS)
                    for i in range(2)]
@@ -112,8 +119,9 @@ def all_terms_system(seed):
     assembly = SphereAssembly.from_natural(x + [[0, 0, 0], [0.1, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]], m,
                                            RADIUS, REMANENCE)
     assembly.positions = x * RADIUS                  # the overlap is deliberate: set after the initial-state check
-    return build_magnet_system(assembly, gravity=9.81, field=(0.01, -0.02, 0.005), table=TableSettings(),
-                               contact_stiffness=1e8)
+    k = 1e8
+    return magnet_system(assembly, [Dipoles(), HertzContact(k), Gravity(9.81), UniformField((0.01, -0.02, 0.005)),
+                                    Table(default_table_stiffness(RADIUS, k))])
 
 
 def finite_difference_check(msys, term, h=1e-6):
@@ -160,8 +168,7 @@ def test_forces_and_torques_are_minus_energy_gradients(term):
 def test_dipole_forces_and_torques_match_finite_differences_on_random_configurations(seed, engine,
                                                                                    random_configuration):
     x, m = random_configuration(np.random.default_rng(seed), 7, -5.0, 5.0)
-    msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), contact=None,
-                               dipole_engine=engine)
+    msys = magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), [Dipoles()], engine)
     finite_difference_check(msys, "dipole")
 
 
@@ -170,7 +177,7 @@ def test_dipole_forces_and_torques_match_finite_differences_on_random_configurat
 def test_ring_and_chain_energies_equal_exact_sums(shape, n, platform):
     x, m = ring_of_spheres(n) if shape == "ring" else straight_chain(n)
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE)
-    msys = build_magnet_system(assembly)
+    msys = magnet_system(assembly, [Dipoles(), HertzContact()])
     energies = msys.energies(context_of(msys, platform))
     # Touching spheres: round-off overlaps of 1e-16 a leave at most ~1e-30 of contact energy;
     # the dipole energy is the exact sum (rtol 1e-10).
@@ -197,7 +204,8 @@ def max_energy_drift(msys, dt, duration=2e-3, samples=20):
 
 
 def energy_drift(dt, integrator="custom"):
-    return max_energy_drift(build_magnet_system(perturbed_ring(), contact_stiffness=4.4e6, integrator=integrator), dt)
+    msys = magnet_system(perturbed_ring(), [Dipoles(), HertzContact(4.4e6)], integrator=integrator)
+    return max_energy_drift(msys, dt)
 
 
 @pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
@@ -213,7 +221,7 @@ def test_energy_conservation_is_second_order(integrator):
 def test_free_sphere_spins_at_constant_omega(integrator):
     omega = np.array([30.0, -40.0, 120.0])
     assembly = SphereAssembly([[0, 0, 0]], [[1, 0, 0]], RADIUS, REMANENCE, angular_velocities=[omega])
-    msys = build_magnet_system(assembly, contact=None, integrator=integrator)
+    msys = magnet_system(assembly, [Dipoles()], integrator=integrator)
     simulation = create_simulation(msys, dt=1e-5, platform="Reference")
     simulation.step(1000)
     state = msys.read_state(simulation.context)
@@ -232,7 +240,7 @@ def test_free_sphere_spins_at_constant_omega(integrator):
 def test_dipole_in_uniform_field_oscillates_at_sqrt_mB_over_I(integrator):
     theta0, field = 0.01, 0.01
     assembly = SphereAssembly([[0, 0, 0]], [[math.cos(theta0), math.sin(theta0), 0]], RADIUS, REMANENCE)
-    msys = build_magnet_system(assembly, contact=None, field=(field, 0, 0), integrator=integrator)
+    msys = magnet_system(assembly, [Dipoles(), UniformField((field, 0, 0))], integrator=integrator)
     sphere = msys.units
     omega = math.sqrt(sphere.dipole_moment * field / sphere.moment_of_inertia)
     period = 2 * math.pi / omega
@@ -258,8 +266,8 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths(integrator):
     k_table = math.sqrt(2) * units.hertz_stiffness(RADIUS)
     rest = RADIUS - (probe.units.mass * g / k_table) ** (2 / 3)      # static overlap: no bouncing
     assembly = SphereAssembly([[0, 0, rest]], [[0, 0, 1]], RADIUS, REMANENCE, velocities=[[v0, 0, 0]])
-    msys = build_magnet_system(assembly, contact=None, gravity=g,
-                               table=TableSettings(friction=mu), integrator=integrator)
+    msys = magnet_system(assembly, [Dipoles(), Gravity(g), Table(k_table), TableFriction(mu, k_table)],
+                         integrator=integrator)
     dt = 1e-5
     simulation = create_simulation(msys, dt=dt, platform="CPU")
     slip_time = 2 * v0 / (7 * mu * g)            # Coulomb: slip decelerates at (7/2) mu g
@@ -285,7 +293,7 @@ def test_damped_collision_has_the_requested_restitution(restitution, integrator)
     v0 = 1.0
     assembly = SphereAssembly([[-1.05 * RADIUS, 0, 0], [1.05 * RADIUS, 0, 0]], [[0, 0, 1], [0, 0, 1]],
                               RADIUS, REMANENCE, velocities=[[v0 / 2, 0, 0], [-v0 / 2, 0, 0]])
-    msys = build_magnet_system(assembly, dipoles=False, restitution=restitution, integrator=integrator)
+    msys = magnet_system(assembly, [HertzContact(), ContactDamping(restitution)], integrator=integrator)
     simulation = create_simulation(msys, dt=2e-8, platform="CPU")
     simulation.step(25000)
     state = msys.read_state(simulation.context)
@@ -300,7 +308,7 @@ def test_clamped_sphere_holds_position_and_dipole(integrator):
     x, m = straight_chain(3, axis=(0, 0, 1))
     m[2] = [1.0, 0.0, 0.0]                                  # a torque on everything
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, clamped=(0,))
-    msys = build_magnet_system(assembly, gravity=9.81, contact_stiffness=4.4e7, integrator=integrator)
+    msys = magnet_system(assembly, [Dipoles(), HertzContact(4.4e7), Gravity(9.81)], integrator=integrator)
     simulation = create_simulation(msys, dt=1e-6, platform="CPU")
     simulation.step(2000)
     state = msys.read_state(simulation.context)
@@ -327,9 +335,8 @@ def test_bad_assembly_input_names_the_parameter(kwargs, parameter):
 
 
 def test_auto_engine_on_a_gpu_platform_builds_the_custom_force_with_equal_energy():
-    from omm_magnets.engine import EngineOptions
     x, m = ring_of_spheres(9)
-    msys = build_magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), dipole_engine="auto")
+    msys = magnet_system(SphereAssembly.from_natural(x, m, RADIUS, REMANENCE), [Dipoles(), HertzContact()])
     before = msys.energies(context_of(msys))["dipole"]
     # what create_simulation does for a GPU platform: a new system from the same terms, the first one untouched
     gpu = msys.with_options(EngineOptions("OpenCL", dipole_engine="auto"))
@@ -353,7 +360,7 @@ def test_blow_up_stops_with_advice_and_keeps_frames(tmp_path, integrator):
     from omm_magnets.simulation import integrate
     from omm_magnets.trajectory import load_trajectory
     assembly = SphereAssembly([[0, 0, 0], [2.2 * RADIUS, 0, 0]], [[1, 0, 0], [1, 0, 0]], RADIUS, REMANENCE)
-    msys = build_magnet_system(assembly, integrator=integrator)
+    msys = magnet_system(assembly, [Dipoles(), HertzContact()], integrator=integrator)
     simulation = create_simulation(msys, dt=2e-4, platform="CPU")   # far above the contact's stable step
     path = tmp_path / "trajectory.h5"
     with pytest.raises(SimulationDiverged, match="time step"):
@@ -367,8 +374,9 @@ def drift_with_idle_dissipation(dt, integrator="custom"):
     step (copy, overwrite, Rayleigh kick, BAOAB order) but the friction's normal load is zero."""
     assembly = perturbed_ring()
     assembly.positions[:, 2] = 2 * RADIUS
-    msys = build_magnet_system(assembly, contact_stiffness=4.4e6, table=TableSettings(friction=0.5),
-                               integrator=integrator)
+    k_table = default_table_stiffness(RADIUS, 4.4e6)
+    msys = magnet_system(assembly, [Dipoles(), HertzContact(4.4e6), Table(k_table), TableFriction(0.5, k_table)],
+                         integrator=integrator)
     assert msys.dissipative if integrator == "custom" else msys.native_dissipation.table_friction is not None
     return max_energy_drift(msys, dt)
 
@@ -412,7 +420,7 @@ def test_linear_and_angular_momentum_are_conserved_by_the_scheme(engine, integra
     x, m = random_configuration(np.random.default_rng(5), 6, -3.0, 3.0)
     spin = np.random.default_rng(6).normal(scale=50.0, size=(6, 3))
     assembly = SphereAssembly.from_natural(x, m, RADIUS, REMANENCE, angular_velocities=spin)
-    msys = build_magnet_system(assembly, contact_stiffness=4.4e7, dipole_engine=engine, integrator=integrator)
+    msys = magnet_system(assembly, [Dipoles(), HertzContact(4.4e7)], engine, integrator)
     simulation = create_simulation(msys, dt=1e-6, platform="CPU")
     p0, l0 = momenta(msys, simulation)
     simulation.step(3000)

@@ -116,3 +116,39 @@ def test_native_integrator_on_a_gpu_platform_is_a_clear_error():
         EngineOptions("OpenCL", integrator="native")
     with pytest.raises(InputError, match="integrator"):
         EngineOptions("CPU", integrator="leapfrog")
+
+
+def test_native_step_of_a_term_built_system_holds_the_clamp_and_feels_the_table_friction():
+    # The clamp and the friction reach the native step from the terms themselves (MagnetSystem.create_integrator):
+    # a Clamp term (the assembly clamps nothing) and a TableFriction term, no flag anywhere. Independent truth:
+    # the clamped sphere never moves (kick mask 0, to the bit); a sphere sliding on the table decelerates at
+    # mu g while it slips (Coulomb friction mu m g at the contact) and then rolls at 5/7 of its initial speed.
+    import math
+
+    from omm_magnets import units
+    mu, v0, g, radius = 0.3, 0.5, 9.81, 3e-3
+    k_table = math.sqrt(2) * units.hertz_stiffness(radius)
+    mass = SphereAssembly([[0, 0, radius]], [[0, 0, 1]], radius, 1.195).units.mass
+    rest = radius - (mass * g / k_table) ** (2 / 3)            # the static overlap under the weight: no bounce
+    assembly = SphereAssembly([[0, 0, rest], [10 * radius, 0, rest]], [[0, 0, 1], [0, 0, 1]], radius, 1.195,
+                              velocities=[[v0, 0, 0], [v0, 0, 0]])
+    assert assembly.clamped == ()
+    terms = [Gravity(g), Table(k_table), TableFriction(mu, k_table), Clamp((0,))]
+    msys = build_system(assembly, terms, EngineOptions("Reference", integrator="native"))
+    assert msys.native_integrator and msys.clamped == (0,)
+    dt = 1e-5
+    simulation = create_simulation(msys, dt=dt)
+    slip_time = 2 * v0 / (7 * mu * g)                         # slip v - a omega falls at (7/2) mu g
+    steps = int(0.5 * slip_time / dt)
+    simulation.step(steps)
+    half = msys.read_state(simulation.context)
+    # v(t) = v0 - mu g t while it slips: exact for the exact stick-slip impulse but for the normal load's
+    # round-off variation about m g (the sphere rests at its static overlap), hence 1e-6
+    assert half.velocities[1, 0] == pytest.approx(v0 - mu * g * steps * dt, rel=1e-6)
+    simulation.step(steps + 200)                              # past the end of the slip
+    state = msys.read_state(simulation.context)
+    np.testing.assert_array_equal(state.positions[0], assembly.positions[0])      # the clamp holds, to the bit
+    assert not state.velocities[0].any()
+    # rolling without slip at 5/7 v0 (the stick impulse makes the slip exactly zero; 1e-9 for the load's round-off)
+    assert state.velocities[1, 0] == pytest.approx(5 / 7 * v0, rel=1e-9)
+    assert state.angular_velocities[1, 1] * radius == pytest.approx(5 / 7 * v0, rel=1e-9)

@@ -16,7 +16,8 @@ import openmm
 import pytest
 
 from omm_magnets import dipolar, forces
-from omm_magnets.engine import SphereAssembly, build_magnet_system, create_simulation
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
+from omm_magnets.terms import Dipoles, HertzContact
 from omm_magnets.errors import InputError
 from omm_magnets.native import build, native_available, native_contact_force, native_dipole_force
 from omm_magnets.systems.geometry import ring_of_spheres
@@ -171,8 +172,8 @@ def test_rigid_dipole_dynamics_same_trajectory(plugin):
     directions /= np.linalg.norm(directions, axis=1)[:, None]
     states = []
     for engine in ("custom", "native"):
-        msys = build_magnet_system(SphereAssembly.from_natural(centres, directions, 3e-3, 1.195),
-                                   contact_stiffness=4.4e6, dipole_engine=engine)
+        msys = build_system(SphereAssembly.from_natural(centres, directions, 3e-3, 1.195),
+                            [Dipoles(), HertzContact(4.4e6)], EngineOptions(dipole_engine=engine, integrator="custom"))
         assert msys.parameters["dipole_engine"] == engine
         simulation = create_simulation(msys, dt=2e-6, platform="CPU")
         simulation.step(100)
@@ -396,10 +397,9 @@ def compressed_ring_assembly(n=16, stretch=1.011):
 
 
 def test_engine_fallback_builds_both_custom_forces_with_equal_energies(plugin):
-    from omm_magnets.engine import EngineOptions
     assembly, _, _ = compressed_ring_assembly()
-    msys = build_magnet_system(assembly, contact_stiffness=4.4e6, contact_offset=CONTACT_OFFSET,
-                               dipole_engine="auto")
+    msys = build_system(assembly, [Dipoles(), HertzContact(4.4e6, CONTACT_OFFSET)],
+                        EngineOptions(integrator="custom"))
     assert msys.dipole_engine == "native"
     native_types = {f.getName(): type(f) for f in msys.system.getForces()}
     assert native_types["dipole"] is openmm.Force and native_types["contact"] is openmm.Force
@@ -427,8 +427,8 @@ def test_dynamics_with_both_native_forces_same_trajectory(plugin):
     assembly, centres, directions = compressed_ring_assembly()
     states = []
     for engine in ("custom", "native"):
-        msys = build_magnet_system(assembly, contact_stiffness=4.4e6, contact_offset=CONTACT_OFFSET,
-                                   dipole_engine=engine)
+        msys = build_system(assembly, [Dipoles(), HertzContact(4.4e6, CONTACT_OFFSET)],
+                            EngineOptions(dipole_engine=engine, integrator="custom"))
         contact = next(f for f in msys.system.getForces() if f.getName() == "contact")
         assert (type(contact) is openmm.Force) == (engine == "native")
         simulation = create_simulation(msys, dt=2e-6, platform="CPU")

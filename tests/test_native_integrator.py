@@ -9,6 +9,7 @@ most like the round-off of the scheme itself over the steps taken.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,13 +18,16 @@ import pytest
 from openmm import app
 
 from omm_magnets import units
-from omm_magnets.engine import COPY_GROUP, DISSIPATION_GROUP, SphereAssembly, TableSettings, build_magnet_system
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
 from omm_magnets.errors import InputError
-from omm_magnets.integrators import rigid_dipole_integrator, set_particle_masks
 from omm_magnets.native import build, native_available
 from omm_magnets.native.integrator import (
-    ContactDamping, Dissipation, TableFriction, fastest_platform, integrator_xml, native_integrator_for_system,
-    native_rigid_dipole_integrator, ring_neighbour_constraints)
+    ContactDamping, Dissipation, TableFriction, fastest_platform, integrator_xml, native_rigid_dipole_integrator,
+    ring_neighbour_constraints)
+from omm_magnets.restitution import damping_for_restitution
+from omm_magnets.systems.geometry import project_ring
+from omm_magnets.terms import (ContactDamping as ContactDampingTerm, Dipoles, Drag, Gravity, HertzContact,
+                               PlanarMotion, Table, TableFriction as TableFrictionTerm, default_table_stiffness)
 
 RADIUS, REMANENCE = 3e-3, 1.195
 SOFT = 4.4e6            # N/m^1.5: a contact ~300x softer than NdFeB, so dt = 2e-6 s resolves it well
@@ -41,25 +45,36 @@ def plugin():
     return reason
 
 
-def custom_context(msys, dt, platform):
-    """The reference path: the package's CustomIntegrator on msys, state loaded."""
-    integrator = rigid_dipole_integrator(
-        units.time_to_omm(dt), msys.conservative_groups, COPY_GROUP if msys.dissipative else None,
-        DISSIPATION_GROUP if msys.dissipative else None, msys.drag_rate)
-    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName(platform))
-    set_particle_masks(integrator, msys.n_spheres, msys.system.getNumParticles(), msys.assembly.clamped,
-                       msys.planar)
-    if "dt_friction" in context.getParameters():
-        context.setParameter("dt_friction", units.time_to_omm(dt))
-    msys.set_state(context)
-    return context
+@dataclass(frozen=True)
+class Model:
+    """An assembly and its force terms: what both integrators are built from (``build_system``)."""
+
+    assembly: SphereAssembly
+    terms: tuple
+
+    @property
+    def n_spheres(self):
+        return self.assembly.n_spheres
+
+    def build(self, integrator="native", platform="Reference"):
+        return build_system(self.assembly, self.terms,
+                            EngineOptions(platform, dipole_engine="native", integrator=integrator))
+
+    def energies(self, context):
+        """The energies (J) in ``context``: read through one MagnetSystem of these terms, built once."""
+        if "reader" not in self.__dict__:
+            object.__setattr__(self, "reader", self.build())
+        return self.__dict__["reader"].energies(context)
 
 
-def native_context(msys, dt, platform):
-    context = openmm.Context(msys.system, native_integrator_for_system(msys, dt),
-                             openmm.Platform.getPlatformByName(platform))
-    msys.set_state(context)
-    return context
+def custom_context(model, dt, platform):
+    """The reference path: the package's CustomIntegrator (Rayleigh groups, slot particles), state loaded."""
+    return create_simulation(model.build("custom", platform), dt).context
+
+
+def native_context(model, dt, platform, **native_options):
+    """The native step of the same terms (no slot particles), state loaded."""
+    return create_simulation(model.build("native", platform), dt, **native_options).context
 
 
 def state_of(context, n):
@@ -73,11 +88,11 @@ def relative_difference(a, b):
     return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
 
 
-def assert_same_trajectory(msys, dt, steps, platform, tolerance, chunks=10):
+def assert_same_trajectory(model, dt, steps, platform, tolerance, chunks=10):
     """Run both integrators side by side; every ``steps/chunks`` steps each state array agrees to ``tolerance``
     (relative to the array's largest entry). Returns the final native and custom states."""
-    native, custom = native_context(msys, dt, platform), custom_context(msys, dt, platform)
-    n = msys.n_spheres
+    native, custom = native_context(model, dt, platform), custom_context(model, dt, platform)
+    n = model.n_spheres
     start = state_of(custom, n)
     for _ in range(chunks):
         native.getIntegrator().step(steps // chunks)
@@ -88,7 +103,7 @@ def assert_same_trajectory(msys, dt, steps, platform, tolerance, chunks=10):
                 assert relative_difference(x, y) <= tolerance, name
     moved = np.max(np.abs(b[0] - start[0]))
     assert moved > 1e-6 * np.max(np.abs(start[0])), "the scene did not move: the test would prove nothing"
-    e_native, e_custom = msys.energies(native), msys.energies(custom)
+    e_native, e_custom = model.energies(native), model.energies(custom)
     assert e_native["total"] == pytest.approx(e_custom["total"], rel=tolerance, abs=tolerance * abs(e_custom["potential"]))
     return a, b
 
@@ -108,13 +123,19 @@ def pinched_ring(n, eps):
     return np.column_stack([xy, np.zeros(n)]), np.column_stack([tangent, np.zeros(n)])
 
 
-def ring_system(n=12, eps=0.05, **overrides):
-    """A pinched ring on the plane: dipoles + (soft) Hertz contacts, planar lock."""
+def ring_system(n=12, eps=0.05, drag=None):
+    """A pinched ring on the plane: dipoles + (soft) Hertz contacts, planar lock (and a drag)."""
     centres, directions = pinched_ring(n, eps)
     assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE)
-    options = dict(contact_stiffness=SOFT, planar=True, dipole_engine="native")
-    options.update(overrides)
-    return build_magnet_system(assembly, **options)
+    return Model(assembly, (Dipoles(), HertzContact(SOFT)) + ((Drag(drag),) if drag else ()) + (PlanarMotion(),))
+
+
+def table_terms(mu=None, restitution=None):
+    """Dipoles, soft contacts, gravity, the table (sqrt(2) times the pair constant), its friction, damping."""
+    k_table = default_table_stiffness(RADIUS, SOFT)
+    return ((Dipoles(), HertzContact(SOFT), Gravity(9.81), Table(k_table))
+            + ((TableFrictionTerm(mu, k_table),) if mu else ())
+            + ((ContactDampingTerm(restitution, SOFT),) if restitution is not None else ()))
 
 
 def cluster_assembly(n, seed, clamped=(), spin=True):
@@ -144,9 +165,7 @@ def test_planar_ring_equals_custom_integrator(plugin, platform):
 def test_3d_cluster_with_gravity_and_table_equals_custom_integrator(plugin, platform):
     # 3D spins, collisions with each other and with the table under gravity: a chaotic scene, so any round-off
     # difference would grow exponentially; measured bit-identical over 1000 steps, 1e-9 leaves that growth room.
-    msys = build_magnet_system(cluster_assembly(8, seed=3), contact_stiffness=SOFT, gravity=9.81,
-                               table=TableSettings(), dipole_engine="native")
-    assert_same_trajectory(msys, 2e-6, 1000, platform, 1e-9)
+    assert_same_trajectory(Model(cluster_assembly(8, seed=3), table_terms()), 2e-6, 1000, platform, 1e-9)
 
 
 def test_drag_equals_custom_integrator(plugin):
@@ -156,11 +175,10 @@ def test_drag_equals_custom_integrator(plugin):
 
 def test_clamped_spheres_hold_and_others_match_custom(plugin):
     assembly = cluster_assembly(8, seed=5, clamped=(0, 3))
-    msys = build_magnet_system(assembly, contact_stiffness=SOFT, gravity=9.81, table=TableSettings(),
-                               dipole_engine="native")
-    native = native_context(msys, 2e-6, "Reference")
+    model = Model(assembly, table_terms())
+    native = native_context(model, 2e-6, "Reference")
     x0, m0, _, _ = state_of(native, 8)
-    a, b = assert_same_trajectory(msys, 2e-6, 1000, "Reference", 1e-9)
+    a, b = assert_same_trajectory(model, 2e-6, 1000, "Reference", 1e-9)
     native.getIntegrator().step(1000)
     x, m, v, w = state_of(native, 8)
     for i in (0, 3):                      # kick mask 0 and zero velocity: exactly still, to the bit
@@ -170,8 +188,7 @@ def test_clamped_spheres_hold_and_others_match_custom(plugin):
 
 
 def test_planar_lock_keeps_motion_in_plane(plugin):
-    msys = ring_system(12)
-    context = native_context(msys, 2e-6, "CPU")
+    context = native_context(ring_system(12), 2e-6, "CPU")
     context.getIntegrator().step(500)
     x, m, v, w = state_of(context, 12)
     assert not x[:, 2].any() and not v[:, 2].any() and not m[:, 2].any()   # exactly zero: never kicked
@@ -200,8 +217,8 @@ def test_energy_drift_is_second_order(plugin):
 # ---- OpenMM plumbing ---------------------------------------------------------------------------------------
 
 def test_simulation_and_serialisation(plugin):
-    msys = ring_system(8)
-    integrator = native_integrator_for_system(msys, 2e-6)
+    msys = ring_system(8).build(platform="CPU")
+    integrator = msys.create_integrator(2e-6)
     assert isinstance(integrator, openmm.Integrator)
     assert integrator.getStepSize()._value == pytest.approx(units.time_to_omm(2e-6), rel=1e-15)
     simulation = app.Simulation(msys.topology, msys.system, integrator, openmm.Platform.getPlatformByName("CPU"))
@@ -221,12 +238,12 @@ def test_simulation_and_serialisation(plugin):
 
 def test_new_positions_invalidate_the_kept_forces(plugin):
     # The integrator keeps the last forces for the next step: setting positions must drop them.
-    msys = ring_system(8)
-    a = native_context(msys, 2e-6, "Reference")
+    model = ring_system(8)
+    a = native_context(model, 2e-6, "Reference")
     a.getIntegrator().step(50)
-    msys.set_state(a)                      # back to the start
+    model.build().set_state(a)                      # back to the start
     a.getIntegrator().step(50)
-    b = native_context(msys, 2e-6, "Reference")
+    b = native_context(model, 2e-6, "Reference")
     b.getIntegrator().step(50)
     for x, y in zip(state_of(a, 8), state_of(b, 8)):
         assert np.array_equal(x, y)
@@ -289,8 +306,7 @@ def table_friction_system(n=9, seed=11, mu=0.4, restitution=None, clamped=()):
     omegas = rng.normal(scale=50.0, size=(n, 3))                                          # rad/s
     assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, velocities=velocities,
                                            angular_velocities=omegas, clamped=clamped)
-    return build_magnet_system(assembly, contact_stiffness=SOFT, gravity=9.81, table=TableSettings(friction=mu),
-                               restitution=restitution, dipole_engine="native")
+    return Model(assembly, table_terms(mu, restitution))
 
 
 def assert_dissipates_on_the_table(msys, steps, chunks=10):
@@ -330,8 +346,8 @@ def test_contact_damping_alone_equals_custom_baoab(plugin):
     # Two spheres colliding head on with restitution 0.5 (no table): the Tsuji damping acts during the contact.
     assembly = SphereAssembly([[-1.02 * RADIUS, 0, 0], [1.02 * RADIUS, 0.1 * RADIUS, 0]], [[0, 0, 1], [1, 0, 0]],
                               RADIUS, REMANENCE, velocities=[[0.5, 0, 0], [-0.5, 0, 0]])
-    msys = build_magnet_system(assembly, contact_stiffness=SOFT, restitution=0.5, dipole_engine="native")
-    assert_same_trajectory(msys, 2e-6, 2000, "Reference", 1e-9)
+    model = Model(assembly, (Dipoles(), HertzContact(SOFT), ContactDampingTerm(0.5, SOFT)))
+    assert_same_trajectory(model, 2e-6, 2000, "Reference", 1e-9)
 
 
 def test_sliding_sphere_ends_rolling_at_five_sevenths(plugin):
@@ -341,8 +357,8 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths(plugin):
     k_table = math.sqrt(2) * units.hertz_stiffness(RADIUS)
     rest = RADIUS - (probe.units.mass * g / k_table) ** (2 / 3)
     assembly = SphereAssembly([[0, 0, rest]], [[0, 0, 1]], RADIUS, REMANENCE, velocities=[[v0, 0, 0]])
-    msys = build_magnet_system(assembly, contact=None, gravity=g, table=TableSettings(friction=mu))
-    context = native_context(msys, 1e-5, "Reference")
+    model = Model(assembly, (Dipoles(), Gravity(g), Table(k_table), TableFrictionTerm(mu, k_table)))
+    context = native_context(model, 1e-5, "Reference")
     context.getIntegrator().step(int(1.5 * 2 * v0 / (7 * mu * g) / 1e-5))
     _, _, v, w = state_of(context, 1)
     velocity = v[0, 0] * units.OMM_VELOCITY
@@ -352,55 +368,34 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths(plugin):
 
 
 def test_explicit_dissipation_api(plugin):
-    # The low-level API with hand-made constants equals the helper that reads a MagnetSystem.
-    msys = table_friction_system(restitution=0.5)
-    p = msys.parameters
+    # The low-level API with hand-made constants equals the integrator a term-built MagnetSystem makes itself:
+    # friction mu = 0.4 on the table sqrt(2) k, damping c = alpha(e) sqrt(m k / 2), the clamp, the groups.
+    msys = table_friction_system(restitution=0.5, clamped=(2,)).build()
     mass = units.mass_to_omm(msys.units.mass)
-    auto = native_integrator_for_system(msys, 2e-6)
-    xml = openmm.XmlSerializer.serialize(auto)
+    k = units.hertz_stiffness_to_omm(SOFT)
+    xml = openmm.XmlSerializer.serialize(msys.create_integrator(2e-6))
     assert 'frictionCoefficient="0.4"' in xml or 'frictionCoefficient=".4"' in xml
     manual = native_rigid_dipole_integrator(
-        units.time_to_omm(2e-6), msys.n_spheres, groups=msys.conservative_groups,
-        dissipation=Dissipation(TableFriction(0.4, units.hertz_stiffness_to_omm(math.sqrt(2) * p["contact_stiffness"]),
+        units.time_to_omm(2e-6), msys.n_spheres, clamped=(2,), groups=msys.conservative_groups,
+        dissipation=Dissipation(TableFriction(0.4, units.hertz_stiffness_to_omm(math.sqrt(2) * SOFT),
                                               units.length_to_omm(RADIUS), mass),
-                                ContactDamping(1.0, units.length_to_omm(2 * RADIUS))))
-    assert "dampingCoefficient" in openmm.XmlSerializer.serialize(manual)
+                                ContactDamping(damping_for_restitution(0.5) * math.sqrt(0.5 * mass * k),
+                                               units.length_to_omm(2 * RADIUS))))
+    assert openmm.XmlSerializer.serialize(manual) == xml
 
 
 # ---- distance constraints (RATTLE) -------------------------------------------------------------------------
 
-def project_ring(centres, spacing=2.0, iterations=20):
-    """Gauss-Newton, minimum-norm steps: neighbour distances of the closed ring exactly ``spacing``."""
-    xy = centres[:, :2].copy()
-    n = len(xy)
-    for _ in range(iterations):
-        r = np.roll(xy, -1, axis=0) - xy
-        length = np.linalg.norm(r, axis=1)
-        jac = np.zeros((n, 2 * n))
-        for i in range(n):
-            j = (i + 1) % n
-            jac[i, 2 * j:2 * j + 2] += r[i] / length[i]
-            jac[i, 2 * i:2 * i + 2] -= r[i] / length[i]
-        xy -= np.linalg.lstsq(jac, length - spacing, rcond=None)[0].reshape(n, 2)
-    return np.column_stack([xy, centres[:, 2]])
-
-
-def constrained_ring(n=12, eps=0.05, **overrides):
+def constrained_ring(n=12, eps=0.05):
     centres, directions = pinched_ring(n, eps)
     centres = project_ring(centres)
     assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE)
-    options = dict(planar=True, dipole_engine="native")      # NdFeB Hertz contact: exerts nothing at d = 2a
-    options.update(overrides)
-    msys = build_magnet_system(assembly, **options)
-    return msys, ring_neighbour_constraints(n, units.length_to_omm(2 * RADIUS))
+    model = Model(assembly, (Dipoles(), HertzContact(), PlanarMotion()))   # NdFeB Hertz: nothing at d = 2a
+    return model, ring_neighbour_constraints(n, units.length_to_omm(2 * RADIUS))
 
 
-def constrained_context(msys, constraints, dt, platform="Reference", tolerance=1e-10):
-    integrator = native_integrator_for_system(msys, dt, distance_constraints=constraints,
-                                              constraint_tolerance=tolerance)
-    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName(platform))
-    msys.set_state(context)
-    return context
+def constrained_context(model, constraints, dt, platform="Reference", tolerance=1e-10):
+    return native_context(model, dt, platform, distance_constraints=constraints, constraint_tolerance=tolerance)
 
 
 def test_ring_constraints_hold_neighbour_distances(plugin):
@@ -422,7 +417,8 @@ def test_ring_constraints_hold_neighbour_distances(plugin):
     assert e["contact"] < 1e-15 * abs(e["dipole"])
     assert abs(e["total"] - e0["total"]) < 1e-5 * abs(e0["dipole"])
     # momentum: constraint impulses act in equal and opposite pairs
-    masses = np.array([msys.system.getParticleMass(i)._value for i in range(12)])
+    m = units.mass_to_omm(msys.assembly.units.mass)                   # every centre has the same mass
+    masses = np.full(12, m)
     assert np.max(np.abs(np.sum(masses[:, None] * v, axis=0))) < 1e-12 * np.sum(masses) * np.max(np.abs(v))
 
 
@@ -471,12 +467,8 @@ def test_constraints_out_of_chain_order_use_shake_and_agree(plugin):
 
 # ---- multiple time stepping (impulse r-RESPA) --------------------------------------------------------------
 
-def mts_context(msys, dt, interval, platform="Reference"):
-    integrator = native_integrator_for_system(msys, dt, slow_groups=(msys.force_groups["dipole"],),
-                                              slow_interval=interval)
-    context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName(platform))
-    msys.set_state(context)
-    return context
+def mts_context(model, dt, interval, platform="Reference"):
+    return native_context(model, dt, platform, slow_groups=(Dipoles.group,), slow_interval=interval)
 
 
 def test_mts_with_interval_one_is_the_plain_step(plugin):

@@ -25,7 +25,9 @@ import openmm
 import pytest
 
 from omm_magnets import units
-from omm_magnets.engine import SphereAssembly, TableSettings, build_magnet_system, create_simulation
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
+from omm_magnets.terms import (ContactDamping, Dipoles, Gravity, HertzContact, Table, TableFriction, UniformField,
+                               default_table_stiffness)
 from omm_magnets.errors import InputError
 from omm_magnets.simulation import integrate
 
@@ -74,8 +76,8 @@ def static_system():
     """Every conservative term on N_STATIC spheres; the state is set per configuration."""
     x = np.array([[3.0 * i, 10.0, 5.0] for i in range(N_STATIC)])
     assembly = SphereAssembly.from_natural(x, np.tile([1.0, 0, 0], (N_STATIC, 1)), RADIUS, REMANENCE)
-    return build_magnet_system(assembly, gravity=9.81, field=(0.01, -0.02, 0.005), table=TableSettings(),
-                               dipole_engine="custom")
+    return build_system(assembly, [Dipoles(), HertzContact(), Gravity(9.81), UniformField((0.01, -0.02, 0.005)),
+                                   Table()], EngineOptions(dipole_engine="custom", integrator="custom"))
 
 
 @pytest.fixture(scope="module")
@@ -292,8 +294,10 @@ def dissipative_system():
     positions = [[0, 20 * RADIUS, rest], [-1.02 * RADIUS, 0, rest], [1.02 * RADIUS, 0, rest]]
     velocities = [[V_SLIDE, 0, 0], [V_CLOSE / 2, 0, 0], [-V_CLOSE / 2, 0, 0]]
     assembly = SphereAssembly(positions, [[0, 0, 1]] * 3, RADIUS, REMANENCE, velocities=velocities)
-    return build_magnet_system(assembly, dipoles=False, contact_stiffness=k, gravity=G,
-                               table=TableSettings(friction=MU), restitution=RESTITUTION, dipole_engine="custom")
+    k_table = default_table_stiffness(RADIUS, k)
+    return build_system(assembly, [HertzContact(k), Gravity(G), Table(k_table), TableFriction(MU, k_table),
+                                   ContactDamping(RESTITUTION, k)],
+                        EngineOptions(dipole_engine="custom", integrator="custom"))
 
 
 def dissipative_run(platform, precision=None):
@@ -342,9 +346,8 @@ def fallback_system(dipole_engine, **options):
     """The ring of the ring run through the public builder (the same kernels as its double run)."""
     from omm_magnets.systems.ring import RingScene
     scene = RingScene(RING_N, amplitude=0.02)
-    return build_magnet_system(scene.assembly(), contact_stiffness=scene.contact_stiffness,
-                               contact_offset=scene.contact_offset, planar=True, scene="ring",
-                               dipole_engine=dipole_engine, **options)
+    return build_system(scene.assembly(), scene.terms(),
+                        EngineOptions(dipole_engine=dipole_engine, integrator="custom", **options), scene="ring")
 
 
 def test_auto_engine_runs_the_custom_forces_on_opencl(opencl):

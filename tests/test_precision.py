@@ -77,11 +77,11 @@ def test_a_magnet_system_is_read_by_its_scene_name():
 
 
 def test_a_real_ring_system_is_recognised():
-    from omm_magnets.engine import build_magnet_system
+    from omm_magnets.engine import EngineOptions, build_system
     from omm_magnets.systems.ring import RingScene
     scene = RingScene(6, amplitude=0.05)
-    msys = build_magnet_system(scene.assembly(), contact_stiffness=scene.contact_stiffness,
-                               contact_offset=scene.contact_offset, planar=True, scene="ring", dipole_engine="custom")
+    msys = build_system(scene.assembly(), scene.terms(), EngineOptions(dipole_engine="custom", integrator="custom"),
+                        scene="ring")
     assert msys.parameters["scene"] == "ring"
     with pytest.raises(InputError, match="precision"):
         check_precision("CUDA", "single", msys)

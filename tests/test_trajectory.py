@@ -302,12 +302,13 @@ def test_reporter_appends_to_a_resumed_run_and_checks_the_sphere_count(tmp_path)
 def test_reporter_on_the_engine(tmp_path):
     """The real engine: the last frame equals the engine's own reading of the context (its SI conversion)."""
     from omm_magnets.assembly import SphereAssembly
-    from omm_magnets.engine import build_magnet_system, create_simulation
+    from omm_magnets.engine import EngineOptions, build_system, create_simulation
+    from omm_magnets.terms import Dipoles
 
     a = 3e-3
     assembly = SphereAssembly(positions=[[0, 0, 0], [3 * a, 0, 0]], directions=[[1, 0, 0], [0, 1, 0]],
                               radius=a, remanence=1.2, angular_velocities=[[0, 0, 50.0], [0, 0, 0]])
-    msys = build_magnet_system(assembly, contact=None)
+    msys = build_system(assembly, [Dipoles()], EngineOptions(integrator="custom"))
     simulation = create_simulation(msys, dt=1e-5, platform="Reference")
     path = tmp_path / "pair.h5"
     with HDF5Reporter(path, 10) as reporter:

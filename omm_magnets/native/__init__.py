@@ -46,7 +46,7 @@ from omm_magnets.native.build import NativeBuildError, ensure_built
 __all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
            "FORCE_TYPE", "CONTACT_FORCE_TYPE",
            # the native rigid-dipole integrator (omm_magnets.native.integrator)
-           "native_rigid_dipole_integrator", "native_integrator_for_system", "Dissipation", "TableFriction",
+           "native_rigid_dipole_integrator", "Dissipation", "TableFriction",
            "ContactDamping", "fastest_platform", "INTEGRATOR_TYPE", "ring_neighbour_constraints"]
 
 FORCE_TYPE = "MagnetDipoleForce"
@@ -176,5 +176,5 @@ def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_
 
 # The native integrator lives in its own module (it imports load_plugin from here).
 from omm_magnets.native.integrator import (  # noqa: E402
-    INTEGRATOR_TYPE, ContactDamping, Dissipation, TableFriction, fastest_platform, native_integrator_for_system,
+    INTEGRATOR_TYPE, ContactDamping, Dissipation, TableFriction, fastest_platform,
     native_rigid_dipole_integrator, ring_neighbour_constraints)

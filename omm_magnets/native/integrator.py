@@ -47,12 +47,11 @@ current step size) and ``get/setIntegrationForceGroups`` work, and ``openmm.Cont
 take it. Its other settings are fixed at creation. It needs the CPU or Reference platform and a system with no
 constraints and no virtual sites.
 
-Usage::
+Usage: a system built with ``EngineOptions(integrator="native")`` (or ``"auto"``, where it runs) creates its own
+step, every setting read from its terms::
 
-    from omm_magnets.native import native_integrator_for_system
-    integrator = native_integrator_for_system(msys, dt=2e-6)       # SI step, settings from the MagnetSystem
-    simulation = openmm.app.Simulation(msys.topology, msys.system, integrator, platform)
-    msys.set_state(simulation.context)
+    msys = build_system(assembly, terms, EngineOptions(integrator="native"))
+    simulation = create_simulation(msys, dt=2e-6)          # msys.create_integrator(dt): clamps, drag, dissipation
 """
 from __future__ import annotations
 
@@ -67,8 +66,7 @@ from omm_magnets.errors import require
 from omm_magnets.native import load_plugin
 
 __all__ = ["INTEGRATOR_TYPE", "TableFriction", "ContactDamping", "PairFriction", "PairDamping", "TableDamping",
-           "RollingResistance", "Dissipation", "native_rigid_dipole_integrator",
-           "native_integrator_for_system", "integrator_xml", "fastest_platform", "REFERENCE_BELOW",
+           "RollingResistance", "Dissipation", "native_rigid_dipole_integrator", "integrator_xml", "fastest_platform", "REFERENCE_BELOW",
            "ring_neighbour_constraints"]
 
 INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
@@ -432,39 +430,6 @@ def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False
 def ring_neighbour_constraints(n_spheres, distance):
     """``[(i, i + 1 mod n, distance)]``: the neighbour distances of a closed ring, mm."""
     return [(i, (i + 1) % n_spheres, float(distance)) for i in range(n_spheres)]
-
-
-def native_integrator_for_system(msys, dt: float, distance_constraints=(), constraint_tolerance: float = 1e-10,
-                                 slow_groups=(), slow_interval: int = 1) -> openmm.Integrator:
-    """The native integrator of a :class:`omm_magnets.engine.MagnetSystem`, time step ``dt`` in s.
-
-    Reads the planar lock, clamps, drag, integration groups and the dissipative terms (table friction, restitution)
-    from ``msys`` and its ``parameters``, with the same constants as :func:`omm_magnets.engine.build_magnet_system`
-    gives the custom path's Rayleigh forces, so the two integrators run the same model. ``distance_constraints``
-    (mm), ``constraint_tolerance``, ``slow_groups`` and ``slow_interval`` go to :func:`native_rigid_dipole_integrator`.
-    """
-    from omm_magnets import units
-    from omm_magnets.restitution import damping_for_restitution
-
-    p = msys.parameters
-    sphere = msys.units
-    a = msys.assembly.radius
-    mass = units.mass_to_omm(sphere.mass)
-    friction = damping = None
-    table = p.get("table")
-    if table and table.get("friction", 0) > 0:
-        k_table_si = table.get("stiffness") or math.sqrt(2) * p["contact_stiffness"]
-        friction = TableFriction(table["friction"], units.hertz_stiffness_to_omm(k_table_si),
-                                 units.length_to_omm(a), mass)
-    restitution = p.get("restitution")
-    if restitution is not None and restitution < 1:
-        k = units.hertz_stiffness_to_omm(p["contact_stiffness"])
-        coefficient = damping_for_restitution(restitution) * math.sqrt(0.5 * mass * k)   # reduced mass m/2
-        damping = ContactDamping(coefficient, units.length_to_omm(2 * a) + units.length_to_omm(p.get("contact_offset", 0.0)))
-    dissipation = Dissipation(friction, damping) if friction or damping else None
-    return native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.assembly.clamped, msys.planar,
-                                          msys.drag_rate, msys.conservative_groups, dissipation,
-                                          distance_constraints, constraint_tolerance, slow_groups, slow_interval)
 
 
 def fastest_platform(n_spheres: int, threads: int | None = None) -> str:
