@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from omm_magnets.dipolar import dipole_forces, dipole_torques
-from omm_magnets.systems.confinement import CONTACT_TOLERANCE, pair_mask, planar_dipole_forces
+from omm_magnets.theory.chain_statics import CONTACT_TOLERANCE, pair_mask, planar_dipole_forces
 
 #: Arc-length samples of the shape distance: the chain's polyline is exact between centres and the rod is
 #: interpolated linearly on its own grid (401 points: error ~ (L/400)^2 kappa / 8 ~ 1e-6 L).

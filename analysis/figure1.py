@@ -26,8 +26,9 @@ from matplotlib.figure import Figure
 from omm_magnets.analysis.confinement import clamp_frame, compression_of, end_force_by_balance, shape_distance
 from omm_magnets.runs import confinement as confinement_run
 from omm_magnets.runs.confinement import elastica_in_frame, plot_compression
-from omm_magnets.systems.confinement import (PAPER_COMPRESSIONS, SpringChainModel, coordinates_of, euler_load,
-                                             locate_fold, quasi_static_path)
+from omm_magnets.systems.confinement import PAPER_COMPRESSIONS
+from omm_magnets.theory.chain_statics import (SpringChainModel, coordinates_of, euler_load, locate_fold,
+                                              quasi_static_path)
 from omm_magnets.theory.constants import K_EFF_NATURAL
 from omm_magnets.theory.elastica import EULER_CLAMPED, MAX_COMPRESSION, clamped_elastica
 from omm_magnets.trajectory import load_trajectory

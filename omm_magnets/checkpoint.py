@@ -29,6 +29,7 @@ import tempfile
 from pathlib import Path
 
 from .errors import InputError
+from .jsontypes import plain
 
 __all__ = ["CHECKPOINT_SUFFIX", "Checkpoint", "RunOptions", "checkpoint_path", "read_checkpoint",
            "write_checkpoint", "run_options", "current_run_options"]
@@ -71,7 +72,7 @@ def write_checkpoint(path, checkpoint: Checkpoint) -> None:
     path = Path(path)
     meta = {key: value for key, value in dataclasses.asdict(checkpoint).items() if key != "state"}
     meta.update(format=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION, state_bytes=len(checkpoint.state))
-    header = json.dumps(meta, sort_keys=True, default=_plain).encode("utf-8")
+    header = json.dumps(plain(meta), sort_keys=True, default=str).encode("utf-8")
     handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(handle, "wb") as stream:
@@ -105,14 +106,6 @@ def read_checkpoint(path) -> Checkpoint:
                          f"bytes)")
     fields = {f.name for f in dataclasses.fields(Checkpoint)} - {"state"}
     return Checkpoint(state=state, **{key: meta[key] for key in fields if key in meta})
-
-
-def _plain(value):
-    if hasattr(value, "item"):
-        return value.item()
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    return str(value)
 
 
 # ---------------------------------------------------------------------------------------------------- run options

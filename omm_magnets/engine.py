@@ -96,29 +96,28 @@ class EngineOptions:
 
     def use_native(self) -> bool:
         """Whether the native kernels are used: resolved here, once."""
-        if self.dipole_engine == "custom" or self.platform not in NATIVE_PLATFORMS:
-            return False
-        available, reason = native_available()
-        if not available and self.dipole_engine == "native":
-            raise InputError(f"dipole_engine: the native forces are not available here ({reason}); "
-                             f"use dipole_engine='custom'")
-        return available
+        return self._native("dipole_engine", "the native forces", carried=())
 
     def use_native_integrator(self, dissipative_terms) -> bool:
         """Whether the native integrator runs these options (resolved once, before the build)."""
-        carried = all(term.native_dissipation is not None for term in dissipative_terms)
-        if self.integrator == "custom" or self.platform not in NATIVE_PLATFORMS:
+        uncarried = [t.name for t in dissipative_terms if t.native_dissipation is None]
+        return self._native("integrator", "the native integrator", uncarried)
+
+    def _native(self, option: str, what: str, carried) -> bool:
+        """The one rule of ``dipole_engine`` and ``integrator``: "custom" or a GPU platform never, "native" or an
+        error that says why not, "auto" where it runs (``carried``: the names of terms it cannot run)."""
+        choice = getattr(self, option)
+        if choice == "custom" or self.platform not in NATIVE_PLATFORMS:
             return False
-        if self.integrator == "native" and not carried:
-            names = [t.name for t in dissipative_terms if t.native_dissipation is None]
-            raise InputError(f"integrator: the native integrator does not carry the term(s) {', '.join(names)}; "
-                             f"use integrator='custom' (or 'auto')")
-        if not carried:
+        if carried:
+            if choice == "native":
+                raise InputError(f"{option}: {what} does not carry the term(s) {', '.join(carried)}; "
+                                 f"use {option}='custom' (or 'auto')")
             return False
         available, reason = native_available()
-        if not available and self.integrator == "native":
-            raise InputError(f"integrator: the native integrator is not available here ({reason}); "
-                             f"use integrator='custom'")
+        if not available and choice == "native":
+            raise InputError(f"{option}: {what} {'is' if option == 'integrator' else 'are'} not available here "
+                             f"({reason}); use {option}='custom'")
         return available
 
     def platform_and_properties(self):

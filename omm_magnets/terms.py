@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import ClassVar
+from typing import Callable, ClassVar
 
 import numpy as np
 import openmm
@@ -27,6 +27,7 @@ import openmm
 from . import forces, units
 from .assembly import SphereAssembly
 from .errors import require
+from .jsontypes import plain
 from .native import integrator as native_integrator
 from .native import native_contact_force, native_dipole_force
 from .restitution import damping_for_restitution
@@ -63,8 +64,29 @@ class TermContext:
         return units.length_to_omm(2 * self.assembly.radius)
 
 
+@dataclass(frozen=True)
+class ForceSpecification:
+    """One OpenMM force of a term, resolved to internal units once: the arguments that both of its builders take.
+
+    ``custom`` builds the custom force of :mod:`omm_magnets.forces` (every platform), ``native`` the compiled
+    kernel of :mod:`omm_magnets.native` (Reference and CPU), or None where there is only the custom force; both
+    take ``arguments``, so the two variants of a term cannot drift apart.
+    """
+
+    custom: Callable
+    arguments: tuple
+    native: Callable | None = None
+
+    def build(self, native: bool) -> openmm.Force:
+        return (self.native if native and self.native is not None else self.custom)(*self.arguments)
+
+
 class ForceTerm:
-    """Base class of every term. Subclasses are frozen dataclasses of SI parameters."""
+    """Base class of every term. Subclasses are frozen dataclasses of SI parameters.
+
+    A conservative term states its forces once, as :meth:`specifications` (internal units, every guard and default
+    resolved there); :meth:`forces` builds them for the engine variant of the context.
+    """
 
     #: Energy name in the file and in :meth:`MagnetSystem.energies`; also the name of the OpenMM force.
     name: ClassVar[str] = ""
@@ -75,13 +97,18 @@ class ForceTerm:
     #: ``native_dissipation(context) -> {"table_friction": ...}`` (fields of ``native.integrator.Dissipation``).
     native_dissipation: ClassVar = None
 
-    def forces(self, context: TermContext) -> list:
-        """The OpenMM forces of this term (internal units), groups not yet set."""
+    def specifications(self, context: TermContext) -> list:
+        """The :class:`ForceSpecification` of each OpenMM force of this term (none for a motion term)."""
         return []
+
+    def forces(self, context: TermContext) -> list:
+        """The OpenMM forces of this term (internal units), groups not yet set: :meth:`specifications` built for
+        ``context.native``."""
+        return [specification.build(context.native) for specification in self.specifications(context)]
 
     def parameters(self) -> dict:
         """The term's parameters (SI) as written to the trajectory file."""
-        return {"term": self.name, **{f.name: _plain(getattr(self, f.name)) for f in fields(self)}}
+        return {"term": self.name, **{f.name: plain(getattr(self, f.name)) for f in fields(self)}}
 
     # motion terms override these
     def clamped_spheres(self) -> tuple:
@@ -94,14 +121,6 @@ class ForceTerm:
         return False
 
 
-def _plain(value):
-    if isinstance(value, (tuple, list, np.ndarray)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    return value
-
-
 def default_pair_stiffness(radius: float) -> float:
     """Hertz constant of two NdFeB spheres of ``radius`` (N/m^1.5): :func:`omm_magnets.units.hertz_stiffness`."""
     return units.hertz_stiffness(radius)
@@ -112,6 +131,29 @@ def default_table_stiffness(radius: float, pair_stiffness: float | None = None) 
     return math.sqrt(2) * (pair_stiffness if pair_stiffness is not None else default_pair_stiffness(radius))
 
 
+class HertzStiffness:
+    """A term with a Hertz constant ``stiffness`` (N/m^1.5, > 0) or None for the material's default: the check
+    and the default written once, for every term of a Hertz law (call :meth:`_check_stiffness` in
+    ``__post_init__``)."""
+
+    #: The parameter's name in error messages.
+    stiffness_parameter: ClassVar[str] = "contact_stiffness"
+    #: The default for a sphere of radius a: ``default_stiffness(a)``, N/m^1.5.
+    default_stiffness: ClassVar[Callable] = staticmethod(default_pair_stiffness)
+
+    def _check_stiffness(self) -> None:
+        if self.stiffness is not None:
+            positive(self.stiffness_parameter, self.stiffness, "N/m^1.5")
+
+    def stiffness_for(self, radius: float) -> float:
+        """``stiffness``, or the default for spheres of ``radius`` (m), N/m^1.5."""
+        return self.stiffness if self.stiffness is not None else self.default_stiffness(radius)
+
+    def stiffness_omm(self, context: TermContext) -> float:
+        """:meth:`stiffness_for` the context's spheres, internal units (N/mm^1.5)."""
+        return units.hertz_stiffness_to_omm(self.stiffness_for(context.radius))
+
+
 @dataclass(frozen=True)
 class Dipoles(ForceTerm):
     r"""All-pairs point dipoles, no cutoff: ``U = (mu0/4pi) sum_{i<j} [m_i.m_j/r^3 - 3(m_i.r)(m_j.r)/r^5]``."""
@@ -119,18 +161,16 @@ class Dipoles(ForceTerm):
     name: ClassVar[str] = "dipole"
     group: ClassVar[int] = 0
 
-    def forces(self, context):
+    def specifications(self, context):
         prefactor = units.energy_to_omm(context.assembly.units.dipole_prefactor) / units.OMM_LENGTH**3
-        if context.native:
-            return [native_dipole_force(context.n, prefactor)]
-        return [forces.dipole_force(context.n, prefactor)]
+        return [ForceSpecification(forces.dipole_force, (context.n, prefactor), native_dipole_force)]
 
     def parameters(self):
         return {"term": self.name}
 
 
 @dataclass(frozen=True)
-class HertzContact(ForceTerm):
+class HertzContact(HertzStiffness, ForceTerm):
     r"""Hertz contact between every pair of spheres: ``F = k delta^{3/2}``, ``delta = max(0, 2a + offset - r)``.
 
     Parameters
@@ -147,19 +187,13 @@ class HertzContact(ForceTerm):
     group: ClassVar[int] = 1
 
     def __post_init__(self):
-        if self.stiffness is not None:
-            positive("contact_stiffness", self.stiffness, "N/m^1.5")
+        self._check_stiffness()
         non_negative("contact_offset", self.offset, "m")
 
-    def stiffness_for(self, radius: float) -> float:
-        return self.stiffness if self.stiffness is not None else default_pair_stiffness(radius)
-
-    def forces(self, context):
-        k = units.hertz_stiffness_to_omm(self.stiffness_for(context.radius))
-        offset = units.length_to_omm(self.offset)
-        if context.native:
-            return [native_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
-        return [forces.hertz_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
+    def specifications(self, context):
+        arguments = (context.n, context.diameter_omm, self.stiffness_omm(context), context.clamped,
+                     units.length_to_omm(self.offset))
+        return [ForceSpecification(forces.hertz_contact_force, arguments, native_contact_force)]
 
 
 @dataclass(frozen=True)
@@ -173,9 +207,9 @@ class Gravity(ForceTerm):
     def __post_init__(self):
         non_negative("gravity", self.acceleration, "m/s^2")
 
-    def forces(self, context):
+    def specifications(self, context):
         weight = context.mass_omm * units.acceleration_to_omm(self.acceleration)
-        return [forces.gravity_force(context.n, weight, context.clamped)]
+        return [ForceSpecification(forces.gravity_force, (context.n, weight, context.clamped))]
 
 
 @dataclass(frozen=True)
@@ -189,13 +223,13 @@ class UniformField(ForceTerm):
     def __post_init__(self):
         object.__setattr__(self, "field", tuple(float(b) for b in finite_vector("field", self.field, 3, "T")))
 
-    def forces(self, context):
+    def specifications(self, context):
         moment_field = units.energy_to_omm(context.assembly.units.dipole_moment * np.asarray(self.field))
-        return [forces.field_force(context.n, moment_field)]
+        return [ForceSpecification(forces.field_force, (context.n, moment_field))]
 
 
 @dataclass(frozen=True)
-class Table(ForceTerm):
+class Table(HertzStiffness, ForceTerm):
     """A table at ``z = 0``: Hertz contact ``U = (2/5) k_t max(0, a - z)^{5/2}`` of each free sphere.
 
     ``stiffness`` is ``k_t`` in N/m^1.5 (default ``sqrt(2)`` times the NdFeB pair constant).
@@ -204,17 +238,15 @@ class Table(ForceTerm):
     stiffness: float | None = None
     name: ClassVar[str] = "table"
     group: ClassVar[int] = 4
+    stiffness_parameter: ClassVar[str] = "table.stiffness"
+    default_stiffness: ClassVar[Callable] = staticmethod(default_table_stiffness)
 
     def __post_init__(self):
-        if self.stiffness is not None:
-            positive("table.stiffness", self.stiffness, "N/m^1.5")
+        self._check_stiffness()
 
-    def stiffness_for(self, radius: float) -> float:
-        return self.stiffness if self.stiffness is not None else default_table_stiffness(radius)
-
-    def forces(self, context):
-        k = units.hertz_stiffness_to_omm(self.stiffness_for(context.radius))
-        return [forces.table_force(context.n, units.length_to_omm(context.radius), k, context.clamped)]
+    def specifications(self, context):
+        arguments = (context.n, units.length_to_omm(context.radius), self.stiffness_omm(context), context.clamped)
+        return [ForceSpecification(forces.table_force, arguments)]
 
 
 @dataclass(frozen=True)
@@ -343,6 +375,6 @@ def check_terms(terms) -> list:
     return terms
 
 
-__all__ = ["ForceTerm", "TermContext", "Dipoles", "HertzContact", "Gravity", "UniformField", "Table",
+__all__ = ["ForceTerm", "ForceSpecification", "HertzStiffness", "TermContext", "Dipoles", "HertzContact", "Gravity", "UniformField", "Table",
            "TableFriction", "ContactDamping", "Clamp", "Drag", "PlanarMotion", "check_terms", "COPY_GROUP",
            "DISSIPATION_GROUP", "default_pair_stiffness", "default_table_stiffness"]

@@ -28,8 +28,9 @@ from omm_magnets.analysis.confinement import (aligned_elastica, clamp_frame, cla
 from omm_magnets.arguments import add_output_arguments, add_sphere_arguments, bounded
 from omm_magnets.errors import InputError
 from omm_magnets.simulation import prepare_output_directory, write_json
-from omm_magnets.systems.confinement import (DEFAULT_PERTURBATION, DEFAULT_STEP, PAPER_COMPRESSIONS, ChainModel,
-                                             ConfinementScene, QuasiStaticSolver, coordinates_of)
+from omm_magnets.systems.confinement import PAPER_COMPRESSIONS, ConfinementScene
+from omm_magnets.theory.chain_statics import (DEFAULT_PERTURBATION, DEFAULT_STEP, ChainModel, QuasiStaticSolver,
+                                              coordinates_of)
 from omm_magnets.systems.scene import PARAMETERS_KEY, scene_of_trajectory
 from omm_magnets.trajectory import MagnetTrajectoryFile, load_trajectory
 

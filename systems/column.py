@@ -44,12 +44,9 @@ class MagneticColumn(Scene):
     ----------
     n : int
         Number of spheres, the clamped one included (>= 2).
-    radius : float
-        Sphere radius ``a``, m (> 0; default 2.5 mm).
-    remanence : float
-        Remanent field ``B``, T (> 0; default 1.195 T).
-    density : float
-        Density ``rho``, kg / m^3 (> 0; default 7500).
+    radius, remanence, density : float
+        The material (checked by ``Scene._validate_material``): ``a`` in m (default 2.5 mm), ``B`` in T
+        (default 1.195 T), ``rho`` in kg/m^3 (default 7500), each > 0.
     gravity : float
         Gravitational acceleration ``g`` along ``-z``, m / s^2 (>= 0; default 9.81).
     clamp : bool

@@ -39,6 +39,7 @@ from typing import ClassVar
 import numpy as np
 from scipy.optimize import brentq
 
+from omm_magnets import stability
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.errors import InputError, require
@@ -109,12 +110,9 @@ class RingScene(Scene):
     ----------
     n : int
         Number of spheres (>= 4).
-    radius : float
-        Sphere radius ``a``, m (> 0; default 3 mm).
-    remanence : float
-        Remanent field ``B``, T (> 0; default 1.195 T).
-    density : float
-        Density ``rho``, kg / m^3 (> 0; default 7500).
+    radius, remanence, density : float
+        The material (checked by ``Scene._validate_material``): ``a`` in m (default 3 mm), ``B`` in T
+        (default 1.195 T), ``rho`` in kg/m^3 (default 7500), each > 0.
     contact_stiffness : float, optional
         Hertz constant ``k`` of ``F = k delta^1.5``, N / m^1.5 (> 0; default NdFeB, :func:`hertz_stiffness`).
     contact_offset : {"auto", "none"} or float
@@ -174,12 +172,12 @@ class RingScene(Scene):
         The explicit integrator is stable for time steps below about this (the fastest stretch mode of the
         ring has ``omega = 2 sqrt(k_lin / m)``); :meth:`suggested_dt` takes a fraction of it.
         """
-        k_lin = 1.5 * self.contact_stiffness * math.sqrt(self.static_overlap)
-        return math.sqrt(self.units.mass / k_lin)
+        return stability.contact_time(self.units.mass, self.contact_stiffness, self.static_overlap)
 
-    def suggested_dt(self, fraction: float = 0.25) -> float:
-        """A time step, s: ``fraction`` of :attr:`contact_time` (0.25 keeps the stretch modes well resolved)."""
-        return fraction * self.contact_time
+    def suggested_dt(self, fraction: float = stability.CONTACT_FRACTION) -> float:
+        """A time step, s: the contact rule :func:`omm_magnets.stability.contact_time_step` at the ring's static
+        overlap, ``fraction`` (0.25) of :attr:`contact_time` (it keeps the stretch modes well resolved)."""
+        return stability.contact_time_step(self.units.mass, self.contact_stiffness, self.static_overlap, fraction)
 
     @property
     def loaded_spacing(self) -> float:

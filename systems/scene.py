@@ -24,6 +24,7 @@ from typing import ClassVar
 
 from omm_magnets.engine import EngineOptions, MagnetSystem, build_system
 from omm_magnets.errors import InputError
+from omm_magnets.jsontypes import plain
 from omm_magnets.validation import positive
 
 #: Scene name -> class, filled as scene classes are defined.
@@ -73,7 +74,7 @@ class Scene:
 
     def to_dict(self) -> dict:
         """Every parameter (JSON types) and the scene's name: ``scene_from_dict(s.to_dict()) == s``."""
-        values = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        values = {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
         return {"scene": self.name, **values}
 
     @classmethod
@@ -87,12 +88,6 @@ class Scene:
             raise InputError(f"{cls.name}: unknown scene parameter(s) {', '.join(unknown)} "
                              f"(known: {', '.join(sorted(known))})")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
-
-
-def _plain(value):
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    return value.item() if hasattr(value, "item") else value
 
 
 def scene_from_dict(data: dict) -> Scene:

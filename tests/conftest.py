@@ -26,3 +26,27 @@ def _random_configuration(rng, n, low=-6.0, high=6.0, min_distance=2.2, unit=Tru
 def random_configuration():
     """``random_configuration(rng, n, low, high, min_distance, unit)``: see :func:`_random_configuration`."""
     return _random_configuration
+
+
+@pytest.fixture(scope="session")
+def native_plugin():
+    """The native plugin, built and loaded. A skip only where it cannot be built (no compiler or no OpenMM
+    headers: :func:`omm_magnets.native.build.find_toolchain`); where a toolchain is present a failed build (a C++
+    compile error) fails every test that needs it, with the compiler's reason."""
+    from omm_magnets.native import build, native_available
+    try:
+        build.find_toolchain()
+    except build.NativeBuildError as error:
+        pytest.skip(f"native plugin cannot be built here: {error}")
+    ok, reason = native_available()
+    assert ok, f"a toolchain is present but the native plugin does not build: {reason}"
+    return reason
+
+
+@pytest.fixture(autouse=True)
+def _native_where_a_test_asks_for_it(request):
+    """A test parametrised with ``integrator="native"`` or ``engine="native"`` needs the plugin (skip/fail as
+    :func:`native_plugin`)."""
+    params = getattr(getattr(request.node, "callspec", None), "params", {})
+    if "native" in (params.get("integrator"), params.get("engine")):
+        request.getfixturevalue("native_plugin")

@@ -13,36 +13,55 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Source folders and the package each is installed as (pyproject's package-dir).
 PACKAGES = {"omm_magnets": "omm_magnets", "systems": "omm_magnets.systems", "runs": "omm_magnets.runs",
             "analysis": "omm_magnets.analysis"}
-#: Layers, bottom first: (name, module prefixes). The first matching prefix (longest first) decides.
+#: Layers, bottom first: (name, modules). Every module is named here, none through a prefix: a new module fails
+#: :func:`test_every_module_has_a_layer` until it is given a layer here and in docs/architecture.md.
 LAYERS = [
     ("foundation", ["omm_magnets", "omm_magnets.errors", "omm_magnets.units", "omm_magnets.validation",
-                    "omm_magnets.assembly", "omm_magnets.dipolar", "omm_magnets.restitution"]),
+                    "omm_magnets.assembly", "omm_magnets.dipolar", "omm_magnets.restitution", "omm_magnets.checkpoint",
+                    "omm_magnets.jsontypes"]),
     ("geometry", ["omm_magnets.systems.geometry", "omm_magnets.systems.helix", "omm_magnets.systems.lattice"]),
-    ("theory", ["omm_magnets.theory"]),
-    ("forces", ["omm_magnets.forces", "omm_magnets.granular", "omm_magnets.native", "omm_magnets.terms"]),
+    ("theory", ["omm_magnets.theory", "omm_magnets.theory.constants", "omm_magnets.theory.energetics",
+                "omm_magnets.theory.ring_modes", "omm_magnets.theory.buckling", "omm_magnets.theory.elastica",
+                "omm_magnets.theory.chain_statics"]),
+    ("forces", ["omm_magnets.forces", "omm_magnets.granular", "omm_magnets.native", "omm_magnets.native.build",
+                "omm_magnets.native.integrator", "omm_magnets.terms"]),
     ("integrators", ["omm_magnets.integrators"]),
-    ("engine", ["omm_magnets.engine", "omm_magnets.precision", "omm_magnets.stability"]),
+    ("engine", ["omm_magnets.engine", "omm_magnets.precision", "omm_magnets.stability",
+                "omm_magnets.stability.rules", "omm_magnets.stability.diagnosis", "omm_magnets.stability.trials"]),
     ("io", ["omm_magnets.trajectory", "omm_magnets.reporters", "omm_magnets.simulation"]),
-    ("scenes", ["omm_magnets.systems"]),
-    ("analysis", ["omm_magnets.analysis"]),
-    ("runs", ["omm_magnets.arguments", "omm_magnets.runs"]),
-    ("drivers", ["omm_magnets.analysis.figure", "omm_magnets.analysis.speed_accuracy", "omm_magnets.sweep",
+    ("scenes", ["omm_magnets.systems", "omm_magnets.systems.scene", "omm_magnets.systems.ring",
+                "omm_magnets.systems.column", "omm_magnets.systems.confinement", "omm_magnets.systems.cylinder",
+                "omm_magnets.systems.spheres"]),
+    ("analysis", ["omm_magnets.analysis", "omm_magnets.analysis.animation", "omm_magnets.analysis.confinement",
+                  "omm_magnets.analysis.cylinder", "omm_magnets.analysis.ring_frequency"]),
+    ("runs", ["omm_magnets.arguments", "omm_magnets.runs", "omm_magnets.runs.ring", "omm_magnets.runs.column",
+              "omm_magnets.runs.column_growth", "omm_magnets.runs.confinement", "omm_magnets.runs.cylinder",
+              "omm_magnets.runs.spheres"]),
+    ("drivers", ["omm_magnets.analysis.figure1", "omm_magnets.analysis.figure5", "omm_magnets.analysis.figure6",
+                 "omm_magnets.analysis.figure8", "omm_magnets.analysis.speed_accuracy", "omm_magnets.sweep",
                  "omm_magnets.reproduce"]),
-    ("cli", ["omm_magnets.cli", "omm_magnets.commands"]),
+    ("cli", ["omm_magnets.cli", "omm_magnets.commands", "omm_magnets.commands.analyze", "omm_magnets.commands.bench",
+             "omm_magnets.commands.buckling", "omm_magnets.commands.energy", "omm_magnets.commands.modes",
+             "omm_magnets.commands.reproduce", "omm_magnets.commands.run", "omm_magnets.commands.stiffness",
+             "omm_magnets.commands.sweep"]),
 ]
-PREFIXES = sorted(((prefix, rank) for rank, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes),
-                  key=lambda item: -len(item[0]))
+LAYER_OF = {module: rank for rank, (_, modules) in enumerate(LAYERS) for module in modules}
 #: The paper's constants: assigned in omm_magnets/theory/constants.py and nowhere else.
 PAPER_CONSTANTS = ("ZETA3", "K_EFF_NATURAL", "FTILDE_LIMIT", "OMEGA_N2_CONTINUUM", "PAPER_PREFACTOR",
                    "GREENHILL_CONSTANT", "PAPER_ALPHA", "INFINITE_CHAIN_ENERGY_PER_SPHERE")
+#: Modules that define constants by value and may hold their literals.
+CONSTANT_HOMES = ("omm_magnets.theory.constants", "omm_magnets.units")
 
 
 def layer_of(module: str) -> int:
-    for prefix, rank in PREFIXES:
-        if module == prefix or module.startswith(prefix + ".") or (
-                prefix.endswith("figure") and module.startswith(prefix)):
-            return rank
-    raise AssertionError(f"module {module} has no layer: add it to LAYERS and docs/architecture.md")
+    """The layer of ``module``, or of the module a name is imported from (``omm_magnets.units.MU0`` -> units):
+    the longest prefix that is a module of ours, which LAYERS must name (its package's layer does not count)."""
+    name = module
+    while name and not _is_module(name):
+        name = name.rpartition(".")[0]
+    if name in LAYER_OF:
+        return LAYER_OF[name]
+    raise AssertionError(f"module {name or module} has no layer: add it to LAYERS and docs/architecture.md")
 
 
 def source_modules():
@@ -92,8 +111,20 @@ MODULES = list(source_modules())
 
 
 def test_every_module_has_a_layer():
-    for name, _ in MODULES:
-        layer_of(name)
+    missing = [name for name, _ in MODULES if name not in LAYER_OF]
+    assert not missing, f"modules with no layer (add them to LAYERS and docs/architecture.md): {missing}"
+    stale = sorted(set(LAYER_OF) - {name for name, _ in MODULES})
+    assert not stale, f"LAYERS names modules that do not exist: {stale}"
+
+
+def test_an_unlisted_module_fails_the_layer_check(monkeypatch):
+    """No catch-all: a module that LAYERS does not name has no layer, even inside a listed package."""
+    monkeypatch.delitem(LAYER_OF, "omm_magnets.theory.elastica")
+    with pytest.raises(AssertionError, match="omm_magnets.theory.elastica has no layer"):
+        layer_of("omm_magnets.theory.elastica")
+    with pytest.raises(AssertionError, match="has no layer"):
+        layer_of("omm_magnets.theory.elastica.clamped_elastica")               # a name imported from it
+    assert layer_of("omm_magnets.units.MU0") == LAYER_OF["omm_magnets.units"]
 
 
 @pytest.mark.parametrize("module,path", MODULES, ids=[m for m, _ in MODULES])
@@ -117,6 +148,72 @@ def test_each_paper_constant_is_assigned_once():
     assert homes, "no paper constant found at all: the check is looking in the wrong place"
     for name, modules in homes.items():
         assert modules == ["omm_magnets.theory.constants"], f"{name} is assigned in {modules}"
+
+
+def _constant_values():
+    """Name -> value of every paper constant and of mu0 (and of the paper's ``4 pi 1e-7``): what no other module
+    may write as a literal."""
+    import math
+
+    from omm_magnets import units
+    from omm_magnets.theory import constants
+    values = {name: getattr(constants, name) for name in PAPER_CONSTANTS if hasattr(constants, name)}
+    values.update({"units.MU0": units.MU0, "4 pi 1e-7 (mu0)": 4e-7 * math.pi,
+                   "4e-7 of mu0": 4e-7})
+    return values
+
+
+def literal_constants(path: Path):
+    """(line, name) of every float literal in ``path`` equal (to 1e-9) to a constant of :func:`_constant_values`."""
+    values = _constant_values()
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Constant) and isinstance(node.value, float) and node.value:
+            for name, value in values.items():
+                if abs(node.value - value) <= 1e-9 * abs(value):
+                    found.append((node.lineno, name))
+    return found
+
+
+#: Modules that still write a constant as a literal, each with the issue whose owner rewrites the file (issue 19 may
+#: not edit them). Strict xfail: once the literal is gone the test passes, fails as XPASS, and the entry must go.
+PENDING_LITERALS = {"omm_magnets.systems.cylinder": "issue 20 (dem) rewrites systems/cylinder.py: units.MU0",
+                    "omm_magnets.analysis.cylinder": "issue 20 (dem) owns analysis/cylinder.py: units.MU0",
+                    "omm_magnets.reproduce": "issue 22 (report) rewrites reproduce.py: INFINITE_CHAIN_ENERGY_PER_SPHERE, "
+                                             "SphereUnits.magneto_gravitational_number"}
+
+
+def _literal_cases():
+    for module, path in MODULES:
+        if module in CONSTANT_HOMES:
+            continue
+        marks = [pytest.mark.xfail(strict=True, reason=PENDING_LITERALS[module])] if module in PENDING_LITERALS else []
+        yield pytest.param(module, path, marks=marks, id=module)
+
+
+@pytest.mark.parametrize("module,path", list(_literal_cases()))
+def test_constants_are_not_written_again_as_literals(module, path):
+    """By value: zeta(3), the paper's constants and mu0 (``4e-7 * pi``) live in theory.constants and units only."""
+    found = literal_constants(path)
+    assert not found, f"{module} writes constants as literals: " + ", ".join(f"{n} at line {k}" for k, n in found)
+
+
+def test_the_literal_check_catches_a_constant(tmp_path):
+    fake = tmp_path / "fake.py"
+    fake.write_text("import math\nLOAD = math.pi / 6 * 1.2020569031595942\nMU = 4e-7 * math.pi\n")
+    assert [name for _, name in literal_constants(fake)] == ["ZETA3", "4e-7 of mu0"]
+
+
+def test_native_test_modules_skip_only_without_a_toolchain():
+    """A test module skipped on ``native_available()`` would skip silently on a C++ compile error; the
+    ``native_plugin`` fixture (tests/conftest.py) skips only without a compiler and fails a broken build."""
+    offenders = []
+    for path in sorted(Path(__file__).parent.glob("test_*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "skipif" and \
+                    "native_available" in ast.unparse(node):
+                offenders.append(f"{path.name}:{node.lineno}")
+    assert not offenders, f"skip on native_available (use the native_plugin fixture): {offenders}"
 
 
 def test_the_layer_check_catches_an_upward_import(tmp_path):

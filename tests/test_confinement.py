@@ -17,8 +17,9 @@ from omm_magnets.analysis.confinement import (chain_centreline, clamp_frame, com
 from omm_magnets.cli import main as cli_main
 from omm_magnets.dipolar import dipole_energy, dipole_forces
 from omm_magnets.errors import InputError
-from omm_magnets.systems.confinement import (ChainModel, ConfinementScene, QuasiStaticSolver, chain_state,
-                                             euler_load, planar_dipole_forces, quasi_static_path)
+from omm_magnets.systems.confinement import ConfinementScene
+from omm_magnets.theory.chain_statics import (ChainModel, QuasiStaticSolver, chain_state, euler_load,
+                                              planar_dipole_forces, quasi_static_path)
 from omm_magnets.theory.constants import K_EFF_NATURAL
 
 N = 25

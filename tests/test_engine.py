@@ -12,15 +12,13 @@ from omm_magnets import units
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
 from omm_magnets.errors import InputError
-from omm_magnets.native import native_available
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
 from omm_magnets.terms import (ContactDamping, Dipoles, Gravity, HertzContact, Table, TableFriction, UniformField,
                                default_table_stiffness)
 
 #: Both integrators run every dynamics test: the native one-call step and the CustomIntegrator (its reference).
-INTEGRATOR_KINDS = (pytest.param("native", marks=pytest.mark.skipif(not native_available()[0],
-                                                                   reason="the native plugin cannot be built here")),
-                    "custom")
+#: "native" needs the plugin (conftest.native_plugin: a skip without a toolchain, a failure if it does not build).
+INTEGRATOR_KINDS = ("native", "custom")
 RADIUS, REMANENCE = 3e-3, 1.195
 REFERENCE = json.loads((Path(__file__).parent / "data" / "two_dipole_reference.json").read_text())
 DOUBLE_PLATFORMS = ["Reference", "CPU"]   # both evaluate the compound-bond dipole force in double precision
@@ -210,9 +208,12 @@ def energy_drift(dt, integrator="custom"):
 
 @pytest.mark.parametrize("integrator", INTEGRATOR_KINDS)
 def test_energy_conservation_is_second_order(integrator):
-    coarse, fine = energy_drift(2e-6, integrator), energy_drift(1e-6, integrator)
-    # A symplectic second-order scheme: bounded drift (<1e-5 of |U|) that falls by 4 when dt halves
-    # (3 to 5 leaves room for the oscillating, not monotone, energy error).
+    assert_second_order(energy_drift(2e-6, integrator), energy_drift(1e-6, integrator))
+
+
+def assert_second_order(coarse, fine):
+    """A symplectic second-order scheme: bounded drift (<1e-5 of |U|) that falls by 4 when dt halves (3 to 5 leaves
+    room for the oscillating, not monotone, energy error)."""
     assert coarse < 1e-5
     assert 3.0 < coarse / fine < 5.0
 
@@ -377,7 +378,9 @@ def drift_with_idle_dissipation(dt, integrator="custom"):
     k_table = default_table_stiffness(RADIUS, 4.4e6)
     msys = magnet_system(assembly, [Dipoles(), HertzContact(4.4e6), Table(k_table), TableFriction(0.5, k_table)],
                          integrator=integrator)
-    assert msys.dissipative if integrator == "custom" else msys.native_dissipation.table_friction is not None
+    # the friction machinery runs: Rayleigh groups and slot particles, or the native step's friction kernel
+    assert msys.dissipative if integrator == "custom" else \
+        "friction" in openmm.XmlSerializer.serialize(msys.create_integrator(dt)).lower()
     return max_energy_drift(msys, dt)
 
 
@@ -386,8 +389,7 @@ def test_dissipative_scheme_stays_second_order_when_dissipation_vanishes(integra
     coarse, fine = drift_with_idle_dissipation(2e-6, integrator), drift_with_idle_dissipation(1e-6, integrator)
     # The same bounds as the purely conservative scheme: splitting the drift around the dissipative kick keeps it
     # symmetric, so the energy error is still O(dt^2).
-    assert coarse < 1e-5
-    assert 3.0 < coarse / fine < 5.0
+    assert_second_order(coarse, fine)
     assert coarse == pytest.approx(energy_drift(2e-6, integrator), rel=0.2)   # and as small as without it
 
 

@@ -15,13 +15,12 @@ import pytest
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import EngineOptions, build_system, create_simulation
 from omm_magnets.errors import InputError
-from omm_magnets.native import native_available
 from omm_magnets.systems.geometry import ring_of_spheres
 from omm_magnets.systems.ring import RingScene
 from omm_magnets.terms import (Clamp, ContactDamping, Dipoles, Drag, ForceTerm, Gravity, HertzContact, Table,
                                TableFriction, UniformField)
 
-pytestmark = pytest.mark.skipif(not native_available()[0], reason="the native plugin cannot be built here")
+pytestmark = pytest.mark.usefixtures("native_plugin")      # skip without a toolchain, fail if the build fails
 #: Round-off after 1000 steps, relative to the largest displacement or velocity: measured ~1e-13.
 ROUND_OFF = 1e-10
 

@@ -24,12 +24,11 @@ import pytest
 from omm_magnets import granular
 from omm_magnets.engine import EngineOptions, build_system, create_simulation
 from omm_magnets.errors import InputError
-from omm_magnets.native import native_available
 from omm_magnets.native.integrator import (Dissipation, PairDamping, PairFriction, RollingResistance, TableDamping,
                                            TableFriction, native_rigid_dipole_integrator)
 from omm_magnets.systems.cylinder import CylinderScene
 
-pytestmark = pytest.mark.skipif(not native_available()[0], reason="the native plugin cannot be built here")
+pytestmark = pytest.mark.usefixtures("native_plugin")      # skip without a toolchain, fail if the build fails
 
 #: Relative round-off allowed after STEPS steps (module docstring): measured 0 .. 2e-12.
 ROUND_OFF = 1e-10

@@ -20,7 +20,6 @@ from openmm import app
 from omm_magnets import units
 from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
 from omm_magnets.errors import InputError
-from omm_magnets.native import build, native_available
 from omm_magnets.native.integrator import (
     ContactDamping, Dissipation, TableFriction, fastest_platform, integrator_xml, native_rigid_dipole_integrator,
     ring_neighbour_constraints)
@@ -34,15 +33,9 @@ SOFT = 4.4e6            # N/m^1.5: a contact ~300x softer than NdFeB, so dt = 2e
 
 
 @pytest.fixture(scope="module")
-def plugin():
+def plugin(native_plugin):
     """The loaded plugin; a skip only when the compiler or OpenMM's headers are missing, a failure otherwise."""
-    try:
-        build.find_toolchain()
-    except build.NativeBuildError as error:
-        pytest.skip(f"native plugin cannot be built here: {error}")
-    ok, reason = native_available()
-    assert ok, reason
-    return reason
+    return native_plugin
 
 
 @dataclass(frozen=True)
@@ -195,15 +188,19 @@ def test_planar_lock_keeps_motion_in_plane(plugin):
     assert not w[:, :2].any()
 
 
-def energy_drift(dt, duration=2e-3, samples=20):
-    msys = ring_system(20)
-    context = native_context(msys, dt, "Reference")
-    e0 = msys.energies(context)
+def max_drift(model, dt, steps, samples, **native_options):
+    """``max |E - E0| / |U_dip(0)|`` over ``samples`` samples ``steps`` steps apart, native step at ``dt`` (s)."""
+    context = native_context(model, dt, "Reference", **native_options)
+    e0 = model.energies(context)
     drift = 0.0
     for _ in range(samples):
-        context.getIntegrator().step(int(round(duration / dt / samples)))
-        drift = max(drift, abs(msys.energies(context)["total"] - e0["total"]))
+        context.getIntegrator().step(steps)
+        drift = max(drift, abs(model.energies(context)["total"] - e0["total"]))
     return drift / abs(e0["dipole"])
+
+
+def energy_drift(dt, duration=2e-3, samples=20):
+    return max_drift(ring_system(20), dt, int(round(duration / dt / samples)), samples)
 
 
 def test_energy_drift_is_second_order(plugin):
@@ -374,7 +371,6 @@ def test_explicit_dissipation_api(plugin):
     mass = units.mass_to_omm(msys.units.mass)
     k = units.hertz_stiffness_to_omm(SOFT)
     xml = openmm.XmlSerializer.serialize(msys.create_integrator(2e-6))
-    assert 'frictionCoefficient="0.4"' in xml or 'frictionCoefficient=".4"' in xml
     manual = native_rigid_dipole_integrator(
         units.time_to_omm(2e-6), msys.n_spheres, clamped=(2,), groups=msys.conservative_groups,
         dissipation=Dissipation(TableFriction(0.4, units.hertz_stiffness_to_omm(math.sqrt(2) * SOFT),
@@ -423,14 +419,9 @@ def test_ring_constraints_hold_neighbour_distances(plugin):
 
 
 def constrained_drift(dt, duration=4e-3, samples=20):
-    msys, constraints = constrained_ring(20)
-    context = constrained_context(msys, constraints, dt)
-    e0 = msys.energies(context)
-    drift = 0.0
-    for _ in range(samples):
-        context.getIntegrator().step(int(round(duration / dt / samples)))
-        drift = max(drift, abs(msys.energies(context)["total"] - e0["total"]))
-    return drift / abs(e0["dipole"])
+    model, constraints = constrained_ring(20)
+    return max_drift(model, dt, int(round(duration / dt / samples)), samples, distance_constraints=constraints,
+                     constraint_tolerance=1e-10)
 
 
 def test_constrained_energy_error_is_second_order(plugin):
@@ -484,15 +475,8 @@ def test_mts_with_interval_one_is_the_plain_step(plugin):
 
 
 def mts_drift(dt, interval, duration=2e-3, samples=10):
-    msys = ring_system(20)
-    context = mts_context(msys, dt, interval)
-    e0 = msys.energies(context)
     steps = int(round(duration / dt / samples / interval)) * interval    # sample at cycle ends only
-    drift = 0.0
-    for _ in range(samples):
-        context.getIntegrator().step(steps)
-        drift = max(drift, abs(msys.energies(context)["total"] - e0["total"]))
-    return drift / abs(e0["dipole"])
+    return max_drift(ring_system(20), dt, steps, samples, slow_groups=(Dipoles.group,), slow_interval=interval)
 
 
 def test_mts_energy_error_is_bounded_and_second_order(plugin):
