@@ -48,7 +48,7 @@ LAYERS = [
 LAYER_OF = {module: rank for rank, (_, modules) in enumerate(LAYERS) for module in modules}
 #: The paper's constants: assigned in omm_magnets/theory/constants.py and nowhere else.
 PAPER_CONSTANTS = ("ZETA3", "K_EFF_NATURAL", "FTILDE_LIMIT", "OMEGA_N2_CONTINUUM", "PAPER_PREFACTOR",
-                   "GREENHILL_CONSTANT", "PAPER_ALPHA", "INFINITE_CHAIN_ENERGY_PER_SPHERE")
+                   "GREENHILL_CONSTANT", "PAPER_ALPHA", "INFINITE_CHAIN_ENERGY_PER_SPHERE", "CHAIN_CONTACT_LOAD")
 #: Modules that define constants by value and may hold their literals.
 CONSTANT_HOMES = ("omm_magnets.theory.constants", "omm_magnets.units")
 
@@ -181,6 +181,44 @@ PENDING_LITERALS = {"omm_magnets.systems.cylinder": "issue 20 (dem) rewrites sys
                     "omm_magnets.analysis.cylinder": "issue 20 (dem) owns analysis/cylinder.py: units.MU0",
                     "omm_magnets.reproduce": "issue 22 (report) rewrites reproduce.py: INFINITE_CHAIN_ENERGY_PER_SPHERE, "
                                              "SphereUnits.magneto_gravitational_number"}
+
+
+def duplicated_constants(module_name: str):
+    """Names of ``module_name``'s module-level floats that equal (to 1e-12) a constant of theory.constants or
+    ``units.MU0`` without being that constant (imported): the same fact computed a second time."""
+    import importlib
+    import math
+
+    from omm_magnets import units
+    from omm_magnets.theory import constants
+    homes = {name: getattr(constants, name) for name in PAPER_CONSTANTS if hasattr(constants, name)}
+    homes["MU0"] = units.MU0
+    module = importlib.import_module(module_name)
+    found = []
+    for name, value in vars(module).items():
+        if isinstance(value, float) and not isinstance(value, bool) and math.isfinite(value):
+            for home, constant in homes.items():
+                if value is not constant and abs(value - constant) <= 1e-12 * abs(constant):
+                    found.append(f"{name} (= {home})")
+    return found
+
+
+@pytest.mark.parametrize("module", [m for m, _ in MODULES if m not in CONSTANT_HOMES])
+def test_constants_have_one_home_by_value(module):
+    """By value, not by name: a module-level number equal to zeta(3), mu0, the chain's contact load or another
+    paper constant is imported from its home (the same object), not computed again (the cylinder scene once held
+    ``3/8 * 4 pi/9 * zeta(3)`` beside stability's ``pi/6 zeta(3)``)."""
+    found = duplicated_constants(module)
+    assert not found, f"{module} computes again: {found} (import it from theory.constants or units)"
+
+
+def test_the_value_check_catches_a_recomputed_constant(tmp_path, monkeypatch):
+    """The checker itself: the cylinder's old ``3/8 * (4 pi/9) * zeta(3)`` is flagged, an imported ZETA3 is not."""
+    (tmp_path / "fake_constants_module.py").write_text(
+        "import math\nfrom omm_magnets.theory.constants import ZETA3\n"
+        "LOAD = 3.0 / 8.0 * (4 * math.pi / 9) * ZETA3\nSAME = ZETA3\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert duplicated_constants("fake_constants_module") == ["LOAD (= CHAIN_CONTACT_LOAD)"]
 
 
 def _literal_cases():

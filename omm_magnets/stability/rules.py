@@ -38,7 +38,7 @@ import numpy as np
 from omm_magnets import units
 from omm_magnets.engine import MagnetSystem
 from omm_magnets.terms import Dipoles, Gravity, HertzContact, Table, UniformField
-from omm_magnets.theory.constants import ZETA3
+from omm_magnets.theory.constants import CHAIN_CONTACT_LOAD  # the chain's load, (pi/6) zeta(3), re-exported
 
 #: ``C`` of the contact rule ``dt = C sqrt(m / k_lin)``: a quarter of the ring's linear limit (1.0).
 CONTACT_FRACTION = 0.25
@@ -46,10 +46,6 @@ CONTACT_FRACTION = 0.25
 CONSTRAINT_FRACTION = 0.5
 #: ``C_f`` of the field rule ``dt = C_f sqrt(I / (|m| B_ext))`` (linear limit 2).
 FIELD_FRACTION = 0.25
-#: Contact load of an infinite straight head-to-tail chain of touching spheres, natural units ``B^2 a^2 / mu0``:
-#: the pair force at ``2 a k`` is ``(pi/6) k^{-4}`` and ``k`` pairs straddle each bond, so ``(pi/6) zeta(3)``.
-#: The largest load touching spheres carry in a line; a ring of N carries less (0.605 at N = 12, 0.627 at 40).
-CHAIN_CONTACT_LOAD = math.pi / 6.0 * ZETA3
 #: Measured limit / rule of each rule (benchmarks/stability_map.json, docs/stability.md), quoted in the reasons:
 #: the safety factor each rule keeps at its default fraction. Loaded contacts: rings N = 12, 40, NdFeB to 1e-4 of
 #: it; impacts: two spheres at 0.3 and 1 m/s; table: drops at 0.3-1 m/s, a sphere resting or sliding, and the

@@ -14,6 +14,11 @@ ZETA3 = 1.2020569031595942
 K_EFF_NATURAL = math.pi / 18.0 * (ZETA3 + 1.0 / 6.0)
 #: Per-sphere energy of the infinite straight chain, ``-pi zeta(3) / 9`` (E0), eq. 2.8.
 INFINITE_CHAIN_ENERGY_PER_SPHERE = -math.pi * ZETA3 / 9.0
+#: Contact load of an infinite straight head-to-tail chain of touching spheres, ``B^2 a^2 / mu0``: the pair force at
+#: ``2 a k`` is ``(pi/6) k^{-4}`` and ``k`` pairs straddle each bond, so ``(pi/6) zeta(3)`` (0.629; also ``E0/a`` of
+#: ``sum_d d * 6 K/(2d)^4`` with ``K = 4 pi/9``). The largest load touching spheres carry in a line; a ring of N
+#: carries less (0.605 at N = 12, 0.627 at 40).
+CHAIN_CONTACT_LOAD = math.pi / 6.0 * ZETA3
 #: The ring's ``Omega N^2 = pi^2 sqrt((3/5)(zeta(3) + 1/6))`` for the n = 2 mode (eq. 4.3).
 OMEGA_N2_CONTINUUM = math.pi**2 * math.sqrt(0.6 * (ZETA3 + 1.0 / 6.0))
 #: The heavy column's prefactor as printed, ``N_c ~ 0.4817 G^(-1/3)`` (section 3).
