@@ -147,6 +147,24 @@ def test_diagnosis_names_deep_overlap_non_finite_and_constraint():
     assert "distance constraint cannot be satisfied" in text
 
 
+def test_each_cause_is_named_by_its_own_check():
+    """One check per cause: a state with one fault fires exactly the check of that fault, a healthy one none."""
+    from omm_magnets.stability import diagnosis
+    msys = _pair_system()
+    a = units.length_to_omm(A)
+    dirs = [[1, 0, 0], [1, 0, 0]]
+    cases = {None: ([[0, 0, a], [2 * a, 0, a]], ()),
+             "contact_overlap": ([[0, 0, a], [1.5 * a, 0, a]], ()),
+             "table_overlap": ([[0, 0, 0.5 * a], [2 * a, 0, a]], ()),
+             "non_finite": ([[0, 0, a], [2 * a, 0, np.nan]], ()),
+             "constraint_not_held": ([[0, 0, a], [2.1 * a, 0, a]], [(0, 1, 2 * a)])}
+    for cause, (centres, constraints) in cases.items():
+        evidence = diagnosis.gather_evidence(msys, _State(centres + dirs, np.zeros((4, 3))),
+                                             distance_constraints=constraints)
+        fired = [check.__name__ for check in diagnosis.CHECKS if check(evidence)]
+        assert fired == ([cause] if cause else []), (cause, fired)
+
+
 def test_diagnosis_names_a_friction_slip_that_flips():
     from omm_magnets.terms import TableFriction
     one = SphereAssembly(np.array([[0, 0, A]]), np.array([[1.0, 0, 0]]), A, B, RHO)

@@ -56,6 +56,7 @@ class Evidence:
     advice: str                   # "reduce --dt (dt ... now, rule dt ...: why)"
     n: int                        # spheres
     a_mm: float                   # radius, mm
+    advice_context: str = ""      # "dt ... s, rule dt ... s: why" (the healthy verdict quotes it)
 
     @property
     def bad(self) -> np.ndarray:
@@ -231,8 +232,24 @@ def diagnose_divergence(msys: MagnetSystem, context_or_state, initial_energy: fl
     error : exception or str, optional
         The error the run raised (an OpenMM exception from SHAKE, a NaN).
 
-    Runs every check of :data:`CHECKS` (module docstring) and joins the causes found.
+    Runs every check of :data:`CHECKS` (module docstring) on :func:`gather_evidence` and joins the causes found.
     """
+    evidence = gather_evidence(msys, context_or_state, initial_energy, energy_scale, distance_constraints,
+                               previous_state, speed, error)
+    causes = [cause for cause in (check(evidence) for check in CHECKS) if cause]
+    if error is not None and not causes:
+        causes.append(f"the run raised: {error}; {evidence.advice}")
+    if not causes:
+        return (f"no divergence detected (finite, overlaps within {OVERLAP_FACTOR:g} x the expected, "
+                f"energy within {ENERGY_RISE_LIMIT:g} of its scale); {evidence.advice_context}")
+    return "diverged: " + " | ".join(causes)
+
+
+def gather_evidence(msys: MagnetSystem, context_or_state, initial_energy: float | None = None,
+                    energy_scale: float | None = None, distance_constraints=(), previous_state=None,
+                    speed: float | None = None, error: BaseException | str | None = None) -> Evidence:
+    """The :class:`Evidence` every check reads (parameters as :func:`diagnose_divergence`), with the advice that
+    names the step now and the rule's step."""
     x, v, context, dt = _arrays(context_or_state)
     try:
         rule_dt, rule_reason = auto_time_step(msys, speed=speed, constrained=bool(distance_constraints))
@@ -240,18 +257,11 @@ def diagnose_divergence(msys: MagnetSystem, context_or_state, initial_energy: fl
         rule_dt, rule_reason = None, "no rule"
     dt_text = f"dt {dt:.3g} s" if dt else "dt"
     rule_text = f"rule dt {rule_dt:.3g} s: {rule_reason}" if rule_dt else rule_reason
-    evidence = Evidence(msys, x, v, context, dt, initial_energy, energy_scale, tuple(distance_constraints),
-                        previous_state, speed, error, f"reduce --dt ({dt_text} now, {rule_text})", msys.n_spheres,
-                        units.length_to_omm(msys.assembly.radius))
-    causes = [cause for cause in (check(evidence) for check in CHECKS) if cause]
-    if error is not None and not causes:
-        causes.append(f"the run raised: {error}; {evidence.advice}")
-    if not causes:
-        return (f"no divergence detected (finite, overlaps within {OVERLAP_FACTOR:g} x the expected, "
-                f"energy within {ENERGY_RISE_LIMIT:g} of its scale); {dt_text}, {rule_text}")
-    return "diverged: " + " | ".join(causes)
+    return Evidence(msys, x, v, context, dt, initial_energy, energy_scale, tuple(distance_constraints),
+                    previous_state, speed, error, f"reduce --dt ({dt_text} now, {rule_text})", msys.n_spheres,
+                    units.length_to_omm(msys.assembly.radius), f"{dt_text}, {rule_text}")
 
 
 __all__ = ["OVERLAP_FACTOR", "OVERLAP_FRACTION", "ENERGY_RISE_LIMIT", "CONSTRAINT_TOLERANCE", "Evidence", "CHECKS",
            "non_finite", "contact_overlap", "table_overlap", "constraint_not_held", "energy_change",
-           "friction_slip_flip", "diagnose_divergence"]
+           "friction_slip_flip", "gather_evidence", "diagnose_divergence"]
