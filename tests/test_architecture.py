@@ -247,11 +247,32 @@ def test_native_test_modules_skip_only_without_a_toolchain():
     ``native_plugin`` fixture (tests/conftest.py) skips only without a compiler and fails a broken build."""
     offenders = []
     for path in sorted(Path(__file__).parent.glob("test_*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "skipif" and \
-                    "native_available" in ast.unparse(node):
-                offenders.append(f"{path.name}:{node.lineno}")
+        offenders += native_skips(path)
     assert not offenders, f"skip on native_available (use the native_plugin fixture): {offenders}"
+
+
+def native_skips(path: Path) -> list:
+    """``file:line`` of each skip decided by ``native_available()``: a ``skipif`` on it, or a function that calls it
+    and ``pytest.skip`` without asking for the toolchain (``build.find_toolchain``) first."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "skipif" and \
+                "native_available" in ast.unparse(node):
+            found.append(f"{path.name}:{node.lineno}")
+        elif isinstance(node, ast.FunctionDef):
+            calls = {ast.unparse(call.func) for call in ast.walk(node) if isinstance(call, ast.Call)}
+            if any(c.endswith("native_available") for c in calls) and "pytest.skip" in calls and \
+                    not any(c.endswith("find_toolchain") for c in calls):
+                found.append(f"{path.name}:{node.lineno}")
+    return sorted(found, key=lambda where: int(where.rpartition(":")[2]))
+
+
+def test_the_native_skip_check_catches_both_forms(tmp_path):
+    fake = tmp_path / "test_fake.py"
+    fake.write_text("import pytest\nfrom omm_magnets.native import native_available\n"
+                    "pytestmark = pytest.mark.skipif(not native_available()[0], reason='')\n"
+                    "def test_it():\n    if not native_available()[0]:\n        pytest.skip('no plugin')\n")
+    assert native_skips(fake) == ["test_fake.py:3", "test_fake.py:4"]
 
 
 def test_the_layer_check_catches_an_upward_import(tmp_path):

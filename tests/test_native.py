@@ -33,12 +33,10 @@ def _toolchain_or_skip():
 
 
 @pytest.fixture(scope="module")
-def plugin():
-    """The loaded plugin; a skip only when the compiler or OpenMM's headers are missing, a failure otherwise."""
-    _toolchain_or_skip()
-    ok, reason = native_available()
-    assert ok, reason
-    return reason
+def plugin(native_plugin):
+    """The loaded plugin; a skip only when the compiler or OpenMM's headers are missing, a failure otherwise
+    (tests/conftest.py)."""
+    return native_plugin
 
 
 def evaluate(force, positions, platform="CPU", parameters=None, properties=None):

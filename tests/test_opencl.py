@@ -371,11 +371,7 @@ def test_auto_engine_runs_the_custom_forces_on_opencl(opencl):
                                atol=1e-8 * np.abs(expected.velocities).max())
 
 
-def test_native_engine_on_opencl_is_a_clear_error(opencl):
-    from omm_magnets.native import native_available
-    available, reason = native_available()
-    if not available:
-        pytest.skip(f"the native forces do not build here ({reason}): there is nothing for OpenCL to refuse")
+def test_native_engine_on_opencl_is_a_clear_error(opencl, native_plugin):
     msys = fallback_system("native", platform="CPU")
     assert msys.dipole_engine == "native"
     with pytest.raises(InputError, match=r"native[\s\S]*OpenCL"):
