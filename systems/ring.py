@@ -219,15 +219,27 @@ class RingScene(Scene):
         return self.radius / math.sin(math.pi / self.n)
 
     def _mode_shape(self, centres, theta):
-        """Displacements (n, 2) and dipole rotations (n,) of the n = 2 bending mode, radial amplitude 1 a, along x."""
-        mode = ring_normal_modes(self.n).mode(2)
-        u, rot = mode.displacement, mode.rotation
-        radial = u[:, 0] * np.cos(theta) + u[:, 1] * np.sin(theta)
-        c2 = 2.0 / self.n * np.sum(radial * np.exp(-2j * theta))   # radial = |c2| cos 2(theta - beta), c2 = |c2| e^{-2i beta}
-        # the degenerate pair may come out at any pinch axis: rotate it onto x (the ring itself is N-fold symmetric,
-        # so turning the displacement field by -beta equals taking the member of the pair aligned with x)
-        beta = -0.5 * np.angle(c2)
-        return u / abs(c2), rot / abs(c2), beta
+        """Displacements (n, 2) and dipole rotations (n,) of the n = 2 bending mode, radial amplitude 1 a, along x.
+
+        The n = 2 bending mode is a degenerate pair and the eigensolver returns any basis of it. A discrete ring is
+        only N-fold symmetric, so a member at an arbitrary angle is not a rigid rotation of the member along x (they
+        differ at O(eps^2) once projected onto touching contacts). The member along x is therefore built from the
+        pair itself: the combination whose radial cos(2 theta) coefficient c2 is real (no sin(2 theta) part).
+        """
+        pair = [m for m in ring_normal_modes(self.n).modes if m.n == 2 and m.kind == "bending"][:2]
+
+        def c2(mode):
+            u = mode.displacement
+            radial = u[:, 0] * np.cos(theta) + u[:, 1] * np.sin(theta)
+            return 2.0 / self.n * np.sum(radial * np.exp(-2j * theta))
+
+        z = [c2(m) for m in pair]
+        weights = np.array([z[1].imag, -z[0].imag])           # Im(w0 z0 + w1 z1) = 0
+        weights /= np.linalg.norm(weights)
+        u = weights[0] * pair[0].displacement + weights[1] * pair[1].displacement
+        rot = weights[0] * pair[0].rotation + weights[1] * pair[1].rotation
+        amplitude = (weights[0] * z[0] + weights[1] * z[1]).real
+        return u / amplitude, rot / amplitude, 0.0
 
     def natural_configuration(self):
         """Pinched ring in natural units: centres (n, 3) in ``a``, unit dipoles (n, 3); pinch axis along x.

@@ -6,6 +6,7 @@ import json
 import shutil
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -93,12 +94,12 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
     The scheduler reruns the lost point on the other worker: every point finishes, no summary is half-written,
     and a rerun of the finished sweep does no work."""
     distributed = pytest.importorskip("dask.distributed")
-    dask = shutil.which("dask")
-    if dask is None:
-        pytest.skip("the dask command line is not installed")
+    # the dask CLI of this interpreter (`python -m dask`), not whatever `dask` is first on PATH: a scheduler or
+    # worker from another environment cannot unpickle the sweep's tasks (no omm_magnets there)
+    dask = [sys.executable, "-m", "dask"]
     scheduler_file = tmp_path / "scheduler.json"
     common = ["--no-dashboard"]
-    processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+    processes = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
                                    "--scheduler-file", str(scheduler_file), *common],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
@@ -106,7 +107,7 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
         address = json.loads(scheduler_file.read_text())["address"]
         for name in ("w0", "w1"):
             processes.append(subprocess.Popen(
-                [dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1", "--no-nanny",
+                [*dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1", "--no-nanny",
                  "--name", name, *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         with distributed.Client(address, timeout=60) as client:
             _wait_for(lambda: len(client.scheduler_info()["workers"]) == 2, 120, "two workers")
