@@ -11,11 +11,10 @@ if sys.version_info >= (3, 11):
 else:                                      # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from .checkpoint import DEFAULT_CHECKPOINT_INTERVAL
+from .checkpoint import DEFAULT_CHECKPOINT_INTERVAL, run_options_of
 from .engine import DIPOLE_ENGINES, INTEGRATORS, PLATFORMS, PRECISIONS, EngineOptions
 from .errors import InputError
 from .units import DEFAULT_DENSITY
-from .simulation import announce_when_ready
 from .stability import auto_time_step
 from .validation import PHYSICAL_RANGES
 
@@ -92,7 +91,7 @@ def resolve_time_step(args, scene, speed=None, rule=None) -> float:
         return args.dt
     dt, reason = rule() if rule is not None else auto_time_step(scene, speed=speed)
     args.dt = dt
-    announce_when_ready(f"--dt auto: {dt:.4g} s: {reason}")     # once every check has passed
+    run_options_of(args).announce(f"--dt auto: {dt:.4g} s: {reason}")     # once every check has passed
     return dt
 
 
@@ -132,14 +131,16 @@ def add_output_arguments(parser, report_interval=True, pictures: str | None = No
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing run in --out (it is moved aside, and put back if the new run fails "
                              "before its first checkpoint)")
-    parser.add_argument("--out", type=output_directory, required=True, help="output directory")
-    parser.add_argument("--resume", metavar="DIR", default=None,
+    where = parser.add_mutually_exclusive_group(required=True)      # usage: (--out DIR | --resume DIR)
+    where.add_argument("--out", type=output_directory, metavar="DIR", help="output directory of a new run")
+    where.add_argument("--resume", metavar="DIR", default=None,
                         help="continue the stopped run in DIR to its requested length, from its last checkpoint "
                              "(its own options are read back from DIR; give no others)")
-    parser.add_argument("--checkpoint-interval", type=bounded(float, 0, unit="s"),
+    parser.add_argument("--checkpoint-interval", type=bounded(float, 0, low_inclusive=True, unit="s"),
                         default=DEFAULT_CHECKPOINT_INTERVAL,
-                        help=f"wall seconds between checkpoints (default {DEFAULT_CHECKPOINT_INTERVAL:g}; one is also "
-                             f"written at the end and on SIGINT/SIGTERM)")
+                        help=f"least wall seconds between two checkpoints (default {DEFAULT_CHECKPOINT_INTERVAL:g}: "
+                             f"one with every frame, so a run killed at any moment resumes; one is also written at "
+                             f"the end and on SIGINT/SIGTERM)")
     parser.add_argument("--force", action="store_true",
                         help="run even when the work estimate exceeds the limit (steps or projected wall time)")
 

@@ -11,16 +11,15 @@ integrator's own state: the CustomIntegrator's global and per-DOF variables, and
 ``MagnetRigidDipoleIntegrator`` (which keeps no state between steps beyond positions and velocities) the same
 particle state; both round-trip bit for bit on Reference and CPU (tests/test_robustness.py).
 
-The process-wide :data:`run_options` (a :class:`RunOptions`) carry what the command line asked for (resume a
-directory, checkpoint interval, the command itself, an old run moved aside by ``--overwrite``) to
-:func:`~omm_magnets.simulation.integrate` and :func:`~omm_magnets.simulation.prepare_output_directory`, so every
-run script that goes through them gets checkpoints and ``--resume`` without passing anything itself.
+A :class:`RunOptions` carries what the command line asked for (resume a directory, checkpoint interval, the
+command itself, an old run moved aside by ``--overwrite``, lines to print once the output is ready); the command line
+makes one per command and hands it to the run script as ``args.run_options``, which passes it on to
+:func:`~omm_magnets.simulation.prepare_output_directory` and :func:`~omm_magnets.simulation.integrate`.
 
 This module imports nothing of the package above :mod:`omm_magnets.errors`, so it sits in the I/O layer or below.
 """
 from __future__ import annotations
 
-import contextvars
 import dataclasses
 import json
 import os
@@ -31,13 +30,14 @@ from pathlib import Path
 from .errors import InputError
 
 __all__ = ["CHECKPOINT_SUFFIX", "Checkpoint", "RunOptions", "checkpoint_path", "read_checkpoint",
-           "write_checkpoint", "run_options", "current_run_options"]
+           "write_checkpoint", "restart_advice", "run_options_of"]
 
 CHECKPOINT_SUFFIX = ".checkpoint"
 CHECKPOINT_FORMAT = "omm-magnets-checkpoint"
 CHECKPOINT_VERSION = 1
-#: Default wall-clock seconds between checkpoints (and one at the end of every run, and on SIGINT/SIGTERM).
-DEFAULT_CHECKPOINT_INTERVAL = 60.0
+#: Default least wall-clock seconds between two checkpoints: 0, a checkpoint with every frame (so a run killed at
+#: any moment after its first frame resumes; docs/robustness.md has its cost), one at the end and on SIGINT/SIGTERM.
+DEFAULT_CHECKPOINT_INTERVAL = 0.0
 
 
 @dataclasses.dataclass
@@ -66,8 +66,13 @@ def checkpoint_path(trajectory) -> Path:
     return Path(trajectory).with_suffix(CHECKPOINT_SUFFIX)
 
 
-def write_checkpoint(path, checkpoint: Checkpoint) -> None:
-    """Write ``checkpoint`` to ``path`` atomically (temporary file in the same directory, fsync, rename)."""
+def write_checkpoint(path, checkpoint: Checkpoint, sync: bool = True) -> None:
+    """Write ``checkpoint`` to ``path`` atomically (temporary file in the same directory, fsync, rename).
+
+    ``sync=False`` skips the fsync: the rename alone is atomic against the death of the process (SIGKILL, a
+    crash), whose written data the operating system keeps; only a crash of the machine itself needs the fsync
+    (the frames' own HDF5 flushes are not synced either).
+    """
     path = Path(path)
     meta = {key: value for key, value in dataclasses.asdict(checkpoint).items() if key != "state"}
     meta.update(format=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION, state_bytes=len(checkpoint.state))
@@ -78,7 +83,8 @@ def write_checkpoint(path, checkpoint: Checkpoint) -> None:
             stream.write(header + b"\n")
             stream.write(checkpoint.state)
             stream.flush()
-            os.fsync(stream.fileno())
+            if sync:
+                os.fsync(stream.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -115,15 +121,36 @@ def _plain(value):
     return str(value)
 
 
+def restart_advice(directory, scene: str | None = None) -> str:
+    """What to do with the stopped run in ``directory``, said alike by ``run --resume``, ``analyze`` and a plain
+    rerun: resume it when it holds a readable checkpoint beside its trajectory, else start it again."""
+    directory = Path(directory)
+    found = sorted(directory.rglob(f"*{CHECKPOINT_SUFFIX}")) if directory.is_dir() else []
+    usable = False
+    for path in found:
+        try:
+            read_checkpoint(path)
+        except InputError:
+            continue
+        usable = path.with_suffix(".h5").exists()
+        break
+    if usable:
+        return f"resume it with: omm-magnets run {scene or 'SCENE'} --resume {directory}"
+    why = "its checkpoint has no trajectory beside it" if found else "it stopped before its first frame"
+    return f"it cannot be resumed ({why}): start it again with --overwrite"
+
+
 # ---------------------------------------------------------------------------------------------------- run options
 @dataclasses.dataclass
 class RunOptions:
-    """What the command line asked of the runs of this process.
+    """What the command line asked of one command's runs, passed to the run script as ``args.run_options``.
 
-    ``resume``: the directory being resumed (None for a new run). ``checkpoint_interval``: wall seconds between
-    checkpoints. ``command``: the (config-expanded) command line, kept in every checkpoint so that
-    ``--resume DIR`` alone can rebuild the run. ``aside``: (moved-aside old run, its original path) while a run
-    started with ``--overwrite`` has not yet written its first checkpoint.
+    ``resume``: the directory being resumed (None for a new run). ``checkpoint_interval``: least wall seconds
+    between two checkpoints (0: one with every frame). ``command``: the (config-expanded) command line, kept in
+    every checkpoint so that ``--resume DIR`` alone can rebuild the run. ``aside``: (moved-aside old run, its
+    original path) while a run started with ``--overwrite`` has not yet written its first checkpoint. ``force``:
+    run beyond the work limit. ``cwd``: the working directory relative inputs resolve in. ``announcements``: lines
+    to print once the output directory is ready (every check passed), so bad input prints only its error.
     """
 
     resume: Path | None = None
@@ -132,6 +159,7 @@ class RunOptions:
     aside: tuple | None = None
     force: bool = False
     cwd: str | None = None
+    announcements: list = dataclasses.field(default_factory=list)
 
     def covers(self, path) -> bool:
         """Whether ``path`` lies in the directory being resumed."""
@@ -142,6 +170,14 @@ class RunOptions:
         except ValueError:
             return False
         return True
+
+    def announce(self, message: str) -> None:
+        """Print ``message`` once the output directory is ready (:meth:`announce_now`)."""
+        self.announcements.append(message)
+
+    def announce_now(self) -> None:
+        while self.announcements:
+            print(self.announcements.pop(0), flush=True)
 
     def discard_aside(self) -> None:
         """The new run has a checkpoint (or finished): delete the old run moved aside by ``--overwrite``."""
@@ -160,28 +196,14 @@ class RunOptions:
         return True
 
 
-_RUN_OPTIONS: contextvars.ContextVar = contextvars.ContextVar("omm_magnets_run_options", default=None)
-
-
-def current_run_options() -> RunOptions:
-    """The run options in force (defaults when no command line set any)."""
-    options = _RUN_OPTIONS.get()
+def run_options_of(args) -> RunOptions:
+    """The :class:`RunOptions` the command line attached to parsed ``args`` (fresh defaults when called from Python
+    with arguments of its own); made once and kept on ``args``, so every stage of a command shares them."""
+    options = getattr(args, "run_options", None)
     if options is None:
         options = RunOptions()
-        _RUN_OPTIONS.set(options)
+        try:
+            args.run_options = options
+        except AttributeError:
+            pass
     return options
-
-
-class run_options:
-    """Context manager setting the :class:`RunOptions` of the runs inside it (used by the command line)."""
-
-    def __init__(self, options: RunOptions):
-        self.options = options
-        self._token = None
-
-    def __enter__(self) -> RunOptions:
-        self._token = _RUN_OPTIONS.set(self.options)
-        return self.options
-
-    def __exit__(self, *exc_info):
-        _RUN_OPTIONS.reset(self._token)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from . import __version__, commands
 from .arguments import config_tokens, load_config
-from .checkpoint import CHECKPOINT_SUFFIX, DEFAULT_CHECKPOINT_INTERVAL, RunOptions, read_checkpoint, run_options
+from .checkpoint import CHECKPOINT_SUFFIX, DEFAULT_CHECKPOINT_INTERVAL, RunOptions, read_checkpoint, restart_advice
 from .errors import InputError, OmmMagnetsError
 from .runs import scene_modules, scene_parser
 from .simulation import RunInterrupted
@@ -122,8 +122,8 @@ def resume_command(argv: list) -> tuple[list, Path, str | None]:
         raise InputError(f"--resume: {directory} is not a directory")
     found = sorted(directory.rglob(f"*{CHECKPOINT_SUFFIX}"))
     if not found:
-        raise InputError(f"--resume: {directory} holds no checkpoint (*{CHECKPOINT_SUFFIX}) of a run; it stopped "
-                         f"before its first one, or was not started by 'omm-magnets run': start it again")
+        raise InputError(f"--resume: {directory} holds no checkpoint (*{CHECKPOINT_SUFFIX}) of a run; "
+                         f"{restart_advice(directory)}")
     checkpoint = read_checkpoint(found[0])
     command = checkpoint.command
     if not command or command[:1] != ["run"] or len(command) < 2:
@@ -165,54 +165,54 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    options = RunOptions(resume=resume, checkpoint_interval=getattr(args, "checkpoint_interval", None)
-                         or DEFAULT_CHECKPOINT_INTERVAL,
-                         command=argv if args.command == "run" else None, force=getattr(args, "force", False))
-    options.cwd = os.getcwd()
+    interval = getattr(args, "checkpoint_interval", None)
+    options = RunOptions(resume=resume, checkpoint_interval=DEFAULT_CHECKPOINT_INTERVAL if interval is None
+                         else interval, command=argv if args.command == "run" else None,
+                         force=getattr(args, "force", False), cwd=os.getcwd())
+    args.run_options = options                   # the run script passes them on (no process-wide state)
     name = args.command + (f" {args.scene}" if getattr(args, "scene", None) else "")
     previous_term = signal.getsignal(signal.SIGTERM)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminated)        # integrate() catches it itself while it steps
-    with run_options(options):
-        try:
-            status = int(args.func(args) or 0)
-        except RunInterrupted as stopped:
-            options.discard_aside()
-            where = stopped.directory or getattr(args, "out", "DIR")
-            print(f"omm-magnets {name}: {stopped}; resume with: omm-magnets run {args.scene} --resume {where}",
-                  file=sys.stderr)
-            return stopped.exit_code
-        except OmmMagnetsError as error:
-            restored = options.restore_aside()
-            print(f"omm-magnets {name}: error: {error}" + ("; the earlier run is restored" if restored else ""),
-                  file=sys.stderr)
-            return 2
-        except MemoryError as error:
-            options.restore_aside()
-            print(f"omm-magnets {name}: error: not enough memory ({error or 'allocation failed'}): reduce the "
-                  f"number of spheres (--n)", file=sys.stderr)
-            return 2
-        except (KeyboardInterrupt, Terminated) as stopped:
-            options.restore_aside()
-            number = signal.SIGTERM if isinstance(stopped, Terminated) else signal.SIGINT
-            print(f"omm-magnets {name}: interrupted by {number.name} outside the integration (files are written "
-                  f"atomically; a run with a checkpoint resumes with --resume)", file=sys.stderr)
-            return 128 + int(number)
-        except Exception as error:                     # a bug: one line here, the traceback in a log file
-            options.restore_aside()
-            log = _log_internal_error(args.command)
-            first = (str(error).splitlines() or [""])[0]
-            print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} (traceback in {log})",
-                  file=sys.stderr)
-            return 1
-        finally:
-            if threading.current_thread() is threading.main_thread():
-                signal.signal(signal.SIGTERM, previous_term)
-        if status == 0:
-            options.discard_aside()
-        else:
-            options.restore_aside()
-        return status
+    try:
+        status = int(args.func(args) or 0)
+    except RunInterrupted as stopped:
+        options.discard_aside()
+        where = stopped.directory or getattr(args, "out", "DIR")
+        print(f"omm-magnets {name}: {stopped}; resume with: omm-magnets run {args.scene} --resume {where}",
+              file=sys.stderr)
+        return stopped.exit_code
+    except OmmMagnetsError as error:
+        restored = options.restore_aside()
+        print(f"omm-magnets {name}: error: {error}" + ("; the earlier run is restored" if restored else ""),
+              file=sys.stderr)
+        return 2
+    except MemoryError as error:
+        options.restore_aside()
+        print(f"omm-magnets {name}: error: not enough memory ({error or 'allocation failed'}): reduce the "
+              f"number of spheres (--n)", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, Terminated) as stopped:
+        options.restore_aside()
+        number = signal.SIGTERM if isinstance(stopped, Terminated) else signal.SIGINT
+        print(f"omm-magnets {name}: interrupted by {number.name} outside the integration (files are written "
+              f"atomically; a run with a checkpoint resumes with --resume)", file=sys.stderr)
+        return 128 + int(number)
+    except Exception as error:                     # a bug: one line here, the traceback in a log file
+        options.restore_aside()
+        log = _log_internal_error(args.command)
+        first = (str(error).splitlines() or [""])[0]
+        print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} (traceback in {log})",
+              file=sys.stderr)
+        return 1
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous_term)
+    if status == 0:
+        options.discard_aside()
+    else:
+        options.restore_aside()
+    return status
 
 
 class Terminated(Exception):

@@ -1,4 +1,5 @@
-"""OpenMM reporters: an HDF5 trajectory writer that stops a diverged run cleanly, and a progress bar.
+"""OpenMM reporters: an HDF5 trajectory writer that stops a diverged run cleanly, a checkpoint with every frame, the
+energy check that catches a divergence, a stop rule's check and a progress bar.
 
 Both follow OpenMM's reporter protocol: ``simulation.reporters.append(reporter)``; OpenMM calls
 ``describeNextReport(simulation)`` (answered in the dict form of OpenMM >= 8.1: ``steps``, ``periodic``,
@@ -12,16 +13,18 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 import numpy as np
 from openmm import unit
 from tqdm import tqdm
 
+from .checkpoint import write_checkpoint
 from .errors import InputError, SimulationDiverged
 from .trajectory import MagnetTrajectoryFile
 from .units import OMM_LENGTH, OMM_TIME, OMM_VELOCITY
 
-__all__ = ["HDF5Reporter", "ProgressReporter"]
+__all__ = ["HDF5Reporter", "CheckpointReporter", "EnergyRiseReporter", "StopRuleReporter", "ProgressReporter"]
 
 
 def _check_interval(report_interval) -> int:
@@ -32,6 +35,19 @@ def _check_interval(report_interval) -> int:
 
 def _steps_to_next_report(simulation, interval: int) -> int:
     return interval - simulation.currentStep % interval
+
+
+def _steps_to_check(simulation, interval: int, end_step: int) -> int:
+    """Steps to the next multiple of ``interval`` or to ``end_step``, whichever comes first (a large number past
+    the end: no more reports)."""
+    step = simulation.currentStep
+    if step >= end_step:
+        return 2**62
+    return min(interval - step % interval, end_step - step)
+
+
+def _no_state(steps: int) -> dict:
+    return {"steps": steps, "periodic": False, "include": []}
 
 
 class HDF5Reporter:
@@ -211,6 +227,106 @@ def _first_non_finite(frame: dict) -> str | None:
         if not math.isfinite(value):
             return f"the {name} energy is {value} J"
     return None
+
+
+class CheckpointReporter:
+    """Write a checkpoint after every frame: ``snapshot(simulation) -> Checkpoint`` (the run's place, made by
+    :func:`~omm_magnets.simulation.integrate`) goes to ``path`` atomically.
+
+    Listed after the :class:`HDF5Reporter` of the same interval, so the checkpoint counts the frame of its step;
+    a process killed between the two leaves the previous checkpoint, and the resumed run cuts the extra frame.
+
+    Parameters
+    ----------
+    path : path-like
+        The checkpoint file (:func:`~omm_magnets.checkpoint.checkpoint_path` of the trajectory).
+    reportInterval : int
+        Steps between checkpoints (the trajectory's frame interval).
+    snapshot : callable
+        ``snapshot(simulation) -> Checkpoint``.
+    min_wall_seconds : float
+        Skip a checkpoint until this many wall seconds have passed since the last one (0: every frame).
+    on_written : callable, optional
+        Called after each checkpoint (the command line discards an old run moved aside by ``--overwrite``).
+    """
+
+    def __init__(self, path, reportInterval, snapshot, min_wall_seconds: float = 0.0, on_written=None):
+        self.path = path
+        self._interval = _check_interval(reportInterval)
+        self._snapshot = snapshot
+        self._min_wall = float(min_wall_seconds)
+        self._on_written = on_written
+        self._last = None
+        self.written = 0
+
+    def describeNextReport(self, simulation):
+        return _no_state(_steps_to_next_report(simulation, self._interval))
+
+    def report(self, simulation, state) -> None:
+        now = time.perf_counter()
+        if self._last is not None and now - self._last < self._min_wall:
+            return
+        self.save(simulation)
+
+    def save(self, simulation, status: str = "running", sync: bool = False) -> None:
+        """Write a checkpoint now (``sync``: fsync it, for the last one of a run)."""
+        write_checkpoint(self.path, self._snapshot(simulation, status), sync=sync)
+        self._last = time.perf_counter()
+        self.written += 1
+        if self._on_written is not None:
+            self._on_written()
+
+    def close(self) -> None:
+        pass
+
+
+class EnergyRiseReporter:
+    """Raise :class:`~omm_magnets.errors.SimulationDiverged` when the total energy is not finite or rose by more
+    than ``limit`` above ``initial_total`` (J): every force is conservative or dissipative, so the total can only
+    fall, and a rise means the integration is unstable.
+
+    Checked every ``reportInterval`` steps and at ``end_step``; ``message(simulation, total) -> str`` says what
+    diverged and what to change (the run's diagnosis).
+    """
+
+    def __init__(self, reportInterval, end_step: int, initial_total: float, limit: float, message):
+        self._interval = _check_interval(reportInterval)
+        self._end = int(end_step)
+        self.initial_total, self.limit = float(initial_total), float(limit)
+        self._message = message
+
+    def describeNextReport(self, simulation):
+        return _no_state(_steps_to_check(simulation, self._interval, self._end))
+
+    def report(self, simulation, state) -> None:
+        total = simulation.magnet_system.energies(simulation.context)["total"]
+        if not math.isfinite(total) or total - self.initial_total > self.limit:
+            raise SimulationDiverged(self._message(simulation, total))
+
+    def close(self) -> None:
+        pass
+
+
+class StopRuleReporter:
+    """Ask a stop rule ``rule(simulation) -> bool`` every ``reportInterval`` steps and at ``end_step``; once it
+    says True, :attr:`stopped` is set and :func:`~omm_magnets.simulation.integrate` ends the run there."""
+
+    def __init__(self, rule, reportInterval, end_step: int):
+        self.rule = rule
+        self._interval = _check_interval(reportInterval)
+        self._end = int(end_step)
+        self.stopped = False
+
+    def describeNextReport(self, simulation):
+        if self.stopped:
+            return _no_state(2**62)
+        return _no_state(_steps_to_check(simulation, self._interval, self._end))
+
+    def report(self, simulation, state) -> None:
+        self.stopped = bool(self.rule(simulation))
+
+    def close(self) -> None:
+        pass
 
 
 class ProgressReporter:

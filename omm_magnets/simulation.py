@@ -13,9 +13,10 @@ from pathlib import Path
 
 import openmm
 
-from .checkpoint import Checkpoint, checkpoint_path, current_run_options, read_checkpoint, write_checkpoint
+from .checkpoint import Checkpoint, RunOptions, checkpoint_path, read_checkpoint, restart_advice
 from .errors import InputError, OmmMagnetsError, SimulationDiverged
-from .reporters import HDF5Reporter, ProgressReporter
+from .reporters import (CheckpointReporter, EnergyRiseReporter, HDF5Reporter, ProgressReporter,
+                        StopRuleReporter)
 from .stability import diagnose_divergence
 from .trajectory import MagnetTrajectoryFile, _parameters_to_json
 from .validation import work
@@ -83,181 +84,248 @@ def _diagnosis(simulation, initial_total, limit, energy_rise_limit, error=None) 
 
 def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 100, progress: bool = True,
               overwrite: bool = False, description: str = "steps", energy_rise_limit: float = 0.1,
-              stop=None, metadata: dict | None = None, checkpoint=None, checkpoint_interval: float | None = None,
-              resume: bool | None = None) -> dict:
+              stop=None, metadata: dict | None = None, checkpoint=None, resume: bool | None = None,
+              options: RunOptions | None = None) -> dict:
     """Advance ``simulation`` (a :class:`~omm_magnets.engine.MagnetSimulation`) by ``n_steps``, writing frames
     (the initial state included) to ``trajectory``: every run goes through here.
+
+    The run is OpenMM's step loop with reporters (:mod:`omm_magnets.reporters`), in this order at a step they share:
+    the trajectory (a frame every ``report_interval`` steps), the energy check, the stop rule, the checkpoint (after
+    every frame) and the progress bar. Between chunks of steps (at the checks) SIGINT and SIGTERM stop it cleanly.
 
     The total energy can only fall (every force is conservative or dissipative), so a rise by more than
     ``energy_rise_limit`` of the initial energy scale (the sum of the magnitudes of its terms) means the
     integration is unstable. On that, or on a NaN that OpenMM or the reporter finds, this raises
     :class:`SimulationDiverged` saying what diverged and what to change; frames written before it stay in the
-    file. ``stop(simulation) -> bool``, checked between chunks of steps (at least every ``report_interval``
-    steps), ends the run early (a column that buckled, a cylinder that reached its clamp); its plain attributes
-    (numbers, strings: a stall clock) are kept in checkpoints and restored on resume. ``metadata`` is
-    written to the file's header beside the simulation's own parameters.
+    file. ``stop(simulation) -> bool``, asked every ``report_interval`` steps, ends the run early (a column that
+    buckled, a cylinder that reached its clamp); its plain attributes (numbers, strings: a stall clock) are kept in
+    checkpoints and restored on resume. ``metadata`` is written to the file's header beside the simulation's own
+    parameters.
 
     Checkpoints (:mod:`omm_magnets.checkpoint`): with a ``trajectory``, the context and the run's place in the
-    file are saved to ``checkpoint`` (default: the trajectory's ``.checkpoint`` beside it; ``False``: none) every
-    ``checkpoint_interval`` wall seconds (default from the command line's ``--checkpoint-interval``, 60 s), at
-    the end and when SIGINT or SIGTERM stops the run (which then raises :class:`RunInterrupted`). ``resume=True``
-    (default: when the command line's ``--resume DIR`` covers ``trajectory``) continues from the checkpoint: the
-    trajectory is cut back to the frames written up to it and the run goes on to ``n_steps``; the result equals
-    an uninterrupted run bit for bit on Reference and CPU (chunks of steps are aligned to the same steps).
+    file are saved to ``checkpoint`` (default: the trajectory's ``.checkpoint`` beside it; ``False``: none) after
+    every frame (at most one per ``options.checkpoint_interval`` wall seconds), at the end and when SIGINT or
+    SIGTERM stops the run (which then raises :class:`RunInterrupted`), so a run killed at any moment after its
+    first frame resumes. ``resume=True`` (default: when ``options.resume`` covers ``trajectory``) continues from
+    the checkpoint: the trajectory is cut back to the frames written up to it and the run goes on to ``n_steps``;
+    the result equals an uninterrupted run bit for bit on Reference and CPU.
+
+    ``options`` (a :class:`~omm_magnets.checkpoint.RunOptions`, default: none asked) carries what the command line
+    asked: ``--resume``, ``--checkpoint-interval``, ``--force`` and the command recorded in the checkpoints.
 
     Returns the timing (wall seconds, steps done, steps per second, ``stopped_early``), also recorded in the
     trajectory file (:attr:`MagnetTrajectoryFile.run_timing`) beside its ending (``run_status``).
     """
     if not (isinstance(n_steps, int) and n_steps >= 1):
         raise InputError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-    options = current_run_options()
-    msys = simulation.magnet_system
-    parameters = {**simulation.run_parameters(), **(metadata or {})}
-    chk_path = None
-    if trajectory is not None and checkpoint is not False:
-        chk_path = Path(checkpoint) if isinstance(checkpoint, (str, os.PathLike)) else checkpoint_path(trajectory)
+    options = options if options is not None else RunOptions()
+    run = _Run(simulation, n_steps, trajectory, report_interval, stop, metadata, checkpoint, options)
     if resume is None:
         resume = trajectory is not None and options.covers(trajectory)
-    if resume and chk_path is None:
+    if resume and run.chk_path is None:
         raise InputError("resume: a run resumes from the checkpoint of its trajectory; give trajectory= and keep "
                          "checkpoints on")
-    interval_s = float(checkpoint_interval if checkpoint_interval is not None else options.checkpoint_interval)
     if not resume:                                   # before anything is written
-        work("the run's length", n_steps, msys.n_spheres, simulation.dt, options.force)
-    reporters = []
-    writer = None
-    done, stopped, previous_wall, extra = 0, False, 0.0, {}
+        work("the run's length", n_steps, run.msys.n_spheres, simulation.dt, options.force)
     if resume:
-        done, stopped, previous_wall, extra, writer = _resume(simulation, trajectory, chk_path, n_steps,
-                                                              report_interval, parameters, msys)
+        run.resume()                                 # the reference energy and limit come back with it
     elif trajectory is not None:
-        writer = HDF5Reporter(trajectory, report_interval, msys, overwrite=overwrite, parameters=parameters)
-        writer.report(simulation, simulation.context.getState(getPositions=True, getVelocities=True))
-        if chk_path is not None and chk_path.exists():
-            chk_path.unlink()                       # a replaced run's checkpoint is not this run's
-    if writer is not None:
-        reporters.append(writer)
-    if progress and done < n_steps and not stopped:
-        reporters.append(ProgressReporter(n_steps - done, max(1, n_steps // 200), description=description))
+        run.start(overwrite)
+    if run.initial_total is None:
+        initial = run.msys.energies(simulation.context)
+        run.initial_total, run.limit = initial["total"], energy_rise_limit * _energy_scale(initial)
+    reporters = run.reporters(progress, description, energy_rise_limit)
+    if not resume and run.checkpointer is not None:
+        run.checkpointer.save(simulation)            # with the first frame: a kill from now on resumes
     simulation.reporters.extend(reporters)
-    if resume and "initial_total" in extra:
-        initial_total, limit = extra["initial_total"], extra["energy_limit"]
-    else:
-        initial = msys.energies(simulation.context)
-        initial_total, limit = initial["total"], energy_rise_limit * _energy_scale(initial)
-    if resume and stop is not None:
-        for name, value in (extra.get("stop_state") or {}).items():
-            setattr(stop, name, value)              # a stop rule's history (the cylinder's stall clock) goes on
-    extra = {"initial_total": initial_total, "energy_limit": limit, "cwd": options.cwd or os.getcwd()}
-    chunk = max(1, min(max(report_interval, n_steps // 50), report_interval if stop else n_steps))
-    start = time.perf_counter()
-    first_step = done
-    last_checkpoint = start
-
-    def save(status):
-        if chk_path is None or writer is None:
-            return
-        if stop is not None:
-            extra["stop_state"] = _plain_state(stop)
-        write_checkpoint(chk_path, Checkpoint(
-            step=done, frames=writer.frames_on_disk, n_steps=n_steps, report_interval=report_interval,
-            time_s=simulation.time, status=status, parameters=_json_normal(parameters), command=options.command,
-            wall_seconds=previous_wall + time.perf_counter() - start, state=simulation.context.createCheckpoint(),
-            extra=extra))
-        options.discard_aside()
-
-    def record(status, message):
-        if writer is not None and writer.is_open:
-            writer.record_status({"status": status, "step": done, "n_steps": n_steps, "message": message})
-
     catcher = _SignalCatcher()
     try:
         with catcher:
             try:
-                while done < n_steps and not stopped:
-                    steps = min(chunk - done % chunk, n_steps - done)      # aligned: a resumed run steps alike
-                    simulation.step(steps)
-                    done += steps
-                    total = msys.energies(simulation.context)["total"]
-                    if not math.isfinite(total) or total - initial_total > limit:
-                        raise SimulationDiverged(
-                            f"the integration diverged at t = {simulation.time:.6g} s (step {done}): the total energy "
-                            f"rose from {initial_total:.6g} J to {total:.6g} J; {DIVERGENCE_ADVICE} (dt now "
-                            f"{simulation.dt} s); {_diagnosis(simulation, initial_total, limit, energy_rise_limit)}; "
-                            f"frames written so far are kept")
-                    stopped = bool(stop and stop(simulation))
-                    if catcher.received is not None:
-                        break
-                    if done < n_steps and not stopped and time.perf_counter() - last_checkpoint >= interval_s:
-                        save("running")
-                        last_checkpoint = time.perf_counter()
+                while run.done < n_steps and not run.stopped and catcher.received is None:
+                    simulation.step(min(run.chunk - run.done % run.chunk, n_steps - run.done))
             except openmm.OpenMMException as error:
-                raise SimulationDiverged(f"the integration diverged at t = {simulation.time:.6g} s ({error}); "
-                                         f"{DIVERGENCE_ADVICE}; "
-                                         f"{_diagnosis(simulation, initial_total, limit, energy_rise_limit, error)}; "
-                                         f"frames written so far are kept") from error
-            if catcher.received is not None and done < n_steps and not stopped:
-                name = signal.Signals(catcher.received).name
-                save("interrupted")
-                message = f"interrupted at step {done} of {n_steps} by {name}"
-                record("interrupted", message)
-                directory = Path(trajectory).parent if trajectory is not None else None
-                raise RunInterrupted(message, catcher.received, done, n_steps, directory)
-            save("stopped_early" if stopped else "complete")
-            record("stopped_early" if stopped else "complete",
-                   f"{'stopped early' if stopped else 'complete'} at step {done} of {n_steps}")
+                raise SimulationDiverged(
+                    f"the integration diverged at t = {simulation.time:.6g} s ({error}); {DIVERGENCE_ADVICE}; "
+                    f"{_diagnosis(simulation, run.initial_total, run.limit, energy_rise_limit, error)}; "
+                    f"frames written so far are kept") from error
+            if catcher.received is not None and run.done < n_steps and not run.stopped:
+                run.interrupted(catcher.received)
+            run.finish()
     except SimulationDiverged as error:
-        record("diverged", str(error))
+        run.record("diverged", str(error))
         raise
     finally:
         for reporter in reporters:
             reporter.close()
             if reporter in simulation.reporters:
                 simulation.reporters.remove(reporter)
-    wall = previous_wall + time.perf_counter() - start
-    timing = {"wall_seconds": wall, "steps": done, "steps_per_second": done / wall if wall > 0 else math.inf,
-              "stopped_early": stopped}
-    if first_step:
-        timing["resumed_at_step"] = first_step
-    if writer is not None:
-        with MagnetTrajectoryFile(writer.path, "a") as file:
-            file.write_run_timing(timing)
-    return timing
+    return run.timing()
+
+
+class _Run:
+    """One call of :func:`integrate`: the run's place (steps done, frames on disk, the stop rule's history) and
+    its reporters; what a checkpoint saves and a resume restores."""
+
+    def __init__(self, simulation, n_steps, trajectory, report_interval, stop, metadata, checkpoint, options):
+        self.simulation, self.n_steps, self.trajectory = simulation, n_steps, trajectory
+        self.report_interval, self.stop_rule, self.options = report_interval, stop, options
+        self.msys = simulation.magnet_system
+        self.parameters = {**simulation.run_parameters(), **(metadata or {})}
+        self.chk_path = None
+        if trajectory is not None and checkpoint is not False:
+            self.chk_path = (Path(checkpoint) if isinstance(checkpoint, (str, os.PathLike))
+                             else checkpoint_path(trajectory))
+        self.origin = simulation.currentStep          # the context's step count at the run's step 0
+        self.writer, self.stopper, self.checkpointer = None, None, None
+        self.stopped, self.previous_wall, self.first_step = False, 0.0, 0
+        self.initial_total, self.limit, self.restored_stop_state = None, None, {}
+        #: steps between the energy checks (and the stop rule, asked with every frame)
+        self.chunk = max(1, min(max(report_interval, n_steps // 50), report_interval if stop else n_steps))
+        self.clock = time.perf_counter()
+
+    @property
+    def done(self) -> int:
+        return self.simulation.currentStep - self.origin
+
+    # ------------------------------------------------------------------ start, resume
+    def start(self, overwrite: bool) -> None:
+        """A new trajectory with the initial frame; a replaced run's checkpoint removed (it is not this run's)."""
+        self.writer = HDF5Reporter(self.trajectory, self.report_interval, self.msys, overwrite=overwrite,
+                                   parameters=self.parameters)
+        self.writer.report(self.simulation, self.simulation.context.getState(getPositions=True,
+                                                                             getVelocities=True))
+        if self.chk_path is not None and self.chk_path.exists():
+            self.chk_path.unlink()
+
+    def resume(self) -> None:
+        """Load the checkpoint into the simulation and cut the file back to it; check it is this run."""
+        where, chk_path, trajectory = Path(self.trajectory).parent, self.chk_path, self.trajectory
+        if not chk_path.exists():
+            raise InputError(f"--resume: {where} has no checkpoint ({chk_path.name}); {restart_advice(where)}")
+        chk = read_checkpoint(chk_path)
+        if not Path(trajectory).exists():
+            raise InputError(f"--resume: {where} has a checkpoint but no {Path(trajectory).name}; "
+                             f"{restart_advice(where)}")
+        if (chk.n_steps, chk.report_interval) != (self.n_steps, self.report_interval):
+            raise InputError(f"--resume: the run in {where} was started for {chk.n_steps} steps with a frame every "
+                             f"{chk.report_interval}; this command asks for {self.n_steps} every "
+                             f"{self.report_interval}")
+        wanted = _json_normal(self.parameters)
+        if chk.parameters != wanted:
+            keys = sorted(k for k in set(chk.parameters) | set(wanted) if chk.parameters.get(k) != wanted.get(k))
+            raise InputError(f"--resume: the run in {where} was started with other parameters ({', '.join(keys)});"
+                             f" resume it with the command that started it")
+        file = MagnetTrajectoryFile(trajectory, "a")
+        try:
+            if file.n_frames < chk.frames:
+                raise InputError(f"--resume: {trajectory} holds {file.n_frames} frames, fewer than the {chk.frames} "
+                                 f"of its checkpoint; the run cannot be resumed: start it again with --overwrite")
+            file.truncate(chk.frames)                 # frames written after the checkpoint are written again
+            self.simulation.context.loadCheckpoint(chk.state)
+            self.writer = HDF5Reporter(file, self.report_interval, self.msys, parameters=self.parameters)
+        except BaseException:
+            file.close()
+            raise
+        extra = dict(chk.extra or {})
+        self.origin = self.simulation.currentStep - chk.step
+        self.first_step, self.stopped, self.previous_wall = chk.step, chk.status == "stopped_early", chk.wall_seconds
+        self.initial_total, self.limit = extra.get("initial_total"), extra.get("energy_limit")
+        for name, value in (extra.get("stop_state") or {}).items():
+            if self.stop_rule is not None:
+                setattr(self.stop_rule, name, value)  # a stop rule's history (the cylinder's stall clock) goes on
+
+    # ------------------------------------------------------------------ the reporters
+    def reporters(self, progress, description, energy_rise_limit) -> list:
+        end = self.simulation.currentStep + (self.n_steps - self.done)
+        energy_limit = self.limit
+
+        def diverged(simulation, total):
+            return (f"the integration diverged at t = {simulation.time:.6g} s (step {self.done}): the total energy "
+                    f"rose from {self.initial_total:.6g} J to {total:.6g} J; {DIVERGENCE_ADVICE} (dt now "
+                    f"{simulation.dt} s); "
+                    f"{_diagnosis(simulation, self.initial_total, energy_limit, energy_rise_limit)}; "
+                    f"frames written so far are kept")
+
+        reporters = [] if self.writer is None else [self.writer]
+        reporters.append(EnergyRiseReporter(self.chunk, end, self.initial_total, self.limit, diverged))
+        if self.stop_rule is not None:
+            self.stopper = StopRuleReporter(self.stop_rule, self.chunk, end)
+            self.stopper.stopped = self.stopped
+            reporters.append(self.stopper)
+        if self.chk_path is not None and self.writer is not None:
+            self.checkpointer = CheckpointReporter(self.chk_path, self.report_interval, self.snapshot,
+                                                   self.options.checkpoint_interval, self.options.discard_aside)
+            reporters.append(self.checkpointer)
+        if progress and self.done < self.n_steps and not self.stopped:
+            reporters.append(ProgressReporter(self.n_steps - self.done, max(1, self.n_steps // 200),
+                                              description=description))
+        return reporters
+
+    @property
+    def stopped(self) -> bool:
+        return self._stopped or (self.stopper is not None and self.stopper.stopped)
+
+    @stopped.setter
+    def stopped(self, value: bool) -> None:
+        self._stopped = bool(value)
+
+    # ------------------------------------------------------------------ checkpoints and endings
+    def snapshot(self, simulation, status: str) -> Checkpoint:
+        """The run's place now, for a checkpoint."""
+        extra = {"initial_total": self.initial_total, "energy_limit": self.limit,
+                 "cwd": self.options.cwd or os.getcwd()}
+        if self.stop_rule is not None:
+            extra["stop_state"] = _plain_state(self.stop_rule)
+        if status == "running" and self.stopped:
+            status = "stopped_early"
+        return Checkpoint(step=self.done, frames=self.writer.frames_on_disk, n_steps=self.n_steps,
+                          report_interval=self.report_interval, time_s=simulation.time, status=status,
+                          parameters=_json_normal(self.parameters), command=self.options.command,
+                          wall_seconds=self.wall(), state=simulation.context.createCheckpoint(), extra=extra)
+
+    def save(self, status: str) -> None:
+        if self.checkpointer is not None:
+            self.checkpointer.save(self.simulation, status, sync=True)
+
+    def record(self, status: str, message: str) -> None:
+        if self.writer is not None and self.writer.is_open:
+            self.writer.record_status({"status": status, "step": self.done, "n_steps": self.n_steps,
+                                       "message": message})
+
+    def interrupted(self, signum) -> None:
+        """SIGINT or SIGTERM: checkpoint, record, raise :class:`RunInterrupted`."""
+        self.save("interrupted")
+        message = f"interrupted at step {self.done} of {self.n_steps} by {signal.Signals(signum).name}"
+        self.record("interrupted", message)
+        directory = Path(self.trajectory).parent if self.trajectory is not None else None
+        raise RunInterrupted(message, signum, self.done, self.n_steps, directory)
+
+    def finish(self) -> None:
+        status = "stopped_early" if self.stopped else "complete"
+        self.save(status)
+        self.record(status, f"{'stopped early' if self.stopped else 'complete'} at step {self.done} of "
+                            f"{self.n_steps}")
+
+    def wall(self) -> float:
+        return self.previous_wall + time.perf_counter() - self.clock
+
+    def timing(self) -> dict:
+        wall = self.wall()
+        timing = {"wall_seconds": wall, "steps": self.done,
+                  "steps_per_second": self.done / wall if wall > 0 else math.inf, "stopped_early": self.stopped}
+        if self.first_step:
+            timing["resumed_at_step"] = self.first_step
+        if self.writer is not None:
+            with MagnetTrajectoryFile(self.writer.path, "a") as file:
+                file.write_run_timing(timing)
+        return timing
 
 
 def _plain_state(stop) -> dict:
     """The plain attributes (numbers, strings, booleans, None) of a stop rule: its history, for a checkpoint."""
     return {name: value for name, value in getattr(stop, "__dict__", {}).items()
             if isinstance(value, (bool, int, float, str, type(None))) and not name.startswith("__")}
-
-
-def _resume(simulation, trajectory, chk_path, n_steps, report_interval, parameters, msys):
-    """Load the checkpoint of ``trajectory`` into ``simulation`` and cut the file back to it; check it is this run."""
-    where = Path(trajectory).parent
-    if not chk_path.exists():
-        raise InputError(f"--resume: {where} has no checkpoint ({chk_path.name}): the run stopped before its first "
-                         f"checkpoint; start it again with --overwrite")
-    chk = read_checkpoint(chk_path)
-    if (chk.n_steps, chk.report_interval) != (n_steps, report_interval):
-        raise InputError(f"--resume: the run in {where} was started for {chk.n_steps} steps with a frame every "
-                         f"{chk.report_interval}; this command asks for {n_steps} every {report_interval}")
-    wanted = _json_normal(parameters)
-    if chk.parameters != wanted:
-        keys = sorted(k for k in set(chk.parameters) | set(wanted) if chk.parameters.get(k) != wanted.get(k))
-        raise InputError(f"--resume: the run in {where} was started with other parameters ({', '.join(keys)}); "
-                         f"resume it with the command that started it")
-    file = MagnetTrajectoryFile(trajectory, "a")
-    try:
-        if file.n_frames < chk.frames:
-            raise InputError(f"--resume: {trajectory} holds {file.n_frames} frames, fewer than the {chk.frames} of "
-                             f"its checkpoint; the run cannot be resumed: start it again with --overwrite")
-        file.truncate(chk.frames)                     # frames written after the checkpoint are written again
-        simulation.context.loadCheckpoint(chk.state)
-        writer = HDF5Reporter(file, report_interval, msys, parameters=parameters)
-    except BaseException:
-        file.close()
-        raise
-    return chk.step, chk.status == "stopped_early", chk.wall_seconds, dict(chk.extra or {}), writer
 
 
 def write_json(path, data) -> None:
@@ -273,27 +341,12 @@ def write_json(path, data) -> None:
     os.replace(tmp, path)
 
 
-#: Lines a run prints once its output directory is ready, i.e. once every check has passed (``--dt auto``'s
-#: choice): bad input prints its one error line and nothing else.
-_ANNOUNCEMENTS: list = []
-
-
-def announce_when_ready(message: str) -> None:
-    """Print ``message`` when :func:`prepare_output_directory` next succeeds."""
-    _ANNOUNCEMENTS.append(message)
-
-
-def _announce() -> None:
-    while _ANNOUNCEMENTS:
-        print(_ANNOUNCEMENTS.pop(0), flush=True)
-
-
-def prepare_output_directory(directory, overwrite: bool = False) -> Path:
+def prepare_output_directory(directory, overwrite: bool = False, options: RunOptions | None = None) -> Path:
     """Create ``directory``; refuse to clobber an earlier run's trajectories (any ``.h5`` below it) unless
     ``overwrite``.
 
-    A directory that the command line's ``--resume`` names is returned as it is. With ``overwrite`` from the
-    command line, the earlier run is moved aside (``.NAME.replaced-PID`` beside it) and put back if the new run
+    A directory that ``options.resume`` (the command line's ``--resume``) names is returned as it is. With
+    ``overwrite`` from the command line (``options.command`` set), the earlier run is moved aside (``.NAME.replaced-PID`` beside it) and put back if the new run
     fails before its first checkpoint (:class:`~omm_magnets.checkpoint.RunOptions`); it is deleted once the new
     run has one.
     """
@@ -301,18 +354,21 @@ def prepare_output_directory(directory, overwrite: bool = False) -> Path:
     if not text.strip():
         raise InputError("--out must be a directory name, got ''")
     directory = Path(directory)
-    options = current_run_options()
+    options = options if options is not None else RunOptions()
     if options.covers(directory):
         if not directory.is_dir():
             raise InputError(f"--resume: {directory} is not a directory")
-        _announce()
+        options.announce_now()
         return directory
     if directory.exists() and not directory.is_dir():
         raise InputError(f"--out: {directory} exists and is not a directory; choose a directory name")
     earlier = sorted(directory.rglob("*.h5")) if directory.is_dir() else []
     if earlier and not overwrite:
-        raise InputError(f"--out: {directory} already holds a run ({earlier[0].relative_to(directory)}); choose "
-                         f"another directory, pass --overwrite, or --resume {directory} to continue it")
+        scene = options.command[1] if options.command and len(options.command) > 1 else None
+        advice = restart_advice(directory, scene)
+        replace = "; or replace it with --overwrite" if advice.startswith("resume") else ""
+        raise InputError(f"--out: {directory} already holds a run ({earlier[0].relative_to(directory)}): "
+                         f"{advice}{replace}, or choose another directory")
     try:
         if earlier and options.command is not None and not _holds_cwd(directory):
             aside = directory.parent / f".{directory.name}.replaced-{os.getpid()}"
@@ -326,7 +382,7 @@ def prepare_output_directory(directory, overwrite: bool = False) -> Path:
         if options.aside is not None:
             options.restore_aside()
         raise InputError(f"--out: cannot write to {directory}: {error.strerror or error}") from None
-    _announce()
+    options.announce_now()
     return directory
 
 

@@ -30,6 +30,7 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import require
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.column import MagneticColumn
 from omm_magnets.systems.scene import PARAMETERS_KEY, scene_of_trajectory
@@ -108,7 +109,8 @@ def relax_by_dynamics(column, args, path) -> dict:
     simulation = create_simulation(column.build(engine_options(args)), dt=args.dt)
     n_steps = max(1, int(math.ceil(args.duration / args.dt)))
     return integrate(simulation, n_steps, path, max(1, n_steps // 200), progress=not args.no_progress,
-                     overwrite=True, metadata={"method": "dynamics", "tilt": args.tilt})
+                     overwrite=True, metadata={"method": "dynamics", "tilt": args.tilt},
+                     options=run_options_of(args))
 
 
 def analyze(directory) -> dict:
@@ -146,7 +148,7 @@ def main(args) -> int:
              getattr(args, "force", False))
     column = MagneticColumn(args.n, args.radius, args.remanence, args.density, args.gravity, drag=args.drag,
                             tilt=args.tilt)
-    out = prepare_output_directory(args.out, args.overwrite)
+    out = prepare_output_directory(args.out, args.overwrite, run_options_of(args))
     clock = time.perf_counter()
     if args.method == "minimise":
         relax_by_minimisation(column, args.tilt, out / "trajectory.h5")

@@ -32,7 +32,7 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError, require
-from omm_magnets.checkpoint import current_run_options
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.validation import damping_rate, sphere_count, work
 from omm_magnets.systems.column import MagneticColumn
@@ -174,7 +174,7 @@ def tip_figure(summary, out_png) -> None:
 
 def main(args) -> int:
     require(args.start <= args.max_n, "--start", f"an integer in [2, --max-n = {args.max_n}]", args.start)
-    if current_run_options().resume is not None:
+    if run_options_of(args).resume is not None:
         raise InputError("--resume: a column-growth run keeps one trajectory per stage and does not resume; "
                          "run it again with --overwrite")
     sphere_count("--max-n", args.max_n)
@@ -186,7 +186,7 @@ def main(args) -> int:
          getattr(args, "force", False))
     column = MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
                             contact_stiffness=args.contact_stiffness, drag=args.drag)
-    out = prepare_output_directory(args.out, args.overwrite)
+    out = prepare_output_directory(args.out, args.overwrite, run_options_of(args))
     (out / "stages").mkdir(exist_ok=True)
     for stale in (out / "stages").glob("n*.h5"):
         stale.unlink()

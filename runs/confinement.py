@@ -27,6 +27,7 @@ from omm_magnets.analysis.confinement import (aligned_elastica, clamp_frame, cla
                                               end_force_by_balance, shape_distance, touching_pairs)
 from omm_magnets.arguments import add_output_arguments, add_sphere_arguments, bounded
 from omm_magnets.errors import InputError
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import prepare_output_directory, write_json
 from omm_magnets.systems.confinement import (DEFAULT_PERTURBATION, DEFAULT_STEP, PAPER_COMPRESSIONS, ChainModel,
                                              ConfinementScene, QuasiStaticSolver, coordinates_of)
@@ -162,7 +163,7 @@ def main(args) -> int:
     compressions = tuple(args.compression) if args.compression else PAPER_COMPRESSIONS
     scene = ConfinementScene(args.n, args.radius, args.remanence, args.density, compressions, args.perturbation,
                              args.step, args.pair_range)
-    out = prepare_output_directory(args.out, args.overwrite)
+    out = prepare_output_directory(args.out, args.overwrite, run_options_of(args))
     units = scene.units
     clock = time.perf_counter()
     with MagnetTrajectoryFile(out / "trajectory.h5", "w", overwrite=True) as trajectory:

@@ -20,6 +20,7 @@ from omm_magnets.analysis import cylinder as reduce
 from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
                                    resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.cylinder import (DEFAULT_FRICTION, DEFAULT_RESTITUTION, DEFAULT_SOFTENING,
                                           DEFAULT_STRAIGHT, CylinderScene)
@@ -79,7 +80,8 @@ def main(args) -> int:
         f"docs/stability.md measured a limit 4.9-7.5x the contact rule for this scene)")))
     summary = run_cylinder(scene, args.out, args.duration, args.dt, EngineOptions(
         args.platform, args.precision, args.dipole_engine), args.report_interval, progress=not args.no_progress,
-        overwrite=args.overwrite, pictures=not args.no_pictures, stall_time=args.stall_time)
+        overwrite=args.overwrite, pictures=not args.no_pictures, stall_time=args.stall_time,
+        run_options=run_options_of(args))
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     state = "rolled" if r["rolled"] else "did not roll"
     print(f"cylinder N = {scene.n}, P = {scene.seed}, M = {scene.straight} (a = {scene.radius * 1e3:g} mm, "
@@ -137,17 +139,17 @@ class StopRule:
 
 
 def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=None, report_interval=None,
-                 progress=True, overwrite=False, pictures=False, stall_time=None) -> dict:
+                 progress=True, overwrite=False, pictures=False, stall_time=None, run_options=None) -> dict:
     """Integrate ``scene`` for at most ``duration`` s into ``out/trajectory.h5``; return the summary (with
     ``results.stop_rule``: why the run ended, as the stop rule saw it)."""
     dt = dt or scene.suggested_dt()
     n_steps = max(1, int(math.ceil(duration / dt)))
     interval = report_interval or max(1, int(round(1.0 / (DEFAULTS["frames_per_second"] * dt))))
     simulation = create_simulation(scene.build(options or EngineOptions()), dt=dt)
-    out = prepare_output_directory(out, overwrite)
+    out = prepare_output_directory(out, overwrite, run_options)
     rule = StopRule(scene, stall_time)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
-              overwrite=overwrite, description=f"cylinder N={scene.n}", stop=rule,
+              overwrite=overwrite, description=f"cylinder N={scene.n}", stop=rule, options=run_options,
               metadata={"duration": duration, "report_interval": interval, "n_steps": n_steps,
                         "stall_time": rule.stall_time})
     summary = analyze(out)

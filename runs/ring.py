@@ -19,6 +19,7 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
                                    resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.errors import InputError
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.runs import load_run
 from omm_magnets.systems.ring import RingScene
@@ -99,7 +100,7 @@ def analyze(directory) -> dict:
 
 def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="auto", precision=None,
              report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto",
-             pictures=False, integrator="auto", precision_policy=True) -> dict:
+             pictures=False, integrator="auto", precision_policy=True, run_options=None) -> dict:
     """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
 
     The simulation is built before ``out`` is touched, so bad input leaves no file behind.
@@ -111,9 +112,9 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
     options = EngineOptions(platform, precision, dipole_engine, threads, integrator, precision_policy)
     simulation = create_simulation(scene.build(options), dt=dt)
-    out = prepare_output_directory(out, overwrite)
+    out = prepare_output_directory(out, overwrite, run_options)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
-              overwrite=overwrite, description=f"ring N={scene.n}",
+              overwrite=overwrite, description=f"ring N={scene.n}", options=run_options,
               metadata={"periods": periods, "report_interval": interval, "n_steps": n_steps})
     summary = analyze(out)
     write_json(out / "summary.json", summary)
@@ -166,7 +167,8 @@ def main(args) -> int:
     check_time_step(scene, args.dt)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
                        progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,
-                       pictures=not args.no_pictures, integrator=args.integrator)
+                       pictures=not args.no_pictures, integrator=args.integrator,
+                       run_options=run_options_of(args))
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "

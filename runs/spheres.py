@@ -16,6 +16,7 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
                                    engine_options, resolve_time_step)
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.spheres import SpheresScene
 from omm_magnets.trajectory import load_trajectory
@@ -137,9 +138,9 @@ def main(args) -> int:
     interval = args.report_interval or max(1, n_steps // 200)
     n_steps = interval * int(math.ceil(n_steps / interval))     # the last step is a frame: analyze sees the end
     # Everything is validated before the output directory is touched: bad input leaves nothing behind.
-    out = prepare_output_directory(args.out, args.overwrite)
+    out = prepare_output_directory(args.out, args.overwrite, run_options_of(args))
     timing = integrate(simulation, n_steps, out / "trajectory.h5", interval, progress=not args.no_progress,
-                       overwrite=args.overwrite)
+                       overwrite=args.overwrite, options=run_options_of(args))
     summary = {**analyze(out), "timing": timing}
     write_json(out / "summary.json", summary)
     if not args.no_pictures:

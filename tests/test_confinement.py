@@ -251,8 +251,28 @@ def test_run_writes_and_analyze_rebuilds(tmp_path):
         assert 0 < results["shape_distance_over_length"] < 0.1
         assert (out / f"confinement_{entry['compression']:g}.png").exists()
     rebuilt = analyze_directory(out)
+    assert len(rebuilt["compressions"]) == len(summary["compressions"])
     for a, b in zip(rebuilt["compressions"], summary["compressions"]):
-        assert a["results"] == pytest.approx(b["results"])
+        assert_same_leaves(a["results"], b["results"])
+
+
+def assert_same_leaves(rebuilt, written, where="results"):
+    """``rebuilt`` equals ``written`` leaf by leaf: same keys and lengths, equal flags and names, numbers within
+    pytest's default rel 1e-6 (the summary is this same analysis written through JSON, whose float repr is exact,
+    so the tolerance only absorbs a different summation order should the analysis change; kept from before).
+    Leaf by leaf because pytest >= 9 refuses ``approx`` of nested containers (the contact lists)."""
+    if isinstance(written, dict):
+        assert isinstance(rebuilt, dict) and sorted(rebuilt) == sorted(written), where
+        for key in written:
+            assert_same_leaves(rebuilt[key], written[key], f"{where}[{key!r}]")
+    elif isinstance(written, (list, tuple)):
+        assert isinstance(rebuilt, (list, tuple)) and len(rebuilt) == len(written), where
+        for index, (a, b) in enumerate(zip(rebuilt, written)):
+            assert_same_leaves(a, b, f"{where}[{index}]")
+    elif isinstance(written, (bool, str)) or written is None:
+        assert rebuilt == written, where
+    else:
+        assert rebuilt == pytest.approx(written, rel=1e-6), where
 
 
 # ------------------------------------------------------------------------------------------------ slow: the figure

@@ -188,7 +188,6 @@ CASES = [
     ("integrator-unknown", ["run", "ring", "--integrator", "leapfrog", "--out", "o"], "--integrator"),
     ("contact-offset-unknown", ["run", "ring", "--contact-offset", "half", "--out", "o"], "--contact-offset"),
     ("shape-unknown", ["run", "ring", "--shape", "square", "--out", "o"], "--shape"),
-    ("checkpoint-interval-0", ["run", "ring", "--checkpoint-interval", "0", "--out", "o"], "--checkpoint-interval"),
     ("checkpoint-interval-negative", ["run", "ring", "--checkpoint-interval", "-1", "--out", "o"],
      "--checkpoint-interval"),
     ("out-missing", ["run", "ring"], "--out"),
@@ -380,45 +379,112 @@ def wait_for(path: Path, process, timeout=240.0):
         time.sleep(0.05)
 
 
-def kill_resume_compare(tmp_path, platform, integrator, periods=6):
-    """SIGKILL a ring run after its first checkpoint, check the file, resume it, compare with a whole run."""
-    killed = tmp_path / "killed"
-    process = start_run(ring_command(killed, periods, platform, integrator), tmp_path)
-    wait_for(killed / "trajectory.checkpoint", process)
-    time.sleep(0.5)
+#: ``python -c BLOCKING_RUN STEP FLAG omm-magnets-args...``: the command line with one more OpenMM reporter, last in
+#: the list, that at step STEP (after the frame and checkpoint of that step, if it has them) writes FLAG and waits
+#: there for the test's SIGKILL: the kill comes at a known step, however fast the machine.
+BLOCKING_RUN = """
+import sys, time
+import openmm.app as app
+target, flag = int(sys.argv[1]), sys.argv[2]
+
+class BlockAt:
+    def describeNextReport(self, simulation):
+        step = simulation.currentStep
+        return {"steps": target - step if step < target else 2**62, "periodic": False, "include": []}
+
+    def report(self, simulation, state):
+        with open(flag, "w") as stream:
+            stream.write(str(simulation.currentStep))
+        while True:
+            time.sleep(1)
+
+step = app.Simulation.step
+
+def blocking_step(self, steps):
+    if not any(isinstance(r, BlockAt) for r in self.reporters):
+        self.reporters.append(BlockAt())
+    return step(self, steps)
+
+app.Simulation.step = blocking_step
+from omm_magnets.cli import main
+sys.exit(main(sys.argv[3:]))
+"""
+
+
+def kill_at_step(argv, step, cwd, timeout=240.0):
+    """Run ``omm-magnets argv`` until it reaches ``step``, SIGKILL it there."""
+    flag = Path(cwd) / f".reached-{step}-{time.monotonic_ns()}"
+    process = subprocess.Popen([sys.executable, "-c", BLOCKING_RUN, str(step), str(flag), *argv], cwd=cwd,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(flag, process, timeout)
     process.send_signal(signal.SIGKILL)
     process.communicate()
-    assert process.returncode == -signal.SIGKILL, "the run finished before it was killed: make it longer"
-    written = assert_whole_frames(killed / "trajectory.h5")               # whole frames only, readable
-    chk = read_checkpoint(killed / "trajectory.checkpoint")
-    assert chk.status == "running" and 0 < chk.step < chk.n_steps and chk.frames <= written
-    status, _, err = cli(["analyze", str(killed)])                          # flagged as cut short
-    assert status == 0 and "did not reach its requested length" in err
-    assert json.loads((killed / "summary.json").read_text())["status"]["status"] == "killed"
-    status, _, err = cli(["run", "ring", "--resume", str(killed), "--no-progress"])
-    assert status == 0, err
+    assert process.returncode == -signal.SIGKILL
+    assert int(flag.read_text()) == step
+    flag.unlink()
+
+
+def kill_resume_compare(tmp_path, command, steps, scene="ring"):
+    """SIGKILL the run ``command(out)`` at each of ``steps``, resume each, compare with an uninterrupted run bit
+    for bit; the checkpoints each kill left behind."""
     whole = tmp_path / "whole"
-    status, _, err = cli(ring_command(whole, periods, platform, integrator, interval="60"))
+    status, _, err = cli(command(whole))
     assert status == 0, err
-    resumed, reference = frames(killed / "trajectory.h5"), frames(whole / "trajectory.h5")
-    assert sorted(resumed) == sorted(reference)
-    assert np.array_equal(resumed["step"], reference["step"])               # none missing, none twice
-    for name in reference:                                                  # bit for bit
-        assert np.array_equal(resumed[name], reference[name]), name
-    with MagnetTrajectoryFile(killed / "trajectory.h5", "r") as file:
-        assert file.run_status["status"] == "complete"
-        assert file.run_timing["resumed_at_step"] == chk.step
-    return chk
+    reference = frames(whole / "trajectory.h5")
+    interval = int(np.diff(reference["step"][:2])[0])
+    found = []
+    for step in steps:
+        killed = tmp_path / f"killed-{step}"
+        kill_at_step(command(killed), step, tmp_path)
+        written = assert_whole_frames(killed / "trajectory.h5")               # whole frames only, readable
+        chk = read_checkpoint(killed / "trajectory.checkpoint")
+        assert chk.status == "running" and chk.step == step // interval * interval and chk.frames <= written
+        status, _, err = cli(["analyze", str(killed)])        # flagged as cut short (or too short to analyse),
+        advice = f"resume it with: omm-magnets run {scene} --resume {killed}"     # and how to go on, as run says
+        assert status in (0, 2) and advice in err and len(err.strip().splitlines()) == 1, err
+        if status == 0:
+            assert "did not reach its requested length" in err
+            assert json.loads((killed / "summary.json").read_text())["status"]["status"] == "killed"
+            (killed / "summary.json").unlink()
+        status, _, err = cli(command(killed))                                   # a plain rerun says the same
+        assert status == 2 and f"resume it with: omm-magnets run {scene} --resume {killed}" in err
+        status, _, err = cli(["run", scene, "--resume", str(killed), "--no-progress"])
+        assert status == 0, err
+        resumed = frames(killed / "trajectory.h5")
+        assert sorted(resumed) == sorted(reference)
+        assert np.array_equal(resumed["step"], reference["step"])               # none missing, none twice
+        for name in reference:                                                  # bit for bit
+            assert np.array_equal(resumed[name], reference[name]), (step, name)
+        with MagnetTrajectoryFile(killed / "trajectory.h5", "r") as file:
+            assert file.run_status["status"] in ("complete", "stopped_early")
+            assert file.run_timing.get("resumed_at_step", 0) == chk.step
+        found.append(chk)
+    return found
 
 
-def test_sigkill_resume_equals_an_uninterrupted_run_reference(tmp_path):
-    kill_resume_compare(tmp_path, "Reference", "auto")
+def ring_run(platform="Reference", integrator="auto", periods=2):
+    return lambda out: ring_command(out, periods, platform, integrator, interval="0")
+
+
+def test_sigkill_at_any_step_resumes_bit_for_bit_ring(tmp_path):
+    """Killed right after its first frame (step 1), between frames, and on a frame's step: each resumes to the
+    uninterrupted run's trajectory bit for bit (kill -9 at any moment after the first frame resumes)."""
+    chks = kill_resume_compare(tmp_path, ring_run(), [1, 1234, 5000])
+    assert [c.frames for c in chks][0] == 1                     # the first frame's checkpoint
+
+
+def test_sigkill_at_any_step_resumes_bit_for_bit_cylinder(tmp_path):
+    """The cylinder, with its stop rule's history (the stall clock) carried by the checkpoints."""
+    def command(out):
+        return ["run", "cylinder", "--n", "4", "--straight", "6", "--duration", "0.02", "--report-interval", "20",
+                "--platform", "Reference", "--no-pictures", "--no-progress", "--out", str(out)]
+    kill_resume_compare(tmp_path, command, [1, 77, 300], scene="cylinder")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("platform,integrator", [("CPU", "auto"), ("Reference", "custom"), ("CPU", "custom")])
 def test_sigkill_resume_equals_an_uninterrupted_run_more(tmp_path, platform, integrator):
-    kill_resume_compare(tmp_path, platform, integrator)
+    kill_resume_compare(tmp_path, ring_run(platform, integrator), [1, 2345])
 
 
 @pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

@@ -5,7 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..checkpoint import checkpoint_path, read_checkpoint
+from ..checkpoint import checkpoint_path, read_checkpoint, restart_advice
 from ..errors import InputError
 from ..simulation import write_json
 from ..trajectory import MagnetTrajectoryFile
@@ -41,10 +41,15 @@ def analyze_directory(directory) -> dict:
     if module is None or not hasattr(module, "analyze"):
         raise InputError(f"DIR: no analysis is defined for scene {scene!r} (trajectory {path})")
     if frames < 2:
-        raise InputError(f"DIR: {path} holds {frames} frame(s); an analysis needs at least 2 (the run stopped "
-                         f"before its first report: resume it with 'omm-magnets run {scene} --resume {directory}' "
-                         f"or run it again)")
-    summary = module.analyze(directory)
+        advice = restart_advice(directory, scene) if not status["complete"] else "run it again with --overwrite"
+        raise InputError(f"DIR: {path} holds {frames} frame(s); an analysis needs at least 2: {advice}")
+    try:
+        summary = module.analyze(directory)
+    except InputError as error:
+        if status["complete"]:
+            raise
+        raise InputError(f"{error}; the run did not reach its requested length ({status['message']}): "
+                         f"{restart_advice(directory, scene)}") from None
     if isinstance(summary, dict):
         summary["status"] = status
     return summary
@@ -97,8 +102,8 @@ def handle(args) -> int:
     status = summary.get("status") if isinstance(summary, dict) else None
     if status and not status["complete"]:
         print(f"omm-magnets analyze: warning: the run in {directory} did not reach its requested length: "
-              f"{status['message']}; summary.json says so under 'status' (resume it with --resume {directory})",
-              file=sys.stderr)
+              f"{status['message']}; summary.json says so under 'status'; "
+              f"{restart_advice(directory, summary.get('scene'))}", file=sys.stderr)
     return 0
 
 
