@@ -68,25 +68,26 @@ class ScenePrecision:
 _CONTACT_REASON = ("single precision rounds every position update x + v dt to float32, which the small time steps "
                    "of stiff Hertz contacts cannot afford")
 
+
+def _contact_scene(accuracy: str, evidence: str) -> ScenePrecision:
+    """A scene of stiff Hertz contacts: mixed or double only, for :data:`_CONTACT_REASON` after ``evidence``."""
+    return ScenePrecision(accuracy=accuracy, allowed=("mixed", "double"), evidence=f"{evidence}; {_CONTACT_REASON}")
+
+
 #: Per scene name (the ``scene`` of :func:`omm_magnets.engine.build_system`, ``MagnetSystem.parameters``).
 SCENE_PRECISION = {
-    "ring": ScenePrecision(
-        accuracy="Omega N^2 within 0.02 % of the discrete ring's normal modes (docs/ring_dynamics.md)",
-        allowed=("mixed", "double"),
-        evidence="measured on OpenCL (POCL), NdFeB contacts, eps = 0.02: relative difference of Omega N^2 from the "
-                 "Reference run single 7e-7 / 4e-6 / 2e-5 / 1.2e-4 at N = 8 / 12 / 20 / 40 (about N^3), mixed 2e-7 "
-                 "to 3e-6, double 1e-8; " + _CONTACT_REASON),
-    "column": ScenePrecision(
-        accuracy="stands or buckles as the exact linear-stability threshold says (docs/buckling.md)",
-        allowed=("mixed", "double"),
-        evidence="not measured on a GPU platform; its loaded contacts sit up to 2aN above the table, where float32 "
-                 "resolves the Hertz overlap less well than in the ring (force error ~ 1e-6 mm per 12 mm of "
-                 "height over a 1.2e-3 mm overlap); " + _CONTACT_REASON),
-    "column-growth": ScenePrecision(
-        accuracy="the sphere count at which the growing column buckles (docs/buckling.md)",
-        allowed=("mixed", "double"),
-        evidence="not measured on a GPU platform; the same loaded contacts as the column, plus collisions; "
-                 + _CONTACT_REASON),
+    "ring": _contact_scene(
+        "Omega N^2 within 0.02 % of the discrete ring's normal modes (docs/ring_dynamics.md)",
+        "measured on OpenCL (POCL), NdFeB contacts, eps = 0.02: relative difference of Omega N^2 from the Reference "
+        "run single 7e-7 / 4e-6 / 2e-5 / 1.2e-4 at N = 8 / 12 / 20 / 40 (about N^3), mixed 2e-7 to 3e-6, double 1e-8"),
+    "column": _contact_scene(
+        "stands or buckles as the exact linear-stability threshold says (docs/buckling.md)",
+        "not measured on a GPU platform; its loaded contacts sit up to 2aN above the table, where float32 resolves "
+        "the Hertz overlap less well than in the ring (force error ~ 1e-6 mm per 12 mm of height over a 1.2e-3 mm "
+        "overlap)"),
+    "column-growth": _contact_scene(
+        "the sphere count at which the growing column buckles (docs/buckling.md)",
+        "not measured on a GPU platform; the same loaded contacts as the column, plus collisions"),
 }
 #: Scenes with no stated accuracy (the user's own arrangement): any precision, mixed by default.
 OPEN_SCENE = ScenePrecision(accuracy="none stated (the user's own arrangement)", allowed=PRECISIONS,
