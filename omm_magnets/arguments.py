@@ -13,6 +13,7 @@ else:                                      # pragma: no cover - Python 3.10
 
 from .checkpoint import DEFAULT_CHECKPOINT_INTERVAL
 from .engine import DIPOLE_ENGINES, INTEGRATORS, PLATFORMS, PRECISIONS, EngineOptions
+from .native.platforms import MAX_THREADS, available_cores
 from .errors import InputError
 from .units import DEFAULT_DENSITY
 from .simulation import announce_when_ready
@@ -108,7 +109,11 @@ def add_engine_arguments(parser, dt="auto", contact_stiffness=None, contact=True
                                  "a = 3 mm)" if contact_stiffness is None else
                                  f"Hertz constant k of F = k delta^1.5, N/m^1.5 (default {contact_stiffness:g})")
     parser.add_argument("--platform", choices=PLATFORMS, default="auto",
-                        help="OpenMM platform; 'auto' (default) takes the faster of Reference and CPU for the size")
+                        help="OpenMM platform; 'auto' (default): Reference with the native kernels (they thread "
+                             "themselves), CPU with the custom forces")
+    parser.add_argument("--threads", type=bounded(int, 1, MAX_THREADS, low_inclusive=True), default=None,
+                        help=f"threads of the native kernels (and of the CPU platform), in [1, {MAX_THREADS}] "
+                             f"(default: every core, {available_cores()} here)")
     parser.add_argument("--precision", choices=PRECISIONS, default=None,
                         help="precision on platforms that offer it (CUDA, OpenCL)")
     parser.add_argument("--integrator", choices=INTEGRATORS, default="auto",

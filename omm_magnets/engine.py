@@ -21,7 +21,8 @@ from .errors import InputError, require
 from .integrators import rigid_dipole_integrator, set_particle_masks
 from .native import native_available
 from .precision import check_precision
-from .native.integrator import Dissipation, fastest_platform, native_rigid_dipole_integrator
+from .native.integrator import Dissipation, native_rigid_dipole_integrator
+from .native.platforms import MAX_THREADS, PlatformChoice, available_cores, choose_platform
 from .terms import (COPY_GROUP, DISSIPATION_GROUP, ContactDamping, Dipoles, Drag, ForceTerm, Gravity, HertzContact,
                     PlanarMotion, Table, TableFriction, TermContext, UniformField, check_terms,
                     default_table_stiffness)
@@ -46,9 +47,10 @@ class EngineOptions:
     Parameters
     ----------
     platform : {"auto", "Reference", "CPU", "OpenCL", "CUDA"}
-        ``"auto"`` (default) takes the faster of Reference and CPU for the system's size
-        (:func:`omm_magnets.native.fastest_platform`: the CPU platform's fixed cost per force evaluation only pays
-        for large systems), resolved when the system is built; GPU platforms are used only when named.
+        ``"auto"`` (default): Reference with the native kernels (they thread themselves on either platform, and the
+        CPU platform only adds its fixed cost), CPU with the custom forces (:mod:`omm_magnets.native.platforms`),
+        resolved when the system is built and recorded with its reason in ``MagnetSystem.parameters``; GPU
+        platforms are used only when named.
     precision : {"single", "mixed", "double"}, optional
         Where the platform offers the choice (CUDA, OpenCL); Reference is double only.
     dipole_engine : {"auto", "native", "custom"}
@@ -56,7 +58,8 @@ class EngineOptions:
         compiled plugin (:mod:`omm_magnets.native`, Reference and CPU; an error elsewhere or where it cannot be
         built); ``"auto"`` native where both hold, custom otherwise.
     threads : int, optional
-        CPU platform threads.
+        Threads of the native kernels (dipole and contact pairs, on Reference and CPU alike) and of the CPU
+        platform; default every core this process may use.
     integrator : {"auto", "native", "custom"}
         ``"native"``: the compiled rigid-dipole step (:mod:`omm_magnets.native.integrator`; Reference and CPU,
         velocity-dependent terms computed in the kernel, no slot particles); ``"custom"``: the
@@ -88,15 +91,22 @@ class EngineOptions:
         if self.dipole_engine == "native" and self.platform not in NATIVE_PLATFORMS + ("auto",):
             raise InputError(f"platform: the native dipole and contact forces run on {', '.join(NATIVE_PLATFORMS)} "
                              f"only; use dipole_engine='custom' (or 'auto') for {self.platform}")
-        require(self.threads is None or (isinstance(self.threads, int) and self.threads >= 1), "threads",
-                "an integer >= 1", self.threads)
+        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
+                                         and 1 <= self.threads <= MAX_THREADS),
+                "threads", f"an integer in [1, {MAX_THREADS}] (or None: every core)", self.threads)
 
     def resolved(self, n_spheres: int) -> "EngineOptions":
         """These options with ``platform="auto"`` replaced by the platform chosen for ``n_spheres`` spheres."""
         if self.platform != "auto":
             return self
+        return replace(self, platform=self.platform_choice(n_spheres).platform)
+
+    def platform_choice(self, n_spheres: int) -> PlatformChoice:
+        """The platform these options run ``n_spheres`` spheres on, and why (``auto``'s rule, or named)."""
+        if self.platform != "auto":
+            return PlatformChoice(self.platform, f"{self.platform}: named in the options")
         native = self.dipole_engine != "custom" and native_available()[0]
-        return replace(self, platform=fastest_platform(n_spheres) if native else "CPU")
+        return choose_platform(n_spheres, native, self.threads)
 
     def use_native(self) -> bool:
         """Whether the native kernels are used: resolved here, once."""
@@ -237,7 +247,7 @@ class MagnetSystem:
 
 #: Keys of ``MagnetSystem.parameters`` that :func:`build_system` writes itself.
 _BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "terms", "planar", "clamped", "integrator",
-               "dipole_engine", "platform", "precision")
+               "dipole_engine", "platform", "platform_choice", "threads", "precision")
 
 
 def _topology(n, with_slots):
@@ -259,7 +269,8 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
     ``parameters`` beside what the build records (the scene's own parameters, for the trajectory file).
     """
     n = assembly.n_spheres
-    options = (options or EngineOptions()).resolved(n)
+    requested = options or EngineOptions()
+    options = requested.resolved(n)
     # on GPU platforms: the cheapest precision that keeps the scene's stated accuracy, single refused where it can't
     if options.precision_policy:
         options = replace(options, precision=check_precision(options.platform, options.precision, scene))
@@ -268,7 +279,7 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
     require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
     pair_kernels = any(isinstance(t, (Dipoles, HertzContact)) for t in terms)
     native = pair_kernels and options.use_native()
-    context = TermContext(assembly, native, clamped)
+    context = TermContext(assembly, native, clamped, options.threads)
     dissipative_terms = [t for t in terms if t.kind == "dissipative"]
     native_step = options.use_native_integrator(dissipative_terms)
     dissipation = [] if native_step else [f for t in dissipative_terms for f in t.forces(context)]
@@ -308,7 +319,8 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
                   "clamped": list(clamped), **(metadata or {}),
                   "dipole_engine": ("native" if native else "custom") if pair_kernels else None,
                   "integrator": "native" if native_step else "custom",
-                  "platform": options.platform, "precision": options.precision}
+                  "platform": options.platform, "platform_choice": requested.platform_choice(n).reason,
+                  "threads": options.threads or available_cores(), "precision": options.precision}
     return MagnetSystem(system, _topology(n, bool(dissipation)), assembly, tuple(terms), options, native,
                         force_groups, clamped, planar, drag * units.OMM_TIME, bool(dissipation), parameters,
                         native_step, native_dissipation)

@@ -39,11 +39,13 @@ DISSIPATION_GROUP = 31
 
 @dataclass(frozen=True)
 class TermContext:
-    """What a term needs to build its forces: the assembly (SI), the engine variant, the clamped spheres."""
+    """What a term needs to build its forces: the assembly (SI), the engine variant, the clamped spheres, and the
+    threads of the native kernels (None: every core)."""
 
     assembly: SphereAssembly
     native: bool
     clamped: tuple
+    threads: int | None = None
 
     @property
     def n(self) -> int:
@@ -122,7 +124,7 @@ class Dipoles(ForceTerm):
     def forces(self, context):
         prefactor = units.energy_to_omm(context.assembly.units.dipole_prefactor) / units.OMM_LENGTH**3
         if context.native:
-            return [native_dipole_force(context.n, prefactor)]
+            return [native_dipole_force(context.n, prefactor, threads=context.threads)]
         return [forces.dipole_force(context.n, prefactor)]
 
     def parameters(self):
@@ -158,7 +160,8 @@ class HertzContact(ForceTerm):
         k = units.hertz_stiffness_to_omm(self.stiffness_for(context.radius))
         offset = units.length_to_omm(self.offset)
         if context.native:
-            return [native_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
+            return [native_contact_force(context.n, context.diameter_omm, k, context.clamped, offset,
+                                         threads=context.threads)]
         return [forces.hertz_contact_force(context.n, context.diameter_omm, k, context.clamped, offset)]
 
 

@@ -166,7 +166,7 @@ def main(args) -> int:
     check_time_step(scene, args.dt)
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
                        progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,
-                       pictures=not args.no_pictures, integrator=args.integrator)
+                       pictures=not args.no_pictures, integrator=args.integrator, threads=args.threads)
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "

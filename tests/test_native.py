@@ -99,14 +99,16 @@ def test_non_unit_orientation_vectors_match_custom_force(plugin, random_configur
     assert_same_as_custom(centres, directions, prefactor=0.3)
 
 
-def test_multithreaded_sizes_match_custom_force(plugin, random_configuration):
-    # 130 spheres = 8385 pairs: above the kernel's one-thread threshold (4000 pairs), so the rows are split.
+@pytest.mark.parametrize("platform", ["CPU", "Reference"])
+def test_multithreaded_sizes_match_custom_force(plugin, random_configuration, platform):
+    # 130 spheres = 8385 pairs: above the kernel's one-thread threshold (2000 pairs), so the rows are split over the
+    # kernel's own threads on either platform.
     centres, directions = native_configuration(random_configuration, 130, seed=11)
     assert_same_as_custom(centres, directions, prefactor=4 * np.pi / 9)
-    for threads in ("1", "2", "3"):
-        _, reference = evaluate(forces.dipole_force(130, 1.0), np.vstack([centres, directions]))
-        _, split = evaluate(native_dipole_force(130, 1.0), np.vstack([centres, directions]),
-                            properties={"Threads": threads})
+    _, reference = evaluate(forces.dipole_force(130, 1.0), np.vstack([centres, directions]))
+    for threads in (1, 2, 3):
+        _, split = evaluate(native_dipole_force(130, 1.0, threads=threads), np.vstack([centres, directions]),
+                            platform)
         assert relative_error(split, reference) <= ROUND_OFF
 
 
@@ -301,12 +303,14 @@ def test_contact_random_overlaps_match_custom_force(plugin, platform, n, seed):
     assert_contact_same_as_custom(positions, n, 2.0, 3.7, clamped, offset=0.05, platform=platform)
 
 
-@pytest.mark.parametrize("threads", ["1", "2", "3"])
-def test_contact_threaded_cell_search_matches_custom_force(plugin, threads):
-    # threads_above=0 sends 200 spheres through the threaded cell search (the default starts above 4096).
+@pytest.mark.parametrize("threads", [1, 2, 3])
+@pytest.mark.parametrize("all_pairs_below", [0, 10**9])
+def test_contact_threaded_search_matches_custom_force(plugin, threads, all_pairs_below):
+    # threads_above=0 sends 200 spheres through the threaded search (the default starts above 300): the cell list
+    # (all_pairs_below=0) or the all-pairs rows (all_pairs_below=10**9).
     positions, clamped = overlapping_configuration(200, seed=4)
-    assert_contact_same_as_custom(positions, 200, 2.0, 1.3, clamped, properties={"Threads": threads},
-                                  threads_above=0)
+    assert_contact_same_as_custom(positions, 200, 2.0, 1.3, clamped, threads_above=0, threads=threads,
+                                  all_pairs_below=all_pairs_below)
 
 
 def test_contact_all_pairs_and_cell_list_agree(plugin):

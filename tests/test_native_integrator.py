@@ -266,11 +266,12 @@ def test_group_mask_and_xml(plugin):
     assert integrator.getIntegrationForceGroups() == 0b10001
 
 
-def test_fastest_platform_follows_the_documented_threshold():
-    from omm_magnets.native.integrator import REFERENCE_BELOW
-    assert fastest_platform(10) == "Reference"
-    assert fastest_platform(REFERENCE_BELOW, threads=2) == "CPU"
-    assert fastest_platform(10 ** 5, threads=1) == "Reference"     # one thread: the CPU platform never pays
+def test_fastest_platform_is_reference_for_the_native_kernels():
+    # The native kernels thread themselves on both platforms, so the rule does not depend on N or the thread count
+    # (omm_magnets.native.platforms); the custom forces go to the CPU platform.
+    for n, threads in ((10, None), (10 ** 5, 1), (4000, 2)):
+        assert fastest_platform(n, threads) == "Reference"
+        assert fastest_platform(n, threads, native=False) == "CPU"
     with pytest.raises(InputError):
         fastest_platform(-1)
 

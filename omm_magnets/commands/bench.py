@@ -3,8 +3,8 @@
 The ring of N touching spheres (a = 3 mm, B = 1.195 T, rho = 7500 kg/m^3, pinched 2 %, Hertz contact of NdFeB
 unless ``--contact-stiffness``, in the plane) is built with the engine options given, stepped ``--warmup`` steps,
 then timed over ``--steps`` steps (best of ``--repeats``, wall clock). ``steps_per_s`` and ``pairs_per_s``
-(``N (N - 1) / 2`` dipole pairs per step) are reported with the platform, integrator and kernels the options
-resolved to. Absolute rates drift with the machine's load: compare codes within one run
+(``N (N - 1) / 2`` dipole pairs per step) are reported with the platform (and why ``auto`` chose it), the threads,
+integrator and kernels the options resolved to (``--threads``: threads of the native kernels, default every core). Absolute rates drift with the machine's load: compare codes within one run
 (``benchmarks/lammps_ring_benchmark.py`` times LAMMPS beside it).
 """
 from __future__ import annotations
@@ -48,7 +48,8 @@ def bench_ring(args) -> int:
     pairs = args.n * (args.n - 1) / 2
     result = {"scene": "ring", "n": args.n, "dt_s": args.dt, "steps": args.steps, "wall_seconds": best,
               "steps_per_s": args.steps / best, "pairs_per_s": pairs * args.steps / best,
-              "platform": msys.options.platform, "integrator": msys.parameters["integrator"],
+              "platform": msys.options.platform, "platform_choice": msys.parameters["platform_choice"],
+              "threads": msys.parameters["threads"], "integrator": msys.parameters["integrator"],
               "dipole_engine": msys.dipole_engine}
     print(json.dumps(result))
     return 0

@@ -6,8 +6,9 @@ r"""A native OpenMM plugin for the all-pairs dipole force and the Hertz contact 
 .. math:: U = k \sum_{i<j} \left[\frac{\hat m_i\cdot\hat m_j}{r^3} - 3\frac{(\hat m_i\cdot r)(\hat m_j\cdot r)}{r^5}\right]
 
 with forces ``-dU/dr`` on the centres and ``-dU/dm`` on the orientation particles, in double precision, no cutoff,
-the pairs split over the CPU platform's threads. ``k`` is the context global parameter ``k_dip`` (the same name as
-the custom force's), so ``context.setParameter("k_dip", k)`` changes it.
+the pair rows split over the kernel's own threads (``threads``, default every core; Reference and CPU alike).
+``k`` is the context global parameter ``k_dip`` (the same name as the custom force's), so
+``context.setParameter("k_dip", k)`` changes it.
 
 ``MagnetHertzContactForce`` (:func:`native_contact_force`) computes exactly what
 :func:`omm_magnets.forces.hertz_contact_force` computes, on the centres only:
@@ -17,7 +18,7 @@ the custom force's), so ``context.setParameter("k_dip", k)`` changes it.
 over the pairs that are not both clamped, with the global parameters ``k_hertz`` and ``d0`` of the custom force.
 It finds the overlapping pairs with a cell list rebuilt at every evaluation (cells at least ``d0`` wide, so no
 overlapping pair is missed and no cutoff is added), all pairs below 200 spheres (a vector distance filter: cheaper
-than binning up to about 200-300 spheres, measured in docs/native_integrator.md), the pool threads above 4096.
+than binning up to about 200-300 spheres, measured in docs/native_integrator.md), split over its threads above 300.
 
 The plugin has no SWIG wrapper. The library is compiled on first use (see :mod:`omm_magnets.native.build`),
 loaded with ``openmm.Platform.loadPluginLibrary`` (which runs its ``registerKernelFactories``; its serialization
@@ -44,6 +45,7 @@ from omm_magnets.errors import require
 from omm_magnets.native.build import NativeBuildError, ensure_built
 
 __all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
+           "kernel_threads",
            "FORCE_TYPE", "CONTACT_FORCE_TYPE",
            # the native rigid-dipole integrator (omm_magnets.native.integrator)
            "native_rigid_dipole_integrator", "native_integrator_for_system", "Dissipation", "TableFriction",
@@ -52,8 +54,8 @@ __all__ = ["native_available", "native_dipole_force", "native_contact_force", "l
 FORCE_TYPE = "MagnetDipoleForce"
 DEFAULT_PARAMETER = "k_dip"
 CONTACT_FORCE_TYPE = "MagnetHertzContactForce"
-#: Pair search of the contact force: all pairs below this many spheres, the CPU platform's threads above the other.
-ALL_PAIRS_BELOW, THREADS_ABOVE = 200, 4096
+#: Pair search of the contact force: all pairs below this many spheres, the kernel's threads above the other.
+ALL_PAIRS_BELOW, THREADS_ABOVE = 200, 300
 
 _lock = threading.Lock()
 _loaded: dict = {}          # "path" -> library loaded into this process, or "error" -> why it cannot be
@@ -90,14 +92,25 @@ def native_available() -> tuple[bool, str]:
         return False, str(error)
 
 
-def force_xml(n, prefactor, parameter=DEFAULT_PARAMETER, name="dipole", group=0) -> str:
+def kernel_threads(threads) -> int:
+    """The thread count a native kernel is given: ``threads`` (an integer >= 1), or 0 for None (every core the
+    process may run on, counted by the kernel)."""
+    if threads is None:
+        return 0
+    require(isinstance(threads, numbers.Integral) and not isinstance(threads, bool) and threads >= 1, "threads",
+            "an integer >= 1 (or None: every core)", threads)
+    return int(threads)
+
+
+def force_xml(n, prefactor, parameter=DEFAULT_PARAMETER, name="dipole", group=0, threads=None) -> str:
     """The XML that ``openmm.XmlSerializer`` turns into a ``MagnetDipoleForce`` (see its serialization proxy)."""
     return ('<?xml version="1.0" ?>\n'
             f'<Force type="{FORCE_TYPE}" version="1" forceGroup="{int(group)}" name={quoteattr(name)} '
-            f'numSpheres="{int(n)}" prefactor="{float(prefactor)!r}" parameter={quoteattr(parameter)}/>\n')
+            f'numSpheres="{int(n)}" prefactor="{float(prefactor)!r}" parameter={quoteattr(parameter)} '
+            f'threads="{kernel_threads(threads)}"/>\n')
 
 
-def native_dipole_force(n, prefactor, parameter=DEFAULT_PARAMETER) -> openmm.Force:
+def native_dipole_force(n, prefactor, parameter=DEFAULT_PARAMETER, *, threads=None) -> openmm.Force:
     """The native all-pairs dipole force, a drop-in for :func:`omm_magnets.forces.dipole_force`.
 
     Parameters
@@ -109,6 +122,11 @@ def native_dipole_force(n, prefactor, parameter=DEFAULT_PARAMETER) -> openmm.For
         the context global parameter ``parameter``.
     parameter : str
         Name of that global parameter (``"k_dip"``, as in the custom force).
+    threads : int, optional
+        Threads of the kernel (>= 1; default None: every core this process may use). The rows of the pair
+        triangle are dealt out to them in a fixed pattern with a force buffer each, summed in thread order: for a
+        given count the result is the same at every call, and it equals the one-thread result to round-off. Below
+        2000 pairs (about 64 spheres) the kernel runs on the calling thread only (waking a thread costs more).
 
     Returns an ``openmm.Force`` (Python sees the base class: ``setForceGroup``, ``setName`` work; the plugin must
     stay loaded, which it does for the life of the process). Raises :class:`NativeBuildError` if the plugin is
@@ -118,24 +136,24 @@ def native_dipole_force(n, prefactor, parameter=DEFAULT_PARAMETER) -> openmm.For
     require(math.isfinite(prefactor), "prefactor", "a finite number (mJ mm^3)", prefactor)
     require(isinstance(parameter, str) and parameter.isidentifier(), "parameter", "an identifier", parameter)
     load_plugin()
-    force = openmm.XmlSerializer.deserialize(force_xml(n, prefactor, parameter))
+    force = openmm.XmlSerializer.deserialize(force_xml(n, prefactor, parameter, threads=threads))
     force.setName("dipole")
     return force
 
 
 def contact_force_xml(n, stiffness, contact_distance, clamped=(), name="contact", group=0,
-                      all_pairs_below=ALL_PAIRS_BELOW, threads_above=THREADS_ABOVE) -> str:
+                      all_pairs_below=ALL_PAIRS_BELOW, threads_above=THREADS_ABOVE, threads=None) -> str:
     """The XML that ``openmm.XmlSerializer`` turns into a ``MagnetHertzContactForce``."""
     spheres = "".join(f'<Sphere index="{int(i)}"/>' for i in clamped)
     return ('<?xml version="1.0" ?>\n'
             f'<Force type="{CONTACT_FORCE_TYPE}" version="1" forceGroup="{int(group)}" name={quoteattr(name)} '
             f'numSpheres="{int(n)}" stiffness="{float(stiffness)!r}" contactDistance="{float(contact_distance)!r}" '
             f'stiffnessParameter="k_hertz" distanceParameter="d0" allPairsBelow="{int(all_pairs_below)}" '
-            f'threadsAbove="{int(threads_above)}"><Clamped>{spheres}</Clamped></Force>\n')
+            f'threadsAbove="{int(threads_above)}" threads="{kernel_threads(threads)}"><Clamped>{spheres}</Clamped></Force>\n')
 
 
 def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_pairs_below=ALL_PAIRS_BELOW,
-                         threads_above=THREADS_ABOVE) -> openmm.Force:
+                         threads_above=THREADS_ABOVE, threads=None) -> openmm.Force:
     r"""The native Hertz contact force, a drop-in for :func:`omm_magnets.forces.hertz_contact_force`.
 
     .. math:: U = \tfrac{2}{5} k\,\delta^{5/2},\quad F = k\,\delta^{3/2},\quad \delta = \max(0,\ d_0 - r)
@@ -155,8 +173,10 @@ def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_
     offset : float
         Added to the contact distance, mm: ``d0 = diameter + offset`` is the default of the global parameter ``d0``.
     all_pairs_below, threads_above : int
-        Pair search: test all pairs below this many spheres; split the cell search over the CPU platform's threads
-        above that many (results are exact either way; these only move the cost).
+        Pair search: test all pairs below this many spheres; split the search over ``threads`` above that many
+        (results are exact either way; these only move the cost).
+    threads : int, optional
+        Threads of the kernel (>= 1; default None: every core), as for :func:`native_dipole_force`.
 
     Raises :class:`NativeBuildError` if the plugin is unavailable (see :func:`native_available`).
     """
@@ -168,7 +188,7 @@ def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_
     require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
     load_plugin()
     xml = contact_force_xml(n, stiffness, diameter + offset, clamped, all_pairs_below=all_pairs_below,
-                            threads_above=threads_above)
+                            threads_above=threads_above, threads=threads)
     force = openmm.XmlSerializer.deserialize(xml)
     force.setName("contact")
     return force

@@ -1,6 +1,6 @@
 """Compile the native OpenMM plugin on first use and keep it in a per-user cache.
 
-The shared library is built from the C++ sources shipped in this package (``omm_magnets/native/*.cpp``) against the
+The shared library is built from the C++ sources shipped in this package (``omm_magnets/native/*.cpp`` and ``*.h``) against the
 headers and ``libOpenMM.so`` of the installed ``openmm`` wheel (``OpenMM.libs/include`` and ``OpenMM.libs/lib``),
 with the C++ compiler ``$CXX`` (default ``g++``). The library lands in ``$OMM_MAGNETS_CACHE`` (default
 ``~/.cache/omm-magnets``) under ``native/<key>/``, where the key hashes the sources, the OpenMM version and build,
@@ -56,6 +56,11 @@ def source_files() -> list[Path]:
     return sorted(SOURCE_DIR.glob("*.cpp"))
 
 
+def header_files() -> list[Path]:
+    """The plugin's own headers (included by the sources, so part of the build key)."""
+    return sorted(SOURCE_DIR.glob("*.h"))
+
+
 def find_toolchain() -> Toolchain:
     """Locate the compiler and OpenMM's headers and library; :class:`NativeBuildError` names what is missing."""
     compiler = shutil.which(os.environ.get("CXX", "g++"))
@@ -81,7 +86,7 @@ def find_toolchain() -> Toolchain:
 def build_key(toolchain: Toolchain) -> str:
     """Hash of everything the library depends on: sources, OpenMM build, compiler, flags, machine."""
     digest = hashlib.sha256()
-    for path in source_files():
+    for path in source_files() + header_files():
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     for item in (openmm.version.full_version, openmm.version.git_revision, str(toolchain.library_dir),
                  toolchain.compiler_version, " ".join(CXX_FLAGS), platform.machine()):

@@ -65,20 +65,14 @@ import openmm
 
 from omm_magnets.errors import require
 from omm_magnets.native import load_plugin
+from omm_magnets.native.platforms import fastest_platform  # noqa: F401  (re-exported: the engine's 'auto' rule)
 
 __all__ = ["INTEGRATOR_TYPE", "TableFriction", "ContactDamping", "PairFriction", "PairDamping", "TableDamping",
            "RollingResistance", "Dissipation", "native_rigid_dipole_integrator",
-           "native_integrator_for_system", "integrator_xml", "fastest_platform", "REFERENCE_BELOW",
+           "native_integrator_for_system", "integrator_xml", "fastest_platform",
            "ring_neighbour_constraints"]
 
 INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
-
-#: Below this many spheres the Reference platform runs the native forces and integrator faster than the CPU platform:
-#: the CPU platform costs ~70-90 us of fixed overhead per force evaluation, which its second thread (dipole pairs
-#: split over the pool) repays only from a few hundred spheres on. Measured on the 2-core development machine
-#: (docs/native_integrator.md, wall clock): Reference 4-11x faster at N = 20-40, 1.5-2x at N = 100-200, the two
-#: within +-20 % at N = 300-400 (the leader changing with the machine's load), the CPU platform 2.1x at N = 1000.
-REFERENCE_BELOW = 300
 
 
 @dataclass(frozen=True)
@@ -465,17 +459,3 @@ def native_integrator_for_system(msys, dt: float, distance_constraints=(), const
     return native_rigid_dipole_integrator(units.time_to_omm(dt), msys.n_spheres, msys.assembly.clamped, msys.planar,
                                           msys.drag_rate, msys.conservative_groups, dissipation,
                                           distance_constraints, constraint_tolerance, slow_groups, slow_interval)
-
-
-def fastest_platform(n_spheres: int, threads: int | None = None) -> str:
-    """The faster platform, "Reference" or "CPU", for the native forces and integrator with ``n_spheres`` spheres.
-
-    "Reference" below :data:`REFERENCE_BELOW` spheres, else "CPU" (its fixed cost per force evaluation pays only at
-    large N, through its threads); with a single thread (``threads=1``, or a one-core machine) the CPU platform
-    never pays and the answer is always "Reference". For 'auto' platform choice in the engine.
-    """
-    import os
-
-    require(isinstance(n_spheres, numbers.Integral) and n_spheres >= 0, "n_spheres", "an integer >= 0", n_spheres)
-    threads = (os.cpu_count() or 1) if threads is None else threads
-    return "Reference" if n_spheres < REFERENCE_BELOW or threads < 2 else "CPU"

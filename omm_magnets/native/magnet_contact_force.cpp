@@ -14,29 +14,21 @@
  * each pair in the same or adjacent cells is visited once (own cell plus the 13 "forward" neighbours) and tested
  * exactly. When the bounding box would need more than ~2n cells (spheres spread far apart) the cells are made
  * wider: fewer cells, more candidates, still every pair closer than d0. Below `allPairsBelow` spheres, or if a
- * position is not finite, all pairs are tested. Above `threadsAbove` spheres the cells are dealt out in fixed
- * blocks to the ReferencePlatform::PlatformData ThreadPool (the CPU platform's "Threads"), each thread with its own
- * force buffer, so a given configuration always gives the same sums.
+ * position is not finite, all pairs are tested. Above `threadsAbove` spheres the work is split over the Force's
+ * own threads (`threads`, 0 = every core; KernelThreads in magnet_plugin.h): the rows of the all-pairs triangle
+ * boustrophedon, the cells in fixed blocks, each thread with its own force buffer, summed in thread order, so a
+ * given configuration and thread count always give the same sums.
  */
-#include "openmm/Force.h"
-#include "openmm/KernelImpl.h"
-#include "openmm/KernelFactory.h"
-#include "openmm/OpenMMException.h"
-#include "openmm/Platform.h"
-#include "openmm/System.h"
+#include "magnet_plugin.h"
+
 #include "openmm/Vec3.h"
-#include "openmm/internal/ContextImpl.h"
-#include "openmm/internal/ForceImpl.h"
-#include "openmm/internal/ThreadPool.h"
 #include "openmm/reference/ReferencePlatform.h"
-#include "openmm/serialization/SerializationNode.h"
 #include "openmm/serialization/SerializationProxy.h"
 
 #include <immintrin.h>
 
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 #include <map>
 #include <string>
 #include <typeinfo>
@@ -62,6 +54,7 @@ public:
                 throw OpenMM::OpenMMException("MagnetHertzContactForce: clamped sphere index out of range");
         setName("MagnetHertzContactForce");
     }
+    static std::string kernelName() { return "CalcMagnetHertzContactForce"; }
     int getNumSpheres() const { return numSpheres; }
     double getStiffness() const { return stiffness; }
     double getContactDistance() const { return contactDistance; }
@@ -69,55 +62,28 @@ public:
     const std::string& getStiffnessParameter() const { return stiffnessParameter; }
     const std::string& getDistanceParameter() const { return distanceParameter; }
     int allPairsBelow = 200;    // fewer spheres than this: test all pairs (cheaper than binning)
-    int threadsAbove = 4096;    // more spheres than this: split the search over the thread pool
+    int threadsAbove = 300;     // more spheres than this: split the search over the threads
+    int getThreads() const { return threads; }
+    void setThreads(int value) {
+        if (value < 0)
+            throw OpenMM::OpenMMException("MagnetHertzContactForce: threads must be >= 0 (0 = every core)");
+        threads = value;
+    }
+    std::map<std::string, double> defaultParameters() const {
+        return {{stiffnessParameter, stiffness}, {distanceParameter, contactDistance}};
+    }
     bool usesPeriodicBoundaryConditions() const override { return false; }
 protected:
-    OpenMM::ForceImpl* createImpl() const override;
+    OpenMM::ForceImpl* createImpl() const override {
+        return new PluginForceImpl<MagnetHertzContactForce>(*this, numSpheres, "n particles (centres 0..n-1)");
+    }
 private:
+    int threads = 0;
     int numSpheres;
     double stiffness, contactDistance;
     std::vector<int> clamped;
     std::string stiffnessParameter, distanceParameter;
 };
-
-class CalcMagnetHertzContactForceKernel : public OpenMM::KernelImpl {
-public:
-    static std::string Name() { return "CalcMagnetHertzContactForce"; }
-    CalcMagnetHertzContactForceKernel(std::string name, const OpenMM::Platform& platform)
-        : KernelImpl(name, platform) {}
-    virtual void initialize(const OpenMM::System& system, const MagnetHertzContactForce& force) = 0;
-    virtual double execute(ContextImpl& context, bool includeForces, bool includeEnergy) = 0;
-};
-
-class MagnetHertzContactForceImpl : public OpenMM::ForceImpl {
-public:
-    explicit MagnetHertzContactForceImpl(const MagnetHertzContactForce& owner) : owner(owner) {}
-    void initialize(ContextImpl& context) override {
-        const OpenMM::System& system = context.getSystem();
-        if (system.getNumParticles() < owner.getNumSpheres())
-            throw OpenMM::OpenMMException("MagnetHertzContactForce: the System needs at least n particles "
-                                          "(centres 0..n-1)");
-        kernel = context.getPlatform().createKernel(CalcMagnetHertzContactForceKernel::Name(), context);
-        kernel.getAs<CalcMagnetHertzContactForceKernel>().initialize(system, owner);
-    }
-    const OpenMM::Force& getOwner() const override { return owner; }
-    void updateContextState(ContextImpl& context, bool& forcesInvalid) override {}
-    double calcForcesAndEnergy(ContextImpl& context, bool includeForces, bool includeEnergy, int groups) override {
-        if ((groups & (1 << owner.getForceGroup())) == 0)
-            return 0.0;
-        return kernel.getAs<CalcMagnetHertzContactForceKernel>().execute(context, includeForces, includeEnergy);
-    }
-    std::map<std::string, double> getDefaultParameters() override {
-        return {{owner.getStiffnessParameter(), owner.getStiffness()},
-                {owner.getDistanceParameter(), owner.getContactDistance()}};
-    }
-    std::vector<std::string> getKernelNames() override { return {CalcMagnetHertzContactForceKernel::Name()}; }
-private:
-    const MagnetHertzContactForce& owner;
-    OpenMM::Kernel kernel;
-};
-
-OpenMM::ForceImpl* MagnetHertzContactForce::createImpl() const { return new MagnetHertzContactForceImpl(*this); }
 
 /** What one thread sums: delta^{5/2} (times 0.4 k later) and delta^{3/2} r_hat (times k later) per centre. */
 struct ContactSums {
@@ -146,13 +112,11 @@ static inline void addPair(const std::vector<Vec3>& pos, const std::vector<char>
     }
 }
 
-static const bool HAS_AVX512_CONTACT = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
-
 /** The kernel for the CPU and Reference platforms (positions and forces of ReferencePlatform::PlatformData). */
-class CpuCalcMagnetHertzContactForceKernel : public CalcMagnetHertzContactForceKernel {
+class CpuCalcMagnetHertzContactForceKernel : public ForceKernel<MagnetHertzContactForce> {
 public:
     CpuCalcMagnetHertzContactForceKernel(std::string name, const OpenMM::Platform& platform)
-        : CalcMagnetHertzContactForceKernel(name, platform) {}
+        : ForceKernel<MagnetHertzContactForce>(name, platform) {}
 
     void initialize(const OpenMM::System& system, const MagnetHertzContactForce& force) override {
         n = force.getNumSpheres();
@@ -160,6 +124,7 @@ public:
         distanceParameter = force.getDistanceParameter();
         allPairsBelow = force.allPairsBelow;
         threadsAbove = force.threadsAbove;
+        threads.setRequested(force.getThreads());
         clamped.assign(n, 0);
         for (int i : force.getClamped())
             clamped[i] = 1;
@@ -172,23 +137,21 @@ public:
         const double d0 = context.getParameter(distanceParameter);
         if (n < 2 || !(d0 > 0.0))
             return 0.0;       // no pair can overlap (r >= 0 >= d0)
-        const int numThreads = n > threadsAbove ? std::max(1, data->threads.getNumThreads()) : 1;
-        sums.resize(numThreads);
-        for (auto& s : sums) {
-            s.energy = 0.0;
-            s.force.assign(n, Vec3());
-        }
+        const int numThreads = n > threadsAbove ? std::max(1, std::min(threads.size(), n / 2)) : 1;
+        sums.resize(numThreads);          // the same count at every call (n is fixed): no allocation after the first
         const double d0Squared = d0 * d0 * (1.0 + 1e-12);
-        if (n < allPairsBelow || !binCentres(pos, d0)) {
-            allPairs(pos, d0, d0Squared, sums[0]);
-        } else if (numThreads == 1) {
-            searchCells(pos, d0, d0Squared, 0, 1, sums[0]);
-        } else {
-            data->threads.execute([&](OpenMM::ThreadPool& pool, int thread) {
-                searchCells(pos, d0, d0Squared, thread, numThreads, sums[thread]);
-            });
-            data->threads.waitForThreads();
-        }
+        const bool cells = n >= allPairsBelow && binCentres(pos, d0);
+        if (!cells)
+            copyCentres(pos);
+        threads.run(numThreads, [&](int thread) {
+            ContactSums& out = sums[thread];
+            out.energy = 0.0;
+            out.force.assign(n, Vec3());
+            if (cells)
+                searchCells(pos, d0, d0Squared, thread, numThreads, out);
+            else
+                allPairs(pos, d0, d0Squared, thread, numThreads, out);
+        });
         double energy = 0.0;
         std::vector<Vec3>& forces = *data->forces;
         for (const auto& s : sums) {
@@ -201,16 +164,7 @@ public:
     }
 
 private:
-    /** Every pair (i < j) in order; with AVX-512 a vector test of 8 distances at a time finds the candidates, which
-     *  addPair then decides exactly (the filter's threshold is wider, so it never drops a contact): the same pairs
-     *  in the same order as the plain double loop, hence the same sums to the bit. */
-    void allPairs(const std::vector<Vec3>& pos, double d0, double d0Squared, ContactSums& out) {
-        if (!HAS_AVX512_CONTACT) {
-            for (int i = 0; i < n - 1; i++)
-                for (int j = i + 1; j < n; j++)
-                    addPair(pos, clamped, i, j, d0, d0Squared, out);
-            return;
-        }
+    void copyCentres(const std::vector<Vec3>& pos) {
         sx.resize(n);
         sy.resize(n);
         sz.resize(n);
@@ -219,12 +173,31 @@ private:
             sy[i] = pos[i][1];
             sz[i] = pos[i][2];
         }
-        for (int i = 0; i < n - 1; i++)
-            candidatesAvx512(pos, i, d0, d0Squared, out);
+    }
+
+    /** The pairs (i, j > i) of the rows i of one thread (boustrophedon, as the dipole force deals them), in order;
+     *  with AVX-512 or AVX2 a vector test of 8 or 4 distances at a time finds the candidates, which addPair then
+     *  decides exactly (the filter's threshold is wider, so it never drops a contact): the same pairs in the same
+     *  order as the plain double loop, hence the same sums to the bit. */
+    void allPairs(const std::vector<Vec3>& pos, double d0, double d0Squared, int thread, int numThreads,
+                  ContactSums& out) const {
+        const int period = 2 * numThreads;
+        for (int i = 0; i < n - 1; i++) {
+            const int slot = i % period;
+            if (slot != thread && slot != period - 1 - thread)
+                continue;
+            if (useAvx512())
+                candidatesAvx512(pos, i, d0, d0Squared, out);
+            else if (useAvx2())
+                candidatesAvx2(pos, i, d0, d0Squared, out);
+            else
+                for (int j = i + 1; j < n; j++)
+                    addPair(pos, clamped, i, j, d0, d0Squared, out);
+        }
     }
 
     __attribute__((target("avx512f")))
-    void candidatesAvx512(const std::vector<Vec3>& pos, int i, double d0, double d0Squared, ContactSums& out) {
+    void candidatesAvx512(const std::vector<Vec3>& pos, int i, double d0, double d0Squared, ContactSums& out) const {
         const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
         const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
         for (int j = i + 1; j < n; j += 8) {
@@ -236,6 +209,28 @@ private:
             const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
                                              _mm512_mul_pd(rz, rz));
             unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
+            while (hits) {
+                const int lane = __builtin_ctz(hits);
+                hits &= hits - 1;
+                addPair(pos, clamped, i, j + lane, d0, d0Squared, out);
+            }
+        }
+    }
+
+    __attribute__((target("avx2")))
+    void candidatesAvx2(const std::vector<Vec3>& pos, int i, double d0, double d0Squared, ContactSums& out) const {
+        const __m256d xi = _mm256_set1_pd(sx[i]), yi = _mm256_set1_pd(sy[i]), zi = _mm256_set1_pd(sz[i]);
+        const __m256d limit = _mm256_set1_pd(d0Squared * (1.0 + 1e-6));
+        const __m256i lane = _mm256_set_epi64x(3, 2, 1, 0);
+        for (int j = i + 1; j < n; j += 4) {
+            const __m256i valid = _mm256_cmpgt_epi64(_mm256_set1_epi64x(n - j), lane);
+            const __m256d rx = _mm256_sub_pd(_mm256_maskload_pd(sx.data() + j, valid), xi);
+            const __m256d ry = _mm256_sub_pd(_mm256_maskload_pd(sy.data() + j, valid), yi);
+            const __m256d rz = _mm256_sub_pd(_mm256_maskload_pd(sz.data() + j, valid), zi);
+            const __m256d r2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(rx, rx), _mm256_mul_pd(ry, ry)),
+                                             _mm256_mul_pd(rz, rz));
+            const __m256d close = _mm256_and_pd(_mm256_cmp_pd(r2, limit, _CMP_LT_OQ), _mm256_castsi256_pd(valid));
+            unsigned hits = (unsigned) _mm256_movemask_pd(close);
             while (hits) {
                 const int lane = __builtin_ctz(hits);
                 hits &= hits - 1;
@@ -322,7 +317,8 @@ private:
         }
     }
 
-    int n = 0, allPairsBelow = 200, threadsAbove = 4096;
+    int n = 0, allPairsBelow = 200, threadsAbove = 300;
+    KernelThreads threads;
     std::string stiffnessParameter, distanceParameter;
     std::vector<char> clamped;
     std::vector<ContactSums> sums;
@@ -333,58 +329,37 @@ private:
     std::vector<double> sx, sy, sz;      // structure-of-arrays centres for the vector all-pairs filter
 };
 
-class MagnetContactKernelFactory : public OpenMM::KernelFactory {
-public:
-    OpenMM::KernelImpl* createKernelImpl(std::string name, const OpenMM::Platform& platform,
-                                         ContextImpl& context) const override {
-        if (name == CalcMagnetHertzContactForceKernel::Name())
-            return new CpuCalcMagnetHertzContactForceKernel(name, platform);
-        throw OpenMM::OpenMMException("MagnetContactKernelFactory: unknown kernel " + name);
-    }
-};
-
 class MagnetHertzContactForceProxy : public OpenMM::SerializationProxy {
 public:
     MagnetHertzContactForceProxy() : SerializationProxy("MagnetHertzContactForce") {}
     void serialize(const void* object, OpenMM::SerializationNode& node) const override {
         const auto& force = *reinterpret_cast<const MagnetHertzContactForce*>(object);
-        node.setIntProperty("version", 1);
-        node.setIntProperty("forceGroup", force.getForceGroup());
-        node.setStringProperty("name", force.getName());
-        node.setIntProperty("numSpheres", force.getNumSpheres());
+        serializeForceHeader(force, node);
         node.setDoubleProperty("stiffness", force.getStiffness());
         node.setDoubleProperty("contactDistance", force.getContactDistance());
         node.setStringProperty("stiffnessParameter", force.getStiffnessParameter());
         node.setStringProperty("distanceParameter", force.getDistanceParameter());
         node.setIntProperty("allPairsBelow", force.allPairsBelow);
         node.setIntProperty("threadsAbove", force.threadsAbove);
-        OpenMM::SerializationNode& clamped = node.createChildNode("Clamped");
-        for (int i : force.getClamped())
-            clamped.createChildNode("Sphere").setIntProperty("index", i);
+        serializeIndices(node, force.getClamped());
     }
     void* deserialize(const OpenMM::SerializationNode& node) const override {
-        if (node.getIntProperty("version") != 1)
-            throw OpenMM::OpenMMException("MagnetHertzContactForce: unsupported serialization version");
-        std::vector<int> clamped;
-        for (const auto& child : node.getChildren())
-            if (child.getName() == "Clamped")
-                for (const auto& sphere : child.getChildren())
-                    clamped.push_back(sphere.getIntProperty("index"));
+        checkSerializationVersion(node, "MagnetHertzContactForce");
+        const std::vector<int> clamped = deserializeIndices(node);
         auto* force = new MagnetHertzContactForce(
             node.getIntProperty("numSpheres"), node.getDoubleProperty("stiffness"),
             node.getDoubleProperty("contactDistance"), clamped, node.getStringProperty("stiffnessParameter", "k_hertz"),
             node.getStringProperty("distanceParameter", "d0"));
         force->allPairsBelow = node.getIntProperty("allPairsBelow", 32);
-        force->threadsAbove = node.getIntProperty("threadsAbove", 4096);
-        force->setForceGroup(node.getIntProperty("forceGroup", 0));
-        force->setName(node.getStringProperty("name", "MagnetHertzContactForce"));
-        return force;
+        force->threadsAbove = node.getIntProperty("threadsAbove", 300);
+        return deserializedForce(force, node, "MagnetHertzContactForce");
     }
 };
 
 /** Called by the library's hooks in magnet_dipole_force.cpp. */
 void registerContactKernelFactory(OpenMM::Platform& platform) {
-    platform.registerKernelFactory(CalcMagnetHertzContactForceKernel::Name(), new MagnetContactKernelFactory());
+    platform.registerKernelFactory(MagnetHertzContactForce::kernelName(),
+                                   new SingleKernelFactory<CpuCalcMagnetHertzContactForceKernel>());
 }
 
 void registerContactSerializationProxy() {

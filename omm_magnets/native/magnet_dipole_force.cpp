@@ -12,29 +12,23 @@
  * cutoff and no periodic images. The prefactor k is a context global parameter (default name "k_dip"), so
  * Context.setParameter changes it. The kernel is registered for the CPU and Reference platforms; it reads the
  * positions and accumulates into the forces of the ReferencePlatform::PlatformData that both platforms share, and
- * splits the pairs over that data's ThreadPool (the CPU platform's "Threads").
+ * splits the rows of the pair triangle over its own threads (the Force's `threads`, 0 = every core; see
+ * KernelThreads in magnet_plugin.h), each with its own force buffers summed in a fixed order: a run is
+ * bit-identical for a given thread count, and equal to the one-thread sums to round-off.
  *
  * There is no SWIG wrapper: Python creates the Force by deserialising its XML (a SerializationProxy registered
  * when the library is loaded) after openmm.Platform.loadPluginLibrary has run registerKernelFactories().
  */
-#include "openmm/Force.h"
-#include "openmm/KernelImpl.h"
-#include "openmm/KernelFactory.h"
-#include "openmm/OpenMMException.h"
-#include "openmm/Platform.h"
-#include "openmm/System.h"
+#include "magnet_plugin.h"
+
 #include "openmm/Vec3.h"
-#include "openmm/internal/ContextImpl.h"
-#include "openmm/internal/ForceImpl.h"
-#include "openmm/internal/ThreadPool.h"
 #include "openmm/reference/ReferencePlatform.h"
-#include "openmm/serialization/SerializationNode.h"
 #include "openmm/serialization/SerializationProxy.h"
 
 #include <immintrin.h>
 
+#include <algorithm>
 #include <cmath>
-#include <cstdlib>
 #include <map>
 #include <string>
 #include <typeinfo>
@@ -45,7 +39,8 @@ namespace MagnetPlugin {
 using OpenMM::ContextImpl;
 using OpenMM::Vec3;
 
-/** The Force: n spheres, the prefactor k (mJ mm^3 in omm-magnets units) and the name of its global parameter. */
+/** The Force: n spheres, the prefactor k (mJ mm^3 in omm-magnets units), the name of its global parameter and the
+ *  threads of its kernel (0 = every core this process may use). */
 class MagnetDipoleForce : public OpenMM::Force {
 public:
     MagnetDipoleForce(int numSpheres, double prefactor, const std::string& parameterName = "k_dip")
@@ -54,56 +49,30 @@ public:
             throw OpenMM::OpenMMException("MagnetDipoleForce: numSpheres must be >= 0");
         setName("MagnetDipoleForce");
     }
+    static std::string kernelName() { return "CalcMagnetDipoleForce"; }
     int getNumSpheres() const { return numSpheres; }
     double getPrefactor() const { return prefactor; }
     void setPrefactor(double value) { prefactor = value; }
     const std::string& getParameterName() const { return parameterName; }
+    int getThreads() const { return threads; }
+    void setThreads(int value) {
+        if (value < 0)
+            throw OpenMM::OpenMMException("MagnetDipoleForce: threads must be >= 0 (0 = every core)");
+        threads = value;
+    }
+    std::map<std::string, double> defaultParameters() const { return {{parameterName, prefactor}}; }
     bool usesPeriodicBoundaryConditions() const override { return false; }
 protected:
-    OpenMM::ForceImpl* createImpl() const override;
+    OpenMM::ForceImpl* createImpl() const override {
+        return new PluginForceImpl<MagnetDipoleForce>(*this, 2 * numSpheres,
+                                                      "2 n particles (centres 0..n-1, orientation particles n..2n-1)");
+    }
 private:
     int numSpheres;
     double prefactor;
     std::string parameterName;
+    int threads = 0;
 };
-
-/** The platform-independent interface of the kernel. */
-class CalcMagnetDipoleForceKernel : public OpenMM::KernelImpl {
-public:
-    static std::string Name() { return "CalcMagnetDipoleForce"; }
-    CalcMagnetDipoleForceKernel(std::string name, const OpenMM::Platform& platform) : KernelImpl(name, platform) {}
-    virtual void initialize(const OpenMM::System& system, const MagnetDipoleForce& force) = 0;
-    virtual double execute(ContextImpl& context, bool includeForces, bool includeEnergy) = 0;
-};
-
-class MagnetDipoleForceImpl : public OpenMM::ForceImpl {
-public:
-    explicit MagnetDipoleForceImpl(const MagnetDipoleForce& owner) : owner(owner) {}
-    void initialize(ContextImpl& context) override {
-        const OpenMM::System& system = context.getSystem();
-        if (system.getNumParticles() < 2 * owner.getNumSpheres())
-            throw OpenMM::OpenMMException("MagnetDipoleForce: the System needs at least 2 n particles "
-                                          "(centres 0..n-1, orientation particles n..2n-1)");
-        kernel = context.getPlatform().createKernel(CalcMagnetDipoleForceKernel::Name(), context);
-        kernel.getAs<CalcMagnetDipoleForceKernel>().initialize(system, owner);
-    }
-    const OpenMM::Force& getOwner() const override { return owner; }
-    void updateContextState(ContextImpl& context, bool& forcesInvalid) override {}
-    double calcForcesAndEnergy(ContextImpl& context, bool includeForces, bool includeEnergy, int groups) override {
-        if ((groups & (1 << owner.getForceGroup())) == 0)
-            return 0.0;
-        return kernel.getAs<CalcMagnetDipoleForceKernel>().execute(context, includeForces, includeEnergy);
-    }
-    std::map<std::string, double> getDefaultParameters() override {
-        return {{owner.getParameterName(), owner.getPrefactor()}};
-    }
-    std::vector<std::string> getKernelNames() override { return {CalcMagnetDipoleForceKernel::Name()}; }
-private:
-    const MagnetDipoleForce& owner;
-    OpenMM::Kernel kernel;
-};
-
-OpenMM::ForceImpl* MagnetDipoleForce::createImpl() const { return new MagnetDipoleForceImpl(*this); }
 
 /** Structure-of-arrays copy of the centres and dipoles (filled once per evaluation) and one thread's force sums. */
 struct DipoleArrays {
@@ -115,16 +84,15 @@ struct DipoleArrays {
 };
 
 /** Energy of the pairs (i, j) for j = i+1 .. n-1, forces (without k) added into f: one row of the triangle.
- *  The j loop is a SIMD loop (OpenMP simd reductions: vectorised without -ffast-math; the build compiles it for
- *  AVX2+FMA and plain x86-64 and picks the widest the CPU has at load time); used where AVX-512 is missing. */
-__attribute__((target_clones("arch=x86-64-v3", "default")))
+ *  The portable path (plain C++), used where neither AVX-512 nor AVX2+FMA is present or OMM_MAGNETS_NO_AVX512 is
+ *  set. (GCC leaves this loop scalar even under "omp simd": it was 22 ns per pair on an AVX2 machine, where the
+ *  intrinsics row below takes a fraction of that.) */
 static double dipoleRowGeneric(int i, int n, const double* __restrict x, const double* __restrict y,
                         const double* __restrict z, const double* __restrict mx, const double* __restrict my,
                         const double* __restrict mz, double* __restrict fx, double* __restrict fy,
                         double* __restrict fz, double* __restrict gx, double* __restrict gy, double* __restrict gz) {
     const double xi = x[i], yi = y[i], zi = z[i], mxi = mx[i], myi = my[i], mzi = mz[i];
     double energy = 0.0, fxi = 0.0, fyi = 0.0, fzi = 0.0, gxi = 0.0, gyi = 0.0, gzi = 0.0;
-#pragma omp simd reduction(+ : energy, fxi, fyi, fzi, gxi, gyi, gzi)
     for (int j = i + 1; j < n; j++) {
         const double rx = x[j] - xi, ry = y[j] - yi, rz = z[j] - zi;
         const double r2 = rx * rx + ry * ry + rz * rz;
@@ -217,14 +185,71 @@ static double dipoleRowAvx512(int i, int n, const double* __restrict x, const do
     gx[i] += _mm512_reduce_add_pd(gxi); gy[i] += _mm512_reduce_add_pd(gyi); gz[i] += _mm512_reduce_add_pd(gzi);
     return _mm512_reduce_add_pd(energy);
 }
-// OMM_MAGNETS_NO_AVX512 set (any value) forces the portable paths, so that they can be tested on an AVX-512 machine.
-static const bool HAS_AVX512 = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
+/** Sum of the 4 lanes, in a fixed order ((0 + 2) + (1 + 3)). */
+__attribute__((target("avx2,fma")))
+static inline double horizontalSum(__m256d v) {
+    const __m128d pair = _mm_add_pd(_mm256_castpd256_pd128(v), _mm256_extractf128_pd(v, 1));
+    return _mm_cvtsd_f64(_mm_add_sd(pair, _mm_unpackhi_pd(pair, pair)));
+}
+
+/** The same row with AVX2+FMA intrinsics, 4 pairs at a time (masked tail): the portable row's operations on 4
+ *  lanes (exact double sqrt and division, so every pair's terms are those of the portable row). Lanes past the
+ *  end load zeros (r2 set to 1), so they add exactly nothing. */
+__attribute__((target("avx2,fma")))
+static double dipoleRowAvx2(int i, int n, const double* __restrict x, const double* __restrict y, const double* __restrict z,
+  const double* __restrict mx, const double* __restrict my, const double* __restrict mz,
+  double* __restrict fx, double* __restrict fy, double* __restrict fz, double* __restrict gx, double* __restrict gy, double* __restrict gz) {
+    const __m256d xi = _mm256_set1_pd(x[i]), yi = _mm256_set1_pd(y[i]), zi = _mm256_set1_pd(z[i]);
+    const __m256d mxi = _mm256_set1_pd(mx[i]), myi = _mm256_set1_pd(my[i]), mzi = _mm256_set1_pd(mz[i]);
+    const __m256d one = _mm256_set1_pd(1.0), three = _mm256_set1_pd(3.0), fifteen = _mm256_set1_pd(15.0);
+    const __m256i lane = _mm256_set_epi64x(3, 2, 1, 0);
+    __m256d energy = _mm256_setzero_pd(), fxi = energy, fyi = energy, fzi = energy, gxi = energy, gyi = energy, gzi = energy;
+    for (int j = i + 1; j < n; j += 4) {
+        // lanes j + l < n: all bits set where valid (maskload/maskstore read the sign bit)
+        const __m256i m = _mm256_cmpgt_epi64(_mm256_set1_epi64x(n - j), lane);
+        const __m256d valid = _mm256_castsi256_pd(m);
+        const __m256d xj = _mm256_maskload_pd(x + j, m), yj = _mm256_maskload_pd(y + j, m), zj = _mm256_maskload_pd(z + j, m);
+        const __m256d mxj = _mm256_maskload_pd(mx + j, m), myj = _mm256_maskload_pd(my + j, m), mzj = _mm256_maskload_pd(mz + j, m);
+        const __m256d rx = _mm256_sub_pd(xj, xi), ry = _mm256_sub_pd(yj, yi), rz = _mm256_sub_pd(zj, zi);
+        __m256d r2 = _mm256_fmadd_pd(rz, rz, _mm256_fmadd_pd(ry, ry, _mm256_mul_pd(rx, rx)));
+        r2 = _mm256_blendv_pd(one, r2, valid);
+        const __m256d invR = _mm256_div_pd(one, _mm256_sqrt_pd(r2));
+        const __m256d invR2 = _mm256_mul_pd(invR, invR), invR3 = _mm256_mul_pd(invR2, invR), invR5 = _mm256_mul_pd(invR3, invR2);
+        const __m256d a = _mm256_fmadd_pd(mzi, mzj, _mm256_fmadd_pd(myi, myj, _mm256_mul_pd(mxi, mxj)));
+        const __m256d b = _mm256_fmadd_pd(mzi, rz, _mm256_fmadd_pd(myi, ry, _mm256_mul_pd(mxi, rx)));
+        const __m256d c = _mm256_fmadd_pd(mzj, rz, _mm256_fmadd_pd(myj, ry, _mm256_mul_pd(mxj, rx)));
+        const __m256d bc = _mm256_mul_pd(b, c);
+        energy = _mm256_add_pd(energy, _mm256_fnmadd_pd(_mm256_mul_pd(three, bc), invR5, _mm256_mul_pd(a, invR3)));
+        const __m256d s = _mm256_mul_pd(_mm256_fmsub_pd(fifteen, _mm256_mul_pd(bc, invR2), _mm256_mul_pd(three, a)), invR5);
+        const __m256d t = _mm256_mul_pd(three, invR5);
+        const __m256d dx = _mm256_fnmadd_pd(_mm256_fmadd_pd(mxi, c, _mm256_mul_pd(mxj, b)), t, _mm256_mul_pd(rx, s));
+        const __m256d dy = _mm256_fnmadd_pd(_mm256_fmadd_pd(myi, c, _mm256_mul_pd(myj, b)), t, _mm256_mul_pd(ry, s));
+        const __m256d dz = _mm256_fnmadd_pd(_mm256_fmadd_pd(mzi, c, _mm256_mul_pd(mzj, b)), t, _mm256_mul_pd(rz, s));
+        fxi = _mm256_add_pd(fxi, dx); fyi = _mm256_add_pd(fyi, dy); fzi = _mm256_add_pd(fzi, dz);
+        _mm256_maskstore_pd(fx + j, m, _mm256_sub_pd(_mm256_maskload_pd(fx + j, m), dx));
+        _mm256_maskstore_pd(fy + j, m, _mm256_sub_pd(_mm256_maskload_pd(fy + j, m), dy));
+        _mm256_maskstore_pd(fz + j, m, _mm256_sub_pd(_mm256_maskload_pd(fz + j, m), dz));
+        const __m256d tc = _mm256_mul_pd(_mm256_mul_pd(three, c), invR5), tb = _mm256_mul_pd(_mm256_mul_pd(three, b), invR5);
+        gxi = _mm256_sub_pd(gxi, _mm256_fnmadd_pd(rx, tc, _mm256_mul_pd(mxj, invR3)));
+        gyi = _mm256_sub_pd(gyi, _mm256_fnmadd_pd(ry, tc, _mm256_mul_pd(myj, invR3)));
+        gzi = _mm256_sub_pd(gzi, _mm256_fnmadd_pd(rz, tc, _mm256_mul_pd(mzj, invR3)));
+        _mm256_maskstore_pd(gx + j, m, _mm256_sub_pd(_mm256_maskload_pd(gx + j, m), _mm256_fnmadd_pd(rx, tb, _mm256_mul_pd(mxi, invR3))));
+        _mm256_maskstore_pd(gy + j, m, _mm256_sub_pd(_mm256_maskload_pd(gy + j, m), _mm256_fnmadd_pd(ry, tb, _mm256_mul_pd(myi, invR3))));
+        _mm256_maskstore_pd(gz + j, m, _mm256_sub_pd(_mm256_maskload_pd(gz + j, m), _mm256_fnmadd_pd(rz, tb, _mm256_mul_pd(mzi, invR3))));
+    }
+    fx[i] += horizontalSum(fxi); fy[i] += horizontalSum(fyi); fz[i] += horizontalSum(fzi);
+    gx[i] += horizontalSum(gxi); gy[i] += horizontalSum(gyi); gz[i] += horizontalSum(gzi);
+    return horizontalSum(energy);
+}
+
 
 static inline double dipoleRow(int i, int n, const double* x, const double* y, const double* z, const double* mx,
                                const double* my, const double* mz, double* fx, double* fy, double* fz, double* gx,
                                double* gy, double* gz) {
-    if (HAS_AVX512)
+    if (useAvx512())
         return dipoleRowAvx512(i, n, x, y, z, mx, my, mz, fx, fy, fz, gx, gy, gz);
+    if (useAvx2())
+        return dipoleRowAvx2(i, n, x, y, z, mx, my, mz, fx, fy, fz, gx, gy, gz);
     return dipoleRowGeneric(i, n, x, y, z, mx, my, mz, fx, fy, fz, gx, gy, gz);
 }
 
@@ -246,13 +271,14 @@ static double accumulateRows(const DipoleArrays& p, int n, int thread, int numTh
 }
 
 /** The kernel for the CPU and Reference platforms. No allocation after the first call. */
-class CpuCalcMagnetDipoleForceKernel : public CalcMagnetDipoleForceKernel {
+class CpuCalcMagnetDipoleForceKernel : public ForceKernel<MagnetDipoleForce> {
 public:
     CpuCalcMagnetDipoleForceKernel(std::string name, const OpenMM::Platform& platform)
-        : CalcMagnetDipoleForceKernel(name, platform), numSpheres(0) {}
+        : ForceKernel<MagnetDipoleForce>(name, platform), numSpheres(0) {}
     void initialize(const OpenMM::System& system, const MagnetDipoleForce& force) override {
         numSpheres = force.getNumSpheres();
         parameterName = force.getParameterName();
+        threads.setRequested(force.getThreads());
         arrays.reset(numSpheres);
     }
     double execute(ContextImpl& context, bool includeForces, bool includeEnergy) override {
@@ -262,10 +288,9 @@ public:
         const double k = context.getParameter(parameterName);
         const int n = numSpheres;
         const long long pairs = (long long) n * (n - 1) / 2;
-        // Waking the pool costs tens of microseconds: below this many pairs one thread is faster.
-        int numThreads = pairs < THREAD_PAIRS ? 1 : data->threads.getNumThreads();
-        if (numThreads > n / 2)
-            numThreads = n / 2 > 0 ? n / 2 : 1;
+        // Waking a worker costs microseconds: below THREAD_PAIRS pairs one thread is faster. Each thread gets at
+        // least two rows of the boustrophedon.
+        const int numThreads = pairs < THREAD_PAIRS ? 1 : std::max(1, std::min(threads.size(), n / 2));
         if ((int) threadCentre.size() < numThreads) {
             threadCentre.resize(numThreads);
             threadDipole.resize(numThreads);
@@ -279,22 +304,14 @@ public:
             arrays.my[i] = pos[n + i][1];
             arrays.mz[i] = pos[n + i][2];
         }
-        for (int t = 0; t < numThreads; t++) {
-            threadCentre[t].reset(n);
-            threadDipole[t].reset(n);
-        }
-        if (numThreads == 1) {
-            threadEnergy[0] = accumulateRows(arrays, n, 0, 1, threadCentre[0], threadDipole[0]);
-        } else {
-            data->threads.execute([&](OpenMM::ThreadPool& pool, int thread) {
-                if (thread < numThreads)
-                    threadEnergy[thread] = accumulateRows(arrays, n, thread, numThreads, threadCentre[thread],
-                                                          threadDipole[thread]);
-            });
-            data->threads.waitForThreads();
-        }
+        threads.run(numThreads, [&](int thread) {
+            threadCentre[thread].reset(n);      // each thread clears its own buffers (first touch on its core)
+            threadDipole[thread].reset(n);
+            threadEnergy[thread] = accumulateRows(arrays, n, thread, numThreads, threadCentre[thread],
+                                                  threadDipole[thread]);
+        });
         double energy = 0.0;
-        for (int t = 0; t < numThreads; t++) {
+        for (int t = 0; t < numThreads; t++) {   // fixed order: the same sums for a given thread count
             energy += threadEnergy[t];
             if (includeForces) {
                 const DipoleArrays& f = threadCentre[t];
@@ -308,23 +325,14 @@ public:
         return includeEnergy ? k * energy : 0.0;
     }
     /** Pairs below which the pair loop runs on the calling thread only. */
-    static constexpr long long THREAD_PAIRS = 4000;
+    static constexpr long long THREAD_PAIRS = 2000;
 private:
     int numSpheres;
     std::string parameterName;
+    KernelThreads threads;
     DipoleArrays arrays;
     std::vector<DipoleArrays> threadCentre, threadDipole;   // per thread: forces on centres (x,y,z) and on dipoles
     std::vector<double> threadEnergy;
-};
-
-class MagnetKernelFactory : public OpenMM::KernelFactory {
-public:
-    OpenMM::KernelImpl* createKernelImpl(std::string name, const OpenMM::Platform& platform,
-                                         ContextImpl& context) const override {
-        if (name == CalcMagnetDipoleForceKernel::Name())
-            return new CpuCalcMagnetDipoleForceKernel(name, platform);
-        throw OpenMM::OpenMMException("MagnetKernelFactory: unknown kernel " + name);
-    }
 };
 
 class MagnetDipoleForceProxy : public OpenMM::SerializationProxy {
@@ -332,57 +340,26 @@ public:
     MagnetDipoleForceProxy() : SerializationProxy("MagnetDipoleForce") {}
     void serialize(const void* object, OpenMM::SerializationNode& node) const override {
         const MagnetDipoleForce& force = *reinterpret_cast<const MagnetDipoleForce*>(object);
-        node.setIntProperty("version", 1);
-        node.setIntProperty("forceGroup", force.getForceGroup());
-        node.setStringProperty("name", force.getName());
-        node.setIntProperty("numSpheres", force.getNumSpheres());
+        serializeForceHeader(force, node);
         node.setDoubleProperty("prefactor", force.getPrefactor());
         node.setStringProperty("parameter", force.getParameterName());
     }
     void* deserialize(const OpenMM::SerializationNode& node) const override {
-        if (node.getIntProperty("version") != 1)
-            throw OpenMM::OpenMMException("MagnetDipoleForce: unsupported serialization version");
-        auto* force = new MagnetDipoleForce(node.getIntProperty("numSpheres"), node.getDoubleProperty("prefactor"),
-                                            node.getStringProperty("parameter", "k_dip"));
-        force->setForceGroup(node.getIntProperty("forceGroup", 0));
-        force->setName(node.getStringProperty("name", "MagnetDipoleForce"));
-        return force;
+        checkSerializationVersion(node, "MagnetDipoleForce");
+        return deserializedForce(new MagnetDipoleForce(node.getIntProperty("numSpheres"),
+                                                       node.getDoubleProperty("prefactor"),
+                                                       node.getStringProperty("parameter", "k_dip")),
+                                 node, "MagnetDipoleForce");
     }
 };
 
-// Defined in magnet_contact_force.cpp (the Hertz contact force, same library).
-void registerContactKernelFactory(OpenMM::Platform& platform);
-void registerContactSerializationProxy();
-// Defined in magnet_integrator.cpp (the rigid-dipole Integrator, same library).
-void registerIntegratorKernelFactory(OpenMM::Platform& platform);
-void registerIntegratorSerializationProxy();
+void registerDipoleKernelFactory(OpenMM::Platform& platform) {
+    platform.registerKernelFactory(MagnetDipoleForce::kernelName(),
+                                   new SingleKernelFactory<CpuCalcMagnetDipoleForceKernel>());
+}
+
+void registerDipoleSerializationProxy() {
+    OpenMM::SerializationProxy::registerProxy(typeid(MagnetDipoleForce), new MagnetDipoleForceProxy());
+}
 
 }  // namespace MagnetPlugin
-
-/* Hooks of the whole library (both forces). OpenMM's Platform::loadPluginLibrary calls registerPlatforms() and then registerKernelFactories() of a
- * plugin; the serialization proxy is registered when the library is loaded (the way OpenMM's own plugins do it). */
-extern "C" __attribute__((visibility("default"))) void registerPlatforms() {}
-
-extern "C" __attribute__((visibility("default"))) void registerKernelFactories() {
-    for (const char* name : {"CPU", "Reference"}) {
-        try {
-            OpenMM::Platform& platform = OpenMM::Platform::getPlatformByName(name);
-            platform.registerKernelFactory(MagnetPlugin::CalcMagnetDipoleForceKernel::Name(),
-                                           new MagnetPlugin::MagnetKernelFactory());
-            MagnetPlugin::registerContactKernelFactory(platform);
-            MagnetPlugin::registerIntegratorKernelFactory(platform);
-        } catch (const std::exception&) {
-            // This platform is not installed: nothing to register for it.
-        }
-    }
-}
-
-extern "C" __attribute__((visibility("default"), constructor)) void registerMagnetSerializationProxies() {
-    OpenMM::SerializationProxy::registerProxy(typeid(MagnetPlugin::MagnetDipoleForce),
-                                              new MagnetPlugin::MagnetDipoleForceProxy());
-    MagnetPlugin::registerContactSerializationProxy();
-    MagnetPlugin::registerIntegratorSerializationProxy();
-}
-
-/* Lets Python check that the loaded library is the one it built. */
-extern "C" __attribute__((visibility("default"))) int magnetDipolePluginAbiVersion() { return 3; }

@@ -1,0 +1,185 @@
+/* What the plugin's forces share: the kernel/ForceImpl/factory plumbing of a Force with one CPU kernel, the
+ * serialization header of every plugin Force, the CPU feature switches, and the worker threads of a kernel.
+ *
+ * A plugin Force `F` provides
+ *     static std::string kernelName();                         the name its kernel is registered under
+ *     std::map<std::string, double> defaultParameters() const;  its context global parameters
+ *     int getThreads() const;                                   worker threads of its kernel (0 = every core)
+ * and a kernel class `K : ForceKernel<F>` with initialize(system, force) and execute(context, forces, energy);
+ * `PluginForceImpl<F>` and `SingleKernelFactory<K>` are then all it needs.
+ */
+#ifndef MAGNET_PLUGIN_H_
+#define MAGNET_PLUGIN_H_
+
+#include "openmm/Force.h"
+#include "openmm/KernelFactory.h"
+#include "openmm/KernelImpl.h"
+#include "openmm/OpenMMException.h"
+#include "openmm/Platform.h"
+#include "openmm/System.h"
+#include "openmm/internal/ContextImpl.h"
+#include "openmm/internal/ForceImpl.h"
+#include "openmm/internal/ThreadPool.h"
+#include "openmm/serialization/SerializationNode.h"
+
+#include <sched.h>
+
+#include <cstdlib>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+namespace MagnetPlugin {
+
+/** The platform-independent kernel interface of the plugin Force `F`. */
+template <class F>
+class ForceKernel : public OpenMM::KernelImpl {
+public:
+    static std::string Name() { return F::kernelName(); }
+    ForceKernel(std::string name, const OpenMM::Platform& platform) : KernelImpl(name, platform) {}
+    virtual void initialize(const OpenMM::System& system, const F& force) = 0;
+    virtual double execute(OpenMM::ContextImpl& context, bool includeForces, bool includeEnergy) = 0;
+};
+
+/** The ForceImpl of a plugin Force: creates its kernel, evaluates it for the Force's group. */
+template <class F>
+class PluginForceImpl : public OpenMM::ForceImpl {
+public:
+    PluginForceImpl(const F& owner, int particlesNeeded, const char* layout)
+        : owner(owner), particlesNeeded(particlesNeeded), layout(layout) {}
+    void initialize(OpenMM::ContextImpl& context) override {
+        const OpenMM::System& system = context.getSystem();
+        if (system.getNumParticles() < particlesNeeded)
+            throw OpenMM::OpenMMException(owner.getName() + ": the System needs at least " + layout);
+        kernel = context.getPlatform().createKernel(F::kernelName(), context);
+        kernel.getAs<ForceKernel<F>>().initialize(system, owner);
+    }
+    const OpenMM::Force& getOwner() const override { return owner; }
+    void updateContextState(OpenMM::ContextImpl& context, bool& forcesInvalid) override {}
+    double calcForcesAndEnergy(OpenMM::ContextImpl& context, bool includeForces, bool includeEnergy,
+                               int groups) override {
+        if ((groups & (1 << owner.getForceGroup())) == 0)
+            return 0.0;
+        return kernel.getAs<ForceKernel<F>>().execute(context, includeForces, includeEnergy);
+    }
+    std::map<std::string, double> getDefaultParameters() override { return owner.defaultParameters(); }
+    std::vector<std::string> getKernelNames() override { return {F::kernelName()}; }
+private:
+    const F& owner;
+    int particlesNeeded;
+    std::string layout;
+    OpenMM::Kernel kernel;
+};
+
+/** A KernelFactory that makes the one kernel `K` (for the CPU and Reference platforms alike). */
+template <class K>
+class SingleKernelFactory : public OpenMM::KernelFactory {
+public:
+    OpenMM::KernelImpl* createKernelImpl(std::string name, const OpenMM::Platform& platform,
+                                         OpenMM::ContextImpl& context) const override {
+        if (name == K::Name())
+            return new K(name, platform);
+        throw OpenMM::OpenMMException("MagnetPlugin: no kernel " + name + " in this factory");
+    }
+};
+
+/** Version, force group, name and thread count: the part every plugin Force's XML shares. */
+template <class F>
+void serializeForceHeader(const F& force, OpenMM::SerializationNode& node) {
+    node.setIntProperty("version", 1);
+    node.setIntProperty("forceGroup", force.getForceGroup());
+    node.setStringProperty("name", force.getName());
+    node.setIntProperty("numSpheres", force.getNumSpheres());
+    node.setIntProperty("threads", force.getThreads());
+}
+
+inline void checkSerializationVersion(const OpenMM::SerializationNode& node, const std::string& type) {
+    if (node.getIntProperty("version") != 1)
+        throw OpenMM::OpenMMException(type + ": unsupported serialization version");
+}
+
+template <class F>
+F* deserializedForce(F* force, const OpenMM::SerializationNode& node, const std::string& defaultName) {
+    force->setForceGroup(node.getIntProperty("forceGroup", 0));
+    force->setName(node.getStringProperty("name", defaultName));
+    force->setThreads(node.getIntProperty("threads", 0));
+    return force;
+}
+
+/** The "Clamped" child node: <Clamped><Sphere index="i"/>...</Clamped>. */
+inline void serializeIndices(OpenMM::SerializationNode& node, const std::vector<int>& indices) {
+    OpenMM::SerializationNode& clamped = node.createChildNode("Clamped");
+    for (int i : indices)
+        clamped.createChildNode("Sphere").setIntProperty("index", i);
+}
+
+inline std::vector<int> deserializeIndices(const OpenMM::SerializationNode& node) {
+    std::vector<int> indices;
+    for (const auto& child : node.getChildren())
+        if (child.getName() == "Clamped")
+            for (const auto& sphere : child.getChildren())
+                indices.push_back(sphere.getIntProperty("index"));
+    return indices;
+}
+
+/** OMM_MAGNETS_NO_AVX512 set (any value) before the library loads forces the portable (plain C++) paths of every
+ *  kernel, so that they can be tested on a machine with AVX-512 or AVX2. */
+inline bool portableOnly() { return std::getenv("OMM_MAGNETS_NO_AVX512") != nullptr; }
+inline bool useAvx512() {
+    static const bool value = __builtin_cpu_supports("avx512f") && !portableOnly();
+    return value;
+}
+inline bool useAvx2() {
+    static const bool value = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && !portableOnly();
+    return value;
+}
+
+/** Cores this process may run on (its CPU affinity; the machine's count if that cannot be read). */
+inline int availableCores() {
+    cpu_set_t set;
+    if (sched_getaffinity(0, sizeof(set), &set) == 0 && CPU_COUNT(&set) > 0)
+        return CPU_COUNT(&set);
+    const unsigned hardware = std::thread::hardware_concurrency();
+    return hardware > 0 ? (int) hardware : 1;
+}
+
+/** The threads of one kernel: `size()` shares of work, share 0 on the calling thread, shares 1.. on an OpenMM
+ *  ThreadPool of size() - 1 workers (created on first use). Which share runs where never changes the result: each
+ *  share writes only its own buffers, and the caller sums them in share order. */
+class KernelThreads {
+public:
+    explicit KernelThreads(int requested = 0) { setRequested(requested); }
+    void setRequested(int requested) {
+        const int wanted = requested > 0 ? requested : availableCores();
+        if (wanted != count) {
+            count = wanted;
+            pool.reset();
+        }
+    }
+    int size() const { return count; }
+    /** task(share) for share = 0 .. shares - 1 (shares <= size()), concurrently; returns when all are done. */
+    template <class Task>
+    void run(int shares, Task&& task) {
+        if (shares <= 1) {
+            task(0);
+            return;
+        }
+        if (!pool)
+            pool.reset(new OpenMM::ThreadPool(count - 1));
+        pool->execute([&](OpenMM::ThreadPool&, int worker) {
+            if (worker + 1 < shares)
+                task(worker + 1);
+        });
+        task(0);
+        pool->waitForThreads();
+    }
+private:
+    int count = 0;
+    std::unique_ptr<OpenMM::ThreadPool> pool;
+};
+
+}  // namespace MagnetPlugin
+
+#endif  // MAGNET_PLUGIN_H_

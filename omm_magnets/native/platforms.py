@@ -1,0 +1,71 @@
+"""Which OpenMM platform runs a system when the engine is asked for ``platform="auto"``, and with how many threads.
+
+The rule (no measurement, so the same answer idle and under load):
+
+* **native kernels** (the plugin's dipole and contact forces, and its integrator): **Reference**. The kernels
+  run the same code on the Reference and the CPU platform and split their pairs over their own threads on both
+  (``threads``, default every core), so the CPU platform adds only its fixed cost per force evaluation (its own
+  thread pool and bookkeeping) and never wins: measured side by side, the CPU platform ran at 0.06x the Reference
+  rate at N = 20, 0.5x at N = 400 and 0.9-1.05x (within the load's noise) at N = 1000 with the same 2 threads
+  (docs/native_integrator.md, "Platform choice").
+* **custom forces** (``dipole_engine="custom"``, or the plugin unavailable): **CPU**, whose threaded kernels
+  run the custom forces many times faster than the Reference platform's single-threaded ones at every size.
+
+GPU platforms are used only when named.
+"""
+from __future__ import annotations
+
+import numbers
+import os
+from dataclasses import dataclass
+
+from omm_magnets.errors import require
+
+__all__ = ["PlatformChoice", "choose_platform", "fastest_platform", "available_cores", "MAX_THREADS"]
+
+#: The largest thread count the options accept (a sanity bound: far beyond any core count here).
+MAX_THREADS = 1024
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS reports it, else ``os.cpu_count()``): what the
+    native kernels use when no thread count is given."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):            # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class PlatformChoice:
+    """The platform ``auto`` resolved to, and the one-line reason written into the run's parameters."""
+
+    platform: str
+    reason: str
+
+
+def choose_platform(n_spheres: int, native: bool, threads: int | None = None) -> PlatformChoice:
+    """The platform for ``platform="auto"``: Reference with the native kernels, CPU with the custom forces.
+
+    Parameters
+    ----------
+    n_spheres : int
+        Number of spheres (>= 0; the choice does not depend on it, the reason names it).
+    native : bool
+        Whether the plugin's kernels run the system.
+    threads : int, optional
+        Threads of the native kernels / the CPU platform (None: every core).
+    """
+    require(isinstance(n_spheres, numbers.Integral) and n_spheres >= 0, "n_spheres", "an integer >= 0", n_spheres)
+    count = threads if threads is not None else available_cores()
+    if native:
+        return PlatformChoice("Reference", f"auto: Reference for the native kernels at N = {n_spheres}: they split "
+                                           f"their pairs over {count} thread(s) on either platform, and the CPU "
+                                           f"platform only adds its fixed cost per force evaluation")
+    return PlatformChoice("CPU", f"auto: CPU for the custom forces at N = {n_spheres} ({count} thread(s)): its "
+                                 f"threaded kernels run them faster than Reference at every size")
+
+
+def fastest_platform(n_spheres: int, threads: int | None = None, native: bool = True) -> str:
+    """``choose_platform(n_spheres, native, threads).platform``: "Reference" for the native kernels, else "CPU"."""
+    return choose_platform(n_spheres, native, threads).platform
