@@ -445,3 +445,123 @@ def test_dynamics_with_both_native_forces_same_trajectory(plugin):
     assert relative_error(x_native, x_custom) <= 1e-10    # round-off grown over 100 steps stays far below 1e-10
     assert relative_error(v_native[:16], v_custom[:16]) <= 1e-10
     assert relative_error(v_native[16:32], v_custom[16:32]) <= 1e-10
+
+
+# ---- threads of the native kernels (issue 21) ----------------------------------------------------------------
+#
+# A thread count only changes how the pair terms are grouped into partial sums (each pair's terms are computed by
+# the same code whatever the count): results for 1, 2, 3 threads differ by the reordering of a double-precision sum,
+# a few ulps of the largest partial sum per force component, hence ROUND_OFF; for a given count the rows each thread
+# owns and the order its buffers are added in are fixed, so two evaluations must agree to the bit.
+
+def _evaluate_twice(make_force, positions, platform):
+    """Energy and forces from two evaluations in one context and one in a fresh context."""
+    results = []
+    for _ in range(2):
+        system = openmm.System()
+        for _ in range(len(positions)):
+            system.addParticle(1.0)
+        system.addForce(make_force())
+        context = openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName(platform))
+        context.setPositions(positions)
+        for _ in range(2 if not results else 1):
+            state = context.getState(getEnergy=True, getForces=True)
+            results.append((state.getPotentialEnergy()._value, state.getForces(asNumpy=True)._value))
+    return results
+
+
+def assert_thread_counts_agree(make_force, positions, platform, n_centres):
+    by_count = {}
+    for threads in (1, 2, 3):
+        runs = _evaluate_twice(lambda: make_force(threads), positions, platform)
+        for energy, force in runs[1:]:
+            assert energy == runs[0][0] and np.array_equal(force, runs[0][1])    # bit for bit, run to run
+        by_count[threads] = runs[0]
+    e_one, f_one = by_count[1]
+    for threads in (2, 3):
+        energy, force = by_count[threads]
+        assert abs(energy - e_one) <= ROUND_OFF * abs(e_one)
+        assert relative_error(force[:n_centres], f_one[:n_centres]) <= ROUND_OFF
+    return by_count
+
+
+@pytest.mark.parametrize("platform", ["Reference", "CPU"])
+def test_dipole_thread_counts_agree_and_repeat_bit_for_bit(plugin, random_configuration, platform):
+    # 130 spheres = 8385 pairs, above the kernel's one-thread threshold (2000 pairs): every count splits the rows.
+    centres, directions = native_configuration(random_configuration, 130, seed=12)
+    positions = np.vstack([centres, directions])
+    by_count = assert_thread_counts_agree(lambda t: native_dipole_force(130, 0.7, threads=t), positions, platform,
+                                          2 * 130)
+    assert np.max(np.abs(by_count[1][1])) > 0                    # a real force field, not zeros compared
+
+
+@pytest.mark.parametrize("all_pairs_below", [0, 10**9])
+def test_contact_thread_counts_agree_and_repeat_bit_for_bit(plugin, all_pairs_below):
+    # threads_above=0: 200 spheres through the threaded cell search (all_pairs_below=0) or the threaded rows.
+    positions, clamped = overlapping_configuration(200, seed=6)
+    make = lambda t: native_contact_force(200, 2.0, 1.3, clamped, threads=t, threads_above=0,  # noqa: E731
+                                          all_pairs_below=all_pairs_below)
+    by_count = assert_thread_counts_agree(make, positions, "Reference", 200)
+    assert by_count[1][0] > 0                                     # overlaps present
+
+
+def test_trajectory_with_one_two_three_threads(plugin):
+    # The native integrator over a loaded 72-sphere ring (2556 dipole pairs: threaded) for 100 steps on Reference:
+    # the counts agree to grown round-off (far below 1e-10 of the positions in 100 steps, as the custom/native
+    # comparisons above) and each count reproduces itself bit for bit.
+    from omm_magnets.engine import EngineOptions, build_system, standard_terms
+    from omm_magnets.native import native_integrator_for_system
+    assembly, centres, directions = compressed_ring_assembly(72)
+    terms = standard_terms(assembly.radius, contact_stiffness=4.4e6, contact_offset=CONTACT_OFFSET)
+    finals = {}
+    for threads in (1, 2, 3, 2):
+        msys = build_system(assembly, terms, EngineOptions("Reference", threads=threads, integrator="native"))
+        assert msys.parameters["threads"] == threads
+        integrator = native_integrator_for_system(msys, 2e-6)
+        context = openmm.Context(msys.system, integrator, openmm.Platform.getPlatformByName("Reference"))
+        msys.set_state(context)
+        integrator.step(100)
+        state = context.getState(getPositions=True, getVelocities=True)
+        final = np.hstack([state.getPositions(asNumpy=True)._value, state.getVelocities(asNumpy=True)._value])
+        if threads in finals:
+            assert np.array_equal(final, finals[threads])         # the second run with 2 threads: to the bit
+        finals[threads] = final
+    start = np.vstack([centres * 3.0, directions])
+    assert np.max(np.abs(finals[1][:, :3] - start)) > 1e-6       # a real motion
+    for threads in (2, 3):
+        assert relative_error(finals[threads][:, :3], finals[1][:, :3]) <= 1e-10
+        assert relative_error(finals[threads][:72, 3:], finals[1][:72, 3:]) <= 1e-10
+
+
+def test_threads_option_is_validated_and_defaults_to_every_core(plugin):
+    from omm_magnets.engine import EngineOptions, build_system, standard_terms
+    from omm_magnets.native.platforms import MAX_THREADS, available_cores
+    for bad in (0, -1, MAX_THREADS + 1, 2.0, True, "2"):
+        with pytest.raises(InputError, match="threads"):
+            EngineOptions(threads=bad)
+    for bad in (0, -1, 2.0, True, "2"):                           # the kernels take any count >= 1
+        with pytest.raises(InputError, match="threads"):
+            native_dipole_force(4, 1.0, threads=bad)
+        with pytest.raises(InputError, match="threads"):
+            native_contact_force(4, 2.0, 1.0, threads=bad)
+    assembly, _, _ = compressed_ring_assembly(16)
+    terms = standard_terms(assembly.radius, contact_stiffness=4.4e6)
+    default = build_system(assembly, terms, EngineOptions("Reference"))
+    assert default.parameters["threads"] == available_cores()
+    # None reaches the kernels as 0, "every core the process may run on", counted by the kernel itself
+    xml = {f.getName(): openmm.XmlSerializer.serialize(f) for f in default.system.getForces()}
+    assert 'threads="0"' in xml["dipole"] and 'threads="0"' in xml["contact"]
+    two = build_system(assembly, terms, EngineOptions("Reference", threads=2))
+    xml = {f.getName(): openmm.XmlSerializer.serialize(f) for f in two.system.getForces()}
+    assert two.parameters["threads"] == 2 and 'threads="2"' in xml["dipole"] and 'threads="2"' in xml["contact"]
+
+
+@pytest.mark.parametrize("value,says", [("0", "must be >= 1 and <= 1024"), ("1025", "must be >= 1 and <= 1024"),
+                                        ("two", "must be an integer")])
+def test_threads_flag_out_of_range_exits_2_with_one_line(plugin, value, says, tmp_path):
+    result = subprocess.run([sys.executable, "-m", "omm_magnets.cli", "bench", "ring", "--n", "20", "--steps", "10",
+                             "--threads", value], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert result.returncode == 2 and result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--threads" in lines[0] and says in lines[0]
+    assert list(tmp_path.iterdir()) == []                         # nothing written
