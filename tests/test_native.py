@@ -565,3 +565,26 @@ def test_threads_flag_out_of_range_exits_2_with_one_line(plugin, value, says, tm
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "--threads" in lines[0] and says in lines[0]
     assert list(tmp_path.iterdir()) == []                         # nothing written
+
+
+def test_auto_platform_rule_and_its_reason_in_the_parameters(plugin):
+    # The rule involves no timing (so it holds idle and under load): Reference wherever the native kernels run, since
+    # they split their pairs over their own threads on either platform and the CPU platform only adds its fixed cost
+    # per evaluation; CPU for the custom forces. The reason is recorded with the run's parameters.
+    from omm_magnets.engine import EngineOptions, build_system, standard_terms
+    from omm_magnets.native.platforms import choose_platform
+    for n in (0, 20, 400, 4000, 10**5):
+        for threads in (None, 1, 2, 16):
+            native, custom = choose_platform(n, True, threads), choose_platform(n, False, threads)
+            assert native.platform == "Reference" and custom.platform == "CPU"
+            assert f"N = {n}" in native.reason and f"N = {n}" in custom.reason
+    assembly, _, _ = compressed_ring_assembly(16)
+    terms = standard_terms(assembly.radius, contact_stiffness=4.4e6)
+    auto = build_system(assembly, terms, EngineOptions(threads=2))
+    assert auto.options.platform == "Reference"
+    assert auto.parameters["platform_choice"].startswith("auto: Reference") and "2 thread" in auto.parameters[
+        "platform_choice"]
+    named = build_system(assembly, terms, EngineOptions("CPU"))
+    assert named.options.platform == "CPU" and "named" in named.parameters["platform_choice"]
+    custom = build_system(assembly, terms, EngineOptions(dipole_engine="custom"))
+    assert custom.options.platform == "CPU" and custom.parameters["platform_choice"].startswith("auto: CPU")
