@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 import openmm  # noqa: E402
 
 from omm_magnets import units  # noqa: E402
-from omm_magnets.engine import SphereAssembly, build_magnet_system  # noqa: E402
+from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, standard_terms  # noqa: E402
 from omm_magnets.native import fastest_platform, native_integrator_for_system  # noqa: E402
 
 RADIUS, REMANENCE, DENSITY, DT, PINCH = 3e-3, 1.195, 7500.0, 2e-6, 0.02
@@ -84,10 +84,12 @@ def pinched_ring(n, eps=PINCH):
 # ---- omm-magnets ---------------------------------------------------------------------------------------------
 
 class OmmRing:
-    def __init__(self, n, platform):
+    def __init__(self, n, platform, threads=None):
         centres, directions = pinched_ring(n)
         self.assembly = SphereAssembly.from_natural(centres, directions, RADIUS, REMANENCE, DENSITY)
-        self.msys = build_magnet_system(self.assembly, planar=True, dipole_engine="native")
+        # what build_magnet_system(planar=True, dipole_engine="native") builds, with the kernels' thread count
+        options = EngineOptions(platform, None, "native", threads, integrator="custom")
+        self.msys = build_system(self.assembly, standard_terms(RADIUS, planar=True), options)
         self.integrator = native_integrator_for_system(self.msys, DT)
         self.context = openmm.Context(self.msys.system, self.integrator, openmm.Platform.getPlatformByName(platform))
         self.msys.set_state(self.context)
@@ -162,8 +164,10 @@ class LammpsRing:
             thermo 0
             run 0
         """
-        for line in commands.strip().splitlines():
-            self.lmp.command(line.strip())
+        #: the input up to the first run: what an ``lmp`` executable under ``mpirun`` is given (:func:`lammps_mpi_rate`)
+        self.setup = [line.strip() for line in commands.strip().splitlines()]
+        for line in self.setup:
+            self.lmp.command(line)
         self.qqr2e = self.lmp.extract_global("qqr2e")
 
     def step(self, k):
@@ -182,6 +186,34 @@ class LammpsRing:
         pe = self.lmp.get_thermo("pe")
         v, w = self._atoms("v")[:, :3], self._atoms("omega")[:, :3]
         return pe + 0.5 * self.mass * np.sum(v ** 2) + 0.5 * 0.4 * self.mass * RADIUS ** 2 * np.sum(w ** 2)
+
+
+def lammps_mpi_rate(ring, steps, processes, workdir):
+    """Steps/s of the LAMMPS loop (its own "Loop time", wall) for ``ring``'s input run by the ``lmp`` executable under
+    ``mpirun -np processes`` (mpich's, beside this Python), or None where either is missing or the run fails."""
+    import re
+    import shutil
+    import subprocess
+
+    bindir = Path(sys.executable).resolve().parent
+    mpirun = shutil.which("mpirun", path=str(bindir)) or shutil.which("mpirun")
+    lmp = shutil.which("lmp", path=str(bindir)) or shutil.which("lmp")
+    if not (mpirun and lmp):
+        return None
+    script = Path(workdir) / f"ring_{ring.n}.in"
+    script.write_text("\n".join(ring.setup + [f"run {int(steps)} pre no post no"]) + "\n")
+    log = Path(workdir) / f"ring_{ring.n}_np{processes}.log"
+    try:
+        subprocess.run([mpirun, "-np", str(processes), lmp, "-in", str(script), "-log", str(log), "-screen", "none",
+                        "-nocite"], check=True, capture_output=True, timeout=600,
+                       env=dict(os.environ, OMP_NUM_THREADS="1"))
+    except (subprocess.SubprocessError, OSError):
+        return None
+    loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", log.read_text())
+    if not loops or int(loops[-1][1]) != processes:
+        return None
+    seconds, _, done = loops[-1]
+    return int(done) / float(seconds)
 
 
 # ---- measurement ---------------------------------------------------------------------------------------------
