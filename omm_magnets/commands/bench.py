@@ -4,8 +4,10 @@ The ring of N touching spheres (a = 3 mm, B = 1.195 T, rho = 7500 kg/m^3, pinche
 unless ``--contact-stiffness``, in the plane) is built with the engine options given, stepped ``--warmup`` steps,
 then timed over ``--steps`` steps (best of ``--repeats``, wall clock). ``steps_per_s`` and ``pairs_per_s``
 (``N (N - 1) / 2`` dipole pairs per step) are reported with the platform (and why ``auto`` chose it), the threads,
-integrator and kernels the options resolved to (``--threads``: threads of the native kernels, default every core). Absolute rates drift with the machine's load: compare codes within one run
-(``benchmarks/lammps_ring_benchmark.py`` times LAMMPS beside it).
+integrator and kernels the options resolved to (``--threads``: threads of the native kernels, default every
+core). Absolute rates drift with the machine's load: compare codes within one run
+(``benchmarks/lammps_ring_benchmark.py`` times LAMMPS beside it, ``benchmarks/native_threads_benchmark.py`` the
+thread counts).
 """
 from __future__ import annotations
 

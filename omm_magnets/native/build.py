@@ -1,7 +1,7 @@
 """Compile the native OpenMM plugin on first use and keep it in a per-user cache.
 
-The shared library is built from the C++ sources shipped in this package (``omm_magnets/native/*.cpp`` and ``*.h``) against the
-headers and ``libOpenMM.so`` of the installed ``openmm`` wheel (``OpenMM.libs/include`` and ``OpenMM.libs/lib``),
+The shared library is built from the C++ sources shipped in this package (``omm_magnets/native/*.cpp``, with the
+headers ``*.h`` they include) against the headers and ``libOpenMM.so`` of the installed ``openmm`` wheel (``OpenMM.libs/include`` and ``OpenMM.libs/lib``),
 with the C++ compiler ``$CXX`` (default ``g++``). The library lands in ``$OMM_MAGNETS_CACHE`` (default
 ``~/.cache/omm-magnets``) under ``native/<key>/``, where the key hashes the sources, the OpenMM version and build,
 the compiler's version and the flags: a changed source or a new OpenMM builds a fresh library, an unchanged one is
