@@ -17,6 +17,7 @@ the engine needs no edit. Every value is SI; conversion to OpenMM's internal uni
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from typing import Callable, ClassVar
@@ -40,11 +41,13 @@ DISSIPATION_GROUP = 31
 
 @dataclass(frozen=True)
 class TermContext:
-    """What a term needs to build its forces: the assembly (SI), the engine variant, the clamped spheres."""
+    """What a term needs to build its forces: the assembly (SI), the engine variant, the clamped spheres, and the
+    threads of the native kernels (None: every core)."""
 
     assembly: SphereAssembly
     native: bool
     clamped: tuple
+    threads: int | None = None
 
     @property
     def n(self) -> int:
@@ -163,7 +166,8 @@ class Dipoles(ForceTerm):
 
     def specifications(self, context):
         prefactor = units.energy_to_omm(context.assembly.units.dipole_prefactor) / units.OMM_LENGTH**3
-        return [ForceSpecification(forces.dipole_force, (context.n, prefactor), native_dipole_force)]
+        native = functools.partial(native_dipole_force, threads=context.threads)
+        return [ForceSpecification(forces.dipole_force, (context.n, prefactor), native)]
 
     def parameters(self):
         return {"term": self.name}
@@ -193,7 +197,8 @@ class HertzContact(HertzStiffness, ForceTerm):
     def specifications(self, context):
         arguments = (context.n, context.diameter_omm, self.stiffness_omm(context), context.clamped,
                      units.length_to_omm(self.offset))
-        return [ForceSpecification(forces.hertz_contact_force, arguments, native_contact_force)]
+        return [ForceSpecification(forces.hertz_contact_force, arguments, 
+                                  functools.partial(native_contact_force, threads=context.threads))]
 
 
 @dataclass(frozen=True)

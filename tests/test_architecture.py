@@ -24,7 +24,7 @@ LAYERS = [
                 "omm_magnets.theory.ring_modes", "omm_magnets.theory.buckling", "omm_magnets.theory.elastica",
                 "omm_magnets.theory.chain_statics"]),
     ("forces", ["omm_magnets.forces", "omm_magnets.granular", "omm_magnets.native", "omm_magnets.native.build",
-                "omm_magnets.native.integrator", "omm_magnets.terms"]),
+                "omm_magnets.native.integrator", "omm_magnets.native.platforms", "omm_magnets.terms"]),
     ("integrators", ["omm_magnets.integrators"]),
     ("engine", ["omm_magnets.engine", "omm_magnets.precision", "omm_magnets.stability",
                 "omm_magnets.stability.rules", "omm_magnets.stability.diagnosis", "omm_magnets.stability.trials"]),

@@ -98,14 +98,16 @@ def test_non_unit_orientation_vectors_match_custom_force(plugin, random_configur
     assert_same_as_custom(centres, directions, prefactor=0.3)
 
 
-def test_multithreaded_sizes_match_custom_force(plugin, random_configuration):
-    # 130 spheres = 8385 pairs: above the kernel's one-thread threshold (4000 pairs), so the rows are split.
+@pytest.mark.parametrize("platform", ["CPU", "Reference"])
+def test_multithreaded_sizes_match_custom_force(plugin, random_configuration, platform):
+    # 130 spheres = 8385 pairs: above the kernel's one-thread threshold (2000 pairs), so the rows are split over the
+    # kernel's own threads on either platform.
     centres, directions = native_configuration(random_configuration, 130, seed=11)
     assert_same_as_custom(centres, directions, prefactor=4 * np.pi / 9)
-    for threads in ("1", "2", "3"):
-        _, reference = evaluate(forces.dipole_force(130, 1.0), np.vstack([centres, directions]))
-        _, split = evaluate(native_dipole_force(130, 1.0), np.vstack([centres, directions]),
-                            properties={"Threads": threads})
+    _, reference = evaluate(forces.dipole_force(130, 1.0), np.vstack([centres, directions]))
+    for threads in (1, 2, 3):
+        _, split = evaluate(native_dipole_force(130, 1.0, threads=threads), np.vstack([centres, directions]),
+                            platform)
         assert relative_error(split, reference) <= ROUND_OFF
 
 
@@ -300,12 +302,14 @@ def test_contact_random_overlaps_match_custom_force(plugin, platform, n, seed):
     assert_contact_same_as_custom(positions, n, 2.0, 3.7, clamped, offset=0.05, platform=platform)
 
 
-@pytest.mark.parametrize("threads", ["1", "2", "3"])
-def test_contact_threaded_cell_search_matches_custom_force(plugin, threads):
-    # threads_above=0 sends 200 spheres through the threaded cell search (the default starts above 4096).
+@pytest.mark.parametrize("threads", [1, 2, 3])
+@pytest.mark.parametrize("all_pairs_below", [0, 10**9])
+def test_contact_threaded_search_matches_custom_force(plugin, threads, all_pairs_below):
+    # threads_above=0 sends 200 spheres through the threaded search (the default starts above 300): the cell list
+    # (all_pairs_below=0) or the all-pairs rows (all_pairs_below=10**9).
     positions, clamped = overlapping_configuration(200, seed=4)
-    assert_contact_same_as_custom(positions, 200, 2.0, 1.3, clamped, properties={"Threads": threads},
-                                  threads_above=0)
+    assert_contact_same_as_custom(positions, 200, 2.0, 1.3, clamped, threads_above=0, threads=threads,
+                                  all_pairs_below=all_pairs_below)
 
 
 def test_contact_all_pairs_and_cell_list_agree(plugin):
@@ -439,3 +443,146 @@ def test_dynamics_with_both_native_forces_same_trajectory(plugin):
     assert relative_error(x_native, x_custom) <= 1e-10    # round-off grown over 100 steps stays far below 1e-10
     assert relative_error(v_native[:16], v_custom[:16]) <= 1e-10
     assert relative_error(v_native[16:32], v_custom[16:32]) <= 1e-10
+
+
+# ---- threads of the native kernels (issue 21) ----------------------------------------------------------------
+#
+# A thread count only changes how the pair terms are grouped into partial sums (each pair's terms are computed by
+# the same code whatever the count): results for 1, 2, 3 threads differ by the reordering of a double-precision sum,
+# a few ulps of the largest partial sum per force component, hence ROUND_OFF; for a given count the rows each thread
+# owns and the order its buffers are added in are fixed, so two evaluations must agree to the bit.
+
+def _evaluate_twice(make_force, positions, platform):
+    """Energy and forces from two evaluations in one context and one in a fresh context."""
+    results = []
+    for _ in range(2):
+        system = openmm.System()
+        for _ in range(len(positions)):
+            system.addParticle(1.0)
+        system.addForce(make_force())
+        context = openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName(platform))
+        context.setPositions(positions)
+        for _ in range(2 if not results else 1):
+            state = context.getState(getEnergy=True, getForces=True)
+            results.append((state.getPotentialEnergy()._value, state.getForces(asNumpy=True)._value))
+    return results
+
+
+def assert_thread_counts_agree(make_force, positions, platform, n_centres):
+    by_count = {}
+    for threads in (1, 2, 3):
+        runs = _evaluate_twice(lambda: make_force(threads), positions, platform)
+        for energy, force in runs[1:]:
+            assert energy == runs[0][0] and np.array_equal(force, runs[0][1])    # bit for bit, run to run
+        by_count[threads] = runs[0]
+    e_one, f_one = by_count[1]
+    for threads in (2, 3):
+        energy, force = by_count[threads]
+        assert abs(energy - e_one) <= ROUND_OFF * abs(e_one)
+        assert relative_error(force[:n_centres], f_one[:n_centres]) <= ROUND_OFF
+    return by_count
+
+
+@pytest.mark.parametrize("platform", ["Reference", "CPU"])
+def test_dipole_thread_counts_agree_and_repeat_bit_for_bit(plugin, random_configuration, platform):
+    # 130 spheres = 8385 pairs, above the kernel's one-thread threshold (2000 pairs): every count splits the rows.
+    centres, directions = native_configuration(random_configuration, 130, seed=12)
+    positions = np.vstack([centres, directions])
+    by_count = assert_thread_counts_agree(lambda t: native_dipole_force(130, 0.7, threads=t), positions, platform,
+                                          2 * 130)
+    assert np.max(np.abs(by_count[1][1])) > 0                    # a real force field, not zeros compared
+
+
+@pytest.mark.parametrize("all_pairs_below", [0, 10**9])
+def test_contact_thread_counts_agree_and_repeat_bit_for_bit(plugin, all_pairs_below):
+    # threads_above=0: 200 spheres through the threaded cell search (all_pairs_below=0) or the threaded rows.
+    positions, clamped = overlapping_configuration(200, seed=6)
+    make = lambda t: native_contact_force(200, 2.0, 1.3, clamped, threads=t, threads_above=0,  # noqa: E731
+                                          all_pairs_below=all_pairs_below)
+    by_count = assert_thread_counts_agree(make, positions, "Reference", 200)
+    assert by_count[1][0] > 0                                     # overlaps present
+
+
+def test_trajectory_with_one_two_three_threads(plugin):
+    # The native integrator over a loaded 72-sphere ring (2556 dipole pairs: threaded) for 100 steps on Reference:
+    # the counts agree to grown round-off (far below 1e-10 of the positions in 100 steps, as the custom/native
+    # comparisons above) and each count reproduces itself bit for bit.
+    from omm_magnets.engine import EngineOptions, build_system, create_simulation
+    from omm_magnets.terms import Dipoles, HertzContact
+    assembly, centres, directions = compressed_ring_assembly(72)
+    terms = [Dipoles(), HertzContact(4.4e6, CONTACT_OFFSET)]
+    finals = {}
+    for threads in (1, 2, 3, 2):
+        msys = build_system(assembly, terms, EngineOptions("Reference", threads=threads, integrator="native"))
+        assert msys.parameters["threads"] == threads
+        context = create_simulation(msys, 2e-6).context
+        context.getIntegrator().step(100)
+        state = context.getState(getPositions=True, getVelocities=True)
+        final = np.hstack([state.getPositions(asNumpy=True)._value, state.getVelocities(asNumpy=True)._value])
+        if threads in finals:
+            assert np.array_equal(final, finals[threads])         # the second run with 2 threads: to the bit
+        finals[threads] = final
+    start = np.vstack([centres * 3.0, directions])
+    assert np.max(np.abs(finals[1][:, :3] - start)) > 1e-6       # a real motion
+    for threads in (2, 3):
+        assert relative_error(finals[threads][:, :3], finals[1][:, :3]) <= 1e-10
+        assert relative_error(finals[threads][:72, 3:], finals[1][:72, 3:]) <= 1e-10
+
+
+def test_threads_option_is_validated_and_defaults_to_every_core(plugin):
+    from omm_magnets.engine import EngineOptions, build_system
+    from omm_magnets.terms import Dipoles, HertzContact
+    from omm_magnets.native.platforms import MAX_THREADS, available_cores
+    for bad in (0, -1, MAX_THREADS + 1, 2.0, True, "2"):
+        with pytest.raises(InputError, match="threads"):
+            EngineOptions(threads=bad)
+    for bad in (0, -1, 2.0, True, "2"):                           # the kernels take any count >= 1
+        with pytest.raises(InputError, match="threads"):
+            native_dipole_force(4, 1.0, threads=bad)
+        with pytest.raises(InputError, match="threads"):
+            native_contact_force(4, 2.0, 1.0, threads=bad)
+    assembly, _, _ = compressed_ring_assembly(16)
+    terms = [Dipoles(), HertzContact(4.4e6)]
+    default = build_system(assembly, terms, EngineOptions("Reference"))
+    assert default.parameters["threads"] == available_cores()
+    # None reaches the kernels as 0, "every core the process may run on", counted by the kernel itself
+    xml = {f.getName(): openmm.XmlSerializer.serialize(f) for f in default.system.getForces()}
+    assert 'threads="0"' in xml["dipole"] and 'threads="0"' in xml["contact"]
+    two = build_system(assembly, terms, EngineOptions("Reference", threads=2))
+    xml = {f.getName(): openmm.XmlSerializer.serialize(f) for f in two.system.getForces()}
+    assert two.parameters["threads"] == 2 and 'threads="2"' in xml["dipole"] and 'threads="2"' in xml["contact"]
+
+
+@pytest.mark.parametrize("value,says", [("0", "must be >= 1 and <= 1024"), ("1025", "must be >= 1 and <= 1024"),
+                                        ("two", "must be an integer")])
+def test_threads_flag_out_of_range_exits_2_with_one_line(plugin, value, says, tmp_path):
+    result = subprocess.run([sys.executable, "-m", "omm_magnets.cli", "bench", "ring", "--n", "20", "--steps", "10",
+                             "--threads", value], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert result.returncode == 2 and result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--threads" in lines[0] and says in lines[0]
+    assert list(tmp_path.iterdir()) == []                         # nothing written
+
+
+def test_auto_platform_rule_and_its_reason_in_the_parameters(plugin):
+    # The rule involves no timing (so it holds idle and under load): Reference wherever the native kernels run, since
+    # they split their pairs over their own threads on either platform and the CPU platform only adds its fixed cost
+    # per evaluation; CPU for the custom forces. The reason is recorded with the run's parameters.
+    from omm_magnets.engine import EngineOptions, build_system
+    from omm_magnets.terms import Dipoles, HertzContact
+    from omm_magnets.native.platforms import choose_platform
+    for n in (0, 20, 400, 4000, 10**5):
+        for threads in (None, 1, 2, 16):
+            native, custom = choose_platform(n, True, threads), choose_platform(n, False, threads)
+            assert native.platform == "Reference" and custom.platform == "CPU"
+            assert f"N = {n}" in native.reason and f"N = {n}" in custom.reason
+    assembly, _, _ = compressed_ring_assembly(16)
+    terms = [Dipoles(), HertzContact(4.4e6)]
+    auto = build_system(assembly, terms, EngineOptions(threads=2))
+    assert auto.options.platform == "Reference"
+    assert auto.parameters["platform_choice"].startswith("auto: Reference") and "2 thread" in auto.parameters[
+        "platform_choice"]
+    named = build_system(assembly, terms, EngineOptions("CPU"))
+    assert named.options.platform == "CPU" and "named" in named.parameters["platform_choice"]
+    custom = build_system(assembly, terms, EngineOptions(dipole_engine="custom"))
+    assert custom.options.platform == "CPU" and custom.parameters["platform_choice"].startswith("auto: CPU")

@@ -64,19 +64,13 @@ import openmm
 
 from omm_magnets.errors import require
 from omm_magnets.native import load_plugin
+from omm_magnets.native.platforms import fastest_platform  # noqa: F401  (re-exported: the engine's 'auto' rule)
 
 __all__ = ["INTEGRATOR_TYPE", "TableFriction", "ContactDamping", "PairFriction", "PairDamping", "TableDamping",
-           "RollingResistance", "Dissipation", "native_rigid_dipole_integrator", "integrator_xml", "fastest_platform", "REFERENCE_BELOW",
+           "RollingResistance", "Dissipation", "native_rigid_dipole_integrator", "integrator_xml", "fastest_platform",
            "ring_neighbour_constraints"]
 
 INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
-
-#: Below this many spheres the Reference platform runs the native forces and integrator faster than the CPU platform:
-#: the CPU platform costs ~70-90 us of fixed overhead per force evaluation, which its second thread (dipole pairs
-#: split over the pool) repays only from a few hundred spheres on. Measured on the 2-core development machine
-#: (docs/native_integrator.md, wall clock): Reference 4-11x faster at N = 20-40, 1.5-2x at N = 100-200, the two
-#: within +-20 % at N = 300-400 (the leader changing with the machine's load), the CPU platform 2.1x at N = 1000.
-REFERENCE_BELOW = 300
 
 
 @dataclass(frozen=True)
@@ -432,15 +426,3 @@ def ring_neighbour_constraints(n_spheres, distance):
     return [(i, (i + 1) % n_spheres, float(distance)) for i in range(n_spheres)]
 
 
-def fastest_platform(n_spheres: int, threads: int | None = None) -> str:
-    """The faster platform, "Reference" or "CPU", for the native forces and integrator with ``n_spheres`` spheres.
-
-    "Reference" below :data:`REFERENCE_BELOW` spheres, else "CPU" (its fixed cost per force evaluation pays only at
-    large N, through its threads); with a single thread (``threads=1``, or a one-core machine) the CPU platform
-    never pays and the answer is always "Reference". For 'auto' platform choice in the engine.
-    """
-    import os
-
-    require(isinstance(n_spheres, numbers.Integral) and n_spheres >= 0, "n_spheres", "an integer >= 0", n_spheres)
-    threads = (os.cpu_count() or 1) if threads is None else threads
-    return "Reference" if n_spheres < REFERENCE_BELOW or threads < 2 else "CPU"
