@@ -250,7 +250,7 @@ class Table(HertzStiffness, ForceTerm):
 
 
 @dataclass(frozen=True)
-class TableFriction(ForceTerm):
+class TableFriction(HertzStiffness, ForceTerm):
     """Coulomb friction ``mu`` at each sphere's table contact, an exact stick-slip impulse per step
     (:func:`omm_magnets.forces.table_friction_dissipation`); ``stiffness`` must equal the :class:`Table`'s."""
 
@@ -258,29 +258,27 @@ class TableFriction(ForceTerm):
     stiffness: float | None = None
     name: ClassVar[str] = "table_friction"
     kind: ClassVar[str] = "dissipative"
+    stiffness_parameter: ClassVar[str] = "table.stiffness"
+    default_stiffness: ClassVar[Callable] = staticmethod(default_table_stiffness)
 
     def __post_init__(self):
         non_negative("table.friction", self.friction)
-        if self.stiffness is not None:
-            positive("table.stiffness", self.stiffness, "N/m^1.5")
+        self._check_stiffness()
 
     def forces(self, context):
-        k = units.hertz_stiffness_to_omm(
-            self.stiffness if self.stiffness is not None else default_table_stiffness(context.radius))
-        return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius), k, self.friction,
-                                                  context.mass_omm, context.clamped)]
+        return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius),
+                                                  self.stiffness_omm(context), self.friction, context.mass_omm,
+                                                  context.clamped)]
 
     def native_dissipation(self, context):
         if self.friction == 0:
             return {}
-        k = units.hertz_stiffness_to_omm(
-            self.stiffness if self.stiffness is not None else default_table_stiffness(context.radius))
         return {"table_friction": native_integrator.TableFriction(
-            self.friction, k, units.length_to_omm(context.radius), context.mass_omm)}
+            self.friction, self.stiffness_omm(context), units.length_to_omm(context.radius), context.mass_omm)}
 
 
 @dataclass(frozen=True)
-class ContactDamping(ForceTerm):
+class ContactDamping(HertzStiffness, ForceTerm):
     """Normal damping at sphere-sphere contacts giving the coefficient of restitution ``restitution`` in (0, 1)
     for the Hertz law ``stiffness`` (N/m^1.5), ``offset`` (m): the damped Hertz (Tsuji) form of
     :func:`omm_magnets.forces.contact_damping_dissipation`."""
@@ -293,8 +291,7 @@ class ContactDamping(ForceTerm):
 
     def __post_init__(self):
         unit_interval("restitution", self.restitution, open_high=False)
-        if self.stiffness is not None:
-            positive("contact_stiffness", self.stiffness, "N/m^1.5")
+        self._check_stiffness()
         non_negative("contact_offset", self.offset, "m")
 
     def forces(self, context):
@@ -312,9 +309,8 @@ class ContactDamping(ForceTerm):
 
     def _coefficient(self, context) -> float:
         """``c = alpha(e) sqrt(m* k)``, internal units, reduced mass ``m* = m/2``."""
-        k = units.hertz_stiffness_to_omm(
-            self.stiffness if self.stiffness is not None else default_pair_stiffness(context.radius))
-        return damping_for_restitution(self.restitution) * math.sqrt(0.5 * context.mass_omm * k)
+        reduced_mass = 0.5 * context.mass_omm
+        return damping_for_restitution(self.restitution) * math.sqrt(reduced_mass * self.stiffness_omm(context))
 
 
 @dataclass(frozen=True)

@@ -364,16 +364,11 @@ class MagnetTrajectoryFile:
     @property
     def run_timing(self) -> dict | None:
         """The run's wall-clock timing (``wall_seconds``, ``steps``, ``steps_per_second``), if recorded."""
-        self._require_header()
-        attrs = self._handle.root._v_attrs
-        return json.loads(attrs[TIMING_ATTRIBUTE]) if TIMING_ATTRIBUTE in attrs._v_attrnames else None
+        return self._read_record(TIMING_ATTRIBUTE)
 
     def write_run_timing(self, timing: dict) -> None:
         """Record the run's timing (JSON-serialisable dict) beside the header."""
-        self._require_header()
-        self._require_mode(("w", "a"), "write to")
-        self._handle.root._v_attrs[TIMING_ATTRIBUTE] = _parameters_to_json(timing)
-        self._handle.flush()
+        self._write_record(TIMING_ATTRIBUTE, timing)
 
     @property
     def last_time(self) -> float | None:
@@ -385,15 +380,22 @@ class MagnetTrajectoryFile:
     @property
     def run_status(self) -> dict | None:
         """How the run ended (``status``: "complete", "stopped_early", "interrupted"; ``step``; ``message``)."""
-        self._require_header()
-        attrs = self._handle.root._v_attrs
-        return json.loads(attrs[STATUS_ATTRIBUTE]) if STATUS_ATTRIBUTE in attrs._v_attrnames else None
+        return self._read_record(STATUS_ATTRIBUTE)
 
     def write_run_status(self, status: dict) -> None:
         """Record how the run ended (JSON-serialisable dict) beside the header."""
+        self._write_record(STATUS_ATTRIBUTE, status)
+
+    def _read_record(self, attribute: str) -> dict | None:
+        """The JSON record stored beside the header under ``attribute`` (timing, status), or None."""
+        self._require_header()
+        attrs = self._handle.root._v_attrs
+        return json.loads(attrs[attribute]) if attribute in attrs._v_attrnames else None
+
+    def _write_record(self, attribute: str, record: dict) -> None:
         self._require_header()
         self._require_mode(("w", "a"), "write to")
-        self._handle.root._v_attrs[STATUS_ATTRIBUTE] = _parameters_to_json(status)
+        self._handle.root._v_attrs[attribute] = _parameters_to_json(record)
         self._handle.flush()
 
     def _frame_nodes(self) -> list:
