@@ -200,7 +200,7 @@ class HertzContact(HertzStiffness, ForceTerm):
 class Gravity(ForceTerm):
     """Uniform gravity along -z on every free centre: ``U = m g z``. ``acceleration`` in m/s^2 (>= 0)."""
 
-    acceleration: float = 9.81
+    acceleration: float = units.DEFAULT_GRAVITY
     name: ClassVar[str] = "gravity"
     group: ClassVar[int] = 2
 

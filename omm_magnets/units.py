@@ -33,6 +33,11 @@ MU0 = constants.mu_0
 STANDARD_GRAVITY = constants.g
 #: NdFeB density used when none is given, kg / m^3 (the paper gives none).
 DEFAULT_DENSITY = 7500.0
+#: Remanence of the paper's N42 spheres, T: every scene's default.
+DEFAULT_REMANENCE = 1.195
+#: The scenes' gravitational acceleration, m / s^2 (9.81 as the paper rounds it; :data:`STANDARD_GRAVITY` is
+#: CODATA's 9.80665, used where a formula asks for standard gravity).
+DEFAULT_GRAVITY = 9.81
 #: Reference NdFeB elastic constants (sintered N42): Young's modulus, Pa, and Poisson ratio.
 NDFEB_YOUNG_MODULUS = 160e9
 NDFEB_POISSON_RATIO = 0.24

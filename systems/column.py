@@ -23,13 +23,11 @@ from omm_magnets.systems.scene import Scene
 from omm_magnets.terms import Clamp, Dipoles, Drag, Gravity, HertzContact
 from omm_magnets.theory.buckling import critical_g
 from omm_magnets.theory.constants import PAPER_PREFACTOR
-from omm_magnets.units import DEFAULT_DENSITY, SphereUnits, hertz_stiffness
+from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_GRAVITY, DEFAULT_REMANENCE, hertz_stiffness
 from omm_magnets.validation import integer_at_least, non_negative, positive
 
-#: SI defaults: the paper's 6 mm spheres of 1.195 T (N42) and the documented NdFeB density.
+#: The column's radius, m (5 mm spheres; remanence, density and gravity: the defaults of omm_magnets.units).
 DEFAULT_RADIUS = 2.5e-3
-DEFAULT_REMANENCE = 1.195
-DEFAULT_GRAVITY = 9.81
 
 
 #: The dynamic scenes soften the NdFeB contact by this factor (allows dt = 2e-5 s; the offset keeps spacing 2a).
@@ -83,10 +81,6 @@ class MagneticColumn(Scene):
         object.__setattr__(self, "contact_stiffness", positive("contact_stiffness", stiffness, "N/m^1.5"))
         object.__setattr__(self, "drag", non_negative("drag", self.drag, "1/s"))
         object.__setattr__(self, "tilt", non_negative("tilt", self.tilt, "rad"))
-
-    @property
-    def units(self) -> SphereUnits:
-        return SphereUnits(self.radius, self.remanence, self.density)
 
     def terms(self) -> list:
         """Dipoles, the softened Hertz contact shifted by the static overlap, gravity, drag; the clamp."""

@@ -68,13 +68,12 @@ from omm_magnets.theory.chain_statics import (DEFAULT_PERTURBATION, DEFAULT_STEP
 from omm_magnets.theory.constants import K_EFF_NATURAL
 from omm_magnets.theory.elastica import EULER_CLAMPED, MAX_COMPRESSION, clamped_elastica
 from omm_magnets.theory.energetics import ftilde
-from omm_magnets.units import DEFAULT_DENSITY, SphereUnits
+from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_REMANENCE
 from omm_magnets.validation import integer_at_least, positive
 
 #: Figure 1 of the paper: 25 spheres of diameter 6 mm, B = 1.195 T, four end shortenings dL / (2 a N).
 DEFAULT_N = 25
 DEFAULT_RADIUS = 3e-3
-DEFAULT_REMANENCE = 1.195
 PAPER_COMPRESSIONS = (0.19, 0.56, 0.68, 0.80)
 # ------------------------------------------------------------------------------------------------ the scene
 @functools.lru_cache(maxsize=16)
@@ -142,10 +141,6 @@ class ConfinementScene(Scene):
     def max_compression(self) -> float:
         """Largest allowed ``dL / 2aN``: the elastica's range (0.9) and the clamped spheres' contact."""
         return min(MAX_COMPRESSION, (self.n - 2.0) / self.n)
-
-    @property
-    def units(self) -> SphereUnits:
-        return SphereUnits(self.radius, self.remanence, self.density)
 
     @property
     def length(self) -> float:

@@ -47,13 +47,12 @@ from omm_magnets.systems.scene import Scene
 from omm_magnets.terms import Dipoles, Drag, HertzContact, PlanarMotion
 from omm_magnets.theory.ring_modes import ring_normal_modes
 from omm_magnets.validation import integer_at_least, non_negative, one_of, positive
-from omm_magnets.units import DEFAULT_DENSITY, SphereUnits, hertz_stiffness, natural_contact_stiffness
+from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_REMANENCE, hertz_stiffness, natural_contact_stiffness
 from omm_magnets.systems.geometry import ring_of_spheres
 from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
 
 #: SI defaults: 6 mm spheres of N42 (the paper's figure 6 uses several sizes), documented NdFeB density.
 DEFAULT_RADIUS = 3e-3
-DEFAULT_REMANENCE = 1.195
 DEFAULT_AMPLITUDE = 0.05
 SHAPES = ("mode", "inextensible")
 #: Smallest ring with an n = 2 bending mode (a triangle of touching spheres is rigid).
@@ -149,10 +148,6 @@ class RingScene(Scene):
         object.__setattr__(self, "damping", non_negative("damping", self.damping, "1/s"))
         one_of("shape", self.shape, SHAPES)
         object.__setattr__(self, "contact_offset", self._offset(self.contact_offset))
-
-    @property
-    def units(self) -> SphereUnits:
-        return SphereUnits(self.radius, self.remanence, self.density)
 
     # ---- contact --------------------------------------------------------------------------------------------
     @property

@@ -25,6 +25,7 @@ from typing import ClassVar
 from omm_magnets.engine import EngineOptions, MagnetSystem, build_system
 from omm_magnets.errors import InputError
 from omm_magnets.jsontypes import plain
+from omm_magnets.units import SphereUnits
 from omm_magnets.validation import positive
 
 #: Scene name -> class, filled as scene classes are defined.
@@ -61,6 +62,11 @@ class Scene:
         """Check ``radius`` (m), ``remanence`` (T) and ``density`` (kg/m^3) and store them as floats."""
         for name, unit in (("radius", "m"), ("remanence", "T"), ("density", "kg/m^3")):
             object.__setattr__(self, name, positive(name, getattr(self, name), unit))
+
+    @property
+    def units(self) -> SphereUnits:
+        """The material's scales (mass, natural time and force) of ``radius``, ``remanence``, ``density``."""
+        return SphereUnits(self.radius, self.remanence, self.density)
 
     def build(self, options: EngineOptions | None = None, metadata: dict | None = None,
               assembly=None) -> MagnetSystem:

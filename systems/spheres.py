@@ -10,7 +10,7 @@ from omm_magnets.assembly import SphereAssembly
 from omm_magnets.terms import (ContactDamping, Dipoles, Drag, Gravity, HertzContact, Table, TableFriction,
                                UniformField, default_table_stiffness)
 from omm_magnets.systems.scene import Scene
-from omm_magnets.units import DEFAULT_DENSITY
+from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_REMANENCE
 from omm_magnets.validation import positive, unit_interval
 
 
@@ -45,7 +45,7 @@ class SpheresScene(Scene):
     positions: tuple
     directions: tuple
     radius: float = 3e-3
-    remanence: float = 1.195
+    remanence: float = DEFAULT_REMANENCE
     density: float = DEFAULT_DENSITY
     velocities: tuple | None = None
     angular_velocities: tuple | None = None
