@@ -108,6 +108,48 @@ class OmmRing:
 
 # ---- LAMMPS --------------------------------------------------------------------------------------------------
 
+def write_hertz_table(path, label, stiffness, contact_distance, comment, inner=None, points=None):
+    """A LAMMPS pair table ``label`` of the Hertz law ``F = k delta^1.5`` on ``[inner d0, d0]`` (SI)."""
+    inner = TABLE_INNER if inner is None else inner
+    points = TABLE_POINTS if points is None else points
+    r = np.linspace(inner * contact_distance, contact_distance, points)
+    delta = contact_distance - r
+    with open(path, "w") as out:
+        out.write(f"# {comment} U = 0.4 k delta^2.5, F = k delta^1.5 (SI)\n\n{label}\n")
+        out.write(f"N {len(r)} R {float(r[0])!r} {float(r[-1])!r}\n\n")
+        for i, (ri, di) in enumerate(zip(r.tolist(), delta.tolist()), 1):
+            out.write(f"{i} {ri!r} {0.4 * stiffness * di ** 2.5!r} {stiffness * di ** 1.5!r}\n")
+
+
+def write_ring_data(path, x, moments, radius, density, extent):
+    """A LAMMPS data file of the planar ring: centres ``x`` (m), dipole moments (A m^2), hybrid sphere dipole."""
+    n = len(x)
+    with open(path, "w") as out:
+        out.write(f"ring of {n} magnets\n\n{n} atoms\n1 atom types\n\n"
+                  f"{-extent!r} {extent!r} xlo xhi\n{-extent!r} {extent!r} ylo yhi\n"
+                  f"{-radius!r} {radius!r} zlo zhi\n\nAtoms # hybrid sphere dipole\n\n")
+        for i in range(n):
+            mx, my, mz = moments[i].tolist()
+            # id type x y z diameter density q mux muy muz (density is overridden by "set mass" below)
+            out.write(f"{i + 1} 1 {float(x[i, 0])!r} {float(x[i, 1])!r} 0.0 {2 * radius!r} {density!r} 0.0 "
+                      f"{mx!r} {my!r} {mz!r}\n")
+
+
+def ring_commands(data, table, label, contact_distance, mass, radius, extent, dt, extra=(), points=None):
+    """The LAMMPS input of the planar ring: dipoles (every pair), the tabulated Hertz contact, nve/sphere, 2D."""
+    qqr2e = 8.9876e9                       # LAMMPS's Coulomb constant in "units si" (update.cpp)
+    cutoff = 2 * extent * 1.5              # beyond the ring: every pair
+    points = TABLE_POINTS if points is None else points
+    return ["units si", "dimension 2", "boundary f f p", "atom_style hybrid sphere dipole",
+            "atom_modify map array sort 0 0.0", f"read_data {data}", f"set atom * mass {mass!r}",
+            f"pair_style hybrid/overlay lj/cut/dipole/cut 1e-3 {cutoff!r} table linear {points}",
+            "pair_coeff * * lj/cut/dipole/cut 0.0 1e-3", f"pair_coeff * * table {table} {label} {contact_distance!r}",
+            f"dielectric {qqr2e / (units.MU0 / (4 * math.pi))!r}", f"neighbor {0.1 * radius!r} nsq",
+            "neigh_modify every 1 delay 0 check yes", "fix integrate all nve/sphere update dipole",
+            "fix plane all enforce2d", *extra, f"timestep {dt!r}", "thermo_style custom step pe", "thermo 0",
+            "run 0"]
+
+
 class LammpsRing:
     def __init__(self, n, workdir):
         from lammps import lammps
@@ -122,49 +164,12 @@ class LammpsRing:
         self.start = x
         extent = float(np.abs(x).max() + 10 * RADIUS)
         table = Path(workdir) / "hertz.table"
-        r = np.linspace(TABLE_INNER * d0, d0, TABLE_POINTS)
-        delta = d0 - r
-        with open(table, "w") as out:
-            out.write("# Hertz contact U = 0.4 k delta^2.5, F = k delta^1.5 (SI)\n\nHERTZ\n")
-            out.write(f"N {len(r)} R {float(r[0])!r} {float(r[-1])!r}\n\n")
-            for i, (ri, di) in enumerate(zip(r.tolist(), delta.tolist()), 1):
-                out.write(f"{i} {ri!r} {0.4 * k * di ** 2.5!r} {k * di ** 1.5!r}\n")
+        write_hertz_table(table, "HERTZ", k, d0, "Hertz contact")
         data = Path(workdir) / "ring.data"
-        with open(data, "w") as out:
-            out.write(f"ring of {n} magnets\n\n{n} atoms\n1 atom types\n\n"
-                      f"{-extent!r} {extent!r} xlo xhi\n{-extent!r} {extent!r} ylo yhi\n"
-                      f"{-RADIUS!r} {RADIUS!r} zlo zhi\n\nAtoms # hybrid sphere dipole\n\n")
-            for i in range(n):
-                mx, my, mz = (self.moment * directions[i]).tolist()
-                # id type x y z diameter density q mux muy muz (density is overridden by "set mass" below)
-                out.write(f"{i + 1} 1 {float(x[i, 0])!r} {float(x[i, 1])!r} 0.0 {2 * RADIUS!r} {DENSITY!r} 0.0 "
-                          f"{mx!r} {my!r} {mz!r}\n")
+        write_ring_data(data, x, self.moment * directions, RADIUS, DENSITY, extent)
         self.lmp = lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-        qqr2e = 8.9876e9                       # LAMMPS's Coulomb constant in "units si" (update.cpp)
-        cutoff = 2 * extent * 1.5              # beyond the ring: every pair
-        commands = f"""
-            units si
-            dimension 2
-            boundary f f p
-            atom_style hybrid sphere dipole
-            atom_modify map array sort 0 0.0
-            read_data {data}
-            set atom * mass {self.mass!r}
-            pair_style hybrid/overlay lj/cut/dipole/cut 1e-3 {cutoff!r} table linear {TABLE_POINTS}
-            pair_coeff * * lj/cut/dipole/cut 0.0 1e-3
-            pair_coeff * * table {table} HERTZ {d0!r}
-            dielectric {qqr2e / (units.MU0 / (4 * math.pi))!r}
-            neighbor {0.1 * RADIUS!r} nsq
-            neigh_modify every 1 delay 0 check yes
-            fix integrate all nve/sphere update dipole
-            fix plane all enforce2d
-            timestep {DT!r}
-            thermo_style custom step pe
-            thermo 0
-            run 0
-        """
-        for line in commands.strip().splitlines():
-            self.lmp.command(line.strip())
+        for line in ring_commands(data, table, "HERTZ", d0, self.mass, RADIUS, extent, DT):
+            self.lmp.command(line)
         self.qqr2e = self.lmp.extract_global("qqr2e")
 
     def step(self, k):

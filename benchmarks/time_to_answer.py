@@ -39,22 +39,11 @@ import math
 import os
 import platform as pyplatform
 import sys
-import sysconfig
 import tempfile
 import time
 from pathlib import Path
 
-
-def _ensure_mpi_library_path():
-    libdir = sysconfig.get_config_var("LIBDIR") or os.path.join(sys.prefix, "lib")
-    paths = [p for p in os.environ.get("LD_LIBRARY_PATH", "").split(":") if p]
-    if libdir not in paths and os.path.exists(os.path.join(libdir, "libmpi.so.12")):
-        env = dict(os.environ, LD_LIBRARY_PATH=":".join([libdir] + paths))
-        os.execve(sys.executable, [sys.executable] + sys.argv, env)
-
-
-_ensure_mpi_library_path()
-
+from lammps_ring_benchmark import ring_commands, write_hertz_table, write_ring_data  # noqa: E402  (sets the MPI path)
 import numpy as np  # noqa: E402
 import openmm  # noqa: E402
 
@@ -131,49 +120,13 @@ class LammpsRun:
         extent = float(np.abs(x).max() + 20 * a)
         table = Path(workdir) / f"soft_{n}.table"
         if not table.exists():
-            r = np.linspace(TABLE_INNER * d0, d0, TABLE_POINTS)
-            delta = d0 - r
-            with open(table, "w") as out:
-                out.write("# soft Hertz contact with offset, U = 0.4 k delta^2.5, F = k delta^1.5 (SI)\n\nSOFT\n")
-                out.write(f"N {len(r)} R {float(r[0])!r} {float(r[-1])!r}\n\n")
-                for i, (ri, di) in enumerate(zip(r.tolist(), delta.tolist()), 1):
-                    out.write(f"{i} {ri!r} {0.4 * k * di ** 2.5!r} {k * di ** 1.5!r}\n")
+            write_hertz_table(table, "SOFT", k, d0, "soft Hertz contact with offset,", TABLE_INNER, TABLE_POINTS)
         data = Path(workdir) / f"ring_{n}.data"
-        with open(data, "w") as out:
-            out.write(f"ring of {n} magnets\n\n{n} atoms\n1 atom types\n\n"
-                      f"{-extent!r} {extent!r} xlo xhi\n{-extent!r} {extent!r} ylo yhi\n"
-                      f"{-a!r} {a!r} zlo zhi\n\nAtoms # hybrid sphere dipole\n\n")
-            for i in range(n):
-                mx, my, mz = (float(sphere.dipole_moment) * directions[i]).tolist()
-                out.write(f"{i + 1} 1 {float(x[i, 0])!r} {float(x[i, 1])!r} 0.0 {2 * a!r} {float(sphere.density)!r} 0.0 "
-                          f"{mx!r} {my!r} {mz!r}\n")
+        write_ring_data(data, x, float(sphere.dipole_moment) * directions, a, float(sphere.density), extent)
         self.lmp = lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-        qqr2e = 8.9876e9
-        cutoff = 2 * extent * 1.5
-        commands = f"""
-            units si
-            dimension 2
-            boundary f f p
-            atom_style hybrid sphere dipole
-            atom_modify map array sort 0 0.0
-            read_data {data}
-            set atom * mass {float(sphere.mass)!r}
-            pair_style hybrid/overlay lj/cut/dipole/cut 1e-3 {cutoff!r} table linear {TABLE_POINTS}
-            pair_coeff * * lj/cut/dipole/cut 0.0 1e-3
-            pair_coeff * * table {table} SOFT {d0!r}
-            dielectric {qqr2e / (units.MU0 / (4 * math.pi))!r}
-            neighbor {0.1 * a!r} nsq
-            neigh_modify every 1 delay 0 check yes
-            fix integrate all nve/sphere update dipole
-            fix plane all enforce2d
-            thermo_modify lost ignore
-            timestep {dt!r}
-            thermo_style custom step pe
-            thermo 0
-            run 0
-        """
-        for line in commands.strip().splitlines():
-            self.lmp.command(line.strip())
+        for line in ring_commands(data, table, "SOFT", d0, float(sphere.mass), a, extent, dt,
+                                  extra=["thermo_modify lost ignore"], points=TABLE_POINTS):
+            self.lmp.command(line)
         self.platform = "LAMMPS serial"
         self.pe0 = self.lmp.get_thermo("pe")
 
