@@ -18,7 +18,7 @@ the engine needs no edit. Every value is SI; conversion to OpenMM's internal uni
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Callable, ClassVar
 
 import numpy as np
@@ -45,23 +45,18 @@ class TermContext:
     assembly: SphereAssembly
     native: bool
     clamped: tuple
+    #: Read from the assembly once: spheres, radius (m), sphere mass (g), diameter (mm).
+    n: int = field(init=False)
+    radius: float = field(init=False)
+    mass_omm: float = field(init=False)
+    diameter_omm: float = field(init=False)
 
-    @property
-    def n(self) -> int:
-        return self.assembly.n_spheres
-
-    @property
-    def radius(self) -> float:
-        return self.assembly.radius
-
-    @property
-    def mass_omm(self) -> float:
-        """Sphere mass, g."""
-        return units.mass_to_omm(self.assembly.units.mass)
-
-    @property
-    def diameter_omm(self) -> float:
-        return units.length_to_omm(2 * self.assembly.radius)
+    def __post_init__(self):
+        spheres = self.assembly
+        derived = {"n": spheres.n_spheres, "radius": spheres.radius, "mass_omm": units.mass_to_omm(spheres.units.mass),
+                   "diameter_omm": units.length_to_omm(2 * spheres.radius)}
+        for name, value in derived.items():
+            object.__setattr__(self, name, value)
 
 
 @dataclass(frozen=True)
