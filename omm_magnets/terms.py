@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Callable, ClassVar
 
 import numpy as np
@@ -48,23 +48,18 @@ class TermContext:
     native: bool
     clamped: tuple
     threads: int | None = None
+    #: Read from the assembly once: spheres, radius (m), sphere mass (g), diameter (mm).
+    n: int = field(init=False)
+    radius: float = field(init=False)
+    mass_omm: float = field(init=False)
+    diameter_omm: float = field(init=False)
 
-    @property
-    def n(self) -> int:
-        return self.assembly.n_spheres
-
-    @property
-    def radius(self) -> float:
-        return self.assembly.radius
-
-    @property
-    def mass_omm(self) -> float:
-        """Sphere mass, g."""
-        return units.mass_to_omm(self.assembly.units.mass)
-
-    @property
-    def diameter_omm(self) -> float:
-        return units.length_to_omm(2 * self.assembly.radius)
+    def __post_init__(self):
+        spheres = self.assembly
+        derived = {"n": spheres.n_spheres, "radius": spheres.radius, "mass_omm": units.mass_to_omm(spheres.units.mass),
+                   "diameter_omm": units.length_to_omm(2 * spheres.radius)}
+        for name, value in derived.items():
+            object.__setattr__(self, name, value)
 
 
 @dataclass(frozen=True)
@@ -205,7 +200,7 @@ class HertzContact(HertzStiffness, ForceTerm):
 class Gravity(ForceTerm):
     """Uniform gravity along -z on every free centre: ``U = m g z``. ``acceleration`` in m/s^2 (>= 0)."""
 
-    acceleration: float = 9.81
+    acceleration: float = units.DEFAULT_GRAVITY
     name: ClassVar[str] = "gravity"
     group: ClassVar[int] = 2
 
@@ -255,7 +250,7 @@ class Table(HertzStiffness, ForceTerm):
 
 
 @dataclass(frozen=True)
-class TableFriction(ForceTerm):
+class TableFriction(HertzStiffness, ForceTerm):
     """Coulomb friction ``mu`` at each sphere's table contact, an exact stick-slip impulse per step
     (:func:`omm_magnets.forces.table_friction_dissipation`); ``stiffness`` must equal the :class:`Table`'s."""
 
@@ -263,29 +258,27 @@ class TableFriction(ForceTerm):
     stiffness: float | None = None
     name: ClassVar[str] = "table_friction"
     kind: ClassVar[str] = "dissipative"
+    stiffness_parameter: ClassVar[str] = "table.stiffness"
+    default_stiffness: ClassVar[Callable] = staticmethod(default_table_stiffness)
 
     def __post_init__(self):
         non_negative("table.friction", self.friction)
-        if self.stiffness is not None:
-            positive("table.stiffness", self.stiffness, "N/m^1.5")
+        self._check_stiffness()
 
     def forces(self, context):
-        k = units.hertz_stiffness_to_omm(
-            self.stiffness if self.stiffness is not None else default_table_stiffness(context.radius))
-        return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius), k, self.friction,
-                                                  context.mass_omm, context.clamped)]
+        return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius),
+                                                  self.stiffness_omm(context), self.friction, context.mass_omm,
+                                                  context.clamped)]
 
     def native_dissipation(self, context):
         if self.friction == 0:
             return {}
-        k = units.hertz_stiffness_to_omm(
-            self.stiffness if self.stiffness is not None else default_table_stiffness(context.radius))
         return {"table_friction": native_integrator.TableFriction(
-            self.friction, k, units.length_to_omm(context.radius), context.mass_omm)}
+            self.friction, self.stiffness_omm(context), units.length_to_omm(context.radius), context.mass_omm)}
 
 
 @dataclass(frozen=True)
-class ContactDamping(ForceTerm):
+class ContactDamping(HertzStiffness, ForceTerm):
     """Normal damping at sphere-sphere contacts giving the coefficient of restitution ``restitution`` in (0, 1)
     for the Hertz law ``stiffness`` (N/m^1.5), ``offset`` (m): the damped Hertz (Tsuji) form of
     :func:`omm_magnets.forces.contact_damping_dissipation`."""
@@ -298,8 +291,7 @@ class ContactDamping(ForceTerm):
 
     def __post_init__(self):
         unit_interval("restitution", self.restitution, open_high=False)
-        if self.stiffness is not None:
-            positive("contact_stiffness", self.stiffness, "N/m^1.5")
+        self._check_stiffness()
         non_negative("contact_offset", self.offset, "m")
 
     def forces(self, context):
@@ -317,9 +309,8 @@ class ContactDamping(ForceTerm):
 
     def _coefficient(self, context) -> float:
         """``c = alpha(e) sqrt(m* k)``, internal units, reduced mass ``m* = m/2``."""
-        k = units.hertz_stiffness_to_omm(
-            self.stiffness if self.stiffness is not None else default_pair_stiffness(context.radius))
-        return damping_for_restitution(self.restitution) * math.sqrt(0.5 * context.mass_omm * k)
+        reduced_mass = 0.5 * context.mass_omm
+        return damping_for_restitution(self.restitution) * math.sqrt(reduced_mass * self.stiffness_omm(context))
 
 
 @dataclass(frozen=True)
