@@ -22,7 +22,7 @@ from matplotlib.patches import Patch
 from omm_magnets.errors import InputError
 from omm_magnets.trajectory import MagnetTrajectory, MagnetTrajectoryFile
 
-__all__ = ["animate_trajectory", "snapshot_figure", "plane_axes"]
+__all__ = ["animate_trajectory", "snapshot_figure", "plane_axes", "frame_title"]
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
 _MM = 1e3  # m -> mm for display
@@ -134,7 +134,8 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
     arrow_length : float
         Dipole arrow length for an in-plane dipole, in sphere radii.
     title : str, optional
-        Title prefix; the frame's time in s follows it.
+        Title prefix naming what is shown (not N: the sphere count and the frame's time in s follow it,
+        :func:`frame_title`).
 
     Returns
     -------
@@ -167,10 +168,15 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
             spheres = _SpheresArtist(ax, stage, axes, stage_frames[0], arrow_length=arrow_length)
             for frame in stage_frames:
                 spheres.update(frame)
-                text.set_text(f"{label}   N = {stage.n_spheres}   t = {stage.time[frame]:.4f} s")
+                text.set_text(frame_title(label, stage.n_spheres, stage.time[frame]))
                 writer.grab_frame()
             spheres.remove()
     return out_path
+
+
+def frame_title(label: str, n_spheres: int, time: float) -> str:
+    """An animation frame's title: the caller's label (what is shown, without N), the sphere count, the time (s)."""
+    return f"{label}   N = {n_spheres}   t = {time:.4f} s"
 
 
 def _style_axes(ax, plane: str, xlim, ylim) -> None:

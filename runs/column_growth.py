@@ -7,9 +7,15 @@ then evolves for ``--time-per-sphere``; it has buckled when the top centre has m
 ``--buckled-deflection`` radii. The reported N is compared with the exact linear-stability threshold
 (:func:`omm_magnets.theory.buckling.critical_g`) and the paper's ``0.4817 G^(-1/3)``.
 
-Time scales: the buckling mode grows as ``exp(sigma t)`` with ``sigma`` -> 0 at threshold, so a column only
-just past ``G_c`` may need longer than ``--time-per-sphere`` to fall; the summary records the tip's history so
-this can be seen.
+Each length is decided by the measured growth rate of the tip deflection, not by whether it fell in time: past
+``G_c`` the buckling mode grows as ``exp(sigma t)`` with ``sigma`` -> 0 at threshold, so a column just past it
+may not fall within ``--time-per-sphere``. ``exp(sigma t)`` is fitted to the tip deflection (least squares on
+its logarithm, after the first :data:`TRANSIENT_FRACTION` of the stage and while the tip is below
+:data:`LINEAR_DEFLECTION` radii, the linear regime) and compared with the eigenvalue of linear stability
+(:func:`omm_magnets.theory.buckling.growth_rate`, with the run's drag). A length is *unstable* when it fell
+(tip past ``--buckled-deflection``) or its tip grew more than e-fold over the fit window at a positive rate;
+*stands* when the fitted rate is negative; otherwise *undecided*, with the time it would need. The growth stops
+at the first unstable length.
 
 Outputs in ``--out``: ``stages/nNN.h5`` (one trajectory per column length, loadable by ``mdtraj.load``),
 ``growth.gif`` (the whole growth, side view), ``tip_deflection.png`` and ``summary.json``;
@@ -37,10 +43,14 @@ from omm_magnets.simulation import integrate, prepare_output_directory, write_js
 from omm_magnets.validation import damping_rate, sphere_count, work
 from omm_magnets.systems.column import MagneticColumn
 from omm_magnets.systems.scene import scene_of_trajectory
-from omm_magnets.theory.buckling import critical_g
+from omm_magnets.theory.buckling import critical_g, growth_rate
 from omm_magnets.trajectory import load_trajectory
 
 SCENE = "column-growth"
+#: The start of each stage (this fraction of it) is the new sphere settling: left out of the growth fit.
+TRANSIENT_FRACTION = 0.3
+#: Tip deflections (radii) below this are in the linear regime where the mode grows as exp(sigma t).
+LINEAR_DEFLECTION = 1.0
 
 
 def add_arguments(parser) -> None:
@@ -89,6 +99,48 @@ def tip_deflection(positions, radius):
     return np.hypot(positions[:, -1, 0] - positions[:, 0, 0], positions[:, -1, 1] - positions[:, 0, 1]) / radius
 
 
+def fitted_growth_rate(times, tip, transient_fraction=TRANSIENT_FRACTION, linear=LINEAR_DEFLECTION):
+    """``(sigma, t_start, t_end)``: the rate (1/s) of ``tip ~ exp(sigma t)`` fitted by least squares to ``log tip``
+    over the samples after ``transient_fraction`` of the stage with ``tip < linear``; ``(None, ...)`` when fewer
+    than 4 samples qualify (a column that fell within a few samples: its fall decides it)."""
+    times, tip = np.asarray(times, float), np.asarray(tip, float)
+    window = (times >= times[0] + transient_fraction * (times[-1] - times[0])) & (tip < linear) & (tip > 0)
+    if window.sum() < 4:
+        return None, None, None
+    sigma = float(np.polyfit(times[window], np.log(tip[window]), 1)[0])
+    return sigma, float(times[window][0]), float(times[window][-1])
+
+
+def stage_verdict(times, tip, buckled_deflection, exact_rate) -> dict:
+    """Whether one column length stands, from its tip history: 'unstable' when it fell or its tip grew more than
+    e-fold over the fit window at a positive fitted rate, 'stands' when the fitted rate is negative, otherwise
+    'undecided' (with the reason); ``exact_rate`` (1/s) is linear stability's :func:`growth_rate`."""
+    sigma, start, end = fitted_growth_rate(times, tip)
+    fell = bool(tip[-1] > buckled_deflection)
+    if fell:
+        verdict, reason = "unstable", f"the tip passed {buckled_deflection:g} a"
+    elif sigma is not None and sigma > 0 and sigma * (end - start) > 1.0:
+        verdict, reason = "unstable", (f"the tip grew {math.exp(sigma * (end - start)):.3g}-fold in "
+                                       f"{end - start:.3g} s without falling yet")
+    elif sigma is not None and sigma < 0:
+        verdict, reason = "stands", "the tip deflection decays"
+    else:
+        need = 3.0 / exact_rate if exact_rate > 0 else None
+        verdict = "undecided"
+        reason = ("the tip grows less than e-fold within the stage" +
+                  (f"; linear stability's rate {exact_rate:.3g}/s needs --time-per-sphere >= {need:.3g} s"
+                   if need else ""))
+    return {"verdict": verdict, "reason": reason, "fell": fell, "final_tip_deflection_a": float(tip[-1]),
+            "growth_rate_fit_per_s": sigma, "fit_window_s": [start, end] if sigma is not None else None,
+            "growth_rate_linear_stability_per_s": exact_rate}
+
+
+def _rates_text(decision) -> str:
+    fit = decision["growth_rate_fit_per_s"]
+    return (f"growth rate fitted {'n/a' if fit is None else f'{fit:+.3g}'}/s, linear stability "
+            f"{decision['growth_rate_linear_stability_per_s']:+.3g}/s")
+
+
 def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflection, stage_directory,
          options=None, samples=50, progress=True, log=print):
     """Grow ``column`` from ``start`` spheres until it buckles, one trajectory per stage in ``stage_directory``.
@@ -120,10 +172,12 @@ def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflectio
                   overwrite=True, description=f"column N={n}", stop=buckled,
                   metadata={"buckled_deflection": buckled_deflection, "seed_tilt": seed_tilt, "stage_n": n})
         state = simulation.magnet_system.read_state(simulation.context)
-        tip = tip_deflection(state.positions[None], a)[0]
-        log(f"N = {n:2d}: tip {tip:.3g} a after {simulation.time:.3g} s -> "
-            f"{'BUCKLES' if tip > buckled_deflection else 'stands'} ({time.perf_counter() - clock:.1f} s wall)")
-        if tip > buckled_deflection:
+        stage_frames = load_trajectory(paths[-1])
+        decision = stage_verdict(stage_frames.time, tip_deflection(stage_frames.positions, a), buckled_deflection,
+                                 growth_rate(n, stage.G, stage.drag * stage.units.time) / stage.units.time)
+        log(f"N = {n:2d}: tip {decision['final_tip_deflection_a']:.3g} a after {simulation.time:.3g} s, "
+            f"{_rates_text(decision)} -> {decision['verdict'].upper()} ({time.perf_counter() - clock:.1f} s wall)")
+        if decision["verdict"] == "unstable":
             break
         # The soft contacts leave spacings a fraction of a percent off 2a; put the spheres back exactly in touch
         # (the assembly refuses overlaps) before adding the next one.
@@ -140,20 +194,47 @@ def analyze(directory) -> dict:
     history = []
     for path in paths:
         trajectory = load_trajectory(path)
+        stage = scene_of_trajectory(trajectory.parameters)
         threshold = trajectory.parameters["buckled_deflection"]
         tip = tip_deflection(trajectory.positions, trajectory.radius)
-        history.append({"n": trajectory.n_spheres, "buckled": bool(tip[-1] > threshold),
-                        "final_tip_deflection_a": float(tip[-1]), "simulated_time_s": float(trajectory.time[-1]),
+        exact = growth_rate(trajectory.n_spheres, stage.G, stage.drag * stage.units.time) / stage.units.time
+        history.append({"n": trajectory.n_spheres, **stage_verdict(trajectory.time, tip, threshold, exact),
+                        "buckled": bool(tip[-1] > threshold), "simulated_time_s": float(trajectory.time[-1]),
                         "tip_deflection_a": tip.tolist(), "time_s": trajectory.time.tolist()})
     column = scene_of_trajectory(trajectory.parameters)
     exact_stands = max([n for n in range(2, max(40, history[-1]["n"]) + 1) if column.G < critical_g(n).g_c],
                        default=None)
+    unstable = [stage["n"] for stage in history if stage["verdict"] == "unstable"]
     return {"scene": SCENE, "G": column.G,
-            "buckled_at_n": history[-1]["n"] if history[-1]["buckled"] else None,
+            "buckled_at_n": unstable[0] if unstable else None,
+            "fell_at_n": history[-1]["n"] if history[-1]["buckled"] else None,
+            "undecided_n": [stage["n"] for stage in history if stage["verdict"] == "undecided"],
             "exact_largest_standing_n": exact_stands, "paper_N_c": column.paper_critical_n(),
             "stages": [str(path.relative_to(directory)) for path in paths], "history": history,
             "final_positions_m": trajectory.positions[-1].tolist(),
             "final_directions": trajectory.directions[-1].tolist()}
+
+
+def verdict_line(summary, paper_n_c) -> str:
+    """The run's conclusion: where the measured growth rates say the column goes unstable, beside linear stability
+    (and why they cannot agree, when a length stayed undecided)."""
+    exact = summary["exact_largest_standing_n"]
+    first = summary["buckled_at_n"]
+    text = f"G = {summary['G']:.4g}: "
+    if first is None:
+        text += f"dynamics: no length unstable up to N = {summary['history'][-1]['n']}"
+    else:
+        stage = next(s for s in summary["history"] if s["n"] == first)
+        text += f"dynamics: unstable from N = {first} ({stage['reason']}; {_rates_text(stage)})"
+    text += f"; exact linear stability: stands up to N = {exact}"
+    if first is not None and exact is not None:
+        if first == exact + 1 and not summary["undecided_n"]:
+            text += " (agrees)"
+        else:
+            text += (f" (DISAGREES: undecided at N = {summary['undecided_n']}, "
+                     + "; ".join(s["reason"] for s in summary["history"] if s["verdict"] == "undecided") + ")"
+                     if summary["undecided_n"] else " (DISAGREES)")
+    return text + f"; paper N_c = {paper_n_c:.2f}"
 
 
 def tip_figure(summary, out_png) -> None:
@@ -165,8 +246,8 @@ def tip_figure(summary, out_png) -> None:
         ax.semilogy(stage["time_s"], np.maximum(stage["tip_deflection_a"], 1e-6), label=f"N = {stage['n']}")
     ax.set_xlabel("time since the sphere was added (s)")
     ax.set_ylabel("tip deflection / a")
-    ax.set_title(f"G = {summary['G']:.3g}: buckles at N = {summary['buckled_at_n']}, "
-                 f"exact: stands up to {summary['exact_largest_standing_n']}")
+    ax.set_title(f"G = {summary['G']:.3g}: unstable from N = {summary['buckled_at_n']} (fitted growth), "
+                 f"exact: stands up to {summary['exact_largest_standing_n']}", fontsize=9)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(out_png)
@@ -201,7 +282,6 @@ def main(args) -> int:
     tip_figure(summary, out / "tip_deflection.png")
     animate_trajectory(paths, out / "growth.gif", plane="xz", max_frames=40 * len(paths), fps=20,
                        title="column growth")
-    print(f"G = {column.G:.4g}: dynamics buckles at N = {summary['buckled_at_n']}; exact linear stability: "
-          f"stands up to N = {summary['exact_largest_standing_n']}; paper N_c = {column.paper_critical_n():.2f}")
+    print(verdict_line(summary, column.paper_critical_n()))
     print(f"wrote {out / 'summary.json'}, {out / 'growth.gif'}, {out / 'tip_deflection.png'}")
     return 0

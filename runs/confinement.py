@@ -15,6 +15,7 @@ clamped sphere), ``end_force_multiplier_N`` (the clamp's Lagrange multiplier, ``
 """
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -164,6 +165,8 @@ def main(args) -> int:
                              args.step, args.pair_range)
     out = prepare_output_directory(args.out, args.overwrite)
     units = scene.units
+    # the '\r' progress line only on a terminal: in a log it would pile up as one endless line
+    progress = not args.no_progress and sys.stdout.isatty()
     clock = time.perf_counter()
     with MagnetTrajectoryFile(out / "trajectory.h5", "w", overwrite=True) as trajectory:
         trajectory.write_header(scene.n, units, {PARAMETERS_KEY: scene.to_dict(), "scene": SCENE,
@@ -178,13 +181,13 @@ def main(args) -> int:
             trajectory.write(float(count[0]), assembly.positions, assembly.directions,
                              energies={"dipole": equilibrium.energy * units.energy})
             count[0] += 1
-            if not args.no_progress:
+            if progress:
                 print(f"\rdL/2aN = {equilibrium.compression:.4f} ({equilibrium.method})", end="", flush=True)
         path = scene.path(callback=write)
         wall = time.perf_counter() - clock
         trajectory.write_run_timing({"wall_seconds": wall, "steps": len(path),
                                      "steps_per_second": len(path) / wall})
-    if not args.no_progress:
+    if progress:
         print()
     summary = analyze(out)
     summary["path"]["method"] = [e.method for e in path]

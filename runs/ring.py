@@ -28,6 +28,12 @@ from omm_magnets.units import SphereUnits
 from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
 
 SCENE = "ring"
+#: The finite pinch lowers the frequency by about this times eps^2, relative to the normal modes (least-squares fit
+#: over eps = 0.01 .. 0.3 at N = 12, NdFeB contact; docs/ring_dynamics.md, "Pinch amplitude").
+AMPLITUDE_SHIFT_PER_EPS2 = -0.24
+#: What else separates the simulated frequency from the modes at small amplitude (contact compliance and the fit;
+#: docs/ring_dynamics.md: within 0.02 % at eps = 0.02 for every contact stiffness measured).
+RESIDUAL_TOLERANCE = 2e-4
 DEFAULTS = {"n": 12, "periods": 3.0, "dt": 5e-6, "frames_per_period": 100}
 
 
@@ -130,7 +136,31 @@ def draw_pictures(out, scene, summary) -> None:
     frequency_figure(trajectory, fit, Path(out) / "frequency.png",
                      title=f"ring N = {scene.n}: Omega N^2 = {r['Omega_N2']:.5f} "
                            f"(modes {summary['theory']['Omega_N2_modes']:.5f}, paper 8.94403)")
-    animate_trajectory(trajectory, Path(out) / "ring.gif", plane="xy", max_frames=120, title=f"ring N = {scene.n}")
+    animate_trajectory(trajectory, Path(out) / "ring.gif", plane="xy", max_frames=120, title="ring")
+
+
+def result_lines(summary, scene) -> list:
+    """The printed result: each number named, with how close it should be and why.
+
+    The simulation should sit ``AMPLITUDE_SHIFT_PER_EPS2 eps^2`` below the normal modes (finite amplitude), to
+    within :data:`RESIDUAL_TOLERANCE`; the paper's 8.944 is the continuum limit (``8.944 (1 - 11.5/N^2)``); the
+    FFT peak is a cross-check good only to its frequency resolution ``2 pi / duration``.
+    """
+    r, t = summary["results"], summary["theory"]
+    amplitude = scene.amplitude
+    expected = AMPLITUDE_SHIFT_PER_EPS2 * amplitude**2
+    return [
+        f"Omega N^2 = {r['Omega_N2']:.5f} +- {r['Omega_N2_error']:.5f} (fit of the ring's quadrupole)",
+        f"  vs the discrete normal modes {t['Omega_N2_modes']:.5f}: {100 * r['relative_difference_modes']:+.3f} %; "
+        f"expected {100 * expected:+.3f} % +- {100 * RESIDUAL_TOLERANCE:.2f} % (the pinch's finite-amplitude shift "
+        f"{AMPLITUDE_SHIFT_PER_EPS2:g} eps^2 at eps = {amplitude:g}: 0.02 % needs eps <= 0.02; "
+        f"docs/ring_dynamics.md)",
+        f"  vs the paper's continuum 8.944: {100 * r['relative_difference_continuum']:+.2f} % (expected: the modes' "
+        f"{100 * (t['Omega_N2_modes'] / t['Omega_N2_continuum'] - 1):+.2f} % at N = {scene.n}"
+        f", 8.944 (1 - 11.5/N^2); docs/ring.md)",
+        f"  FFT peak {r['Omega_N2_fft']:.4f}: {100 * r['fft_relative_difference']:+.2f} % from the fit, a cross-check "
+        f"only: its resolution (one bin, 2 pi / run length) is {100 * r['fft_resolution_relative']:.0f} % of omega",
+    ]
 
 
 def check_arguments(args) -> None:
@@ -171,9 +201,8 @@ def main(args) -> int:
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "
           f"omega = {r['omega_rad_s']:.6g} +- {r['omega_error_rad_s']:.2g} rad/s ({r['frequency_hz']:.5g} Hz)")
-    print(f"Omega N^2 = {r['Omega_N2']:.5f} +- {r['Omega_N2_error']:.5f}   normal modes {t['Omega_N2_modes']:.5f} "
-          f"({100 * r['relative_difference_modes']:+.3f} %)   paper {t['Omega_N2_continuum']:.5f} "
-          f"({100 * r['relative_difference_continuum']:+.2f} %)   FFT peak {r['Omega_N2_fft']:.4f}")
+    for line in result_lines(summary, scene):
+        print(line)
     print(f"{timing['steps']} steps in {timing['wall_seconds']:.1f} s ({timing['steps_per_second']:.0f} steps/s); "
           f"energy drift {r['relative_energy_drift']:.1e}; wrote {Path(args.out) / 'trajectory.h5'}, "
           f"{Path(args.out) / 'summary.json'}" + ("" if args.no_pictures else ", frequency.png and ring.gif"))

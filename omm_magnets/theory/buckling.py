@@ -353,6 +353,47 @@ def critical_g(n: int, dipoles: str = "free", max_separation=None) -> StabilityR
     return StabilityResult(n, float(values[0]), values[1:], theta / scale, phi / scale)
 
 
+def growth_rate(n: int, g: float, drag: float = 0.0) -> float:
+    r"""Growth rate of the fastest linear mode of the straight clamped column (natural units, ``1 / t0`` with
+    ``t0 = a sqrt(mu0 rho) / B``): ``sigma > 0`` past the threshold, the slowest decay rate ``< 0`` below it.
+
+    Linearised about ``q = 0`` with the spheres' inertia and a drag that damps velocities and angular velocities
+    alike (rate ``gamma``, the :class:`~omm_magnets.terms.Drag` term),
+
+    .. math::  M \ddot q + \gamma M \dot q + H(G) q = 0, \qquad
+               M = \begin{pmatrix} 4 m L^T L & 0 \\ 0 & \tfrac{2}{5} m I \end{pmatrix},
+
+    with ``m = 4 pi / 3`` (the sphere's mass in units of ``rho a^3``), ``L`` the lower triangle of ones (sphere
+    ``k`` moves sideways by ``2 sum_{l<=k} theta_l``) and ``H(G) = H_mag + G H_grav`` the full Hessian (bond
+    and dipole angles; a dipole turns with its sphere). A mode ``q = v exp(lambda t)`` solves
+    ``-H v = mu M v`` with ``mu = lambda^2 + gamma lambda``; the largest ``mu`` gives
+    ``sigma = (-gamma + sqrt(gamma^2 + 4 mu)) / 2`` (real when ``gamma^2 + 4 mu >= 0``, else ``-gamma/2``: an
+    oscillation decaying at half the drag rate). At ``G = G_c`` the largest ``mu`` is 0 and ``sigma = 0``.
+
+    Parameters
+    ----------
+    n : int
+        Spheres, the clamped one included (>= 2).
+    g : float
+        Magneto-gravitational number ``G = mu0 rho g a / B^2``.
+    drag : float
+        Drag rate ``gamma`` in units of ``1 / t0`` (``gamma_SI * t0``; >= 0).
+    """
+    if n < 2:
+        raise ValueError(f"n must be >= 2, got {n}")
+    der = column_derivatives(n, np.zeros(2 * (n - 1)))
+    hessian = der.magnetic_hessian + g * der.gravity_hessian
+    nb = n - 1
+    lower = np.tril(np.ones((nb, nb)))
+    mass_sphere = 4.0 * math.pi / 3.0
+    mass = np.zeros((2 * nb, 2 * nb))
+    mass[:nb, :nb] = mass_sphere * 4.0 * lower.T @ lower
+    mass[nb:, nb:] = 0.4 * mass_sphere * np.eye(nb)
+    mu = float(scipy.linalg.eigh(-hessian, mass, eigvals_only=True)[-1])
+    discriminant = drag**2 + 4.0 * mu
+    return (-drag + math.sqrt(discriminant)) / 2.0 if discriminant >= 0 else -drag / 2.0
+
+
 def discrete_elastica_critical_g(n: int, stiffness: float = K_EFF_NATURAL) -> float:
     r"""``G_c`` of a chain of ``n`` point masses on rigid links ``2a`` joined by angular springs, clamped at sphere 0.
 
