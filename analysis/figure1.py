@@ -143,18 +143,20 @@ def plot_shapes(directory: Path, path: Path) -> None:
     trajectory = load_trajectory(directory / "trajectory.h5")
     summary = json.loads((directory / "summary.json").read_text())
     scene = scene_of_trajectory(trajectory.parameters)
-    fig = Figure(figsize=(10, 8))
+    count = len(summary["compressions"])
+    columns, rows = min(2, count), -(-count // 2)
+    fig = Figure(figsize=(5 * columns, 4 * rows + 0.4))
     FigureCanvasAgg(fig)
     for index, entry in enumerate(summary["compressions"]):
-        ax = fig.add_subplot(2, 2, index + 1)
+        ax = fig.add_subplot(rows, columns, index + 1)
         results = entry["results"]
         centres, dipoles = clamp_frame(trajectory.positions[results["frame"]] / scene.radius,
                                        trajectory.directions[results["frame"]])
         plot_compression(centres, dipoles, elastica_in_frame(scene, entry["compression"], centres),
                          entry["compression"], results, scene.radius, None, ax=ax)
         ax.set_title(f"({'abcd'[index]}) " + ax.get_title(), fontsize=8)
-    fig.suptitle("Figure 1: N = 25, 2a = 6 mm, B = 1.195 T, both ends clamped; blue: elastica, K = K_eff, L = 2aN",
-                 fontsize=10)
+    fig.suptitle(f"Figure 1: N = {scene.n}, 2a = {2e3 * scene.radius:g} mm, B = {scene.remanence:g} T, both ends "
+                 "clamped; blue: elastica, K = K_eff, L = 2aN", fontsize=9 if columns == 1 else 10)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
 

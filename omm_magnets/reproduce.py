@@ -1,34 +1,40 @@
-"""The paper in one command: every scene run through the sweep machinery, each claim beside the simulated and the
-exact discrete number, written to ``DIR/report.md`` and ``DIR/report.html`` with the figures regenerated.
+"""The paper in one command: every figure regenerated, every claim beside the simulated and the exact discrete
+number, written to ``DIR/report.html`` and ``DIR/report.md`` (:mod:`omm_magnets.analysis.report`).
 
-Sections, each a function of the output directory that returns its claims and figures:
+Sections follow the paper; each is a function of its output directory that runs its scenes through the sweep
+machinery (points already finished in ``DIR`` are reused) and returns its figures with their claims:
 
-* energetics: exact sums (no simulation): the infinite chain, the ring's excess energy, the sheet's alpha, the
-  helix threshold;
-* column: ``omm-magnets run column`` over N (minimisation) against the exact linear-stability threshold and the
-  paper's ``N_c = 0.4817 G^(-1/3)``;
-* ring: ``omm-magnets run ring`` over N against the discrete normal modes and the paper's ``8.944 N^-2``;
-* cylinder: ``omm-magnets run cylinder`` over N: whether the seed rolls, and ``v^2 mu0 rho / B^2`` against eq. 4.5;
-* confinement: ``omm-magnets run confinement`` at the figure-1 compressions against the classical elastica.
+* ``confinement`` (section 1, figure 1): ``omm-magnets run confinement`` (N = 25) at the figure's compressions
+  against the classical elastica;
+* ``growth`` (figure 2a): ``omm-magnets run column-growth`` (a = 2.5 mm), each length decided by the fitted
+  growth rate of its tip against linear stability's eigenvalue;
+* ``energetics`` (section 2, figure 4): exact sums, no simulation: ``dU_N`` against the paper's asymptote and
+  ``ftilde(N)``;
+* ``column`` (section 3, figure 5): ``omm-magnets run column`` over N (minimisation) against the exact
+  linear-stability threshold ``G_c(N)`` and the paper's ``N_c = 0.4817 G^(-1/3)``;
+* ``ring`` (section 4a, figures 6 and 2b): ``omm-magnets run ring`` over N against the discrete normal modes and
+  the paper's ``8.944 N^-2``, and the snapshots of a pinched ring every 0.021 s with its animation;
+* ``cylinder`` (section 4b, figures 8 and 2c): ``omm-magnets run cylinder`` over N: whether the seed rolls,
+  ``v^2 mu0 rho / B^2`` against eq. 4.5, and the roll-up of the largest one as an animation with a still.
 
-``quick`` shrinks every sweep to a few short points (2 min 20 s on this 2-core machine); the full report takes
-4 min 23 s here (two local Dask workers), the cylinder sweep (N = 6..16, full contact model on the compiled
-integrator) the longest part.
+``quick`` draws every figure from fewer and shorter points, and says so on each.
 """
 from __future__ import annotations
 
-import html
+import json
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .analysis.report import Claim, ReportFigure, Section, environment
+from .analysis.report import write_report as write_document
 from .errors import InputError
 from .runs import scene_modules
+from .simulation import write_json
 from .sweep import run_sweep
 from .theory import energetics
 from .theory.buckling import critical_g
@@ -36,27 +42,7 @@ from .theory.constants import (EXPERIMENT_CYLINDER_THRESHOLD_N, OMEGA_N2_CONTINU
                                PAPER_CYLINDER_THRESHOLD_N, PAPER_PREFACTOR)
 from .theory.ring_modes import ring_normal_modes
 
-
-@dataclass
-class Claim:
-    """One line of the report: the paper's claim, its number, the simulated one, the exact discrete one."""
-
-    section: str
-    claim: str
-    paper: str
-    simulated: str
-    exact: str
-    verdict: str
-    page: str = ""
-
-
-@dataclass
-class Section:
-    name: str
-    claims: list = field(default_factory=list)
-    figures: list = field(default_factory=list)
-    notes: list = field(default_factory=list)
-    wall_seconds: float = 0.0
+__all__ = ["Claim", "Section", "ReportFigure", "SECTIONS", "reproduce", "write_report"]
 
 
 def _fmt(value, digits=5) -> str:
@@ -73,204 +59,466 @@ def _done(records):
     return [r for r in records if r["status"] in ("done", "skipped")]
 
 
-def _figure(path, draw) -> Path:
-    fig = Figure(figsize=(5.0, 3.6), dpi=110)
+def _points(records, sweep_out: Path):
+    """``(record, its run directory)`` of every finished point, the directory as the sweep lays it out."""
+    return [(r, Path(sweep_out) / "points" / r["key"]) for r in _done(records)]
+
+
+def _engines(records) -> list:
+    engines = []
+    for record in _done(records):
+        parameters = record["summary"].get("parameters") or {}
+        if "platform" in parameters:
+            engines.append(f"{record['scene']}: {parameters['platform']} platform, "
+                           f"{parameters.get('integrator', '?')} integrator")
+    return engines
+
+
+def _figure(path, draw, size=(5.0, 3.6)) -> Path:
+    fig = Figure(figsize=size, dpi=110)
     FigureCanvasAgg(fig)
-    draw(fig.add_subplot())
+    draw(fig)
     fig.tight_layout()
     fig.savefig(path)
     return Path(path)
 
 
-# ------------------------------------------------------------------------------------------------ sections
-def energetics_section(out: Path, quick: bool, sweep_options: dict) -> Section:
-    section = Section("energetics")
-    u_inf = energetics.infinite_chain_energy_per_sphere()
-    section.claims.append(Claim("energetics", "infinite chain energy per sphere -pi zeta(3)/9 (E0)",
-                                _fmt(-math.pi * 1.2020569031595942 / 9, 10), "exact sum", _fmt(u_inf, 15),
-                                "holds", "docs/energetics.md"))
-    ns = np.arange(20, 201, 20)
-    excess = np.array([float(energetics.ring_excess_energy(int(n))) for n in ns])
-    a1 = energetics.RING_EXCESS_COEFFICIENTS[0]
-    section.claims.append(Claim("energetics", "ring excess energy dU_N N -> (pi^3/18)(zeta(3)+1/6)",
-                                _fmt(a1, 8), "exact sum", _fmt(excess[-1] * ns[-1], 8) + f" at N = {ns[-1]}",
-                                "holds (error O(N^-3))", "docs/energetics.md"))
-    alpha = energetics.lattice_alpha()
-    section.claims.append(Claim("energetics", "sheet energy coefficient alpha", _fmt(PAPER_ALPHA, 3),
-                                "exact lattice sum", _fmt(alpha, 12), "holds", "docs/energetics.md"))
-    paper_nc = energetics.paper_critical_turn()
-    gains = {n: float(energetics.paper_terminal_velocity_squared(n, alpha)) for n in range(3, 16)}
-    section.claims.append(Claim("energetics", "helix rolls for N >= N_c (eq. 4.5, energy only)",
-                                _fmt(paper_nc, 4), "-", _fmt(energetics.critical_turn(gains), 4) +
-                                " (eq. 4.5 with the exact alpha); exact helix energetics 4.21",
-                                "fails beyond leading order", "docs/energetics.md"))
-    section.figures.append(_figure(out / "ring_excess.png", lambda ax: (
-        ax.loglog(ns, excess, "o", label="exact ring excess dU_N"),
-        ax.loglog(ns, a1 / ns, "k--", label="paper (pi^3/18)(zeta(3)+1/6)/N"),
-        ax.set_xlabel("N"), ax.set_ylabel("dU_N (E0)"), ax.legend(fontsize=7))))
-    return section
+def _data(path, payload) -> Path:
+    write_json(path, payload)
+    return Path(path)
 
 
-def column_section(out: Path, quick: bool, sweep_options: dict) -> Section:
-    section = Section("column")
-    ns = [6, 9, 12] if quick else list(range(5, 21))
-    records = run_sweep("column", {"n": ns}, {"radius": "2.5e-3", "remanence": "1.195"}, out / "column",
-                        progress=False, **sweep_options)
-    rows = []
-    for record in _done(records):
-        summary = record["summary"]
-        rows.append((record["options"]["n"], summary["outcome"], summary["linear_stability_predicts"],
-                     summary["paper_predicts"]))
-    rows.sort()
-    agree = sum(r[1] == r[2] for r in rows)
-    stands = [n for n, outcome, _, _ in rows if outcome == "stands"]
-    exact_max = max((n for n in range(2, 41) if _column_g(2.5e-3, 1.195) < critical_g(n).g_c), default=None)
-    paper_nc = PAPER_PREFACTOR * _column_g(2.5e-3, 1.195) ** (-1 / 3)
-    section.claims.append(Claim(
-        "column", "heavy column buckles above N_c = 0.4817 G^(-1/3) (a = 2.5 mm, B = 1.195 T)", _fmt(paper_nc, 4),
-        f"minimisation: stands up to N = {max(stands) if stands else 'none'} of {[r[0] for r in rows]}",
-        f"linear stability: stands up to N = {exact_max}",
-        f"minimisation agrees with linear stability at {agree}/{len(rows)} N", "docs/buckling.md"))
-    section.notes.append(f"column points: {len(_done(records))} finished of {len(records)}")
-    return section
+def _rel(out: Path, path: Path) -> str:
+    return Path(path).relative_to(out).as_posix()
 
 
-def _column_g(radius, remanence, density=7500.0, gravity=9.81):
-    return 4e-7 * math.pi * density * gravity * radius / remanence**2
+# ------------------------------------------------------------------------------------------------ section 1
+def confinement_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
+    from .analysis.figure1 import plot_shapes
+    from .systems.confinement import PAPER_COMPRESSIONS
 
-
-def ring_section(out: Path, quick: bool, sweep_options: dict) -> Section:
-    section = Section("ring")
-    ns = [8, 12] if quick else [8, 12, 16, 20, 30, 40]
-    fixed = {"periods": "2" if quick else "3", "no_pictures": "true", "amplitude": "0.02"}
-    if quick:
-        fixed.update({"contact_stiffness": "4.4e6", "dt": "2e-5"})   # soft + offset: < 0.05 % (docs/ring_dynamics)
-    records = run_sweep("ring", {"n": ns}, fixed, out / "ring", progress=False, **sweep_options)
-    points = sorted((r["options"]["n"], r["summary"]["results"]["Omega_N2"], r["summary"]["theory"]["Omega_N2_modes"])
-                    for r in _done(records))
-    for n, simulated, modes in points:
-        section.claims.append(Claim("ring", f"ring N = {n}: Omega N^2 = 8.944 (eq. 4.3)", _fmt(OMEGA_N2_CONTINUUM),
-                                    _fmt(simulated, 6), _fmt(modes, 6) + " (normal modes)",
-                                    f"paper {100 * (OMEGA_N2_CONTINUUM / simulated - 1):+.1f} %, simulation vs "
-                                    f"modes {100 * (simulated / modes - 1):+.3f} %", "docs/ring_dynamics.md"))
-    if points:
-        n_fine = np.arange(6, max(ns) + 1)
-        section.figures.append(_figure(out / "fig6_ring.png", lambda ax: (
-            ax.plot([p[0] for p in points], [p[1] for p in points], "o", label="simulated"),
-            ax.plot(n_fine, [ring_normal_modes(int(n)).Omega_N2 for n in n_fine], "C1-", lw=1, label="normal modes"),
-            ax.axhline(OMEGA_N2_CONTINUUM, color="k", ls="--", lw=1, label="paper 8.944"),
-            ax.set_xlabel("N"), ax.set_ylabel("Omega N^2"), ax.legend(fontsize=7))))
-    return section
-
-
-def cylinder_section(out: Path, quick: bool, sweep_options: dict) -> Section:
-    section = Section("cylinder")
-    if "cylinder" not in scene_modules():
-        section.notes.append("the cylinder scene is not installed")
-        return section
-    ns = [8, 12] if quick else list(range(6, 17))
-    # quick: a 30-sphere chain and the compiled contact model (table friction and sphere damping only)
-    fixed = {"straight": "30", "contact_model": "native", "no_pictures": "true"} if quick else {"no_pictures": "true"}
-    records = run_sweep("cylinder", {"n": ns}, fixed, out / "cylinder", progress=False, **sweep_options)
-    points = sorted((r["options"]["n"], r["summary"]["results"]) for r in _done(records))
-    rolled = [n for n, res in points if res.get("rolled")]
-    section.claims.append(Claim(
-        "cylinder", "the seed rolls only for N >= 7 (theory) / 9 +- 1 (experiments)",
-        f"{PAPER_CYLINDER_THRESHOLD_N} / {EXPERIMENT_CYLINDER_THRESHOLD_N[0]} +- {EXPERIMENT_CYLINDER_THRESHOLD_N[1]}",
-        f"rolled at N = {rolled} of {[n for n, _ in points]}", "4.21 (exact energetics, no dissipation)",
-        "see docs/cylinder.md", "docs/cylinder.md"))
-    theories = {r["options"]["n"]: r["summary"].get("theory", {}) for r in _done(records)}
-    speeds = [(n, res["v2_scaled"]) for n, res in points if res.get("v2_scaled") is not None]
-    for n, v2 in speeds:
-        paper = float(energetics.paper_terminal_velocity_squared(n))
-        theory = theories.get(n, {})
-        exact = (f"{_fmt(theory.get('v2_scaled_exact_energetics'), 4)} (exact energetics), "
-                 f"{_fmt(theory.get('v2_scaled_exact_inelastic_capture'), 4)} (with the inelastic capture)")
-        section.claims.append(Claim("cylinder", f"N = {n}: v^2 mu0 rho / B^2 (eq. 4.5)", _fmt(paper, 4),
-                                    _fmt(v2, 4), exact, f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-",
-                                    "docs/cylinder.md"))
-    if speeds:
-        n_line = np.linspace(5, 40, 200)
-        section.figures.append(_figure(out / "fig8_cylinder.png", lambda ax: (
-            ax.plot([n**-2 for n, _ in speeds], [v for _, v in speeds], "o", label="simulated"),
-            ax.plot(n_line**-2, energetics.paper_terminal_velocity_squared(n_line), "k--", lw=1,
-                    label="paper eq. 4.5"),
-            ax.set_xlabel("N^-2"), ax.set_ylabel("v^2 mu0 rho / B^2"), ax.legend(fontsize=7))))
-    return section
-
-
-def confinement_section(out: Path, quick: bool, sweep_options: dict) -> Section:
-    section = Section("confinement")
-    if "confinement" not in scene_modules():
-        section.notes.append("the confinement scene is not installed")
-        return section
+    section = Section("confinement", "Section 1. The confined chain against the elastica (figure 1)")
     fixed = {"compression": "0.19"} if quick else {}
     records = run_sweep("confinement", {"n": [25]}, fixed, out / "confinement", progress=False, **sweep_options)
-    for record in _done(records):
-        for entry in record["summary"].get("compressions", []):
+    section.engines = ["confinement: exact constrained minimisation (no integrator)"] if _done(records) else []
+    figure = ReportFigure(
+        "1", "the magneto-elastica compressed between clamps", [],
+        simulated="N = 25 spheres (2a = 6 mm, B = 1.195 T), both ends clamped, stepped quasi-statically from "
+                  "straight by exact constrained energy minimisation (all dipole pairs, rigid contacts).",
+        exact="the classical clamped-clamped elastica with the same end shortening, K = K_eff = 0.239 B^2 a^4/mu0 "
+              "and L = 2aN (blue).",
+        paper_drew="photographs of the compressed chain at dL/2aN = 0.19, 0.56, 0.68, 0.80 with the elastica drawn "
+                   "over them; no number, only 'remarkably alike'.",
+        page="docs/confinement.md",
+        quick_note="only dL/2aN = 0.19 (the full report draws the paper's four)." if quick else "")
+    for record, directory in _points(records, out / "confinement"):
+        summary = record["summary"]
+        for entry in summary.get("compressions", []):
             row = entry["results"]
-            section.claims.append(Claim(
+            figure.claims.append(Claim(
                 "confinement", f"dL/(2aN) = {_fmt(entry['compression'], 3)}: shape 'remarkably alike' the elastica",
                 "qualitative", f"RMS shape distance {_fmt(row['shape_distance_over_length'], 3)} L; end force "
                 f"{_fmt(row['end_force_N'], 4)} N", f"elastica (K = K_eff) {_fmt(row['elastica_end_force_N'], 4)} N",
                 f"force ratio {row['end_force_N'] / row['elastica_end_force_N']:.3f}"
                 + ("; self-contact" if row["self_contact"] else ""), "docs/confinement.md"))
+        plot_shapes(directory, out / "fig1_shapes.png")
+        figure.images.append(_rel(root, out / "fig1_shapes.png"))
+        figure.data.append(_rel(root, _data(out / "fig1_data.json", {
+            "compressions": summary["compressions"], "theory": summary["theory"],
+            "path": {k: summary["path"][k] for k in ("compression", "end_force_N", "self_contact")}})))
+    section.figures.append(figure)
     return section
 
 
-SECTIONS = {"energetics": energetics_section, "column": column_section, "ring": ring_section,
-            "cylinder": cylinder_section, "confinement": confinement_section}
+def growth_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
+    section = Section("growth", "Section 1. Three experiments: the column grown sphere by sphere (figure 2a)")
+    start = 4          # the whole growth is cheap (about 0.3 s of wall time per length here)
+    records = run_sweep("column-growth", {"radius": ["2.5e-3"]}, {"start": str(start), "max_n": "14"},
+                        out / "growth", progress=False, **sweep_options)
+    section.engines = _engines(records)
+    figure = ReportFigure(
+        "2a", "the self-buckling of a vertical chain as spheres are added", [],
+        simulated="2a = 5 mm, B = 1.195 T spheres on a clamped one, one added every 1.5 s (leaned by 0.01 rad) "
+                  "under gravity, soft Hertz contacts, drag 2/s; each length decided by the growth rate of the tip "
+                  "deflection, exp(sigma t) fitted (dashed).",
+        exact="linear stability of the straight discrete column: the threshold G_c(N) and the eigenvalue sigma "
+              "with the spheres' inertia and the drag.",
+        paper_drew="photographs of a growing chain that stands, then buckles; the count is in figure 5.",
+        page="docs/buckling.md",
+        quick_note="as in the full report (the growth is cheap)." if quick else "")
+    for record, directory in _points(records, out / "growth"):
+        summary = record["summary"]
+        first = summary["buckled_at_n"]
+        stage = next((s for s in summary["history"] if s["n"] == first), None)
+        fitted = stage and stage["growth_rate_fit_per_s"]
+        figure.claims.append(Claim(
+            "growth", "a vertical chain buckles once N exceeds N_c = 0.4817 G^(-1/3) (a = 2.5 mm, B = 1.195 T)",
+            _fmt(summary["paper_N_c"], 4),
+            f"unstable from N = {first}" + (f" (tip grows at sigma = {fitted:.3g}/s)" if fitted else "")
+            + ("" if stage is None or stage["fell"] else ", has not fallen yet"),
+            f"stands up to N = {summary['exact_largest_standing_n']}" + (
+                f"; sigma = {stage['growth_rate_linear_stability_per_s']:.3g}/s at N = {first}" if stage else ""),
+            ("agrees" if first == summary["exact_largest_standing_n"] + 1 and not summary["undecided_n"]
+             else f"undecided at N = {summary['undecided_n']}" if summary["undecided_n"] else "disagrees"),
+            "docs/buckling.md"))
+        gif = directory / "growth.gif"
+        if gif.exists():
+            target = out / "fig2a_growth.gif"
+            target.write_bytes(gif.read_bytes())
+            figure.images.append(_rel(root, target))
+        figure.images.append(_rel(root, _figure(out / "fig2a_growth.png", lambda fig: _draw_growth(
+            fig, summary, directory), size=(9.0, 3.8))))
+        figure.data.append(_rel(root, _data(out / "fig2a_data.json", {
+            k: summary[k] for k in ("G", "buckled_at_n", "fell_at_n", "undecided_n", "exact_largest_standing_n",
+                                    "paper_N_c", "history")})))
+    section.figures.append(figure)
+    return section
+
+
+def _draw_growth(fig, summary, directory) -> None:
+    from .trajectory import load_trajectory
+
+    shapes, tips = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for k, stage in enumerate(summary["history"]):
+        trajectory = load_trajectory(directory / "stages" / f"n{stage['n']:03d}.h5")
+        x = trajectory.positions[-1] / trajectory.radius
+        offset = 6.0 * k
+        shapes.plot(x[:, 0] + offset, x[:, 2], "o-", ms=3, color="tab:red" if stage["verdict"] == "unstable" else
+                    "tab:blue", lw=0.8)
+        shapes.text(offset, -2.5, f"{stage['n']}", ha="center", fontsize=7)
+        t, tip = np.array(stage["time_s"]), np.maximum(stage["tip_deflection_a"], 1e-6)
+        line, = tips.semilogy(t, tip, lw=1, label=f"N = {stage['n']}: {stage['verdict']}")
+        window, sigma = stage.get("fit_window_s"), stage.get("growth_rate_fit_per_s")
+        if window and sigma:
+            inside = (t >= window[0]) & (t <= window[1])
+            fit = np.polyfit(t[inside], np.log(tip[inside]), 1)
+            tips.semilogy(t[inside], np.exp(np.polyval(fit, t[inside])), "--", color=line.get_color(), lw=1.6)
+    shapes.set_aspect("equal")
+    shapes.set_xlabel("stage (N below); x / a, each column shifted")
+    shapes.set_ylabel("z / a")
+    shapes.set_title("last frame of each length (red: unstable)", fontsize=8)
+    tips.set_xlabel("time since the sphere was added (s)")
+    tips.set_ylabel("tip deflection / a")
+    tips.set_title(f"G = {summary['G']:.3g}: unstable from N = {summary['buckled_at_n']}; exact: stands up to "
+                   f"{summary['exact_largest_standing_n']}", fontsize=8)
+    tips.legend(fontsize=6, ncol=2)
+
+
+# ------------------------------------------------------------------------------------------------ section 2
+def energetics_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
+    section = Section("energetics", "Section 2. The effective bending stiffness (figure 4)")
+    section.engines = []
+    n_max = 60 if quick else 200
+    ns = np.array(sorted(set(range(3, 21)) | set(range(20, n_max + 1, 10))))
+    excess = np.array([float(energetics.ring_excess_energy(int(n))) for n in ns])
+    a1, a3 = energetics.RING_EXCESS_COEFFICIENTS[:2]
+    # the error dU_N - A1/N cancels to ~1e-16 N in float64: evaluated with mpmath (30 digits) for N >= 10
+    error_ns = ns[ns >= 10]
+    errors = np.array([float(energetics.ring_excess_energy(int(n), dps=30) - a1 / n) for n in error_ns])
+    ftilde = excess * ns / math.pi**2
+    u_inf = energetics.infinite_chain_energy_per_sphere()
+    figure = ReportFigure(
+        "4", "the ring's excess energy dU_N and the bending stiffness ftilde(N)", [],
+        simulated="nothing: exact sums over every dipole pair of the ring of N touching spheres (float64; the "
+                  "error panel in 30-digit mpmath).",
+        exact="dU_N = U_ring - N u_chain (points), the paper's asymptote (pi^3/18)(zeta(3)+1/6)/N (dashed) and "
+              "its next term A3/N^3, A3 = -pi^5 (53 + 156 zeta(3))/12960 (inset, dotted); ftilde = N dU_N/pi^2 "
+              "against its limit 0.2389.",
+        paper_drew="(a) dU_N from numerical sums with the asymptote, the error's N^-3 in the inset; (b) ftilde(N) "
+                   "and its limit.",
+        page="docs/energetics.md",
+        quick_note=f"rings up to N = {n_max} (the full report to 200)." if quick else "")
+    figure.claims += [
+        Claim("energetics", "infinite chain energy per sphere -pi zeta(3)/9 (E0)",
+              _fmt(-math.pi * 1.2020569031595942 / 9, 10), "exact sum", _fmt(u_inf, 15), "holds",
+              "docs/energetics.md"),
+        Claim("energetics", "ring excess energy dU_N N -> (pi^3/18)(zeta(3)+1/6)", _fmt(a1, 8), "exact sum",
+              _fmt(excess[-1] * ns[-1], 8) + f" at N = {ns[-1]}", "holds", "docs/energetics.md"),
+        Claim("energetics", "the asymptote's error 'appears O(N^-3)'", "O(N^-3)", "exact sum",
+              f"(dU_N - A1/N) N^3 = {_fmt(errors[-1] * error_ns[-1] ** 3, 5)} at N = {error_ns[-1]} against "
+              f"A3 = {_fmt(a3, 5)}", "holds (odd powers only)", "docs/energetics.md"),
+        Claim("energetics", "bending stiffness ftilde(N) -> (pi/18)(zeta(3)+1/6)", "0.239",
+              "exact sum", f"{_fmt(ftilde[-1], 6)} at N = {ns[-1]}", "holds", "docs/energetics.md")]
+
+    def draw(fig):
+        left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+        left.loglog(ns, excess, "o", ms=3, label="exact dU_N")
+        left.loglog(ns, a1 / ns, "k--", lw=1, label="paper (pi^3/18)(zeta(3)+1/6)/N")
+        left.set_xlabel("N")
+        left.set_ylabel("dU_N (E0)")
+        left.legend(fontsize=7, loc="lower left")
+        inset = left.inset_axes([0.55, 0.55, 0.4, 0.4])
+        inset.loglog(error_ns, np.abs(errors), "o", ms=2)
+        inset.loglog(error_ns, np.abs(a3) / error_ns**3, "k:", lw=1)
+        inset.set_title("|dU_N - A1/N|, A3/N^3", fontsize=6)
+        inset.tick_params(labelsize=5)
+        right.semilogx(ns, ftilde, "o", ms=3, label="exact ftilde(N) = N dU_N / pi^2")
+        right.axhline(energetics.K_EFF_NATURAL, color="k", ls="--", lw=1, label="limit (pi/18)(zeta(3)+1/6)")
+        right.set_xlabel("N")
+        right.set_ylabel("ftilde")
+        right.legend(fontsize=7)
+    figure.images.append(_rel(root, _figure(out / "fig4_stiffness.png", draw, size=(9.0, 3.8))))
+    figure.data.append(_rel(root, _data(out / "fig4_data.json", {
+        "n": ns.tolist(), "delta_u": excess.tolist(), "asymptote_A1": a1, "A3": a3, "error_n": error_ns.tolist(),
+        "error_delta_u_minus_A1_over_N": errors.tolist(), "ftilde": ftilde.tolist()})))
+    section.figures.append(figure)
+    return section
+
+
+# ------------------------------------------------------------------------------------------------ section 3
+def _column_g(radius, remanence, density=7500.0, gravity=9.81):
+    return 4e-7 * math.pi * density * gravity * radius / remanence**2
+
+
+def column_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
+    section = Section("column", "Section 3. Self-buckling of a heavy column (figure 5)")
+    ns = [6, 9, 12] if quick else list(range(5, 21))
+    records = run_sweep("column", {"n": ns}, {"radius": "2.5e-3", "remanence": "1.195"}, out / "column",
+                        progress=False, **sweep_options)
+    section.engines = ["column: energy minimisation (no integrator)"] if _done(records) else []
+    rows = sorted((r["options"]["n"], r["summary"]["outcome"], r["summary"]["linear_stability_predicts"])
+                  for r in _done(records))
+    agree = sum(r[1] == r[2] for r in rows)
+    stands = [n for n, outcome, _ in rows if outcome == "stands"]
+    g = _column_g(2.5e-3, 1.195)
+    exact_max = max((n for n in range(2, 41) if g < critical_g(n).g_c), default=None)
+    paper_nc = PAPER_PREFACTOR * g ** (-1 / 3)
+    threshold_ns = np.arange(5, 21 if quick else 41)
+    g_c = np.array([critical_g(int(n)).g_c for n in threshold_ns])
+    figure = ReportFigure(
+        "5", "where a clamped vertical column stands or buckles in the (G, N) plane", [],
+        simulated=f"the column of N spheres (a = 2.5 mm, B = 1.195 T, G = {g:.3g}) relaxed by energy minimisation "
+                  "from the paper's pi/100 tilt: circles stand, squares buckle.",
+        exact="the threshold G_c(N) of the discrete column by linear stability (blue), and N G_c^(1/3) against "
+              "the paper's 0.4817 (right).",
+        paper_drew="experiments (1.5 mm <= a <= 4 mm, 1.195 T <= B <= 1.4 T; squares buckled, circles stood), "
+                   "MATLAB minimisations (crosses) and the line N = 0.4817 G^(-1/3).",
+        page="docs/buckling.md",
+        quick_note=f"N = {ns} only, thresholds to N = 20 (the full report: N = 5..20, thresholds to 40)."
+        if quick else "")
+    figure.claims.append(Claim(
+        "column", "heavy column buckles above N_c = 0.4817 G^(-1/3) (a = 2.5 mm, B = 1.195 T)", _fmt(paper_nc, 4),
+        f"minimisation: stands up to N = {max(stands) if stands else 'none'} of {[r[0] for r in rows]}",
+        f"linear stability: stands up to N = {exact_max}",
+        f"minimisation agrees with linear stability at {agree}/{len(rows)} N", "docs/buckling.md"))
+    figure.claims.append(Claim(
+        "column", "N_c G^(1/3) = 0.4817 (Greenhill with K_eff)", _fmt(PAPER_PREFACTOR, 4), "-",
+        f"N G_c^(1/3) = {_fmt(threshold_ns[-1] * g_c[-1] ** (1 / 3), 4)} at N = {threshold_ns[-1]}, "
+        f"{_fmt(threshold_ns[0] * g_c[0] ** (1 / 3), 4)} at N = {threshold_ns[0]}",
+        "within a few % in N; tends to 0.467", "docs/buckling.md"))
+
+    def draw(fig):
+        plane, compensated = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+        g_line = np.geomspace(g_c.min() * 0.7, g_c.max() * 1.4, 100)
+        plane.loglog(g_line, PAPER_PREFACTOR * g_line ** (-1 / 3), "k--", lw=1, label="paper 0.4817 G^(-1/3)")
+        plane.loglog(g_c, threshold_ns, "-", color="tab:blue", label="exact G_c(N), linear stability")
+        for n, outcome, _ in rows:
+            plane.plot(g, n, "s" if outcome == "buckles" else "o", color="tab:red" if outcome == "buckles" else
+                       "tab:green", mfc="none" if outcome == "stands" else None, ms=6)
+        plane.plot([], [], "o", color="tab:green", mfc="none", label="minimisation: stands")
+        plane.plot([], [], "s", color="tab:red", label="minimisation: buckles")
+        plane.set_xlabel("G = mu0 rho g a / B^2")
+        plane.set_ylabel("N")
+        plane.legend(fontsize=7)
+        compensated.plot(threshold_ns, threshold_ns * g_c ** (1 / 3), "o-", ms=3, label="exact N G_c^(1/3)")
+        compensated.axhline(PAPER_PREFACTOR, color="k", ls="--", lw=1, label="paper 0.4817")
+        compensated.set_xlabel("N")
+        compensated.set_ylabel("N G_c^(1/3)")
+        compensated.legend(fontsize=7)
+    figure.images.append(_rel(root, _figure(out / "fig5_buckling.png", draw, size=(9.0, 3.8))))
+    figure.data.append(_rel(root, _data(out / "fig5_data.json", {
+        "G": g, "minimisation": [{"n": n, "outcome": o, "linear_stability": e} for n, o, e in rows],
+        "threshold_n": threshold_ns.tolist(), "G_c": g_c.tolist(), "paper_prefactor": PAPER_PREFACTOR})))
+    section.figures.append(figure)
+    return section
+
+
+# ------------------------------------------------------------------------------------------------ section 4a
+def ring_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
+    from .analysis.figure6 import figure2b, plot_figure6
+
+    section = Section("ring", "Section 4a. The oscillating ring (figures 6 and 2b)")
+    ns = [8, 12] if quick else [8, 12, 16, 20, 30, 40]
+    fixed = {"periods": "2" if quick else "3", "no_pictures": "true", "amplitude": "0.02"}
+    if quick:
+        fixed.update({"contact_stiffness": "4.4e6", "dt": "2e-5"})   # soft + offset: < 0.05 % (docs/ring_dynamics)
+    records = run_sweep("ring", {"n": ns}, fixed, out / "ring", progress=False, **sweep_options)
+    section.engines = _engines(records)
+    figure = ReportFigure(
+        "6", "the ring's oscillation frequency", [],
+        simulated=f"rings of N = {ns} touching spheres (a = 3 mm, B = 1.195 T) pinched by eps = 0.02 into their "
+                  "n = 2 mode and integrated in the plane; omega from a fit of the quadrupole (circles).",
+        exact="the n = 2 normal mode of the discrete ring (dots, and the dashed curve in the inset).",
+        paper_drew="measured omega of rings of three sphere kinds against B/(sqrt(mu0 rho) a N^2), with the "
+                   "continuum line omega = 8.944 B/(sqrt(mu0 rho) a N^2); inset Omega against N^-2.",
+        page="docs/ring_dynamics.md",
+        quick_note=f"N = {ns}, 2 periods, a 1000x softer contact (the full report: N = 8..40, NdFeB contact, "
+                   "3 periods)." if quick else "")
+    points = []
+    for record, _ in _points(records, out / "ring"):
+        summary = record["summary"]
+        scene = summary["parameters"]["scene_parameters"]
+        r, t = summary["results"], summary["theory"]
+        points.append({"n": scene["n"], "radius": scene["radius"], "remanence": scene["remanence"],
+                       "density": scene["density"], "omega": r["omega_rad_s"], "Omega_N2": r["Omega_N2"],
+                       "Omega_N2_error": r["Omega_N2_error"], "Omega_N2_modes": t["Omega_N2_modes"]})
+    points.sort(key=lambda p: p["n"])
+    for p in points:
+        figure.claims.append(Claim(
+            "ring", f"ring N = {p['n']}: Omega N^2 = 8.944 (eq. 4.3)", _fmt(OMEGA_N2_CONTINUUM), _fmt(p["Omega_N2"], 6),
+            _fmt(p["Omega_N2_modes"], 6) + " (normal modes)",
+            f"paper {100 * (OMEGA_N2_CONTINUUM / p['Omega_N2'] - 1):+.1f} %, simulation vs modes "
+            f"{100 * (p['Omega_N2'] / p['Omega_N2_modes'] - 1):+.3f} %", "docs/ring_dynamics.md"))
+    if points:
+        plot_figure6(points, out / "fig6_ring.png")
+        figure.images.append(_rel(root, out / "fig6_ring.png"))
+        figure.data.append(_rel(root, _data(out / "fig6_data.json", {"points": points})))
+    section.figures.append(figure)
+
+    snapshots = figure2b(out, quick)
+    n2b = snapshots["n"]
+    still = ReportFigure(
+        "2b", "the prolate-oblate oscillation of a ring", [_rel(root, out / "ring_oscillation.gif"),
+                                                           _rel(root, out / "fig2b_ring_snapshots.png")],
+        simulated=f"a ring of N = {n2b} spheres (2a = 5 mm, B = 1.195 T) pinched by eps = 0.15, one period "
+                  "animated, its shape every 0.021 s below (contact 1000x softer than NdFeB, offset).",
+        exact=f"its n = 2 normal mode: Omega N^2 = {snapshots['Omega_N2_modes']:.4f}.",
+        paper_drew="photographs of a ring's shape every 0.021 s.",
+        page="docs/ring_dynamics.md",
+        quick_note="N = 16 (the full report: N = 20)." if quick else "")
+    still.claims.append(Claim(
+        "ring", f"figure 2b ring N = {n2b}, eps = 0.15: Omega N^2", _fmt(OMEGA_N2_CONTINUUM),
+        _fmt(snapshots["Omega_N2"], 6), _fmt(snapshots["Omega_N2_modes"], 6) + " (normal modes, small amplitude)",
+        f"simulation vs modes {100 * snapshots['relative_difference_modes']:+.2f} % (the amplitude shift "
+        f"-0.24 eps^2 = {100 * -0.24 * 0.15**2:+.2f} %)", "docs/ring_dynamics.md"))
+    still.data.append(_rel(root, _data(out / "fig2b_data.json", snapshots)))
+    section.figures.append(still)
+    return section
+
+
+# ------------------------------------------------------------------------------------------------ section 4b
+def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
+    section = Section("cylinder", "Section 4b. The self-assembling cylinder (figures 8 and 2c)")
+    alpha = energetics.lattice_alpha()
+    paper_nc = energetics.paper_critical_turn()
+    gains = {n: float(energetics.paper_terminal_velocity_squared(n, alpha)) for n in range(3, 16)}
+    section.claims += [
+        Claim("energetics", "sheet energy coefficient alpha", _fmt(PAPER_ALPHA, 3), "exact lattice sum",
+              _fmt(alpha, 12), "holds", "docs/energetics.md"),
+        Claim("energetics", "helix rolls for N >= N_c (eq. 4.5, energy only)", _fmt(paper_nc, 4), "-",
+              _fmt(energetics.critical_turn(gains), 4) + " (eq. 4.5 with the exact alpha); exact helix "
+              "energetics 4.21", "fails beyond leading order", "docs/energetics.md")]
+    if "cylinder" not in scene_modules():
+        section.notes.append("the cylinder scene is not installed")
+        section.engines = []
+        return section
+    from .analysis.animation import animate_trajectory, snapshot_figure
+    from .analysis.figure8 import figure as figure8, record_of
+    from .trajectory import load_trajectory
+
+    ns = [8, 12] if quick else list(range(6, 17))
+    # quick: a 30-sphere chain and the compiled contact model (table friction and sphere damping only)
+    fixed = {"straight": "30", "contact_model": "native", "no_pictures": "true"} if quick else {"no_pictures": "true"}
+    records = run_sweep("cylinder", {"n": ns}, fixed, out / "cylinder", progress=False, **sweep_options)
+    section.engines = _engines(records)
+    finished = sorted(_points(records, out / "cylinder"), key=lambda rd: rd[0]["options"]["n"])
+    points = [(r["options"]["n"], r["summary"]["results"]) for r, _ in finished]
+    rolled = [n for n, res in points if res.get("rolled")]
+    quick_note = (f"N = {ns}, a 30-sphere chain, the compiled contact model (table friction and sphere damping "
+                  "only); the full report: N = 6..16, the full contact model." if quick else "")
+    fig8 = ReportFigure(
+        "8", "the terminal velocity of the self-assembling cylinder", [],
+        simulated=f"a straight chain on a table, one end clamped, the other rolled into a seed helix of N spheres "
+                  f"a turn (N = {ns}), full 3D rigid-sphere dynamics; v_inf from the steady roll (filled: rolled; "
+                  "open, at 0: did not roll).",
+        exact="eq. 4.5 with the exact energetics (green), and halved by the inelastic capture of each sphere "
+              "(green dashed).",
+        paper_drew="measured v_inf^2 mu0 rho / B^2 against N^-2 for several sphere sizes, with eq. 4.5 (dashed) "
+                   "and eq. 4.5 with alpha scaled by an efficiency (dotted).",
+        page="docs/cylinder.md", quick_note=quick_note)
+    fig8.claims.append(Claim(
+        "cylinder", "the seed rolls only for N >= 7 (theory) / 9 +- 1 (experiments)",
+        f"{PAPER_CYLINDER_THRESHOLD_N} / {EXPERIMENT_CYLINDER_THRESHOLD_N[0]} +- {EXPERIMENT_CYLINDER_THRESHOLD_N[1]}",
+        f"rolled at N = {rolled} of {[n for n, _ in points]}", "4.21 (exact energetics, no dissipation)",
+        "see docs/cylinder.md", "docs/cylinder.md"))
+    for (record, _), (n, res) in zip(finished, points):
+        if res.get("v2_scaled") is None:
+            continue
+        v2 = res["v2_scaled"]
+        paper = float(energetics.paper_terminal_velocity_squared(n))
+        theory = record["summary"].get("theory", {})
+        exact = (f"{_fmt(theory.get('v2_scaled_exact_energetics'), 4)} (exact energetics), "
+                 f"{_fmt(theory.get('v2_scaled_exact_inelastic_capture'), 4)} (with the inelastic capture)")
+        fig8.claims.append(Claim("cylinder", f"N = {n}: v^2 mu0 rho / B^2 (eq. 4.5)", _fmt(paper, 4), _fmt(v2, 4),
+                                 exact, f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-",
+                                 "docs/cylinder.md"))
+    fig2c = ReportFigure(
+        "2c", "a self-assembled chiral tube", [],
+        simulated="the roll-up of the largest seed of the figure-8 sweep seen from above (animation), and four "
+                  "moments of it (still, for print).",
+        exact="none: a picture of the motion (its numbers are figure 8's).",
+        paper_drew="a photograph of a chiral 'nano-tube' of 2a = 5 mm, B = 1.195 T spheres.",
+        page="docs/cylinder.md", quick_note=quick_note)
+    if finished:
+        summaries = [r["summary"] for r, _ in finished]
+        figure8([record_of(s) for s in summaries], out / "fig8_cylinder.png")
+        fig8.images.append(_rel(root, out / "fig8_cylinder.png"))
+        fig8.data.append(_rel(root, _data(out / "fig8_data.json", {"records": [record_of(s) for s in summaries]})))
+        # figure 2c: the largest seed that rolled (the largest run when none did)
+        record, directory = next(((r, d) for r, d in reversed(finished) if r["summary"]["results"].get("rolled")),
+                                 finished[-1])
+        trajectory = load_trajectory(directory / "trajectory.h5")
+        title = f"cylinder, seed of {record['options']['n']} a turn"
+        animate_trajectory(trajectory, out / "fig2c_rollup.gif", plane="xy", max_frames=48, fps=12, dpi=60,
+                           size_inches=4.5, title=title)
+        times = np.linspace(trajectory.time[0], trajectory.time[-1], 4)
+        snapshot_figure(trajectory, times, out / "fig2c_rollup_still.png", plane="xy", layout="tiled", dpi=70,
+                        columns=4)
+        fig2c.images += [_rel(root, out / "fig2c_rollup.gif"), _rel(root, out / "fig2c_rollup_still.png")]
+        fig2c.data.append(_rel(root, _data(out / "fig2c_data.json", {
+            "run": record["options"], "results": {k: v for k, v in record["summary"]["results"].items()
+                                                  if not isinstance(v, (list, dict))},
+            "still_times_s": times.tolist()})))
+        fig2c.claims.append(next(c for c in fig8.claims if "rolls only" in c.claim))
+    section.figures += [fig8, fig2c]
+    return section
+
+
+#: The sections in the paper's order: name -> function(out, root, quick, sweep_options) -> Section.
+SECTIONS = {"confinement": confinement_section, "growth": growth_section, "energetics": energetics_section,
+            "column": column_section, "ring": ring_section, "cylinder": cylinder_section}
 
 
 # ------------------------------------------------------------------------------------------------ report
-def write_report(sections, out: Path) -> tuple[Path, Path]:
-    lines = ["# The magneto-elastica, reproduced", "",
-             "Each claim of the paper beside the number this package simulates and the exact discrete answer.", "",
-             "| section | claim | paper | simulated | exact discrete | verdict |", "|---|---|---|---|---|---|"]
-    for section in sections:
-        for c in section.claims:
-            lines.append(f"| {c.section} | {c.claim} | {c.paper} | {c.simulated} | {c.exact} | {c.verdict} |")
-    lines += ["", "| section | wall time (s) |", "|---|---|"]
-    lines += [f"| {section.name} | {section.wall_seconds:.0f} |" for section in sections]
-    for section in sections:
-        lines += ["", f"## {section.name}", ""]
-        lines += [f"- {note}" for note in section.notes]
-        lines += [f"![{p.stem}]({p.relative_to(out)})" for p in section.figures]
-    markdown = out / "report.md"
-    markdown.write_text("\n".join(lines) + "\n")
-    cells = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in
-                         (c.section, c.claim, c.paper, c.simulated, c.exact, c.verdict)) + "</tr>"
-        for s in sections for c in s.claims)
-    figures = "".join(f'<figure><img src="{p.relative_to(out)}" width="480"><figcaption>{html.escape(p.stem)}'
-                      f"</figcaption></figure>" for s in sections for p in s.figures)
-    notes = "".join(f"<li>{html.escape(n)}</li>" for s in sections for n in s.notes)
-    notes += "".join(f"<li>{html.escape(s.name)}: {s.wall_seconds:.0f} s</li>" for s in sections)
-    page = out / "report.html"
-    page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>magneto-elastica reproduced</title>"
-                    "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}td,th{border:1px solid #ccc;"
-                    "padding:4px;font-size:13px}table{border-collapse:collapse}</style></head><body>"
-                    "<h1>The magneto-elastica, reproduced</h1><table><tr><th>section</th><th>claim</th><th>paper</th>"
-                    f"<th>simulated</th><th>exact discrete</th><th>verdict</th></tr>{cells}</table>"
-                    f"<ul>{notes}</ul>{figures}</body></html>\n")
-    return markdown, page
+def write_report(sections, out: Path, quick: bool | None = None, command: str | None = None):
+    """``out/report.md`` and ``out/report.html`` of the sections; the environment is the one that ran them."""
+    if quick is None:
+        quick = getattr(sections[0], "quick", False) if sections else False
+    engines = [e for s in sections for e in getattr(s, "engines", [])]
+    return write_document(sections, out, environment(engines, quick, command))
 
 
 def reproduce(out, quick: bool = False, scheduler: str | None = None, workers: int = 2,
-              sections=tuple(SECTIONS), log=print) -> list:
-    """Run the sections into ``out`` and write the report; returns the sections."""
+              sections=tuple(SECTIONS), log=print, command: str | None = None) -> list:
+    """Run the sections into ``out`` and write the report (after each section: a partial report survives a
+    failure); returns the sections."""
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:
         raise InputError(f"--only: unknown section(s) {', '.join(unknown)} (known: {', '.join(SECTIONS)})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     done = []
-    for name in sections:
+    for name in [s for s in SECTIONS if s in sections]:
         log(f"reproduce: {name} ...")
         (out / name).mkdir(exist_ok=True)
         start = time.perf_counter()
-        section = SECTIONS[name](out / name, quick, {"scheduler": scheduler, "workers": workers})
+        section = SECTIONS[name](out / name, out, quick, {"scheduler": scheduler, "workers": workers})
         section.wall_seconds = time.perf_counter() - start
+        section.quick = quick
         done.append(section)
-        write_report(done, out)             # a partial report after each section
+        write_report(done, out, quick, command)
+        (out / "report.json").write_text(json.dumps(
+            {"quick": quick, "sections": [{"name": s.name, "title": s.title, "wall_seconds": s.wall_seconds,
+                                           "claims": [c.__dict__ for c in s.all_claims()]} for s in done]},
+            indent=1))
     return done

@@ -14,7 +14,7 @@ its logarithm, after the first :data:`TRANSIENT_FRACTION` of the stage and while
 :data:`LINEAR_DEFLECTION` radii, the linear regime) and compared with the eigenvalue of linear stability
 (:func:`omm_magnets.theory.buckling.growth_rate`, with the run's drag). A length is *unstable* when it fell
 (tip past ``--buckled-deflection``) or its tip grew more than e-fold over the fit window at a positive rate;
-*stands* when the fitted rate is negative; otherwise *undecided*, with the time it would need. The growth stops
+*stands* when the fitted rate is negative or the tip ends below its starting lean; otherwise *undecided*, with the time it would need. The growth stops
 at the first unstable length.
 
 Outputs in ``--out``: ``stages/nNN.h5`` (one trajectory per column length, loadable by ``mdtraj.load``),
@@ -113,8 +113,9 @@ def fitted_growth_rate(times, tip, transient_fraction=TRANSIENT_FRACTION, linear
 
 def stage_verdict(times, tip, buckled_deflection, exact_rate) -> dict:
     """Whether one column length stands, from its tip history: 'unstable' when it fell or its tip grew more than
-    e-fold over the fit window at a positive fitted rate, 'stands' when the fitted rate is negative, otherwise
-    'undecided' (with the reason); ``exact_rate`` (1/s) is linear stability's :func:`growth_rate`."""
+    e-fold over the fit window at a positive fitted rate, 'stands' when the fitted rate is negative or the tip ends
+    below the deflection it started from, otherwise 'undecided' (with the reason); ``exact_rate`` (1/s) is linear
+    stability's :func:`growth_rate`."""
     sigma, start, end = fitted_growth_rate(times, tip)
     fell = bool(tip[-1] > buckled_deflection)
     if fell:
@@ -122,8 +123,9 @@ def stage_verdict(times, tip, buckled_deflection, exact_rate) -> dict:
     elif sigma is not None and sigma > 0 and sigma * (end - start) > 1.0:
         verdict, reason = "unstable", (f"the tip grew {math.exp(sigma * (end - start)):.3g}-fold in "
                                        f"{end - start:.3g} s without falling yet")
-    elif sigma is not None and sigma < 0:
-        verdict, reason = "stands", "the tip deflection decays"
+    elif (sigma is not None and sigma < 0) or tip[-1] < tip[0]:
+        # a stable column's tip only rings about the lean it was given (the drag damps it); it never outgrows it
+        verdict, reason = "stands", "the tip deflection does not outgrow the new sphere's lean"
     else:
         need = 3.0 / exact_rate if exact_rate > 0 else None
         verdict = "undecided"

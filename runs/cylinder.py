@@ -349,7 +349,12 @@ def draw_pictures(out, summary) -> None:
         ax.set_ylabel(label)
     axes[1].legend(loc="best", fontsize=8)
     axes[1].set_title(f"t = {trajectory.time[-1]:.3g} s, top view")
-    axes[2].set_title("side view")
+    # the side view shows the cylinder only (the chain beside it is long and flat: drawn whole at equal aspect,
+    # it squashes the cylinder to a few pixels)
+    x_wound, z_wound = x[wound, 0], x[wound, 2]
+    axes[2].set_xlim(x_wound.min() - 2, x_wound.max() + 2)
+    axes[2].set_ylim(min(0.0, z_wound.min() - 1), z_wound.max() + 1.5)
+    axes[2].set_title("side view of the cylinder")
     fig.tight_layout()
     fig.savefig(Path(out) / "cylinder.png", dpi=110)
     plt.close(fig)

@@ -95,3 +95,48 @@ def test_growth_rate_vanishes_at_the_exact_threshold():
     n, g = 9, critical_g(9).g_c * 1.1
     free, damped = growth_rate(n, g), growth_rate(n, g, drag=0.3 * growth_rate(n, g))
     assert damped**2 + 0.3 * free * damped == pytest.approx(free**2, rel=1e-10)
+
+
+def test_cylinder_side_view_is_not_squashed(tmp_path):
+    # a 40-sphere chain beside the seed: drawn whole at equal aspect the side view was a strip a few pixels high
+    import numpy as np
+    from PIL import Image
+
+    assert main(["run", "cylinder", "--n", "8", "--straight", "40", "--duration", "0.004", "--contact-model",
+                 "native", "--no-progress", "--out", str(tmp_path)]) == 0
+    with Image.open(tmp_path / "cylinder.png") as image:
+        pixels = np.asarray(image.convert("RGB")).astype(int)
+    side = pixels[:, 2 * pixels.shape[1] // 3:]
+    red = (np.abs(side - [214, 39, 40]).sum(axis=-1) < 60)       # tab:red: the cylinder's spheres
+    rows = np.flatnonzero(red.any(axis=1))
+    # the cross-section (about 6 a tall and wide) fills a good part of the panel's height
+    assert rows.size and (rows[-1] - rows[0]) > 0.3 * pixels.shape[0]
+
+
+README_RUNS = {
+    "ring": ["run", "ring", "--n", "6", "--periods", "1"],
+    "column": ["run", "column", "--n", "5"],
+    "column-growth": ["run", "column-growth", "--radius", "2.5e-3", "--start", "8", "--max-n", "9"],
+    "confinement": ["run", "confinement", "--n", "8", "--compression", "0.1"],
+}
+
+
+def _readme_files(command: str) -> list:
+    """The file patterns the README's 'What a run writes' table lists for ``omm-magnets run COMMAND``."""
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    row = next(line for line in readme.splitlines() if line.startswith(f"| `omm-magnets run {command}` |"))
+    return re.findall(r"`([^`]+)`", row.split("|")[2])
+
+
+@pytest.mark.parametrize("command", sorted(README_RUNS))
+def test_readme_lists_every_file_a_run_writes(tmp_path, command):
+    from fnmatch import fnmatch
+
+    out = tmp_path / "out"
+    assert main([*README_RUNS[command], "--no-progress", "--out", str(out)]) == 0
+    written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    patterns = _readme_files(command)
+    unlisted = [name for name in written if not any(fnmatch(name, pattern) for pattern in patterns)]
+    assert written and unlisted == [], f"README's 'What a run writes' misses {unlisted} of {command}"

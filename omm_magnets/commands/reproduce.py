@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..arguments import bounded
-from ..reproduce import SECTIONS, reproduce, write_report
+from ..reproduce import SECTIONS, reproduce
 
 
 def register(subparsers) -> None:
@@ -27,10 +27,15 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    sections = reproduce(args.out, args.quick, args.scheduler, args.workers, args.only)
-    markdown, page = write_report(sections, Path(args.out))
+    # the command as it would be typed again (from the parsed options: the same whether run from a shell or a test)
+    command = ("omm-magnets reproduce" + (" --quick" if args.quick else "")
+               + ("" if tuple(args.only) == tuple(SECTIONS) else " --only " + " ".join(args.only))
+               + (f" --scheduler {args.scheduler}" if args.scheduler else f" --workers {args.workers}")
+               + f" --out {args.out}")
+    sections = reproduce(args.out, args.quick, args.scheduler, args.workers, args.only, command=command)
+    markdown, page = Path(args.out) / "report.md", Path(args.out) / "report.html"
     for section in sections:
-        for claim in section.claims:
+        for claim in section.all_claims():
             print(f"{claim.section:12s} {claim.claim}: paper {claim.paper}, simulated {claim.simulated}, "
                   f"exact {claim.exact} -> {claim.verdict}")
     print(f"wrote {markdown} and {page}")

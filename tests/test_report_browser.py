@@ -1,0 +1,60 @@
+"""The report as a reader sees it: rendered by headless Chromium, every figure loads, every link resolves, no
+console error; a screenshot is written beside it (issue 22).
+
+Chromium is Debian's ``chromium`` package (``.ci/run`` installs it where it can); without it these tests are
+skipped with the reason. The default test renders a report built by the real report code from a small run (two
+sections); the slow one renders the whole ``omm-magnets reproduce --quick``.
+"""
+from __future__ import annotations
+
+import pytest
+from PIL import Image
+
+from browser_check import check_page, find_chromium, screenshot
+from omm_magnets.cli import main
+from omm_magnets.reproduce import reproduce
+
+needs_chromium = pytest.mark.skipif(find_chromium() is None,
+                                    reason="no chromium here (Debian: apt-get install chromium; .ci/run does)")
+
+#: Every figure of the paper the report regenerates, in the report's order (the paper's sections; 2b and 2c
+#: with the ring and the cylinder they show).
+PAPER_FIGURES = ("1", "2a", "4", "5", "6", "2b", "8", "2c")
+
+
+def assert_renders(page, expected_figures):
+    found = check_page(page)
+    assert found["problems"] == []
+    assert found["images"], "no image on the page"
+    broken = [i for i in found["images"] if not (i["complete"] and i["width"] > 0 and i["height"] > 0)]
+    assert broken == []
+    dead = [link["href"] for link in found["links"] if not link["ok"]]
+    assert dead == []
+    assert any(link["href"].startswith("docs/") for link in found["links"])
+    # every figure has its caption naming the paper's figure and its three parts
+    assert len(found["captions"]) == len(expected_figures)
+    for label, caption in zip(expected_figures, found["captions"]):
+        assert caption.startswith(f"Paper figure {label}:")
+        assert all(part in caption for part in ("Simulated:", "Exact:", "The paper drew:"))
+    png = screenshot(page, page.with_name("report.png"))
+    with Image.open(png) as image:
+        assert image.format == "PNG" and image.size[0] > 0 and image.size[1] > 0
+    return found
+
+
+@needs_chromium
+def test_small_report_renders_in_chromium(tmp_path):
+    sections = reproduce(tmp_path, quick=True, workers=0, sections=("growth", "energetics"), log=lambda *_: None)
+    found = assert_renders(tmp_path / "report.html", [f.paper_figure for s in sections for f in s.figures])
+    # the quick report says so on every figure
+    assert all("Quick report:" in caption for caption in found["captions"])
+    assert (tmp_path / "report.png").exists()
+
+
+@needs_chromium
+@pytest.mark.slow
+def test_quick_reproduce_renders_every_figure_in_chromium(tmp_path):
+    # omm-magnets reproduce --quick: 2 min 29 s here (2 cores shared with other jobs)
+    assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 0
+    found = assert_renders(tmp_path / "report.html", PAPER_FIGURES)
+    assert sorted(i["src"].rsplit(".", 1)[1] for i in found["images"]).count("gif") >= 3   # 2a, 2b, 2c animated
