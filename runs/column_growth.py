@@ -279,7 +279,8 @@ def main(args) -> int:
     summary = analyze(out)
     summary["timing"] = {"wall_seconds": time.perf_counter() - clock}
     summary["parameters"] = {**column.to_dict(), **{key: (str(value) if isinstance(value, Path) else value)
-                                                    for key, value in vars(args).items() if key != "func"}}
+                                                    for key, value in vars(args).items()
+                                                    if key not in ("func", "run_options")}}
     write_json(out / "summary.json", summary)
     tip_figure(summary, out / "tip_deflection.png")
     animate_trajectory(paths, out / "growth.gif", plane="xz", max_frames=40 * len(paths), fps=20,

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 
 import pytest
@@ -97,13 +98,16 @@ def test_growth_rate_vanishes_at_the_exact_threshold():
     assert damped**2 + 0.3 * free * damped == pytest.approx(free**2, rel=1e-10)
 
 
-def test_cylinder_side_view_is_not_squashed(tmp_path):
-    # a 40-sphere chain beside the seed: drawn whole at equal aspect the side view was a strip a few pixels high
+def test_cylinder_run_side_view_files_and_energy_line(tmp_path, capsys):
+    # one short cylinder run checks three things a newcomer stopped at: the side view, the files, the energy line
     import numpy as np
     from PIL import Image
 
     assert main(["run", "cylinder", "--n", "8", "--straight", "40", "--duration", "0.004", "--contact-model",
                  "native", "--no-progress", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    # the side view is not squashed: a 40-sphere chain beside the seed, drawn whole at equal aspect, made it a strip
+    # a few pixels high
     with Image.open(tmp_path / "cylinder.png") as image:
         pixels = np.asarray(image.convert("RGB")).astype(int)
     side = pixels[:, 2 * pixels.shape[1] // 3:]
@@ -111,6 +115,32 @@ def test_cylinder_side_view_is_not_squashed(tmp_path):
     rows = np.flatnonzero(red.any(axis=1))
     # the cross-section (about 6 a tall and wide) fills a good part of the panel's height
     assert rows.size and (rows[-1] - rows[0]) > 0.3 * pixels.shape[0]
+    # every file it wrote is in the README's list
+    written = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file())
+    assert _unlisted(written, _readme_files("cylinder")) == []
+    # the energy line shows every term, so that it adds up: released (magnetic + elastic + gravitational) =
+    # kinetic + dissipated, each as printed
+    line = next(line for line in out.splitlines() if line.startswith("energy"))
+    if "released: magnetic" not in line:
+        pytest.skip("the cylinder's energy line with every term comes with the new contact law (issue 20, dem)")
+    number = r"(-?[0-9.]+(?:e[-+]?[0-9]+)?)"
+    found = re.search(rf"magnetic {number} \+ elastic {number} \+ gravitational {number} = kinetic {number} "
+                      rf"\+ dissipated {number}", line)
+    assert found, line
+    values = [float(v) for v in found.groups()]
+    # tolerance: half a unit of the last printed digit of each term (printed to 3-4 significant digits)
+    slack = sum(0.5 * 10 ** (math.floor(math.log10(abs(v))) - 2) for v in values if v)
+    assert abs(values[0] + values[1] + values[2] - values[3] - values[4]) <= slack, line
+
+
+@pytest.mark.parametrize("scene", ["ring", "column", "column-growth", "confinement", "cylinder", "spheres"])
+def test_usage_line_says_out_or_resume(scene, capsys):
+    # --resume refuses --out: the usage line says they are alternatives, neither optional
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", scene, "--help"])
+    assert exit_.value.code == 0
+    usage = " ".join(capsys.readouterr().out.split("options:")[0].split())
+    assert "(--out DIR | --resume DIR)" in usage, usage
 
 
 README_RUNS = {
@@ -130,13 +160,19 @@ def _readme_files(command: str) -> list:
     return re.findall(r"`([^`]+)`", row.split("|")[2])
 
 
-@pytest.mark.parametrize("command", sorted(README_RUNS))
-def test_readme_lists_every_file_a_run_writes(tmp_path, command):
+def _unlisted(written, patterns) -> list:
     from fnmatch import fnmatch
 
+    return [name for name in written if not any(fnmatch(name, pattern) for pattern in patterns)]
+
+
+@pytest.mark.parametrize("command", sorted(README_RUNS))
+def test_readme_lists_every_file_a_run_writes(tmp_path, command):
     out = tmp_path / "out"
     assert main([*README_RUNS[command], "--no-progress", "--out", str(out)]) == 0
     written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
-    patterns = _readme_files(command)
-    unlisted = [name for name in written if not any(fnmatch(name, pattern) for pattern in patterns)]
-    assert written and unlisted == [], f"README's 'What a run writes' misses {unlisted} of {command}"
+    assert written and _unlisted(written, _readme_files(command)) == [], \
+        f"README's 'What a run writes' misses files of {command}"
+    # the checkpoint a dynamic run leaves (mode 600) is among them, and the README says so
+    if command in ("ring", "column-growth"):
+        assert any(name.endswith(".checkpoint") for name in written)
