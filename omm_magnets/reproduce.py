@@ -64,10 +64,18 @@ def _points(records, sweep_out: Path):
     return [(r, Path(sweep_out) / "points" / r["key"]) for r in _done(records)]
 
 
-def _engines(records) -> list:
+def _engines(records, sweep_out: Path | None = None) -> list:
+    """One line per scene: the platform and integrator its runs used, as resolved (``auto`` resolved from the
+    first stage's trajectory where the summary keeps only the request)."""
     engines = []
     for record in _done(records):
         parameters = record["summary"].get("parameters") or {}
+        if sweep_out is not None and "auto" in (parameters.get("platform"), parameters.get("integrator")):
+            from .trajectory import load_trajectory
+            stages = sorted((Path(sweep_out) / "points" / record["key"] / "stages").glob("n*.h5"))
+            if stages:
+                parameters = {**parameters, **{k: v for k, v in load_trajectory(stages[0]).parameters.items()
+                                               if k in ("platform", "integrator")}}
         if "platform" in parameters:
             engines.append(f"{record['scene']}: {parameters['platform']} platform, "
                            f"{parameters.get('integrator', '?')} integrator")
@@ -132,10 +140,12 @@ def confinement_section(out: Path, root: Path, quick: bool, sweep_options: dict)
 
 def growth_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
     section = Section("growth", "Section 1. Three experiments: the column grown sphere by sphere (figure 2a)")
-    start = 4          # the whole growth is cheap (about 0.3 s of wall time per length here)
+    # the growth stops at the first unstable length (N = 9 here); most of the section's time is drawing the
+    # animation (40 frames a length), so the quick report starts closer to the threshold
+    start = 7 if quick else 4
     records = run_sweep("column-growth", {"radius": ["2.5e-3"]}, {"start": str(start), "max_n": "14"},
                         out / "growth", progress=False, **sweep_options)
-    section.engines = _engines(records)
+    section.engines = _engines(records, out / "growth")
     figure = ReportFigure(
         "2a", "the self-buckling of a vertical chain as spheres are added", [],
         simulated="2a = 5 mm, B = 1.195 T spheres on a clamped one, one added every 1.5 s (leaned by 0.01 rad) "
@@ -145,7 +155,7 @@ def growth_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> S
               "with the spheres' inertia and the drag.",
         paper_drew="photographs of a growing chain that stands, then buckles; the count is in figure 5.",
         page="docs/buckling.md",
-        quick_note="as in the full report (the growth is cheap)." if quick else "")
+        quick_note=f"lengths from N = {start} (the full report grows it from N = 4)." if quick else "")
     for record, directory in _points(records, out / "growth"):
         summary = record["summary"]
         first = summary["buckled_at_n"]

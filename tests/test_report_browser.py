@@ -49,12 +49,14 @@ def test_small_report_renders_in_chromium(tmp_path):
     # the quick report says so on every figure
     assert all("Quick report:" in caption for caption in found["captions"])
     assert (tmp_path / "report.png").exists()
+    # the header names the engine the growth ran on, resolved (not the 'auto' it was asked for)
+    page = (tmp_path / "report.html").read_text()
+    assert "column-growth: Reference platform" in page or "column-growth: CPU platform" in page
 
 
 @needs_chromium
 @pytest.mark.slow
 def test_quick_reproduce_renders_every_figure_in_chromium(tmp_path):
-    # omm-magnets reproduce --quick: 2 min 29 s here (2 cores shared with other jobs)
     assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 0
     found = assert_renders(tmp_path / "report.html", PAPER_FIGURES)
     assert sorted(i["src"].rsplit(".", 1)[1] for i in found["images"]).count("gif") >= 3   # 2a, 2b, 2c animated
