@@ -294,7 +294,7 @@ def figure2b(out: Path, quick: bool) -> dict:
         one_period = trajectory.time <= trajectory.time[0] + period
         trajectory.time, trajectory.positions, trajectory.directions = (
             trajectory.time[one_period], trajectory.positions[one_period], trajectory.directions[one_period])
-        animate_trajectory(trajectory, out / "ring_oscillation.gif", fps=12, max_frames=24, dpi=45,
+        animate_trajectory(trajectory, out / "ring_oscillation.gif", fps=12, max_frames=24, dpi=80,
                            size_inches=3.4, title="ring")
     return result
 

@@ -30,7 +30,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .analysis.report import Claim, ReportFigure, Section, environment
+from .analysis.report import Claim, ReportFigure, Section, environment, git_commit
 from .analysis.report import write_report as write_document
 from .errors import InputError
 from .runs import scene_modules
@@ -517,6 +517,7 @@ def reproduce(out, quick: bool = False, scheduler: str | None = None, workers: i
         raise InputError(f"--only: unknown section(s) {', '.join(unknown)} (known: {', '.join(SECTIONS)})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    git_commit()                    # the commit that runs (cached: a commit made while it runs is not reported)
     done = []
     for name in [s for s in SECTIONS if s in sections]:
         log(f"reproduce: {name} ...")

@@ -75,8 +75,6 @@ def test_cli_report_names_its_command(tmp_path, capsys):
 def test_readme_results_table_is_the_committed_report_table():
     readme = (REPO / "README.md").read_text()
     assert README_BEGIN in readme and README_END in readme
-    if not (REPO / "docs" / "figures" / "report.json").is_file():   # transient: until the full report is committed
-        pytest.skip("docs/figures/report.json (the full report's claims) is not committed yet")
     claims = load_claims(REPO / "docs" / "figures" / "report.json")
     assert readme_table_block(readme) == results_table(claims), \
         "README's table is stale: python -m omm_magnets.analysis.report regenerates it"
