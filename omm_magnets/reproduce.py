@@ -464,8 +464,9 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
                                  "docs/cylinder.md"))
     fig2c = ReportFigure(
         "2c", "a self-assembled chiral tube", [],
-        simulated="the roll-up of the largest seed of the figure-8 sweep seen from above (animation), and four "
-                  "moments of it (still, for print).",
+        simulated="the roll-up of the largest seed of the figure-8 sweep that rolled, seen from above "
+                  "(animation), four moments of it and the tube at the end, close up in three projections (stills, "
+                  "for print).",
         exact="none: a picture of the motion (its numbers are figure 8's).",
         paper_drew="a photograph of a chiral 'nano-tube' of 2a = 5 mm, B = 1.195 T spheres.",
         page="docs/cylinder.md", quick_note=quick_note)
@@ -484,7 +485,9 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         times = np.linspace(trajectory.time[0], trajectory.time[-1], 4)
         snapshot_figure(trajectory, times, out / "fig2c_rollup_still.png", plane="xy", layout="tiled", dpi=70,
                         columns=4)
-        fig2c.images += [_rel(root, out / "fig2c_rollup.gif"), _rel(root, out / "fig2c_rollup_still.png")]
+        _figure(out / "fig2c_tube.png", lambda fig: _draw_tube(fig, trajectory), size=(9.0, 3.2))
+        fig2c.images += [_rel(root, out / "fig2c_rollup.gif"), _rel(root, out / "fig2c_rollup_still.png"),
+                         _rel(root, out / "fig2c_tube.png")]
         fig2c.data.append(_rel(root, _data(out / "fig2c_data.json", {
             "run": record["options"], "results": {k: v for k, v in record["summary"]["results"].items()
                                                   if not isinstance(v, (list, dict))},
@@ -492,6 +495,40 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         fig2c.claims.append(next(c for c in fig8.claims if "rolls only" in c.claim))
     section.figures += [fig8, fig2c]
     return section
+
+
+def _draw_tube(fig, trajectory) -> None:
+    """The tube at the last frame, close up, in three projections (the paper's photograph is a close-up): the
+    spheres lifted off the table and those within a tube's width of them, coloured by their place along the chain
+    so that the helical winding shows."""
+    from matplotlib import colormaps
+    from matplotlib.patches import Circle
+
+    x = trajectory.positions[-1] / trajectory.radius
+    lifted = x[:, 2] > 2.5                          # a sphere on the table has its centre at z = a
+    if not lifted.any():
+        lifted = np.ones(len(x), bool)
+    centre = x[lifted].mean(axis=0)
+    reach = np.max(np.linalg.norm(x[lifted, :2] - centre[:2], axis=1)) + 2.0
+    near = np.linalg.norm(x[:, :2] - centre[:2], axis=1) <= reach
+    order = np.flatnonzero(near)
+    colour = dict(zip(order, colormaps["viridis"](np.linspace(0, 1, len(order)))))
+    for k, (i, j, label) in enumerate(((0, 1, "top view (x, y)"), (0, 2, "side view (x, z)"),
+                                       (1, 2, "end view (y, z)"))):
+        ax = fig.add_subplot(1, 3, k + 1)
+        depth = 3 - i - j                           # draw the far spheres first
+        for index in order[np.argsort(x[order, depth] * (1 if depth == 2 else -1))]:
+            ax.add_patch(Circle((x[index, i], x[index, j]), 1.0, facecolor=colour[index],
+                                edgecolor="k", lw=0.4))
+        ax.set_xlim(x[order, i].min() - 1.5, x[order, i].max() + 1.5)
+        ax.set_ylim(x[order, j].min() - 1.5, x[order, j].max() + 1.5)
+        ax.set_aspect("equal")
+        ax.set_xlabel("xyz"[i] + " / a", fontsize=8)
+        ax.set_ylabel("xyz"[j] + " / a", fontsize=8)
+        ax.set_title(label, fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(f"the tube at t = {trajectory.time[-1]:.3g} s, close up (colour: place along the chain)",
+                 fontsize=9)
 
 
 #: The sections in the paper's order: name -> function(out, root, quick, sweep_options) -> Section.
