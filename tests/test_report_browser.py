@@ -57,6 +57,7 @@ def test_small_report_renders_in_chromium(tmp_path):
 @needs_chromium
 @pytest.mark.slow
 def test_quick_reproduce_renders_every_figure_in_chromium(tmp_path):
+    # 7 min 51 s here with the rendering (2 cores under a load average of about 9; the --quick run alone: 5 min 48 s)
     assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 0
     found = assert_renders(tmp_path / "report.html", PAPER_FIGURES)
     assert sorted(i["src"].rsplit(".", 1)[1] for i in found["images"]).count("gif") >= 3   # 2a, 2b, 2c animated
