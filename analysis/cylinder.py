@@ -267,13 +267,20 @@ def rolled(count, n_seed, n_per_turn) -> bool:
     return bool(np.max(count) - n_seed >= n_per_turn)
 
 
-def stalled(times, count, stall_time) -> bool:
-    """No new sphere wound during the last ``stall_time`` seconds of the record (and the record is that long)."""
+def stalled(times, count, stall_time, kinetic=None, rest_energy=None) -> bool:
+    """No new sphere wound during the last ``stall_time`` seconds of the record (and the record is that long); with
+    ``kinetic`` (J per frame) and ``rest_energy`` (J), also at rest (kinetic below ``rest_energy``) over the last
+    quarter of it: the stop rule of ``runs/cylinder.py``."""
     times, count = np.asarray(times, float), np.asarray(count)
     if times[-1] - times[0] < stall_time:
         return False
     recent = times >= times[-1] - stall_time
-    return bool(np.max(count[recent]) <= count[recent][0])
+    if not bool(np.max(count[recent]) <= count[recent][0]):
+        return False
+    if kinetic is None or rest_energy is None:
+        return True
+    resting = times >= times[-1] - 0.25 * stall_time
+    return bool(np.all(np.asarray(kinetic, float)[resting] < rest_energy))
 
 
 def reached_clamp(count, n_spheres, margin=2) -> bool:
@@ -282,7 +289,8 @@ def reached_clamp(count, n_spheres, margin=2) -> bool:
 
 
 # ---------------------------------------------------------------------------------------------- energy budget
-CONSERVATIVE_ELASTIC = ("contact", "table")
+#: Energies of elastic deformation: the Hertz contacts, the table, the tangential springs of the DEM contact.
+CONSERVATIVE_ELASTIC = ("contact", "table", "tangential_spring")
 
 
 def energy_budget(energies: dict, dissipated: dict | None = None) -> dict:

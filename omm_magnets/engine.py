@@ -208,6 +208,9 @@ class MagnetSystem:
         result["potential"] = sum(result[name] for name in self.force_groups)
         result["kinetic"] = result["kinetic_translational"] + result["kinetic_rotational"]
         result["total"] = result["potential"] + result["kinetic"]
+        if self.native_integrator and self.native_dissipation:
+            # the kernel's ledger: energy dissipated by each mechanism, energy stored by the tangential springs
+            result.update(self.native_dissipation.energies(context.getIntegrator()))
         return result
 
     def set_state(self, context: openmm.Context, assembly: SphereAssembly | None = None) -> None:
@@ -272,8 +275,8 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
     dissipative_terms = [t for t in terms if t.kind == "dissipative"]
     native_step = options.use_native_integrator(dissipative_terms)
     dissipation = [] if native_step else [f for t in dissipative_terms for f in t.forces(context)]
-    native_dissipation = Dissipation(**{k: v for t in dissipative_terms
-                                        for k, v in t.native_dissipation(context).items()}) if native_step else None
+    native_dissipation = Dissipation(*(node for t in dissipative_terms
+                                       for node in t.native_dissipation(context))) if native_step else None
 
     sphere = assembly.units
     system = openmm.System()

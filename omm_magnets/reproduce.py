@@ -169,8 +169,8 @@ def cylinder_section(out: Path, quick: bool, sweep_options: dict) -> Section:
         section.notes.append("the cylinder scene is not installed")
         return section
     ns = [8, 12] if quick else list(range(6, 17))
-    # quick: a 30-sphere chain and the compiled contact model (table friction and sphere damping only)
-    fixed = {"straight": "30", "contact_model": "native", "no_pictures": "true"} if quick else {"no_pictures": "true"}
+    # quick: a 30-sphere chain
+    fixed = {"straight": "30", "no_pictures": "true"} if quick else {"no_pictures": "true"}
     records = run_sweep("cylinder", {"n": ns}, fixed, out / "cylinder", progress=False, **sweep_options)
     points = sorted((r["options"]["n"], r["summary"]["results"]) for r in _done(records))
     rolled = [n for n, res in points if res.get("rolled")]

@@ -72,7 +72,8 @@ class ForceTerm:
     group: ClassVar[int | None] = None
     kind: ClassVar[str] = "conservative"     # "conservative", "dissipative" or "motion"
     #: A dissipative term that the native integrator computes in its kernel overrides this with a method
-    #: ``native_dissipation(context) -> {"table_friction": ...}`` (fields of ``native.integrator.Dissipation``).
+    #: ``native_dissipation(context) -> [node, ...]``: its ``native.integrator.DissipationNode`` specification(s),
+    #: each one node of the integrator's XML and one C++ term with its own kick.
     native_dissipation: ClassVar = None
 
     def forces(self, context: TermContext) -> list:
@@ -240,11 +241,11 @@ class TableFriction(ForceTerm):
 
     def native_dissipation(self, context):
         if self.friction == 0:
-            return {}
+            return []
         k = units.hertz_stiffness_to_omm(
             self.stiffness if self.stiffness is not None else default_table_stiffness(context.radius))
-        return {"table_friction": native_integrator.TableFriction(
-            self.friction, k, units.length_to_omm(context.radius), context.mass_omm)}
+        return [native_integrator.TableFriction(self.friction, k, units.length_to_omm(context.radius),
+                                                context.mass_omm)]
 
 
 @dataclass(frozen=True)
@@ -274,9 +275,9 @@ class ContactDamping(ForceTerm):
 
     def native_dissipation(self, context):
         if self.restitution >= 1:
-            return {}
-        return {"contact_damping": native_integrator.ContactDamping(
-            self._coefficient(context), context.diameter_omm + units.length_to_omm(self.offset))}
+            return []
+        return [native_integrator.ContactDamping(self._coefficient(context),
+                                                 context.diameter_omm + units.length_to_omm(self.offset))]
 
     def _coefficient(self, context) -> float:
         """``c = alpha(e) sqrt(m* k)``, internal units, reduced mass ``m* = m/2``."""

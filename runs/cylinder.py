@@ -2,9 +2,10 @@
 
 ``omm-magnets run cylinder --n N [--seed SPHERES] [--straight M] [--radius M] [--remanence T] [--density KG_M3]
 [--friction MU] [--restitution E] [--youngs-modulus PA] [--gravity M_S2] [--duration S] [--dt S] --out DIR``
-integrates the full 3D rigid-sphere dynamics (dipoles, Hertz contacts, gravity, table, sphere-sphere and table
-friction, normal damping at both, the clamp), stops by itself when the cylinder reaches the clamp or has plainly
-stalled (no sphere wound for :meth:`CylinderScene.stall_time`), and writes ``DIR/trajectory.h5``,
+integrates the full 3D rigid-sphere dynamics (dipoles, gravity, the clamp, and the DEM contact of
+:mod:`omm_magnets.granular` at every touching pair and the table: Hertz, restitution damping, Mindlin tangential
+springs with per-contact history, Coulomb friction), after relaxing the start to rest (:func:`relaxed_start`); it stops
+by itself when the cylinder reaches the clamp or has stalled (:class:`StopRule`), and writes ``DIR/trajectory.h5``,
 ``DIR/summary.json`` (``results.rolled``, ``results.v_inf_m_s`` +- ``results.v_inf_error_m_s``,
 ``results.v2_scaled``, ``results.fraction_wound``, the energy budget, and ``theory``) and ``DIR/cylinder.png``.
 ``omm-magnets analyze DIR`` rebuilds the summary from ``trajectory.h5`` alone.
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from omm_magnets.analysis import cylinder as reduce
+from omm_magnets.analysis.dissipation import dissipation_by_mechanism
 from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
                                    resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
@@ -49,27 +51,22 @@ def add_arguments(parser) -> None:
                              f"softened for speed, see docs/cylinder.md)")
     parser.add_argument("--gravity", type=bounded(float, 0, low_inclusive=True, unit="m/s^2"), default=9.81,
                         help="gravitational acceleration, m/s^2 (default 9.81)")
-    parser.add_argument("--rolling-resistance", type=bounded(float, 0, low_inclusive=True), default=0.0,
-                        help="rolling resistance at the table, lever arm in units of a (default 0: none)")
     parser.add_argument("--no-dissipation", action="store_true",
                         help="no friction and no damping (restitution 1): a conservative run")
     parser.add_argument("--duration", type=bounded(unit="s"), default=DEFAULTS["duration"],
                         help=f"longest simulated time, s; the run stops earlier at the clamp or on a stall "
                              f"(default {DEFAULTS['duration']})")
-    parser.add_argument("--contact-model", choices=("full", "native"), default="full",
-                        help="'full': sphere-sphere and table friction, damping at spheres and table (default); "
-                             "'native': table friction and sphere damping only, on the compiled integrator (fast)")
     parser.add_argument("--stall-time", type=bounded(unit="s"), default=None,
-                        help="stop when no sphere was wound for this long, s (default: the scene's, "
-                             "CylinderScene.stall_time: 0.23 s for N = 12, a = 3 mm)")
+                        help="stop when no sphere was wound for this long and the assembly has been at rest for a "
+                             "quarter of it, s (default: the scene's, CylinderScene.stall_time: 0.23 s for N = 12, "
+                             "a = 3 mm); runs without dissipation never stop on a stall")
     add_engine_arguments(parser, contact=False)
     add_output_arguments(parser, pictures="DIR/cylinder.png")
 
 
 def scene_from_args(args) -> CylinderScene:
     return CylinderScene(args.n, args.seed, args.straight, args.radius, args.remanence, args.density, args.friction,
-                         args.restitution, args.youngs_modulus, args.gravity, args.rolling_resistance,
-                         not args.no_dissipation, contact_model=args.contact_model)
+                         args.restitution, args.youngs_modulus, args.gravity, not args.no_dissipation)
 
 
 def main(args) -> int:
@@ -91,10 +88,7 @@ def main(args) -> int:
               f"{r['v2_scaled']:.4g}   paper eq. 4.5: {t['v2_scaled_paper']:.4g}, with its efficiency: "
               f"{t['v2_scaled_paper_efficiency']:.4g}, exact energetics: {t['v2_scaled_exact_energetics']:.4g}")
     budget = r["energy_budget"]
-    closure = ("" if budget["closure_relative"] is None else
-               f" (the mechanisms account for it to {100 * budget['closure_relative']:.2g} % of the release)")
-    print(f"energy: magnetic released {budget['magnetic_released_J']:.4g} J, kinetic "
-          f"{budget['kinetic_J']:.3g} J, dissipated {budget['dissipated_total_J']:.4g} J{closure}")
+    print(energy_line(budget))
     print(f"{timing['steps']} steps in {timing['wall_seconds']:.1f} s ({timing['steps_per_second']:.0f} steps/s); "
           f"wrote {Path(args.out) / 'trajectory.h5'}, {Path(args.out) / 'summary.json'}"
           + ("" if args.no_pictures else ", cylinder.png"))
@@ -115,36 +109,85 @@ def join_tolerance(scene) -> float:
 
 
 class StopRule:
-    """Stop when the front is within two spheres of the clamp, or when no sphere was wound for ``stall_time``."""
+    """Stop at the clamp (the front within two spheres of it), or on a stall.
+
+    A stall is both: no new sphere wound for ``stall_time`` (:meth:`CylinderScene.stall_time`), and the assembly at
+    rest (kinetic energy below :meth:`CylinderScene.rest_kinetic_energy`) at every check of the last quarter of
+    ``stall_time``. A seed that waits before it rolls is accelerating from rest, so it is not at rest for that long
+    and the rule lets it go on; a seed held by static friction is at rest and stays so (the Mindlin spring does not
+    creep). Without dissipation nothing comes to rest and the run goes to its duration or the clamp.
+    """
 
     def __init__(self, scene, stall_time=None):
         self.scene = scene
         self.stall_time = stall_time or scene.stall_time()
+        self.rest_energy = scene.rest_kinetic_energy()
         self.best, self.since = -1, 0.0
+        self.rest_since = None
         self.reason = "duration reached"
 
-    def __call__(self, simulation) -> bool:
-        count, now = wound_now(simulation, self.scene), simulation.time
+    def observe(self, count: int, now: float, kinetic: float) -> bool:
+        """One check: ``count`` spheres wound at ``now`` (s) with kinetic energy ``kinetic`` (J); True to stop."""
         if count > self.best:
             self.best, self.since = count, now
         if count >= self.scene.n_spheres - 2:
             self.reason = "reached the clamp"
             return True
-        if now - self.since >= self.stall_time:
+        if kinetic < self.rest_energy:
+            self.rest_since = now if self.rest_since is None else self.rest_since
+        else:
+            self.rest_since = None
+        if not self.scene.dissipation or self.rest_since is None:
+            return False
+        if now - self.since >= self.stall_time and now - self.rest_since >= 0.25 * self.stall_time:
             self.reason = "stalled"
             return True
         return False
 
+    def __call__(self, simulation) -> bool:
+        return self.observe(wound_now(simulation, self.scene), simulation.time, kinetic_energy(simulation))
+
+
+def kinetic_energy(simulation) -> float:
+    """Translational + rotational kinetic energy of the spheres, J."""
+    energies = simulation.magnet_system.energies(simulation.context)
+    return energies["kinetic"]
+
+
+def relaxed_start(scene, options=None, dt=None):
+    """The scene's start relaxed to rest: :meth:`CylinderScene.relaxation_time` under a drag of rate
+    :meth:`CylinderScene.relaxation_drag` (the clamp held, every other term as in the run), velocities then zeroed.
+
+    The start at exactly ``2a`` has every contact unloaded; the relaxation lets the magnetic and gravitational loads
+    compress them, so the run starts from rest with its contacts in equilibrium and no history (tangential springs
+    at zero). Returns the relaxed :class:`~omm_magnets.assembly.SphereAssembly`."""
+    from omm_magnets.engine import build_system
+    from omm_magnets.terms import Drag
+
+    dt = dt or scene.suggested_dt()
+    assembly = scene.assembly()
+    msys = build_system(assembly, scene.terms() + [Drag(scene.relaxation_drag())], options or EngineOptions(),
+                        scene=scene.name)
+    simulation = create_simulation(msys, dt=dt)
+    simulation.step(max(1, int(math.ceil(scene.relaxation_time() / dt))))
+    relaxed = msys.read_state(simulation.context)
+    return relaxed.with_state(relaxed.positions, relaxed.directions, np.zeros_like(relaxed.velocities),
+                              np.zeros_like(relaxed.angular_velocities))
+
 
 def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=None, report_interval=None,
                  progress=True, overwrite=False, pictures=False, stall_time=None) -> dict:
-    """Integrate ``scene`` for at most ``duration`` s into ``out/trajectory.h5``; return the summary (with
-    ``results.stop_rule``: why the run ended, as the stop rule saw it)."""
+    """Relax the start (:func:`relaxed_start`), then integrate ``scene`` for at most ``duration`` s into
+    ``out/trajectory.h5``; return the summary (with ``results.stop_rule``: why the run ended, as the stop rule saw
+    it)."""
     dt = dt or scene.suggested_dt()
+    options = options or EngineOptions()
     n_steps = max(1, int(math.ceil(duration / dt)))
     interval = report_interval or max(1, int(round(1.0 / (DEFAULTS["frames_per_second"] * dt))))
-    simulation = create_simulation(scene.build(options or EngineOptions()), dt=dt)
     out = prepare_output_directory(out, overwrite)
+    start = relaxed_start(scene, options, dt)
+    simulation = create_simulation(scene.build(options, metadata={"relaxation_s": scene.relaxation_time()},
+                                               assembly=start), dt=dt)
     rule = StopRule(scene, stall_time)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
               overwrite=overwrite, description=f"cylinder N={scene.n}", stop=rule,
@@ -158,96 +201,20 @@ def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=Non
     return summary
 
 
+def energy_line(budget: dict) -> str:
+    """The energy budget in one line, each term printed (J)."""
+    closure = ("" if budget.get("closure_relative") is None else
+               f"; the mechanisms' sum closes it to {100 * budget['closure_relative']:.2g} %")
+    mechanisms = ", ".join(f"{name[len('dissipated_'):-2].replace('_', ' ')} {value:.3g}"
+                           for name, value in budget.items()
+                           if name.startswith("dissipated_") and name != "dissipated_total_J" and value is not None)
+    return (f"energy (J): released: magnetic {budget['magnetic_released_J']:.4g} + elastic "
+            f"{-budget['elastic_J']:.3g} + gravitational {-budget['potential_gravity_J']:.3g} = "
+            f"kinetic {budget['kinetic_J']:.3g} + dissipated {budget['dissipated_total_J']:.4g}"
+            + (f" ({mechanisms})" if mechanisms else "") + closure)
+
+
 # -------------------------------------------------------------------------------------------------- analysis
-def dissipation_by_mechanism(trajectory, scene, dt, stride, iterations=4) -> dict:
-    """Cumulative energy (J) removed by each dissipative term, reconstructed from the frames.
-
-    The integrator's dissipative kick acts at mid-step: ``v_2 = v_1 + dt F_d(v_1, x_mid)/m`` with
-    ``F_d = sum_k F_k`` over the mechanisms; then ``x_end = x_mid + dt v_2 / 2`` and
-    ``v_end = v_2 + dt F_c(x_end) / (2m)``. From a frame (``x_end, v_end``, and the conservative forces ``F_c``
-    evaluated there) this recovers ``v_2``, ``x_mid`` and, by fixed-point iteration, ``v_1``; the kick's kinetic
-    energy change ``dt F_d.v_1 + dt^2 |F_d|^2 / (2m)`` (and the same with torques) is split exactly into
-    ``dt F_k.v_1 + dt^2 F_k.F_d / (2m)`` per mechanism. Frames ``stride`` steps apart are integrated by the
-    trapezoid rule, so with ``stride = 1`` the mechanisms add up to the total energy lost to round-off.
-    """
-    import openmm
-
-    from omm_magnets import units
-    from omm_magnets.terms import TermContext
-
-    if trajectory.velocities is None or trajectory.angular_velocities is None or trajectory.directions is None:
-        return {}
-    assembly = scene.assembly()
-    n = scene.n_spheres
-    clamped = np.asarray(scene.geometry().clamped)
-    free = np.setdiff1d(np.arange(n), clamped)
-    mass = units.mass_to_omm(assembly.units.mass)
-    inertia = units.mass_to_omm(assembly.units.moment_of_inertia) / units.OMM_LENGTH**2
-    h = units.time_to_omm(dt)
-    reference = openmm.Platform.getPlatformByName("Reference")
-
-    def context_of(forces):
-        system = openmm.System()
-        for _ in range(3 * n):
-            system.addParticle(1.0)
-        for force in forces:
-            system.addForce(force)
-        context = openmm.Context(system, openmm.VerletIntegrator(1.0), reference)
-        if "dt_friction" in context.getParameters():
-            context.setParameter("dt_friction", h)
-        return context
-
-    def evaluate(context, v, w, x):
-        context.setPositions(np.concatenate([v, w, x]))
-        f = context.getState(getForces=True).getForces(asNumpy=True)._value
-        return f[:n], f[n:2 * n]
-
-    terms_context = TermContext(assembly, False, tuple(int(i) for i in clamped))
-    mechanisms = {}
-    for term in scene.terms():
-        if term.kind == "dissipative":
-            built = term.forces(terms_context)
-            if built:
-                mechanisms[term.name] = context_of(built)
-    if not mechanisms:
-        return {}
-    msys = scene.build(EngineOptions(platform="Reference", dipole_engine="custom"))
-    full = openmm.Context(msys.system, openmm.VerletIntegrator(1.0), reference)
-    groups = set(msys.conservative_groups)
-    kick = np.zeros(n, bool)
-    kick[free] = True
-    per_step = {name: np.zeros(trajectory.n_frames) for name in mechanisms}
-    for f in range(trajectory.n_frames):
-        x_end = units.length_to_omm(trajectory.positions[f])
-        v_end = trajectory.velocities[f] / units.OMM_VELOCITY
-        w_end = trajectory.angular_velocities[f] * units.OMM_TIME
-        full.setPositions(np.concatenate([x_end, trajectory.directions[f]]
-                                         + ([x_end] if msys.system.getNumParticles() > 2 * n else [])))
-        fc = full.getState(getForces=True, groups=groups).getForces(asNumpy=True)._value
-        torque_c = np.cross(trajectory.directions[f], fc[n:2 * n])
-        v2 = v_end - 0.5 * h * fc[:n] / mass * kick[:, None]
-        w2 = w_end - 0.5 * h * torque_c / inertia * kick[:, None]
-        x_mid = x_end - 0.5 * h * v2
-        v1, w1 = v2.copy(), w2.copy()
-        for _ in range(iterations):
-            parts = {name: evaluate(context, v1, w1, x_mid) for name, context in mechanisms.items()}
-            force = sum(p[0] for p in parts.values()) * kick[:, None]
-            torque = sum(p[1] for p in parts.values()) * kick[:, None]
-            v1, w1 = v2 - h * force / mass, w2 - h * torque / inertia
-        for name, (fk, tk) in parts.items():
-            fk, tk = fk * kick[:, None], tk * kick[:, None]
-            work = h * (np.sum(fk * v1) + np.sum(tk * w1)) + 0.5 * h**2 * (np.sum(fk * force) / mass
-                                                                            + np.sum(tk * torque) / inertia)
-            per_step[name][f] = -units.energy_from_omm(work)
-    # Frame 0 is the initial state (no kick before it); frame f > 0 closes the step that ends at it.
-    result = {}
-    for name, values in per_step.items():
-        values[0] = values[1] if len(values) > 1 else 0.0
-        result[name] = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:] + values[:-1]) * stride)]) \
-            if stride > 1 else np.concatenate([[0.0], np.cumsum(values[1:])])
-    return result
-
-
 def analyze(directory, mechanisms: bool = True) -> dict:
     """Rebuild the run's summary from ``directory/trajectory.h5`` alone."""
     trajectory, scene, timing = load_run(directory)
@@ -265,11 +232,11 @@ def analyze(directory, mechanisms: bool = True) -> dict:
     velocity = reduce.terminal_velocity(times, path, count, scene.radius, scene.seed, scene.straight)
     along_initial = reduce.terminal_velocity(times, axis_position, count, scene.radius, scene.seed, scene.straight)
     rolled = reduce.rolled(count, scene.seed, scene.n)
-    stalled = reduce.stalled(times, count, parameters.get("stall_time") or scene.stall_time())
+    kinetic = trajectory.energies.get("kinetic_translational", 0.0) + trajectory.energies.get("kinetic_rotational", 0.0)
+    stalled = scene.dissipation and reduce.stalled(times, count, parameters.get("stall_time") or scene.stall_time(),
+                                                   kinetic, scene.rest_kinetic_energy())
     reached = reduce.reached_clamp(count, scene.n_spheres)
-    dt = parameters.get("dt")
-    stride = parameters.get("report_interval", 1)
-    dissipated = dissipation_by_mechanism(trajectory, scene, dt, stride) if mechanisms and dt else {}
+    dissipated = dissipation_by_mechanism(trajectory.energies) if mechanisms else {}
     budget = reduce.energy_budget(trajectory.energies, dissipated)
     last = {name: float(value[-1]) for name, value in budget.items() if isinstance(value, np.ndarray)}
     released = last["magnetic_released"]
@@ -283,16 +250,17 @@ def analyze(directory, mechanisms: bool = True) -> dict:
         "dissipated_total_J": last["dissipated_total"],
         **{f"{name}_J": value for name, value in last.items() if name.startswith("dissipated_")
            and name != "dissipated_total"},
+        "tangential_spring_J": float(trajectory.energies["tangential_spring"][-1])
+        if "tangential_spring" in trajectory.energies else 0.0,
         "unattributed_J": last.get("unattributed"),
-        # With frames many steps apart the per-mechanism estimate misses impacts shorter than the frame spacing;
-        # its shares are still the best split of the exact total (dissipated_total_J).
         **{f"share_{name}": last[f"dissipated_{name}"] / sum(last[f"dissipated_{m}"] for m in dissipated)
            for name in dissipated if sum(last[f"dissipated_{m}"] for m in dissipated) > 0},
         "closure_relative": budget.get("closure_relative"),
         "total_energy_change_relative": float(-last["dissipated_total"] / max(abs(released), 1e-300))
         if not dissipated else None,
-        "method": "released = U_dip(0) - U_dip(t) = kinetic + gravity + elastic + dissipated; dissipated_total from "
-                  "the total energy; each mechanism from its own impulse at every frame (trapezoid in time)",
+        "method": "released = U_dip(0) - U_dip(t) = kinetic + gravity + elastic (Hertz, table, tangential springs) "
+                  "+ dissipated; dissipated_total from the total energy; each mechanism from the integrator's "
+                  "ledger (its exact share of every dissipative kick), analysis/dissipation.py",
     }
     v_inf = velocity.v_inf if velocity is not None and rolled else None
     unit = predicted["velocity_unit_m_s"]

@@ -28,9 +28,9 @@ import numpy as np
 
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.errors import require
-from omm_magnets.granular import DEFAULT_RELAXATION
 from omm_magnets.systems.scene import Scene
-from omm_magnets.units import DEFAULT_DENSITY, DIPOLE_PREFACTOR_NATURAL, NDFEB_YOUNG_MODULUS, SphereUnits, hertz_stiffness
+from omm_magnets.units import (DEFAULT_DENSITY, DIPOLE_PREFACTOR_NATURAL, NDFEB_POISSON_RATIO, NDFEB_YOUNG_MODULUS,
+                                SphereUnits, hertz_stiffness)
 from omm_magnets.validation import integer_at_least, non_negative, positive, unit_interval
 from omm_magnets.systems.helix import ContactHelix, contact_helix, helix_directions, helix_positions
 from omm_magnets.theory import energetics
@@ -222,7 +222,9 @@ DEFAULT_RESTITUTION = 0.5
 DEFAULT_RADIUS = 3e-3
 DEFAULT_REMANENCE = 1.195
 DEFAULT_GRAVITY = 9.81
-CONTACT_MODELS = ("full", "native")
+#: Relaxation before release (s, in contact times): the seed and chain settle into their contacts under a drag of
+#: rate 1/contact time with the clamp end held, so the run starts at rest with no stored contact energy.
+RELAXATION_CONTACT_TIMES = 40.0
 
 
 @dataclass(frozen=True)
@@ -247,21 +249,15 @@ class CylinderScene(Scene):
         Young's modulus of the Hertz contacts, Pa (default 1e-3 of NdFeB's 160 GPa: softened for speed).
     gravity : float
         m/s^2 (>= 0).
-    rolling_resistance : float
-        Lever arm of the table's rolling resistance in units of a (>= 0; default 0: none).
     dissipation : bool
-        False: no friction, no damping (restitution 1), a conservative run.
-    contact_offset : {"auto", "none"} or float
-        ``"auto"``: shift the Hertz law by the static overlap of a contact in a long chain, so the loaded chain
-        rests at exactly 2a (as in the ring scene); ``"none"``: plain Hertz; a float in m. Stored as the float.
-    relaxation : float
-        ``zeta`` of the stick-slip impulses (omm_magnets.granular).
-    contact_model : {"full", "native"}
-        ``"full"``: sphere-sphere friction, table friction (relaxed), normal damping at spheres and table (all
-        carried by the compiled integrator's kernel, ~4000 steps/s at N = 12, M = 80; the ``CustomIntegrator``
-        with their Rayleigh forces is the reference it is tested against); ``"native"``: the simpler model of
-        table friction (exact single-contact impulse) and sphere-sphere normal damping only, no sphere-sphere
-        friction and no table damping (docs/cylinder.md compares the two).
+        True (default): the DEM contact of :mod:`omm_magnets.granular` (Hertz, restitution damping, Mindlin
+        tangential springs with per-contact history and Coulomb friction, at every touching pair and the table);
+        False: the bare Hertz contacts, no friction, no damping (a conservative run).
+    poisson_ratio : float
+        ``nu`` of the contacts (default NdFeB's 0.24).
+
+    The Hertz law is not shifted (contacts touch at ``r = 2a``): the start at exactly ``2a`` is relaxed to rest before
+    release (:meth:`relaxation_time`, ``runs/cylinder.py``), so no contact energy is stored at the start.
     """
 
     n: int
@@ -274,11 +270,8 @@ class CylinderScene(Scene):
     restitution: float = DEFAULT_RESTITUTION
     youngs_modulus: float | None = None
     gravity: float = DEFAULT_GRAVITY
-    rolling_resistance: float = 0.0
     dissipation: bool = True
-    contact_offset: object = "auto"
-    relaxation: float = DEFAULT_RELAXATION
-    contact_model: str = "full"
+    poisson_ratio: float = NDFEB_POISSON_RATIO
     name: ClassVar[str] = "cylinder"
 
     def __post_init__(self):
@@ -297,13 +290,9 @@ class CylinderScene(Scene):
         modulus = DEFAULT_SOFTENING * NDFEB_YOUNG_MODULUS if self.youngs_modulus is None else self.youngs_modulus
         object.__setattr__(self, "youngs_modulus", positive("youngs_modulus", modulus, "Pa"))
         object.__setattr__(self, "gravity", non_negative("gravity", self.gravity, "m/s^2"))
-        object.__setattr__(self, "rolling_resistance", non_negative("rolling_resistance", self.rolling_resistance))
         object.__setattr__(self, "dissipation", bool(self.dissipation))
-        require(isinstance(self.relaxation, (int, float)) and self.relaxation >= 1, "relaxation", ">= 1",
-                self.relaxation)
-        object.__setattr__(self, "contact_offset", self._offset(self.contact_offset))
-        require(self.contact_model in CONTACT_MODELS, "contact_model", f"one of {', '.join(CONTACT_MODELS)}",
-                self.contact_model)
+        require(isinstance(self.poisson_ratio, (int, float)) and -1 < self.poisson_ratio < 0.5, "poisson_ratio",
+                "in (-1, 0.5)", self.poisson_ratio)
 
     # ---- contact ------------------------------------------------------------------------------------------
     @property
@@ -312,8 +301,8 @@ class CylinderScene(Scene):
 
     @property
     def contact_stiffness(self) -> float:
-        """Hertz constant of a sphere pair, N/m^1.5, for :attr:`youngs_modulus` (Poisson ratio of NdFeB)."""
-        return hertz_stiffness(self.radius, self.youngs_modulus)
+        """Hertz constant of a sphere pair, N/m^1.5: ``(4/3) E* sqrt(a/2)`` (granular.pair_hertz_constant)."""
+        return hertz_stiffness(self.radius, self.youngs_modulus, self.poisson_ratio)
 
     @property
     def table_stiffness(self) -> float:
@@ -321,17 +310,15 @@ class CylinderScene(Scene):
         return math.sqrt(2.0) * self.contact_stiffness
 
     @property
+    def contact_offset(self) -> float:
+        """0: the Hertz law is not shifted (kept as a name for the readers of the contact reach)."""
+        return 0.0
+
+    @property
     def chain_overlap(self) -> float:
         """Static overlap of a loaded contact in a long straight chain, m (Hertz: ``(F/k)^(2/3)``)."""
         force = chain_contact_force_natural() * self.units.force
         return (force / self.contact_stiffness) ** (2.0 / 3.0)
-
-    def _offset(self, value) -> float:
-        if value == "auto":
-            return float(self.chain_overlap)
-        if value == "none":
-            return 0.0
-        return non_negative("contact_offset", value, "m")
 
     def contact_time(self) -> float:
         """Duration of a Hertz impact at the chain's contact load scale, s: ``sqrt(m*/k_eff)`` of the loaded
@@ -339,8 +326,26 @@ class CylinderScene(Scene):
         k_eff = 1.5 * self.contact_stiffness * math.sqrt(self.chain_overlap)
         return math.sqrt(0.5 * self.units.mass / k_eff)
 
-    def suggested_dt(self, fraction: float = 0.2) -> float:
+    def suggested_dt(self, fraction: float | None = None) -> float:
+        """``fraction`` of :meth:`contact_time`: 0.1 with the DEM contact, 0.2 without dissipation.
+
+        The DEM contact's tangential damping is an explicit kick with the mobility of the contact point (translation
+        and rotation of both spheres, 7/m per contact) summed over the up to six contacts of a sphere in the helix:
+        at N = 12, E = 1 GPa the run gains energy at 0.2 and 0.245 of the contact time (8 and 10 us: the magnetic
+        energy rises, the tangential ledger goes negative) and is stable at 0.12 (5 us), docs/cylinder.md."""
+        if fraction is None:
+            fraction = 0.1 if self.dissipation else 0.2
         return fraction * self.contact_time()
+
+    def relaxation_time(self) -> float:
+        """Settling before release, s: :data:`RELAXATION_CONTACT_TIMES` contact times under a drag of rate
+        ``1/contact_time`` (a contact's vibration is damped in a few contact times; the cylinder moves by well under
+        a thousandth of a sphere in this time, its rolling time scale being ~0.1 s)."""
+        return RELAXATION_CONTACT_TIMES * self.contact_time()
+
+    def relaxation_drag(self) -> float:
+        """Drag rate of the relaxation, 1/s."""
+        return 1.0 / self.contact_time()
 
     # ---- geometry and system ------------------------------------------------------------------------------
     def geometry(self) -> CylinderGeometry:
@@ -350,41 +355,22 @@ class CylinderScene(Scene):
     def n_spheres(self) -> int:
         return self.seed + self.straight
 
-    @property
-    def contact_offsets(self) -> tuple:
-        """Index offsets of the pairs that carry friction and damping: a helix with N a turn touches at 1, N, N+1;
-        N - 1 and N + 2 cover a distorted turn. Other pairs keep the Hertz contact (all pairs) but no friction."""
-        return (1, self.n - 1, self.n, self.n + 1, self.n + 2)
-
     def assembly(self):
         g = self.geometry()
         return SphereAssembly.from_natural(g.positions, g.directions, self.radius, self.remanence, self.density,
                                            clamped=g.clamped)
 
     def terms(self) -> list:
-        from omm_magnets import granular
+        from omm_magnets.granular import GranularContact
         from omm_magnets.terms import Clamp, Dipoles, Gravity, HertzContact, Table
 
         k, kt = self.contact_stiffness, self.table_stiffness
-        terms = [Dipoles(), HertzContact(k, self.contact_offset), Table(kt), Clamp(self.geometry().clamped)]
+        terms = [Dipoles(), HertzContact(k), Table(kt), Clamp(self.geometry().clamped)]
         if self.gravity:
             terms.append(Gravity(self.gravity))
-        if self.dissipation and self.contact_model == "native":
-            from omm_magnets.terms import ContactDamping, TableFriction
-            if self.friction:
-                terms.append(TableFriction(self.friction, kt))
-            if self.restitution < 1:
-                terms.append(ContactDamping(self.restitution, k, self.contact_offset))
-        elif self.dissipation:
-            if self.friction:
-                terms += [granular.PairFriction(self.friction, k, self.contact_offset, self.contact_offsets,
-                                                self.relaxation),
-                          granular.RelaxedTableFriction(self.friction, kt, self.relaxation)]
-            if self.restitution < 1:
-                terms += [granular.BandContactDamping(self.restitution, k, self.contact_offset, self.contact_offsets),
-                          granular.TableDamping(self.restitution, kt)]
-            if self.rolling_resistance:
-                terms.append(granular.RollingResistance(self.rolling_resistance, kt, self.relaxation))
+        if self.dissipation:
+            terms.append(GranularContact(self.youngs_modulus, self.restitution, self.friction,
+                                         poisson_ratio=self.poisson_ratio))
         return terms
 
     # ---- predictions --------------------------------------------------------------------------------------
@@ -393,7 +379,8 @@ class CylinderScene(Scene):
         return velocity_unit(self.remanence, self.density)
 
     def stall_time(self) -> float:
-        """No sphere wound for this long (s) means stalled.
+        """No sphere wound for this long (s) is the first condition of a stall (the second: at rest,
+        :meth:`rest_kinetic_energy`).
 
         The slowest rolling worth the name is taken as ``v^2 mu0 rho / B^2 = 1e-3`` (a third of the paper's value
         at N = 7, below every speed in its figure 8): ``v_min = sqrt(1e-3) B / sqrt(mu0 rho)``. From rest, a
@@ -401,8 +388,18 @@ class CylinderScene(Scene):
         implies needs ``4 a sqrt(P) / v_min`` to wind its first sphere; then three spheres take ``6a / v_min``.
         The sum: 0.23 s for P = 36 spheres of 3 mm.
         """
-        v_min = math.sqrt(1e-3) * self.velocity_unit
-        return (4.0 * self.radius * math.sqrt(self.seed) + 6.0 * self.radius) / v_min
+        return (4.0 * self.radius * math.sqrt(self.seed) + 6.0 * self.radius) / self.slowest_rolling_speed()
+
+    def slowest_rolling_speed(self) -> float:
+        """``v_min = sqrt(1e-3) B / sqrt(mu0 rho)``, m/s (:meth:`stall_time`)."""
+        return math.sqrt(1e-3) * self.velocity_unit
+
+    def rest_kinetic_energy(self) -> float:
+        """The kinetic energy below which the assembly counts as at rest, J: the seed's ``P`` spheres moving at
+        1 % of :meth:`slowest_rolling_speed`. A seed that is about to roll is accelerating from rest and has more;
+        one held by static friction (a tangential spring that sticks does not creep) has less, and stays so: with
+        dissipation a stall ends at rest."""
+        return 0.5 * self.seed * self.units.mass * (0.01 * self.slowest_rolling_speed()) ** 2
 
     def theory(self) -> dict:
         return {**theory(self.n, self.remanence, self.density),

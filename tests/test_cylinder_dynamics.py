@@ -1,11 +1,11 @@
-"""Dynamics of the granular terms one mechanism at a time, and of the cylinder scene (omm_magnets.granular,
-systems/cylinder.py, runs/cylinder.py).
+"""Dynamics of the DEM contact (omm_magnets.granular) one mechanism at a time, and of the cylinder scene
+(systems/cylinder.py, runs/cylinder.py).
 
-Textbook answers: a sphere on an incline rolls at (5/7) g sin(theta) when mu >= (2/7) tan(theta) and slides at
-g (sin(theta) - mu cos(theta)) otherwise; a sphere pressed on a fixed sphere and driven tangentially rolls around it
-while the friction it needs, (2/7) F_t, is below mu F_n, and slips at mu F_n above; a sphere thrown at the table or
-at another sphere rebounds with the requested restitution. Soft contacts (1e6 N/m^1.5) keep each run short; the
-answers do not depend on the stiffness.
+Textbook answers: a sphere held on the table by static friction under a steady tangential load below mu F_n sits
+at the spring's displacement F / k_t and does not creep; above mu F_n it slides with friction mu F_n; a sphere on an
+incline rolls at (5/7) g sin(theta) when mu >= (2/7) tan(theta) and slides at g (sin(theta) - mu cos(theta))
+otherwise; a sphere thrown at the table or at another sphere rebounds with the requested restitution. Soft contacts
+(E = 1e7 Pa) keep each run short; the answers do not depend on the stiffness.
 """
 from __future__ import annotations
 
@@ -25,10 +25,11 @@ from omm_magnets.terms import Clamp, ForceTerm, HertzContact, Table
 A = 3e-3
 B = 1.195
 RHO = 7500.0
-K = 1e6                       # N/m^1.5, soft
-K_TABLE = math.sqrt(2) * K
+E_SOFT = 1e7                  # Pa, soft
+K = granular.pair_hertz_constant(A, E_SOFT)
+K_TABLE = granular.table_hertz_constant(A, E_SOFT)
 G = 9.81
-OPTIONS = EngineOptions(platform="Reference", dipole_engine="custom")
+OPTIONS = EngineOptions(platform="Reference")
 
 
 @dataclass(frozen=True)
@@ -42,10 +43,10 @@ class UniformForce(ForceTerm):
 
     def forces(self, context):
         f = openmm.CustomExternalForce("-(fx*x + fy*y + fz*z)")
-        for name, value in zip(("fx", "fy", "fz"), self.force):
-            f.addGlobalParameter(name, float(value))   # N = internal units
+        for name in ("fx", "fy", "fz"):
+            f.addPerParticleParameter(name)
         for i in self.spheres:
-            f.addParticle(int(i), [])
+            f.addParticle(int(i), [float(value) for value in self.force])   # N = internal units
         return [f]
 
 
@@ -78,6 +79,69 @@ def resting_height():
     return A - (mass() * G / K_TABLE) ** (2 / 3)
 
 
+def dem(mu, restitution=0.5, table=True):
+    return granular.GranularContact(E_SOFT, restitution, mu, table=table)
+
+
+def shear_stiffness_at_rest():
+    """k_t = 8 G* a_c of a sphere resting on the table under its weight, N/m."""
+    depth = A - resting_height()
+    return 8 * granular.effective_shear_modulus(E_SOFT) * math.sqrt(A * depth)
+
+
+# ----------------------------------------------------------------------------------------- stick and slip
+def held_sphere(load_fraction, mu, steps, dt=2e-5):
+    """A sphere resting on the table under its weight, pulled along +x at its centre by ``load_fraction mu m g``
+    and given the torque ``-a F y`` that makes the friction alone hold it (no rolling: the contact point must stick
+    or slip). The torque is a force ``a F`` (N mm) along +z on the orientation particle (dipole along +x)."""
+    m = mass()
+    force = load_fraction * mu * m * G
+    terms = [Table(K_TABLE), dem(mu), WeightForce((0.0, 0.0, -m * G), (0,)),
+             UniformForce((force, 0.0, 0.0), (0,)), TorqueForce((0.0, 0.0, units.length_to_omm(A) * force), (1,))]
+    return simulate([[0.0, 0.0, resting_height()]], terms, dt, steps, every=50), force
+
+
+@dataclass(frozen=True)
+class WeightForce(UniformForce):
+    name: ClassVar[str] = "test_weight"
+    group: ClassVar[int] = 21
+
+
+@dataclass(frozen=True)
+class TorqueForce(UniformForce):
+    name: ClassVar[str] = "test_torque"
+    group: ClassVar[int] = 22
+
+
+def test_a_tangential_spring_sticks_below_mu_n_without_creeping():
+    """Load 0.5 mu m g for 0.2 s (about 40 periods of the tangential spring): the contact point settles at the
+    spring's stretch xi = F / k_t and stays there. Force and torque are both balanced by the friction alone, so
+    m x + (I/a) theta = 0 and xi = x - a theta = (1 + m a^2 / I) x: the centre sits at F / (3.5 k_t). The
+    history-free law this replaced crept at ~(zeta - 1) (F/m) dt = 9e-5 m/s here: its centre would move by 2e-5 m
+    in the window below, 8e4 times what is allowed."""
+    (t, x, v, w), force = held_sphere(0.5, 0.3, 10000)
+    displacement = x[:, 0, 0] - x[0, 0, 0]
+    rest = force / (3.5 * shear_stiffness_at_rest())
+    # bounded by the spring: a damped oscillation about its rest, never beyond twice it
+    assert np.max(np.abs(displacement)) < 2.0 * rest
+    # not growing with time: the second half sits at the rest (1 %) and moves by < 5e-3 of it over 0.1 s. What it
+    # does move is a residual acceleration of ~2e-8 F/m (not yet traced; 1e4 times below the old law's creep)
+    late = t > 0.1
+    assert np.mean(displacement[late]) == pytest.approx(rest, rel=0.01)
+    assert np.ptp(displacement[late]) < 5e-3 * rest
+    assert abs(v[-1, 0, 0]) < 5e-3 * rest / 0.1
+
+
+def test_a_tangential_spring_slides_at_mu_n_above():
+    """Load 2 mu m g: the contact slides and the friction is mu F_n, so the centre accelerates at (F - mu m g)/m
+    = mu g (1 %: the normal damping's share of F_n while the contact vibrates)."""
+    mu = 0.3
+    (t, x, v, w), force = held_sphere(2.0, mu, 1000)
+    late = t > 0.005
+    acceleration = np.polyfit(t[late], v[late, 0, 0], 1)[0]
+    assert acceleration == pytest.approx((force - mu * mass() * G) / mass(), rel=0.01)
+
+
 # ------------------------------------------------------------------------------------------------ incline
 @pytest.mark.parametrize("theta_deg, mu, rolls", [(20.0, 0.3, True), (20.0, 0.05, False)])
 def test_sphere_on_an_incline_rolls_at_five_sevenths_below_the_friction_limit_and_slides_above(theta_deg, mu,
@@ -87,93 +151,40 @@ def test_sphere_on_an_incline_rolls_at_five_sevenths_below_the_friction_limit_an
     m = mass()
     # The incline is the table with gravity tilted: g cos(theta) into it, g sin(theta) along +x.
     h = A - (m * G * math.cos(theta) / K_TABLE) ** (2 / 3)
-    terms = [Table(K_TABLE), granular.RelaxedTableFriction(mu, K_TABLE),
-             UniformForce((m * G * math.sin(theta), 0.0, -m * G * math.cos(theta)))]
+    terms = [Table(K_TABLE), dem(mu), UniformForce((m * G * math.sin(theta), 0.0, -m * G * math.cos(theta)))]
     dt, steps = 2e-5, 2000                                  # 40 ms: the sphere moves ~5 mm
     t, x, v, w = simulate([[0.0, 0.0, h]], terms, dt, steps, every=100)
-    acceleration = np.polyfit(t, v[:, 0, 0], 1)[0]
+    late = t > 0.005                                        # after the spring's first oscillations
+    acceleration = np.polyfit(t[late], v[late, 0, 0], 1)[0]
     expected = 5 / 7 * G * math.sin(theta) if rolls else G * (math.sin(theta) - mu * math.cos(theta))
-    # The sliding branch is exact; in rolling the stick impulse removes 1/zeta of the slip a step, so the contact
-    # creeps at the constant slip (zeta - 1) g sin(theta) dt (below); the table contact starts in equilibrium:
-    # 1e-3 is far above what either changes in the acceleration.
-    assert acceleration == pytest.approx(expected, rel=1e-3)
+    # Rolling: the spring holds the static friction (2/7) m g sin(theta) at a constant stretch; sliding: mu F_n.
+    # 2e-3: the residual tangential vibration over the fitted window.
+    assert acceleration == pytest.approx(expected, rel=2e-3)
     slip = v[:, 0, 0] - A * w[:, 0, 1]                   # v + omega x (-a z), x component
     if rolls:
-        creep = (granular.DEFAULT_RELAXATION - 1) * G * math.sin(theta) * dt
-        assert np.abs(slip[1:]).max() < 1.5 * creep      # a constant creep (not growing): rolling
-        assert abs(slip[-1]) < 3e-3 * v[-1, 0, 0]
+        assert abs(slip[-1]) < 1e-3 * v[-1, 0, 0]         # no creep: the contact point is at rest
     else:
         assert slip[-1] > 0.3 * v[-1, 0, 0]
-
-
-# ------------------------------------------------------------------------------------ two spheres in contact
-def pressed_pair(f_press, f_tangential, mu, steps=100, dt=2e-5):
-    """Sphere 1 pressed against the clamped sphere 0 by ``f_press`` (N, along -x) and driven by ``f_tangential``
-    along +y at its centre. Returns the friction force on it (N), from its spin: the only torque is the friction's,
-    ``I d omega / dt = (r/2) f``, and the final slip of the contact point (m/s)."""
-    m = mass()
-    overlap = (f_press / K) ** (2 / 3)
-    positions = [[0.0, 0.0, 0.0], [2 * A - overlap, 0.0, 0.0]]
-    terms = [HertzContact(K), Clamp((0,)), granular.PairFriction(mu, K, band=(1,)),
-             UniformForce((-f_press, f_tangential, 0.0), (1,))]
-    t, x, v, w = simulate(positions, terms, dt, steps, clamped=(0,), every=5)
-    # Steps 20 to 100 (2 ms): after the stick has set in (the relaxed impulse needs a few steps) and before the
-    # sphere has turned more than ~0.1 rad around sphere 0.
-    spin_rate = np.polyfit(t[4:], w[4:, 1, 2], 1)[0]
-    inertia = 0.4 * m * A**2
-    lever = 0.5 * np.linalg.norm(x[4:, 1] - x[4:, 0], axis=1).mean()
-    slip = granular.pair_slip(v[-1, 0], v[-1, 1], w[-1, 0], w[-1, 1], x[-1, 0], x[-1, 1])
-    # The fixed forces' component along the path (it turns by the angle phi around sphere 0), and the friction
-    # that rolling without slip needs for it: m a = F - f, I a / l^2 = f.
-    phi = np.arctan2(x[4:, 1, 1], x[4:, 1, 0]).mean()
-    drive = f_tangential * math.cos(phi) + f_press * math.sin(phi)
-    rolling_friction = drive * (inertia / lever**2) / (m + inertia / lever**2)
-    # The normal load is the Hertz force, below the press once the sphere moves (centripetal m v^2 / r).
-    normal = (K * np.clip(2 * A - np.linalg.norm(x[4:, 1] - x[4:, 0], axis=1), 0, None) ** 1.5).mean()
-    return inertia * spin_rate / lever, float(np.linalg.norm(slip)), rolling_friction, normal
-
-
-def test_two_spheres_stick_below_mu_n_and_slip_above():
-    m, mu, f_press, dt = mass(), 0.1, 0.5, 2e-5
-    # Below: a free sphere driven at its centre rolls around the fixed one; sticking needs (2/7) F_t <= mu F_n.
-    f_t = 0.5 * 3.5 * mu * f_press
-    friction, slip, needed, normal = pressed_pair(f_press, f_t, mu, dt=dt)
-    # (2/7) F_t up to the lever r/2 < a and the turn of the path (``needed``: 8 % more here); 3 %: the drive
-    # grows by ~8 % across the window, and a line fitted to the spin and the mean angle weigh it differently.
-    assert needed == pytest.approx(2 / 7 * f_t, rel=0.1)
-    assert friction == pytest.approx(needed, rel=0.03)
-    assert friction < mu * f_press
-    # Sticking: the contact creeps at about (2 zeta - 1) (F_t / m) dt (1/(2 zeta) of the slip removed a step against
-    # a fixed partner), small against the 0.6 m/s the sphere reaches.
-    creep = (2 * granular.DEFAULT_RELAXATION - 1) * f_t / m * dt
-    assert slip < 1.5 * creep
-    # Above: the friction saturates at mu F_n and the contact slides.
-    f_t = 2.0 * 3.5 * mu * f_press
-    friction, slip, needed, normal = pressed_pair(f_press, f_t, mu, dt=dt)
-    assert needed > mu * normal
-    # mu times the Hertz load, averaged over the window (2 %: the load falls by ~15 % across it).
-    assert friction == pytest.approx(mu * normal, rel=0.02)
-    assert slip > 10 * creep
 
 
 # --------------------------------------------------------------------------------------------- restitution
 @pytest.mark.parametrize("restitution", [0.3, 0.7])
 def test_sphere_thrown_at_the_table_rebounds_with_the_requested_restitution(restitution):
     v0 = 0.5
-    terms = [Table(K_TABLE), granular.TableDamping(restitution, K_TABLE)]
-    t, x, v, w = simulate([[0.0, 0.0, A + 1e-4]], terms, 2e-6, 3000, velocities=[[0.0, 0.0, -v0]], every=10)
+    terms = [Table(K_TABLE), dem(0.3, restitution)]
+    t, x, v, w = simulate([[0.0, 0.0, A + 1e-5]], terms, 1e-6, 3000, velocities=[[0.0, 0.0, -v0]], every=10)
     assert x[-1, 0, 2] > A                                 # separated again
-    # No gravity: the speed after separation is constant; Tsuji damping gives e independent of v0 (to the
-    # accuracy of the step: dt = 2 us against a contact time of ~170 us).
+    # No gravity: the speed after separation is constant; coeff_restitution's damping gives e at every speed (to
+    # the accuracy of the step: 1 us against a contact time of ~0.5 ms).
     assert v[-1, 0, 2] / v0 == pytest.approx(restitution, rel=0.01)
 
 
 @pytest.mark.parametrize("restitution", [0.3, 0.7])
 def test_two_spheres_collide_with_the_requested_restitution(restitution):
     v0 = 0.5
-    positions = [[0.0, 0.0, 0.0], [2 * A + 1e-4, 0.0, 0.0]]
-    terms = [HertzContact(K), granular.BandContactDamping(restitution, K, band=(1,))]
-    t, x, v, w = simulate(positions, terms, 2e-6, 3000, velocities=[[v0, 0, 0], [-v0, 0, 0]], every=10)
+    positions = [[0.0, 0.0, 0.0], [2 * A + 1e-5, 0.0, 0.0]]
+    terms = [HertzContact(K), dem(0.3, restitution, table=False)]
+    t, x, v, w = simulate(positions, terms, 1e-6, 3000, velocities=[[v0, 0, 0], [-v0, 0, 0]], every=10)
     separation_speed = v[-1, 1, 0] - v[-1, 0, 0]
     assert separation_speed / (2 * v0) == pytest.approx(restitution, rel=0.01)
     assert v[-1, :, 0].sum() == pytest.approx(0.0, abs=1e-12)     # momentum conserved
@@ -181,17 +192,96 @@ def test_two_spheres_collide_with_the_requested_restitution(restitution):
 
 # ------------------------------------------------------------------------------------------- the cylinder
 def test_energy_budget_of_a_short_cylinder_run_closes_to_one_percent(tmp_path):
+    """magnetic + elastic + gravitational released = kinetic + dissipated, with the dissipated energy as the sum of
+    the integrator's per-mechanism ledger: the closure is the integration error of the conservative part, which
+    must be below 1 % of the energy released (it is ~1e-4 here)."""
     from omm_magnets.runs import cylinder as run
     from omm_magnets.systems.cylinder import CylinderScene
 
     scene = CylinderScene(8, seed=12, straight=6, friction=0.3, restitution=0.5)
-    summary = run.run_cylinder(scene, tmp_path / "short", duration=400 * scene.suggested_dt(), report_interval=1,
+    summary = run.run_cylinder(scene, tmp_path / "short", duration=3000 * scene.suggested_dt(), report_interval=100,
                                progress=False)
     budget = summary["results"]["energy_budget"]
-    # Each mechanism's energy from its own impulse at every step; what they leave out (cross terms of mechanisms
-    # acting on the same sphere in one step, and the trapezoid rule) must be below 1 % of the energy dissipated.
+    mechanisms = {k: v for k, v in budget.items() if k.startswith("dissipated_") and k != "dissipated_total_J"}
+    assert set(mechanisms) == {"dissipated_sphere_normal_damping_J", "dissipated_sphere_tangential_J",
+                               "dissipated_table_normal_damping_J", "dissipated_table_tangential_J"}
+    assert all(v >= 0 for v in mechanisms.values())
     assert budget["dissipated_total_J"] > 0
+    assert budget["closure_relative"] < 0.01
     assert abs(budget["unattributed_J"]) < 0.01 * budget["dissipated_total_J"]
+
+
+def test_the_contact_history_survives_a_checkpoint_bit_for_bit():
+    """Run, checkpoint mid-run, resume in a new Context, compare with the uninterrupted run bit for bit; a Context
+    given only the positions and velocities (no history) diverges, so the history is what the checkpoint kept."""
+    from omm_magnets.systems.cylinder import CylinderScene
+
+    scene = CylinderScene(8, seed=12, straight=6)
+    msys = scene.build(EngineOptions(platform="Reference"))
+    dt = scene.suggested_dt()
+    first = create_simulation(msys, dt=dt)
+    first.step(300)
+    checkpoint = first.context.createCheckpoint()
+    state = first.context.getState(getPositions=True, getVelocities=True)
+    first.step(300)
+    uninterrupted = first.context.getState(getPositions=True, getVelocities=True)
+    ledger = first.energies()
+
+    resumed = create_simulation(msys, dt=dt)
+    resumed.context.loadCheckpoint(checkpoint)
+    resumed.step(300)
+    again = resumed.context.getState(getPositions=True, getVelocities=True)
+    assert np.array_equal(again.getPositions(asNumpy=True)._value, uninterrupted.getPositions(asNumpy=True)._value)
+    assert np.array_equal(again.getVelocities(asNumpy=True)._value,
+                          uninterrupted.getVelocities(asNumpy=True)._value)
+    assert resumed.energies() == ledger
+    assert ledger["tangential_spring"] > 0 and ledger["dissipated_sphere_tangential"] > 0
+
+    amnesic = create_simulation(msys, dt=dt)
+    amnesic.context.setState(state)
+    amnesic.step(300)
+    lost = amnesic.context.getState(getVelocities=True).getVelocities(asNumpy=True)._value
+    assert not np.array_equal(lost, uninterrupted.getVelocities(asNumpy=True)._value)
+
+
+# ------------------------------------------------------------------------------------------- the stop rule
+class _Scene:
+    """The attributes StopRule reads."""
+
+    def __init__(self, dissipation=True):
+        self.n_spheres, self.dissipation = 100, dissipation   # the clamp (n - 2) beyond every count below
+
+    def stall_time(self):
+        return 0.2
+
+    def rest_kinetic_energy(self):
+        return 1e-6
+
+
+def test_the_stall_rule_waits_for_a_seed_that_accelerates_from_rest_and_stops_one_at_rest():
+    from omm_magnets.runs.cylinder import StopRule
+
+    # a seed that winds 2 spheres and then waits 0.3 s (longer than stall_time) before rolling on: it is
+    # accelerating from rest (kinetic energy rising through the rest level), so the rule must not stop it
+    waiting = StopRule(_Scene())
+    times = np.arange(0.0, 0.6, 0.0025)
+    for now in times:
+        count = 38 if now < 0.05 else (40 if now < 0.35 else 40 + int((now - 0.35) * 100))
+        kinetic = 5e-6 if now < 0.05 else (1e-7 + 1e-4 * (now - 0.05) ** 2)
+        assert not waiting.observe(count, now, kinetic), now
+    # the same seed coming to rest instead: stopped once stall_time without winding and a quarter of it at rest
+    resting = StopRule(_Scene())
+    stopped = None
+    for now in times:
+        count = 38 if now < 0.05 else 40
+        kinetic = 5e-6 if now < 0.1 else 1e-9
+        if resting.observe(count, now, kinetic):
+            stopped = now
+            break
+    assert stopped == pytest.approx(0.25, abs=0.003) and resting.reason == "stalled"
+    # without dissipation nothing comes to rest: never stopped on a stall
+    conservative = StopRule(_Scene(dissipation=False))
+    assert not any(conservative.observe(40, now, 1e-9) for now in times)
 
 
 @pytest.mark.slow
@@ -202,7 +292,7 @@ def test_regression_a_tight_seed_stalls(tmp_path):
     from omm_magnets.systems.cylinder import CylinderScene
 
     scene = CylinderScene(4, seed=12, straight=10)
-    summary = run.run_cylinder(scene, tmp_path / "stall", duration=0.5, dt=2e-5, progress=False)
+    summary = run.run_cylinder(scene, tmp_path / "stall", duration=1.0, progress=False)
     r = summary["results"]
     assert not r["rolled"] and r["stalled"] and r["v_inf_m_s"] is None
-    assert summary["duration_s"] < 0.5
+    assert summary["duration_s"] < 1.0

@@ -358,13 +358,13 @@ def test_explicit_dissipation_api(plugin):
     mass = units.mass_to_omm(msys.units.mass)
     auto = native_integrator_for_system(msys, 2e-6)
     xml = openmm.XmlSerializer.serialize(auto)
-    assert 'frictionCoefficient="0.4"' in xml or 'frictionCoefficient=".4"' in xml
+    assert '<TableFriction coefficient="0.4"' in xml
     manual = native_rigid_dipole_integrator(
         units.time_to_omm(2e-6), msys.n_spheres, groups=msys.conservative_groups,
         dissipation=Dissipation(TableFriction(0.4, units.hertz_stiffness_to_omm(math.sqrt(2) * p["contact_stiffness"]),
                                               units.length_to_omm(RADIUS), mass),
                                 ContactDamping(1.0, units.length_to_omm(2 * RADIUS))))
-    assert "dampingCoefficient" in openmm.XmlSerializer.serialize(manual)
+    assert '<ContactDamping coefficient="1.0"' in openmm.XmlSerializer.serialize(manual)
 
 
 # ---- distance constraints (RATTLE) -------------------------------------------------------------------------

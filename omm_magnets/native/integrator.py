@@ -28,15 +28,16 @@ sphere; with ``planar`` the centres move in x, y and omega is about z only):
 Without dissipation steps 2-5 are one full drift followed by the drag, as in the ``CustomIntegrator``. The
 conservative scheme is symplectic and second order (energy error ~ h^2).
 
-Dissipation (:class:`Dissipation`), at the mid-step positions and with the velocities after step 1: the same
-forces as the Rayleigh functions of :func:`omm_magnets.forces.table_friction_dissipation` (Coulomb friction at
-each free sphere's table contact as the exact stick-slip impulse, kappa = 7/(2m)) and
-:func:`omm_magnets.forces.contact_damping_dissipation` (normal damping ``F = -c (d0 - r)^{1/4} v_n n`` at sphere
-contacts, pairs not both clamped), and the granular terms of :mod:`omm_magnets.granular` (the cylinder scene's):
-sphere-sphere stick-slip friction on listed pairs (:class:`PairFriction`), table friction with the multi-contact
-relaxation (``TableFriction.relaxation``), normal damping on listed pairs (:class:`PairDamping`), table normal
-damping (:class:`TableDamping`) and rolling resistance (:class:`RollingResistance`), each the force ``-dR/dv``,
-``-dR/domega`` of that module's Rayleigh function. All are computed from the same state and applied as one kick.
+Dissipation (:class:`Dissipation`: a list of term nodes, each one XML node and one C++ ``DissipativeTerm`` with its
+own kick and state), at the mid-step positions and with the velocities after step 1: :class:`TableFriction` (the
+exact single-contact stick-slip impulse of :func:`omm_magnets.forces.table_friction_dissipation`),
+:class:`ContactDamping` (normal damping ``F = -c (d0 - r)^{1/4} v_n n`` at sphere contacts,
+:func:`omm_magnets.forces.contact_damping_dissipation`) and :class:`GranularContact` (the standard DEM contact with a
+tangential spring per contact, :mod:`omm_magnets.granular`). All are computed from the same state and applied as
+one kick. The kernel keeps an energy ledger: each mechanism's share of every kick's kinetic-energy change (they add
+up to the change exactly) and what it stores (the tangential springs); :meth:`Dissipation.energies` reads it, and
+the per-contact history and the ledger are written into ``Context.createCheckpoint`` (a resumed run is
+bit-identical).
 
 Units are OpenMM's internal units as used by :mod:`omm_magnets.forces` (mm, ms, g; N, mJ): the time step in ms,
 rates in 1/ms, lengths in mm, Hertz constants in N/mm^1.5.
@@ -59,6 +60,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from typing import ClassVar
 from xml.sax.saxutils import quoteattr
 
 import openmm
@@ -66,8 +68,8 @@ import openmm
 from omm_magnets.errors import require
 from omm_magnets.native import load_plugin
 
-__all__ = ["INTEGRATOR_TYPE", "TableFriction", "ContactDamping", "PairFriction", "PairDamping", "TableDamping",
-           "RollingResistance", "Dissipation", "native_rigid_dipole_integrator",
+__all__ = ["INTEGRATOR_TYPE", "DissipationNode", "TableFriction", "ContactDamping", "GranularContact", "Dissipation",
+           "integrator_ledger", "native_rigid_dipole_integrator",
            "native_integrator_for_system", "integrator_xml", "fastest_platform", "REFERENCE_BELOW",
            "ring_neighbour_constraints"]
 
@@ -81,47 +83,71 @@ INTEGRATOR_TYPE = "MagnetRigidDipoleIntegrator"
 REFERENCE_BELOW = 300
 
 
+class DissipationNode:
+    """One dissipative term of the native integrator: one XML node, one C++ ``DissipativeTerm`` with its kick.
+
+    Subclasses are frozen dataclasses of internal-unit constants; :attr:`node` is the XML element name (the C++
+    class in ``makeTerm``), :attr:`mechanisms` the energy ledger's entries the kernel keeps for it (the energy each
+    mechanism dissipated, and what it stores: ``stores`` maps a mechanism to the name of its stored energy).
+    """
+
+    node: ClassVar[str] = ""
+    mechanisms: ClassVar[tuple] = ()
+    stores: ClassVar[dict] = {}
+
+    def properties(self) -> dict:
+        """The node's attributes (name -> number), as the C++ term reads them."""
+        raise NotImplementedError
+
+    def xml(self) -> str:
+        text = " ".join(f"{key}={quoteattr(repr(float(value)))}" for key, value in self.properties().items())
+        return f"<{self.node} {text}/>"
+
+
 @dataclass(frozen=True)
-class TableFriction:
-    """Coulomb friction at the table contact of each free sphere (internal units).
+class TableFriction(DissipationNode):
+    """Coulomb friction at the table contact of each free sphere, the exact single-contact stick-slip impulse of
+    :func:`omm_magnets.forces.table_friction_dissipation` (internal units): slip ``s = (v_x - a w_y, v_y + a w_x)``,
+    ``N = k_t max(0, a - z)^{3/2}``, ``kappa = 7/(2m)``; ``F = -s/(kappa h)`` if ``|s| <= kappa mu N h`` else
+    ``-mu N s/|s|``; torque ``(-a z) x F``.
 
     Parameters
     ----------
     coefficient : float
         Coulomb ``mu`` (> 0).
     stiffness : float
-        Hertz constant of the sphere-table contact ``k_t``, N/mm^1.5: normal force ``N = k_t max(0, a - z)^{3/2}``.
+        Hertz constant of the sphere-table contact ``k_t``, N/mm^1.5.
     radius : float
-        Sphere radius ``a``, mm (the table is ``z = 0``, the contact point ``-a z_hat`` from the centre).
+        Sphere radius ``a``, mm.
     mass : float
-        Sphere mass ``m``, g: an impulse ``J`` at the contact point changes the slip by ``kappa J``,
-        ``kappa = 1/m + a^2/I = 7/(2m)``.
-    relaxation : float
-        Multi-contact relaxation ``zeta >= 1`` of :func:`omm_magnets.granular.table_friction_dissipation`: the
-        stick impulse uses ``kappa_e = zeta 7/(2m)``. 1 (default) is the exact single-contact impulse of
-        :func:`omm_magnets.forces.table_friction_dissipation`.
+        Sphere mass ``m``, g.
     """
 
     coefficient: float
     stiffness: float
     radius: float
     mass: float
-    relaxation: float = 1.0
+    node: ClassVar[str] = "TableFriction"
+    mechanisms: ClassVar[tuple] = ("table_friction",)
 
     def __post_init__(self):
         for name in ("coefficient", "stiffness", "radius", "mass"):
             _require_positive(f"table_friction.{name}", getattr(self, name))
-        _require_relaxation("table_friction.relaxation", self.relaxation)
 
     @property
     def kappa(self) -> float:
-        """``kappa_e = zeta 3.5/m``, as the custom force's ``kappa_tf`` (same operations)."""
-        return self.relaxation * 3.5 / self.mass
+        """``kappa = 3.5/m``, as the custom force's ``kappa_tf`` (same operations)."""
+        return 3.5 / self.mass
+
+    def properties(self):
+        return {"coefficient": self.coefficient, "stiffness": self.stiffness, "radius": self.radius,
+                "kappa": self.kappa}
 
 
 @dataclass(frozen=True)
-class ContactDamping:
-    """Normal damping at sphere-sphere contacts, ``F_j = -F_i = -c (d0 - r)^{1/4} v_n n`` for ``r < d0``.
+class ContactDamping(DissipationNode):
+    """Normal damping at sphere-sphere contacts (all pairs not both clamped),
+    ``F_j = -F_i = -c (d0 - r)^{1/4} v_n n`` for ``r < d0``.
 
     Parameters
     ----------
@@ -133,10 +159,77 @@ class ContactDamping:
 
     coefficient: float
     contact_distance: float
+    node: ClassVar[str] = "ContactDamping"
+    mechanisms: ClassVar[tuple] = ("contact_damping",)
 
     def __post_init__(self):
         for name in ("coefficient", "contact_distance"):
             _require_positive(f"contact_damping.{name}", getattr(self, name))
+
+    def properties(self):
+        return {"coefficient": self.coefficient, "contactDistance": self.contact_distance}
+
+
+@dataclass(frozen=True)
+class GranularContact(DissipationNode):
+    r"""The standard DEM contact (LAMMPS ``pair granular hertz/material E e nu damping coeff_restitution tangential
+    mindlin NULL 1.0 mu`` and ``fix wall/gran granular ... zplane``) minus its elastic normal force, which the
+    conservative Hertz terms carry (``k delta^{3/2}``, ``k = (4/3) E* sqrt(R*)``); see
+    :mod:`omm_magnets.granular` for the law and ``GranularContactTerm`` in ``magnet_integrator.cpp`` for the code.
+    Every touching sphere pair (cell list) and, with ``table``, each free sphere's contact with ``z = 0``; each
+    contact keeps its tangential spring (history) in the kernel. Internal units.
+
+    Parameters
+    ----------
+    radius : float
+        ``a``, mm (spheres touch at ``r < 2a``, the table at ``z < a``).
+    mass : float
+        ``m``, g (``m* = m/2`` for a pair, ``m`` at the table).
+    normal_pair, normal_table : float
+        ``(4/3) E*``, N/mm^2: ``F_ne = (4/3) E* a_c delta``, ``a_c = sqrt(R* delta)``, ``R* = a/2`` (pair), ``a``
+        (table).
+    shear_pair, shear_table : float
+        ``8 G*``, N/mm^2: ``k_t = 8 G* a_c``.
+    damping : float
+        ``d`` of ``eta = d sqrt(m* F_ne/delta)``: ``-sqrt(5) ln e / sqrt(pi^2 + ln^2 e)`` for restitution ``e``.
+    tangential_damping : float
+        ``x_t``: tangential damping ``x_t eta`` (LAMMPS's "1.0").
+    friction_pair, friction_table : float
+        Coulomb ``mu`` at sphere and table contacts (>= 0).
+    table : bool
+        Whether the table at ``z = 0`` is a contact.
+    """
+
+    radius: float
+    mass: float
+    normal_pair: float
+    normal_table: float
+    shear_pair: float
+    shear_table: float
+    damping: float
+    tangential_damping: float = 1.0
+    friction_pair: float = 0.0
+    friction_table: float = 0.0
+    table: bool = True
+    node: ClassVar[str] = "GranularContact"
+    mechanisms: ClassVar[tuple] = ("sphere_normal_damping", "sphere_tangential", "table_normal_damping",
+                                   "table_tangential")
+    stores: ClassVar[dict] = {"sphere_tangential": "tangential_spring", "table_tangential": "tangential_spring"}
+
+    def __post_init__(self):
+        for name in ("radius", "mass", "normal_pair", "normal_table", "shear_pair", "shear_table"):
+            _require_positive(f"granular_contact.{name}", getattr(self, name))
+        for name in ("damping", "tangential_damping", "friction_pair", "friction_table"):
+            value = getattr(self, name)
+            require(isinstance(value, numbers.Real) and math.isfinite(value) and value >= 0,
+                    f"granular_contact.{name}", "a finite number >= 0", value)
+
+    def properties(self):
+        return {"radius": self.radius, "mass": self.mass, "normalPair": self.normal_pair,
+                "normalTable": self.normal_table, "shearPair": self.shear_pair, "shearTable": self.shear_table,
+                "damping": self.damping, "tangentialDamping": self.tangential_damping,
+                "frictionPair": self.friction_pair, "frictionTable": self.friction_table,
+                "table": 1.0 if self.table else 0.0}
 
 
 def _require_positive(name, value):
@@ -144,156 +237,84 @@ def _require_positive(name, value):
             value)
 
 
-def _require_relaxation(name, value):
-    require(isinstance(value, numbers.Real) and math.isfinite(value) and value >= 1, name, "a finite number >= 1",
-            value)
-
-
-def _pair_list(name, pairs):
-    """``pairs`` as a tuple of ``(i, j)`` with ``0 <= i < j`` (each given pair once, in the given order)."""
-    result = []
-    for pair in pairs:
-        require(len(pair) == 2 and all(isinstance(k, numbers.Integral) and k >= 0 for k in pair)
-                and pair[0] != pair[1], name, "pairs (i, j) of two different sphere indices >= 0", pair)
-        result.append((int(min(pair)), int(max(pair))))
-    return tuple(result)
-
-
-@dataclass(frozen=True)
-class PairFriction:
-    """Coulomb friction at sphere-sphere contacts, :func:`omm_magnets.granular.pair_friction_dissipation`.
-
-    For a listed pair at ``r = |x_j - x_i| < d0``, ``n = (x_j - x_i)/r``, the contact point is the midpoint: slip
-    ``u_t = P (v_j - v_i - (r/2)(omega_i + omega_j) x n)``, ``P = 1 - n n``; normal load
-    ``F_n = k max(0, d0 - r)^{3/2}``; ``kappa_e = (zeta/m)(2 + 1.25 (r/a)^2)``; ``G = u_t/(kappa_e h)`` when
-    ``|u_t| <= kappa_e mu F_n h`` (stick) else ``mu F_n u_t/|u_t|`` (slide); ``F_i = -F_j = G``, torques
-    ``T_i = T_j = (r/2) n x G``. Pairs of two clamped spheres are skipped.
-
-    Parameters
-    ----------
-    coefficient : float
-        Coulomb ``mu`` between spheres (> 0).
-    stiffness : float
-        Hertz constant ``k`` of the pair contact, N/mm^1.5.
-    radius : float
-        ``a``, mm.
-    contact_distance : float
-        ``d0 = 2a + offset``, mm (the Hertz contact's).
-    mass : float
-        Sphere mass ``m``, g.
-    relaxation : float
-        ``zeta >= 1``.
-    pairs : tuple of (i, j)
-        The pairs that carry friction (stored with ``i < j``).
-    """
-
-    coefficient: float
-    stiffness: float
-    radius: float
-    contact_distance: float
-    mass: float
-    relaxation: float
-    pairs: tuple
-
-    def __post_init__(self):
-        for name in ("coefficient", "stiffness", "radius", "contact_distance", "mass"):
-            _require_positive(f"pair_friction.{name}", getattr(self, name))
-        _require_relaxation("pair_friction.relaxation", self.relaxation)
-        object.__setattr__(self, "pairs", _pair_list("pair_friction.pairs", self.pairs))
-
-    @property
-    def inverse_mass(self) -> float:
-        """``zeta/m``, as the custom force's ``inv_m_pf``."""
-        return self.relaxation / self.mass
-
-
-@dataclass(frozen=True)
-class PairDamping:
-    """:class:`ContactDamping` (``F_j = -F_i = -c (d0 - r)^{1/4} v_n n`` for ``r < d0``) on the listed pairs only,
-    :func:`omm_magnets.granular.band_contact_damping_dissipation`. Pairs of two clamped spheres are skipped."""
-
-    coefficient: float
-    contact_distance: float
-    pairs: tuple
-
-    def __post_init__(self):
-        for name in ("coefficient", "contact_distance"):
-            _require_positive(f"pair_damping.{name}", getattr(self, name))
-        object.__setattr__(self, "pairs", _pair_list("pair_damping.pairs", self.pairs))
-
-
-@dataclass(frozen=True)
-class TableDamping:
-    """Normal damping at each free sphere's table contact, :func:`omm_magnets.granular.table_damping_dissipation`:
-    ``F_z = -c (a - z)^{1/4} v_z`` for ``z <= a``.
-
-    Parameters
-    ----------
-    coefficient : float
-        ``c = alpha(e) sqrt(m k_t)``, internal units.
-    radius : float
-        ``a``, mm.
-    """
-
-    coefficient: float
-    radius: float
-
-    def __post_init__(self):
-        for name in ("coefficient", "radius"):
-            _require_positive(f"table_damping.{name}", getattr(self, name))
-
-
-@dataclass(frozen=True)
-class RollingResistance:
-    """Rolling resistance at each free sphere's table contact,
-    :func:`omm_magnets.granular.rolling_resistance_dissipation`: with ``w = (omega_x, omega_y)``,
-    ``F_n = k_t max(0, a - z)^{3/2}``, ``kappa = zeta/I``: the torque is ``-w/(kappa h)`` when
-    ``|w| <= kappa mu_r a F_n h`` (stick) else ``-mu_r a F_n w/|w|``.
-
-    Parameters
-    ----------
-    coefficient : float
-        ``mu_r`` (lever arm ``mu_r a``, > 0).
-    stiffness : float
-        Hertz constant of the table contact, N/mm^1.5.
-    radius : float
-        ``a``, mm.
-    inertia : float
-        Moment of inertia ``I``, g mm^2.
-    relaxation : float
-        ``zeta >= 1``.
-    """
-
-    coefficient: float
-    stiffness: float
-    radius: float
-    inertia: float
-    relaxation: float
-
-    def __post_init__(self):
-        for name in ("coefficient", "stiffness", "radius", "inertia"):
-            _require_positive(f"rolling_resistance.{name}", getattr(self, name))
-        _require_relaxation("rolling_resistance.relaxation", self.relaxation)
-
-    @property
-    def kappa(self) -> float:
-        """``zeta/I``, as the custom force's ``kappa_rr``."""
-        return self.relaxation / self.inertia
-
-
-@dataclass(frozen=True)
 class Dissipation:
-    """The velocity-dependent forces the native integrator applies between its half drifts (any may be None).
+    """The dissipative terms the native integrator applies between its half drifts, in the order given.
 
     All are evaluated from the same state (mid-step positions, velocities after the first half kick), summed, and
-    applied as one kick, as the Rayleigh forces of the custom path's dissipation group are."""
+    applied as one kick. ``Dissipation(node, ...)`` (None entries are dropped); ``dissipation.table_friction`` etc.
+    name a node by its first mechanism (None if absent)."""
 
-    table_friction: TableFriction | None = None
-    contact_damping: ContactDamping | None = None
-    pair_friction: PairFriction | None = None
-    pair_damping: PairDamping | None = None
-    table_damping: TableDamping | None = None
-    rolling_resistance: RollingResistance | None = None
+    def __init__(self, *terms):
+        terms = tuple(t for t in terms if t is not None)
+        for term in terms:
+            require(isinstance(term, DissipationNode), "dissipation", "DissipationNode terms", term)
+        names = [t.node for t in terms]
+        require(len(set(names)) == len(names), "dissipation", "at most one term of each kind", names)
+        self.terms = terms
+
+    def __getattr__(self, name):
+        if name.startswith("_") or name == "terms":
+            raise AttributeError(name)
+        return next((t for t in self.terms if t.mechanisms and t.mechanisms[0] == name), None)
+
+    def __eq__(self, other):
+        return isinstance(other, Dissipation) and self.terms == other.terms
+
+    def __bool__(self):
+        return bool(self.terms)
+
+    def __repr__(self):
+        return f"Dissipation{self.terms!r}"
+
+    def xml(self) -> str:
+        return "<Dissipation>" + "".join(t.xml() for t in self.terms) + "</Dissipation>"
+
+    def energies(self, integrator) -> dict:
+        """The kernel's energy ledger, J: ``dissipated_<mechanism>`` (cumulative, since the Context was created or
+        as restored from a checkpoint) and each stored energy (``tangential_spring``), summed by name."""
+        from omm_magnets import units
+
+        size = sum(2 * len(t.mechanisms) for t in self.terms)
+        values = integrator_ledger(integrator, size)
+        result, k = {}, 0
+        for term in self.terms:
+            m = len(term.mechanisms)
+            for name, dissipated, stored in zip(term.mechanisms, values[k:k + m], values[k + m:k + 2 * m]):
+                result[f"dissipated_{name}"] = float(units.energy_from_omm(dissipated))
+                if name in term.stores:
+                    key = term.stores[name]
+                    result[key] = result.get(key, 0.0) + float(units.energy_from_omm(stored))
+            k += 2 * m
+        return result
+
+
+def integrator_ledger(integrator, size: int) -> list:
+    """The ``size`` ledger values (internal units) of a bound ``MagnetRigidDipoleIntegrator`` (module docstring)."""
+    import ctypes
+
+    function = _ledger_function()
+    buffer = (ctypes.c_double * max(size, 1))()
+    count = function(ctypes.c_void_p(int(integrator.this)), buffer, size)
+    if count < 0:
+        raise ValueError("integrator: not a MagnetRigidDipoleIntegrator bound to a Context")
+    if count != size:
+        raise ValueError(f"integrator: the kernel keeps {count} ledger values, the terms name {size}")
+    return list(buffer[:size])
+
+
+_LEDGER = {}
+
+
+def _ledger_function():
+    if "function" not in _LEDGER:
+        import ctypes
+
+        library = ctypes.CDLL(load_plugin())
+        function = library.ommMagnetsIntegratorLedger
+        function.restype = ctypes.c_int
+        function.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), ctypes.c_int]
+        _LEDGER["function"] = function
+    return _LEDGER["function"]
 
 
 def _group_mask(groups):
@@ -310,48 +331,20 @@ def integrator_xml(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0,
                    dissipation: Dissipation | None = None, distance_constraints=(),
                    constraint_tolerance=1e-10, slow_groups=(), slow_interval=1) -> str:
     """The XML that ``openmm.XmlSerializer`` turns into a ``MagnetRigidDipoleIntegrator``."""
-    friction = dissipation.table_friction if dissipation else None
-    damping = dissipation.contact_damping if dissipation else None
-    pair_friction = dissipation.pair_friction if dissipation else None
-    pair_damping = dissipation.pair_damping if dissipation else None
-    table_damping = dissipation.table_damping if dissipation else None
-    rolling = dissipation.rolling_resistance if dissipation else None
     spheres = "".join(f'<Sphere index="{int(i)}"/>' for i in clamped)
     attributes = {
-        "version": 1, "stepSize": float(timestep), "constraintTolerance": float(constraint_tolerance),
+        "version": 2, "stepSize": float(timestep), "constraintTolerance": float(constraint_tolerance),
         "integrationForceGroups": _group_mask(groups), "numSpheres": int(n_spheres), "planar": int(bool(planar)),
         "dragRate": float(drag_rate),
-        "frictionCoefficient": friction.coefficient if friction else 0.0,
-        "tableStiffness": friction.stiffness if friction else 0.0,
-        "radius": friction.radius if friction else 0.0,
-        "kappa": friction.kappa if friction else 0.0,
-        "dampingCoefficient": damping.coefficient if damping else 0.0,
-        "contactDistance": damping.contact_distance if damping else 0.0,
-        "pairFrictionCoefficient": pair_friction.coefficient if pair_friction else 0.0,
-        "pairFrictionStiffness": pair_friction.stiffness if pair_friction else 0.0,
-        "pairFrictionRadius": pair_friction.radius if pair_friction else 0.0,
-        "pairFrictionDistance": pair_friction.contact_distance if pair_friction else 0.0,
-        "pairFrictionInverseMass": pair_friction.inverse_mass if pair_friction else 0.0,
-        "pairDampingCoefficient": pair_damping.coefficient if pair_damping else 0.0,
-        "pairDampingDistance": pair_damping.contact_distance if pair_damping else 0.0,
-        "tableDampingCoefficient": table_damping.coefficient if table_damping else 0.0,
-        "tableDampingRadius": table_damping.radius if table_damping else 0.0,
-        "rollingCoefficient": rolling.coefficient if rolling else 0.0,
-        "rollingStiffness": rolling.stiffness if rolling else 0.0,
-        "rollingRadius": rolling.radius if rolling else 0.0,
-        "rollingKappa": rolling.kappa if rolling else 0.0,
         "slowGroups": _group_mask(slow_groups) if slow_groups else 0, "slowInterval": int(slow_interval),
     }
     text = " ".join(f"{key}={quoteattr(repr(value) if isinstance(value, float) else str(value))}"
                     for key, value in attributes.items())
     pairs = "".join(f'<Pair i="{int(i)}" j="{int(j)}" distance="{float(d)!r}"/>' for i, j, d in distance_constraints)
-    friction_pairs = "".join(f'<Pair i="{i}" j="{j}"/>' for i, j in (pair_friction.pairs if pair_friction else ()))
-    damping_pairs = "".join(f'<Pair i="{i}" j="{j}"/>' for i, j in (pair_damping.pairs if pair_damping else ()))
+    terms = dissipation.xml() if dissipation else "<Dissipation></Dissipation>"
     return (f'<?xml version="1.0" ?>\n<Integrator type="{INTEGRATOR_TYPE}" {text}>'
-            f'<Clamped>{spheres}</Clamped><Constraints>{pairs}</Constraints>'
-            f'<FrictionPairs>{friction_pairs}</FrictionPairs><DampingPairs>{damping_pairs}</DampingPairs>'
+            f'<Clamped>{spheres}</Clamped><Constraints>{pairs}</Constraints>{terms}'
             f'</Integrator>\n')
-
 
 def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False, drag_rate=0.0, groups=None,
                                    dissipation: Dissipation | None = None, distance_constraints=(),
@@ -376,8 +369,8 @@ def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False
         built with slot particles and Rayleigh-function groups (``msys.dissipative``) must pass its conservative
         groups, or the auxiliary forces would act.
     dissipation : Dissipation, optional
-        The velocity-dependent forces computed in the kernel: table friction (relaxed or exact), contact damping
-        (all pairs or listed pairs), sphere-sphere friction, table damping, rolling resistance.
+        The velocity-dependent terms computed in the kernel, one node each (:class:`TableFriction`,
+        :class:`ContactDamping`, :class:`GranularContact`); their energy ledger is :meth:`Dissipation.energies`.
     distance_constraints : sequence of (i, j, d)
         Rigid distances ``|x_j - x_i| = d`` (mm) between centres, kept by RATTLE (SHAKE after each drift along
         the pre-drift pair axes, velocity projection at the end of the step): the least model of contacts that
@@ -407,11 +400,6 @@ def native_rigid_dipole_integrator(timestep, n_spheres, clamped=(), planar=False
     require(all(0 <= i < n_spheres for i in clamped), "clamped", f"sphere indices in 0..{n_spheres - 1}", clamped)
     require(dissipation is None or isinstance(dissipation, Dissipation), "dissipation", "a Dissipation or None",
             dissipation)
-    for field in ("pair_friction", "pair_damping"):
-        term = getattr(dissipation, field, None)
-        if term is not None:
-            require(all(j < n_spheres for _, j in term.pairs), f"{field}.pairs",
-                    f"pairs of sphere indices in 0..{n_spheres - 1}", term.pairs)
     distance_constraints = [(int(i), int(j), float(d)) for i, j, d in distance_constraints]
     for i, j, d in distance_constraints:
         require(0 <= i < n_spheres and 0 <= j < n_spheres and i != j and math.isfinite(d) and d > 0,

@@ -57,8 +57,13 @@
 
 #include <immintrin.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <istream>
+#include <map>
+#include <memory>
+#include <ostream>
 #include <string>
 #include <typeinfo>
 #include <vector>
@@ -68,28 +73,460 @@ namespace MagnetPlugin {
 using OpenMM::ContextImpl;
 using OpenMM::Vec3;
 
+/* ---------------------------------------------------------------------------------------------------------------
+ * Dissipative terms (issue 19's shape): each velocity-dependent law is one node of the integrator's XML
+ * (<Dissipation><TableFriction .../><GranularContact .../></Dissipation>), parsed into a DissipationSpec (its type
+ * and properties) and, when the kernel is initialised, into a DissipativeTerm with its own kick() and state. A new
+ * law is one class here and one entry in makeTerm(); the Python side is one node class in native/integrator.py.
+ *
+ * Energy accounting: every term writes its forces and torques per mechanism into its own arrays; the kernel sums
+ * them into one kick v2 = v1 + K h F/m and credits each mechanism with its exact share of the kick's kinetic energy
+ * change, W_k = h sum K F_k . (v1 + v2)/2 (the shares add up to the change exactly). A term that stores energy (the
+ * tangential spring of GranularContact) reports it, and its dissipation is -W_k - U_k. The ledger (dissipated and
+ * stored energy per mechanism) is read through ommMagnetsIntegratorLedger() and is part of the checkpoint, with
+ * each term's per-contact state.
+ * ------------------------------------------------------------------------------------------------------------- */
+
+/** One dissipative term as written in the XML: its node name and its properties (as strings, as OpenMM keeps them). */
+struct DissipationSpec {
+    std::string type;
+    std::map<std::string, std::string> properties;
+    double number(const std::string& key) const {
+        auto it = properties.find(key);
+        if (it == properties.end())
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: " + type + " needs the property " + key);
+        return std::stod(it->second);
+    }
+};
+
+/** What a term's kick reads: mid-step positions, velocities after the first half kick, the step, the layout. */
+struct KickInput {
+    const std::vector<Vec3>& pos;
+    const std::vector<Vec3>& vel;
+    double dt;
+    int n;
+    const std::vector<char>& isClamped;
+    bool update;          // advance the per-contact history (false: a force evaluation at a (re)start)
+};
+
+static void writeDoubles(std::ostream& stream, const double* values, size_t count) {
+    stream.write(reinterpret_cast<const char*>(values), sizeof(double) * count);
+}
+
+static void readDoubles(std::istream& stream, double* values, size_t count) {
+    stream.read(reinterpret_cast<char*>(values), sizeof(double) * count);
+}
+
+static void writeInt(std::ostream& stream, long long value) {
+    stream.write(reinterpret_cast<const char*>(&value), sizeof(value));
+}
+
+static long long readInt(std::istream& stream) {
+    long long value = 0;
+    stream.read(reinterpret_cast<char*>(&value), sizeof(value));
+    return value;
+}
+
+class DissipativeTerm {
+public:
+    DissipativeTerm(int numMechanisms, int numParticles)
+        : forces(numMechanisms, std::vector<Vec3>(numParticles)), work(numMechanisms, 0.0) {}
+    virtual ~DissipativeTerm() = default;
+    /** Adds this term's force (centres) and torque (orientation particles) per mechanism to forces[k]. */
+    virtual void kick(const KickInput& input) = 0;
+    /** True: a contact force evaluated with the conservative forces (end-of-step positions, half-step velocities,
+     *  as LAMMPS's velocity Verlet) and applied in both half kicks; false: the mid-step dissipative kick. */
+    virtual bool verlet() const { return false; }
+    /** Energy stored by mechanism k now (a spring), internal units. */
+    virtual double stored(int /*k*/) const { return 0.0; }
+    virtual void writeState(std::ostream& /*stream*/) const {}
+    virtual void readState(std::istream& /*stream*/) {}
+    int numMechanisms() const { return (int) forces.size(); }
+    /** Dissipated energy of mechanism k so far (>= 0 for a dissipative law): minus its work, minus what it stores. */
+    double dissipated(int k) const { return -work[k] - stored(k); }
+    std::vector<std::vector<Vec3>> forces;   // [mechanism][particle]
+    std::vector<double> work;                // cumulative work of each mechanism's kicks
+};
+
+/** forces.table_friction_dissipation: the exact single-contact stick-slip impulse at the table, load
+ *  N = k_t max(0, a - z)^{3/2}, slip s = (v_x - a w_y, v_y + a w_x), s* = kappa mu N h: F = -s/(kappa h) when
+ *  |s| <= s* (the slip stops in the step) else -mu N s/|s|; torque (-a z) x F. One contact per sphere only. */
+class TableFrictionTerm : public DissipativeTerm {
+public:
+    TableFrictionTerm(const DissipationSpec& s, int numParticles)
+        : DissipativeTerm(1, numParticles), mu(s.number("coefficient")), stiffness(s.number("stiffness")),
+          radius(s.number("radius")), kappa(s.number("kappa")) {}
+    void kick(const KickInput& in) override {
+        std::vector<Vec3>& f = forces[0];
+        const int n = in.n;
+        const double a = radius;
+        for (int i = 0; i < n; i++) {
+            if (in.isClamped[i])
+                continue;
+            const double depth = a - in.pos[i][2];
+            if (!(depth > 0))
+                continue;
+            const double normal = stiffness * depth * std::sqrt(depth);
+            const Vec3& v = in.vel[i];
+            const Vec3& w = in.vel[n + i];
+            const double sx = v[0] - a * w[1], sy = v[1] + a * w[0];
+            const double slip = std::sqrt(sx * sx + sy * sy + 1e-300);
+            const double sStar = kappa * mu * normal * in.dt;
+            const double g = slip <= sStar ? 1.0 / (kappa * in.dt) : mu * normal / slip;
+            const double gx = g * sx, gy = g * sy;
+            f[i] += Vec3(-gx, -gy, 0.0);
+            f[n + i] += Vec3(-a * gy, a * gx, 0.0);
+        }
+    }
+private:
+    double mu, stiffness, radius, kappa;
+};
+
+static const bool HAS_AVX512_INTEGRATOR = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
+
+/** forces.contact_damping_dissipation: for every pair (not both clamped) at r = |x_j - x_i| < d0,
+ *  F_j = -F_i = -c (d0 - r)^{1/4} v_n n, n = (x_j - x_i)/r, v_n = (v_j - v_i).n. */
+class ContactDampingTerm : public DissipativeTerm {
+public:
+    ContactDampingTerm(const DissipationSpec& s, int numParticles)
+        : DissipativeTerm(1, numParticles), coefficient(s.number("coefficient")),
+          contactDistance(s.number("contactDistance")) {}
+    void kick(const KickInput& in) override {
+        const int n = in.n;
+        const double d0Squared = contactDistance * contactDistance;
+        if (HAS_AVX512_INTEGRATOR) {
+            sx.resize(n);
+            sy.resize(n);
+            sz.resize(n);
+            for (int i = 0; i < n; i++) {
+                sx[i] = in.pos[i][0];
+                sy[i] = in.pos[i][1];
+                sz[i] = in.pos[i][2];
+            }
+            for (int i = 0; i < n - 1; i++)
+                candidatesAvx512(in, i, d0Squared);
+        } else {
+            for (int i = 0; i < n - 1; i++)
+                for (int j = i + 1; j < n; j++)
+                    dampPair(in, i, j, d0Squared);
+        }
+    }
+private:
+    inline void dampPair(const KickInput& in, int i, int j, double d0Squared) {
+        const Vec3 r = in.pos[j] - in.pos[i];
+        const double r2 = r.dot(r);
+        if (!(r2 < d0Squared) || (in.isClamped[i] && in.isClamped[j]))
+            return;
+        const double dist = std::sqrt(r2);
+        if (dist == 0.0)
+            return;
+        const double vn = (in.vel[j] - in.vel[i]).dot(r) / dist;
+        const double delta = contactDistance - dist;
+        if (!(delta > 0))
+            return;
+        const Vec3 f = r * (coefficient * std::sqrt(std::sqrt(delta)) * vn / dist);
+        forces[0][i] += f;
+        forces[0][j] -= f;
+    }
+    /** Row i of the pair search with an AVX-512 distance filter (a wider threshold, so no contact is dropped):
+     *  the same pairs in the same order as the plain loop, so the same sums to the bit. */
+    __attribute__((target("avx512f")))
+    void candidatesAvx512(const KickInput& in, int i, double d0Squared) {
+        const int n = in.n;
+        const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
+        const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
+        for (int j = i + 1; j < n; j += 8) {
+            const int rem = n - j;
+            const __mmask8 valid = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
+            const __m512d rx = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sx.data() + j), xi);
+            const __m512d ry = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sy.data() + j), yi);
+            const __m512d rz = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sz.data() + j), zi);
+            const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
+                                             _mm512_mul_pd(rz, rz));
+            unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
+            while (hits) {
+                const int lane = __builtin_ctz(hits);
+                hits &= hits - 1;
+                dampPair(in, i, j + lane, d0Squared);
+            }
+        }
+    }
+    double coefficient, contactDistance;
+    std::vector<double> sx, sy, sz;
+};
+
+/** Pairs (i < j) of centres closer than `cutoff`, in increasing (i, j) order, from a cell list (cells at least
+ *  `cutoff` wide, so no pair is missed; O(n) for a dilute or chain-like packing). */
+class PairSearch {
+public:
+    void find(const std::vector<Vec3>& pos, int n, double cutoff, std::vector<std::pair<int, int>>& pairs) {
+        pairs.clear();
+        if (n < 2)
+            return;
+        Vec3 lo = pos[0], hi = pos[0];
+        for (int i = 1; i < n; i++)
+            for (int d = 0; d < 3; d++) {
+                lo[d] = std::min(lo[d], pos[i][d]);
+                hi[d] = std::max(hi[d], pos[i][d]);
+            }
+        double width = cutoff;
+        long long cells = 0;
+        int dims[3];
+        for (;;) {
+            for (int d = 0; d < 3; d++)
+                dims[d] = (int) std::floor((hi[d] - lo[d]) / width) + 1;
+            cells = (long long) dims[0] * dims[1] * dims[2];
+            if (cells <= 8LL * n + 64)
+                break;
+            width *= 2.0;                          // spheres spread far apart: coarser cells, same pairs
+        }
+        cellOf.resize(n);
+        start.assign(cells + 1, 0);
+        for (int i = 0; i < n; i++) {
+            int c[3];
+            for (int d = 0; d < 3; d++)
+                c[d] = std::min(dims[d] - 1, (int) ((pos[i][d] - lo[d]) / width));
+            cellOf[i] = ((long long) c[2] * dims[1] + c[1]) * dims[0] + c[0];
+            start[cellOf[i] + 1]++;
+        }
+        for (long long c = 0; c < cells; c++)
+            start[c + 1] += start[c];
+        members.resize(n);
+        fill.assign(start.begin(), start.end() - 1);
+        for (int i = 0; i < n; i++)
+            members[fill[cellOf[i]]++] = i;             // ascending i within each cell
+        const double cut2 = cutoff * cutoff;
+        for (int i = 0; i < n; i++) {
+            const long long c = cellOf[i];
+            const int cx = (int) (c % dims[0]), cy = (int) ((c / dims[0]) % dims[1]), cz = (int) (c / ((long long) dims[0] * dims[1]));
+            candidates.clear();
+            for (int z = std::max(0, cz - 1); z <= std::min(dims[2] - 1, cz + 1); z++)
+                for (int y = std::max(0, cy - 1); y <= std::min(dims[1] - 1, cy + 1); y++)
+                    for (int x = std::max(0, cx - 1); x <= std::min(dims[0] - 1, cx + 1); x++) {
+                        const long long other = ((long long) z * dims[1] + y) * dims[0] + x;
+                        for (int k = start[other]; k < start[other + 1]; k++) {
+                            const int j = members[k];
+                            if (j <= i)
+                                continue;
+                            const Vec3 r = pos[j] - pos[i];
+                            if (r.dot(r) < cut2)
+                                candidates.push_back(j);
+                        }
+                    }
+            std::sort(candidates.begin(), candidates.end());
+            for (int j : candidates)
+                pairs.emplace_back(i, j);
+        }
+    }
+private:
+    std::vector<long long> cellOf;
+    std::vector<int> start, fill, members, candidates;
+};
+
+/** The standard DEM contact of LAMMPS's `pair granular hertz/material E e nu damping coeff_restitution tangential
+ *  mindlin NULL 1.0 mu` (every touching sphere pair) and `fix wall/gran granular ... zplane 0 NULL` (the table at
+ *  z = 0), term by term (src/GRANULAR: granular_model.cpp, gran_sub_mod_{normal,damping,tangential}.cpp):
+ *
+ *   delta = 2a - r (pair; a - z at the table), n = (x_i - x_j)/r (pair; +z at the table), R* = a/2 (a),
+ *   m* = m/2 (m), contact radius a_c = sqrt(R* delta);
+ *   elastic normal force F_ne = (4/3) E* a_c delta, E* = E/(2(1 - nu^2)) for both: NOT applied here, it is the
+ *     conservative Hertz contact (terms.HertzContact, terms.Table: k delta^{3/2}, k = (4/3) E* sqrt(R*)) whose
+ *     energy is reported; this term recomputes it for the damping and the Coulomb limit;
+ *   normal damping F_nd = -eta v_n n, v_n = (v_i - v_j).n, eta = d sqrt(m* F_ne/delta),
+ *     d = -sqrt(5) ln e / sqrt(pi^2 + ln^2 e) (coeff_restitution for a Hertz law: exact for e, restitution.py);
+ *   tangential (Mindlin, k_t = 8 G* a_c, G* = E/(4 (2 - nu)(1 + nu)) for both, "NULL"): relative tangential
+ *     velocity v_tr = v_t - (a w_i + a w_j) x n (pair; a w_i x n at the table); the history xi is rotated onto the
+ *     tangent plane keeping its length when |xi.n| k_t > 1e-10 F_sc, then xi += h v_tr; F_s = -k_t xi - x_t eta
+ *     v_tr (x_t = 1.0); Coulomb: F_sc = mu |F_ne + F_nd|; if |F_s| > F_sc: F_s *= F_sc/|F_s| and xi = -(F_s +
+ *     x_t eta v_tr)/k_t (the spring rescaled on slip), or F_s = 0 when xi = 0;
+ *   force on i: F_nd n + F_s, on j its opposite; torques T_i = -(n x F_s)(a - delta/2), T_j the same vector
+ *     times (a - delta/2) (pair); T_i = -(n x F_s) a at the table.
+ *  The history of a contact is created at zero when it closes and deleted when it opens (r >= 2a, z >= a).
+ *  Mechanisms: 0 sphere normal damping, 1 sphere tangential, 2 table normal damping, 3 table tangential; the
+ *  springs' energy (1/2) k_t |xi|^2 is the stored energy of 1 and 3. */
+class GranularContactTerm : public DissipativeTerm {
+public:
+    GranularContactTerm(const DissipationSpec& s, int numParticles)
+        : DissipativeTerm(4, numParticles), radius(s.number("radius")), mass(s.number("mass")),
+          normalPair(s.number("normalPair")), normalTable(s.number("normalTable")),
+          shearPair(s.number("shearPair")), shearTable(s.number("shearTable")), damp(s.number("damping")),
+          tangentialDamping(s.number("tangentialDamping")), muPair(s.number("frictionPair")),
+          muTable(s.number("frictionTable")), table(s.number("table") != 0.0) {}
+
+    void kick(const KickInput& in) override {
+        const int n = in.n;
+        search.find(in.pos, n, 2.0 * radius, pairs);
+        // sphere-sphere contacts: merge the new (sorted) pair list with the old one to carry each history over
+        newPairs.clear();
+        size_t old = 0;
+        storedPair = 0.0;
+        for (const auto& p : pairs) {
+            const int i = p.first, j = p.second;
+            if (in.isClamped[i] && in.isClamped[j])
+                continue;
+            while (old < pairContacts.size() && key(pairContacts[old]) < key(i, j))
+                old++;
+            Vec3 history;
+            if (old < pairContacts.size() && key(pairContacts[old]) == key(i, j))
+                history = pairContacts[old].history;
+            const Vec3 dx = in.pos[i] - in.pos[j];
+            const double r = std::sqrt(dx.dot(dx));
+            const double delta = 2.0 * radius - r;
+            if (!(delta > 0) || r == 0.0)
+                continue;
+            const Vec3 nx = dx / r;
+            const Vec3 vr = in.vel[i] - in.vel[j];
+            const Vec3 wr = (in.vel[n + i] + in.vel[n + j]) * radius;
+            double k = 0.0;
+            const Vec3 fs = contact(nx, vr, wr, delta, 0.5 * radius, 0.5 * mass, normalPair, shearPair, muPair,
+                                    in.dt, in.update, history, 0, 1, i, j, k);
+            const Vec3 torque = nx.cross(fs) * -(radius - 0.5 * delta);
+            forces[1][n + i] += torque;
+            forces[1][n + j] += torque;
+            newPairs.push_back({i, j, history});
+            storedPair += 0.5 * k * history.dot(history);
+        }
+        pairContacts.swap(newPairs);
+        if (!table)
+            return;
+        newTable.clear();
+        old = 0;
+        storedTable = 0.0;
+        for (int i = 0; i < n; i++) {
+            if (in.isClamped[i])
+                continue;
+            const double z = in.pos[i][2];
+            const double delta = radius - z;
+            if (!(delta > 0) || !(z > 0))
+                continue;
+            while (old < tableContacts.size() && tableContacts[old].i < i)
+                old++;
+            Vec3 history;
+            if (old < tableContacts.size() && tableContacts[old].i == i)
+                history = tableContacts[old].history;
+            const Vec3 nx(0.0, 0.0, 1.0);
+            const Vec3 wr = in.vel[n + i] * radius;
+            double k = 0.0;
+            const Vec3 fs = contact(nx, in.vel[i], wr, delta, radius, mass, normalTable, shearTable, muTable,
+                                    in.dt, in.update, history, 2, 3, i, -1, k);
+            forces[3][n + i] += nx.cross(fs) * -radius;
+            newTable.push_back({i, -1, history});
+            storedTable += 0.5 * k * history.dot(history);
+        }
+        tableContacts.swap(newTable);
+    }
+
+    double stored(int k) const override { return k == 1 ? storedPair : (k == 3 ? storedTable : 0.0); }
+    bool verlet() const override { return true; }
+
+    void writeState(std::ostream& stream) const override {
+        for (const std::vector<Contact>* list : {&pairContacts, &tableContacts}) {
+            writeInt(stream, (long long) list->size());
+            for (const Contact& c : *list) {
+                writeInt(stream, c.i);
+                writeInt(stream, c.j);
+                const double h[3] = {c.history[0], c.history[1], c.history[2]};
+                writeDoubles(stream, h, 3);
+            }
+        }
+        writeDoubles(stream, &storedPair, 1);
+        writeDoubles(stream, &storedTable, 1);
+    }
+
+    void readState(std::istream& stream) override {
+        for (std::vector<Contact>* list : {&pairContacts, &tableContacts}) {
+            list->resize((size_t) readInt(stream));
+            for (Contact& c : *list) {
+                c.i = (int) readInt(stream);
+                c.j = (int) readInt(stream);
+                double h[3];
+                readDoubles(stream, h, 3);
+                c.history = Vec3(h[0], h[1], h[2]);
+            }
+        }
+        readDoubles(stream, &storedPair, 1);
+        readDoubles(stream, &storedTable, 1);
+    }
+
+private:
+    struct Contact {
+        int i, j;
+        Vec3 history;
+    };
+    static long long key(int i, int j) { return ((long long) i << 32) | (unsigned) j; }
+    static long long key(const Contact& c) { return key(c.i, c.j); }
+
+    /** One contact (LAMMPS's GranularModel::calculate_forces with hertz/material, coeff_restitution, mindlin):
+     *  adds the normal damping force to forces[normal] and the tangential force to forces[tangential] on i (and
+     *  their opposites on j >= 0); updates the history; returns the tangential force on i and k_t in `k`. */
+    Vec3 contact(const Vec3& nx, const Vec3& vr, const Vec3& wr, double delta, double reff, double meff,
+                 double normalModulus, double shearModulus, double mu, double dt, bool update, Vec3& history,
+                 int normal, int tangential, int i, int j, double& k) {
+        const double vnnr = vr.dot(nx);
+        const Vec3 vt = vr - nx * vnnr;
+        const Vec3 vtr = vt - wr.cross(nx);
+        const double contactRadius = std::sqrt(reff * delta);
+        const double fne = normalModulus * contactRadius * delta;
+        const double eta = damp * std::sqrt(std::max(0.0, meff * fne / delta));
+        const double fdamp = -eta * vnnr;
+        const double fscrit = mu * std::fabs(fne + fdamp);
+        k = shearModulus * contactRadius;
+        if (update) {
+            const double rsht = history.dot(nx);
+            if (std::fabs(rsht) * k > 1e-10 * fscrit) {
+                const double length = std::sqrt(history.dot(history));
+                history -= nx * rsht;
+                const double projected = std::sqrt(history.dot(history));
+                history *= projected > 0 ? length / projected : 0.0;
+            }
+            history += vtr * dt;
+        }
+        const Vec3 damping = vtr * (-tangentialDamping * eta);
+        Vec3 fs = history * -k + damping;
+        const double magnitude = std::sqrt(fs.dot(fs));
+        if (magnitude > fscrit) {
+            if (history.dot(history) != 0.0) {
+                fs *= fscrit / magnitude;
+                history = (fs - damping) * (-1.0 / k);
+            } else {
+                fs = Vec3();
+            }
+        }
+        forces[normal][i] += nx * fdamp;
+        forces[tangential][i] += fs;
+        if (j >= 0) {
+            forces[normal][j] -= nx * fdamp;
+            forces[tangential][j] -= fs;
+        }
+        return fs;
+    }
+
+    double radius, mass, normalPair, normalTable, shearPair, shearTable, damp, tangentialDamping, muPair, muTable;
+    bool table;
+    PairSearch search;
+    std::vector<std::pair<int, int>> pairs;
+    std::vector<Contact> pairContacts, newPairs, tableContacts, newTable;
+    double storedPair = 0.0, storedTable = 0.0;
+};
+
+static std::unique_ptr<DissipativeTerm> makeTerm(const DissipationSpec& spec, int numParticles) {
+    if (spec.type == "TableFriction")
+        return std::unique_ptr<DissipativeTerm>(new TableFrictionTerm(spec, numParticles));
+    if (spec.type == "ContactDamping")
+        return std::unique_ptr<DissipativeTerm>(new ContactDampingTerm(spec, numParticles));
+    if (spec.type == "GranularContact")
+        return std::unique_ptr<DissipativeTerm>(new GranularContactTerm(spec, numParticles));
+    throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: unknown dissipative term " + spec.type);
+}
+
 /** Settings of the integrator (everything but the step size and force groups, which the base class keeps). */
 struct RigidDipoleSettings {
     int numSpheres = 0;
     bool planar = false;
     double dragRate = 0.0;               // 1/time
     std::vector<int> clamped;
-    // Table friction (mu <= 0: none).
-    double frictionCoefficient = 0.0, tableStiffness = 0.0, radius = 0.0, kappa = 0.0;
-    // Normal damping at sphere contacts (coefficient <= 0: none).
-    double dampingCoefficient = 0.0, contactDistance = 0.0;
-    // Sphere-sphere stick-slip friction on listed pairs (omm_magnets.granular.pair_friction_dissipation; mu <= 0:
-    // none): Coulomb mu, Hertz constant, radius a, contact distance d0, zeta/m.
-    double pairFrictionCoefficient = 0.0, pairFrictionStiffness = 0.0, pairFrictionRadius = 0.0,
-           pairFrictionDistance = 0.0, pairFrictionInverseMass = 0.0;
-    std::vector<int> frictionFirst, frictionSecond;
-    // Normal damping on listed pairs (granular.band_contact_damping_dissipation; coefficient <= 0: none).
-    double pairDampingCoefficient = 0.0, pairDampingDistance = 0.0;
-    std::vector<int> dampingFirst, dampingSecond;
-    // Table normal damping (granular.table_damping_dissipation; coefficient <= 0: none).
-    double tableDampingCoefficient = 0.0, tableDampingRadius = 0.0;
-    // Rolling resistance at the table (granular.rolling_resistance_dissipation; mu_r <= 0: none): kappa = zeta/I.
-    double rollingCoefficient = 0.0, rollingStiffness = 0.0, rollingRadius = 0.0, rollingKappa = 0.0;
+    // The dissipative terms, in the order they are summed (see DissipativeTerm).
+    std::vector<DissipationSpec> dissipation;
     // Rigid distance constraints |x_j - x_i| = d between centres (RATTLE), e.g. ring neighbours.
     std::vector<int> constraintFirst, constraintSecond;
     std::vector<double> constraintDistance;
@@ -108,6 +545,9 @@ public:
     virtual void execute(ContextImpl& context, double stepSize, int groups, int steps, double tolerance) = 0;
     virtual void invalidateForces() = 0;
     virtual double computeKineticEnergy(ContextImpl& context) = 0;
+    virtual void ledger(std::vector<double>& out) const = 0;
+    virtual void createCheckpoint(std::ostream& stream) const = 0;
+    virtual void loadCheckpoint(std::istream& stream) = 0;
 };
 
 class MagnetRigidDipoleIntegrator : public OpenMM::Integrator {
@@ -125,15 +565,6 @@ public:
                 throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: a distance constraint needs two "
                                               "different sphere indices and a distance > 0");
         }
-        for (const std::vector<int>* list : {&settings.frictionFirst, &settings.frictionSecond,
-                                             &settings.dampingFirst, &settings.dampingSecond})
-            for (int i : *list)
-                if (i < 0 || i >= settings.numSpheres)
-                    throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: a friction or damping pair index is "
-                                                  "out of range");
-        if (settings.frictionFirst.size() != settings.frictionSecond.size() ||
-            settings.dampingFirst.size() != settings.dampingSecond.size())
-            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: incomplete friction or damping pairs");
         setStepSize(stepSize);
         setConstraintTolerance(1e-5);
     }
@@ -180,6 +611,22 @@ protected:
         return kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().computeKineticEnergy(*context);
     }
     bool kineticEnergyRequiresForce() const override { return false; }
+    void createCheckpoint(std::ostream& stream) const override {
+        if (hasKernel)
+            kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().createCheckpoint(stream);
+    }
+    void loadCheckpoint(std::istream& stream) override {
+        if (hasKernel)
+            kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().loadCheckpoint(stream);
+    }
+public:
+    /** The ledger of the dissipative terms (IntegrateMagnetRigidDipoleStepKernel::ledger); false if unbound. */
+    bool ledger(std::vector<double>& out) const {
+        if (!hasKernel)
+            return false;
+        kernel.getAs<IntegrateMagnetRigidDipoleStepKernel>().ledger(out);
+        return true;
+    }
 private:
     RigidDipoleSettings settings;
     OpenMM::Kernel kernel;
@@ -202,8 +649,6 @@ static inline Vec3 rotate(const Vec3& m, const Vec3& w, double h) {
     }
     return m * c + w.cross(m) * s1 + w * w.dot(m) * s2;
 }
-
-static const bool HAS_AVX512_INTEGRATOR = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
 
 /** The kernel for the CPU and Reference platforms (both keep positions, velocities and forces in
  *  ReferencePlatform::PlatformData, in double precision). */
@@ -231,16 +676,16 @@ public:
             kick[i] = Vec3(0, 0, 0);
             kick[n + i] = Vec3(0, 0, 0);
         }
-        friction = s.frictionCoefficient > 0;
-        damping = s.dampingCoefficient > 0;
-        pairFriction = s.pairFrictionCoefficient > 0 && !s.frictionFirst.empty();
-        pairDamping = s.pairDampingCoefficient > 0 && !s.dampingFirst.empty();
-        tableDamping = s.tableDampingCoefficient > 0;
-        rolling = s.rollingCoefficient > 0;
+        terms.clear();
+        for (const DissipationSpec& spec : s.dissipation)
+            terms.push_back(makeTerm(spec, 2 * n));
         dissipation.assign(2 * n, Vec3());
-        sx.assign(n, 0.0);
-        sy.assign(n, 0.0);
-        sz.assign(n, 0.0);
+        before.assign(2 * n, Vec3());
+        contactForces.assign(2 * n, Vec3());
+        contactValid = false;
+        hasContactTerms = hasMidstepTerms = false;
+        for (const auto& term : terms)
+            (term->verlet() ? hasContactTerms : hasMidstepTerms) = true;
         savedForces.assign(numParticles, Vec3());
         reference.assign(n, Vec3());
         inverseMass.assign(n, 0.0);
@@ -352,7 +797,10 @@ public:
         }
     }
 
-    void invalidateForces() override { forcesValid = false; }
+    void invalidateForces() override {
+        forcesValid = false;
+        contactValid = false;
+    }
 
     double computeKineticEnergy(ContextImpl& context) override {
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
@@ -369,7 +817,9 @@ public:
         std::vector<Vec3>& vel = *data->velocities;
         std::vector<Vec3>& force = *data->forces;
         const int n = settings.numSpheres;
-        const bool dissipative = friction || damping || pairFriction || pairDamping || tableDamping || rolling;
+        const bool dissipative = hasMidstepTerms;
+        velocities = &vel;
+        positions = &pos;
         const double dragFactor = settings.dragRate != 0.0 ? std::exp(-settings.dragRate * dt) : 1.0;
         const int slow = groups & settings.slowGroups, fast = groups & ~settings.slowGroups;
         const bool mts = slow != 0;
@@ -394,6 +844,18 @@ public:
                 savedForces = force;
                 forceGroups = groups;
             }
+            if (hasContactTerms && !contactValid) {
+                // Resuming from a checkpoint (Context::loadCheckpoint tells the integrator that the positions
+                // changed, which drops the contact forces): reuse the saved ones when the state is exactly the
+                // checkpointed state, since they were evaluated with half-step velocities that a restart lacks.
+                if (restoredValid && sameState(pos, vel)) {
+                    contactForces = restoredForces;
+                    contactValid = true;
+                } else {
+                    computeContactForces(pos, vel, dt, false);
+                }
+                restoredValid = false;
+            }
             halfKick(pos, vel, dt);
             if (dissipative) {
                 constrainedDrift(pos, vel, 0.5 * dt, tolerance);
@@ -410,6 +872,8 @@ public:
             savedForces = force;
             forceGroups = groups;
             forcesValid = true;
+            if (hasContactTerms)
+                computeContactForces(pos, vel, dt, true);
             halfKick(pos, vel, dt);
             if (mts && ++phase == interval) {
                 context.calcForcesAndEnergy(true, false, slow);
@@ -425,8 +889,30 @@ public:
     }
 
 private:
-    void halfKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt) const {
-        halfKick(pos, vel, dt, savedForces);
+    /** The half kick of the integration forces and, with contact terms, of their forces and torques too (each
+     *  mechanism credited with its share of the kick's kinetic energy change). */
+    void halfKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt) {
+        if (!hasContactTerms) {
+            halfKick(pos, vel, dt, savedForces);
+            return;
+        }
+        const int n = settings.numSpheres;
+        const double half = 0.5 * dt;
+        for (int i = 0; i < 2 * n; i++)
+            before[i] = vel[i];
+        for (int i = 0; i < n; i++) {
+            const Vec3& k = kick[i];
+            const Vec3 f = savedForces[i] + contactForces[i];
+            for (int d = 0; d < 3; d++)
+                vel[i][d] = vel[i][d] + k[d] * half * f[d] / mass[i];
+        }
+        for (int i = n; i < 2 * n; i++) {
+            const Vec3& k = kick[i];
+            const Vec3 torque = pos[i].cross(savedForces[i]) + contactForces[i];
+            for (int d = 0; d < 3; d++)
+                vel[i][d] = vel[i][d] + k[d] * half * torque[d] / mass[i];
+        }
+        credit(half, true);
     }
 
     void halfKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt,
@@ -571,84 +1057,26 @@ private:
             v = v * factor;
     }
 
+    /** The dissipative kick: every term's forces from the same state, summed, applied as one kick; each
+     *  mechanism credited with its share of the kick's kinetic energy change (DissipativeTerm). */
     void dissipativeKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt) {
         const int n = settings.numSpheres;
-        for (int i = 0; i < 2 * n; i++)
-            dissipation[i] = Vec3();
-        if (friction) {
-            const double a = settings.radius, mu = settings.frictionCoefficient, kappa = settings.kappa;
-            for (int i = 0; i < n; i++) {
-                if (isClamped[i])
-                    continue;
-                const double depth = a - pos[i][2];
-                if (!(depth > 0))
-                    continue;
-                const double normal = settings.tableStiffness * depth * std::sqrt(depth);
-                const Vec3& v = vel[i];
-                const Vec3& w = vel[n + i];
-                const double sx = v[0] - a * w[1], sy = v[1] + a * w[0];
-                const double slip2 = sx * sx + sy * sy;
-                const double slip = std::sqrt(slip2 + 1e-300);
-                const double sStar = kappa * mu * normal * dt;
-                // dR/ds: sticking (the impulse stops the slip exactly) or sliding (Coulomb).
-                const double g = slip <= sStar ? 1.0 / (kappa * dt) : mu * normal / slip;
-                const double gx = g * sx, gy = g * sy;
-                dissipation[i] += Vec3(-gx, -gy, 0.0);
-                dissipation[n + i] += Vec3(-a * gy, a * gx, 0.0);    // -dR/domega = (-a z) x F
-            }
+        const KickInput input{pos, vel, dt, n, isClamped, true};
+        for (auto& term : terms) {
+            if (term->verlet())
+                continue;
+            for (auto& f : term->forces)
+                std::fill(f.begin(), f.end(), Vec3());
+            term->kick(input);
         }
-        if (rolling) {
-            // granular.rolling_resistance_dissipation: stick-slip in w = (omega_x, omega_y), mobility kappa = zeta/I,
-            // load a k_t max(0, a - z)^{3/2}
-            const double a = settings.rollingRadius, mu = settings.rollingCoefficient, kappa = settings.rollingKappa;
-            for (int i = 0; i < n; i++) {
-                if (isClamped[i])
-                    continue;
-                const double depth = a - pos[i][2];
-                if (!(depth > 0))
-                    continue;
-                const double normal = a * settings.rollingStiffness * std::pow(depth, 1.5);
-                const Vec3& w = vel[n + i];
-                const double slip = std::sqrt(w[0] * w[0] + w[1] * w[1] + 1e-300);
-                const double sStar = kappa * mu * normal * dt;
-                const double g = slip <= sStar ? 1.0 / (kappa * dt) : mu * normal / slip;
-                dissipation[n + i] += Vec3(-g * w[0], -g * w[1], 0.0);
-            }
-        }
-        if (tableDamping) {
-            // granular.table_damping_dissipation: F_z = -c (a - z)^{1/4} v_z
-            const double a = settings.tableDampingRadius, c = settings.tableDampingCoefficient;
-            for (int i = 0; i < n; i++) {
-                if (isClamped[i])
-                    continue;
-                const double depth = a - pos[i][2];
-                if (!(depth > 0))
-                    continue;
-                dissipation[i][2] -= c * std::pow(depth, 0.25) * vel[i][2];
-            }
-        }
-        if (pairFriction)
-            pairFrictionKick(pos, vel, dt);
-        if (pairDamping) {
-            const double d0 = settings.pairDampingDistance, d0Squared = d0 * d0, c = settings.pairDampingCoefficient;
-            for (size_t p = 0; p < settings.dampingFirst.size(); p++)
-                dampPair(pos, vel, settings.dampingFirst[p], settings.dampingSecond[p], d0Squared, d0, c);
-        }
-        if (damping) {
-            const double d0Squared = settings.contactDistance * settings.contactDistance;
-            if (HAS_AVX512_INTEGRATOR) {
-                for (int i = 0; i < n; i++) {
-                    sx[i] = pos[i][0];
-                    sy[i] = pos[i][1];
-                    sz[i] = pos[i][2];
-                }
-                for (int i = 0; i < n - 1; i++)
-                    dampingCandidatesAvx512(pos, vel, i, d0Squared);
-            } else {
-                for (int i = 0; i < n - 1; i++)
-                    for (int j = i + 1; j < n; j++)
-                        dampPair(pos, vel, i, j, d0Squared);
-            }
+        for (int i = 0; i < 2 * n; i++) {
+            Vec3 total;
+            for (const auto& term : terms)
+                if (!term->verlet())
+                    for (const auto& f : term->forces)
+                        total += f[i];
+            dissipation[i] = total;
+            before[i] = vel[i];
         }
         for (int i = 0; i < 2 * n; i++) {
             const Vec3& k = kick[i];
@@ -656,109 +1084,159 @@ private:
                 if (k[d] != 0.0)
                     vel[i][d] = vel[i][d] + dt * dissipation[i][d] / mass[i];
         }
+        credit(dt, false);
     }
 
-    /** Normal damping of the pair (i, j) if it is in contact (r < d0) and not two clamped spheres. */
-    inline void dampPair(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, int i, int j,
-                         double d0Squared) {
-        dampPair(pos, vel, i, j, d0Squared, settings.contactDistance, settings.dampingCoefficient);
-    }
-
-    inline void dampPair(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, int i, int j,
-                         double d0Squared, double d0, double coefficient) {
-        const Vec3 r = pos[j] - pos[i];
-        const double r2 = r.dot(r);
-        if (!(r2 < d0Squared) || (isClamped[i] && isClamped[j]))
-            return;
-        const double dist = std::sqrt(r2);
-        if (dist == 0.0)
-            return;
-        const double vn = (vel[j] - vel[i]).dot(r) / dist;
-        const double delta = d0 - dist;
-        if (!(delta > 0))
-            return;
-        const Vec3 f = r * (coefficient * std::sqrt(std::sqrt(delta)) * vn / dist);
-        dissipation[i] += f;
-        dissipation[j] -= f;
-    }
-
-    /** granular.pair_friction_dissipation on the listed pairs: slip of the midpoint contact
-     *  u_t = P (v_j - v_i - (r/2)(w_i + w_j) x n), load k max(0, d0 - r)^{3/2}, kappa_e = (zeta/m)(2 + 1.25 (r/a)^2);
-     *  G = dR/du = u_t/(kappa_e h) (stick, |u_t| <= kappa_e mu F_n h) or mu F_n u_t/|u_t|; F_i = -F_j = G,
-     *  T_i = T_j = -dR/dw = (r/2) n x G. */
-    void pairFrictionKick(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, double dt) {
+    /** Adds to each mechanism's work its share h sum K F_k . (v_before + v_after)/2 of the last kick of size h
+     *  (`before` holds the velocities before it), for the terms of one kind (verlet or mid-step). */
+    void credit(double h, bool verletTerms) {
         const int n = settings.numSpheres;
-        const double mu = settings.pairFrictionCoefficient, k = settings.pairFrictionStiffness;
-        const double a = settings.pairFrictionRadius, d0 = settings.pairFrictionDistance;
-        const double inverseMass = settings.pairFrictionInverseMass, d0Squared = d0 * d0;
-        for (size_t p = 0; p < settings.frictionFirst.size(); p++) {
-            const int i = settings.frictionFirst[p], j = settings.frictionSecond[p];
-            if (isClamped[i] && isClamped[j])
+        const std::vector<Vec3>& vel = *velocities;
+        for (auto& term : terms) {
+            if (term->verlet() != verletTerms)
                 continue;
-            const Vec3 d = pos[j] - pos[i];
-            const double r2 = d.dot(d);
-            if (!(r2 < d0Squared))
-                continue;
-            const double r = std::sqrt(r2);
-            const double depth = d0 - r;
-            if (!(depth > 0) || r == 0.0)
-                continue;
-            const Vec3 normalDir = d / r;
-            const Vec3 w = vel[n + i] + vel[n + j];
-            const Vec3 u = vel[j] - vel[i] - w.cross(normalDir) * (0.5 * r);
-            const Vec3 ut = u - normalDir * u.dot(normalDir);
-            const double slip = std::sqrt(ut.dot(ut) + 1e-300);
-            const double normal = k * std::pow(depth, 1.5);
-            const double ratio = r / a;
-            const double kappa = inverseMass * (2.0 + 1.25 * ratio * ratio);
-            const double sStar = kappa * mu * normal * dt;
-            const double g = slip <= sStar ? 1.0 / (kappa * dt) : mu * normal / slip;
-            const Vec3 G = ut * g;
-            dissipation[i] += G;
-            dissipation[j] -= G;
-            const Vec3 torque = normalDir.cross(G) * (0.5 * r);
-            dissipation[n + i] += torque;
-            dissipation[n + j] += torque;
-        }
-    }
-
-    /** Row i of the pair search with an AVX-512 distance filter (a wider threshold, so no contact is dropped):
-     *  the same pairs in the same order as the plain loop, so the same sums to the bit. */
-    __attribute__((target("avx512f")))
-    void dampingCandidatesAvx512(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, int i,
-                                 double d0Squared) {
-        const int n = settings.numSpheres;
-        const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
-        const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
-        for (int j = i + 1; j < n; j += 8) {
-            const int rem = n - j;
-            const __mmask8 valid = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
-            const __m512d rx = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sx.data() + j), xi);
-            const __m512d ry = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sy.data() + j), yi);
-            const __m512d rz = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sz.data() + j), zi);
-            const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
-                                             _mm512_mul_pd(rz, rz));
-            unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
-            while (hits) {
-                const int lane = __builtin_ctz(hits);
-                hits &= hits - 1;
-                dampPair(pos, vel, i, j + lane, d0Squared);
+            for (int m = 0; m < term->numMechanisms(); m++) {
+                const std::vector<Vec3>& f = term->forces[m];
+                double w = 0.0;
+                for (int i = 0; i < 2 * n; i++)
+                    for (int d = 0; d < 3; d++)
+                        if (kick[i][d] != 0.0)
+                            w += f[i][d] * (before[i][d] + vel[i][d]);
+                term->work[m] += 0.5 * h * w;
             }
         }
     }
 
+    /** The contact forces (verlet terms) at the current positions and velocities, summed into contactForces
+     *  (forces on the centres, torques on the orientation particles). `update`: advance the histories (a step's
+     *  end, velocities at the half step); false at a (re)start, as LAMMPS's setup. */
+    void computeContactForces(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, double dt, bool update) {
+        const int n = settings.numSpheres;
+        const KickInput input{pos, vel, dt, n, isClamped, update};
+        for (auto& term : terms) {
+            if (!term->verlet())
+                continue;
+            for (auto& f : term->forces)
+                std::fill(f.begin(), f.end(), Vec3());
+            term->kick(input);
+        }
+        for (int i = 0; i < 2 * n; i++) {
+            Vec3 total;
+            for (const auto& term : terms)
+                if (term->verlet())
+                    for (const auto& f : term->forces)
+                        total += f[i];
+            contactForces[i] = total;
+        }
+        contactValid = true;
+    }
+
+public:
+    /** Dissipated and stored energy of every mechanism of every term, in order: for each term, its mechanisms'
+     *  dissipated energies, then their stored energies (internal units). */
+    void ledger(std::vector<double>& out) const override {
+        out.clear();
+        for (const auto& term : terms) {
+            for (int m = 0; m < term->numMechanisms(); m++)
+                out.push_back(term->dissipated(m));
+            for (int m = 0; m < term->numMechanisms(); m++)
+                out.push_back(term->stored(m));
+        }
+    }
+
+    /** The terms' state (work done, per-contact history) for Context::createCheckpoint. */
+    void createCheckpoint(std::ostream& stream) const override {
+        const bool valid = contactValid && positions != nullptr && velocities != nullptr;
+        writeInt(stream, valid ? 1 : 0);
+        auto writeVectors = [&](const std::vector<Vec3>& vectors) {
+            for (size_t i = 0; i < contactForces.size(); i++) {
+                const double values[3] = {vectors[i][0], vectors[i][1], vectors[i][2]};
+                writeDoubles(stream, values, 3);
+            }
+        };
+        writeVectors(contactForces);
+        // the state the contact forces belong to, so that a resume reuses them only on exactly that state
+        writeVectors(valid ? *positions : contactForces);
+        writeVectors(valid ? *velocities : contactForces);
+        writeInt(stream, (long long) terms.size());
+        for (const auto& term : terms) {
+            writeInt(stream, term->numMechanisms());
+            writeDoubles(stream, term->work.data(), term->work.size());
+            term->writeState(stream);
+            // each mechanism's forces of the last evaluation: the first half kick after a resume credits them
+            for (const auto& f : term->forces)
+                for (const Vec3& v : f) {
+                    const double values[3] = {v[0], v[1], v[2]};
+                    writeDoubles(stream, values, 3);
+                }
+        }
+    }
+
+    void loadCheckpoint(std::istream& stream) override {
+        const bool valid = readInt(stream) != 0;
+        auto readVectors = [&](std::vector<Vec3>& vectors) {
+            vectors.resize(contactForces.size());
+            for (Vec3& f : vectors) {
+                double values[3];
+                readDoubles(stream, values, 3);
+                f = Vec3(values[0], values[1], values[2]);
+            }
+        };
+        readVectors(restoredForces);
+        readVectors(restoredPositions);
+        readVectors(restoredVelocities);
+        if (readInt(stream) != (long long) terms.size())
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the checkpoint has other dissipative terms");
+        for (auto& term : terms) {
+            if (readInt(stream) != term->numMechanisms())
+                throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: the checkpoint has other dissipative "
+                                              "terms");
+            readDoubles(stream, term->work.data(), term->work.size());
+            term->readState(stream);
+            for (auto& f : term->forces)
+                for (Vec3& v : f) {
+                    double values[3];
+                    readDoubles(stream, values, 3);
+                    v = Vec3(values[0], values[1], values[2]);
+                }
+        }
+        if (!stream)
+            throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: truncated checkpoint");
+        forcesValid = false;
+        contactValid = false;
+        restoredValid = valid;      // the saved contact forces, not a restart's (a resumed run is bit-identical)
+    }
+
+private:
+    /** Whether the centres and orientation particles are exactly (bit for bit) at the checkpointed state. */
+    bool sameState(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel) const {
+        for (size_t i = 0; i < restoredPositions.size(); i++)
+            for (int d = 0; d < 3; d++)
+                if (pos[i][d] != restoredPositions[i][d] || vel[i][d] != restoredVelocities[i][d])
+                    return false;
+        return true;
+    }
+public:
+
+private:
     RigidDipoleSettings settings;
-    std::vector<double> sx, sy, sz;     // structure-of-arrays centres for the vector contact filter
+    std::vector<std::unique_ptr<DissipativeTerm>> terms;
     int numParticles = 0;
     std::vector<double> mass;
-    std::vector<Vec3> kick, dissipation, savedForces, reference;
+    std::vector<Vec3> kick, dissipation, before, savedForces, reference;
+    std::vector<Vec3> contactForces;     // the verlet terms' forces and torques of the last evaluation
+    // A loaded checkpoint's contact forces and the state they belong to (used once, on that exact state).
+    std::vector<Vec3> restoredForces, restoredPositions, restoredVelocities;
+    bool restoredValid = false;
+    const std::vector<Vec3>* positions = nullptr;
+    bool contactValid = false, hasContactTerms = false, hasMidstepTerms = false;
+    const std::vector<Vec3>* velocities = nullptr;
     std::vector<double> inverseMass;     // 1/m of the centres, 0 for clamped spheres (constraints)
     bool chain = false, closed = false;  // constraints form a chain (ring when closed) of links in order
     std::vector<double> sub, diag, sup, rhs, work, z, modified;
     std::vector<Vec3> axes, olds;
     std::vector<char> isClamped;
-    bool friction = false, damping = false, forcesValid = false;
-    bool pairFriction = false, pairDamping = false, tableDamping = false, rolling = false;
+    bool forcesValid = false;
     int forceGroups = 0;
     int phase = 0;                       // inner steps done in the current cycle of slow kicks
     std::vector<Vec3> slowForces;
@@ -780,32 +1258,13 @@ public:
     void serialize(const void* object, OpenMM::SerializationNode& node) const override {
         const auto& integrator = *reinterpret_cast<const MagnetRigidDipoleIntegrator*>(object);
         const RigidDipoleSettings& s = integrator.getSettings();
-        node.setIntProperty("version", 1);
+        node.setIntProperty("version", 2);
         node.setDoubleProperty("stepSize", integrator.getStepSize());
         node.setDoubleProperty("constraintTolerance", integrator.getConstraintTolerance());
         node.setIntProperty("integrationForceGroups", integrator.getIntegrationForceGroups());
         node.setIntProperty("numSpheres", s.numSpheres);
         node.setBoolProperty("planar", s.planar);
         node.setDoubleProperty("dragRate", s.dragRate);
-        node.setDoubleProperty("frictionCoefficient", s.frictionCoefficient);
-        node.setDoubleProperty("tableStiffness", s.tableStiffness);
-        node.setDoubleProperty("radius", s.radius);
-        node.setDoubleProperty("kappa", s.kappa);
-        node.setDoubleProperty("dampingCoefficient", s.dampingCoefficient);
-        node.setDoubleProperty("contactDistance", s.contactDistance);
-        node.setDoubleProperty("pairFrictionCoefficient", s.pairFrictionCoefficient);
-        node.setDoubleProperty("pairFrictionStiffness", s.pairFrictionStiffness);
-        node.setDoubleProperty("pairFrictionRadius", s.pairFrictionRadius);
-        node.setDoubleProperty("pairFrictionDistance", s.pairFrictionDistance);
-        node.setDoubleProperty("pairFrictionInverseMass", s.pairFrictionInverseMass);
-        node.setDoubleProperty("pairDampingCoefficient", s.pairDampingCoefficient);
-        node.setDoubleProperty("pairDampingDistance", s.pairDampingDistance);
-        node.setDoubleProperty("tableDampingCoefficient", s.tableDampingCoefficient);
-        node.setDoubleProperty("tableDampingRadius", s.tableDampingRadius);
-        node.setDoubleProperty("rollingCoefficient", s.rollingCoefficient);
-        node.setDoubleProperty("rollingStiffness", s.rollingStiffness);
-        node.setDoubleProperty("rollingRadius", s.rollingRadius);
-        node.setDoubleProperty("rollingKappa", s.rollingKappa);
         node.setIntProperty("slowGroups", s.slowGroups);
         node.setIntProperty("slowInterval", s.slowInterval);
         OpenMM::SerializationNode& clamped = node.createChildNode("Clamped");
@@ -815,41 +1274,20 @@ public:
         for (size_t c = 0; c < s.constraintFirst.size(); c++)
             constraints.createChildNode("Pair").setIntProperty("i", s.constraintFirst[c])
                 .setIntProperty("j", s.constraintSecond[c]).setDoubleProperty("distance", s.constraintDistance[c]);
-        OpenMM::SerializationNode& frictionPairs = node.createChildNode("FrictionPairs");
-        for (size_t p = 0; p < s.frictionFirst.size(); p++)
-            frictionPairs.createChildNode("Pair").setIntProperty("i", s.frictionFirst[p])
-                .setIntProperty("j", s.frictionSecond[p]);
-        OpenMM::SerializationNode& dampingPairs = node.createChildNode("DampingPairs");
-        for (size_t p = 0; p < s.dampingFirst.size(); p++)
-            dampingPairs.createChildNode("Pair").setIntProperty("i", s.dampingFirst[p])
-                .setIntProperty("j", s.dampingSecond[p]);
+        OpenMM::SerializationNode& dissipation = node.createChildNode("Dissipation");
+        for (const DissipationSpec& spec : s.dissipation) {
+            OpenMM::SerializationNode& term = dissipation.createChildNode(spec.type);
+            for (const auto& property : spec.properties)
+                term.setStringProperty(property.first, property.second);
+        }
     }
     void* deserialize(const OpenMM::SerializationNode& node) const override {
-        if (node.getIntProperty("version") != 1)
+        if (node.getIntProperty("version") != 2)
             throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: unsupported serialization version");
         RigidDipoleSettings s;
         s.numSpheres = node.getIntProperty("numSpheres");
         s.planar = node.getBoolProperty("planar", false);
         s.dragRate = node.getDoubleProperty("dragRate", 0.0);
-        s.frictionCoefficient = node.getDoubleProperty("frictionCoefficient", 0.0);
-        s.tableStiffness = node.getDoubleProperty("tableStiffness", 0.0);
-        s.radius = node.getDoubleProperty("radius", 0.0);
-        s.kappa = node.getDoubleProperty("kappa", 0.0);
-        s.dampingCoefficient = node.getDoubleProperty("dampingCoefficient", 0.0);
-        s.contactDistance = node.getDoubleProperty("contactDistance", 0.0);
-        s.pairFrictionCoefficient = node.getDoubleProperty("pairFrictionCoefficient", 0.0);
-        s.pairFrictionStiffness = node.getDoubleProperty("pairFrictionStiffness", 0.0);
-        s.pairFrictionRadius = node.getDoubleProperty("pairFrictionRadius", 0.0);
-        s.pairFrictionDistance = node.getDoubleProperty("pairFrictionDistance", 0.0);
-        s.pairFrictionInverseMass = node.getDoubleProperty("pairFrictionInverseMass", 0.0);
-        s.pairDampingCoefficient = node.getDoubleProperty("pairDampingCoefficient", 0.0);
-        s.pairDampingDistance = node.getDoubleProperty("pairDampingDistance", 0.0);
-        s.tableDampingCoefficient = node.getDoubleProperty("tableDampingCoefficient", 0.0);
-        s.tableDampingRadius = node.getDoubleProperty("tableDampingRadius", 0.0);
-        s.rollingCoefficient = node.getDoubleProperty("rollingCoefficient", 0.0);
-        s.rollingStiffness = node.getDoubleProperty("rollingStiffness", 0.0);
-        s.rollingRadius = node.getDoubleProperty("rollingRadius", 0.0);
-        s.rollingKappa = node.getDoubleProperty("rollingKappa", 0.0);
         s.slowGroups = node.getIntProperty("slowGroups", 0);
         s.slowInterval = node.getIntProperty("slowInterval", 1);
         if (s.slowInterval < 1)
@@ -865,15 +1303,13 @@ public:
                         s.constraintSecond.push_back(pair.getIntProperty("j"));
                         s.constraintDistance.push_back(pair.getDoubleProperty("distance"));
                     }
-                } else if (child.getName() == "FrictionPairs") {
-                    for (const auto& pair : child.getChildren()) {
-                        s.frictionFirst.push_back(pair.getIntProperty("i"));
-                        s.frictionSecond.push_back(pair.getIntProperty("j"));
-                    }
-                } else if (child.getName() == "DampingPairs") {
-                    for (const auto& pair : child.getChildren()) {
-                        s.dampingFirst.push_back(pair.getIntProperty("i"));
-                        s.dampingSecond.push_back(pair.getIntProperty("j"));
+                } else if (child.getName() == "Dissipation") {
+                    for (const auto& term : child.getChildren()) {
+                        DissipationSpec spec;
+                        spec.type = term.getName();
+                        spec.properties = term.getProperties();
+                        makeTerm(spec, 0);               // an unknown term or a missing property fails here
+                        s.dissipation.push_back(spec);
                     }
                 }
         auto* integrator = new MagnetRigidDipoleIntegrator(node.getDoubleProperty("stepSize"), s);
@@ -893,3 +1329,18 @@ void registerIntegratorSerializationProxy() {
 }
 
 }  // namespace MagnetPlugin
+
+/** The ledger of a MagnetRigidDipoleIntegrator for Python (ctypes; the plugin has no SWIG wrapper): `integrator` is
+ *  the address of the OpenMM::Integrator (int(swig_object.this)); writes up to `capacity` values (the kernel's
+ *  ledger: per term, the dissipated then the stored energy of each mechanism, internal units) and returns their
+ *  number, or -1 when the object is not this integrator or is not bound to a Context. */
+extern "C" __attribute__((visibility("default"))) int ommMagnetsIntegratorLedger(void* integrator, double* values,
+                                                                                 int capacity) {
+    auto* mine = dynamic_cast<MagnetPlugin::MagnetRigidDipoleIntegrator*>(static_cast<OpenMM::Integrator*>(integrator));
+    std::vector<double> ledger;
+    if (mine == nullptr || !mine->ledger(ledger))
+        return -1;
+    for (int k = 0; k < (int) ledger.size() && k < capacity; k++)
+        values[k] = ledger[k];
+    return (int) ledger.size();
+}
