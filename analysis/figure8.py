@@ -67,10 +67,54 @@ def record_of(summary: dict) -> dict:
             "steps_per_second": (summary.get("timing") or {}).get("steps_per_second")}
 
 
+def records_of_benchmark(path, sets=None) -> list:
+    """Points of the figure from ``benchmarks/lammps_cylinder.json``: one per (measurement set, code, N), V2 the
+    mean over the starts that rolled, its error bar their standard deviation (``sets``: only these sets, e.g.
+    ``["P3N", "P3N_gravity0.0"]``)."""
+    data = json.loads(Path(path).read_text())
+    runs = {}
+    for run in data["runs"]:
+        runs.setdefault((_set_of(run["key"]), run["code"], run["n"]), []).append(run)
+    records = []
+    for (group, code, n), starts in sorted(runs.items()):
+        if sets is not None and group not in sets:
+            continue
+        scene = starts[0]["scene"]
+        v2 = [r["v2_scaled"] for r in starts if r["v2_scaled"] is not None]
+        rolled = any(r["rolled"] for r in starts) and bool(v2)
+        records.append({"n": n, "radius": scene["radius"], "dissipation": scene["dissipation"],
+                        "contact_model": "LAMMPS" if code == "lammps" else "omm-magnets", "set": group,
+                        "youngs_modulus": scene["youngs_modulus"], "straight": scene["straight"],
+                        "seed": scene["seed"], "gravity": scene["gravity"], "rolled": rolled,
+                        "rolled_starts": sum(bool(r["rolled"]) for r in starts), "starts": len(starts),
+                        "v2_scaled": float(np.mean(v2)) if rolled else None,
+                        "v2_scaled_error": float(np.std(v2, ddof=1)) if len(v2) > 1 else
+                        (starts[0]["v2_scaled_error"] if rolled else None)})
+    return records
+
+
+def _set_of(key: str) -> str:
+    import re
+    return re.sub(r"_s\d+", "", key.split("_", 2)[2], count=1)
+
+
 def collect(directories) -> list:
     """Records of finished runs (any directories holding a summary.json)."""
     return [record_of(json.loads((Path(d) / "summary.json").read_text())) for d in directories
             if (Path(d) / "summary.json").exists()]
+
+
+def _colour(record, turns) -> str:
+    """One colour per model: the package (red), LAMMPS (black), the older package models, no dissipation (blue)."""
+    if not record["dissipation"]:
+        return "tab:blue" if turns < 5 else "tab:purple"
+    colours = {"full": "tab:red", "native": "tab:orange", "omm-magnets": "tab:red", "LAMMPS": "k"}
+    colour = colours.get(record.get("contact_model", "full"), "tab:green")
+    if record.get("gravity") == 0 or turns > 4 or abs(record["radius"] - 3e-3) > 1e-9:
+        colour = {"tab:red": "tab:pink", "k": "tab:gray"}.get(colour, colour) if record.get("gravity") == 0 else \
+            {"tab:red": "tab:brown", "k": "tab:olive"}.get(colour, colour) if turns > 4 else \
+            {"tab:red": "tab:orange", "k": "tab:cyan"}.get(colour, colour)
+    return colour
 
 
 def figure(records, path) -> None:
@@ -91,17 +135,17 @@ def figure(records, path) -> None:
     for record in records:
         turns = round(record.get("seed", 3 * record["n"]) / record["n"])
         key = (record["radius"], record["dissipation"], record.get("contact_model", "full"), turns,
-               record["youngs_modulus"])
+               record["youngs_modulus"], record.get("gravity"))
         style = markers.setdefault(key, "osD^v<>p"[len(markers) % 8])
         rolled = record["rolled"] and record["v2_scaled"] is not None
-        model = (f"{record.get('contact_model', 'full')} contact model" if record["dissipation"]
-                 else "no dissipation")
+        model = record.get("contact_model", "full")
+        model = (model if model in ("LAMMPS", "omm-magnets") else f"{model} contact model") if record["dissipation"] \
+            else "no dissipation"
         name = (f"a = {record['radius'] * 1e3:g} mm, {model}, P = {turns}N, "
-                f"E = {record['youngs_modulus']:.2g} Pa")
+                f"E = {record['youngs_modulus']:.2g} Pa" + (", no gravity" if record.get("gravity") == 0 else ""))
         ax.errorbar(record["n"] ** -2.0, record["v2_scaled"] if rolled else 0.0,
                     yerr=record["v2_scaled_error"] if rolled else None, marker=style, ls="none",
-                    color=({"full": "tab:red", "native": "tab:orange"}.get(record.get("contact_model", "full"))
-                           if record["dissipation"] else ("tab:blue" if turns < 5 else "tab:purple")), mfc=None if rolled else "none",
+                    color=_colour(record, turns), mfc=None if rolled else "none",
                     label=None if key in seen else name)
         seen.add(key)
     ax.axhline(0, color="grey", lw=0.5)
@@ -125,12 +169,16 @@ def main(argv=None) -> int:
     parser.add_argument("--full-only", action="store_true", help="skip the runs without dissipation")
     parser.add_argument("--collect", type=Path, nargs="+", default=None,
                         help="draw the figure from these finished run directories instead of running a sweep")
+    parser.add_argument("--benchmark", type=Path, default=None,
+                        help="draw the figure from benchmarks/lammps_cylinder.json (both codes, every measurement set)")
+    parser.add_argument("--sets", nargs="+", default=None, help="with --benchmark: only these measurement sets")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--figure", type=Path, default=None)
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    if args.collect:
-        records = collect(args.collect)
+    if args.collect or args.benchmark:
+        records = (collect(args.collect) if args.collect else []) + \
+            (records_of_benchmark(args.benchmark, args.sets) if args.benchmark else [])
         args.out.mkdir(parents=True, exist_ok=True)
         write_json(args.out / "figure8.json", {"records": records})
         figure(records, args.figure or args.out / "fig8_v2_vs_N-2.png")

@@ -42,6 +42,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import sysconfig
 import time
@@ -226,20 +227,22 @@ class OmmCylinder:
         del self.simulation
 
 
-def make_code(code, scene, assembly, workdir):
-    return LammpsCylinder(scene, assembly, workdir) if code == "lammps" else OmmCylinder(scene, assembly)
+def make_code(code, scene, assembly, workdir, dt=DT):
+    return LammpsCylinder(scene, assembly, workdir, dt) if code == "lammps" else OmmCylinder(scene, assembly, dt)
 
 
 # --------------------------------------------------------------------------------------------- running
-def wound_front(positions, scene) -> int:
+def wound_front(positions, scene, code) -> int:
     """Spheres in the cylinder in one frame (the stop rule's count; :func:`reduce_run` redoes it with hysteresis)."""
     return int(reduce.wound_count(reduce.wound_mask(positions[None], scene.radius, scene.seed,
-                                                    join_tolerance(scene)))[0])
+                                                    join_tolerance(scene, code)))[0])
 
 
-def join_tolerance(scene) -> float:
-    """As ``runs.cylinder.join_tolerance``: the contact law's reach (with any Hertz offset) plus 1e-4."""
-    return getattr(scene, "contact_offset", 0.0) / (2 * scene.radius) + reduce.JOIN_TOLERANCE
+def join_tolerance(scene, code) -> float:
+    """As ``runs.cylinder.join_tolerance``: the contact law's reach plus 1e-4 of the diameter; the reach is 2a in
+    LAMMPS (no offset) and ``2a + contact_offset`` in the package if its scene still shifts the Hertz law."""
+    offset = 0.0 if code == "lammps" else float(getattr(scene, "contact_offset", 0.0) or 0.0)
+    return offset / (2 * scene.radius) + reduce.JOIN_TOLERANCE
 
 
 def run_trajectory(code, scene, duration, stall, frame_steps=FRAME_STEPS, dt=DT):
@@ -257,7 +260,7 @@ def run_trajectory(code, scene, duration, stall, frame_steps=FRAME_STEPS, dt=DT)
         now = chunk * frame_steps * dt
         frames.append(x.astype(np.float32))
         times.append(now)
-        count = wound_front(x, scene)
+        count = wound_front(x, scene, code.name)
         if count > best:
             best, since = count, now
         if count >= scene.n_spheres - 2:
@@ -271,12 +274,16 @@ def run_trajectory(code, scene, duration, stall, frame_steps=FRAME_STEPS, dt=DT)
                                                       "cpu_s": cpu, "steps_per_s": code.steps / max(wall, 1e-9)}
 
 
-def reduce_run(times, positions, scene) -> dict:
+def reduce_run(times, positions, scene, code) -> dict:
     """One reduction for both codes: the steps of ``runs.cylinder.analyze`` on plain frames."""
-    wound = reduce.wound_mask(positions, scene.radius, scene.seed, join_tolerance(scene))
+    wound = reduce.wound_mask(positions, scene.radius, scene.seed, join_tolerance(scene, code))
     count = np.maximum.accumulate(reduce.wound_count(wound))
     path = reduce.path_positions(positions, count)
-    velocity = reduce.terminal_velocity(times, path, count, scene.radius, scene.seed, scene.straight)
+    # The steady window ends where the front last advanced: a cylinder that stops short of the clamp (or waits
+    # out the stall time there) must not average its standstill into the rolling speed.
+    last = int(np.argmax(count >= count[-1]))
+    velocity = reduce.terminal_velocity(times[:last + 1], path[:last + 1], count[:last + 1], scene.radius,
+                                        scene.seed, scene.straight)
     rolled = reduce.rolled(count, scene.seed, scene.n)
     unit = scene.velocity_unit
     v = velocity.v_inf if velocity is not None and rolled else None
@@ -297,16 +304,28 @@ def reduce_run(times, positions, scene) -> dict:
     }
 
 
+def rereduce(record, cache) -> dict:
+    """The record again from its kept frames (``--frames``), e.g. after a change of :func:`reduce_run`."""
+    from omm_magnets.systems.scene import scene_from_dict
+    import dataclasses
+    frames = np.load(Path(cache) / f"{record['key']}.npz")
+    known = {f.name for f in dataclasses.fields(CylinderScene)} | {"scene"}
+    scene = scene_from_dict({k: v for k, v in record["scene"].items() if k in known})
+    return {**record, **reduce_run(frames["t"], frames["x"].astype(float), scene, record["code"])}
+
+
 def run_one(code, n, start, args, workdir) -> dict:
     scene = make_scene(n, seed_turns=args.seed_turns, **args.overrides)
     assembly = perturbed_assembly(scene, start)
-    simulation = make_code(code, scene, assembly, workdir)
+    simulation = make_code(code, scene, assembly, workdir, args.dt)
     try:
-        times, frames, timing = run_trajectory(simulation, scene, args.duration, args.stall)
+        times, frames, timing = run_trajectory(simulation, scene, args.duration, args.stall,
+                                               max(1, int(round(FRAME_STEPS * DT / args.dt))), args.dt)
     finally:
         simulation.close()
-    record = {"code": code, "n": n, "start": start, "seed": scene.seed, "scene": scene.to_dict(), **timing,
-              **reduce_run(times, frames, scene)}
+    record = {"code": code, "n": n, "start": start, "seed": scene.seed, "scene": scene.to_dict(), "dt_s": args.dt,
+              **timing,
+              **reduce_run(times, frames, scene, code)}
     if args.frames:
         np.savez_compressed(Path(args.cache) / f"{key(code, n, start, args)}.npz", t=times,
                             x=frames.astype(np.float32))
@@ -315,6 +334,7 @@ def run_one(code, n, start, args, workdir) -> dict:
 
 def key(code, n, start, args) -> str:
     extra = "".join(f"_{k}{v}" for k, v in sorted(args.overrides.items()))
+    extra += f"_dt{args.dt:g}" if args.dt != DT else ""
     return f"{code}_N{n}_P{args.seed_turns}N_s{start}{extra}"
 
 
@@ -346,15 +366,21 @@ def timing(n=12, steps=2000, rounds=3, workdir=".") -> dict:
 
 
 # ------------------------------------------------------------------------------------------- summaries
-def statistics(records) -> dict:
-    """Per (code, N): how many starts rolled, V2 mean and standard deviation over the rolled starts."""
+def set_of(name: str) -> str:
+    """The measurement set of a run's key (``lammps_N12_P3N_s2_gravity0.0`` -> ``P3N_gravity0.0``)."""
+    return re.sub(r"_s\d+", "", name.split("_", 2)[2], count=1)
+
+
+def statistics(records, by_set=False) -> dict:
+    """Per (code, N): how many starts rolled, V2 mean and standard deviation over the rolled starts
+    (``by_set``: per measurement set, keys ``<set>/<code>_N<n>``)."""
     table = {}
     for r in records:
-        table.setdefault((r["code"], r["n"]), []).append(r)
+        table.setdefault((set_of(r["key"]) if by_set else "", r["code"], r["n"]), []).append(r)
     result = {}
-    for (code, n), runs in sorted(table.items()):
+    for (group, code, n), runs in sorted(table.items()):
         v2 = np.array([r["v2_scaled"] for r in runs if r["v2_scaled"] is not None], float)
-        result[f"{code}_N{n}"] = {
+        result[f"{group}/{code}_N{n}" if by_set else f"{code}_N{n}"] = {
             "code": code, "n": n, "starts": len(runs), "rolled": sum(bool(r["rolled"]) for r in runs),
             "v2_mean": float(v2.mean()) if len(v2) else None,
             "v2_std": float(v2.std(ddof=1)) if len(v2) > 1 else None,
@@ -365,6 +391,34 @@ def statistics(records) -> dict:
             "time_to_one_turn_s": [r["time_to_one_turn_s"] for r in runs],
         }
     return result
+
+
+def paper_line() -> dict:
+    """Intercept and slope in ``N^-2`` of the paper's eq. 4.5 (from its own function, exact: it is linear)."""
+    from omm_magnets.systems.cylinder import paper_v2_scaled
+    intercept = float(paper_v2_scaled(1e12))
+    return {"intercept": intercept, "slope": float(paper_v2_scaled(1.0)) - intercept}
+
+
+def v2_line(stats: dict, code: str, group: str | None = None) -> dict | None:
+    """Least-squares line ``V2 = A + B N^-2`` through the mean V2 of every N where at least one start rolled (weights 1/sd^2 where three starts give an sd, else unweighted), with the N -> infinity intercept ``A``,
+    the slope ``B``, their standard errors and the zero crossing ``N_0 = sqrt(-B/A)``; None below three points."""
+    points = [v for k, v in stats.items() if v["code"] == code and v["v2_mean"] is not None
+              and (group is None or k.split("/")[0] == group)]
+    if len(points) < 3:
+        return None
+    x = np.array([p["n"] ** -2.0 for p in points])
+    y = np.array([p["v2_mean"] for p in points])
+    sd = np.array([p["v2_std"] if p["v2_std"] else np.nan for p in points])
+    weights = 1.0 / np.where(np.isfinite(sd), sd, np.nanmax(sd) if np.any(np.isfinite(sd)) else 1.0) ** 2
+    (slope, intercept), cov = np.polyfit(x, y, 1, w=np.sqrt(weights), cov="unscaled" if len(x) < 4 else True)
+    residual = y - (intercept + slope * x)
+    return {"ns": [p["n"] for p in points], "intercept": float(intercept), "slope": float(slope),
+            "intercept_error": float(math.sqrt(cov[1, 1])), "slope_error": float(math.sqrt(cov[0, 0])),
+            "zero_crossing_n": float(math.sqrt(-slope / intercept)) if intercept > 0 and slope < 0 else None,
+            "chi2_per_dof": float(np.sum(residual**2 * weights) / max(len(x) - 2, 1)),
+            "paper_eq45": paper_line(),
+            "fit": "weighted least squares in N^-2, weights 1/sd^2 of the starts"}
 
 
 def markdown_table(stats, ns) -> str:
@@ -465,12 +519,16 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", type=int, default=3)
     parser.add_argument("--seed-turns", type=int, default=3)
     parser.add_argument("--duration", type=float, default=2.5)
+    parser.add_argument("--dt", type=float, default=DT, help=f"time step, s (default {DT:g}, both codes)")
     parser.add_argument("--stall", type=float, default=0.6)
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         help="scene field=value for every run (e.g. gravity=0)")
     parser.add_argument("--cache", default="out/lammps_cylinder")
     parser.add_argument("--redo", nargs="*", default=[], choices=["lammps", "omm"])
     parser.add_argument("--frames", action="store_true", help="also keep each run's frames (npz) in --cache")
+    parser.add_argument("--assemble", action="store_true", help="run nothing: assemble the JSON, table and figure "
+                        "from the cached runs")
+    parser.add_argument("--rereduce", action="store_true", help="redo the reduction of every cached run from its frames")
     parser.add_argument("--timing", action="store_true")
     parser.add_argument("--json", default="benchmarks/lammps_cylinder.json")
     parser.add_argument("--figure", default="docs/figures/lammps_cylinder.png")
@@ -480,11 +538,16 @@ def main(argv=None) -> int:
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     cached = load_cache(args)
+    if args.rereduce:
+        for name, record in cached.items():
+            if (cache / f"{name}.npz").exists():
+                cached[name] = rereduce(record, cache)
+                (cache / f"{name}.json").write_text(json.dumps(cached[name]) + "\n")
     for code in args.codes:
         for n in args.n:
             for start in range(1, args.starts + 1):
                 name = key(code, n, start, args)
-                if name in cached and code not in args.redo:
+                if args.assemble or (name in cached and code not in args.redo):
                     continue
                 record = {"key": name, **run_one(code, n, start, args, cache)}
                 (cache / f"{name}.json").write_text(json.dumps(record) + "\n")
@@ -501,6 +564,10 @@ def main(argv=None) -> int:
         print(json.dumps(result["timing"]), flush=True)
     main_set = [r for r in result["runs"] if r["key"] == key(r["code"], r["n"], r["start"], args)]
     result["statistics"] = statistics(main_set)
+    result["statistics_by_set"] = statistics(result["runs"], by_set=True)
+    groups = sorted({k.split("/")[0] for k in result["statistics_by_set"]})
+    result["v2_lines"] = {f"{group}/{code}": v2_line(result["statistics_by_set"], code, group)
+                          for group in groups for code in ("lammps", "omm")}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
     table = markdown_table(result["statistics"], sorted({r["n"] for r in main_set}))
