@@ -114,3 +114,32 @@ def test_lammps_and_package_forces_agree(bench, tmp_path):
     assert np.all(np.linalg.norm(lmp.positions()[free] - x0[free], axis=1) > 0)
     lmp.close()
     del openmm
+
+
+def test_the_two_codes_step_the_same_contact_law(bench, tmp_path):
+    """LAMMPS's hertz/material + coeff_restitution + mindlin (pair and wall/gran) and the package's GranularContact,
+    on a perturbed start whose contacts close at once: after 100 steps (1 ms, every seed contact loaded and
+    sliding or sticking) the two trajectories differ far less than the package's own trajectory does from its run
+    at dt/2. Both are velocity Verlet with the contact force at the same points, so they differ by the dipole
+    rotation update and round-off only, not by the truncation error that halving dt exposes; a law that differs
+    (here: the same scene without friction) is off by a sizeable fraction of the motion itself."""
+    reason = bench.lammps_unavailable()
+    if reason:
+        pytest.skip(reason)
+    scene = small_scene(bench)
+    assembly = bench.perturbed_assembly(scene, 1)
+    lmp = bench.LammpsCylinder(scene, assembly, tmp_path)
+    omm = bench.OmmCylinder(scene, assembly)
+    half = bench.OmmCylinder(scene, assembly, dt=bench.DT / 2)
+    frictionless = bench.OmmCylinder(small_scene(bench, friction=0.0), assembly)
+    for code in (lmp, omm, frictionless):
+        code.step(100)
+    half.step(200)
+    x = lmp.positions()
+    motion = np.abs(x - assembly.positions).max()
+    between_codes = np.abs(x - omm.positions()).max()
+    truncation = np.abs(half.positions() - omm.positions()).max()
+    # measured here: between_codes = 1.4e-2 truncation, truncation = 1.3e-3 motion; frictionless 0.5 motion
+    assert between_codes < 0.1 * truncation
+    assert np.abs(x - frictionless.positions()).max() > 0.1 * motion
+    lmp.close()
