@@ -296,3 +296,19 @@ def test_regression_a_tight_seed_stalls(tmp_path):
     r = summary["results"]
     assert not r["rolled"] and r["stalled"] and r["v_inf_m_s"] is None
     assert summary["duration_s"] < 1.0
+
+
+@pytest.mark.slow
+def test_the_stall_rule_lets_the_default_seed_wait_and_roll(tmp_path):
+    """The default scene (N = 12, P = 36, M = 80) waits with two spheres wound for about the stall time before it
+    rolls (measured: 23 wound in 0.8 s): the stop rule must not end it. Run to 0.6 s, longer than stall_time (0.23 s)
+    plus that wait, and require that it was not stopped and rolled."""
+    from omm_magnets.runs import cylinder as run
+    from omm_magnets.systems.cylinder import CylinderScene
+
+    scene = CylinderScene(12)
+    assert scene.stall_time() < 0.3
+    summary = run.run_cylinder(scene, tmp_path / "wait", duration=0.6, progress=False)
+    r = summary["results"]
+    assert r["stop_rule"] == "duration reached" and not r["stalled"]
+    assert r["rolled"]
