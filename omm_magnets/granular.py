@@ -30,12 +30,13 @@ and ``j`` of radius ``a`` (the table: the plane ``z = 0``, ``j`` absent):
 * force :math:`F_{nd} n + F_s` on ``i``, its opposite on ``j``; torques :math:`-(n\times F_s)(a - \delta/2)` on both
   spheres (:math:`-(n\times F_s)\,a` at the table).
 
-Where the integration differs from LAMMPS's (``fix nve/sphere``, velocity Verlet with the contact forces from the
-half-step velocities): the native integrator applies these forces as one kick ``h F(x_mid, v_1)`` between its two
-half drifts (positions at mid-step, velocities after the first half kick, :mod:`omm_magnets.native.integrator`),
-with the elastic normal force in the conservative half kicks. Both are second order in ``h`` for the elastic parts
-and first order for the velocity-dependent ones; the history increments by ``h v_tr`` once a step in both. LAMMPS
-does not limit the damped normal force to compression (no ``limit_damping``) and neither does this law.
+Integration: as LAMMPS's ``fix nve/sphere`` (velocity Verlet), the contact forces are evaluated with the
+conservative forces at the end-of-step positions and the half-step velocities, the history advanced there by
+``h v_tr`` once a step, and applied in both half kicks (``GranularContactTerm::verlet()``). What still differs is
+the dipole update: the native step turns ``m`` about ``omega`` by the angle ``|omega| h`` exactly, LAMMPS's
+``update dipole`` by a first-order step renormalised (measured: on a perturbed N = 6 seed the two trajectories
+differ by 1.4e-2 of the dt/2 truncation error after 100 steps, tests/test_lammps_cylinder.py). Neither code limits
+the damped normal force to compression (LAMMPS without ``limit_damping``).
 
 The kernel (``GranularContactTerm`` in ``native/magnet_integrator.cpp``) finds the touching pairs with a cell list
 and keeps the histories in a contact list sorted by pair, carried from step to step and into checkpoints; it keeps
