@@ -72,8 +72,9 @@ def scene_from_args(args) -> CylinderScene:
 def main(args) -> int:
     scene = scene_from_args(args)
     resolve_time_step(args, scene, rule=lambda: (scene.suggested_dt(), (
-        f"0.2 of the cylinder's contact time {scene.contact_time():.3g} s (CylinderScene.suggested_dt; "
-        f"docs/stability.md measured a limit 4.9-7.5x the contact rule for this scene)")))
+        f"{scene.suggested_dt() / scene.contact_time():.2g} of the cylinder's contact time "
+        f"{scene.contact_time():.3g} s (CylinderScene.suggested_dt: 0.1 with the DEM contact, whose explicit "
+        f"tangential damping gains energy from 0.2; 0.2 without dissipation)")))
     summary = run_cylinder(scene, args.out, args.duration, args.dt, EngineOptions(
         args.platform, args.precision, args.dipole_engine), args.report_interval, progress=not args.no_progress,
         overwrite=args.overwrite, pictures=not args.no_pictures, stall_time=args.stall_time)
