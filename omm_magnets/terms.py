@@ -92,7 +92,8 @@ class ForceTerm:
     group: ClassVar[int | None] = None
     kind: ClassVar[str] = "conservative"     # "conservative", "dissipative" or "motion"
     #: A dissipative term that the native integrator computes in its kernel overrides this with a method
-    #: ``native_dissipation(context) -> {"table_friction": ...}`` (fields of ``native.integrator.Dissipation``).
+    #: ``native_dissipation(context) -> [node, ...]``: its ``native.integrator.DissipationNode`` specification(s),
+    #: each one node of the integrator's XML and one C++ term with its own kick.
     native_dissipation: ClassVar = None
 
     def specifications(self, context: TermContext) -> list:
@@ -272,9 +273,9 @@ class TableFriction(HertzStiffness, ForceTerm):
 
     def native_dissipation(self, context):
         if self.friction == 0:
-            return {}
-        return {"table_friction": native_integrator.TableFriction(
-            self.friction, self.stiffness_omm(context), units.length_to_omm(context.radius), context.mass_omm)}
+            return []
+        return [native_integrator.TableFriction(self.friction, self.stiffness_omm(context),
+                                                units.length_to_omm(context.radius), context.mass_omm)]
 
 
 @dataclass(frozen=True)
@@ -303,9 +304,9 @@ class ContactDamping(HertzStiffness, ForceTerm):
 
     def native_dissipation(self, context):
         if self.restitution >= 1:
-            return {}
-        return {"contact_damping": native_integrator.ContactDamping(
-            self._coefficient(context), context.diameter_omm + units.length_to_omm(self.offset))}
+            return []
+        return [native_integrator.ContactDamping(self._coefficient(context),
+                                                 context.diameter_omm + units.length_to_omm(self.offset))]
 
     def _coefficient(self, context) -> float:
         """``c = alpha(e) sqrt(m* k)``, internal units, reduced mass ``m* = m/2``."""

@@ -103,8 +103,8 @@ def test_cylinder_run_side_view_files_and_energy_line(tmp_path, capsys):
     import numpy as np
     from PIL import Image
 
-    assert main(["run", "cylinder", "--n", "8", "--straight", "40", "--duration", "0.004", "--contact-model",
-                 "native", "--no-progress", "--out", str(tmp_path)]) == 0
+    assert main(["run", "cylinder", "--n", "8", "--straight", "40", "--duration", "0.004",
+                 "--no-progress", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     # the side view is not squashed: a 40-sphere chain beside the seed, drawn whole at equal aspect, made it a strip
     # a few pixels high
@@ -121,8 +121,6 @@ def test_cylinder_run_side_view_files_and_energy_line(tmp_path, capsys):
     # the energy line shows every term, so that it adds up: released (magnetic + elastic + gravitational) =
     # kinetic + dissipated, each as printed
     line = next(line for line in out.splitlines() if line.startswith("energy"))
-    if "released: magnetic" not in line:
-        pytest.skip("the cylinder's energy line with every term comes with the new contact law (issue 20, dem)")
     number = r"(-?[0-9.]+(?:e[-+]?[0-9]+)?)"
     found = re.search(rf"magnetic {number} \+ elastic {number} \+ gravitational {number} = kinetic {number} "
                       rf"\+ dissipated {number}", line)

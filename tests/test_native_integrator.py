@@ -372,6 +372,7 @@ def test_explicit_dissipation_api(plugin):
     mass = units.mass_to_omm(msys.units.mass)
     k = units.hertz_stiffness_to_omm(SOFT)
     xml = openmm.XmlSerializer.serialize(msys.create_integrator(2e-6))
+    assert '<TableFriction coefficient="0.4"' in xml
     manual = native_rigid_dipole_integrator(
         units.time_to_omm(2e-6), msys.n_spheres, clamped=(2,), groups=msys.conservative_groups,
         dissipation=Dissipation(TableFriction(0.4, units.hertz_stiffness_to_omm(math.sqrt(2) * SOFT),
