@@ -138,9 +138,9 @@ def add_output_arguments(parser, report_interval=True, pictures: str | None = No
                              "(its own options are read back from DIR; give no others)")
     parser.add_argument("--checkpoint-interval", type=bounded(float, 0, low_inclusive=True, unit="s"),
                         default=DEFAULT_CHECKPOINT_INTERVAL,
-                        help=f"least wall seconds between two checkpoints (default {DEFAULT_CHECKPOINT_INTERVAL:g}: "
-                             f"one with every frame, so a run killed at any moment resumes; one is also written at "
-                             f"the end and on SIGINT/SIGTERM)")
+                        help=f"least wall seconds between two checkpoints, taken with a frame (default "
+                             f"{DEFAULT_CHECKPOINT_INTERVAL:g}; 0: one with every frame); one is also written with the "
+                             f"first frame, at the end and on SIGINT/SIGTERM, so a run killed at any moment resumes")
     parser.add_argument("--force", action="store_true",
                         help="run even when the work estimate exceeds the limit (steps or projected wall time)")
 
@@ -160,6 +160,9 @@ def load_config(path) -> dict:
         raise InputError(f"--config: cannot read {path}: {error}") from None
     except tomllib.TOMLDecodeError as error:
         raise InputError(f"--config: {path} is not valid TOML ({error})") from None
+    except UnicodeDecodeError as error:            # a binary file: TOML is UTF-8 text
+        raise InputError(f"--config: {path} is not a UTF-8 text file (a TOML scene file of KEY = VALUE lines; "
+                         f"byte {error.start} cannot be decoded)") from None
     nested = sorted(k for k, v in data.items() if isinstance(v, dict))
     if nested:
         raise InputError(f"--config: {path}: tables are not options ({', '.join(nested)}); use flat KEY = VALUE")

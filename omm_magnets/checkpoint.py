@@ -30,14 +30,17 @@ from pathlib import Path
 from .errors import InputError
 
 __all__ = ["CHECKPOINT_SUFFIX", "Checkpoint", "RunOptions", "checkpoint_path", "read_checkpoint",
-           "write_checkpoint", "restart_advice", "run_options_of"]
+           "write_checkpoint", "restart_advice", "run_options_of", "Validated"]
 
 CHECKPOINT_SUFFIX = ".checkpoint"
 CHECKPOINT_FORMAT = "omm-magnets-checkpoint"
 CHECKPOINT_VERSION = 1
-#: Default least wall-clock seconds between two checkpoints: 0, a checkpoint with every frame (so a run killed at
-#: any moment after its first frame resumes; docs/robustness.md has its cost), one at the end and on SIGINT/SIGTERM.
-DEFAULT_CHECKPOINT_INTERVAL = 0.0
+#: Default least wall-clock seconds between two checkpoints: 1 s. A checkpoint is always written with the first frame,
+#: then with the first frame at least this long after the previous one, at the end and on SIGINT/SIGTERM, so a run
+#: killed at any moment after its first frame resumes, redoing at most about a second. One with every frame (0)
+#: costs a file rename each (0.8-3 ms on this machine, as much as 100 steps of the default ring: +90 % on its
+#: integration); one a second bounds the cost by 0.3 % whatever the frame rate (docs/robustness.md).
+DEFAULT_CHECKPOINT_INTERVAL = 1.0
 
 
 @dataclasses.dataclass
@@ -150,7 +153,9 @@ class RunOptions:
     every checkpoint so that ``--resume DIR`` alone can rebuild the run. ``aside``: (moved-aside old run, its
     original path) while a run started with ``--overwrite`` has not yet written its first checkpoint. ``force``:
     run beyond the work limit. ``cwd``: the working directory relative inputs resolve in. ``announcements``: lines
-    to print once the output directory is ready (every check passed), so bad input prints only its error.
+    to print once every check passed, so bad input prints only its error. ``validate_only``: check the input and
+    stop (:class:`Validated`) where the output directory would be made (a sweep checks every point first).
+    ``created``: directories made for the output, removed when bad input is found after them (before a checkpoint).
     """
 
     resume: Path | None = None
@@ -160,6 +165,25 @@ class RunOptions:
     force: bool = False
     cwd: str | None = None
     announcements: list = dataclasses.field(default_factory=list)
+    validate_only: bool = False
+    created: list = dataclasses.field(default_factory=list)
+    checkpointed: bool = False
+
+    def checkpoint_written(self) -> None:
+        """A checkpoint of the new run exists: the old run moved aside goes, and the output is kept on failure."""
+        self.checkpointed = True
+        self.discard_aside()
+
+    def remove_created(self) -> list:
+        """Bad input found after the output directory was made (a work limit checked late): remove the
+        directories this command created, unless a run in them has a checkpoint; the removed paths."""
+        removed = []
+        if not self.checkpointed:
+            for path in self.created:
+                shutil.rmtree(path, ignore_errors=True)
+                removed.append(path)
+        self.created = []
+        return removed
 
     def covers(self, path) -> bool:
         """Whether ``path`` lies in the directory being resumed."""
@@ -194,6 +218,10 @@ class RunOptions:
         os.replace(old, original)
         self.aside = None
         return True
+
+
+class Validated(Exception):
+    """Raised where the output directory would be made when ``RunOptions.validate_only``: every check passed."""
 
 
 def run_options_of(args) -> RunOptions:

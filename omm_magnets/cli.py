@@ -184,11 +184,14 @@ def main(argv=None) -> int:
         return stopped.exit_code
     except OmmMagnetsError as error:
         restored = options.restore_aside()
+        if isinstance(error, InputError) and not restored:
+            options.remove_created()             # bad input leaves nothing behind, even when found late
         print(f"omm-magnets {name}: error: {error}" + ("; the earlier run is restored" if restored else ""),
               file=sys.stderr)
         return 2
     except MemoryError as error:
-        options.restore_aside()
+        if not options.restore_aside():
+            options.remove_created()
         print(f"omm-magnets {name}: error: not enough memory ({error or 'allocation failed'}): reduce the "
               f"number of spheres (--n)", file=sys.stderr)
         return 2
@@ -209,6 +212,7 @@ def main(argv=None) -> int:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous_term)
     if status == 0:
+        options.announce_now()
         options.discard_aside()
     else:
         options.restore_aside()

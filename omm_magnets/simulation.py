@@ -13,7 +13,7 @@ from pathlib import Path
 
 import openmm
 
-from .checkpoint import Checkpoint, RunOptions, checkpoint_path, read_checkpoint, restart_advice
+from .checkpoint import Checkpoint, RunOptions, Validated, checkpoint_path, read_checkpoint, restart_advice
 from .errors import InputError, OmmMagnetsError, SimulationDiverged
 from .reporters import (CheckpointReporter, EnergyRiseReporter, HDF5Reporter, ProgressReporter,
                         StopRuleReporter)
@@ -131,6 +131,7 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
         run.resume()                                 # the reference energy and limit come back with it
     elif trajectory is not None:
         run.start(overwrite)
+    options.announce_now()                           # every check passed (--dt auto says what it chose)
     if run.initial_total is None:
         initial = run.msys.energies(simulation.context)
         run.initial_total, run.limit = initial["total"], energy_rise_limit * _energy_scale(initial)
@@ -255,7 +256,7 @@ class _Run:
             reporters.append(self.stopper)
         if self.chk_path is not None and self.writer is not None:
             self.checkpointer = CheckpointReporter(self.chk_path, self.report_interval, self.snapshot,
-                                                   self.options.checkpoint_interval, self.options.discard_aside)
+                                                   self.options.checkpoint_interval, self.options.checkpoint_written)
             reporters.append(self.checkpointer)
         if progress and self.done < self.n_steps and not self.stopped:
             reporters.append(ProgressReporter(self.n_steps - self.done, max(1, self.n_steps // 200),
@@ -355,10 +356,11 @@ def prepare_output_directory(directory, overwrite: bool = False, options: RunOpt
         raise InputError("--out must be a directory name, got ''")
     directory = Path(directory)
     options = options if options is not None else RunOptions()
+    if options.validate_only:
+        raise Validated(directory)
     if options.covers(directory):
         if not directory.is_dir():
             raise InputError(f"--resume: {directory} is not a directory")
-        options.announce_now()
         return directory
     if directory.exists() and not directory.is_dir():
         raise InputError(f"--out: {directory} exists and is not a directory; choose a directory name")
@@ -375,14 +377,33 @@ def prepare_output_directory(directory, overwrite: bool = False, options: RunOpt
             shutil.rmtree(aside, ignore_errors=True)
             os.replace(directory, aside)
             options.aside = (aside, directory)
+        writable_directory("--out", directory, options.created if options.aside is None else None)
+    except InputError:
+        if options.aside is not None:
+            options.restore_aside()
+        raise
+    return directory
+
+
+def writable_directory(option: str, directory, created: list | None = None) -> Path:
+    """Make ``directory`` (and its parents) and check that a file can be written in it; an :class:`InputError`
+    naming ``option`` otherwise. The topmost directory it made is appended to ``created``."""
+    directory = Path(directory)
+    top = None
+    if not directory.exists():
+        top = directory
+        while top.parent != top and not top.parent.exists():
+            top = top.parent
+    try:
         directory.mkdir(parents=True, exist_ok=True)
+        if top is not None and created is not None:
+            created.append(top)
         probe = tempfile.NamedTemporaryFile(dir=directory, prefix=".write-test.")
         probe.close()
     except OSError as error:
-        if options.aside is not None:
-            options.restore_aside()
-        raise InputError(f"--out: cannot write to {directory}: {error.strerror or error}") from None
-    options.announce_now()
+        if top is not None and top.exists():
+            shutil.rmtree(top, ignore_errors=True)
+        raise InputError(f"{option}: cannot write to {directory}: {error.strerror or error}") from None
     return directory
 
 

@@ -31,10 +31,19 @@ from tqdm import tqdm
 from . import __version__
 from .errors import InputError
 from .runs import scene_modules, scene_parser
-from .simulation import write_json
+from .simulation import writable_directory, write_json
 
 #: Retries of a failed point before it is reported as failed.
 RETRIES = 1
+#: Most points a sweep runs without ``--force``: each point is one run, and every point is validated through its
+#: scene (built, not run) before the first one starts, which takes 0.1-1 s a point.
+MAX_POINTS = 1000
+#: Options a sweep sets itself for every point (its directory, no progress bar, replace a failed attempt).
+SWEEP_OWNED = {"out": "DIR/points/KEY", "resume": "none", "overwrite": "on", "no_progress": "on", "config": "none",
+               "help": "none"}
+#: Seconds to wait for a Dask scheduler given by address before saying it cannot be reached (a reachable one
+#: answers in well under a second; 10 s leaves room for a loaded machine).
+SCHEDULER_TIMEOUT = 10
 
 
 def parse_values(text: str) -> list:
@@ -118,10 +127,49 @@ def check_options(scene: str, options) -> None:
     if scene not in modules:
         raise InputError(f"SCENE: unknown scene {scene!r} (known: {', '.join(sorted(modules))})")
     known = {action.dest for action in scene_parser(scene, modules[scene])._actions}
-    unknown = sorted(set(options) - known - {"out"})
+    owned = sorted(set(options) & set(SWEEP_OWNED))
+    if owned:
+        raise InputError(f"--param/--set: {', '.join(owned)} is not a scene parameter: the sweep sets it for every "
+                         f"point ({', '.join(f'{k}: {SWEEP_OWNED[k]}' for k in owned)})")
+    unknown = sorted(set(options) - known)
     if unknown:
         raise InputError(f"--param/--set: the {scene} scene has no option {', '.join(unknown)} "
-                         f"(known: {', '.join(sorted(known - {'help', 'out'}))})")
+                         f"(known: {', '.join(sorted(known - set(SWEEP_OWNED)))})")
+
+
+def check_size(params: dict, n_points: int, force: bool = False) -> None:
+    """Refuse more than :data:`MAX_POINTS` points unless ``force``: the message counts the values of each key."""
+    if n_points > MAX_POINTS and not force:
+        counts = " x ".join(f"{len(values)} {name}" for name, values in sorted(params.items()))
+        raise InputError(f"--param: the sweep has {n_points} points ({counts}); the limit is {MAX_POINTS} points "
+                         f"(each one a run, each validated before the first runs): narrow the grid or pass --force")
+
+
+def validate_point(point: "SweepPoint") -> None:
+    """Check ``point`` through its scene as ``omm-magnets run`` would (options parsed, the scene built, every
+    range and the work limit checked), stopping where the run would make its output directory: an
+    :class:`InputError` naming the point and the scene's own message; nothing is written."""
+    from .checkpoint import RunOptions, Validated
+    stream = io.StringIO()
+    where = " ".join(f"{k}={v}" for k, v in point.options) or "(no options)"
+    try:
+        with contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
+            args = scene_parser(point.scene).parse_args(point.argv(Path("unused-validated-only"))[2:])
+            args.run_options = RunOptions(validate_only=True, force=bool(getattr(args, "force", False)),
+                                          command=point.argv(Path("unused"))[:2])
+            args.func(args)
+    except Validated:
+        return
+    except SystemExit:                              # argparse's one-line rejection of a value
+        lines = stream.getvalue().strip().splitlines()
+        message = lines[-1].split("error: ", 1)[-1] if lines else "a bad option"
+        raise InputError(f"--param/--set: point {where}: {message}") from None
+    except InputError as error:
+        raise InputError(f"--param/--set: point {where}: {error}") from None
+    except MemoryError:
+        raise InputError(f"--param/--set: point {where}: not enough memory to build it") from None
+    raise InputError(f"--param/--set: point {where}: the {point.scene} run script made no output directory; it "
+                     f"cannot be validated before it runs")
 
 
 def run_point(point: SweepPoint, directory: Path) -> dict:
@@ -193,18 +241,28 @@ def write_table(records, out: Path) -> Path:
 
 
 def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None = None, workers: int = 2,
-              progress: bool = True) -> list:
-    """Run every point of the sweep; returns the records (status ``done``, ``skipped`` or ``failed``)."""
+              progress: bool = True, force: bool = False, created: list | None = None) -> list:
+    """Run every point of the sweep; returns the records (status ``done``, ``skipped`` or ``failed``).
+
+    Before anything is written or any point runs: every key is checked against the scene, the size against
+    :data:`MAX_POINTS` (``force`` lifts it), every point through its scene (:func:`validate_point`), the
+    scheduler reached, and ``out`` made writable (directories it makes are appended to ``created``)."""
     points = sweep_points(scene, params, fixed)
     if not points:
         raise InputError("--param: the sweep has no points")
     check_options(scene, dict(points[0].options))
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_size(params, len(points), force)
+    for point in tqdm(points, desc=f"{scene} sweep: checking", unit="point", disable=not progress or len(points) < 20):
+        validate_point(point)
+    client = _client(scheduler, workers)
+    try:
+        out = writable_directory("--out", out, created)
+    except BaseException:
+        _close(client, scheduler)
+        raise
     directories = [out / "points" / point.key for point in points]
     bar = tqdm(total=len(points), desc=f"{scene} sweep", unit="point", disable=not progress)
     records = []
-    client = _client(scheduler, workers)
     try:
         if client is None:
             for point, directory in zip(points, directories):
@@ -220,13 +278,17 @@ def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None 
             records = [done[f.key] for f in futures]
     finally:
         bar.close()
-        if client is not None:
-            cluster = client.cluster if scheduler is None else None
-            client.close()                     # the client first: closing the cluster under it logs lost tasks
-            if cluster is not None:
-                cluster.close()
+        _close(client, scheduler)
     write_table(records, out)
     return records
+
+
+def _close(client, scheduler) -> None:
+    if client is not None:
+        cluster = client.cluster if scheduler is None else None
+        client.close()                         # the client first: closing the cluster under it logs lost tasks
+        if cluster is not None:
+            cluster.close()
 
 
 def _client(scheduler, workers):
@@ -239,7 +301,13 @@ def _client(scheduler, workers):
             raise InputError("--scheduler: dask.distributed is not installed (pip install 'omm-magnets[sweep]')")
         return None
     if scheduler is not None:
-        return Client(scheduler)
+        try:
+            return Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as error:     # refused, unreachable, or not an address
+            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            raise InputError(f"--scheduler: cannot reach a Dask scheduler at {scheduler} within "
+                             f"{SCHEDULER_TIMEOUT} s ({first}); start one (dask scheduler) or give its address as "
+                             f"tcp://HOST:PORT") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.ERROR)
     return Client(cluster)

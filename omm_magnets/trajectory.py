@@ -226,6 +226,10 @@ class MagnetTrajectoryFile:
             # still open for writing (here or in another process), or damaged (a truncated copy)
             if isinstance(error, InputError):
                 raise
+            if isinstance(error, tables.HDF5ExtError) and exists:     # its own trace says nothing more
+                raise InputError(f"trajectory file {self.path!r} is truncated or corrupt: HDF5 cannot read it "
+                                 f"(a copy cut short, or a run killed while HDF5 wrote its metadata); run it again "
+                                 f"with --overwrite") from None
             first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
             raise InputError(f"cannot open trajectory file {self.path!r} with mode={mode!r}: {first}") from None
         self._has_header = self._format_attr() is not None

@@ -135,15 +135,46 @@ def work(name: str, n_steps: int, n_spheres: int, dt: float, force: bool = False
     return seconds
 
 
-def sphere_count(name: str, n, memory_bytes: int | None = None) -> int:
-    """A number of spheres the memory can hold: ``BYTES_PER_PAIR n^2`` within half the physical memory."""
+def max_sphere_count(memory_bytes: int | None = None, bytes_per_unit: float = BYTES_PER_PAIR, power: int = 2) -> int:
+    """The most spheres whose ``bytes_per_unit N^power`` fit in half the physical memory."""
     if memory_bytes is None:
         memory_bytes = physical_memory()
-    high = max(2, int(math.sqrt(memory_bytes / 2 / BYTES_PER_PAIR)))
-    require(isinstance(n, numbers.Integral) and not isinstance(n, bool) and 1 <= n <= high, name,
-            f"an integer in [1, {high}] (all-pairs arrays of N^2 x {BYTES_PER_PAIR} bytes in half of this "
-            f"machine's {memory_bytes / 2**30:.0f} GiB)", n)
+    return int((memory_bytes / 2 / bytes_per_unit) ** (1.0 / power))
+
+
+def sphere_count(name: str, n, memory_bytes: int | None = None, low: int = 1,
+                 bytes_per_unit: float = BYTES_PER_PAIR, power: int = 2,
+                 what: str = f"all-pairs arrays of N^2 x {BYTES_PER_PAIR} bytes") -> int:
+    """A number of spheres the memory can hold: ``bytes_per_unit N^power`` (``what`` says which arrays) within half
+    the physical memory, and at least ``low`` (the scene's own minimum, so the message gives the true range)."""
+    if memory_bytes is None:
+        memory_bytes = physical_memory()
+    high = max(low, max_sphere_count(memory_bytes, bytes_per_unit, power))
+    require(isinstance(n, numbers.Integral) and not isinstance(n, bool) and low <= n <= high, name,
+            f"an integer in [{low}, {high}] ({what} in half of this machine's {memory_bytes / 2**30:.0f} GiB)", n)
     return int(n)
+
+
+#: Peak memory of the ring's normal modes (omm_magnets.theory.ring_modes: the initial mode shape, the predicted
+#: period, the summary's theory), bytes per N^2: measured 520-620 (peak RSS of ring_normal_modes(N).mode(2) for
+#: N = 300, 600, 900); every ring run computes them, so they, not the engine's pairs, bound its N.
+RING_MODES_BYTES_PER_N2 = 640
+#: Peak memory of a planar chain's dense derivatives (theory.buckling.column_derivatives: per-pair Jacobians of
+#: all bonds, N^2 x N), bytes per N^3: measured 130-133 for ``buckling`` (critical_g, N = 200, 400) and 138-142 for
+#: the confinement chain (ChainModel energy, gradient and Hessian, N = 100, 200).
+CHAIN_BYTES_PER_N3 = 150
+
+
+def ring_sphere_count(name: str, n, memory_bytes: int | None = None) -> int:
+    """The ring's N: >= 4 and within the memory of its normal modes and its all-pairs arrays."""
+    return sphere_count(name, n, memory_bytes, low=4, bytes_per_unit=max(RING_MODES_BYTES_PER_N2, BYTES_PER_PAIR),
+                        what=f"the ring's normal modes, N^2 x {RING_MODES_BYTES_PER_N2} bytes,")
+
+
+def chain_sphere_count(name: str, n, low: int, memory_bytes: int | None = None) -> int:
+    """A planar chain's N (``buckling``, ``run confinement``): within the memory of its dense derivatives."""
+    return sphere_count(name, n, memory_bytes, low=low, bytes_per_unit=CHAIN_BYTES_PER_N3, power=3,
+                        what=f"dense chain derivatives of N^3 x {CHAIN_BYTES_PER_N3} bytes")
 
 
 def physical_memory() -> int:

@@ -139,7 +139,7 @@ def analyze(directory) -> dict:
 
 def main(args) -> int:
     require(args.tilt > 0, "--tilt", "in (0, pi/4] (rad)", args.tilt)
-    sphere_count("--n", args.n)
+    sphere_count("--n", args.n, low=2)
     if args.method == "dynamics":
         resolve_time_step(args, MagneticColumn(args.n, args.radius, args.remanence, args.density, args.gravity,
                                                drag=args.drag, tilt=args.tilt))

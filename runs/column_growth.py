@@ -177,7 +177,7 @@ def main(args) -> int:
     if run_options_of(args).resume is not None:
         raise InputError("--resume: a column-growth run keeps one trajectory per stage and does not resume; "
                          "run it again with --overwrite")
-    sphere_count("--max-n", args.max_n)
+    sphere_count("--max-n", args.max_n, low=2)
     resolve_time_step(args, MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
                                            contact_stiffness=args.contact_stiffness, drag=args.drag))
     damping_rate("--drag", args.drag, args.dt)

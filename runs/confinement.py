@@ -29,6 +29,7 @@ from omm_magnets.arguments import add_output_arguments, add_sphere_arguments, bo
 from omm_magnets.errors import InputError
 from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import prepare_output_directory, write_json
+from omm_magnets.validation import chain_sphere_count
 from omm_magnets.systems.confinement import (DEFAULT_PERTURBATION, DEFAULT_STEP, PAPER_COMPRESSIONS, ChainModel,
                                              ConfinementScene, QuasiStaticSolver, coordinates_of)
 from omm_magnets.systems.scene import PARAMETERS_KEY, scene_of_trajectory
@@ -160,6 +161,7 @@ def elastica_in_frame(scene, compression, centres):
 
 
 def main(args) -> int:
+    chain_sphere_count("--n", args.n, low=3)    # before anything of that size is built or written
     compressions = tuple(args.compression) if args.compression else PAPER_COMPRESSIONS
     scene = ConfinementScene(args.n, args.radius, args.remanence, args.density, compressions, args.perturbation,
                              args.step, args.pair_range)

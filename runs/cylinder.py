@@ -21,6 +21,8 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
                                    resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.checkpoint import run_options_of
+from omm_magnets.errors import require
+from omm_magnets.validation import max_sphere_count, work
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.cylinder import (DEFAULT_FRICTION, DEFAULT_RESTITUTION, DEFAULT_SOFTENING,
                                           DEFAULT_STRAIGHT, CylinderScene)
@@ -73,7 +75,21 @@ def scene_from_args(args) -> CylinderScene:
                          not args.no_dissipation, contact_model=args.contact_model)
 
 
+def check_size(args) -> None:
+    """Refuse, before the scene is built, more spheres (seed helix and chain) than the all-pairs memory holds."""
+    high = max_sphere_count()
+    if args.seed is None:
+        require(args.n <= (high - args.straight) // 3, "--n",
+                f"an integer in [3, {(high - args.straight) // 3}] (the seed helix of 3N spheres and the --straight "
+                f"{args.straight} within the {high} spheres of this machine's all-pairs memory)", args.n)
+    else:
+        require(args.seed + args.straight <= high, "--seed",
+                f"an integer in [N + 2, {high - args.straight}] (with the --straight {args.straight}, within the "
+                f"{high} spheres of this machine's all-pairs memory)", args.seed)
+
+
 def main(args) -> int:
+    check_size(args)
     scene = scene_from_args(args)
     resolve_time_step(args, scene, rule=lambda: (scene.suggested_dt(), (
         f"0.2 of the cylinder's contact time {scene.contact_time():.3g} s (CylinderScene.suggested_dt; "
@@ -144,6 +160,8 @@ def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=Non
     ``results.stop_rule``: why the run ended, as the stop rule saw it)."""
     dt = dt or scene.suggested_dt()
     n_steps = max(1, int(math.ceil(duration / dt)))
+    if not (run_options is not None and run_options.resume is not None):     # before anything is built or written
+        work("--duration/--dt", n_steps, scene.n_spheres, dt, run_options is not None and run_options.force)
     interval = report_interval or max(1, int(round(1.0 / (DEFAULTS["frames_per_second"] * dt))))
     simulation = create_simulation(scene.build(options or EngineOptions()), dt=dt)
     out = prepare_output_directory(out, overwrite, run_options)

@@ -26,7 +26,7 @@ from omm_magnets.systems.ring import RingScene
 from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
 from omm_magnets.trajectory import load_trajectory
 from omm_magnets.units import SphereUnits
-from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
+from omm_magnets.validation import damping_rate, report_interval as check_report_interval, ring_sphere_count, work
 
 SCENE = "ring"
 DEFAULTS = {"n": 12, "periods": 3.0, "dt": 5e-6, "frames_per_period": 100}
@@ -139,7 +139,7 @@ def check_arguments(args) -> None:
     holds, a damping the time step cannot resolve, a run beyond the work limit (estimated from the paper's
     continuum period, which is within 20 % of the modes' for N >= 4; integrate() checks again with the exact
     length), a report interval longer than the run."""
-    sphere_count("--n", args.n)
+    ring_sphere_count("--n", args.n)
     damping_rate("--damping", args.damping, args.dt)
     period = 2 * math.pi * args.n**2 / OMEGA_N2_CONTINUUM * SphereUnits(args.radius, args.remanence,
                                                                          args.density).time
@@ -159,7 +159,7 @@ def check_time_step(scene, dt) -> None:
 
 
 def main(args) -> int:
-    sphere_count("--n", args.n)                 # before anything of that size is built
+    ring_sphere_count("--n", args.n)                 # before anything of that size is built
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     resolve_time_step(args, scene)

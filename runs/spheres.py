@@ -18,6 +18,7 @@ from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError
 from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.stability import CONTACT_FRACTION, auto_time_step, time_step_candidates
 from omm_magnets.systems.spheres import SpheresScene
 from omm_magnets.trajectory import load_trajectory
 from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
@@ -26,6 +27,9 @@ from omm_magnets.validation import damping_rate, report_interval as check_report
 COLUMNS = ("x", "y", "z", "mx", "my", "mz", "vx", "vy", "vz", "wx", "wy", "wz")
 #: Relative tolerance of "a sphere touches the table": the CSV's decimal digits (z = a written to 1e-9).
 TABLE_TOLERANCE = 1e-9
+#: Largest |coordinate| of a sphere centre, in radii: float64 positions then still resolve 1e-10 a, far below
+#: the contact overlaps (1e-4..1e-2 a) the Hertz law acts on, and r^2 of a pair stays far from overflow.
+MAX_EXTENT_RADII = 1e6
 
 SCENE = "spheres"
 
@@ -122,13 +126,38 @@ def add_arguments(parser) -> None:
     add_output_arguments(parser, pictures="the animation DIR/animation.gif")
 
 
+def check_extent(positions, radius: float) -> None:
+    """Every centre within :data:`MAX_EXTENT_RADII` radii of the origin (checked before any arithmetic on them)."""
+    extent = MAX_EXTENT_RADII * radius
+    far = np.abs(positions) > extent
+    if far.any():
+        row, column = (int(i[0]) for i in np.nonzero(far))
+        raise InputError(f"--input: row {row + 1}: {COLUMNS[column]} = {positions[row, column]:g} m; every coordinate "
+                         f"must be in [-{extent:g}, {extent:g}] m ({MAX_EXTENT_RADII:g} radii of --radius "
+                         f"{radius:g} m)")
+
+
+def check_time_step(args, scene, speed) -> None:
+    """A given ``--dt`` must be within the explicit step's linear limit of the scene's stability rule (the rule's
+    step / CONTACT_FRACTION, as the ring refuses a step above sqrt(m/k_lin)): above it the first contact diverges."""
+    if args.dt == "auto" or not time_step_candidates(scene, speed=speed):
+        return
+    rule, reason = auto_time_step(scene, speed=speed)
+    high = rule / CONTACT_FRACTION
+    if args.dt > high:
+        raise InputError(f"--dt must be <= {high:.3g} s for these spheres (1/{CONTACT_FRACTION:g} of the stability "
+                         f"rule's {rule:.3g} s: {reason}; the explicit step is unstable above it), got {args.dt:g}")
+
+
 def main(args) -> int:
     positions, directions, velocities, spins = read_spheres_csv(args.input)
     sphere_count("--input (rows)", len(positions))
+    check_extent(positions, args.radius)
     scene = SpheresScene(positions, directions, args.radius, args.remanence, args.density, velocities, spins,
                          tuple(args.clamp), args.contact_stiffness, args.gravity, args.field, args.table_friction,
                          args.restitution, args.drag)
     speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3)
+    check_time_step(args, scene, speed)
     resolve_time_step(args, scene, speed=speed)   # the fastest initial speed sets the impact overlap
     n_raw = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))
     check_arguments(args, positions, n_raw)

@@ -122,6 +122,12 @@ def make_inputs(root: Path) -> None:
     write_checkpoint(checkpoint_path(root / "other_scene" / "trajectory.h5"), Checkpoint(
         step=2, frames=3, n_steps=10, report_interval=1, time_s=2e-3, status="running", parameters={},
         command=["run", "ring", "--out", "other_scene"], wall_seconds=0.1, state=b""))
+    (root / "random.bin").write_bytes(bytes(range(256)) * 8)               # a binary file, not UTF-8 text
+    (root / "far.csv").write_text(header + "1e300,0,0.003,0,0,1\n0.006,0,0.003,0,0,1\n")
+    (root / "no_trajectory").mkdir()                    # a checkpoint whose trajectory is gone
+    write_checkpoint(checkpoint_path(root / "no_trajectory" / "trajectory.h5"), Checkpoint(
+        step=2, frames=3, n_steps=10, report_interval=1, time_s=2e-3, status="running", parameters={},
+        command=["run", "ring", "--out", "no_trajectory"], wall_seconds=0.1, state=b""))
     (root / "bad_checkpoint").mkdir()
     small_trajectory(root / "bad_checkpoint" / "trajectory.h5", n_frames=3)
     (root / "bad_checkpoint" / "trajectory.checkpoint").write_bytes(b"{\"format\": \"nope\"}\nxx")
@@ -136,7 +142,7 @@ CASES = [
     ("radius-1e300", ["run", "ring", "--radius", "1e300", "--out", "o"], "--radius"),
     ("radius-negative", ["run", "ring", "--radius", "-1e-3", "--out", "o"], "--radius"),
     ("ring-n-100000", ["run", "ring", "--n", "100000", "--out", "o"], "--n"),
-    ("analyze-truncated", ["analyze", "truncated"], "trajectory"),
+    ("analyze-truncated", ["analyze", "truncated"], "truncated or corrupt"),
     ("analyze-0-frames", ["analyze", "zero_frames"], "DIR"),
     ("remanence-1e6", ["run", "ring", "--remanence", "1e6", "--out", "o"], "--remanence"),
     ("damping-1e6", ["run", "ring", "--damping", "1e6", "--out", "o"], "--damping"),
@@ -236,6 +242,41 @@ CASES = [
     ("analyze-no-trajectory", ["analyze", "empty_dir"], "DIR"),
     ("analyze-not-hdf5", ["analyze", "not_hdf5"], "not an HDF5 file"),
     ("analyze-1-frame", ["analyze", "one_frame"], "DIR"),
+    # issue 18
+    ("config-binary", ["run", "ring", "--config", "random.bin", "--out", "o"], "--config"),
+    ("cylinder-n-1000000", ["run", "cylinder", "--n", "1000000", "--out", "o"], "--n"),
+    ("ring-n-20000-memory", ["run", "ring", "--n", "20000", "--out", "o"], "--n"),
+    ("ring-n-1e9-true-minimum", ["run", "ring", "--n", "1e9", "--out", "o"], "[4, "),
+    ("confinement-n-1000000", ["run", "confinement", "--n", "1000000", "--out", "o"], "--n"),
+    ("buckling-n-1000000", ["buckling", "--n", "1000000", "--json"], "--n"),
+    ("cylinder-youngs-modulus-1e30", ["run", "cylinder", "--youngs-modulus", "1e30", "--out", "o"], "--duration/--dt"),
+    ("cylinder-duration-1e6", ["run", "cylinder", "--duration", "1e6", "--out", "o/deeper"], "--duration/--dt"),
+    ("spheres-x-1e300", ["run", "spheres", "--input", "far.csv", "--out", "o"], "--input"),
+    ("spheres-dt-1", ["run", "spheres", "--input", "ok.csv", "--dt", "1", "--out", "o"], "--dt"),
+    ("resume-checkpoint-without-trajectory", ["run", "ring", "--resume", "no_trajectory"], "--resume"),
+    ("sweep-value-not-a-number", ["sweep", "ring", "--param", "n=abc", "--workers", "0", "--out", "o"], "--n"),
+    ("sweep-set-out-of-range", ["sweep", "ring", "--param", "n=8,12", "--set", "periods=-1", "--workers", "0",
+                                "--out", "o"], "--periods"),
+    ("sweep-one-point-bad", ["sweep", "ring", "--param", "n=3,8", "--workers", "0", "--out", "o"], "n=3"),
+    ("sweep-out-is-not-a-parameter", ["sweep", "ring", "--param", "out=a,b", "--workers", "0", "--out", "o"],
+     "out"),
+    ("sweep-unknown-key", ["sweep", "ring", "--param", "radiuss=1e-3,2e-3", "--workers", "0", "--out", "o"],
+     "radiuss"),
+    ("sweep-too-many-points", ["sweep", "ring", "--param", "n=4:100000:1", "--out", "o"], "--param"),
+    ("sweep-scheduler-unreachable", ["sweep", "ring", "--param", "n=8,12", "--set", "periods=1", "--scheduler",
+                                     "tcp://127.0.0.1:1", "--out", "o"], "--scheduler"),
+    ("sweep-out-unwritable", ["sweep", "ring", "--param", "n=8,12", "--set", "periods=1", "--workers", "0",
+                              "--out", "/proc/x/sw"], "--out"),
+    ("sweep-out-is-a-file", ["sweep", "ring", "--param", "n=8", "--set", "periods=1", "--workers", "0",
+                             "--out", "a_file"], "--out"),
+    ("stiffness-out-unwritable", ["stiffness", "--n-max", "12", "--out", "/proc/x/st"], "--out"),
+    ("stiffness-out-is-a-file", ["stiffness", "--n-max", "12", "--out", "a_file"], "--out"),
+    ("column-out-unwritable", ["run", "column", "--n", "5", "--out", "/proc/x/c"], "--out"),
+    ("spheres-out-unwritable", ["run", "spheres", "--input", "ok.csv", "--out", "/proc/x/s"], "--out"),
+    ("confinement-out-unwritable", ["run", "confinement", "--out", "/proc/x/c"], "--out"),
+    ("cylinder-out-unwritable", ["run", "cylinder", "--out", "/proc/x/c"], "--out"),
+    ("column-growth-out-unwritable", ["run", "column-growth", "--out", "/proc/x/g"], "--out"),
+    ("analyze-half-truncated", ["analyze", "truncated"], "truncated or corrupt"),
 ]
 
 
@@ -379,6 +420,15 @@ def wait_for(path: Path, process, timeout=240.0):
         time.sleep(0.05)
 
 
+def wait_for_checkpoint(path: Path, process, frames: int, timeout=240.0):
+    """Wait until the run's checkpoint (written atomically: whole or not at all) counts ``frames`` frames."""
+    clock = time.monotonic()
+    while not (path.exists() and read_checkpoint(path).frames >= frames):
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() - clock < timeout, f"{path} never reached {frames} frames"
+        time.sleep(0.05)
+
+
 #: ``python -c BLOCKING_RUN STEP FLAG omm-magnets-args...``: the command line with one more OpenMM reporter, last in
 #: the list, that at step STEP (after the frame and checkpoint of that step, if it has them) writes FLAG and waits
 #: there for the test's SIGKILL: the kill comes at a known step, however fast the machine.
@@ -477,7 +527,8 @@ def test_sigkill_at_any_step_resumes_bit_for_bit_cylinder(tmp_path):
     """The cylinder, with its stop rule's history (the stall clock) carried by the checkpoints."""
     def command(out):
         return ["run", "cylinder", "--n", "4", "--straight", "6", "--duration", "0.02", "--report-interval", "20",
-                "--platform", "Reference", "--no-pictures", "--no-progress", "--out", str(out)]
+                "--platform", "Reference", "--no-pictures", "--no-progress", "--checkpoint-interval", "0",
+                "--out", str(out)]
     kill_resume_compare(tmp_path, command, [1, 77, 300], scene="cylinder")
 
 
@@ -490,9 +541,9 @@ def test_sigkill_resume_equals_an_uninterrupted_run_more(tmp_path, platform, int
 @pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_sigint_and_sigterm_stop_cleanly(tmp_path, signum, code):
     out = tmp_path / "run"
-    process = start_run(ring_command(out, 12, interval="600"), tmp_path)
-    wait_for(out / "trajectory.h5", process)
-    time.sleep(1.0)
+    process = start_run(ring_command(out, 12, interval="0"), tmp_path)
+    # the ring's analysis fits its frequency: let it record two of the 12 periods (100 frames a period) first
+    wait_for_checkpoint(out / "trajectory.checkpoint", process, frames=200)
     process.send_signal(signum)
     _, err = process.communicate(timeout=120)
     assert process.returncode == code, err
@@ -506,7 +557,8 @@ def test_sigint_and_sigterm_stop_cleanly(tmp_path, signum, code):
     assert status["status"] == "interrupted" and status["message"].startswith(f"interrupted at step {status['step']}")
     chk = read_checkpoint(out / "trajectory.checkpoint")
     assert chk.status == "interrupted" and chk.step == status["step"] and chk.frames == n
-    status_, printed, _ = cli(["analyze", str(out)])                        # analyze flags the short run
+    status_, printed, err = cli(["analyze", str(out)])                      # analyze flags the short run
+    assert status_ == 0, err
     summary = json.loads((out / "summary.json").read_text())
     assert status_ == 0 and summary["status"]["complete"] is False and summary["status"]["status"] == "interrupted"
 
@@ -605,3 +657,46 @@ def test_api_resume_keeps_the_stop_rules_history(tmp_path):
     assert timing["stopped_early"] and timing["steps"] == 2500 and timing["resumed_at_step"] == 1000
     a, b = frames(parted), frames(whole)
     assert sorted(a) == sorted(b) and all(np.array_equal(a[name], b[name]) for name in b)
+
+
+# ------------------------------------------------------------------------------------------------ read-only output
+READ_ONLY_COMMANDS = {
+    "run": ["run", "spheres", "--input", "ok.csv", "--no-pictures", "--no-progress", "--out", "ro/run"],
+    "sweep": ["sweep", "ring", "--param", "n=8", "--set", "periods=1", "--workers", "0", "--no-progress",
+              "--out", "ro/sweep"],
+    "stiffness": ["stiffness", "--n-max", "12", "--out", "ro/stiffness"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(READ_ONLY_COMMANDS))
+def test_read_only_output_is_refused_cleanly(tmp_path, monkeypatch, command):
+    """A directory that cannot be written (read-only; root ignores chmod, so the probe file's creation fails as it
+    does there): one line naming --out, exit 2, and the directories the command made are gone again."""
+    make_inputs(tmp_path)
+    import omm_magnets.simulation as simulation
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(simulation.tempfile, "NamedTemporaryFile", read_only)
+    status, out, err, changed = run_case(tmp_path, READ_ONLY_COMMANDS[command])
+    check_refused(status, out, err, changed, "--out")
+    assert "Permission denied" in err
+
+
+def test_analyze_of_a_read_only_run_says_so(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    status, _, err = cli(ring_command(out, 1))
+    assert status == 0, err
+    (out / "summary.json").unlink()
+    before = tree(tmp_path)
+    import omm_magnets.commands.analyze as analyze
+
+    def read_only(path, data):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(analyze, "write_json", read_only)
+    status, printed, err = cli(["analyze", str(out)])
+    assert status == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert err.startswith("omm-magnets analyze: error: DIR: cannot write") and "Permission denied" in err
+    assert tree(tmp_path) == before and printed == ""

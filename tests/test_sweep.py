@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
-import shutil
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -48,24 +49,38 @@ def test_unknown_scene_or_option_is_refused_before_running(tmp_path):
     assert not (tmp_path / "points").exists()
 
 
-def test_points_run_skip_and_a_failure_does_not_stop_the_sweep(tmp_path):
-    # amplitude 0.9 is outside the scene's (0, 0.5]: that point fails (twice: one retry), the others run
-    records = run_sweep("ring", {"n": [8, 10], "amplitude": [0.05, 0.9]}, FAST, tmp_path, workers=0,
-                        progress=False)
-    status = {(r["options"]["n"], r["options"]["amplitude"]): r["status"] for r in records}
-    assert status == {(8, 0.05): "done", (10, 0.05): "done", (8, 0.9): "failed", (10, 0.9): "failed"}
+def test_points_run_skip_and_a_failure_does_not_stop_the_sweep(tmp_path, monkeypatch):
+    # bad input is refused before any point runs (test_robustness.py); a failure while running is reported per
+    # point: here the ring of 10 "diverges" (a stand-in for a run that fails after its checks), the others run
+    import omm_magnets.runs.ring as ring
+    from omm_magnets.errors import SimulationDiverged
+    real_integrate = ring.integrate
+
+    def failing_for_ten(simulation, *args, **kwargs):
+        if simulation.magnet_system.n_spheres == 10:
+            raise SimulationDiverged("the integration diverged (a stand-in for the test)")
+        return real_integrate(simulation, *args, **kwargs)
+
+    monkeypatch.setattr(ring, "integrate", failing_for_ten)
+    with pytest.raises(InputError, match="amplitude"):
+        run_sweep("ring", {"n": [8, 10], "amplitude": [0.05, 0.9]}, FAST, tmp_path / "bad", workers=0,
+                  progress=False)
+    assert not (tmp_path / "bad").exists()
+    records = run_sweep("ring", {"n": [8, 9, 10]}, FAST, tmp_path, workers=0, progress=False)
+    status = {r["options"]["n"]: r["status"] for r in records}
+    assert status == {8: "done", 9: "done", 10: "failed"}
     failed = [r for r in records if r["status"] == "failed"]
-    assert all("amplitude" in r["error"] for r in failed)
+    assert all("diverged" in r["error"] for r in failed)
     with open(tmp_path / "sweep.csv") as stream:
         rows = list(csv.DictReader(stream))
-    assert len(rows) == 4
+    assert len(rows) == 3
     done = {int(row["option.n"]): row for row in rows if row["status"] == "done"}
     # the table carries each run's own summary, unchanged
     for n, row in done.items():
         point = next(r for r in records if r["status"] == "done" and r["options"]["n"] == n)
         summary = json.loads((tmp_path / "points" / point["key"] / "summary.json").read_text())
         assert float(row["results.Omega_N2"]) == pytest.approx(summary["results"]["Omega_N2"], rel=1e-12)
-    again = run_sweep("ring", {"n": [8, 10], "amplitude": [0.05]}, FAST, tmp_path, workers=0, progress=False)
+    again = run_sweep("ring", {"n": [8, 9]}, FAST, tmp_path, workers=0, progress=False)
     assert [r["status"] for r in again] == ["skipped", "skipped"]
 
 
@@ -93,12 +108,14 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
     The scheduler reruns the lost point on the other worker: every point finishes, no summary is half-written,
     and a rerun of the finished sweep does no work."""
     distributed = pytest.importorskip("dask.distributed")
-    dask = shutil.which("dask")
-    if dask is None:
+    # the scheduler and workers of this interpreter's environment (a `dask` found on PATH may be another one's,
+    # whose omm_magnets cannot unpickle this one's points)
+    if importlib.util.find_spec("dask.__main__") is None:
         pytest.skip("the dask command line is not installed")
+    dask = [sys.executable, "-m", "dask"]
     scheduler_file = tmp_path / "scheduler.json"
     common = ["--no-dashboard"]
-    processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+    processes = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
                                    "--scheduler-file", str(scheduler_file), *common],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
@@ -106,7 +123,7 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
         address = json.loads(scheduler_file.read_text())["address"]
         for name in ("w0", "w1"):
             processes.append(subprocess.Popen(
-                [dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1", "--no-nanny",
+                [*dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1", "--no-nanny",
                  "--name", name, *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         with distributed.Client(address, timeout=60) as client:
             _wait_for(lambda: len(client.scheduler_info()["workers"]) == 2, 120, "two workers")

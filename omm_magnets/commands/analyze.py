@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -95,9 +96,14 @@ def run_status(trajectory: MagnetTrajectoryFile) -> dict:
 
 
 def handle(args) -> int:
-    summary = analyze_directory(args.directory)
     directory = Path(args.directory)
-    write_json(directory / "summary.json", summary)
+    if directory.is_dir() and not os.access(directory, os.W_OK | os.X_OK):     # say so before the analysis
+        raise InputError(f"DIR: cannot write {directory / 'summary.json'}: {directory} is read-only")
+    summary = analyze_directory(args.directory)
+    try:
+        write_json(directory / "summary.json", summary)
+    except OSError as error:
+        raise InputError(f"DIR: cannot write {directory / 'summary.json'}: {error.strerror or error}") from None
     print(json.dumps(summary, indent=2, default=float))
     status = summary.get("status") if isinstance(summary, dict) else None
     if status and not status["complete"]:

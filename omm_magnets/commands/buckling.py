@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from ..errors import require
+from ..validation import chain_sphere_count
 from ..theory.buckling import critical_g, critical_g_by_minimisation
 
 
@@ -23,7 +23,7 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    require(args.n >= 2, "--n", "an integer >= 2 (spheres, the clamped one included)", args.n)
+    chain_sphere_count("--n", args.n, low=2)    # before the dense derivatives are allocated
     result = critical_g(args.n)
     out = result.as_dict()
     if args.check_minimisation:

@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from omm_magnets.theory import energetics as en
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.errors import require
+from omm_magnets.simulation import writable_directory
 
 FIT_N_MIN = 10  # the error's exponent is fitted over N >= 10, where the next order (N^-5) is below 1 %
 
@@ -133,7 +135,7 @@ def main(args) -> int:
             f"an integer >= {max(FIT_N_MIN + 2, args.n_min + 2)} (the error fit needs N >= {FIT_N_MIN})",
             args.n_max)
     require(args.n_max <= 20000, "--n-max", "<= 20000 (mpmath cost grows like N^2)", args.n_max)
-    args.out.mkdir(parents=True, exist_ok=True)
+    writable_directory("--out", args.out, run_options_of(args).created)
     rows = stiffness_table(args.n_min, args.n_max)
     summary = summarise(rows)
     write_csv(rows, args.out / "stiffness.csv")

@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..arguments import bounded
+from ..checkpoint import run_options_of
 from ..errors import InputError
 from ..sweep import parse_assignments, parse_values, run_sweep, summary_table
 
@@ -28,6 +29,9 @@ def register(subparsers) -> None:
     parser.add_argument("--workers", type=bounded(int, 0, 256, low_inclusive=True), default=2,
                         help="local worker processes (default 2; 0 runs the points here, one by one)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--force", action="store_true",
+                        help="run more points than the limit (omm_magnets.sweep.MAX_POINTS); give --set force=true to "
+                             "lift the runs' own work limit")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.set_defaults(func=handle)
 
@@ -38,7 +42,7 @@ def handle(args) -> int:
         raise InputError("--param: give at least one swept option, e.g. --param n=8:20:4")
     fixed = parse_assignments(args.set, "--set")
     records = run_sweep(args.scene, swept, fixed, args.out, args.scheduler, args.workers,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, force=args.force, created=run_options_of(args).created)
     for line in summary_table(records):
         print(line)
     failed = [r for r in records if r["status"] == "failed"]
