@@ -142,7 +142,7 @@ CASES = [
     ("radius-1e300", ["run", "ring", "--radius", "1e300", "--out", "o"], "--radius"),
     ("radius-negative", ["run", "ring", "--radius", "-1e-3", "--out", "o"], "--radius"),
     ("ring-n-100000", ["run", "ring", "--n", "100000", "--out", "o"], "--n"),
-    ("analyze-truncated", ["analyze", "truncated"], "truncated or corrupt"),
+    ("analyze-truncated", ["analyze", "truncated"], "truncated or corrupt"),      # half the file (issue 18 too)
     ("analyze-0-frames", ["analyze", "zero_frames"], "DIR"),
     ("remanence-1e6", ["run", "ring", "--remanence", "1e6", "--out", "o"], "--remanence"),
     ("damping-1e6", ["run", "ring", "--damping", "1e6", "--out", "o"], "--damping"),
@@ -276,7 +276,6 @@ CASES = [
     ("confinement-out-unwritable", ["run", "confinement", "--out", "/proc/x/c"], "--out"),
     ("cylinder-out-unwritable", ["run", "cylinder", "--out", "/proc/x/c"], "--out"),
     ("column-growth-out-unwritable", ["run", "column-growth", "--out", "/proc/x/g"], "--out"),
-    ("analyze-half-truncated", ["analyze", "truncated"], "truncated or corrupt"),
 ]
 
 
