@@ -427,15 +427,17 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
     from .trajectory import load_trajectory
 
     ns = [8, 12] if quick else list(range(6, 17))
-    # quick: a 30-sphere chain
-    fixed = {"straight": "30", "no_pictures": "true"} if quick else {"no_pictures": "true"}
+    # quick: a 30-sphere chain. Full: 2.5 s, so that a seed that waits before it rolls (N = 12 waits ~0.2 s) still
+    # winds most of the 80-sphere chain and its v_inf comes from a steady window, not from the spin-up (at the
+    # default 1 s, N = 12-14 had wound 27-32 spheres and gave V2 ten times below N = 15-16)
+    fixed = {"straight": "30", "no_pictures": "true"} if quick else {"no_pictures": "true", "duration": "2.5"}
     records = run_sweep("cylinder", {"n": ns}, fixed, out / "cylinder", progress=False, **sweep_options)
     section.engines = _engines(records)
     finished = sorted(_points(records, out / "cylinder"), key=lambda rd: rd[0]["options"]["n"])
     points = [(r["options"]["n"], r["summary"]["results"]) for r, _ in finished]
     rolled = [n for n, res in points if res.get("rolled")]
-    quick_note = (f"N = {ns}, a 30-sphere chain; the full report: N = 6..16 on the "
-                  "80-sphere chain." if quick else "")
+    quick_note = (f"N = {ns}, a 30-sphere chain rolled for 1 s; the full report: "
+                  "N = 6..16 on the 80-sphere chain for 2.5 s." if quick else "")
     fig8 = ReportFigure(
         "8", "the terminal velocity of the self-assembling cylinder", [],
         simulated=f"a straight chain on a table, one end clamped, the other rolled into a seed helix of N spheres "

@@ -137,6 +137,7 @@ def make_inputs(root: Path) -> None:
 CASES = [
     # issue 12
     ("out-in-proc", ["run", "ring", "--out", "/proc/x"], "--out"),
+    ("reproduce-out-in-proc", ["reproduce", "--quick", "--out", "/proc/x"], "--out"),
     ("out-is-a-file", ["run", "ring", "--out", "a_file"], "--out"),
     ("out-empty", ["run", "ring", "--out", ""], "--out"),
     ("radius-1e300", ["run", "ring", "--radius", "1e300", "--out", "o"], "--radius"),
@@ -666,6 +667,7 @@ READ_ONLY_COMMANDS = {
     "sweep": ["sweep", "ring", "--param", "n=8", "--set", "periods=1", "--workers", "0", "--no-progress",
               "--out", "ro/sweep"],
     "stiffness": ["stiffness", "--n-max", "12", "--out", "ro/stiffness"],
+    "reproduce": ["reproduce", "--quick", "--only", "energetics", "--workers", "0", "--out", "ro/reproduce"],
 }
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..arguments import bounded
+from ..checkpoint import run_options_of
+from ..simulation import writable_directory
 from ..reproduce import SECTIONS, reproduce
 
 
@@ -32,6 +34,8 @@ def handle(args) -> int:
                + ("" if tuple(args.only) == tuple(SECTIONS) else " --only " + " ".join(args.only))
                + (f" --scheduler {args.scheduler}" if args.scheduler else f" --workers {args.workers}")
                + f" --out {args.out}")
+    # refused before any section runs, with nothing left behind (issue 18: it was an internal error at the end)
+    writable_directory("--out", args.out, run_options_of(args).created)
     sections = reproduce(args.out, args.quick, args.scheduler, args.workers, args.only, command=command)
     markdown, page = Path(args.out) / "report.md", Path(args.out) / "report.html"
     for section in sections:
