@@ -208,16 +208,38 @@ class TerminalVelocity:
         return asdict(self)
 
 
+#: A front that has not advanced for this many of its window's mean sphere times has stopped (steady_window).
+STANDSTILL_SPHERES = 3.0
+
+
 def steady_window(times, count, n_seed, n_chain, start_fraction=0.25, end_fraction=0.9):
     """``(i0, i1)`` frame indices of the steady window: from ``start_fraction`` of the chain wound to
-    ``end_fraction`` (or the last frame). ``None`` if the chain never reaches ``start_fraction``."""
+    ``end_fraction``, or, if the chain never gets that far, to the frame where the front last advanced (the first
+    frame with the largest count) if the front has stood still since for more than :data:`STANDSTILL_SPHERES`
+    times its mean time per sphere, else to the last frame. ``None`` if the chain never reaches
+    ``start_fraction``.
+
+    Ending at the last frame instead would average a cylinder's standstill into its rolling speed: a cylinder that
+    stops short of ``end_fraction`` is kept running by the stop rule for its stall time (at rest), and one that
+    slows before stalling is already counted by its own frames; issue 20's sweep found the stalled tail lowering
+    V2 (docs/cylinder.md, "From the new model")."""
     wound_chain = np.asarray(count) - n_seed
     start = np.flatnonzero(wound_chain >= start_fraction * n_chain)
     if not len(start):
         return None
     i0 = int(start[0])
     end = np.flatnonzero(wound_chain >= end_fraction * n_chain)
-    i1 = int(end[0]) if len(end) else len(times) - 1
+    if len(end):
+        i1 = int(end[0])
+    else:
+        times = np.asarray(times, float)
+        i1 = len(times) - 1
+        last_advance = int(np.argmax(wound_chain >= wound_chain.max()))
+        per_sphere = (times[last_advance] - times[i0]) / max(int(wound_chain[last_advance] - wound_chain[i0]), 1)
+        # Stopped: no advance for STANDSTILL_SPHERES times the window's mean time per sphere (a cylinder still
+        # rolling when the record ends keeps its last frames: its front advances about once a sphere time).
+        if times[-1] - times[last_advance] > STANDSTILL_SPHERES * per_sphere:
+            i1 = last_advance
     if i1 - i0 < 6:
         return None
     return i0, i1

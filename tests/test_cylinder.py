@@ -158,6 +158,22 @@ def test_terminal_velocity_of_a_steady_cylinder_and_the_extrapolation_of_an_acce
     assert result.v_inf_extrapolated == pytest.approx(v_inf, rel=0.01)   # 4 piecewise slopes of a curve: 1 %
 
 
+def test_the_steady_window_ends_where_the_front_last_advanced():
+    # A cylinder rolls at v, winds 40 of the 60 chain spheres (short of the window's 90 %), then stands still for
+    # the rest of the record (the stop rule's stall time): the window must end at the last advance, so the speed is
+    # v, not v diluted by the standstill (ending at the last frame gives 0.28 v here).
+    times = np.linspace(0, 0.2, 801)
+    v = 2.6
+    stop = 40 * 2 * A / v                    # 0.092 s: the 40th sphere wound, then at rest to 0.2 s
+    s = v * np.minimum(times, stop)
+    count = 20 + np.minimum((v * times / (2 * A)).astype(int), 40)
+    i0, i1 = analysis.steady_window(times, count, 20, 60)
+    assert count[i1] == count.max() and count[i1 - 1] < count.max()
+    assert times[i1] <= stop + (times[1] - times[0])
+    result = analysis.terminal_velocity(times, s, count, A, 20, 60)
+    assert result.v_inf == pytest.approx(v, rel=1e-3)     # integer counts: the window ends within one sphere
+
+
 def test_rolled_stalled_and_reached_clamp():
     times = np.linspace(0, 1, 101)
     p, n = 30, 10
