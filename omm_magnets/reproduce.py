@@ -461,9 +461,14 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         theory = record["summary"].get("theory", {})
         exact = (f"{_fmt(theory.get('v2_scaled_exact_energetics'), 4)} (exact energetics), "
                  f"{_fmt(theory.get('v2_scaled_exact_inelastic_capture'), 4)} (with the inelastic capture)")
-        fig8.claims.append(Claim("cylinder", f"N = {n}: v^2 mu0 rho / B^2 (eq. 4.5)", _fmt(paper, 4), _fmt(v2, 4),
-                                 exact, f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-",
-                                 "docs/cylinder.md"))
+        # how far the roll got beside its speed: a seed that stops part way gives the speed of its advance only
+        fraction = res.get("fraction_wound")
+        wound = f" ({res.get('spheres_wound')} spheres wound, {res.get('ending')})"
+        verdict = f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-"
+        if fraction is not None and fraction < 0.5 and res.get("ending") != "reached the clamp":
+            verdict += f"; stopped after winding {fraction:.0%} of the chain: the speed of its advance only"
+        fig8.claims.append(Claim("cylinder", f"N = {n}: v^2 mu0 rho / B^2 (eq. 4.5)", _fmt(paper, 4),
+                                 _fmt(v2, 4) + wound, exact, verdict, "docs/cylinder.md"))
     fig2c = ReportFigure(
         "2c", "a self-assembled chiral tube", [],
         simulated="the roll-up of the largest seed of the figure-8 sweep that rolled, seen from above "
