@@ -4,7 +4,8 @@ Traces every call into a module of ours (the foundation's helpers left out: ever
 ``RingScene(n=12).build(EngineOptions(platform="CPU"))`` and ``create_simulation(msys, dt)`` run, floors as
 ``LAYERS`` of tests/test_architecture.py. A stop is a module entered; a *return* is a stop on a higher floor than
 the one before it, followed later by a descent again. ``passes`` folds a loop over the terms (engine -> terms ->
-engine -> terms ...) into one visit. Usage: ``python benchmarks/build_walk.py``.
+engine -> terms ...) into one visit. The last line splits the returns at ``engine: build_system``: the scene's
+own (its assembly from geometry and theory, its term objects) and those of the build. Usage: ``python benchmarks/build_walk.py``.
 """
 import sys
 from pathlib import Path
@@ -21,6 +22,7 @@ def walk():
     native.native_available()                        # build and load the plugin before the walk
     scene = RingScene(n=12)
     dt = scene.suggested_dt()
+    options = EngineOptions(platform="CPU")            # the walk's input, like the scene: made before the trace
     foundation = set(LAYERS[0][1])
     stops = []
 
@@ -30,7 +32,7 @@ def walk():
             if not stops or stops[-1][0] != module:
                 stops.append((module, frame.f_code.co_name))
     sys.settrace(tracer)
-    msys = scene.build(EngineOptions(platform="CPU"))
+    msys = scene.build(options)
     create_simulation(msys, dt)
     sys.settrace(None)
     return stops, msys
@@ -46,9 +48,16 @@ def fold_loops(stops):
     return out
 
 
-def returns(stops):
+def returns(stops, start=0):
+    """Returns to a higher floor among ``stops[start:]`` (``start``: the index of the first stop counted)."""
     floors = [LAYER_OF[m] for m, _ in stops]
-    return sum(1 for k in range(1, len(floors)) if floors[k] > floors[k - 1] and min(floors[k:]) < floors[k])
+    return sum(1 for k in range(max(start, 1), len(floors))
+               if floors[k] > floors[k - 1] and min(floors[k:]) < floors[k])
+
+
+def first_build_stop(stops):
+    """Index of the ``engine: build_system`` stop: what comes before it is the scene's own work."""
+    return next(k for k, (m, f) in enumerate(stops) if m == "omm_magnets.engine" and f == "build_system")
 
 
 if __name__ == "__main__":
@@ -56,5 +65,8 @@ if __name__ == "__main__":
     passes = fold_loops(stops)
     for k, (module, function) in enumerate(passes):
         print(f"{k + 1:2d} {module:32s} {LAYERS[LAYER_OF[module]][0]:10s} {function}")
+    build = first_build_stop(passes)
     print(f"integrator {msys.integrator}; calls: {len(stops)} stops, {returns(stops)} returns; loops folded: "
-          f"{len(passes)} stops in {len({m for m, _ in passes})} modules, {returns(passes)} returns")
+          f"{len(passes)} stops in {len({m for m, _ in passes})} modules, {returns(passes)} returns "
+          f"({returns(passes) - returns(passes, build)} in the scene, {returns(passes, build)} from build_system "
+          f"to the running simulation)")

@@ -21,11 +21,10 @@ from .errors import InputError, require
 from .integrators import rigid_dipole_integrator, set_particle_masks
 from .native import native_available
 from .precision import check_precision
-from .native.integrator import Dissipation, native_rigid_dipole_integrator
+from .native.integrator import native_rigid_dipole_integrator
 from .native.platforms import MAX_THREADS, PlatformChoice, available_cores, choose_platform
-from .terms import COPY_GROUP, DISSIPATION_GROUP, Dipoles, ForceTerm, HertzContact, TermContext, check_terms
+from .terms import COPY_GROUP, DISSIPATION_GROUP, ForceTerm, plan_terms, term_forces
 from .validation import one_of
-from . import forces
 
 PLATFORMS = ("auto", "Reference", "CPU", "OpenCL", "CUDA")
 DIPOLE_ENGINES = ("auto", "native", "custom")
@@ -104,18 +103,10 @@ class EngineOptions:
         native = self.dipole_engine != "custom" and native_available()[0]
         return choose_platform(n_spheres, native, self.threads)
 
-    def use_native(self) -> bool:
-        """Whether the native kernels are used: resolved here, once."""
-        return self._native("dipole_engine", "the native forces", carried=())
-
-    def use_native_integrator(self, dissipative_terms) -> bool:
-        """Whether the native integrator runs these options (resolved once, before the build)."""
-        uncarried = [t.name for t in dissipative_terms if t.native_dissipation is None]
-        return self._native("integrator", "the native integrator", uncarried)
-
-    def _native(self, option: str, what: str, carried) -> bool:
+    def _native(self, option: str, what: str, carried, plugin=None) -> bool:
         """The one rule of ``dipole_engine`` and ``integrator``: "custom" or a GPU platform never, "native" or an
-        error that says why not, "auto" where it runs (``carried``: the names of terms it cannot run)."""
+        error that says why not, "auto" where it runs (``carried``: the names of terms it cannot run; ``plugin``:
+        ``native_available()`` where it was asked already, by :func:`~omm_magnets.terms.plan_terms`)."""
         choice = getattr(self, option)
         if choice == "custom" or self.platform not in NATIVE_PLATFORMS:
             return False
@@ -124,7 +115,7 @@ class EngineOptions:
                 raise InputError(f"{option}: {what} does not carry the term(s) {', '.join(carried)}; "
                                  f"use {option}='custom' (or 'auto')")
             return False
-        available, reason = native_available()
+        available, reason = plugin if plugin is not None else native_available()
         if not available and choice == "native":
             raise InputError(f"{option}: {what} {'is' if option == 'integrator' else 'are'} not available here "
                              f"({reason}); use {option}='custom'")
@@ -298,26 +289,25 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
 
     Conservative terms get their own force group and report their energy by name; dissipative terms are
     evaluated in :data:`~omm_magnets.terms.DISSIPATION_GROUP` with slot particles (see
-    :mod:`omm_magnets.integrators`); motion terms set clamps, the planar lock and drag. ``metadata`` is stored in
-    ``parameters`` beside what the build records (the scene's own parameters, for the trajectory file).
+    :mod:`omm_magnets.integrators`) or as nodes of the native step; motion terms set clamps, the planar lock and
+    drag. ``metadata`` is stored in ``parameters`` beside what the build records (the scene's own parameters, for
+    the trajectory file).
+
+    Three visits below the engine (docs/architecture.md, "Walking create_simulation"): the plan
+    (:func:`~omm_magnets.terms.plan_terms`: terms checked, platform chosen, plugin asked once), one pass over the
+    terms (:func:`~omm_magnets.terms.term_forces`: forces, native nodes, motion settings), and later the integrator.
     """
     n = assembly.n_spheres
     requested = options or EngineOptions()
-    options = requested.resolved(n)
+    plan = plan_terms(terms, assembly, requested.platform, requested.dipole_engine, requested.integrator,
+                      requested.threads, NATIVE_PLATFORMS)
+    options = replace(requested, platform=plan.platform_choice.platform)
     # on GPU platforms: the cheapest precision that keeps the scene's stated accuracy, single refused where it can't
     if options.precision_policy:
         options = replace(options, precision=check_precision(options.platform, options.precision, scene))
-    terms = check_terms(terms)
-    clamped = tuple(sorted(set(assembly.clamped).union(*(t.clamped_spheres() for t in terms))))
-    require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
-    pair_kernels = any(isinstance(t, (Dipoles, HertzContact)) for t in terms)
-    native = pair_kernels and options.use_native()
-    context = TermContext(assembly, native, clamped, options.threads)
-    dissipative_terms = [t for t in terms if t.kind == "dissipative"]
-    native_step = options.use_native_integrator(dissipative_terms)
-    dissipation = [] if native_step else [f for t in dissipative_terms for f in t.forces(context)]
-    native_dissipation = Dissipation(*(node for t in dissipative_terms
-                                       for node in t.native_dissipation(context))) if native_step else None
+    native = plan.pair_kernels and options._native("dipole_engine", "the native forces", (), plan.plugin)
+    native_step = options._native("integrator", "the native integrator", plan.uncarried, plan.plugin)
+    built = term_forces(plan, assembly, native, native_step, options.threads)
 
     sphere = assembly.units
     system = openmm.System()
@@ -325,38 +315,31 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
         system.addParticle(units.mass_to_omm(sphere.mass))
     for _ in range(n):
         system.addParticle(units.mass_to_omm(sphere.moment_of_inertia) / units.OMM_LENGTH**2)
-    if dissipation:
+    if built.dissipation:
         for _ in range(n):
             system.addParticle(1.0)   # slots are never kicked; any mass > 0 keeps the integrator updating them
 
     force_groups = {}
-    for term in terms:
-        if term.kind != "conservative":
-            continue
-        for force in term.forces(context):
-            force.setForceGroup(term.group)
+    for name, group, term_forces_ in built.conservative:
+        for force in term_forces_:
+            force.setForceGroup(group)
             system.addForce(force)
-        force_groups[term.name] = term.group
-    if dissipation:
-        copy = forces.position_copy_force(n)
-        copy.setForceGroup(COPY_GROUP)
-        system.addForce(copy)
-        for force in dissipation:
-            force.setForceGroup(DISSIPATION_GROUP)
-            system.addForce(force)
+        force_groups[name] = group
+    for k, force in enumerate(built.dissipation):        # the position copy first, then the Rayleigh functions
+        force.setForceGroup(COPY_GROUP if k == 0 else DISSIPATION_GROUP)
+        system.addForce(force)
 
-    planar = any(t.planar() for t in terms)
-    drag = sum(t.drag_rate() for t in terms)
+    integrator = "native" if native_step else "custom"
     parameters = {"scene": scene, "n_spheres": n, "radius": assembly.radius, "remanence": assembly.remanence,
-                  "density": assembly.density, "terms": [t.parameters() for t in terms], "planar": planar,
-                  "clamped": list(clamped), **(metadata or {}),
-                  "dipole_engine": ("native" if native else "custom") if pair_kernels else None,
-                  "integrator": "native" if native_step else "custom",
-                  "platform": options.platform, "platform_choice": requested.platform_choice(n).reason,
-                  "threads": options.threads or available_cores(), "precision": options.precision}
-    return MagnetSystem(system, _topology(n, bool(dissipation)), assembly, tuple(terms), options, native,
-                        force_groups, clamped, planar, drag * units.OMM_TIME, "native" if native_step else "custom",
-                        parameters, native_dissipation)
+                  "density": assembly.density, "terms": built.parameters, "planar": built.planar,
+                  "clamped": list(plan.clamped), **(metadata or {}),
+                  "dipole_engine": ("native" if native else "custom") if plan.pair_kernels else None,
+                  "integrator": integrator, "platform": options.platform,
+                  "platform_choice": plan.platform_choice.reason, "threads": plan.threads,
+                  "precision": options.precision}
+    return MagnetSystem(system, _topology(n, bool(built.dissipation)), assembly, plan.terms, options, native,
+                        force_groups, plan.clamped, built.planar, built.drag * units.OMM_TIME, integrator,
+                        parameters, built.native_dissipation)
 
 
 class MagnetSimulation(app.Simulation):

@@ -30,7 +30,8 @@ from .assembly import SphereAssembly
 from .errors import require
 from .jsontypes import plain
 from .native import integrator as native_integrator
-from .native import native_contact_force, native_dipole_force
+from .native import native_available, native_contact_force, native_dipole_force
+from .native.platforms import PlatformChoice, available_cores, choose_platform
 from .restitution import damping_for_restitution
 from .validation import finite_vector, non_negative, positive, unit_interval
 
@@ -372,6 +373,86 @@ def check_terms(terms) -> list:
     return terms
 
 
-__all__ = ["ForceTerm", "ForceSpecification", "HertzStiffness", "TermContext", "Dipoles", "HertzContact", "Gravity", "UniformField", "Table",
+@dataclass(frozen=True)
+class TermPlan:
+    """The terms read once, before anything is built, with the machine's answers that the engine decides from.
+
+    ``terms`` checked (:func:`check_terms`); ``clamped`` the assembly's and the :class:`Clamp` terms' spheres;
+    ``pair_kernels`` whether a term has a native pair kernel (dipoles, Hertz contact); ``uncarried`` the names of
+    the dissipative terms the native step cannot run; ``platform_choice`` the platform and why; ``plugin``
+    ``native_available()`` asked once where an option may use the plugin on that platform, else None (not asked:
+    nothing is compiled for a run that cannot use it); ``threads`` the threads recorded (every core for None).
+    """
+
+    terms: tuple
+    clamped: tuple
+    pair_kernels: bool
+    uncarried: tuple
+    platform_choice: PlatformChoice
+    plugin: tuple | None
+    threads: int
+
+
+def plan_terms(terms, assembly: SphereAssembly, platform: str, dipole_engine: str, integrator: str,
+               threads: int | None, native_platforms: tuple) -> TermPlan:
+    """One visit before the build: the terms checked, the platform chosen (``"auto"``:
+    :func:`~omm_magnets.native.platforms.choose_platform`), the plugin asked at most once."""
+    terms = check_terms(terms)
+    n = assembly.n_spheres
+    clamped = tuple(sorted(set(assembly.clamped).union(*(t.clamped_spheres() for t in terms))))
+    require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
+    plugin = None
+    if platform == "auto":
+        if dipole_engine != "custom":
+            plugin = native_available()
+        choice = choose_platform(n, dipole_engine != "custom" and plugin[0], threads)
+    else:
+        choice = PlatformChoice(platform, f"{platform}: named in the options")
+    if plugin is None and choice.platform in native_platforms and (dipole_engine, integrator) != ("custom", "custom"):
+        plugin = native_available()
+    return TermPlan(tuple(terms), clamped, any(isinstance(t, (Dipoles, HertzContact)) for t in terms),
+                    tuple(t.name for t in terms if t.kind == "dissipative" and t.native_dissipation is None),
+                    choice, plugin, threads or available_cores())
+
+
+@dataclass(frozen=True)
+class TermForces:
+    """What one pass over the terms gives the system builder: ``conservative`` ``(name, group, [force, ...])``
+    of each conservative term, ``dissipation`` the Rayleigh functions of the CustomIntegrator (the position copy
+    first; empty on the native step), ``native_dissipation`` the native step's nodes (None on the CustomIntegrator),
+    the motion settings ``planar`` and ``drag`` (1/s), and ``parameters`` of each term for the file."""
+
+    conservative: list
+    dissipation: list
+    native_dissipation: object
+    planar: bool
+    drag: float
+    parameters: list
+
+
+def term_forces(plan: TermPlan, assembly: SphereAssembly, native: bool, native_step: bool,
+                threads: int | None) -> TermForces:
+    """One pass over ``plan.terms``: their forces for the engine variant ``native`` (compiled kernels or custom
+    forces), their dissipation for the integrator (``native_step``: nodes of the native step, else Rayleigh
+    functions with the position copy), their motion settings and parameters."""
+    context = TermContext(assembly, native, plan.clamped, threads)
+    conservative, dissipation, nodes = [], [], []
+    for term in plan.terms:
+        if term.kind == "conservative":
+            conservative.append((term.name, term.group, term.forces(context)))
+        elif term.kind == "dissipative":
+            if native_step:
+                nodes.extend(term.native_dissipation(context))
+            else:
+                dissipation.extend(term.forces(context))
+    if dissipation:
+        dissipation.insert(0, forces.position_copy_force(context.n))
+    return TermForces(conservative, dissipation, native_integrator.Dissipation(*nodes) if native_step else None,
+                      any(t.planar() for t in plan.terms), sum(t.drag_rate() for t in plan.terms),
+                      [t.parameters() for t in plan.terms])
+
+
+__all__ = ["ForceTerm", "ForceSpecification", "HertzStiffness", "TermContext", "TermPlan", "TermForces",
+           "plan_terms", "term_forces", "Dipoles", "HertzContact", "Gravity", "UniformField", "Table",
            "TableFriction", "ContactDamping", "Clamp", "Drag", "PlanarMotion", "check_terms", "COPY_GROUP",
            "DISSIPATION_GROUP", "default_pair_stiffness", "default_table_stiffness"]
