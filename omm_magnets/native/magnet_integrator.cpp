@@ -1061,23 +1061,9 @@ private:
      *  mechanism credited with its share of the kick's kinetic energy change (DissipativeTerm). */
     void dissipativeKick(const std::vector<Vec3>& pos, std::vector<Vec3>& vel, double dt) {
         const int n = settings.numSpheres;
-        const KickInput input{pos, vel, dt, n, isClamped, true};
-        for (auto& term : terms) {
-            if (term->verlet())
-                continue;
-            for (auto& f : term->forces)
-                std::fill(f.begin(), f.end(), Vec3());
-            term->kick(input);
-        }
-        for (int i = 0; i < 2 * n; i++) {
-            Vec3 total;
-            for (const auto& term : terms)
-                if (!term->verlet())
-                    for (const auto& f : term->forces)
-                        total += f[i];
-            dissipation[i] = total;
+        sumTermForces(KickInput{pos, vel, dt, n, isClamped, true}, false, dissipation);
+        for (int i = 0; i < 2 * n; i++)
             before[i] = vel[i];
-        }
         for (int i = 0; i < 2 * n; i++) {
             const Vec3& k = kick[i];
             for (int d = 0; d < 3; d++)
@@ -1111,24 +1097,29 @@ private:
      *  (forces on the centres, torques on the orientation particles). `update`: advance the histories (a step's
      *  end, velocities at the half step); false at a (re)start, as LAMMPS's setup. */
     void computeContactForces(const std::vector<Vec3>& pos, const std::vector<Vec3>& vel, double dt, bool update) {
-        const int n = settings.numSpheres;
-        const KickInput input{pos, vel, dt, n, isClamped, update};
+        sumTermForces(KickInput{pos, vel, dt, settings.numSpheres, isClamped, update}, true, contactForces);
+        contactValid = true;
+    }
+
+    /** The forces of the terms of one kind (`verletTerms`: the contact terms of the Verlet step, else the
+     *  mid-step dissipative ones) from `input`, each term's cleared first, summed per particle into `total` in
+     *  term order (the one order, so the sums are the same to the bit wherever they are taken). */
+    void sumTermForces(const KickInput& input, bool verletTerms, std::vector<Vec3>& total) {
         for (auto& term : terms) {
-            if (!term->verlet())
+            if (term->verlet() != verletTerms)
                 continue;
             for (auto& f : term->forces)
                 std::fill(f.begin(), f.end(), Vec3());
             term->kick(input);
         }
-        for (int i = 0; i < 2 * n; i++) {
-            Vec3 total;
+        for (int i = 0; i < 2 * input.n; i++) {
+            Vec3 sum;
             for (const auto& term : terms)
-                if (term->verlet())
+                if (term->verlet() == verletTerms)
                     for (const auto& f : term->forces)
-                        total += f[i];
-            contactForces[i] = total;
+                        sum += f[i];
+            total[i] = sum;
         }
-        contactValid = true;
     }
 
 public:
