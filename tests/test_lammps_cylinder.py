@@ -31,6 +31,17 @@ def small_scene(bench, **overrides):
     return bench.make_scene(6, straight=12, **overrides)
 
 
+def lammps_and_package(bench, tmp_path, seed):
+    """The small scene, its perturbed start ``seed``, and both codes on it: LAMMPS and the package (skipped where
+    LAMMPS is not installed)."""
+    reason = bench.lammps_unavailable()
+    if reason:
+        pytest.skip(reason)
+    scene = small_scene(bench)
+    assembly = bench.perturbed_assembly(scene, seed)
+    return scene, assembly, bench.LammpsCylinder(scene, assembly, tmp_path), bench.OmmCylinder(scene, assembly)
+
+
 def parse_atoms(data: str) -> np.ndarray:
     block = data.split("Atoms # hybrid sphere dipole")[1].split("Velocities")[0]
     return np.array([[float(v) for v in line.split()] for line in block.strip().splitlines()])
@@ -81,15 +92,9 @@ def test_input_writer_carries_the_scene(bench, tmp_path):
 
 
 def test_lammps_and_package_forces_agree(bench, tmp_path):
-    reason = bench.lammps_unavailable()
-    if reason:
-        pytest.skip(reason)
     import openmm
 
-    scene = small_scene(bench)
-    assembly = bench.perturbed_assembly(scene, 0)
-    lmp = bench.LammpsCylinder(scene, assembly, tmp_path)
-    omm = bench.OmmCylinder(scene, assembly)
+    scene, assembly, lmp, omm = lammps_and_package(bench, tmp_path, 0)
     n = scene.n_spheres
     free = np.arange(n - 1)
     # At the start every contact is at zero overlap (no force in LAMMPS's law), so the force on each sphere is
@@ -123,13 +128,7 @@ def test_the_two_codes_step_the_same_contact_law(bench, tmp_path):
     at dt/2. Both are velocity Verlet with the contact force at the same points, so they differ by the dipole
     rotation update and round-off only, not by the truncation error that halving dt exposes; a law that differs
     (here: the same scene without friction) is off by a sizeable fraction of the motion itself."""
-    reason = bench.lammps_unavailable()
-    if reason:
-        pytest.skip(reason)
-    scene = small_scene(bench)
-    assembly = bench.perturbed_assembly(scene, 1)
-    lmp = bench.LammpsCylinder(scene, assembly, tmp_path)
-    omm = bench.OmmCylinder(scene, assembly)
+    scene, assembly, lmp, omm = lammps_and_package(bench, tmp_path, 1)
     half = bench.OmmCylinder(scene, assembly, dt=bench.DT / 2)
     frictionless = bench.OmmCylinder(small_scene(bench, friction=0.0), assembly)
     for code in (lmp, omm, frictionless):

@@ -198,23 +198,8 @@ private:
 
     __attribute__((target("avx512f")))
     void candidatesAvx512(const std::vector<Vec3>& pos, int i, double d0, double d0Squared, ContactSums& out) const {
-        const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
-        const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
-        for (int j = i + 1; j < n; j += 8) {
-            const int rem = n - j;
-            const __mmask8 valid = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
-            const __m512d rx = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sx.data() + j), xi);
-            const __m512d ry = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sy.data() + j), yi);
-            const __m512d rz = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sz.data() + j), zi);
-            const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
-                                             _mm512_mul_pd(rz, rz));
-            unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
-            while (hits) {
-                const int lane = __builtin_ctz(hits);
-                hits &= hits - 1;
-                addPair(pos, clamped, i, j + lane, d0, d0Squared, out);
-            }
-        }
+        avx512ContactCandidates(sx.data(), sy.data(), sz.data(), n, i, d0Squared,
+                                [&](int j) { addPair(pos, clamped, i, j, d0, d0Squared, out); });
     }
 
     __attribute__((target("avx2")))

@@ -43,6 +43,8 @@
  * parameters changing through the Context invalidates them). Python creates it by deserialising its XML (the
  * serialization proxy below); there is no SWIG wrapper.
  */
+#include "magnet_plugin.h"
+
 #include "openmm/Integrator.h"
 #include "openmm/KernelImpl.h"
 #include "openmm/KernelFactory.h"
@@ -182,8 +184,6 @@ private:
     double mu, stiffness, radius, kappa;
 };
 
-static const bool HAS_AVX512_INTEGRATOR = __builtin_cpu_supports("avx512f") && std::getenv("OMM_MAGNETS_NO_AVX512") == nullptr;
-
 /** forces.contact_damping_dissipation: for every pair (not both clamped) at r = |x_j - x_i| < d0,
  *  F_j = -F_i = -c (d0 - r)^{1/4} v_n n, n = (x_j - x_i)/r, v_n = (v_j - v_i).n. */
 class ContactDampingTerm : public DissipativeTerm {
@@ -194,7 +194,7 @@ public:
     void kick(const KickInput& in) override {
         const int n = in.n;
         const double d0Squared = contactDistance * contactDistance;
-        if (HAS_AVX512_INTEGRATOR) {
+        if (useAvx512()) {
             sx.resize(n);
             sy.resize(n);
             sz.resize(n);
@@ -232,24 +232,8 @@ private:
      *  the same pairs in the same order as the plain loop, so the same sums to the bit. */
     __attribute__((target("avx512f")))
     void candidatesAvx512(const KickInput& in, int i, double d0Squared) {
-        const int n = in.n;
-        const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
-        const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
-        for (int j = i + 1; j < n; j += 8) {
-            const int rem = n - j;
-            const __mmask8 valid = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
-            const __m512d rx = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sx.data() + j), xi);
-            const __m512d ry = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sy.data() + j), yi);
-            const __m512d rz = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sz.data() + j), zi);
-            const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
-                                             _mm512_mul_pd(rz, rz));
-            unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
-            while (hits) {
-                const int lane = __builtin_ctz(hits);
-                hits &= hits - 1;
-                dampPair(in, i, j + lane, d0Squared);
-            }
-        }
+        avx512ContactCandidates(sx.data(), sy.data(), sz.data(), in.n, i, d0Squared,
+                                [&](int j) { dampPair(in, i, j, d0Squared); });
     }
     double coefficient, contactDistance;
     std::vector<double> sx, sy, sz;
