@@ -343,12 +343,9 @@ public:
 
 /** Called by the library's hooks in magnet_dipole_force.cpp. */
 void registerContactKernelFactory(OpenMM::Platform& platform) {
-    platform.registerKernelFactory(MagnetHertzContactForce::kernelName(),
-                                   new SingleKernelFactory<CpuCalcMagnetHertzContactForceKernel>());
+    registerSingleKernel<MagnetHertzContactForce, CpuCalcMagnetHertzContactForceKernel>(platform);
 }
 
-void registerContactSerializationProxy() {
-    OpenMM::SerializationProxy::registerProxy(typeid(MagnetHertzContactForce), new MagnetHertzContactForceProxy());
-}
+void registerContactSerializationProxy() { registerForceProxy<MagnetHertzContactForce, MagnetHertzContactForceProxy>(); }
 
 }  // namespace MagnetPlugin

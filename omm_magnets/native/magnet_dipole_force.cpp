@@ -354,12 +354,9 @@ public:
 };
 
 void registerDipoleKernelFactory(OpenMM::Platform& platform) {
-    platform.registerKernelFactory(MagnetDipoleForce::kernelName(),
-                                   new SingleKernelFactory<CpuCalcMagnetDipoleForceKernel>());
+    registerSingleKernel<MagnetDipoleForce, CpuCalcMagnetDipoleForceKernel>(platform);
 }
 
-void registerDipoleSerializationProxy() {
-    OpenMM::SerializationProxy::registerProxy(typeid(MagnetDipoleForce), new MagnetDipoleForceProxy());
-}
+void registerDipoleSerializationProxy() { registerForceProxy<MagnetDipoleForce, MagnetDipoleForceProxy>(); }
 
 }  // namespace MagnetPlugin

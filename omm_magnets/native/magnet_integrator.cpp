@@ -1299,8 +1299,7 @@ void registerIntegratorKernelFactory(OpenMM::Platform& platform) {
 }
 
 void registerIntegratorSerializationProxy() {
-    OpenMM::SerializationProxy::registerProxy(typeid(MagnetRigidDipoleIntegrator),
-                                              new MagnetRigidDipoleIntegratorProxy());
+    registerForceProxy<MagnetRigidDipoleIntegrator, MagnetRigidDipoleIntegratorProxy>();
 }
 
 }  // namespace MagnetPlugin

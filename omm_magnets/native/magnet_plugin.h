@@ -21,6 +21,7 @@
 #include "openmm/internal/ForceImpl.h"
 #include "openmm/internal/ThreadPool.h"
 #include "openmm/serialization/SerializationNode.h"
+#include "openmm/serialization/SerializationProxy.h"
 
 #include <immintrin.h>
 #include <sched.h>
@@ -30,6 +31,7 @@
 #include <memory>
 #include <string>
 #include <thread>
+#include <typeinfo>
 #include <vector>
 
 namespace MagnetPlugin {
@@ -85,6 +87,18 @@ public:
         throw OpenMM::OpenMMException("MagnetPlugin: no kernel " + name + " in this factory");
     }
 };
+
+/** What a plugin Force's hooks (magnet_plugin.cpp) do: register the one kernel `K` of Force `F` on a platform,
+ *  and the serialization proxy `P` of `F` (a Force or the integrator). */
+template <class F, class K>
+void registerSingleKernel(OpenMM::Platform& platform) {
+    platform.registerKernelFactory(F::kernelName(), new SingleKernelFactory<K>());
+}
+
+template <class F, class P>
+void registerForceProxy() {
+    OpenMM::SerializationProxy::registerProxy(typeid(F), new P());
+}
 
 /** Version, force group, name and thread count: the part every plugin Force's XML shares. */
 template <class F>
