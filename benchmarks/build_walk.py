@@ -31,10 +31,13 @@ def walk():
         if event == "call" and module in LAYER_OF and module not in foundation:
             if not stops or stops[-1][0] != module:
                 stops.append((module, frame.f_code.co_name))
+    previous = sys.gettrace()                          # a coverage tracer, under the test suite: put back after
     sys.settrace(tracer)
-    msys = scene.build(options)
-    create_simulation(msys, dt)
-    sys.settrace(None)
+    try:
+        msys = scene.build(options)
+        create_simulation(msys, dt)
+    finally:
+        sys.settrace(previous)
     return stops, msys
 
 

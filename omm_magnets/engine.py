@@ -22,7 +22,7 @@ from .integrators import rigid_dipole_integrator, set_particle_masks
 from .native import native_available
 from .precision import check_precision
 from .native.integrator import native_rigid_dipole_integrator
-from .native.platforms import MAX_THREADS, PlatformChoice, available_cores, choose_platform
+from .native.platforms import MAX_THREADS, PlatformChoice, platform_choice
 from .terms import COPY_GROUP, DISSIPATION_GROUP, ForceTerm, plan_terms, term_forces
 from .validation import one_of
 
@@ -98,10 +98,8 @@ class EngineOptions:
 
     def platform_choice(self, n_spheres: int) -> PlatformChoice:
         """The platform these options run ``n_spheres`` spheres on, and why (``auto``'s rule, or named)."""
-        if self.platform != "auto":
-            return PlatformChoice(self.platform, f"{self.platform}: named in the options")
-        native = self.dipole_engine != "custom" and native_available()[0]
-        return choose_platform(n_spheres, native, self.threads)
+        return platform_choice(self.platform, n_spheres, self.threads,
+                               lambda: self.dipole_engine != "custom" and native_available()[0])
 
     def _native(self, option: str, what: str, carried, plugin=None) -> bool:
         """The one rule of ``dipole_engine`` and ``integrator``: "custom" or a GPU platform never, "native" or an

@@ -31,7 +31,7 @@ from .errors import require
 from .jsontypes import plain
 from .native import integrator as native_integrator
 from .native import native_available, native_contact_force, native_dipole_force
-from .native.platforms import PlatformChoice, available_cores, choose_platform
+from .native.platforms import PlatformChoice, available_cores, platform_choice
 from .restitution import damping_for_restitution
 from .validation import finite_vector, non_negative, positive, unit_interval
 
@@ -401,18 +401,19 @@ def plan_terms(terms, assembly: SphereAssembly, platform: str, dipole_engine: st
     n = assembly.n_spheres
     clamped = tuple(sorted(set(assembly.clamped).union(*(t.clamped_spheres() for t in terms))))
     require(all(0 <= i < n for i in clamped), "clamped", f"sphere indices in 0..{n - 1}", clamped)
-    plugin = None
-    if platform == "auto":
-        if dipole_engine != "custom":
-            plugin = native_available()
-        choice = choose_platform(n, dipole_engine != "custom" and plugin[0], threads)
-    else:
-        choice = PlatformChoice(platform, f"{platform}: named in the options")
-    if plugin is None and choice.platform in native_platforms and (dipole_engine, integrator) != ("custom", "custom"):
-        plugin = native_available()
+    answers = []                                # native_available(), once, where it is asked
+
+    def plugin():
+        if not answers:
+            answers.append(native_available())
+        return answers[0]
+
+    choice = platform_choice(platform, n, threads, lambda: dipole_engine != "custom" and plugin()[0])
+    if choice.platform in native_platforms and (dipole_engine, integrator) != ("custom", "custom"):
+        plugin()
     return TermPlan(tuple(terms), clamped, any(isinstance(t, (Dipoles, HertzContact)) for t in terms),
                     tuple(t.name for t in terms if t.kind == "dissipative" and t.native_dissipation is None),
-                    choice, plugin, threads or available_cores())
+                    choice, answers[0] if answers else None, threads or available_cores())
 
 
 @dataclass(frozen=True)

@@ -284,3 +284,18 @@ def test_the_layer_check_catches_an_upward_import(tmp_path):
     found = dict(imported_modules("omm_magnets.engine", fake))
     assert "omm_magnets.systems.ring" in found and "omm_magnets.units" in found
     assert layer_of("omm_magnets.systems.ring") > layer_of("omm_magnets.engine")
+
+
+def test_build_climbs_back_at_most_three_times():
+    """docs/architecture.md, "Walking create_simulation": from ``build_system`` to the running simulation the data
+    returns to a higher floor at most 3 times (issue 19's bound; the plan of the terms, the one pass over them, the
+    integrator), measured by the walk of benchmarks/build_walk.py itself, so a new detour back into the engine
+    fails here. The scene's own returns (its geometry, its term objects) come before ``build_system``."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("build_walk", ROOT / "benchmarks" / "build_walk.py")
+    walk = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(walk)
+    stops, msys = walk.walk()
+    passes = walk.fold_loops(stops)
+    assert walk.returns(passes, walk.first_build_stop(passes)) <= 3, passes

@@ -346,6 +346,8 @@ void registerContactKernelFactory(OpenMM::Platform& platform) {
     registerSingleKernel<MagnetHertzContactForce, CpuCalcMagnetHertzContactForceKernel>(platform);
 }
 
-void registerContactSerializationProxy() { registerForceProxy<MagnetHertzContactForce, MagnetHertzContactForceProxy>(); }
+void registerContactSerializationProxy() {
+    registerForceProxy<MagnetHertzContactForce, MagnetHertzContactForceProxy>();
+}
 
 }  // namespace MagnetPlugin

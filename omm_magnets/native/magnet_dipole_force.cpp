@@ -357,6 +357,8 @@ void registerDipoleKernelFactory(OpenMM::Platform& platform) {
     registerSingleKernel<MagnetDipoleForce, CpuCalcMagnetDipoleForceKernel>(platform);
 }
 
-void registerDipoleSerializationProxy() { registerForceProxy<MagnetDipoleForce, MagnetDipoleForceProxy>(); }
+void registerDipoleSerializationProxy() {
+    registerForceProxy<MagnetDipoleForce, MagnetDipoleForceProxy>();
+}
 
 }  // namespace MagnetPlugin

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from omm_magnets.errors import require
 
-__all__ = ["PlatformChoice", "choose_platform", "fastest_platform", "available_cores", "MAX_THREADS"]
+__all__ = ["PlatformChoice", "choose_platform", "platform_choice", "fastest_platform", "available_cores", "MAX_THREADS"]
 
 #: The largest thread count the options accept (a sanity bound: far beyond any core count here).
 MAX_THREADS = 1024
@@ -64,6 +64,15 @@ def choose_platform(n_spheres: int, native: bool, threads: int | None = None) ->
                                            f"platform only adds its fixed cost per force evaluation")
     return PlatformChoice("CPU", f"auto: CPU for the custom forces at N = {n_spheres} ({count} thread(s)): its "
                                  f"threaded kernels run them faster than Reference at every size")
+
+
+def platform_choice(platform: str, n_spheres: int, threads: int | None, native) -> PlatformChoice:
+    """``platform`` as named in the options (the reason says so), or for ``"auto"`` :func:`choose_platform`;
+    ``native`` is called (for ``"auto"`` only, so that nothing is compiled for a named platform) to say whether
+    the plugin's kernels run the system. The one home of the rule, for ``EngineOptions`` and the build's plan."""
+    if platform != "auto":
+        return PlatformChoice(platform, f"{platform}: named in the options")
+    return choose_platform(n_spheres, native(), threads)
 
 
 def fastest_platform(n_spheres: int, threads: int | None = None, native: bool = True) -> str:
