@@ -23,7 +23,7 @@ from .native import native_available
 from .precision import check_precision
 from .native.integrator import native_rigid_dipole_integrator
 from .native.platforms import MAX_THREADS, PlatformChoice, platform_choice
-from .terms import COPY_GROUP, DISSIPATION_GROUP, ForceTerm, plan_terms, term_forces
+from .terms import COPY_GROUP, DISSIPATION_GROUP, Dipoles, ForceTerm, plan_terms, term_forces
 from .validation import one_of
 
 PLATFORMS = ("auto", "Reference", "CPU", "OpenCL", "CUDA")
