@@ -214,32 +214,31 @@ STANDSTILL_SPHERES = 3.0
 
 def steady_window(times, count, n_seed, n_chain, start_fraction=0.25, end_fraction=0.9):
     """``(i0, i1)`` frame indices of the steady window: from ``start_fraction`` of the chain wound to
-    ``end_fraction``, or, if the chain never gets that far, to the frame where the front last advanced (the first
-    frame with the largest count) if the front has stood still since for more than :data:`STANDSTILL_SPHERES`
-    times its mean time per sphere, else to the last frame. ``None`` if the chain never reaches
-    ``start_fraction``.
+    ``end_fraction`` (or the last frame), cut short at the front's first standstill: an advance after which the
+    front does not advance again (or the record ends) for more than :data:`STANDSTILL_SPHERES` times the
+    window's mean time per sphere ends the window there. ``None`` if the chain never reaches ``start_fraction``.
 
-    Ending at the last frame instead would average a cylinder's standstill into its rolling speed: a cylinder that
-    stops short of ``end_fraction`` is kept running by the stop rule for its stall time (at rest), and one that
-    slows before stalling is already counted by its own frames; issue 20's sweep found the stalled tail lowering
-    V2 (docs/cylinder.md, "From the new model")."""
+    Without the cut the window would average a cylinder's standstill into its rolling speed: a cylinder that stops
+    short of ``end_fraction`` is kept running by the stop rule for at least its stall time, and one that stops and
+    later winds a few more spheres at once (the chain's end near the clamp falling in) stretches the window over
+    the pause; issue 20's sweep found both lowering V2 by up to 10x (docs/cylinder.md, "From the new model")."""
+    times = np.asarray(times, float)
     wound_chain = np.asarray(count) - n_seed
     start = np.flatnonzero(wound_chain >= start_fraction * n_chain)
     if not len(start):
         return None
     i0 = int(start[0])
     end = np.flatnonzero(wound_chain >= end_fraction * n_chain)
-    if len(end):
-        i1 = int(end[0])
-    else:
-        times = np.asarray(times, float)
-        i1 = len(times) - 1
-        last_advance = int(np.argmax(wound_chain >= wound_chain.max()))
-        per_sphere = (times[last_advance] - times[i0]) / max(int(wound_chain[last_advance] - wound_chain[i0]), 1)
-        # Stopped: no advance for STANDSTILL_SPHERES times the window's mean time per sphere (a cylinder still
-        # rolling when the record ends keeps its last frames: its front advances about once a sphere time).
-        if times[-1] - times[last_advance] > STANDSTILL_SPHERES * per_sphere:
-            i1 = last_advance
+    i1 = int(end[0]) if len(end) else len(times) - 1
+    advances = [i0] + [int(i) for i in np.flatnonzero(np.diff(wound_chain[i0:i1 + 1]) > 0) + i0 + 1]
+    last = advances[-1]
+    if last > i0:
+        per_sphere = (times[last] - times[i0]) / (wound_chain[last] - wound_chain[i0])
+        for here, following in zip(advances, advances[1:] + [None]):
+            until = times[following] if following is not None else times[i1]
+            if until - times[here] > STANDSTILL_SPHERES * per_sphere and (following is not None or here < i1):
+                i1 = here
+                break
     if i1 - i0 < 6:
         return None
     return i0, i1

@@ -102,12 +102,14 @@ def record_of(summary: dict, sweep: str, group: str, analysed: dict | None = Non
 
 def analysed_summary(directory: Path) -> dict:
     """The run's summary rebuilt from its trajectory by the current analysis (cached in ``reanalysis.json``)."""
-    cached = directory / "reanalysis.json"
-    if cached.exists() and cached.stat().st_mtime > (directory / "summary.json").stat().st_mtime:
-        return json.loads(cached.read_text())
+    import hashlib
+    import omm_magnets.analysis.cylinder as reductions
     from omm_magnets.runs.cylinder import analyze
-    result = analyze(directory, mechanisms=False)
-    result = json.loads(json.dumps(result, default=float))
+    version = hashlib.sha1(Path(reductions.__file__).read_bytes()).hexdigest()[:12]
+    cached = directory / f"reanalysis_{version}.json"      # redone when the analysis changes
+    if cached.exists():
+        return json.loads(cached.read_text())
+    result = json.loads(json.dumps(analyze(directory, mechanisms=False), default=float))
     cached.write_text(json.dumps(result))
     return result
 
@@ -208,9 +210,10 @@ def figure(data, path) -> None:
         if line:
             x = np.linspace(0, 1 / 36, 50)
             ax.plot(x, line["intercept"] + line["slope"] * x, "-", color=colour, lw=0.8)
-    x = np.linspace(1 / 256, 1 / 36, 50)
-    ax.plot(x, [paper_v2_scaled(v**-0.5) / 5 for v in x], "k--", lw=0.8, label="eq. 4.5 / 5")
-    ax.plot(x, [0.5 * exact_v2_scaled(v**-0.5) / 3 for v in x], "k:", lw=0.8, label="exact inelastic / 3")
+    ns = np.arange(6, 17)
+    ax.plot(ns**-2.0, [paper_v2_scaled(n) / 5 for n in ns], "k--", lw=0.8, label="eq. 4.5 / 5")
+    ax.plot(ns**-2.0, [0.5 * exact_v2_scaled(int(n)) / 3 for n in ns], "k:", lw=0.8, label="exact inelastic / 3")
+    ax.set_ylim(bottom=-0.0005)
     ax.set_xlabel("N^-2")
     ax.set_ylabel("V2 = v^2 mu0 rho / B^2 (open: stalled)")
     ax.set_title("threshold and N^-2 law")

@@ -172,6 +172,14 @@ def test_the_steady_window_ends_where_the_front_last_advanced():
     assert times[i1] <= stop + (times[1] - times[0])
     result = analysis.terminal_velocity(times, s, count, A, 20, 60)
     assert result.v_inf == pytest.approx(v, rel=1e-3)     # integer counts: the window ends within one sphere
+    # The same cylinder stands still for 0.06 s, then winds 8 more spheres at once (the chain's end falling in)
+    # and stands still again: the window still ends at the first standstill.
+    late = times > stop + 0.06
+    count_late = np.where(late, count + 8, count)
+    s_late = np.where(late, s + 8 * 2 * A, s)
+    i0_late, i1_late = analysis.steady_window(times, count_late, 20, 60)
+    assert (i0_late, i1_late) == (i0, i1)
+    assert analysis.terminal_velocity(times, s_late, count_late, A, 20, 60).v_inf == pytest.approx(v, rel=1e-3)
 
 
 def test_rolled_stalled_and_reached_clamp():
