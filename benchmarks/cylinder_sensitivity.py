@@ -135,16 +135,25 @@ def threshold(records) -> dict:
         [n for n, ok in measured if not ok], default=None), "measured": [[n, ok] for n, ok in measured]}
 
 
+def scatter_floor(path=Path(__file__).with_name("lammps_cylinder.json")) -> float:
+    """The median relative run-to-run scatter of V2 (sd / mean over three perturbed starts) at N >= 10 in the side
+    by side, both codes: the least error a single run's V2 can have."""
+    statistics = json.loads(Path(path).read_text())["statistics"].values()
+    return float(np.median([s["v2_std"] / s["v2_mean"] for s in statistics
+                            if s["n"] >= 10 and s["v2_std"] and s["v2_mean"]]))
+
+
 def line_in_n2(records) -> dict | None:
-    """Weighted least squares V2 = A + B N^-2 over the runs that rolled (weights 1/error^2; an error below 5 % of
-    V2 is raised to 5 %, the side by side's run-to-run scatter at N >= 10, so that one run's small window error
+    """Weighted least squares V2 = A + B N^-2 over the runs that rolled (weights 1/error^2, the error of a run its
+    window error (halves and fit), at least :func:`scatter_floor` of V2, so that one run's small window error
     does not dominate), with chi^2 and the zero crossing N_0 = sqrt(-B/A)."""
     points = [(r["n"], r["v2_scaled"], r["v2_scaled_error"]) for r in records
               if r["rolled"] and r["v2_scaled"] is not None]
     if len(points) < 3:
         return None
     n, v2, error = (np.array(c, float) for c in zip(*points))
-    error = np.maximum(np.nan_to_num(error, nan=0.0), 0.05 * np.abs(v2))
+    floor = scatter_floor()
+    error = np.maximum(np.nan_to_num(error, nan=0.0), floor * np.abs(v2))
     x = n**-2.0
     design = np.stack([np.ones_like(x), x], axis=1) / error[:, None]
     coefficients, *_ = np.linalg.lstsq(design, v2 / error, rcond=None)
@@ -154,7 +163,7 @@ def line_in_n2(records) -> dict | None:
     a, b = (float(c) for c in coefficients)
     return {"n": n.astype(int).tolist(), "intercept": a, "intercept_error": float(math.sqrt(covariance[0, 0])),
             "slope": b, "slope_error": float(math.sqrt(covariance[1, 1])), "chi2": chi2, "dof": len(n) - 2,
-            "zero_crossing_n": float(math.sqrt(-b / a)) if a > 0 and b < 0 else None,
+            "error_floor_relative": floor, "zero_crossing_n": float(math.sqrt(-b / a)) if a > 0 and b < 0 else None,
             "paper_intercept": paper_v2_scaled(float("inf")), "paper_slope": float(
                 (paper_v2_scaled(10.0) - paper_v2_scaled(float("inf"))) * 100.0)}
 
@@ -177,6 +186,7 @@ def reduce(records) -> dict:
     for name in ("base", "no_gravity"):
         if name in by_sweep:
             lines[name] = line_in_n2(by_sweep[name])
+            lines[f"{name}, N >= 10"] = line_in_n2([r for r in by_sweep[name] if r["n"] >= 10])
     for name, rs in by_sweep.items():
         if name.startswith("radius"):
             lines[name] = line_in_n2(rs)
@@ -237,6 +247,56 @@ def figure(data, path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _cell(r) -> str:
+    if r is None:
+        return "-"
+    if not r["rolled"]:
+        return f"stalls ({r['spheres_wound']} wound in {r['duration_s']:.2g} s)"
+    v2 = f"{r['v2_scaled']:.5f} +- {r['v2_scaled_error']:.5f}" if r["v2_scaled"] is not None else "no window"
+    return f"rolls, V2 = {v2} ({r['spheres_wound']} wound in {r['duration_s']:.2g} s)"
+
+
+def markdown(data) -> str:
+    """The tables of docs/cylinder.md ("From the new model")."""
+    runs = data["runs"]
+    find = {}
+    for r in runs:
+        find[(r["sweep"].split("_n")[0] if r["sweep"].startswith("seed6N") else r["sweep"], r["n"])] = r
+    lines = ["| N | P = 3N, gravity | P = 3N, no gravity | P = 6N, gravity | eq. 4.5 | exact, inelastic |",
+             "|---|---|---|---|---|---|"]
+    for n in N_ALL:
+        t = data["theory"][n] if n in data["theory"] else data["theory"][str(n)]
+        lines.append(f"| {n} | {_cell(find.get(('base', n)))} | {_cell(find.get(('no_gravity', n)))} | "
+                     f"{_cell(find.get(('seed6N', n)))} | {t['paper_eq_4_5']:.4f} | {t['exact']:.4f}, "
+                     f"{t['exact_inelastic_capture']:.4f} |")
+    lines += ["", "| fit V2 = A + B N^-2 | N used | A | B | chi^2 / dof | zero crossing N_0 |", "|---|---|---|---|---|---|"]
+    for name, line in data["v2_lines"].items():
+        if line:
+            n0 = f"{line['zero_crossing_n']:.2f}" if line["zero_crossing_n"] else "-"
+            lines.append(f"| {name} | {min(line['n'])}-{max(line['n'])} ({len(line['n'])} runs) | "
+                         f"{line['intercept']:.5f} +- {line['intercept_error']:.5f} | {line['slope']:.3f} +- "
+                         f"{line['slope_error']:.3f} | {line['chi2']:.1f} / {line['dof']} | {n0} |")
+    lines.append(f"| paper eq. 4.5 | | {data['v2_lines'].get('base', {}) and data['v2_lines']['base']['paper_intercept']:.5f} "
+                 f"| {data['v2_lines']['base']['paper_slope']:.3f} | | 6.17 |" if data["v2_lines"].get("base") else "")
+    radii = sorted({r["radius"] for r in runs if r["group"] == "radius"} | {3e-3})
+    ns = sorted({r["n"] for r in runs if r["group"] == "radius"})
+    if ns:
+        lines += ["", "| N | " + " | ".join(f"a = {a * 1e3:g} mm" for a in radii) + " |",
+                  "|---" * (len(radii) + 1) + "|"]
+        for n in ns:
+            cells = [_cell(find.get(("base" if abs(a - 3e-3) < 1e-12 else f"radius_{a * 1e3:g}mm", n))) for a in radii]
+            lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    sens = [r for r in runs if r["group"] == "sensitivity"]
+    if sens:
+        lines += ["", "| change (rest as the issue's set) | N = 10 | N = 14 |", "|---|---|---|",
+                  f"| none (mu 0.3, e 0.5, E 1e9 Pa) | {_cell(find.get(('base', 10)))} | {_cell(find.get(('base', 14)))} |"]
+        for name, group, n_values, overrides in SWEEPS:
+            if group == "sensitivity":
+                label = ", ".join(f"{k} = {v:g}" for k, v in overrides.items())
+                lines.append(f"| {label} | {_cell(find.get((name, 10)))} | {_cell(find.get((name, 14)))} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cache", default="out/cylinder_sensitivity", help="the sweeps' output folders")
@@ -244,6 +304,7 @@ def main(argv=None) -> int:
     parser.add_argument("--only", nargs="*", help="with --run: only these sweeps (names of SWEEPS)")
     parser.add_argument("--json", help="write the reduction here")
     parser.add_argument("--figure", help="write the figure here")
+    parser.add_argument("--markdown", action="store_true", help="print the tables of docs/cylinder.md")
     args = parser.parse_args(argv)
     if args.run:
         for name, group, ns, overrides in SWEEPS:
@@ -257,7 +318,10 @@ def main(argv=None) -> int:
         Path(args.json).write_text(json.dumps(data, indent=1) + "\n")
     if args.figure:
         figure(data, args.figure)
-    print(json.dumps({"thresholds": data["thresholds"], "v2_lines": data["v2_lines"]}, indent=1))
+    if args.markdown:
+        print(markdown(data))
+    else:
+        print(json.dumps({"thresholds": data["thresholds"], "v2_lines": data["v2_lines"]}, indent=1))
     return 0
 
 
