@@ -344,13 +344,18 @@ def energy_budget(energies: dict, dissipated: dict | None = None) -> dict:
     elastic = sum(delta(name) for name in CONSERVATIVE_ELASTIC)
     field = delta("field")
     stored = kt + kr + gravity + elastic + field
+    # Every term per frame, also those of a scene without them (no gravity: the run's summary reads the last frame
+    # of each; a missing term used to come out a scalar and be dropped).
+    def frames(value):
+        return np.broadcast_to(np.asarray(value, float), released.shape).copy()
+
     result = {
         "magnetic_released": released,
-        "kinetic_translational": kt,
-        "kinetic_rotational": kr,
-        "potential_gravity": gravity,
-        "elastic": np.broadcast_to(elastic, released.shape).copy(),
-        "dissipated_total": released - stored,
+        "kinetic_translational": frames(kt),
+        "kinetic_rotational": frames(kr),
+        "potential_gravity": frames(gravity),
+        "elastic": frames(elastic),
+        "dissipated_total": frames(released - stored),
     }
     scale = max(float(np.max(np.abs(released))), float(np.max(np.abs(result["dissipated_total"])))) or 1.0
     if dissipated:

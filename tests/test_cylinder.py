@@ -194,6 +194,19 @@ def test_rolled_stalled_and_reached_clamp():
     assert analysis.steady_window(times, stuck, p, 80) is None
 
 
+def test_energy_budget_of_a_scene_without_gravity_has_every_term_per_frame():
+    # A gravity-free run records no gravity energy: the budget must still give a gravity term (zero) per frame,
+    # and close: 1 J released, 0.25 J kinetic, the rest dissipated.
+    t = np.linspace(0, 1, 11)
+    energies = {"dipole": -t, "kinetic_translational": 0.25 * t, "kinetic_rotational": 0.0 * t}
+    budget = analysis.energy_budget(energies)
+    for name in ("magnetic_released", "kinetic_translational", "kinetic_rotational", "potential_gravity", "elastic",
+                 "dissipated_total"):
+        assert isinstance(budget[name], np.ndarray) and budget[name].shape == t.shape, name
+    np.testing.assert_array_equal(budget["potential_gravity"], 0.0)
+    np.testing.assert_allclose(budget["dissipated_total"], 0.75 * t, rtol=0, atol=1e-15)
+
+
 def test_energy_budget_closes_and_attributes_the_dissipation():
     t = np.linspace(0, 1, 11)
     dipole = -2.0 * t                  # 2 J released per second
