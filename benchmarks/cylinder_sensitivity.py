@@ -57,7 +57,7 @@ def _sweeps() -> list:
         for value in values:
             sweeps.append((f"{key}_{value:g}", "sensitivity", [10, 14], {key: value}))
     for radius in (2.5e-3, 4e-3, 5e-3):
-        sweeps.append((f"radius_{radius * 1e3:g}mm", "radius", [8, 10, 12, 16], {"radius": radius}))
+        sweeps.append((f"radius_{radius * 1e3:g}mm", "radius", [8, 9, 10, 12, 14, 16], {"radius": radius}))
     return sweeps
 
 
