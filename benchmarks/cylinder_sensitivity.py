@@ -57,7 +57,7 @@ def _sweeps() -> list:
         for value in values:
             sweeps.append((f"{key}_{value:g}", "sensitivity", [10, 14], {key: value}))
     for radius in (2.5e-3, 4e-3, 5e-3):
-        sweeps.append((f"radius_{radius * 1e3:g}mm", "radius", [8, 9, 10, 12, 14, 16], {"radius": radius}))
+        sweeps.append((f"radius_{radius * 1e3:g}mm", "radius", [8, 10, 12, 16], {"radius": radius}))
     return sweeps
 
 
@@ -252,7 +252,7 @@ def _cell(r) -> str:
         return "-"
     if not r["rolled"]:
         return f"stalls ({r['spheres_wound']} wound in {r['duration_s']:.2g} s)"
-    v2 = f"{r['v2_scaled']:.5f} +- {r['v2_scaled_error']:.5f}" if r["v2_scaled"] is not None else "no window"
+    v2 = f"{r['v2_scaled']:.5f} +- {r['v2_scaled_error']:.1g}" if r["v2_scaled"] is not None else "no window"
     return f"rolls, V2 = {v2} ({r['spheres_wound']} wound in {r['duration_s']:.2g} s)"
 
 
