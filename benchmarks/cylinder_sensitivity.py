@@ -57,7 +57,8 @@ def _sweeps() -> list:
         for value in values:
             sweeps.append((f"{key}_{value:g}", "sensitivity", [10, 14], {key: value}))
     for radius in (2.5e-3, 4e-3, 5e-3):
-        sweeps.append((f"radius_{radius * 1e3:g}mm", "radius", [8, 10, 12, 16], {"radius": radius}))
+        ns = [8, 9, 10, 12, 16] if radius == 5e-3 else [8, 10, 12, 16]     # 5 mm: 8 stalls, 10 rolls
+        sweeps.append((f"radius_{radius * 1e3:g}mm", "radius", ns, {"radius": radius}))
     return sweeps
 
 
@@ -238,6 +239,9 @@ def figure(data, path) -> None:
             values.append(r["v2_scaled"] if r["rolled"] and r["v2_scaled"] is not None else 0.0)
             colours.append("tab:red" if r["rolled"] else "0.7")
         ax.bar(range(len(values)), values, color=colours)
+        for k, r in enumerate(rs):
+            if not r["rolled"]:
+                ax.text(k, 0, "stalls", ha="center", va="bottom", rotation=90, fontsize=8)
         ax.set_xticks(range(len(values)))
         ax.set_xticklabels(labels, rotation=45, ha="right", fontsize=8)
         ax.set_title(f"N = {n}: sensitivity (grey: stalled)")
