@@ -172,6 +172,14 @@ def test_the_steady_window_ends_where_the_front_last_advanced():
     assert times[i1] <= stop + (times[1] - times[0])
     result = analysis.terminal_velocity(times, s, count, A, 20, 60)
     assert result.v_inf == pytest.approx(v, rel=1e-3)     # integer counts: the window ends within one sphere
+    # The same cylinder stands still for 0.06 s, then winds 8 more spheres at once (the chain's end falling in)
+    # and stands still again: the window still ends at the first standstill.
+    late = times > stop + 0.06
+    count_late = np.where(late, count + 8, count)
+    s_late = np.where(late, s + 8 * 2 * A, s)
+    i0_late, i1_late = analysis.steady_window(times, count_late, 20, 60)
+    assert (i0_late, i1_late) == (i0, i1)
+    assert analysis.terminal_velocity(times, s_late, count_late, A, 20, 60).v_inf == pytest.approx(v, rel=1e-3)
 
 
 def test_rolled_stalled_and_reached_clamp():
@@ -184,6 +192,19 @@ def test_rolled_stalled_and_reached_clamp():
     assert not analysis.stalled(times[:20], stuck[:20], 0.3)     # too short a record to call it stalled
     assert analysis.reached_clamp(rolling, p + 51) and not analysis.reached_clamp(rolling, p + 60)
     assert analysis.steady_window(times, stuck, p, 80) is None
+
+
+def test_energy_budget_of_a_scene_without_gravity_has_every_term_per_frame():
+    # A gravity-free run records no gravity energy: the budget must still give a gravity term (zero) per frame,
+    # and close: 1 J released, 0.25 J kinetic, the rest dissipated.
+    t = np.linspace(0, 1, 11)
+    energies = {"dipole": -t, "kinetic_translational": 0.25 * t, "kinetic_rotational": 0.0 * t}
+    budget = analysis.energy_budget(energies)
+    for name in ("magnetic_released", "kinetic_translational", "kinetic_rotational", "potential_gravity", "elastic",
+                 "dissipated_total"):
+        assert isinstance(budget[name], np.ndarray) and budget[name].shape == t.shape, name
+    np.testing.assert_array_equal(budget["potential_gravity"], 0.0)
+    np.testing.assert_allclose(budget["dissipated_total"], 0.75 * t, rtol=0, atol=1e-15)
 
 
 def test_energy_budget_closes_and_attributes_the_dissipation():
