@@ -131,7 +131,7 @@ class StopRule:
     """Stop at the clamp (the front within two spheres of it), or on a stall.
 
     A stall is both: no new sphere wound for ``stall_time`` (:meth:`CylinderScene.stall_time`), and the assembly at
-    rest (kinetic energy below :meth:`CylinderScene.rest_kinetic_energy`) at every check of the last quarter of
+    rest (translational kinetic energy below :meth:`CylinderScene.rest_kinetic_energy`) at every check of the last quarter of
     ``stall_time``. A seed that waits before it rolls is accelerating from rest, so it is not at rest for that long
     and the rule lets it go on; a seed held by static friction is at rest and stays so (the Mindlin spring does not
     creep). Without dissipation nothing comes to rest and the run goes to its duration or the clamp.
@@ -168,9 +168,15 @@ class StopRule:
 
 
 def kinetic_energy(simulation) -> float:
-    """Translational + rotational kinetic energy of the spheres, J."""
+    """Translational kinetic energy of the spheres, J: what the stall rule calls motion.
+
+    Not the rotational part: a chain sphere lifted off the table can spin about its dipole, which is also its
+    contact line, and the Mindlin law (like LAMMPS's without a twisting model) has nothing that damps that spin; it
+    kept ~1e-6 J against a rest threshold of ~1e-7 J, so a stalled seed never came to rest and ran its full
+    duration. A seed that rolls moves its centre, so its translational energy is the part that tells rolling from
+    rest."""
     energies = simulation.magnet_system.energies(simulation.context)
-    return energies["kinetic"]
+    return energies["kinetic_translational"]
 
 
 def relaxed_start(scene, options=None, dt=None):
@@ -253,7 +259,7 @@ def analyze(directory, mechanisms: bool = True) -> dict:
     velocity = reduce.terminal_velocity(times, path, count, scene.radius, scene.seed, scene.straight)
     along_initial = reduce.terminal_velocity(times, axis_position, count, scene.radius, scene.seed, scene.straight)
     rolled = reduce.rolled(count, scene.seed, scene.n)
-    kinetic = trajectory.energies.get("kinetic_translational", 0.0) + trajectory.energies.get("kinetic_rotational", 0.0)
+    kinetic = trajectory.energies.get("kinetic_translational", 0.0)     # the stop rule's motion (kinetic_energy)
     stalled = scene.dissipation and reduce.stalled(times, count, parameters.get("stall_time") or scene.stall_time(),
                                                    kinetic, scene.rest_kinetic_energy())
     reached = reduce.reached_clamp(count, scene.n_spheres)
