@@ -101,8 +101,8 @@ def scaling(sizes, thread_counts, seconds, rounds):
 
 def small_n(n, seconds):
     before, others = load(), OtherJobs()
-    steppers = {"integrator only": Stepper(ring(n, dipoles=False, contact=None), DT),
-                "+ dipoles": Stepper(ring(n, contact=None), DT),
+    steppers = {"integrator only": Stepper(ring(n, dipoles=False, contact=False), DT),
+                "+ dipoles": Stepper(ring(n, contact=False), DT),
                 "+ contact": Stepper(ring(n, dipoles=False), DT),
                 "full step": Stepper(ring(n), DT)}
     us = {name: 1e6 / rate for name, rate in best_rates(steppers, seconds, rounds=4).items()}
