@@ -228,12 +228,7 @@ class MagnetSystem:
         for name, group in self.force_groups.items():
             state = context.getState(getEnergy=True, groups={group})
             result[name] = units.energy_from_omm(state.getPotentialEnergy().value_in_unit(openmm.unit.kilojoule_per_mole))
-        velocities = context.getState(getVelocities=True).getVelocities(asNumpy=True)._value
-        n = self.n_spheres
-        masses = np.array([self.system.getParticleMass(i)._value for i in range(2 * n)])
-        v, w = velocities[:n], velocities[n:2 * n]
-        result["kinetic_translational"] = float(units.energy_from_omm(0.5 * np.sum(masses[:n, None] * v**2)))
-        result["kinetic_rotational"] = float(units.energy_from_omm(0.5 * np.sum(masses[n:2 * n, None] * w**2)))
+        result.update(self.kinetic_energies(context))
         result["potential"] = sum(result[name] for name in self.force_groups)
         result["kinetic"] = result["kinetic_translational"] + result["kinetic_rotational"]
         result["total"] = result["potential"] + result["kinetic"]
@@ -241,6 +236,16 @@ class MagnetSystem:
             # the kernel's ledger: energy dissipated by each mechanism, energy stored by the tangential springs
             result.update(self.native_dissipation.energies(context.getIntegrator()))
         return result
+
+    def kinetic_energies(self, context: openmm.Context) -> dict:
+        """``kinetic_translational`` and ``kinetic_rotational`` of the spheres, J, from the velocities alone (no
+        force evaluation: what a stop rule asks every frame)."""
+        velocities = context.getState(getVelocities=True).getVelocities(asNumpy=True)._value
+        n = self.n_spheres
+        masses = np.array([self.system.getParticleMass(i)._value for i in range(2 * n)])
+        v, w = velocities[:n], velocities[n:2 * n]
+        return {"kinetic_translational": float(units.energy_from_omm(0.5 * np.sum(masses[:n, None] * v**2))),
+                "kinetic_rotational": float(units.energy_from_omm(0.5 * np.sum(masses[n:2 * n, None] * w**2)))}
 
     def set_state(self, context: openmm.Context, assembly: SphereAssembly | None = None) -> None:
         """Load positions, dipoles, velocities and angular velocities (SI) into ``context``."""

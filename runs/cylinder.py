@@ -175,8 +175,7 @@ def kinetic_energy(simulation) -> float:
     kept ~1e-6 J against a rest threshold of ~1e-7 J, so a stalled seed never came to rest and ran its full
     duration. A seed that rolls moves its centre, so its translational energy is the part that tells rolling from
     rest."""
-    energies = simulation.magnet_system.energies(simulation.context)
-    return energies["kinetic_translational"]
+    return simulation.magnet_system.kinetic_energies(simulation.context)["kinetic_translational"]
 
 
 def relaxed_start(scene, options=None, dt=None):
