@@ -339,11 +339,18 @@ def key(code, n, start, args) -> str:
 
 
 # --------------------------------------------------------------------------------------------- timing
-def timing(n=12, steps=2000, rounds=3, workdir=".") -> dict:
-    """Steps/s of both codes on the same scene (N = n), alternately in this process, best of ``rounds``."""
+def timing(n=12, steps=2000, rounds=5, workdir=".") -> dict:
+    """Steps/s of both codes on the same scene (N = n), alternately in this process, best of ``rounds``:
+    LAMMPS serial, omm-magnets on one thread (the same core count) and on every core (its default)."""
+    from omm_magnets.engine import EngineOptions
+    from omm_magnets.native.platforms import available_cores
     scene = make_scene(n)
     assembly = perturbed_assembly(scene, 1)
-    codes = {"lammps": LammpsCylinder(scene, assembly, workdir), "omm": OmmCylinder(scene, assembly)}
+    cores = available_cores()
+    codes = {"lammps": LammpsCylinder(scene, assembly, workdir),
+             "omm": OmmCylinder(scene, assembly, options=EngineOptions(threads=1))}
+    if cores > 1:
+        codes[f"omm_{cores}_threads"] = OmmCylinder(scene, assembly, options=EngineOptions(threads=cores))
     for code in codes.values():                            # warm up (native build, neighbour lists)
         code.step(200)
     wall = {name: 0.0 for name in codes}
@@ -357,12 +364,15 @@ def timing(n=12, steps=2000, rounds=3, workdir=".") -> dict:
     platform = codes["omm"].simulation.context.getPlatform().getName()
     for code in codes.values():
         code.close()
-    return {"n": n, "spheres": scene.n_spheres, "steps_per_round": steps, "rounds": rounds,
-            "omm_platform": platform, "wall_steps_per_s": wall, "cpu_time_steps_per_s": cpu,
-            "ratio_wall": wall["omm"] / wall["lammps"], "ratio_cpu_time": cpu["omm"] / cpu["lammps"],
-            "load_average": os.getloadavg()[0],
-            "note": "side by side in one process on a loaded 2-core machine (other jobs running): only the ratio "
-                    "means anything; the CPU-time ratio is the robust one for single-threaded runs"}
+    result = {"n": n, "spheres": scene.n_spheres, "steps_per_round": steps, "rounds": rounds,
+              "omm_platform": platform, "wall_steps_per_s": wall, "cpu_time_steps_per_s": cpu,
+              "ratio_wall": wall["omm"] / wall["lammps"], "ratio_cpu_time": cpu["omm"] / cpu["lammps"],
+              "load_average": os.getloadavg()[0],
+              "note": "side by side in one process: only the ratios mean anything; 'omm' is one thread (LAMMPS "
+                      "serial's core count), the CPU-time ratio the robust one for the single-threaded pair"}
+    if cores > 1:
+        result[f"ratio_wall_omm_{cores}_threads"] = wall[f"omm_{cores}_threads"] / wall["lammps"]
+    return result
 
 
 # ------------------------------------------------------------------------------------------- summaries

@@ -13,7 +13,9 @@ average counts this benchmark's own threads too). Thread scaling means something
 cores to spare: where other processes kept more than 0.5 core busy the output says "measured under load".
 
 * ``scaling``: steps/s on the Reference platform with each thread count (wall clock), parallel efficiency
-  ``rate(T) / (T rate(1))``; and the CPU platform with the most threads, the other candidate of ``--platform auto``.
+  ``rate(T) / (T rate(1))``, the median over the rounds of the paired ratio rate(T) / rate(1); the CPU platform
+  with the most threads, the other candidate of ``--platform auto``; and two one-thread processes at once (the
+  machine's own two-core ceiling for the kernel).
 * ``small_n``: what a step costs at N = 20 on one thread (process CPU time): the integrator alone, + dipoles,
   + contact, both; the difference is each part's cost, the remainder the step's fixed cost.
 * ``lammps``: at each ``--lammps-sizes`` N, omm-magnets with 1 thread against LAMMPS serial (in this process, as
@@ -25,10 +27,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -70,30 +75,57 @@ class OtherJobs:
         return round(max(0.0, (end[1] - self.start[1]) - (end[2] - self.start[2])) / max(wall, 1e-9), 2)
 
 
-def alternate(codes, seconds, rounds, repeats=1):
-    """Best wall-clock steps/s of each code, the codes run in turn ``rounds`` times."""
+def alternate(codes, seconds, rounds, repeats=1, per_round=None):
+    """Best wall-clock steps/s of each code, the codes run in turn ``rounds`` times (each round's rates appended
+    to ``per_round[name]`` when given)."""
     rates = {name: 0.0 for name in codes}
     for _ in range(rounds):
         for name, code in codes.items():
             wall, _ = steps_per_second(code, seconds / rounds, repeats)
             rates[name] = max(rates[name], wall)
+            if per_round is not None:
+                per_round.setdefault(name, []).append(wall)
     return rates
 
 
+def two_processes_rate(n, seconds):
+    """Steps/s of two independent one-thread rings of N stepping at once, each in its own process, summed: what
+    this machine's two cores give this very kernel with no sharing at all, the ceiling of a two-thread run. (On
+    a virtual machine the two cores need not give twice one core: that is measured here, not assumed.)"""
+    code = ("import sys, json; sys.path.insert(0, %r); from lammps_ring_benchmark import OmmRing, steps_per_second; "
+            "ring = OmmRing(%d, 'Reference', 1); steps_per_second(ring, 0.2, 1); "
+            "print(json.dumps(steps_per_second(ring, %r, 3)[0]))") % (str(Path(__file__).resolve().parent), n,
+                                                                       seconds / 3)
+    workers = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    return sum(float(w.communicate()[0].strip().splitlines()[-1]) for w in workers)
+
+
 def scaling(sizes, thread_counts, seconds, rounds):
+    """Thread counts alternated in rounds: best rate, and the median over the rounds of each count's rate over the
+    one-thread rate of the same round (paired, so that a drift of the machine's speed between rounds cancels);
+    then two one-thread processes at once, the machine's own two-core ceiling for this kernel."""
     rows = []
     for n in sizes:
         before, others = load(), OtherJobs()
         codes = {f"reference_{t}": OmmRing(n, "Reference", t) for t in thread_counts}
         codes[f"cpu_{max(thread_counts)}"] = OmmRing(n, "CPU", max(thread_counts))
-        rates = alternate(codes, seconds, rounds)
-        one = rates[f"reference_{thread_counts[0]}"] / thread_counts[0]
+        per_round = {}
+        rates = alternate(codes, seconds, rounds, per_round=per_round)
+        first = f"reference_{thread_counts[0]}"
+        one = rates[first] / thread_counts[0]
+        paired = {t: float(np.median(np.array(per_round[f"reference_{t}"]) / np.array(per_round[first])))
+                  for t in thread_counts}
         row = {"n": n, "load_before": before, "load_after": load(), "other_jobs_cores": others.cores(),
-               "steps_per_s": rates, "speedup": {t: rates[f"reference_{t}"] / rates[f"reference_{thread_counts[0]}"]
-                           for t in thread_counts},
+               "steps_per_s": rates, "steps_per_s_rounds": per_round,
+               "speedup": {t: rates[f"reference_{t}"] / rates[first] for t in thread_counts},
+               "speedup_median_paired": paired,
                "parallel_efficiency": {t: rates[f"reference_{t}"] / (t * one) for t in thread_counts},
                "cpu_over_reference_same_threads": rates[f"cpu_{max(thread_counts)}"]
                / rates[f"reference_{max(thread_counts)}"]}
+        if 2 in thread_counts:
+            pair = two_processes_rate(n, seconds)
+            row["two_processes_steps_per_s"] = pair
+            row["two_processes_over_one_thread"] = pair / float(np.median(per_round[first]))
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows

@@ -100,13 +100,13 @@ def test_non_unit_orientation_vectors_match_custom_force(plugin, random_configur
 
 @pytest.mark.parametrize("platform", ["CPU", "Reference"])
 def test_multithreaded_sizes_match_custom_force(plugin, random_configuration, platform):
-    # 130 spheres = 8385 pairs: above the kernel's one-thread threshold (2000 pairs), so the rows are split over the
-    # kernel's own threads on either platform.
-    centres, directions = native_configuration(random_configuration, 130, seed=11)
+    # 150 spheres = 11175 pairs: above the kernel's one-thread threshold (10000 pairs), so the rows are split over
+    # the kernel's own threads on either platform.
+    centres, directions = native_configuration(random_configuration, 150, seed=11)
     assert_same_as_custom(centres, directions, prefactor=4 * np.pi / 9)
-    _, reference = evaluate(forces.dipole_force(130, 1.0), np.vstack([centres, directions]))
+    _, reference = evaluate(forces.dipole_force(150, 1.0), np.vstack([centres, directions]))
     for threads in (1, 2, 3):
-        _, split = evaluate(native_dipole_force(130, 1.0, threads=threads), np.vstack([centres, directions]),
+        _, split = evaluate(native_dipole_force(150, 1.0, threads=threads), np.vstack([centres, directions]),
                             platform)
         assert relative_error(split, reference) <= ROUND_OFF
 
@@ -485,11 +485,11 @@ def assert_thread_counts_agree(make_force, positions, platform, n_centres):
 
 @pytest.mark.parametrize("platform", ["Reference", "CPU"])
 def test_dipole_thread_counts_agree_and_repeat_bit_for_bit(plugin, random_configuration, platform):
-    # 130 spheres = 8385 pairs, above the kernel's one-thread threshold (2000 pairs): every count splits the rows.
-    centres, directions = native_configuration(random_configuration, 130, seed=12)
+    # 150 spheres = 11175 pairs, above the kernel's one-thread threshold (10000 pairs): every count splits the rows.
+    centres, directions = native_configuration(random_configuration, 150, seed=12)
     positions = np.vstack([centres, directions])
-    by_count = assert_thread_counts_agree(lambda t: native_dipole_force(130, 0.7, threads=t), positions, platform,
-                                          2 * 130)
+    by_count = assert_thread_counts_agree(lambda t: native_dipole_force(150, 0.7, threads=t), positions, platform,
+                                          2 * 150)
     assert np.max(np.abs(by_count[1][1])) > 0                    # a real force field, not zeros compared
 
 
@@ -503,13 +503,57 @@ def test_contact_thread_counts_agree_and_repeat_bit_for_bit(plugin, all_pairs_be
     assert by_count[1][0] > 0                                     # overlaps present
 
 
+def _threaded_dipole_energy(positions):
+    return evaluate(native_dipole_force(len(positions) // 2, 0.7, threads=2), positions, "Reference")[0]
+
+
+def _energy_in_child(positions, queue):
+    queue.put(_threaded_dipole_energy(positions))
+
+
+def test_threaded_kernel_after_fork_and_from_two_python_threads(plugin, random_configuration):
+    # The worker threads are shared by the process's kernels and spin between jobs. Two hazards: a child forked
+    # after the parent used them has none of them (it must make its own, not wait forever for the parent's), and
+    # two Python threads stepping two contexts at once share one team (their jobs must not mix). Both must give
+    # the parent's energy to the bit: same thread count, same rows, same order of sums.
+    import multiprocessing
+    import threading
+    centres, directions = native_configuration(random_configuration, 150, seed=13)
+    positions = np.vstack([centres, directions])
+    parent = _threaded_dipole_energy(positions)
+    system = openmm.System()
+    for _ in range(len(positions)):
+        system.addParticle(1.0)
+    system.addForce(native_dipole_force(150, 0.7, threads=2))
+    held = openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("Reference"))
+    held.setPositions(positions)
+    assert held.getState(getEnergy=True).getPotentialEnergy()._value == parent   # its team is alive at the fork
+    queue = multiprocessing.get_context("fork").Queue()
+    child = multiprocessing.get_context("fork").Process(target=_energy_in_child, args=(positions, queue))
+    child.start()
+    child.join(120)                   # a hang (waiting on the parent's threads) fails here, not at the CI limit
+    if child.is_alive():
+        child.kill()
+    assert child.exitcode == 0
+    assert queue.get(timeout=10) == parent
+    energies = []
+    threads = [threading.Thread(target=lambda: energies.extend(_threaded_dipole_energy(positions) for _ in range(5)))
+               for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(120)
+    assert energies == [parent] * 10
+    assert held.getState(getEnergy=True).getPotentialEnergy()._value == parent
+
+
 def test_trajectory_with_one_two_three_threads(plugin):
-    # The native integrator over a loaded 72-sphere ring (2556 dipole pairs: threaded) for 100 steps on Reference:
+    # The native integrator over a loaded 150-sphere ring (11175 dipole pairs: threaded) for 100 steps on Reference:
     # the counts agree to grown round-off (far below 1e-10 of the positions in 100 steps, as the custom/native
     # comparisons above) and each count reproduces itself bit for bit.
     from omm_magnets.engine import EngineOptions, build_system, create_simulation
     from omm_magnets.terms import Dipoles, HertzContact
-    assembly, centres, directions = compressed_ring_assembly(72)
+    assembly, centres, directions = compressed_ring_assembly(150)
     terms = [Dipoles(), HertzContact(4.4e6, CONTACT_OFFSET)]
     finals = {}
     for threads in (1, 2, 3, 2):
@@ -526,7 +570,7 @@ def test_trajectory_with_one_two_three_threads(plugin):
     assert np.max(np.abs(finals[1][:, :3] - start)) > 1e-6       # a real motion
     for threads in (2, 3):
         assert relative_error(finals[threads][:, :3], finals[1][:, :3]) <= 1e-10
-        assert relative_error(finals[threads][:72, 3:], finals[1][:72, 3:]) <= 1e-10
+        assert relative_error(finals[threads][:150, 3:], finals[1][:150, 3:]) <= 1e-10
 
 
 def test_threads_option_is_validated_and_defaults_to_every_core(plugin):

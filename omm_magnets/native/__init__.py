@@ -55,7 +55,9 @@ FORCE_TYPE = "MagnetDipoleForce"
 DEFAULT_PARAMETER = "k_dip"
 CONTACT_FORCE_TYPE = "MagnetHertzContactForce"
 #: Pair search of the contact force: all pairs below this many spheres, the kernel's threads above the other.
-ALL_PAIRS_BELOW, THREADS_ABOVE = 200, 300
+# The contact search gained nothing from a second thread up to 10,000 spheres on the ring (0.8-1.1x: it is a few
+# per cent of a step, and the per-thread force buffers cross cores): one thread below 20,000 spheres.
+ALL_PAIRS_BELOW, THREADS_ABOVE = 200, 20000
 
 _lock = threading.Lock()
 _loaded: dict = {}          # "path" -> library loaded into this process, or "error" -> why it cannot be
@@ -126,7 +128,8 @@ def native_dipole_force(n, prefactor, parameter=DEFAULT_PARAMETER, *, threads=No
         Threads of the kernel (>= 1; default None: every core this process may use). The rows of the pair
         triangle are dealt out to them in a fixed pattern with a force buffer each, summed in thread order: for a
         given count the result is the same at every call, and it equals the one-thread result to round-off. Below
-        2000 pairs (about 64 spheres) the kernel runs on the calling thread only (waking a thread costs more).
+        10000 pairs (about 142 spheres) the kernel runs on the calling thread only (measured: below that the
+        hand-over between cores costs more than half the rows).
 
     Returns an ``openmm.Force`` (Python sees the base class: ``setForceGroup``, ``setName`` work; the plugin must
     stay loaded, which it does for the life of the process). Raises :class:`NativeBuildError` if the plugin is

@@ -27,7 +27,7 @@ SOURCE_DIR = Path(__file__).resolve().parent
 LIBRARY_NAME = "libMagnetDipolePlugin.so"
 CXX_FLAGS = ("-O3", "-std=c++17", "-shared", "-fPIC", "-Wall", "-fopenmp-simd")
 # Headers the plugin needs beyond the public API: the wheel must ship the internal and Reference-platform ones.
-REQUIRED_HEADERS = ("openmm/Force.h", "openmm/internal/ContextImpl.h", "openmm/internal/ThreadPool.h",
+REQUIRED_HEADERS = ("openmm/Force.h", "openmm/internal/ContextImpl.h",
                     "openmm/reference/ReferencePlatform.h", "openmm/serialization/SerializationProxy.h")
 BUILD_TIMEOUT_S = 300
 

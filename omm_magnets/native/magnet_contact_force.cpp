@@ -62,7 +62,7 @@ public:
     const std::string& getStiffnessParameter() const { return stiffnessParameter; }
     const std::string& getDistanceParameter() const { return distanceParameter; }
     int allPairsBelow = 200;    // fewer spheres than this: test all pairs (cheaper than binning)
-    int threadsAbove = 300;     // more spheres than this: split the search over the threads
+    int threadsAbove = 20000;   // more spheres than this: split the search over the threads (Python's THREADS_ABOVE)
     int getThreads() const { return threads; }
     void setThreads(int value) {
         if (value < 0)
@@ -85,8 +85,10 @@ private:
     std::string stiffnessParameter, distanceParameter;
 };
 
-/** What one thread sums: delta^{5/2} (times 0.4 k later) and delta^{3/2} r_hat (times k later) per centre. */
-struct ContactSums {
+/** What one thread sums: delta^{5/2} (times 0.4 k later) and delta^{3/2} r_hat (times k later) per centre.
+ *  A cache line of its own: the threads add to `energy` pair by pair, and two sums sharing a line made two threads
+ *  slower than one (N = 400 ring: 0.69x). */
+struct alignas(64) ContactSums {
     double energy = 0.0;
     std::vector<Vec3> force;
 };
@@ -302,7 +304,7 @@ private:
         }
     }
 
-    int n = 0, allPairsBelow = 200, threadsAbove = 300;
+    int n = 0, allPairsBelow = 200, threadsAbove = 20000;
     KernelThreads threads;
     std::string stiffnessParameter, distanceParameter;
     std::vector<char> clamped;
@@ -336,7 +338,7 @@ public:
             node.getDoubleProperty("contactDistance"), clamped, node.getStringProperty("stiffnessParameter", "k_hertz"),
             node.getStringProperty("distanceParameter", "d0"));
         force->allPairsBelow = node.getIntProperty("allPairsBelow", 32);
-        force->threadsAbove = node.getIntProperty("threadsAbove", 300);
+        force->threadsAbove = node.getIntProperty("threadsAbove", 20000);
         return deserializedForce(force, node, "MagnetHertzContactForce");
     }
 };

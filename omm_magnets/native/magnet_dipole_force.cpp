@@ -288,8 +288,8 @@ public:
         const double k = context.getParameter(parameterName);
         const int n = numSpheres;
         const long long pairs = (long long) n * (n - 1) / 2;
-        // Waking a worker costs microseconds: below THREAD_PAIRS pairs one thread is faster. Each thread gets at
-        // least two rows of the boustrophedon.
+        // Below THREAD_PAIRS pairs one thread is faster (handing the arrays and force buffers from core to core
+        // costs more than half the rows). Each thread gets at least two rows of the boustrophedon.
         const int numThreads = pairs < THREAD_PAIRS ? 1 : std::max(1, std::min(threads.size(), n / 2));
         if ((int) threadCentre.size() < numThreads) {
             threadCentre.resize(numThreads);
@@ -324,8 +324,9 @@ public:
         }
         return includeEnergy ? k * energy : 0.0;
     }
-    /** Pairs below which the pair loop runs on the calling thread only. */
-    static constexpr long long THREAD_PAIRS = 2000;
+    /** Pairs below which the pair loop runs on the calling thread only: measured on the ring (docs/native_integrator.md,
+     *  "Threads"), two threads lost at N = 64-100 (4950 pairs: 0.74-0.92x) and gained from N = 150 (11175 pairs). */
+    static constexpr long long THREAD_PAIRS = 10000;
 private:
     int numSpheres;
     std::string parameterName;

@@ -19,16 +19,20 @@
 #include "openmm/System.h"
 #include "openmm/internal/ContextImpl.h"
 #include "openmm/internal/ForceImpl.h"
-#include "openmm/internal/ThreadPool.h"
 #include "openmm/serialization/SerializationNode.h"
 #include "openmm/serialization/SerializationProxy.h"
 
 #include <immintrin.h>
+#include <pthread.h>
 #include <sched.h>
 
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
 #include <cstdlib>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <thread>
 #include <typeinfo>
@@ -160,17 +164,140 @@ inline int availableCores() {
     return hardware > 0 ? (int) hardware : 1;
 }
 
-/** The threads of one kernel: `size()` shares of work, share 0 on the calling thread, shares 1.. on an OpenMM
- *  ThreadPool of size() - 1 workers (created on first use). Which share runs where never changes the result: each
+/** Worker threads shared by every kernel of this process that asks for the same count: `workers` threads that
+ *  take shares 1..workers of a job while the caller takes share 0.
+ *
+ *  Why not OpenMM's ThreadPool: its workers sleep on a condition variable between jobs, and waking a sleeping
+ *  thread cost 60-80 us per job on this project's virtual machines (a ring of 100 spheres ran 3x slower on two
+ *  threads than on one). Here a worker that has just finished spins (`pause`) for up to SPIN_US on the job
+ *  counter before it sleeps: a run's kernels follow each other microseconds apart, so the next job finds it awake,
+ *  and a process that stops stepping (reporting, Python) has its workers asleep within SPIN_US. One team per count
+ *  (not one per kernel) keeps the spinning threads at count - 1 whatever the kernels. Jobs from two threads of the
+ *  caller's process are run one after the other. */
+class WorkerTeam {
+public:
+    static constexpr double SPIN_US = 200.0;
+    explicit WorkerTeam(int workers) {
+        for (int w = 0; w < workers; w++)
+            threads.emplace_back([this, w] { work(w); });
+    }
+    ~WorkerTeam() {
+        {
+            std::lock_guard<std::mutex> lock(sleep);
+            stopping.store(true);
+            generation.fetch_add(1);
+        }
+        wake.notify_all();
+        for (auto& t : threads)
+            t.join();
+    }
+    int workers() const { return (int) threads.size(); }
+    /** task(share) for share = 0 .. shares - 1 (shares <= workers() + 1), share 0 on the calling thread. */
+    template <class Task>
+    void run(int shares, Task& task) {
+        std::lock_guard<std::mutex> one(caller);
+        job = [](void* payload, int share) { (*static_cast<Task*>(payload))(share); };
+        payload = &task;
+        jobShares = shares;
+        pending.store(workers());
+        generation.fetch_add(1);              // seq_cst: pairs with the sleeper count (see work())
+        if (sleepers.load() > 0) {
+            std::lock_guard<std::mutex> lock(sleep);
+            wake.notify_all();
+        }
+        task(0);
+        while (pending.load(std::memory_order_acquire) > 0)
+            relax();
+    }
+private:
+    /** A short wait between two reads of a counter. Not the `pause` instruction: under KVM a run of pauses is taken
+     *  for a spinning lock waiter and the virtual core is descheduled (pause-loop exiting), which made the spinning
+     *  worker miss its next job by tens of microseconds. */
+    static inline void relax() {
+        for (int k = 0; k < 8; k++)
+            asm volatile("" ::: "memory");
+    }
+    void work(int w) {
+        unsigned long long seen = 0;
+        for (;;) {
+            unsigned long long now = generation.load(std::memory_order_acquire);
+            const auto start = std::chrono::steady_clock::now();
+            for (int spins = 0; now == seen; now = generation.load(std::memory_order_acquire)) {
+                relax();
+                if (++spins % 256 != 0)
+                    continue;
+                const double waited = std::chrono::duration<double, std::micro>(
+                    std::chrono::steady_clock::now() - start).count();
+                if (waited < SPIN_US)
+                    continue;
+                std::unique_lock<std::mutex> lock(sleep);
+                sleepers.fetch_add(1);        // seq_cst: run() either sees this or we see its new generation
+                wake.wait(lock, [&] { return generation.load() != seen; });
+                sleepers.fetch_sub(1);
+            }
+            seen = now;
+            if (stopping.load())
+                return;
+            if (w + 1 < jobShares)
+                job(payload, w + 1);
+            pending.fetch_sub(1, std::memory_order_release);
+        }
+    }
+    std::vector<std::thread> threads;
+    std::mutex caller, sleep;
+    std::condition_variable wake;
+    std::atomic<unsigned long long> generation{0};
+    std::atomic<int> pending{0}, sleepers{0};
+    std::atomic<bool> stopping{false};
+    void (*job)(void*, int) = nullptr;
+    void* payload = nullptr;
+    int jobShares = 0;
+};
+
+/** Bumped in a child after fork(): the parent's worker threads do not exist there. */
+inline std::atomic<int>& forkEpoch() {
+    static std::atomic<int> epoch{0};
+    static const bool registered = [] {
+        pthread_atfork(nullptr, nullptr, [] { forkEpoch().fetch_add(1); });
+        return true;
+    }();
+    (void) registered;
+    return epoch;
+}
+
+/** The process's team of `workers` threads, made on first use and kept while a kernel holds it. */
+inline std::shared_ptr<WorkerTeam> sharedWorkerTeam(int workers) {
+    static std::mutex guard;
+    static std::map<int, std::weak_ptr<WorkerTeam>> teams;
+    static int epoch = forkEpoch().load();
+    std::lock_guard<std::mutex> lock(guard);
+    if (epoch != forkEpoch().load()) {        // a forked child: forget (never join) the parent's teams
+        for (auto& entry : teams)
+            if (auto team = entry.second.lock())
+                new std::shared_ptr<WorkerTeam>(team);
+        teams.clear();
+        epoch = forkEpoch().load();
+    }
+    std::shared_ptr<WorkerTeam> team = teams[workers].lock();
+    if (!team) {
+        team = std::make_shared<WorkerTeam>(workers);
+        teams[workers] = team;
+    }
+    return team;
+}
+
+/** The threads of one kernel: `size()` shares of work, share 0 on the calling thread, shares 1.. on the process's
+ *  WorkerTeam of size() - 1 threads (taken on first use). Which share runs where never changes the result: each
  *  share writes only its own buffers, and the caller sums them in share order. */
 class KernelThreads {
 public:
     explicit KernelThreads(int requested = 0) { setRequested(requested); }
+    ~KernelThreads() { release(); }
     void setRequested(int requested) {
         const int wanted = requested > 0 ? requested : availableCores();
         if (wanted != count) {
             count = wanted;
-            pool.reset();
+            release();
         }
     }
     int size() const { return count; }
@@ -181,18 +308,21 @@ public:
             task(0);
             return;
         }
-        if (!pool)
-            pool.reset(new OpenMM::ThreadPool(count - 1));
-        pool->execute([&](OpenMM::ThreadPool&, int worker) {
-            if (worker + 1 < shares)
-                task(worker + 1);
-        });
-        task(0);
-        pool->waitForThreads();
+        if (!team || epoch != forkEpoch().load()) {
+            release();
+            team = sharedWorkerTeam(count - 1);
+            epoch = forkEpoch().load();
+        }
+        team->run(shares, task);
     }
 private:
-    int count = 0;
-    std::unique_ptr<OpenMM::ThreadPool> pool;
+    void release() {
+        if (team && epoch != forkEpoch().load())
+            new std::shared_ptr<WorkerTeam>(std::move(team));   // a forked child: the threads are not ours to join
+        team.reset();
+    }
+    int count = 0, epoch = 0;
+    std::shared_ptr<WorkerTeam> team;
 };
 
 }  // namespace MagnetPlugin
