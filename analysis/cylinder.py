@@ -380,3 +380,33 @@ def cumulative_work(times, power):
 def v2_scaled(v_inf, remanence, density):
     """``v^2 mu0 rho / B^2``."""
     return float(v_inf) ** 2 * 4e-7 * math.pi * density / remanence**2
+
+
+def v2_line(ns, v2, errors=None) -> dict | None:
+    r"""Least-squares line through the terminal speeds against ``N^-2``, the form of the paper's eq. 4.5:
+
+    .. math:: V_2(N) = A + B N^{-2}, \qquad N_0 = \sqrt{-B / A} \quad (V_2(N_0) = 0: \text{the threshold}).
+
+    ``ns`` seeds' spheres per turn, ``v2`` their ``v_inf^2 mu0 rho / B^2`` (dimensionless), ``errors`` their
+    uncertainties (weights ``1/error^2``; a missing or non-positive one takes the largest of the others, the
+    cautious choice; unweighted where none is given). Returns the intercept
+    ``A``, slope ``B``, their standard errors, the zero crossing ``N_0`` (None unless ``A > 0 > B``) and the
+    reduced chi^2 of the weighted fit; None below three points (a line through two says nothing of linearity).
+    """
+    x = np.asarray(ns, float) ** -2.0
+    y = np.asarray(v2, float)
+    if len(x) < 3:
+        return None
+    sigma = None if errors is None else np.array([np.nan if e is None else e for e in errors], float)
+    if sigma is not None:
+        known = np.isfinite(sigma) & (sigma > 0)
+        sigma = np.where(known, sigma, np.max(sigma[known])) if known.any() else None
+    weighted = sigma is not None
+    w = 1.0 / sigma if weighted else np.ones_like(x)
+    (slope, intercept), cov = np.polyfit(x, y, 1, w=w, cov="unscaled" if weighted else True) if len(x) > 3 else \
+        np.polyfit(x, y, 1, w=w, cov="unscaled")
+    residual = (y - (intercept + slope * x)) * w
+    return {"ns": [int(n) for n in ns], "intercept": float(intercept), "slope": float(slope),
+            "intercept_error": float(math.sqrt(cov[1, 1])), "slope_error": float(math.sqrt(cov[0, 0])),
+            "zero_crossing_n": float(math.sqrt(-slope / intercept)) if intercept > 0 > slope else None,
+            "chi2_per_dof": float(np.sum(residual**2) / max(len(x) - 2, 1)), "weighted": bool(weighted)}

@@ -117,7 +117,9 @@ def _colour(record, turns) -> str:
     return colour
 
 
-def figure(records, path) -> None:
+def figure(records, path, lines=()) -> None:
+    """The figure from ``records`` (:func:`record_of`, :func:`records_of_benchmark`); ``lines``: fitted lines
+    ``(label, fit, colour)``, ``fit`` as :func:`omm_magnets.analysis.cylinder.v2_line` returns (None: skipped)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -131,6 +133,10 @@ def figure(records, path) -> None:
     exact = np.array([exact_v2_scaled(int(k)) for k in ns])
     ax.plot(ns**-2.0, exact, "g-", lw=1, label="exact energetics (energy balance)")
     ax.plot(ns**-2.0, 0.5 * exact, "g--", lw=1, label="exact, inelastic capture (v^2 / 2)")
+    for name, fit, colour in lines:
+        if fit is not None:
+            ax.plot(x, fit["intercept"] + fit["slope"] * x, "-.", color=colour, lw=1,
+                    label=f"{name}: {fit['intercept']:.4f} {fit['slope']:+.3f} N^-2")
     markers, seen = {}, set()
     for record in records:
         turns = round(record.get("seed", 3 * record["n"]) / record["n"])

@@ -36,6 +36,7 @@ from .errors import InputError
 from .runs import scene_modules
 from .simulation import write_json
 from .sweep import run_sweep
+from .analysis.cylinder import v2_line
 from .theory import energetics
 from .theory.buckling import critical_g
 from .theory.constants import (EXPERIMENT_CYLINDER_THRESHOLD_N, OMEGA_N2_CONTINUUM, PAPER_ALPHA,
@@ -427,22 +428,29 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
     from .trajectory import load_trajectory
 
     ns = [8, 12] if quick else list(range(6, 17))
-    # quick: a 30-sphere chain. Full: 2.5 s, so that a seed that waits before it rolls (N = 12 waits ~0.2 s) still
-    # winds most of the 80-sphere chain and its v_inf comes from a steady window, not from the spin-up (at the
-    # default 1 s, N = 12-14 had wound 27-32 spheres and gave V2 ten times below N = 15-16)
-    fixed = {"straight": "30", "no_pictures": "true"} if quick else {"no_pictures": "true", "duration": "2.5"}
+    # quick: a 30-sphere chain. Full: the parameter set run side by side with LAMMPS granular (issue 20:
+    # benchmarks/lammps_cylinder.py; a = 3 mm, E = 1e9 Pa, e = 0.5, mu = 0.3, P = 3N, M = 80), for 2.5 s so that a
+    # seed that waits before it rolls still winds most of the chain and its v_inf comes from a steady window. At
+    # the scene's softer default E = 1.6e8 Pa the seeds N = 11-14 stopped after winding 29-41 % of the chain.
+    fixed = {"straight": "30", "no_pictures": "true"} if quick else {
+        "no_pictures": "true", "duration": "2.5", **CYLINDER_CHECKED_SET}
     records = run_sweep("cylinder", {"n": ns}, fixed, out / "cylinder", progress=False, **sweep_options)
     section.engines = _engines(records)
     finished = sorted(_points(records, out / "cylinder"), key=lambda rd: rd[0]["options"]["n"])
     points = [(r["options"]["n"], r["summary"]["results"]) for r, _ in finished]
     rolled = [n for n, res in points if res.get("rolled")]
     quick_note = (f"N = {ns}, a 30-sphere chain rolled for 1 s; the full report: "
-                  "N = 6..16 on the 80-sphere chain for 2.5 s." if quick else "")
+                  "N = 6..16 on the 80-sphere chain for 2.5 s, on the parameter set checked against LAMMPS."
+                  if quick else "")
+    lammps = [] if quick else lammps_cylinder_records()
     fig8 = ReportFigure(
         "8", "the terminal velocity of the self-assembling cylinder", [],
         simulated=f"a straight chain on a table, one end clamped, the other rolled into a seed helix of N spheres "
-                  f"a turn (N = {ns}), full 3D rigid-sphere dynamics; v_inf from the steady roll (filled: rolled; "
-                  "open, at 0: did not roll).",
+                  f"a turn (N = {ns}), full 3D rigid-sphere dynamics with Hertz-Mindlin contacts; v_inf from the "
+                  "steady roll (filled: rolled; open, at 0: did not roll)"
+                  + ("" if quick else "; a = 3 mm, E = 1e9 Pa, e = 0.5, mu = 0.3, P = 3N, M = 80, the scene's dt. "
+                     "Black: LAMMPS granular + dipoles on the same scene (benchmarks/lammps_cylinder.py, dt = 1e-5 s, "
+                     "mean and spread of 3 perturbed starts), where that file is at hand.") + ".",
         exact="eq. 4.5 with the exact energetics (green), and halved by the inelastic capture of each sphere "
               "(green dashed).",
         paper_drew="measured v_inf^2 mu0 rho / B^2 against N^-2 for several sphere sizes, with eq. 4.5 (dashed) "
@@ -477,11 +485,21 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         exact="none: a picture of the motion (its numbers are figure 8's).",
         paper_drew="a photograph of a chiral 'nano-tube' of 2a = 5 mm, B = 1.195 T spheres.",
         page="docs/cylinder.md", quick_note=quick_note)
+    rolled_points = [(n, res["v2_scaled"], res.get("v2_scaled_error")) for n, res in points
+                     if res.get("rolled") and res.get("v2_scaled") is not None]
+    line = v2_line(*zip(*rolled_points)) if len(rolled_points) >= 3 else None
+    lammps_line = v2_line(*zip(*[(r["n"], r["v2_scaled"], r["v2_scaled_error"]) for r in lammps if r["rolled"]])) \
+        if sum(r["rolled"] for r in lammps) >= 3 else None
+    if line is not None:
+        fig8.claims.append(_v2_line_claim(line, lammps_line))
     if finished:
         summaries = [r["summary"] for r, _ in finished]
-        figure8([record_of(s) for s in summaries], out / "fig8_cylinder.png")
+        records = [record_of(s) for s in summaries]
+        figure8(records + lammps, out / "fig8_cylinder.png",
+                lines=[("fit, this report", line, "tab:red"), ("fit, LAMMPS", lammps_line, "k")])
         fig8.images.append(_rel(root, out / "fig8_cylinder.png"))
-        fig8.data.append(_rel(root, _data(out / "fig8_data.json", {"records": [record_of(s) for s in summaries]})))
+        fig8.data.append(_rel(root, _data(out / "fig8_data.json", {
+            "records": records, "lammps_records": lammps, "v2_line": line, "lammps_v2_line": lammps_line})))
         # figure 2c: the largest seed that rolled (the largest run when none did)
         record, directory = next(((r, d) for r, d in reversed(finished) if r["summary"]["results"].get("rolled")),
                                  finished[-1])
@@ -502,6 +520,38 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         fig2c.claims.append(next(c for c in fig8.claims if "rolls only" in c.claim))
     section.figures += [fig8, fig2c]
     return section
+
+
+# The parameter set of issue 20, run side by side with LAMMPS granular (benchmarks/lammps_cylinder.py).
+CYLINDER_CHECKED_SET = {"radius": "3e-3", "youngs_modulus": "1e9", "restitution": "0.5", "friction": "0.3"}
+LAMMPS_CYLINDER_JSON = Path(__file__).resolve().parents[1] / "benchmarks" / "lammps_cylinder.json"
+
+
+def lammps_cylinder_records(path: Path = LAMMPS_CYLINDER_JSON) -> list:
+    """LAMMPS's points of figure 8 on the checked parameter set (the P = 3N set, with gravity), from the
+    benchmark's results where the source tree is at hand (a checkout); none from an installed wheel."""
+    if not path.exists():
+        return []
+    from .analysis.figure8 import records_of_benchmark
+    return [r for r in records_of_benchmark(path, sets=["P3N"]) if r["contact_model"] == "LAMMPS"]
+
+
+def _v2_line_claim(line: dict, lammps_line: dict | None) -> Claim:
+    """V2 = A + B N^-2 fitted through the rolled seeds, beside eq. 4.5's line and LAMMPS's fit."""
+    paper_a = float(energetics.paper_terminal_velocity_squared(math.inf))
+    paper_b = float(energetics.paper_terminal_velocity_squared(1.0)) - paper_a
+    def text(fit):
+        crossing = fit["zero_crossing_n"]
+        return (f"A = {fit['intercept']:.2e} +- {fit['intercept_error']:.1e}, B = {fit['slope']:.3f} +- "
+                f"{fit['slope_error']:.3f}, V2 = 0 at N = {'-' if crossing is None else f'{crossing:.1f}'}"
+                + (f", chi2/dof {fit['chi2_per_dof']:.1f}" if fit["weighted"] else ", unweighted")
+                + f" (N = {fit['ns']})")
+    verdict = f"A / paper = {line['intercept'] / paper_a:.2f}, B / paper = {line['slope'] / paper_b:.2f}"
+    if lammps_line is not None:
+        verdict += f"; LAMMPS: {text(lammps_line)}"
+    return Claim("cylinder", "V2 linear in N^-2 (eq. 4.5: V2 = A + B N^-2)",
+                 f"A = {paper_a:.4f}, B = {paper_b:.3f}, V2 = 0 at N = {math.sqrt(-paper_b / paper_a):.2f}",
+                 text(line), "-", verdict, "docs/cylinder.md")
 
 
 def _draw_tube(fig, trajectory) -> None:

@@ -239,3 +239,35 @@ def test_path_follows_a_cylinder_that_turns():
     step = 0.1 * np.pi / 2 / (frames - 1)
     assert path[150] - path[50] == pytest.approx(100 * step, rel=1e-4)
     assert analysis.axis_positions(positions, np.full(frames, 3), 8, rolling=[1.0, 0, 0])[-1] == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("errors", [None, [1e-4, 2e-4, 1e-4, 3e-4, 1e-4]])
+def test_v2_line_recovers_an_exact_line_and_its_zero_crossing(errors):
+    from omm_magnets.analysis.cylinder import v2_line
+    ns = [8, 10, 12, 14, 16]
+    a, b = 0.003, -0.2                       # V2 = a + b N^-2 vanishes at N0 = sqrt(-b/a) = 8.165
+    fit = v2_line(ns, [a + b / n**2 for n in ns], errors)
+    assert fit["intercept"] == pytest.approx(a, rel=1e-10)     # exact data: round-off of a 5-point solve only
+    assert fit["slope"] == pytest.approx(b, rel=1e-10)
+    assert fit["zero_crossing_n"] == pytest.approx(math.sqrt(-b / a), rel=1e-10)
+    assert fit["chi2_per_dof"] < 1e-20
+    assert fit["weighted"] is (errors is not None)
+
+
+def test_v2_line_needs_three_points_and_a_positive_intercept_for_a_threshold():
+    from omm_magnets.analysis.cylinder import v2_line
+    assert v2_line([10, 12], [1e-3, 2e-3]) is None
+    falling = v2_line([8, 10, 12], [-1e-3 + 0.01 / n**2 for n in (8, 10, 12)])   # A < 0: no N with V2 = 0 above
+    assert falling["zero_crossing_n"] is None
+    # a point off the line: the weighted chi^2 is its squared residual over its error, spread over 1 dof
+    fit = v2_line([8, 10, 12], [0.0, 1e-3, 1.5e-3], [1e-4, 1e-4, 1e-4])
+    residual = (np.array([0.0, 1e-3, 1.5e-3]) - (fit["intercept"] + fit["slope"] * np.array([8, 10, 12]) ** -2.0))
+    assert fit["chi2_per_dof"] == pytest.approx(np.sum((residual / 1e-4) ** 2), rel=1e-12)
+
+
+def test_v2_line_gives_a_missing_error_the_largest_known_one():
+    from omm_magnets.analysis.cylinder import v2_line
+    ns, v2 = [8, 10, 12, 14], [1e-4, 8e-4, 1.3e-3, 1.9e-3]
+    filled = v2_line(ns, v2, [None, 1e-4, 2e-4, 1e-4])
+    explicit = v2_line(ns, v2, [2e-4, 1e-4, 2e-4, 1e-4])
+    assert filled == explicit
