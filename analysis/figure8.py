@@ -145,8 +145,9 @@ def figure(records, path, lines=()) -> None:
         style = markers.setdefault(key, "osD^v<>p"[len(markers) % 8])
         rolled = record["rolled"] and record["v2_scaled"] is not None
         model = record.get("contact_model", "full")
-        model = (model if model in ("LAMMPS", "omm-magnets") else f"{model} contact model") if record["dissipation"] \
-            else "no dissipation"
+        model = {"full": "omm-magnets, Hertz-Mindlin"}.get(model, model if model in ("LAMMPS", "omm-magnets")
+                                                              else f"{model} contact model") \
+            if record["dissipation"] else "no dissipation"
         name = (f"a = {record['radius'] * 1e3:g} mm, {model}, P = {turns}N, "
                 f"E = {record['youngs_modulus']:.2g} Pa" + (", no gravity" if record.get("gravity") == 0 else ""))
         ax.errorbar(record["n"] ** -2.0, record["v2_scaled"] if rolled else 0.0,

@@ -450,7 +450,7 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
                   "steady roll (filled: rolled; open, at 0: did not roll)"
                   + ("" if quick else "; a = 3 mm, E = 1e9 Pa, e = 0.5, mu = 0.3, P = 3N, M = 80, the scene's dt. "
                      "Black: LAMMPS granular + dipoles on the same scene (benchmarks/lammps_cylinder.py, dt = 1e-5 s, "
-                     "mean and spread of 3 perturbed starts), where that file is at hand.") + ".",
+                     "mean and spread of 3 perturbed starts), where that file is at hand") + ".",
         exact="eq. 4.5 with the exact energetics (green), and halved by the inelastic capture of each sphere "
               "(green dashed).",
         paper_drew="measured v_inf^2 mu0 rho / B^2 against N^-2 for several sphere sizes, with eq. 4.5 (dashed) "
