@@ -211,7 +211,9 @@ def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=Non
         work("--duration/--dt", n_steps, scene.n_spheres, dt, run_options is not None and run_options.force)
     interval = report_interval or max(1, int(round(1.0 / (DEFAULTS["frames_per_second"] * dt))))
     out = prepare_output_directory(out, overwrite, run_options)
-    start = relaxed_start(scene, options, dt)
+    # A resumed run takes its state from the checkpoint: relaxing the start again would be thrown away.
+    resuming = run_options is not None and run_options.covers(out / "trajectory.h5")
+    start = scene.assembly() if resuming else relaxed_start(scene, options, dt)
     simulation = create_simulation(scene.build(options, metadata={"relaxation_s": scene.relaxation_time()},
                                                assembly=start), dt=dt)
     rule = StopRule(scene, stall_time)

@@ -703,3 +703,30 @@ def test_analyze_of_a_read_only_run_says_so(tmp_path, monkeypatch):
     assert status == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert err.startswith("omm-magnets analyze: error: DIR: cannot write") and "Permission denied" in err
     assert tree(tmp_path) == before and printed == ""
+
+
+def test_cylinder_resume_takes_its_state_from_the_checkpoint_without_relaxing_again(tmp_path, monkeypatch):
+    """The relaxation of the start belongs to the run's beginning; a resumed run's state is the checkpoint's, so
+    relaxing again would be work thrown away. The resumed run must neither relax nor change the frames."""
+    from omm_magnets.checkpoint import RunOptions
+    from omm_magnets.errors import InputError
+    from omm_magnets.runs import cylinder as runs
+    from omm_magnets.systems.cylinder import CylinderScene
+    scene = CylinderScene(8, straight=6)
+    whole, parted = tmp_path / "whole", tmp_path / "parted"
+    runs.run_cylinder(scene, whole, duration=0.04, progress=False)
+    runs.run_cylinder(scene, parted, duration=0.02, progress=False)      # the first half, then "resumed"
+    checkpoint = parted / "trajectory.checkpoint"
+    assert checkpoint.exists()
+
+    def relaxed_again(*args, **kwargs):
+        raise AssertionError("a resumed run relaxed its start again")
+
+    monkeypatch.setattr(runs, "relaxed_start", relaxed_again)
+    with pytest.raises(InputError, match="other parameters|started for"):     # a 20 ms run is not a 40 ms run
+        runs.run_cylinder(scene, parted, duration=0.04, progress=False, run_options=RunOptions(resume=parted))
+    runs.run_cylinder(scene, parted, duration=0.02, progress=False, run_options=RunOptions(resume=parted))
+    a, b = frames(parted / "trajectory.h5"), frames(whole / "trajectory.h5")
+    n = len(a["time"])
+    assert n > 1 and np.array_equal(a["time"], b["time"][:n])
+    assert np.array_equal(a["coordinates"], b["coordinates"][:n])
