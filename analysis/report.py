@@ -226,7 +226,7 @@ def write_markdown(sections, env: dict, out: Path, links: dict) -> Path:
                 lines += [f"| {_md(c.claim)} | {_md(c.paper)} | {_md(c.simulated)} | {_md(c.exact)} | "
                           f"{_md(c.verdict)} |" for c in figure.claims]
                 lines.append("")
-            extras = [f"data: " + ", ".join(f"[{Path(d).name}]({d})" for d in figure.data)] if figure.data else []
+            extras = ["data: " + ", ".join(f"[{Path(d).name}]({d})" for d in figure.data)] if figure.data else []
             if links.get(figure.page):
                 extras.append(f"why the numbers differ: [{figure.page}]({links[figure.page]})")
             lines += [f"- {e}" for e in extras] + [""]

@@ -41,7 +41,6 @@ from .theory import energetics
 from .theory.buckling import critical_g
 from .theory.constants import (EXPERIMENT_CYLINDER_THRESHOLD_N, OMEGA_N2_CONTINUUM, PAPER_ALPHA,
                                PAPER_CYLINDER_THRESHOLD_N, PAPER_PREFACTOR)
-from .theory.ring_modes import ring_normal_modes
 
 __all__ = ["Claim", "Section", "ReportFigure", "SECTIONS", "reproduce", "write_report"]
 
@@ -104,7 +103,6 @@ def _rel(out: Path, path: Path) -> str:
 # ------------------------------------------------------------------------------------------------ section 1
 def confinement_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
     from .analysis.figure1 import plot_shapes
-    from .systems.confinement import PAPER_COMPRESSIONS
 
     section = Section("confinement", "Section 1. The confined chain against the elastica (figure 1)")
     fixed = {"compression": "0.19"} if quick else {}

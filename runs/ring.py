@@ -199,7 +199,7 @@ def main(args) -> int:
                        progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,
                        pictures=not args.no_pictures, integrator=args.integrator, threads=args.threads,
                        run_options=run_options_of(args))
-    r, t, timing = summary["results"], summary["theory"], summary["timing"]
+    r, timing = summary["results"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "
           f"omega = {r['omega_rad_s']:.6g} +- {r['omega_error_rad_s']:.2g} rad/s ({r['frequency_hz']:.5g} Hz)")

@@ -20,7 +20,7 @@ import pytest
 from omm_magnets import granular, units
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import EngineOptions, build_system, create_simulation
-from omm_magnets.terms import Clamp, ForceTerm, HertzContact, Table
+from omm_magnets.terms import ForceTerm, HertzContact, Table
 
 A = 3e-3
 B = 1.195

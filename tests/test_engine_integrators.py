@@ -75,7 +75,7 @@ def test_every_3d_term_with_dissipation_moves_alike_on_both_integrators():
     assembly, terms = falling_cluster()
     result = trajectories(assembly, terms, 2e-6, 1000)
     assert_same_motion(result, assembly)
-    native, custom = result["native"][0], result["custom"][0]
+    native = result["native"][0]
     np.testing.assert_array_equal(native.positions[5], assembly.positions[5])        # the clamp holds
     assert result["native"][1]["total"] < 0.999 * result["custom"][1]["total"] + 1   # sanity: finite energies
 

@@ -19,7 +19,7 @@ from omm_magnets import dipolar, forces
 from omm_magnets.engine import EngineOptions, SphereAssembly, build_system, create_simulation
 from omm_magnets.terms import Dipoles, HertzContact
 from omm_magnets.errors import InputError
-from omm_magnets.native import build, native_available, native_contact_force, native_dipole_force
+from omm_magnets.native import build, native_contact_force, native_dipole_force
 from omm_magnets.systems.geometry import ring_of_spheres
 
 ROUND_OFF = 1e-12   # two orderings of the same double-precision sum over <= 1e4 pairs

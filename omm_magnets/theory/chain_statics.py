@@ -27,10 +27,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from omm_magnets.errors import InputError, require
+from omm_magnets.errors import InputError
 from omm_magnets.theory.buckling import column_derivatives
 from omm_magnets.theory.constants import K_EFF_NATURAL
-from omm_magnets.theory.energetics import ftilde
 from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL
 
 #: Default out-of-line tilt of the start (rad): it shortens the chain by dL/2aN = 1e-4, far below any target.

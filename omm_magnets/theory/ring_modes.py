@@ -54,7 +54,7 @@ import scipy.linalg
 from scipy.optimize import brentq
 
 from omm_magnets.errors import require
-from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL, SphereUnits, hertz_stiffness, natural_contact_stiffness
+from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL, hertz_stiffness, natural_contact_stiffness
 from omm_magnets.theory.constants import K_EFF_NATURAL, OMEGA_N2_CONTINUUM, ZETA3
 
 #: Sphere mass ``(4/3) pi a^3 rho`` in natural units (mass unit ``rho a^3``).
