@@ -35,7 +35,8 @@ from omm_magnets.errors import require
 from omm_magnets.systems.helix import ContactHelix, contact_helix, finite_helix
 from omm_magnets.systems.lattice import AREA_PER_SPHERE, ROW_SPACING, lattice_disc
 from omm_magnets.units import DIPOLE_PREFACTOR_NATURAL
-from omm_magnets.theory.constants import ZETA3, K_EFF_NATURAL, PAPER_ALPHA, INFINITE_CHAIN_ENERGY_PER_SPHERE  # noqa: F401 (K_EFF_NATURAL: re-exported)
+# K_EFF_NATURAL is not used here: it is re-exported (energetics.K_EFF_NATURAL) for the report's figure 4.
+from omm_magnets.theory.constants import ZETA3, K_EFF_NATURAL, PAPER_ALPHA, INFINITE_CHAIN_ENERGY_PER_SPHERE  # noqa: F401
 
 #: ``k = mu0 |m|^2 / 4 pi`` in units of ``E0 a^3``.
 K_DIPOLE = DIPOLE_PREFACTOR_NATURAL
