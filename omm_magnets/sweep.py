@@ -21,6 +21,7 @@ import itertools
 import json
 import logging
 import math
+import os
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from tqdm import tqdm
 
 from . import __version__
 from .errors import InputError
+from .native.platforms import THREADS_VARIABLE, available_cores
 from .runs import scene_modules, scene_parser
 from .simulation import writable_directory, write_json
 
@@ -308,8 +310,11 @@ def _client(scheduler, workers):
             raise InputError(f"--scheduler: cannot reach a Dask scheduler at {scheduler} within "
                              f"{SCHEDULER_TIMEOUT} s ({first}); start one (dask scheduler) or give its address as "
                              f"tcp://HOST:PORT") from None
+    # Each worker process gets its share of the cores for the native kernels' threads (all of them each would
+    # put workers x cores busy threads on the cores); a count the user set is kept.
+    share = os.environ.get(THREADS_VARIABLE) or str(max(1, available_cores() // workers))
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.ERROR, env={THREADS_VARIABLE: share})
     return Client(cluster)
 
 

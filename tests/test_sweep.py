@@ -154,3 +154,26 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
                 process.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 process.kill()
+
+
+def test_local_workers_share_the_cores_for_the_kernels_threads(tmp_path, monkeypatch):
+    # Two local workers on C cores: each point's kernels get C // 2 threads (at least 1), recorded in the run's
+    # parameters, instead of every core each (2 C busy threads on C cores, the kernels' workers spinning).
+    pytest.importorskip("dask.distributed")
+    from omm_magnets.native.platforms import THREADS_VARIABLE, available_cores
+    monkeypatch.delenv(THREADS_VARIABLE, raising=False)
+    records = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "dask", workers=2, progress=False)
+    assert records[0]["status"] == "done"
+    assert records[0]["summary"]["parameters"]["threads"] == max(1, available_cores() // 2)
+    here = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "here", workers=0, progress=False)
+    assert here[0]["summary"]["parameters"]["threads"] == available_cores()     # in this process: every core
+
+
+def test_threads_variable_sets_the_default_and_is_validated(monkeypatch):
+    from omm_magnets.native.platforms import THREADS_VARIABLE, available_cores
+    monkeypatch.setenv(THREADS_VARIABLE, "3")
+    assert available_cores() == 3
+    for bad in ("0", "-1", "two", "1025"):
+        monkeypatch.setenv(THREADS_VARIABLE, bad)
+        with pytest.raises(InputError, match=THREADS_VARIABLE):
+            available_cores()

@@ -155,8 +155,15 @@ inline bool useAvx2() {
     return value;
 }
 
-/** Cores this process may run on (its CPU affinity; the machine's count if that cannot be read). */
+/** Cores this process may run on (its CPU affinity; the machine's count if that cannot be read), or
+ *  $OMM_MAGNETS_THREADS where it is set to an integer >= 1 (as platforms.available_cores on the Python side, which
+ *  validates it: a sweep's local workers get their share of the cores that way). */
 inline int availableCores() {
+    if (const char* value = std::getenv("OMM_MAGNETS_THREADS")) {
+        const int count = std::atoi(value);
+        if (count >= 1)
+            return count;
+    }
     cpu_set_t set;
     if (sched_getaffinity(0, sizeof(set), &set) == 0 && CPU_COUNT(&set) > 0)
         return CPU_COUNT(&set);

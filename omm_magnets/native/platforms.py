@@ -21,15 +21,25 @@ from dataclasses import dataclass
 
 from omm_magnets.errors import require
 
-__all__ = ["PlatformChoice", "choose_platform", "platform_choice", "fastest_platform", "available_cores", "MAX_THREADS"]
+__all__ = ["PlatformChoice", "choose_platform", "platform_choice", "fastest_platform", "available_cores", "MAX_THREADS",
+           "THREADS_VARIABLE"]
 
 #: The largest thread count the options accept (a sanity bound: far beyond any core count here).
 MAX_THREADS = 1024
+#: Environment variable that sets the default thread count (see :func:`available_cores`).
+THREADS_VARIABLE = "OMM_MAGNETS_THREADS"
 
 
 def available_cores() -> int:
     """Cores this process may run on (its CPU affinity where the OS reports it, else ``os.cpu_count()``): what the
-    native kernels use when no thread count is given."""
+    native kernels use when no thread count is given. ``$OMM_MAGNETS_THREADS`` (an integer >= 1), where set,
+    replaces that count: a sweep's local Dask workers are given their share of the cores this way, so that W
+    workers of T threads each do not put W x T busy threads on T cores (the kernels' workers spin between jobs)."""
+    value = os.environ.get(THREADS_VARIABLE, "").strip()
+    if value:
+        require(value.isdigit() and 1 <= int(value) <= MAX_THREADS, THREADS_VARIABLE,
+                f"an integer in [1, {MAX_THREADS}] (threads of each native kernel), or unset (every core)", value)
+        return int(value)
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):            # pragma: no cover - not Linux
