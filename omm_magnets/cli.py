@@ -149,10 +149,10 @@ def _log_internal_error(command: str) -> Path:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     resume, cwd = None, None
     try:
+        parser = build_parser()                  # reads the environment ($OMM_MAGNETS_THREADS, for the help text)
         argv = expand_config(argv)
         if any(a == "--resume" or a.startswith("--resume=") for a in argv):
             argv, resume, cwd = resume_command(argv)

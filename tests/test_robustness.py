@@ -730,3 +730,11 @@ def test_cylinder_resume_takes_its_state_from_the_checkpoint_without_relaxing_ag
     n = len(a["time"])
     assert n > 1 and np.array_equal(a["time"], b["time"][:n])
     assert np.array_equal(a["coordinates"], b["coordinates"][:n])
+
+
+@pytest.mark.parametrize("value", ["two", "0", "-3", "1025"])
+def test_bad_threads_variable_exit_2_one_line_nothing_written(inputs, monkeypatch, value):
+    """``$OMM_MAGNETS_THREADS`` is read while the command line is being built (the --threads help names the
+    default): a bad value is bad input like any flag's, not an internal error."""
+    monkeypatch.setenv("OMM_MAGNETS_THREADS", value)
+    check_refused(*run_case(inputs, ["run", "ring", "--out", "threads_env"]), "OMM_MAGNETS_THREADS")
