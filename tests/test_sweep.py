@@ -138,7 +138,12 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
         thread.join(timeout=600)
         assert not thread.is_alive()
         records = result["records"]
-        assert [r["status"] for r in records] == ["done"] * 4
+        # A point that the killed worker had finished (its summary written) but whose result the scheduler had
+        # not yet collected is rerun on the other worker, which finds the summary and skips it: whether that
+        # happens depends on how fast the point ran before the kill, so both are right. What must hold: every
+        # point ends with a whole summary, none failed, none half-written.
+        assert all(r["status"] in ("done", "skipped") for r in records), [r["status"] for r in records]
+        assert sum(r["status"] == "done" for r in records) >= 1
         for record in records:
             summary = json.loads((out / "points" / record["key"] / "summary.json").read_text())   # whole JSON
             assert summary["results"]["Omega_N2"] == record["summary"]["results"]["Omega_N2"]
