@@ -18,7 +18,8 @@ the pair rows split over the kernel's own threads (``threads``, default every co
 over the pairs that are not both clamped, with the global parameters ``k_hertz`` and ``d0`` of the custom force.
 It finds the overlapping pairs with a cell list rebuilt at every evaluation (cells at least ``d0`` wide, so no
 overlapping pair is missed and no cutoff is added), all pairs below 200 spheres (a vector distance filter: cheaper
-than binning up to about 200-300 spheres, measured in docs/native_integrator.md), split over its threads above 300.
+than binning up to about 200-300 spheres, measured in docs/native_integrator.md), split over its threads above
+20,000 (``THREADS_ABOVE``: below that a second thread was measured not to gain).
 
 The plugin has no SWIG wrapper. The library is compiled on first use (see :mod:`omm_magnets.native.build`),
 loaded with ``openmm.Platform.loadPluginLibrary`` (which runs its ``registerKernelFactories``; its serialization
