@@ -382,16 +382,18 @@ def v2_scaled(v_inf, remanence, density):
     return float(v_inf) ** 2 * 4e-7 * math.pi * density / remanence**2
 
 
-def v2_line(ns, v2, errors=None) -> dict | None:
+def v2_line(ns, v2, errors=None, scale_errors=False) -> dict | None:
     r"""Least-squares line through the terminal speeds against ``N^-2``, the form of the paper's eq. 4.5:
 
     .. math:: V_2(N) = A + B N^{-2}, \qquad N_0 = \sqrt{-B / A} \quad (V_2(N_0) = 0: \text{the threshold}).
 
     ``ns`` seeds' spheres per turn, ``v2`` their ``v_inf^2 mu0 rho / B^2`` (dimensionless), ``errors`` their
     uncertainties (weights ``1/error^2``; a missing or non-positive one takes the largest of the others, the
-    cautious choice; unweighted where none is given). Returns the intercept
-    ``A``, slope ``B``, their standard errors, the zero crossing ``N_0`` (None unless ``A > 0 > B``) and the
-    reduced chi^2 of the weighted fit; None below three points (a line through two says nothing of linearity).
+    cautious choice; unweighted where none is given). The standard errors of ``A`` and ``B`` take the given errors
+    as true; ``scale_errors`` scales them by the scatter about the line instead (``sqrt(chi^2/dof)``, from four
+    points), as does an unweighted fit, which has no errors to take. Returns the intercept ``A``, slope ``B``,
+    their standard errors, the zero crossing ``N_0`` (None unless ``A > 0 > B``) and the reduced chi^2 of the
+    weighted fit; None below three points (a line through two says nothing of linearity).
     """
     x = np.asarray(ns, float) ** -2.0
     y = np.asarray(v2, float)
@@ -403,8 +405,9 @@ def v2_line(ns, v2, errors=None) -> dict | None:
         sigma = np.where(known, sigma, np.max(sigma[known])) if known.any() else None
     weighted = sigma is not None
     w = 1.0 / sigma if weighted else np.ones_like(x)
-    (slope, intercept), cov = np.polyfit(x, y, 1, w=w, cov="unscaled" if weighted else True) if len(x) > 3 else \
-        np.polyfit(x, y, 1, w=w, cov="unscaled")
+    # from four points: with three, the one degree of freedom says little of the scatter
+    scaled = len(x) > 3 and (scale_errors or not weighted)
+    (slope, intercept), cov = np.polyfit(x, y, 1, w=w, cov=True if scaled else "unscaled")
     residual = (y - (intercept + slope * x)) * w
     return {"ns": [int(n) for n in ns], "intercept": float(intercept), "slope": float(slope),
             "intercept_error": float(math.sqrt(cov[1, 1])), "slope_error": float(math.sqrt(cov[0, 0])),

@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from omm_magnets.analysis.cylinder import v2_line
 from omm_magnets.systems.cylinder import exact_v2_scaled, paper_v2_scaled
 
 #: The issue's parameter set: every sweep's fixed options unless it overrides them.
@@ -155,16 +155,10 @@ def line_in_n2(records) -> dict | None:
     n, v2, error = (np.array(c, float) for c in zip(*points))
     floor = scatter_floor()
     error = np.maximum(np.nan_to_num(error, nan=0.0), floor * np.abs(v2))
-    x = n**-2.0
-    design = np.stack([np.ones_like(x), x], axis=1) / error[:, None]
-    coefficients, *_ = np.linalg.lstsq(design, v2 / error, rcond=None)
-    covariance = np.linalg.inv(design.T @ design)
-    residual = (v2 - (coefficients[0] + coefficients[1] * x)) / error
-    chi2 = float(np.sum(residual**2))
-    a, b = (float(c) for c in coefficients)
-    return {"n": n.astype(int).tolist(), "intercept": a, "intercept_error": float(math.sqrt(covariance[0, 0])),
-            "slope": b, "slope_error": float(math.sqrt(covariance[1, 1])), "chi2": chi2, "dof": len(n) - 2,
-            "error_floor_relative": floor, "zero_crossing_n": float(math.sqrt(-b / a)) if a > 0 and b < 0 else None,
+    fit = v2_line(n, v2, error)
+    return {"n": fit["ns"], "intercept": fit["intercept"], "intercept_error": fit["intercept_error"],
+            "slope": fit["slope"], "slope_error": fit["slope_error"], "chi2": fit["chi2_per_dof"] * (len(n) - 2),
+            "dof": len(n) - 2, "error_floor_relative": floor, "zero_crossing_n": fit["zero_crossing_n"],
             "paper_intercept": paper_v2_scaled(float("inf")), "paper_slope": float(
                 (paper_v2_scaled(10.0) - paper_v2_scaled(float("inf"))) * 100.0)}
 

@@ -411,24 +411,17 @@ def paper_line() -> dict:
 
 
 def v2_line(stats: dict, code: str, group: str | None = None) -> dict | None:
-    """Least-squares line ``V2 = A + B N^-2`` through the mean V2 of every N where at least one start rolled (weights 1/sd^2 where three starts give an sd, else unweighted), with the N -> infinity intercept ``A``,
-    the slope ``B``, their standard errors and the zero crossing ``N_0 = sqrt(-B/A)``; None below three points."""
+    """Least-squares line ``V2 = A + B N^-2`` through the mean V2 of every N where at least one start rolled
+    (:func:`omm_magnets.analysis.cylinder.v2_line`: weights 1/sd^2 where three starts give an sd; the standard
+    errors scaled by the scatter about the line), with the N -> infinity intercept ``A``, the slope ``B``, their
+    standard errors and the zero crossing ``N_0 = sqrt(-B/A)``; None below three points."""
     points = [v for k, v in stats.items() if v["code"] == code and v["v2_mean"] is not None
               and (group is None or k.split("/")[0] == group)]
-    if len(points) < 3:
+    fit = reduce.v2_line([p["n"] for p in points], [p["v2_mean"] for p in points],
+                         [p["v2_std"] or None for p in points], scale_errors=True)
+    if fit is None:
         return None
-    x = np.array([p["n"] ** -2.0 for p in points])
-    y = np.array([p["v2_mean"] for p in points])
-    sd = np.array([p["v2_std"] if p["v2_std"] else np.nan for p in points])
-    weights = 1.0 / np.where(np.isfinite(sd), sd, np.nanmax(sd) if np.any(np.isfinite(sd)) else 1.0) ** 2
-    (slope, intercept), cov = np.polyfit(x, y, 1, w=np.sqrt(weights), cov="unscaled" if len(x) < 4 else True)
-    residual = y - (intercept + slope * x)
-    return {"ns": [p["n"] for p in points], "intercept": float(intercept), "slope": float(slope),
-            "intercept_error": float(math.sqrt(cov[1, 1])), "slope_error": float(math.sqrt(cov[0, 0])),
-            "zero_crossing_n": float(math.sqrt(-slope / intercept)) if intercept > 0 and slope < 0 else None,
-            "chi2_per_dof": float(np.sum(residual**2 * weights) / max(len(x) - 2, 1)),
-            "paper_eq45": paper_line(),
-            "fit": "weighted least squares in N^-2, weights 1/sd^2 of the starts"}
+    return {**fit, "paper_eq45": paper_line(), "fit": "weighted least squares in N^-2, weights 1/sd^2 of the starts"}
 
 
 def markdown_table(stats, ns) -> str:

@@ -271,3 +271,15 @@ def test_v2_line_gives_a_missing_error_the_largest_known_one():
     filled = v2_line(ns, v2, [None, 1e-4, 2e-4, 1e-4])
     explicit = v2_line(ns, v2, [2e-4, 1e-4, 2e-4, 1e-4])
     assert filled == explicit
+
+
+def test_v2_line_scaled_errors_are_the_unscaled_ones_times_the_scatter():
+    # scale_errors: the standard errors from the scatter about the line, sqrt(chi^2/dof) times those the given
+    # errors imply (numpy's cov=True), so the two fits agree on the line and differ only by that factor.
+    from omm_magnets.analysis.cylinder import v2_line
+    ns, v2, errors = [8, 10, 12, 14, 16], [1e-4, 9e-4, 1.2e-3, 1.9e-3, 2.2e-3], [1e-4, 1e-4, 2e-4, 1e-4, 1e-4]
+    given, scaled = v2_line(ns, v2, errors), v2_line(ns, v2, errors, scale_errors=True)
+    assert (scaled["intercept"], scaled["slope"]) == (given["intercept"], given["slope"])
+    factor = math.sqrt(given["chi2_per_dof"])
+    assert scaled["intercept_error"] == pytest.approx(factor * given["intercept_error"], rel=1e-10)
+    assert scaled["slope_error"] == pytest.approx(factor * given["slope_error"], rel=1e-10)
