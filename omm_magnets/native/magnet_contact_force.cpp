@@ -39,6 +39,10 @@ namespace MagnetPlugin {
 using OpenMM::ContextImpl;
 using OpenMM::Vec3;
 
+/** Spheres above which the search is split over the threads, unless the Force says otherwise (Python's
+ *  THREADS_ABOVE, which writes it: measured, a second thread did not gain below; docs/native_integrator.md). */
+constexpr int DEFAULT_THREADS_ABOVE = 20000;
+
 /** The Force: n spheres, k (N/mm^1.5), d0 (mm), the clamped spheres, the parameter names and search settings. */
 class MagnetHertzContactForce : public OpenMM::Force {
 public:
@@ -62,7 +66,7 @@ public:
     const std::string& getStiffnessParameter() const { return stiffnessParameter; }
     const std::string& getDistanceParameter() const { return distanceParameter; }
     int allPairsBelow = 200;    // fewer spheres than this: test all pairs (cheaper than binning)
-    int threadsAbove = 20000;   // more spheres than this: split the search over the threads (Python's THREADS_ABOVE)
+    int threadsAbove = DEFAULT_THREADS_ABOVE;   // more spheres than this: split the search over the threads
     int getThreads() const { return threads; }
     void setThreads(int value) {
         if (value < 0)
@@ -304,7 +308,7 @@ private:
         }
     }
 
-    int n = 0, allPairsBelow = 200, threadsAbove = 20000;
+    int n = 0, allPairsBelow = 200, threadsAbove = DEFAULT_THREADS_ABOVE;
     KernelThreads threads;
     std::string stiffnessParameter, distanceParameter;
     std::vector<char> clamped;
@@ -338,7 +342,7 @@ public:
             node.getDoubleProperty("contactDistance"), clamped, node.getStringProperty("stiffnessParameter", "k_hertz"),
             node.getStringProperty("distanceParameter", "d0"));
         force->allPairsBelow = node.getIntProperty("allPairsBelow", 32);
-        force->threadsAbove = node.getIntProperty("threadsAbove", 20000);
+        force->threadsAbove = node.getIntProperty("threadsAbove", DEFAULT_THREADS_ABOVE);
         return deserializedForce(force, node, "MagnetHertzContactForce");
     }
 };

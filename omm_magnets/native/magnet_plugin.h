@@ -176,7 +176,7 @@ inline int availableCores() {
  *
  *  Why not OpenMM's ThreadPool: its workers sleep on a condition variable between jobs, and waking a sleeping
  *  thread cost 60-80 us per job on this project's virtual machines (a ring of 100 spheres ran 3x slower on two
- *  threads than on one). Here a worker that has just finished spins (`pause`) for up to SPIN_US on the job
+ *  threads than on one). Here a worker that has just finished spins (see relax()) for up to SPIN_US on the job
  *  counter before it sleeps: a run's kernels follow each other microseconds apart, so the next job finds it awake,
  *  and a process that stops stepping (reporting, Python) has its workers asleep within SPIN_US. One team per count
  *  (not one per kernel) keeps the spinning threads at count - 1 whatever the kernels. Jobs from two threads of the
