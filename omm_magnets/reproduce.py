@@ -485,9 +485,8 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         page="docs/cylinder.md", quick_note=quick_note)
     rolled_points = [(n, res["v2_scaled"], res.get("v2_scaled_error")) for n, res in points
                      if res.get("rolled") and res.get("v2_scaled") is not None]
-    line = v2_line(*zip(*rolled_points)) if len(rolled_points) >= 3 else None
-    lammps_line = v2_line(*zip(*[(r["n"], r["v2_scaled"], r["v2_scaled_error"]) for r in lammps if r["rolled"]])) \
-        if sum(r["rolled"] for r in lammps) >= 3 else None
+    line = _line_through(rolled_points)
+    lammps_line = _line_through([(r["n"], r["v2_scaled"], r["v2_scaled_error"]) for r in lammps if r["rolled"]])
     if line is not None:
         fig8.claims.append(_v2_line_claim(line, lammps_line))
     if finished:
@@ -532,6 +531,11 @@ def lammps_cylinder_records(path: Path = LAMMPS_CYLINDER_JSON) -> list:
         return []
     from .analysis.figure8 import records_of_benchmark
     return [r for r in records_of_benchmark(path, sets=["P3N"]) if r["contact_model"] == "LAMMPS"]
+
+
+def _line_through(points) -> dict | None:
+    """:func:`~omm_magnets.analysis.cylinder.v2_line` through ``(N, V2, error)`` points (None below three)."""
+    return v2_line([p[0] for p in points], [p[1] for p in points], [p[2] for p in points])
 
 
 def _v2_line_claim(line: dict, lammps_line: dict | None) -> Claim:
