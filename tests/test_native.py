@@ -295,7 +295,8 @@ def assert_contact_same_as_custom(positions, n, diameter, stiffness, clamped=(),
 @pytest.mark.parametrize("platform", ["CPU", "Reference"])
 @pytest.mark.parametrize("n,seed", [(10, 1), (60, 2), (150, 3)])
 def test_contact_random_overlaps_match_custom_force(plugin, platform, n, seed):
-    # n = 10 takes the all-pairs path (< 32 spheres), 60 and 150 the cell list.
+    # n = 10 and 60 build the pair list from all pairs (< 200 spheres), 150 too; the cell-built list is tested
+    # below (all_pairs_below=0).
     positions, clamped = overlapping_configuration(n, seed)
     total, both_clamped = overlapping_pairs(positions[:n], 2.0, clamped)
     assert total >= n // 4 and (n < 60 or both_clamped > 0)   # overlaps present, and the clamped exclusion matters
@@ -312,12 +313,92 @@ def test_contact_threaded_search_matches_custom_force(plugin, threads, all_pairs
                                   all_pairs_below=all_pairs_below)
 
 
-def test_contact_all_pairs_and_cell_list_agree(plugin):
-    positions, clamped = overlapping_configuration(80, seed=5)
-    e_cells, f_cells = evaluate(native_contact_force(80, 2.0, 1.0, clamped, all_pairs_below=0), positions)
-    e_all, f_all = evaluate(native_contact_force(80, 2.0, 1.0, clamped, all_pairs_below=10**9), positions)
-    assert e_cells == pytest.approx(e_all, rel=ROUND_OFF)
-    assert relative_error(f_cells, f_all) <= ROUND_OFF
+@pytest.mark.parametrize("n,seed", [(80, 5), (300, 7)])
+def test_contact_all_pairs_and_cell_list_agree_to_the_bit(plugin, n, seed):
+    # The Verlet list is kept in the order of the all-pairs loop however it was built, so the two builds must make
+    # the same sums, not merely close ones.
+    positions, clamped = overlapping_configuration(n, seed)
+    e_cells, f_cells = evaluate(native_contact_force(n, 2.0, 1.0, clamped, all_pairs_below=0), positions)
+    e_all, f_all = evaluate(native_contact_force(n, 2.0, 1.0, clamped, all_pairs_below=10**9), positions)
+    assert e_cells > 0 and e_cells == e_all
+    assert np.array_equal(f_cells, f_all)
+
+
+class ContactProbe:
+    """One context holding a native and a custom Hertz contact (force groups 1 and 2), so that the native
+    kernel's pair list lives from one setPositions to the next, as it does while a run steps."""
+
+    def __init__(self, n, diameter, stiffness, clamped, **search):
+        system = openmm.System()
+        for _ in range(2 * n):
+            system.addParticle(1.0)
+        for group, force in ((1, native_contact_force(n, diameter, stiffness, clamped, **search)),
+                             (2, forces.hertz_contact_force(n, diameter, stiffness, clamped))):
+            force.setForceGroup(group)
+            system.addForce(force)
+        self.context = openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("CPU"))
+        self.n = n
+
+    def assert_agree(self, positions):
+        self.context.setPositions(positions)
+        native, custom = (self.context.getState(getEnergy=True, getForces=True, groups={g}) for g in (1, 2))
+        e_native, e_custom = native.getPotentialEnergy()._value, custom.getPotentialEnergy()._value
+        f_native, f_custom = native.getForces(asNumpy=True)._value, custom.getForces(asNumpy=True)._value
+        assert abs(e_native - e_custom) <= ROUND_OFF * max(abs(e_custom), 1e-300)
+        scale = max(np.max(np.abs(f_custom)), 1e-300)
+        assert relative_error(f_native, f_custom, scale) <= ROUND_OFF
+        return e_custom
+
+
+def test_contact_pair_list_sees_two_spheres_closing_from_both_sides(plugin):
+    # Two spheres 1.15 d0 apart (outside the list's 1.1 d0) close in on each other by 0.03 d0 each per call. Each
+    # moves 0.09 d0 in all, under the skin (0.1 d0) but past half of it: the list must be rebuilt on the half skin
+    # (a rule that waited for a full skin would miss the contact at 0.97 d0).
+    d0 = 2.0
+    probe = ContactProbe(2, d0, 1.0, [])
+    positions = np.array([[0.0, 0.0, 0.0], [1.15 * d0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    energies = [probe.assert_agree(positions)]                      # the list is built here
+    for _ in range(3):
+        positions[0, 0] += 0.03 * d0
+        positions[1, 0] -= 0.03 * d0
+        energies.append(probe.assert_agree(positions))
+    assert energies[:3] == [0.0, 0.0, 0.0] and energies[3] > 0
+
+
+@pytest.mark.parametrize("all_pairs_below", [0, 10**9])
+def test_contact_pair_list_follows_spheres_that_move(plugin, all_pairs_below):
+    # The list holds the pairs closer than 1.1 d0 when built and is rebuilt once a sphere has moved 0.05 d0 from
+    # where it was then. Three ways a wrong staleness rule would miss a contact, each checked against the custom
+    # force (which tests every pair at every call): (1) many moves of 0.03 d0, each below the rebuild distance,
+    # that add up to 0.45 d0 and close a gap that started at 0.3 d0; (2) a sphere teleported from far away onto
+    # another; (3) d0 raised by 20 % through the context parameter.
+    n, d0 = 60, 2.0
+    positions, clamped = overlapping_configuration(n, seed=11, clamped_fraction=0.1)
+    centres = positions[:n]
+    free = [i for i in range(n) if i not in clamped]
+    mover = free[0]
+    gaps = np.linalg.norm(centres - centres[mover], axis=1)
+    gaps[mover] = np.inf
+    target = int(np.argmin(np.where(gaps > 1.3 * d0, gaps, np.inf)))
+    start = centres[target] + (centres[mover] - centres[target]) / gaps[target] * 1.3 * d0
+    positions[mover] = start
+    probe = ContactProbe(n, d0, 1.7, clamped, all_pairs_below=all_pairs_below)
+    probe.assert_agree(positions)
+    direction = (centres[target] - start) / np.linalg.norm(centres[target] - start)
+    for step in range(1, 16):                                       # (1) 15 x 0.03 d0 towards `target`
+        positions[mover] = start + step * 0.03 * d0 * direction
+        energy = probe.assert_agree(positions)
+    assert np.linalg.norm(positions[mover] - centres[target]) < 0.9 * d0 and energy > 0
+    far = free[1]
+    positions[far] = [1e4, 1e4, 1e4]
+    away = probe.assert_agree(positions)
+    positions[far] = centres[free[2]] + [0.5 * d0, 0.0, 0.0]       # (2) from far away onto another sphere
+    assert probe.assert_agree(positions) > away
+    probe.context.setParameter("d0", 1.2 * d0)                      # (3) a larger contact distance
+    wider = probe.assert_agree(positions)
+    probe.context.setParameter("d0", d0)
+    assert wider > probe.assert_agree(positions)
+    assert overlapping_pairs(positions[:n], 1.2 * d0)[0] > overlapping_pairs(positions[:n], d0)[0]   # new pairs in
 
 
 def test_contact_spread_out_spheres_use_wider_cells(plugin):

@@ -16,10 +16,11 @@ the pair rows split over the kernel's own threads (``threads``, default every co
 .. math:: U = \sum_{i<j} \tfrac{2}{5} k \max(0, d_0 - r_{ij})^{5/2}
 
 over the pairs that are not both clamped, with the global parameters ``k_hertz`` and ``d0`` of the custom force.
-It finds the overlapping pairs with a cell list rebuilt at every evaluation (cells at least ``d0`` wide, so no
-overlapping pair is missed and no cutoff is added), all pairs below 200 spheres (a vector distance filter: cheaper
-than binning up to about 200-300 spheres, measured in docs/native_integrator.md), split over its threads above
-20,000 (``THREADS_ABOVE``: below that a second thread was measured not to gain).
+It tests exactly the pairs of a Verlet list with a skin of 0.1 ``d0``, rebuilt only when a sphere has moved more
+than half the skin since the last build (or ``d0`` changed), so no overlapping pair is missed and no cutoff is
+added; the list is kept in the order of the all-pairs loop, so the sums are that loop's to the bit. It is built
+from all pairs below 200 spheres and from a cell list above, and its pairs are split over the kernel's threads
+above 20,000 spheres (``THREADS_ABOVE``: below that a second thread was measured not to gain).
 
 The plugin has no SWIG wrapper. The library is compiled on first use (see :mod:`omm_magnets.native.build`),
 loaded with ``openmm.Platform.loadPluginLibrary`` (which runs its ``registerKernelFactories``; its serialization
@@ -177,8 +178,9 @@ def native_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, *, all_
     offset : float
         Added to the contact distance, mm: ``d0 = diameter + offset`` is the default of the global parameter ``d0``.
     all_pairs_below, threads_above : int
-        Pair search: test all pairs below this many spheres; split the search over ``threads`` above that many
-        (results are exact either way; these only move the cost).
+        Pair search (a Verlet list rebuilt when a sphere has moved 5 % of ``d0``): build the list from all pairs
+        below this many spheres, from a cell list above; split the pairs over ``threads`` above ``threads_above``
+        spheres (results are exact either way; these only move the cost).
     threads : int, optional
         Threads of the kernel (>= 1; default None: every core), as for :func:`native_dipole_force`.
 

@@ -44,6 +44,7 @@
  * serialization proxy below); there is no SWIG wrapper.
  */
 #include "magnet_plugin.h"
+#include "neighbour_list.h"
 
 #include "openmm/Integrator.h"
 #include "openmm/KernelImpl.h"
@@ -192,24 +193,9 @@ public:
         : DissipativeTerm(1, numParticles), coefficient(s.number("coefficient")),
           contactDistance(s.number("contactDistance")) {}
     void kick(const KickInput& in) override {
-        const int n = in.n;
         const double d0Squared = contactDistance * contactDistance;
-        if (useAvx512()) {
-            sx.resize(n);
-            sy.resize(n);
-            sz.resize(n);
-            for (int i = 0; i < n; i++) {
-                sx[i] = in.pos[i][0];
-                sy[i] = in.pos[i][1];
-                sz[i] = in.pos[i][2];
-            }
-            for (int i = 0; i < n - 1; i++)
-                candidatesAvx512(in, i, d0Squared);
-        } else {
-            for (int i = 0; i < n - 1; i++)
-                for (int j = i + 1; j < n; j++)
-                    dampPair(in, i, j, d0Squared);
-        }
+        for (const auto& p : neighbours.update(in.pos, in.n, contactDistance))
+            dampPair(in, p.first, p.second, d0Squared);
     }
 private:
     inline void dampPair(const KickInput& in, int i, int j, double d0Squared) {
@@ -228,83 +214,8 @@ private:
         forces[0][i] += f;
         forces[0][j] -= f;
     }
-    /** Row i of the pair search with an AVX-512 distance filter (a wider threshold, so no contact is dropped):
-     *  the same pairs in the same order as the plain loop, so the same sums to the bit. */
-    __attribute__((target("avx512f")))
-    void candidatesAvx512(const KickInput& in, int i, double d0Squared) {
-        avx512ContactCandidates(sx.data(), sy.data(), sz.data(), in.n, i, d0Squared,
-                                [&](int j) { dampPair(in, i, j, d0Squared); });
-    }
     double coefficient, contactDistance;
-    std::vector<double> sx, sy, sz;
-};
-
-/** Pairs (i < j) of centres closer than `cutoff`, in increasing (i, j) order, from a cell list (cells at least
- *  `cutoff` wide, so no pair is missed; O(n) for a dilute or chain-like packing). */
-class PairSearch {
-public:
-    void find(const std::vector<Vec3>& pos, int n, double cutoff, std::vector<std::pair<int, int>>& pairs) {
-        pairs.clear();
-        if (n < 2)
-            return;
-        Vec3 lo = pos[0], hi = pos[0];
-        for (int i = 1; i < n; i++)
-            for (int d = 0; d < 3; d++) {
-                lo[d] = std::min(lo[d], pos[i][d]);
-                hi[d] = std::max(hi[d], pos[i][d]);
-            }
-        double width = cutoff;
-        long long cells = 0;
-        int dims[3];
-        for (;;) {
-            for (int d = 0; d < 3; d++)
-                dims[d] = (int) std::floor((hi[d] - lo[d]) / width) + 1;
-            cells = (long long) dims[0] * dims[1] * dims[2];
-            if (cells <= 8LL * n + 64)
-                break;
-            width *= 2.0;                          // spheres spread far apart: coarser cells, same pairs
-        }
-        cellOf.resize(n);
-        start.assign(cells + 1, 0);
-        for (int i = 0; i < n; i++) {
-            int c[3];
-            for (int d = 0; d < 3; d++)
-                c[d] = std::min(dims[d] - 1, (int) ((pos[i][d] - lo[d]) / width));
-            cellOf[i] = ((long long) c[2] * dims[1] + c[1]) * dims[0] + c[0];
-            start[cellOf[i] + 1]++;
-        }
-        for (long long c = 0; c < cells; c++)
-            start[c + 1] += start[c];
-        members.resize(n);
-        fill.assign(start.begin(), start.end() - 1);
-        for (int i = 0; i < n; i++)
-            members[fill[cellOf[i]]++] = i;             // ascending i within each cell
-        const double cut2 = cutoff * cutoff;
-        for (int i = 0; i < n; i++) {
-            const long long c = cellOf[i];
-            const int cx = (int) (c % dims[0]), cy = (int) ((c / dims[0]) % dims[1]), cz = (int) (c / ((long long) dims[0] * dims[1]));
-            candidates.clear();
-            for (int z = std::max(0, cz - 1); z <= std::min(dims[2] - 1, cz + 1); z++)
-                for (int y = std::max(0, cy - 1); y <= std::min(dims[1] - 1, cy + 1); y++)
-                    for (int x = std::max(0, cx - 1); x <= std::min(dims[0] - 1, cx + 1); x++) {
-                        const long long other = ((long long) z * dims[1] + y) * dims[0] + x;
-                        for (int k = start[other]; k < start[other + 1]; k++) {
-                            const int j = members[k];
-                            if (j <= i)
-                                continue;
-                            const Vec3 r = pos[j] - pos[i];
-                            if (r.dot(r) < cut2)
-                                candidates.push_back(j);
-                        }
-                    }
-            std::sort(candidates.begin(), candidates.end());
-            for (int j : candidates)
-                pairs.emplace_back(i, j);
-        }
-    }
-private:
-    std::vector<long long> cellOf;
-    std::vector<int> start, fill, members, candidates;
+    NeighbourList neighbours;
 };
 
 /** The standard DEM contact of LAMMPS's `pair granular hertz/material E e nu damping coeff_restitution tangential
@@ -339,12 +250,11 @@ public:
 
     void kick(const KickInput& in) override {
         const int n = in.n;
-        search.find(in.pos, n, 2.0 * radius, pairs);
         // sphere-sphere contacts: merge the new (sorted) pair list with the old one to carry each history over
         newPairs.clear();
         size_t old = 0;
         storedPair = 0.0;
-        for (const auto& p : pairs) {
+        for (const auto& p : neighbours.update(in.pos, n, 2.0 * radius)) {
             const int i = p.first, j = p.second;
             if (in.isClamped[i] && in.isClamped[j])
                 continue;
@@ -487,8 +397,7 @@ private:
 
     double radius, mass, normalPair, normalTable, shearPair, shearTable, damp, tangentialDamping, muPair, muTable;
     bool table;
-    PairSearch search;
-    std::vector<std::pair<int, int>> pairs;
+    NeighbourList neighbours;
     std::vector<Contact> pairContacts, newPairs, tableContacts, newTable;
     double storedPair = 0.0, storedTable = 0.0;
 };

@@ -334,31 +334,4 @@ private:
 
 }  // namespace MagnetPlugin
 
-/** Row i of an all-pairs contact search with an AVX-512 distance filter: `onHit(j)` for each j > i (of n centres,
- *  structure of arrays sx, sy, sz) closer to centre i than sqrt(d0Squared) widened by 1e-6 (so the exact test
- *  that onHit makes never misses a contact), in increasing j: the same pairs in the same order as the plain
- *  double loop, so the same sums to the bit. Shared by the contact force and the integrator's contact damping. */
-template <class OnHit>
-__attribute__((target("avx512f")))
-inline void avx512ContactCandidates(const double* sx, const double* sy, const double* sz, int n, int i,
-                                    double d0Squared, OnHit&& onHit) {
-    const __m512d xi = _mm512_set1_pd(sx[i]), yi = _mm512_set1_pd(sy[i]), zi = _mm512_set1_pd(sz[i]);
-    const __m512d limit = _mm512_set1_pd(d0Squared * (1.0 + 1e-6));
-    for (int j = i + 1; j < n; j += 8) {
-        const int rem = n - j;
-        const __mmask8 valid = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
-        const __m512d rx = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sx + j), xi);
-        const __m512d ry = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sy + j), yi);
-        const __m512d rz = _mm512_sub_pd(_mm512_maskz_loadu_pd(valid, sz + j), zi);
-        const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(rx, rx), _mm512_mul_pd(ry, ry)),
-                                         _mm512_mul_pd(rz, rz));
-        unsigned hits = _mm512_mask_cmp_pd_mask(valid, r2, limit, _CMP_LT_OQ);
-        while (hits) {
-            const int lane = __builtin_ctz(hits);
-            hits &= hits - 1;
-            onHit(j + lane);
-        }
-    }
-}
-
 #endif  // MAGNET_PLUGIN_H_
