@@ -365,6 +365,27 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths(plugin):
     assert w[0, 1] / units.OMM_TIME * RADIUS == pytest.approx(5 / 7 * v0, rel=1e-9)
 
 
+@pytest.mark.parametrize("angle_per_step", [1e-4, 0.01, 0.3])
+def test_free_sphere_turns_its_dipole_by_the_exact_rotation(plugin, angle_per_step):
+    # A lone sphere feels no torque, so its angular velocity stays put and after K steps its dipole is the exact
+    # rotation of the start by |omega| K dt about omega (Rodrigues, composed K times about one axis). The drift
+    # takes sin/cos from their Taylor series below 0.05 rad a step (1e-4, 0.01) and from libm above (0.3); both
+    # must be the rotation to round-off: ~1 ulp a step, so 300 steps stay well inside 1e-12.
+    dt, steps = 1e-5, 300
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    omega = axis * angle_per_step / dt
+    m0 = np.array([0.3, 0.4, np.sqrt(0.75)])
+    assembly = SphereAssembly([[0, 0, 0]], [m0], RADIUS, REMANENCE, angular_velocities=[omega])
+    context = native_context(Model(assembly, (Dipoles(),)), dt, "Reference")
+    context.getIntegrator().step(steps)
+    _, m, _, w = state_of(context, 1)
+    angle = angle_per_step * steps
+    exact = (m0 * np.cos(angle) + np.cross(axis, m0) * np.sin(angle)
+             + axis * axis.dot(m0) * (1 - np.cos(angle)))
+    assert np.max(np.abs(m[0] - exact)) < 1e-12
+    assert np.allclose(w[0] / units.OMM_TIME, omega, rtol=1e-15)    # no torque: the spin never changes
+
+
 def test_explicit_dissipation_api(plugin):
     # The low-level API with hand-made constants equals the integrator a term-built MagnetSystem makes itself:
     # friction mu = 0.4 on the table sqrt(2) k, damping c = alpha(e) sqrt(m k / 2), the clamp, the groups.

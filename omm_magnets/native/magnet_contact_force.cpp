@@ -124,8 +124,8 @@ public:
 
     void initialize(const OpenMM::System& system, const MagnetHertzContactForce& force) override {
         n = force.getNumSpheres();
-        stiffnessParameter = force.getStiffnessParameter();
-        distanceParameter = force.getDistanceParameter();
+        stiffnessParameter = ParameterReader(force.getStiffnessParameter());
+        distanceParameter = ParameterReader(force.getDistanceParameter());
         neighbours = NeighbourList(force.allPairsBelow);
         threadsAbove = force.threadsAbove;
         threads.setRequested(force.getThreads());
@@ -137,8 +137,8 @@ public:
     double execute(ContextImpl& context, bool includeForces, bool includeEnergy) override {
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
         const std::vector<Vec3>& pos = *data->positions;
-        const double k = context.getParameter(stiffnessParameter);
-        const double d0 = context.getParameter(distanceParameter);
+        const double k = stiffnessParameter(context);
+        const double d0 = distanceParameter(context);
         if (n < 2 || !(d0 > 0.0))
             return 0.0;       // no pair can overlap (r >= 0 >= d0)
         const std::vector<std::pair<int, int>>& candidates = neighbours.update(pos, n, d0);
@@ -168,7 +168,7 @@ public:
 private:
     int n = 0, threadsAbove = DEFAULT_THREADS_ABOVE;
     KernelThreads threads;
-    std::string stiffnessParameter, distanceParameter;
+    ParameterReader stiffnessParameter, distanceParameter;
     std::vector<char> clamped;
     std::vector<ContactSums> sums;
     NeighbourList neighbours;

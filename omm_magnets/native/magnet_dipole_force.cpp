@@ -277,7 +277,7 @@ public:
         : ForceKernel<MagnetDipoleForce>(name, platform), numSpheres(0) {}
     void initialize(const OpenMM::System& system, const MagnetDipoleForce& force) override {
         numSpheres = force.getNumSpheres();
-        parameterName = force.getParameterName();
+        prefactor = ParameterReader(force.getParameterName());
         threads.setRequested(force.getThreads());
         arrays.reset(numSpheres);
     }
@@ -285,7 +285,7 @@ public:
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
         const std::vector<Vec3>& pos = *data->positions;
         std::vector<Vec3>& forces = *data->forces;
-        const double k = context.getParameter(parameterName);
+        const double k = prefactor(context);
         const int n = numSpheres;
         const long long pairs = (long long) n * (n - 1) / 2;
         // Below THREAD_PAIRS pairs one thread is faster (handing the arrays and force buffers from core to core
@@ -329,7 +329,7 @@ public:
     static constexpr long long THREAD_PAIRS = 10000;
 private:
     int numSpheres;
-    std::string parameterName;
+    ParameterReader prefactor;
     KernelThreads threads;
     DipoleArrays arrays;
     std::vector<DipoleArrays> threadCentre, threadDipole;   // per thread: forces on centres (x,y,z) and on dipoles

@@ -526,19 +526,26 @@ private:
     bool hasKernel = false;
 };
 
-/** Rotate m about omega by the angle |omega| h (the CustomIntegrator's expression, same operation order). */
+/** Rotate m about omega by the angle theta = |omega| h (Rodrigues: the CustomIntegrator's expression):
+ *  m cos(theta) + (omega x m) sin(theta)/|omega| + omega (omega.m) (1 - cos(theta))/|omega|^2.
+ *  Below theta = 0.05 (a step's rotation is ~1e-4 rad in this package's scenes) the three factors come from their
+ *  Taylor series to theta^8, whose first omitted terms are below 3e-20 relative: the same numbers as libm's
+ *  sin and cos to the last bit or so, without the call (sincos was 8 % of a 20-sphere step). */
 static inline Vec3 rotate(const Vec3& m, const Vec3& w, double h) {
-    const double wn = std::sqrt(w.dot(w));
+    const double w2 = w.dot(w);
+    const double t2 = w2 * h * h;
     double c, s1, s2;
-    if (wn != 0.0) {
+    if (t2 < 0.0025) {
+        // cos t, sin(t)/t, (1 - cos t)/t^2 by Horner in t^2
+        c = 1.0 + t2 * (-1.0 / 2 + t2 * (1.0 / 24 + t2 * (-1.0 / 720 + t2 * (1.0 / 40320))));
+        s1 = h * (1.0 + t2 * (-1.0 / 6 + t2 * (1.0 / 120 + t2 * (-1.0 / 5040 + t2 * (1.0 / 362880)))));
+        s2 = h * h * (1.0 / 2 + t2 * (-1.0 / 24 + t2 * (1.0 / 720 + t2 * (-1.0 / 40320 + t2 * (1.0 / 3628800)))));
+    } else {
+        const double wn = std::sqrt(w2);
         const double angle = wn * h;
         c = std::cos(angle);
         s1 = std::sin(angle) / wn;
-        s2 = (1.0 - c) / (wn * wn);
-    } else {
-        c = 1.0;
-        s1 = h;
-        s2 = 0.5 * h * h;
+        s2 = (1.0 - c) / w2;
     }
     return m * c + w.cross(m) * s1 + w * w.dot(m) * s2;
 }
@@ -584,6 +591,11 @@ public:
         inverseMass.assign(n, 0.0);
         for (int i = 0; i < n; i++)
             inverseMass[i] = isClamped[i] ? 0.0 : 1.0 / mass[i];
+        // the half kick's K / m (K / I), one multiplication a component instead of a division (at 20 spheres the
+        // divisions were a tenth of the integrator's time)
+        kickOverMass.resize(2 * n);
+        for (int i = 0; i < 2 * n; i++)
+            kickOverMass[i] = mass[i] != 0.0 ? kick[i] * (1.0 / mass[i]) : Vec3();
         detectChain();
         forcesValid = false;
     }
@@ -794,16 +806,16 @@ private:
         for (int i = 0; i < 2 * n; i++)
             before[i] = vel[i];
         for (int i = 0; i < n; i++) {
-            const Vec3& k = kick[i];
+            const Vec3& k = kickOverMass[i];
             const Vec3 f = savedForces[i] + contactForces[i];
             for (int d = 0; d < 3; d++)
-                vel[i][d] = vel[i][d] + k[d] * half * f[d] / mass[i];
+                vel[i][d] += half * f[d] * k[d];
         }
         for (int i = n; i < 2 * n; i++) {
-            const Vec3& k = kick[i];
+            const Vec3& k = kickOverMass[i];
             const Vec3 torque = pos[i].cross(savedForces[i]) + contactForces[i];
             for (int d = 0; d < 3; d++)
-                vel[i][d] = vel[i][d] + k[d] * half * torque[d] / mass[i];
+                vel[i][d] += half * torque[d] * k[d];
         }
         credit(half, true);
     }
@@ -813,16 +825,16 @@ private:
         const int n = settings.numSpheres;
         const double half = 0.5 * dt;
         for (int i = 0; i < n; i++) {
-            const Vec3& k = kick[i];
+            const Vec3& k = kickOverMass[i];
             const Vec3& f = forces[i];
             for (int d = 0; d < 3; d++)
-                vel[i][d] = vel[i][d] + k[d] * half * f[d] / mass[i];
+                vel[i][d] += half * f[d] * k[d];
         }
         for (int i = n; i < 2 * n; i++) {
-            const Vec3& k = kick[i];
+            const Vec3& k = kickOverMass[i];
             const Vec3 torque = pos[i].cross(forces[i]);
             for (int d = 0; d < 3; d++)
-                vel[i][d] = vel[i][d] + k[d] * half * torque[d] / mass[i];
+                vel[i][d] += half * torque[d] * k[d];
         }
     }
 
@@ -1107,7 +1119,7 @@ private:
     std::vector<std::unique_ptr<DissipativeTerm>> terms;
     int numParticles = 0;
     std::vector<double> mass;
-    std::vector<Vec3> kick, dissipation, before, savedForces, reference;
+    std::vector<Vec3> kick, kickOverMass, dissipation, before, savedForces, reference;
     std::vector<Vec3> contactForces;     // the verlet terms' forces and torques of the last evaluation
     // A loaded checkpoint's contact forces and the state they belong to (used once, on that exact state).
     std::vector<Vec3> restoredForces, restoredPositions, restoredVelocities;

@@ -143,6 +143,30 @@ inline std::vector<int> deserializeIndices(const OpenMM::SerializationNode& node
     return indices;
 }
 
+/** A context global parameter, read through a pointer into the context's parameter map. ContextImpl::getParameter
+ *  copies the name and searches the map at every call: with three parameters read per step that was 5 % of a step
+ *  of a 20-sphere ring. The pointer stays valid: std::map nodes never move, a context never removes a parameter,
+ *  and a kernel lives and dies with its one ContextImpl (the pointer is taken again should the context differ). */
+class ParameterReader {
+public:
+    explicit ParameterReader(std::string name = "") : name(std::move(name)) {}
+    double operator()(OpenMM::ContextImpl& context) {
+        if (&context != owner) {
+            const auto& parameters = context.getParameters();
+            const auto found = parameters.find(name);
+            if (found == parameters.end())
+                throw OpenMM::OpenMMException("MagnetPlugin: the context has no global parameter " + name);
+            value = &found->second;
+            owner = &context;
+        }
+        return *value;
+    }
+private:
+    std::string name;
+    const OpenMM::ContextImpl* owner = nullptr;
+    const double* value = nullptr;
+};
+
 /** OMM_MAGNETS_NO_AVX512 set (any value) before the library loads forces the portable (plain C++) paths of every
  *  kernel, so that they can be tested on a machine with AVX-512 or AVX2. */
 inline bool portableOnly() { return std::getenv("OMM_MAGNETS_NO_AVX512") != nullptr; }
