@@ -74,13 +74,27 @@ private:
     int threads = 0;
 };
 
-/** Structure-of-arrays copy of the centres and dipoles (filled once per evaluation) and one thread's force sums. */
+/** Structure-of-arrays copy of the centres and dipoles (filled once per evaluation) and one thread's force sums:
+ *  six columns of n doubles in one block, so clearing them is one fill (six were 4 % of a 20-sphere step). */
 struct DipoleArrays {
-    std::vector<double> x, y, z, mx, my, mz;
-    void reset(int n) {   // n zeros in each array (no allocation once the capacity is there)
-        for (auto* v : {&x, &y, &z, &mx, &my, &mz})
-            v->assign(n, 0.0);
+    std::vector<double> columns;
+    int n = 0;
+    void reset(int count) {   // 6 count zeros (no allocation once the capacity is there)
+        n = count;
+        columns.assign(6 * (size_t) count, 0.0);
     }
+    double* x() { return columns.data(); }
+    double* y() { return columns.data() + n; }
+    double* z() { return columns.data() + 2 * (size_t) n; }
+    double* mx() { return columns.data() + 3 * (size_t) n; }
+    double* my() { return columns.data() + 4 * (size_t) n; }
+    double* mz() { return columns.data() + 5 * (size_t) n; }
+    const double* x() const { return columns.data(); }
+    const double* y() const { return columns.data() + n; }
+    const double* z() const { return columns.data() + 2 * (size_t) n; }
+    const double* mx() const { return columns.data() + 3 * (size_t) n; }
+    const double* my() const { return columns.data() + 4 * (size_t) n; }
+    const double* mz() const { return columns.data() + 5 * (size_t) n; }
 };
 
 /** Energy of the pairs (i, j) for j = i+1 .. n-1, forces (without k) added into f: one row of the triangle.
@@ -253,9 +267,9 @@ static inline double dipoleRow(int i, int n, const double* x, const double* y, c
     return dipoleRowGeneric(i, n, x, y, z, mx, my, mz, fx, fy, fz, gx, gy, gz);
 }
 
-/** Energy (without k) of the rows assigned to one thread; forces (without k) into `f` (centres) and `g` (dipoles). */
-static double accumulateRows(const DipoleArrays& p, int n, int thread, int numThreads, DipoleArrays& f,
-                             DipoleArrays& g) {
+/** Energy (without k) of the rows assigned to one thread; forces (without k) into `f`: on the centres in its
+ *  columns x, y, z and on the dipoles in mx, my, mz. */
+static double accumulateRows(const DipoleArrays& p, int n, int thread, int numThreads, DipoleArrays& f) {
     double energy = 0.0;
     // Rows are dealt out boustrophedon (0, 1, ..., T-1, T-1, ..., 0, ...) so the triangle's work is balanced
     // and every thread's share is fixed: the sums are the same from one call to the next.
@@ -264,8 +278,8 @@ static double accumulateRows(const DipoleArrays& p, int n, int thread, int numTh
         const int slot = i % period;
         if (slot != thread && slot != period - 1 - thread)
             continue;
-        energy += dipoleRow(i, n, p.x.data(), p.y.data(), p.z.data(), p.mx.data(), p.my.data(), p.mz.data(),
-                            f.x.data(), f.y.data(), f.z.data(), g.x.data(), g.y.data(), g.z.data());
+        energy += dipoleRow(i, n, p.x(), p.y(), p.z(), p.mx(), p.my(), p.mz(), f.x(), f.y(), f.z(), f.mx(), f.my(),
+                            f.mz());
     }
     return energy;
 }
@@ -291,34 +305,32 @@ public:
         // Below THREAD_PAIRS pairs one thread is faster (handing the arrays and force buffers from core to core
         // costs more than half the rows). Each thread gets at least two rows of the boustrophedon.
         const int numThreads = pairs < THREAD_PAIRS ? 1 : std::max(1, std::min(threads.size(), n / 2));
-        if ((int) threadCentre.size() < numThreads) {
-            threadCentre.resize(numThreads);
-            threadDipole.resize(numThreads);
-        }
+        if ((int) threadSums.size() < numThreads)
+            threadSums.resize(numThreads);
         threadEnergy.assign(numThreads, 0.0);
+        double *x = arrays.x(), *y = arrays.y(), *z = arrays.z(), *mx = arrays.mx(), *my = arrays.my(),
+               *mz = arrays.mz();
         for (int i = 0; i < n; i++) {
-            arrays.x[i] = pos[i][0];
-            arrays.y[i] = pos[i][1];
-            arrays.z[i] = pos[i][2];
-            arrays.mx[i] = pos[n + i][0];
-            arrays.my[i] = pos[n + i][1];
-            arrays.mz[i] = pos[n + i][2];
+            x[i] = pos[i][0];
+            y[i] = pos[i][1];
+            z[i] = pos[i][2];
+            mx[i] = pos[n + i][0];
+            my[i] = pos[n + i][1];
+            mz[i] = pos[n + i][2];
         }
         threads.run(numThreads, [&](int thread) {
-            threadCentre[thread].reset(n);      // each thread clears its own buffers (first touch on its core)
-            threadDipole[thread].reset(n);
-            threadEnergy[thread] = accumulateRows(arrays, n, thread, numThreads, threadCentre[thread],
-                                                  threadDipole[thread]);
+            threadSums[thread].reset(n);        // each thread clears its own buffer (first touch on its core)
+            threadEnergy[thread] = accumulateRows(arrays, n, thread, numThreads, threadSums[thread]);
         });
         double energy = 0.0;
         for (int t = 0; t < numThreads; t++) {   // fixed order: the same sums for a given thread count
             energy += threadEnergy[t];
             if (includeForces) {
-                const DipoleArrays& f = threadCentre[t];
-                const DipoleArrays& g = threadDipole[t];
+                const DipoleArrays& f = threadSums[t];
+                const double *fx = f.x(), *fy = f.y(), *fz = f.z(), *gx = f.mx(), *gy = f.my(), *gz = f.mz();
                 for (int i = 0; i < n; i++) {
-                    forces[i] += Vec3(f.x[i], f.y[i], f.z[i]) * k;
-                    forces[n + i] += Vec3(g.x[i], g.y[i], g.z[i]) * k;
+                    forces[i] += Vec3(fx[i], fy[i], fz[i]) * k;
+                    forces[n + i] += Vec3(gx[i], gy[i], gz[i]) * k;
                 }
             }
         }
@@ -332,7 +344,7 @@ private:
     ParameterReader prefactor;
     KernelThreads threads;
     DipoleArrays arrays;
-    std::vector<DipoleArrays> threadCentre, threadDipole;   // per thread: forces on centres (x,y,z) and on dipoles
+    std::vector<DipoleArrays> threadSums;   // per thread: forces on the centres (x, y, z) and dipoles (mx, my, mz)
     std::vector<double> threadEnergy;
 };
 

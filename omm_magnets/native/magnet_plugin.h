@@ -61,7 +61,8 @@ public:
         if (system.getNumParticles() < particlesNeeded)
             throw OpenMM::OpenMMException(owner.getName() + ": the System needs at least " + layout);
         kernel = context.getPlatform().createKernel(F::kernelName(), context);
-        kernel.getAs<ForceKernel<F>>().initialize(system, owner);
+        impl = &kernel.getAs<ForceKernel<F>>();     // once: getAs's dynamic_cast was ~3 % of a 20-sphere step
+        impl->initialize(system, owner);
     }
     const OpenMM::Force& getOwner() const override { return owner; }
     void updateContextState(OpenMM::ContextImpl& context, bool& forcesInvalid) override {}
@@ -69,7 +70,7 @@ public:
                                int groups) override {
         if ((groups & (1 << owner.getForceGroup())) == 0)
             return 0.0;
-        return kernel.getAs<ForceKernel<F>>().execute(context, includeForces, includeEnergy);
+        return impl->execute(context, includeForces, includeEnergy);
     }
     std::map<std::string, double> getDefaultParameters() override { return owner.defaultParameters(); }
     std::vector<std::string> getKernelNames() override { return {F::kernelName()}; }
@@ -78,6 +79,7 @@ private:
     int particlesNeeded;
     std::string layout;
     OpenMM::Kernel kernel;
+    ForceKernel<F>* impl = nullptr;     // kernel's implementation, owned by `kernel`
 };
 
 /** A KernelFactory that makes the one kernel `K` (for the CPU and Reference platforms alike). */
