@@ -157,14 +157,18 @@ def lammps(sizes, mpi, seconds, rounds, workdir):
         rates = {name: 0.0 for name in codes}
         rates[f"lammps_mpirun_np{mpi}"] = rates["lammps_mpirun_np1"] = 0.0
         steps = max(20, int(seconds / rounds * steps_per_second(serial, 0.2, 1)[0]))
+        paired = []         # omm 1 thread / LAMMPS serial within each round: the machine's drift cancels
         for _ in range(rounds):
-            for name, rate in alternate(codes, seconds, 1).items():
+            this_round = alternate(codes, seconds, 1)
+            paired.append(this_round["omm_1_thread"] / this_round["lammps_serial"])
+            for name, rate in this_round.items():
                 rates[name] = max(rates[name], rate)
             for processes in (1, mpi):     # separate processes: their loop times, started between the others
                 rate = lammps_mpi_rate(serial, steps * processes, processes, workdir)
                 rates[f"lammps_mpirun_np{processes}"] = max(rates[f"lammps_mpirun_np{processes}"], rate or 0.0)
         row = {"n": n, "load_before": before, "load_after": load(), "other_jobs_cores": others.cores(),
                "steps_per_s": rates, "omm_1_thread_over_lammps_serial": rates["omm_1_thread"] / rates["lammps_serial"],
+               "omm_1_thread_over_lammps_serial_median_paired": float(np.median(paired)),
                f"omm_{mpi}_threads_over_lammps_np{mpi}": (rates[f"omm_{mpi}_threads"] / rates[f"lammps_mpirun_np{mpi}"]
                                                         if rates[f"lammps_mpirun_np{mpi}"] else None)}
         rows.append(row)

@@ -11,8 +11,9 @@
  * exactly the energy and forces of forces.dipole_force (a CustomCompoundBondForce), in double precision, with no
  * cutoff and no periodic images. The prefactor k is a context global parameter (default name "k_dip"), so
  * Context.setParameter changes it. The kernel is registered for the CPU and Reference platforms; it reads the
- * positions and accumulates into the forces of the ReferencePlatform::PlatformData that both platforms share, and
- * splits the rows of the pair triangle over its own threads (the Force's `threads`, 0 = every core; see
+ * positions and accumulates into the forces of the ReferencePlatform::PlatformData that both platforms share. It
+ * computes the pairs in 8 x 8 tiles with AVX-512 (see dipoleTileRow) or in rows i (AVX2, portable C++), and
+ * splits the rows (tile rows) of the pair triangle over its own threads (the Force's `threads`, 0 = every core; see
  * KernelThreads in magnet_plugin.h), each with its own force buffers summed in a fixed order: a run is
  * bit-identical for a given thread count, and equal to the one-thread sums to round-off.
  *
@@ -78,23 +79,25 @@ private:
  *  six columns of n doubles in one block, so clearing them is one fill (six were 4 % of a 20-sphere step). */
 struct DipoleArrays {
     std::vector<double> columns;
-    int n = 0;
-    void reset(int count) {   // 6 count zeros (no allocation once the capacity is there)
-        n = count;
-        columns.assign(6 * (size_t) count, 0.0);
+    int stride = 0;
+    void reset(int length) {   // 6 columns of `length` zeros (no allocation once the capacity is there)
+        stride = length;
+        columns.assign(6 * (size_t) length, 0.0);
     }
-    double* x() { return columns.data(); }
-    double* y() { return columns.data() + n; }
-    double* z() { return columns.data() + 2 * (size_t) n; }
-    double* mx() { return columns.data() + 3 * (size_t) n; }
-    double* my() { return columns.data() + 4 * (size_t) n; }
-    double* mz() { return columns.data() + 5 * (size_t) n; }
-    const double* x() const { return columns.data(); }
-    const double* y() const { return columns.data() + n; }
-    const double* z() const { return columns.data() + 2 * (size_t) n; }
-    const double* mx() const { return columns.data() + 3 * (size_t) n; }
-    const double* my() const { return columns.data() + 4 * (size_t) n; }
-    const double* mz() const { return columns.data() + 5 * (size_t) n; }
+    double* column(int c) { return columns.data() + c * (size_t) stride; }
+    const double* column(int c) const { return columns.data() + c * (size_t) stride; }
+    double* x() { return column(0); }
+    double* y() { return column(1); }
+    double* z() { return column(2); }
+    double* mx() { return column(3); }
+    double* my() { return column(4); }
+    double* mz() { return column(5); }
+    const double* x() const { return column(0); }
+    const double* y() const { return column(1); }
+    const double* z() const { return column(2); }
+    const double* mx() const { return column(3); }
+    const double* my() const { return column(4); }
+    const double* mz() const { return column(5); }
 };
 
 /** Energy of the pairs (i, j) for j = i+1 .. n-1, forces (without k) added into f: one row of the triangle.
@@ -147,58 +150,121 @@ static double dipoleRowGeneric(int i, int n, const double* __restrict x, const d
     return energy;
 }
 
-/** The same row with AVX-512 intrinsics, 8 pairs at a time (masked tail). 1/r comes from the 14-bit estimate
- *  vrsqrt14pd refined by two Newton steps (relative error ~1e-16, like 1/sqrt): on this project's machines the
- *  double-precision sqrt and division cost ~3/4 of the pair, and this is 4x faster than the compiled loop.
- *  Lanes past the end load zeros (r2 set to 1), so they add exactly nothing. */
+/* The AVX-512 path: 8 x 8 tiles. The spheres are padded to a multiple of 8 (dipole zero, centres outside the
+ * assembly, so a padding sphere adds exactly nothing to a real one) and dealt into blocks of 8. A tile pairs the 8
+ * lanes of block I with the 8 of block J rotated by one lane at a time (s = 0..7: lane l meets sphere J + (l+s) mod 8),
+ * so the forces on both blocks accumulate in registers, lane by lane, with no horizontal sum and no store into the
+ * j spheres inside the loop; block J's sums rotate with its spheres and are back in order after 8 rotations. The
+ * tile of a block with itself takes s = 1..4, lanes 0..3 only at s = 4 (l and l+4 would meet twice). Against the
+ * former rows (one i against 8 j at a time, the j forces loaded and stored in the loop, 7 horizontal sums a row)
+ * this was 1.15x at N = 20, 1.4x at N = 32 and 1.07-1.09x at N = 100-400 (one thread). 1/r comes from the 14-bit
+ * estimate vrsqrt14pd refined by two Newton steps (relative error ~1e-16, like 1/sqrt): the double-precision sqrt
+ * and division cost ~3/4 of the pair on this project's machines. */
+
+/** One block of 8 spheres: the centres and dipoles, or the forces on them (x, y, z) and on their dipoles (mx..mz). */
+struct Lanes6 {
+    __m512d x, y, z, mx, my, mz;
+};
+
 __attribute__((target("avx512f")))
-static double dipoleRowAvx512(int i, int n, const double* __restrict x, const double* __restrict y, const double* __restrict z,
-  const double* __restrict mx, const double* __restrict my, const double* __restrict mz,
-  double* __restrict fx, double* __restrict fy, double* __restrict fz, double* __restrict gx, double* __restrict gy, double* __restrict gz) {
-    const __m512d xi = _mm512_set1_pd(x[i]), yi = _mm512_set1_pd(y[i]), zi = _mm512_set1_pd(z[i]);
-    const __m512d mxi = _mm512_set1_pd(mx[i]), myi = _mm512_set1_pd(my[i]), mzi = _mm512_set1_pd(mz[i]);
-    const __m512d one = _mm512_set1_pd(1.0), half = _mm512_set1_pd(0.5), three = _mm512_set1_pd(3.0), onehalf = _mm512_set1_pd(1.5), fifteen = _mm512_set1_pd(15.0);
-    __m512d energy = _mm512_setzero_pd(), fxi = energy, fyi = energy, fzi = energy, gxi = energy, gyi = energy, gzi = energy;
-    for (int j = i + 1; j < n; j += 8) {
-        const int rem = n - j;
-        const __mmask8 m = rem >= 8 ? 0xFF : (__mmask8) ((1u << rem) - 1);
-        const __m512d xj = _mm512_maskz_loadu_pd(m, x + j), yj = _mm512_maskz_loadu_pd(m, y + j), zj = _mm512_maskz_loadu_pd(m, z + j);
-        const __m512d mxj = _mm512_maskz_loadu_pd(m, mx + j), myj = _mm512_maskz_loadu_pd(m, my + j), mzj = _mm512_maskz_loadu_pd(m, mz + j);
-        const __m512d rx = _mm512_sub_pd(xj, xi), ry = _mm512_sub_pd(yj, yi), rz = _mm512_sub_pd(zj, zi);
-        __m512d r2 = _mm512_fmadd_pd(rz, rz, _mm512_fmadd_pd(ry, ry, _mm512_mul_pd(rx, rx)));
-        r2 = _mm512_mask_blend_pd(m, one, r2);
-        // 1/sqrt(r2): 14-bit estimate and two Newton steps (relative error ~1e-16)
-        __m512d invR = _mm512_rsqrt14_pd(r2);
-        const __m512d hr2 = _mm512_mul_pd(half, r2);
-        invR = _mm512_mul_pd(invR, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(invR, invR), onehalf));
-        invR = _mm512_mul_pd(invR, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(invR, invR), onehalf));
-        const __m512d invR2 = _mm512_mul_pd(invR, invR), invR3 = _mm512_mul_pd(invR2, invR), invR5 = _mm512_mul_pd(invR3, invR2);
-        const __m512d a = _mm512_fmadd_pd(mzi, mzj, _mm512_fmadd_pd(myi, myj, _mm512_mul_pd(mxi, mxj)));
-        const __m512d b = _mm512_fmadd_pd(mzi, rz, _mm512_fmadd_pd(myi, ry, _mm512_mul_pd(mxi, rx)));
-        const __m512d c = _mm512_fmadd_pd(mzj, rz, _mm512_fmadd_pd(myj, ry, _mm512_mul_pd(mxj, rx)));
-        const __m512d bc = _mm512_mul_pd(b, c);
-        energy = _mm512_add_pd(energy, _mm512_fnmadd_pd(_mm512_mul_pd(three, bc), invR5, _mm512_mul_pd(a, invR3)));
-        const __m512d s = _mm512_mul_pd(_mm512_fmsub_pd(fifteen, _mm512_mul_pd(bc, invR2), _mm512_mul_pd(three, a)), invR5);
-        const __m512d t = _mm512_mul_pd(three, invR5);
-        const __m512d dx = _mm512_fnmadd_pd(_mm512_fmadd_pd(mxi, c, _mm512_mul_pd(mxj, b)), t, _mm512_mul_pd(rx, s));
-        const __m512d dy = _mm512_fnmadd_pd(_mm512_fmadd_pd(myi, c, _mm512_mul_pd(myj, b)), t, _mm512_mul_pd(ry, s));
-        const __m512d dz = _mm512_fnmadd_pd(_mm512_fmadd_pd(mzi, c, _mm512_mul_pd(mzj, b)), t, _mm512_mul_pd(rz, s));
-        fxi = _mm512_add_pd(fxi, dx); fyi = _mm512_add_pd(fyi, dy); fzi = _mm512_add_pd(fzi, dz);
-        _mm512_mask_storeu_pd(fx + j, m, _mm512_sub_pd(_mm512_maskz_loadu_pd(m, fx + j), dx));
-        _mm512_mask_storeu_pd(fy + j, m, _mm512_sub_pd(_mm512_maskz_loadu_pd(m, fy + j), dy));
-        _mm512_mask_storeu_pd(fz + j, m, _mm512_sub_pd(_mm512_maskz_loadu_pd(m, fz + j), dz));
-        const __m512d tc = _mm512_mul_pd(_mm512_mul_pd(three, c), invR5), tb = _mm512_mul_pd(_mm512_mul_pd(three, b), invR5);
-        gxi = _mm512_sub_pd(gxi, _mm512_fnmadd_pd(rx, tc, _mm512_mul_pd(mxj, invR3)));
-        gyi = _mm512_sub_pd(gyi, _mm512_fnmadd_pd(ry, tc, _mm512_mul_pd(myj, invR3)));
-        gzi = _mm512_sub_pd(gzi, _mm512_fnmadd_pd(rz, tc, _mm512_mul_pd(mzj, invR3)));
-        _mm512_mask_storeu_pd(gx + j, m, _mm512_sub_pd(_mm512_maskz_loadu_pd(m, gx + j), _mm512_fnmadd_pd(rx, tb, _mm512_mul_pd(mxi, invR3))));
-        _mm512_mask_storeu_pd(gy + j, m, _mm512_sub_pd(_mm512_maskz_loadu_pd(m, gy + j), _mm512_fnmadd_pd(ry, tb, _mm512_mul_pd(myi, invR3))));
-        _mm512_mask_storeu_pd(gz + j, m, _mm512_sub_pd(_mm512_maskz_loadu_pd(m, gz + j), _mm512_fnmadd_pd(rz, tb, _mm512_mul_pd(mzi, invR3))));
+static inline __m512d rotateLanes(__m512d v) {     // lane l <- lane l + 1 (mod 8)
+    return _mm512_castsi512_pd(_mm512_alignr_epi64(_mm512_castpd_si512(v), _mm512_castpd_si512(v), 1));
+}
+
+__attribute__((target("avx512f")))
+static inline void rotateLanes(Lanes6& v) {
+    v.x = rotateLanes(v.x); v.y = rotateLanes(v.y); v.z = rotateLanes(v.z);
+    v.mx = rotateLanes(v.mx); v.my = rotateLanes(v.my); v.mz = rotateLanes(v.mz);
+}
+
+__attribute__((target("avx512f")))
+static inline Lanes6 loadLanes(const double* const* columns, int offset) {
+    return {_mm512_loadu_pd(columns[0] + offset), _mm512_loadu_pd(columns[1] + offset),
+            _mm512_loadu_pd(columns[2] + offset), _mm512_loadu_pd(columns[3] + offset),
+            _mm512_loadu_pd(columns[4] + offset), _mm512_loadu_pd(columns[5] + offset)};
+}
+
+__attribute__((target("avx512f")))
+static inline void addToColumns(double* const* columns, int offset, const Lanes6& v) {
+    const __m512d* parts[6] = {&v.x, &v.y, &v.z, &v.mx, &v.my, &v.mz};
+    for (int c = 0; c < 6; c++)
+        _mm512_storeu_pd(columns[c] + offset, _mm512_add_pd(_mm512_loadu_pd(columns[c] + offset), *parts[c]));
+}
+
+/** The pairs (lane l of I, lane l of J) on the lanes of `m`: dU/dr and dU/dm (without k) added to fi and taken
+ *  from fj (as the portable row's fxi and fx[j]), the energy added to `energy`. */
+__attribute__((target("avx512f")))
+static inline void tilePairs(const Lanes6& I, const Lanes6& J, __mmask8 m, Lanes6& fi, Lanes6& fj, __m512d& energy) {
+    const __m512d half = _mm512_set1_pd(0.5), three = _mm512_set1_pd(3.0), onehalf = _mm512_set1_pd(1.5),
+                  fifteen = _mm512_set1_pd(15.0);
+    const __m512d rx = _mm512_sub_pd(J.x, I.x), ry = _mm512_sub_pd(J.y, I.y), rz = _mm512_sub_pd(J.z, I.z);
+    const __m512d r2 = _mm512_fmadd_pd(rz, rz, _mm512_fmadd_pd(ry, ry, _mm512_mul_pd(rx, rx)));
+    __m512d invR = _mm512_rsqrt14_pd(r2);
+    const __m512d hr2 = _mm512_mul_pd(half, r2);
+    invR = _mm512_mul_pd(invR, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(invR, invR), onehalf));
+    invR = _mm512_mul_pd(invR, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(invR, invR), onehalf));
+    const __m512d invR2 = _mm512_mul_pd(invR, invR), invR3 = _mm512_mul_pd(invR2, invR),
+                  invR5 = _mm512_mul_pd(invR3, invR2);
+    const __m512d a = _mm512_fmadd_pd(I.mz, J.mz, _mm512_fmadd_pd(I.my, J.my, _mm512_mul_pd(I.mx, J.mx)));
+    const __m512d b = _mm512_fmadd_pd(I.mz, rz, _mm512_fmadd_pd(I.my, ry, _mm512_mul_pd(I.mx, rx)));
+    const __m512d c = _mm512_fmadd_pd(J.mz, rz, _mm512_fmadd_pd(J.my, ry, _mm512_mul_pd(J.mx, rx)));
+    const __m512d bc = _mm512_mul_pd(b, c);
+    energy = _mm512_mask_add_pd(energy, m, energy,
+                                _mm512_fnmadd_pd(_mm512_mul_pd(three, bc), invR5, _mm512_mul_pd(a, invR3)));
+    const __m512d s = _mm512_mul_pd(_mm512_fmsub_pd(fifteen, _mm512_mul_pd(bc, invR2), _mm512_mul_pd(three, a)), invR5);
+    const __m512d t = _mm512_mul_pd(three, invR5);
+    const __m512d dx = _mm512_fnmadd_pd(_mm512_fmadd_pd(I.mx, c, _mm512_mul_pd(J.mx, b)), t, _mm512_mul_pd(rx, s));
+    const __m512d dy = _mm512_fnmadd_pd(_mm512_fmadd_pd(I.my, c, _mm512_mul_pd(J.my, b)), t, _mm512_mul_pd(ry, s));
+    const __m512d dz = _mm512_fnmadd_pd(_mm512_fmadd_pd(I.mz, c, _mm512_mul_pd(J.mz, b)), t, _mm512_mul_pd(rz, s));
+    fi.x = _mm512_mask_add_pd(fi.x, m, fi.x, dx);
+    fi.y = _mm512_mask_add_pd(fi.y, m, fi.y, dy);
+    fi.z = _mm512_mask_add_pd(fi.z, m, fi.z, dz);
+    fj.x = _mm512_mask_sub_pd(fj.x, m, fj.x, dx);
+    fj.y = _mm512_mask_sub_pd(fj.y, m, fj.y, dy);
+    fj.z = _mm512_mask_sub_pd(fj.z, m, fj.z, dz);
+    // dU/dm_i / k = m_j/r^3 - 3 c r/r^5, dU/dm_j / k = m_i/r^3 - 3 b r/r^5
+    const __m512d tc = _mm512_mul_pd(_mm512_mul_pd(three, c), invR5), tb = _mm512_mul_pd(_mm512_mul_pd(three, b), invR5);
+    fi.mx = _mm512_mask_sub_pd(fi.mx, m, fi.mx, _mm512_fnmadd_pd(rx, tc, _mm512_mul_pd(J.mx, invR3)));
+    fi.my = _mm512_mask_sub_pd(fi.my, m, fi.my, _mm512_fnmadd_pd(ry, tc, _mm512_mul_pd(J.my, invR3)));
+    fi.mz = _mm512_mask_sub_pd(fi.mz, m, fi.mz, _mm512_fnmadd_pd(rz, tc, _mm512_mul_pd(J.mz, invR3)));
+    fj.mx = _mm512_mask_sub_pd(fj.mx, m, fj.mx, _mm512_fnmadd_pd(rx, tb, _mm512_mul_pd(I.mx, invR3)));
+    fj.my = _mm512_mask_sub_pd(fj.my, m, fj.my, _mm512_fnmadd_pd(ry, tb, _mm512_mul_pd(I.my, invR3)));
+    fj.mz = _mm512_mask_sub_pd(fj.mz, m, fj.mz, _mm512_fnmadd_pd(rz, tb, _mm512_mul_pd(I.mz, invR3)));
+}
+
+/** Energy (without k) of the tiles of block row I (blocks I, I+8, ... of the `padded` spheres), forces (without k)
+ *  added into the six columns of `sums`. */
+__attribute__((target("avx512f")))
+static double dipoleTileRow(int I, int padded, const double* const* spheres, double* const* sums) {
+    const __m512d zero = _mm512_setzero_pd();
+    __m512d energy = zero;
+    const Lanes6 xi = loadLanes(spheres, I);
+    Lanes6 fi = {zero, zero, zero, zero, zero, zero};
+    {
+        Lanes6 xj = xi, fj = fi;
+        for (int s = 1; s <= 4; s++) {
+            rotateLanes(xj);
+            rotateLanes(fj);
+            tilePairs(xi, xj, s < 4 ? (__mmask8) 0xFF : (__mmask8) 0x0F, fi, fj, energy);
+        }
+        for (int s = 4; s < 8; s++)       // back in order
+            rotateLanes(fj);
+        fi.x = _mm512_add_pd(fi.x, fj.x); fi.y = _mm512_add_pd(fi.y, fj.y); fi.z = _mm512_add_pd(fi.z, fj.z);
+        fi.mx = _mm512_add_pd(fi.mx, fj.mx); fi.my = _mm512_add_pd(fi.my, fj.my); fi.mz = _mm512_add_pd(fi.mz, fj.mz);
     }
-    fx[i] += _mm512_reduce_add_pd(fxi); fy[i] += _mm512_reduce_add_pd(fyi); fz[i] += _mm512_reduce_add_pd(fzi);
-    gx[i] += _mm512_reduce_add_pd(gxi); gy[i] += _mm512_reduce_add_pd(gyi); gz[i] += _mm512_reduce_add_pd(gzi);
+    for (int J = I + 8; J < padded; J += 8) {
+        Lanes6 xj = loadLanes(spheres, J), fj = {zero, zero, zero, zero, zero, zero};
+        for (int s = 0; s < 8; s++) {
+            tilePairs(xi, xj, 0xFF, fi, fj, energy);
+            rotateLanes(xj);
+            rotateLanes(fj);
+        }
+        addToColumns(sums, J, fj);
+    }
+    addToColumns(sums, I, fi);
     return _mm512_reduce_add_pd(energy);
 }
+
 /** Sum of the 4 lanes, in a fixed order ((0 + 2) + (1 + 3)). */
 __attribute__((target("avx2,fma")))
 static inline double horizontalSum(__m256d v) {
@@ -260,28 +326,52 @@ static double dipoleRowAvx2(int i, int n, const double* __restrict x, const doub
 static inline double dipoleRow(int i, int n, const double* x, const double* y, const double* z, const double* mx,
                                const double* my, const double* mz, double* fx, double* fy, double* fz, double* gx,
                                double* gy, double* gz) {
-    if (useAvx512())
-        return dipoleRowAvx512(i, n, x, y, z, mx, my, mz, fx, fy, fz, gx, gy, gz);
     if (useAvx2())
         return dipoleRowAvx2(i, n, x, y, z, mx, my, mz, fx, fy, fz, gx, gy, gz);
     return dipoleRowGeneric(i, n, x, y, z, mx, my, mz, fx, fy, fz, gx, gy, gz);
 }
 
-/** Energy (without k) of the rows assigned to one thread; forces (without k) into `f`: on the centres in its
- *  columns x, y, z and on the dipoles in mx, my, mz. */
-static double accumulateRows(const DipoleArrays& p, int n, int thread, int numThreads, DipoleArrays& f) {
+/** Energy (without k) of the work of one thread; forces (without k) into `f`: on the centres in its columns x, y, z
+ *  and on the dipoles in mx, my, mz. The rows i (the portable and AVX2 paths) or the tile rows of blocks of 8 (the
+ *  AVX-512 path, `p` padded to a multiple of 8) are dealt out boustrophedon (0, 1, ..., T-1, T-1, ..., 0, ...), so
+ *  the triangle's work is balanced and every thread's share is fixed: the sums are the same from call to call. */
+static double accumulatePairs(const DipoleArrays& p, int n, int thread, int numThreads, DipoleArrays& f) {
     double energy = 0.0;
-    // Rows are dealt out boustrophedon (0, 1, ..., T-1, T-1, ..., 0, ...) so the triangle's work is balanced
-    // and every thread's share is fixed: the sums are the same from one call to the next.
     const int period = 2 * numThreads;
-    for (int i = 0; i < n - 1; i++) {
-        const int slot = i % period;
-        if (slot != thread && slot != period - 1 - thread)
-            continue;
-        energy += dipoleRow(i, n, p.x(), p.y(), p.z(), p.mx(), p.my(), p.mz(), f.x(), f.y(), f.z(), f.mx(), f.my(),
-                            f.mz());
+    auto mine = [&](int row) {
+        const int slot = row % period;
+        return slot == thread || slot == period - 1 - thread;
+    };
+    if (useAvx512()) {
+        const double* spheres[6] = {p.x(), p.y(), p.z(), p.mx(), p.my(), p.mz()};
+        double* sums[6] = {f.x(), f.y(), f.z(), f.mx(), f.my(), f.mz()};
+        for (int block = 0; 8 * block < p.stride; block++)
+            if (mine(block))
+                energy += dipoleTileRow(8 * block, p.stride, spheres, sums);
+        return energy;
     }
+    for (int i = 0; i < n - 1; i++)
+        if (mine(i))
+            energy += dipoleRow(i, n, p.x(), p.y(), p.z(), p.mx(), p.my(), p.mz(), f.x(), f.y(), f.z(), f.mx(),
+                                f.my(), f.mz());
     return energy;
+}
+
+/** The padded length of the arrays: a multiple of 8 for the AVX-512 tiles, n otherwise. */
+static int paddedLength(int n) {
+    return useAvx512() ? (n + 7) / 8 * 8 : n;
+}
+
+/** Fills the padding spheres n..padded-1: dipole zero (so every pair term with a real sphere is exactly zero) and
+ *  centres on the x axis beyond every real centre, 3 apart (so no pair distance is zero or tiny). */
+static void fillPadding(DipoleArrays& p, int n) {
+    double reach = 0.0;
+    for (int i = 0; i < n; i++)
+        reach = std::max(reach, std::fabs(p.x()[i]) + std::fabs(p.y()[i]) + std::fabs(p.z()[i]));
+    for (int k = n; k < p.stride; k++) {
+        p.x()[k] = 2.0 * reach + 3.0 * (k - n + 1);
+        p.y()[k] = p.z()[k] = p.mx()[k] = p.my()[k] = p.mz()[k] = 0.0;
+    }
 }
 
 /** The kernel for the CPU and Reference platforms. No allocation after the first call. */
@@ -293,7 +383,7 @@ public:
         numSpheres = force.getNumSpheres();
         prefactor = ParameterReader(force.getParameterName());
         threads.setRequested(force.getThreads());
-        arrays.reset(numSpheres);
+        arrays.reset(paddedLength(numSpheres));
     }
     double execute(ContextImpl& context, bool includeForces, bool includeEnergy) override {
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
@@ -303,8 +393,9 @@ public:
         const int n = numSpheres;
         const long long pairs = (long long) n * (n - 1) / 2;
         // Below THREAD_PAIRS pairs one thread is faster (handing the arrays and force buffers from core to core
-        // costs more than half the rows). Each thread gets at least two rows of the boustrophedon.
-        const int numThreads = pairs < THREAD_PAIRS ? 1 : std::max(1, std::min(threads.size(), n / 2));
+        // costs more than half the rows). Each thread gets at least two rows (tile rows) of the boustrophedon.
+        const int rows = useAvx512() ? arrays.stride / 8 : n;
+        const int numThreads = pairs < THREAD_PAIRS ? 1 : std::max(1, std::min(threads.size(), rows / 2));
         if ((int) threadSums.size() < numThreads)
             threadSums.resize(numThreads);
         threadEnergy.assign(numThreads, 0.0);
@@ -318,9 +409,10 @@ public:
             my[i] = pos[n + i][1];
             mz[i] = pos[n + i][2];
         }
+        fillPadding(arrays, n);
         threads.run(numThreads, [&](int thread) {
-            threadSums[thread].reset(n);        // each thread clears its own buffer (first touch on its core)
-            threadEnergy[thread] = accumulateRows(arrays, n, thread, numThreads, threadSums[thread]);
+            threadSums[thread].reset(arrays.stride);     // each thread clears its own buffer (first touch on its core)
+            threadEnergy[thread] = accumulatePairs(arrays, n, thread, numThreads, threadSums[thread]);
         });
         double energy = 0.0;
         for (int t = 0; t < numThreads; t++) {   // fixed order: the same sums for a given thread count
