@@ -92,6 +92,15 @@ def test_random_configurations_match_custom_force(plugin, platform, seed, random
     assert_same_as_custom(centres, directions, prefactor=1.7, platform=platform)
 
 
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 7, 8, 9, 12, 13, 16, 17, 20, 21, 24, 27, 28, 29])
+def test_every_block_layout_matches_custom_force(plugin, random_configuration, n):
+    # The AVX-512 tiles deal the spheres into blocks of 8, the last 1-4 into a half block held twice in a vector
+    # (n = 20: 8 + 8 + 4), the last 5-7 into a padded block: every remainder mod 8, with and without full blocks
+    # before it, must give the custom force's sums (and the AVX2/portable rows elsewhere the same).
+    centres, directions = native_configuration(random_configuration, n, seed=100 + n)
+    assert_same_as_custom(centres, directions, prefactor=0.9)
+
+
 def test_non_unit_orientation_vectors_match_custom_force(plugin, random_configuration):
     # Off the unit sphere the m-derivative is tested in every direction, not only the tangential one.
     centres, directions = native_configuration(random_configuration, 10, seed=7, unit=False)

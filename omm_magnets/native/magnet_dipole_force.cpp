@@ -232,16 +232,60 @@ static inline void tilePairs(const Lanes6& I, const Lanes6& J, __mmask8 m, Lanes
     fj.mz = _mm512_mask_sub_pd(fj.mz, m, fj.mz, _mm512_fnmadd_pd(rz, tb, _mm512_mul_pd(I.mz, invR3)));
 }
 
-/** Energy (without k) of the tiles of block row I (blocks I, I+8, ... of the `padded` spheres), forces (without k)
- *  added into the six columns of `sums`. */
+/** The last 4 spheres (a "half block", at `offset`) held twice in the 8 lanes: [a b c d a b c d]. A one-lane
+ *  rotation of the whole vector then rotates each half, so lane l meets sphere (l + s) mod 4 of the half block:
+ *  against 8 spheres, 4 rotations pair each of them with each of the 4 (an 8-sphere block would take 8, half of
+ *  them on padding). */
 __attribute__((target("avx512f")))
-static double dipoleTileRow(int I, int padded, const double* const* spheres, double* const* sums) {
+static inline Lanes6 loadHalfBlock(const double* const* columns, int offset) {
+    __m512d parts[6];
+    for (int c = 0; c < 6; c++)
+        parts[c] = _mm512_broadcast_f64x4(_mm256_loadu_pd(columns[c] + offset));
+    return {parts[0], parts[1], parts[2], parts[3], parts[4], parts[5]};
+}
+
+/** Adds lanes q and q + 4 of each part (the two copies of half-block sphere q) into the columns at offset + q. */
+__attribute__((target("avx512f")))
+static inline void addHalfBlockToColumns(double* const* columns, int offset, const Lanes6& v) {
+    const __m512d* parts[6] = {&v.x, &v.y, &v.z, &v.mx, &v.my, &v.mz};
+    for (int c = 0; c < 6; c++) {
+        const __m256d folded = _mm256_add_pd(_mm512_castpd512_pd256(*parts[c]), _mm512_extractf64x4_pd(*parts[c], 1));
+        _mm256_storeu_pd(columns[c] + offset, _mm256_add_pd(_mm256_loadu_pd(columns[c] + offset), folded));
+    }
+}
+
+__attribute__((target("avx512f")))
+static inline void addLanes(Lanes6& to, const Lanes6& from) {
+    to.x = _mm512_add_pd(to.x, from.x); to.y = _mm512_add_pd(to.y, from.y); to.z = _mm512_add_pd(to.z, from.z);
+    to.mx = _mm512_add_pd(to.mx, from.mx); to.my = _mm512_add_pd(to.my, from.my); to.mz = _mm512_add_pd(to.mz, from.mz);
+}
+
+/** Energy (without k) of the tiles of block row I (block I with itself and with every later block of the
+ *  `blocksEnd` spheres in full blocks, then with the half block at blocksEnd if `halfBlock`), forces (without k)
+ *  added into the six columns of `sums`. I == blocksEnd: the half block with itself. */
+__attribute__((target("avx512f")))
+static double dipoleTileRow(int I, int blocksEnd, bool halfBlock, const double* const* spheres, double* const* sums) {
     const __m512d zero = _mm512_setzero_pd();
+    const Lanes6 none = {zero, zero, zero, zero, zero, zero};
     __m512d energy = zero;
+    if (I == blocksEnd) {    // the half block's 6 pairs: (q, q+1) on lanes 0..3 at s = 1, (q, q+2) on 0..1 at s = 2
+        const Lanes6 xi = loadHalfBlock(spheres, I);
+        Lanes6 xj = xi, fi = none, fj = none;
+        for (int s = 1; s <= 2; s++) {
+            rotateLanes(xj);
+            rotateLanes(fj);
+            tilePairs(xi, xj, s == 1 ? (__mmask8) 0x0F : (__mmask8) 0x03, fi, fj, energy);
+        }
+        rotateLanes(fj);      // rotated by 4 in all: lane l holds sphere l mod 4 again
+        rotateLanes(fj);
+        addLanes(fi, fj);
+        addHalfBlockToColumns(sums, I, fi);
+        return _mm512_reduce_add_pd(energy);
+    }
     const Lanes6 xi = loadLanes(spheres, I);
-    Lanes6 fi = {zero, zero, zero, zero, zero, zero};
+    Lanes6 fi = none;
     {
-        Lanes6 xj = xi, fj = fi;
+        Lanes6 xj = xi, fj = none;
         for (int s = 1; s <= 4; s++) {
             rotateLanes(xj);
             rotateLanes(fj);
@@ -249,17 +293,25 @@ static double dipoleTileRow(int I, int padded, const double* const* spheres, dou
         }
         for (int s = 4; s < 8; s++)       // back in order
             rotateLanes(fj);
-        fi.x = _mm512_add_pd(fi.x, fj.x); fi.y = _mm512_add_pd(fi.y, fj.y); fi.z = _mm512_add_pd(fi.z, fj.z);
-        fi.mx = _mm512_add_pd(fi.mx, fj.mx); fi.my = _mm512_add_pd(fi.my, fj.my); fi.mz = _mm512_add_pd(fi.mz, fj.mz);
+        addLanes(fi, fj);
     }
-    for (int J = I + 8; J < padded; J += 8) {
-        Lanes6 xj = loadLanes(spheres, J), fj = {zero, zero, zero, zero, zero, zero};
+    for (int J = I + 8; J < blocksEnd; J += 8) {
+        Lanes6 xj = loadLanes(spheres, J), fj = none;
         for (int s = 0; s < 8; s++) {
             tilePairs(xi, xj, 0xFF, fi, fj, energy);
             rotateLanes(xj);
             rotateLanes(fj);
         }
         addToColumns(sums, J, fj);
+    }
+    if (halfBlock) {
+        Lanes6 xj = loadHalfBlock(spheres, blocksEnd), fj = none;
+        for (int s = 0; s < 4; s++) {
+            tilePairs(xi, xj, 0xFF, fi, fj, energy);
+            rotateLanes(xj);
+            rotateLanes(fj);
+        }
+        addHalfBlockToColumns(sums, blocksEnd, fj);
     }
     addToColumns(sums, I, fi);
     return _mm512_reduce_add_pd(energy);
@@ -345,9 +397,11 @@ static double accumulatePairs(const DipoleArrays& p, int n, int thread, int numT
     if (useAvx512()) {
         const double* spheres[6] = {p.x(), p.y(), p.z(), p.mx(), p.my(), p.mz()};
         double* sums[6] = {f.x(), f.y(), f.z(), f.mx(), f.my(), f.mz()};
+        const bool halfBlock = p.stride % 8 == 4;
+        const int blocksEnd = p.stride - (halfBlock ? 4 : 0);
         for (int block = 0; 8 * block < p.stride; block++)
             if (mine(block))
-                energy += dipoleTileRow(8 * block, p.stride, spheres, sums);
+                energy += dipoleTileRow(8 * block, blocksEnd, halfBlock, spheres, sums);
         return energy;
     }
     for (int i = 0; i < n - 1; i++)
@@ -357,9 +411,13 @@ static double accumulatePairs(const DipoleArrays& p, int n, int thread, int numT
     return energy;
 }
 
-/** The padded length of the arrays: a multiple of 8 for the AVX-512 tiles, n otherwise. */
+/** The padded length of the arrays: for the AVX-512 tiles, full blocks of 8 and a half block of 4 where the last
+ *  1-4 spheres fit one (n = 20: 8 + 8 + 4); n otherwise. */
 static int paddedLength(int n) {
-    return useAvx512() ? (n + 7) / 8 * 8 : n;
+    if (!useAvx512())
+        return n;
+    const int rest = n % 8;
+    return n - rest + (rest == 0 ? 0 : rest <= 4 ? 4 : 8);
 }
 
 /** Fills the padding spheres n..padded-1: dipole zero (so every pair term with a real sphere is exactly zero) and
@@ -394,7 +452,7 @@ public:
         const long long pairs = (long long) n * (n - 1) / 2;
         // Below THREAD_PAIRS pairs one thread is faster (handing the arrays and force buffers from core to core
         // costs more than half the rows). Each thread gets at least two rows (tile rows) of the boustrophedon.
-        const int rows = useAvx512() ? arrays.stride / 8 : n;
+        const int rows = useAvx512() ? (arrays.stride + 7) / 8 : n;
         const int numThreads = pairs < THREAD_PAIRS ? 1 : std::max(1, std::min(threads.size(), rows / 2));
         if ((int) threadSums.size() < numThreads)
             threadSums.resize(numThreads);
