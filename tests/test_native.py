@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import openmm
@@ -331,6 +332,32 @@ def test_contact_all_pairs_and_cell_list_agree_to_the_bit(plugin, n, seed):
     e_all, f_all = evaluate(native_contact_force(n, 2.0, 1.0, clamped, all_pairs_below=10**9), positions)
     assert e_cells > 0 and e_cells == e_all
     assert np.array_equal(f_cells, f_all)
+
+
+_CONTACT_SUMS = """
+import sys, numpy as np
+sys.path.insert(0, {tests!r})
+from test_native import overlapping_configuration, evaluate
+from omm_magnets.native import native_contact_force
+for n, seed in [(20, 1), (150, 2), (400, 3)]:
+    positions, clamped = overlapping_configuration(n, seed)
+    energy, force = evaluate(native_contact_force(n, 2.0, 1.3, clamped), positions)
+    print(repr(energy), *map(repr, force[:n].ravel()))
+"""
+
+
+def test_contact_vector_and_scalar_pairs_agree_to_the_bit(plugin):
+    # With AVX-512 the pairs' square roots and division run 8 at a time (correctly rounded, as the scalar ones,
+    # no fused multiply-adds) and the sums are still taken pair by pair: the same numbers as the portable path's,
+    # to the bit. (On a machine without AVX-512 both runs take the portable path.)
+    script = _CONTACT_SUMS.format(tests=str(Path(__file__).resolve().parent))
+    runs = []
+    for extra in ({}, {"OMM_MAGNETS_NO_AVX512": "1"}):
+        env = dict(os.environ, **extra)
+        out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        runs.append(out.stdout)
+    assert runs[0] == runs[1] and len(runs[0].split()) == sum(1 + 3 * n for n in (20, 150, 400))
 
 
 class ContactProbe:

@@ -25,6 +25,8 @@
 #include "openmm/reference/ReferencePlatform.h"
 #include "openmm/serialization/SerializationProxy.h"
 
+#include <immintrin.h>
+
 #include <algorithm>
 #include <cmath>
 #include <map>
@@ -116,6 +118,55 @@ static inline void addPair(const std::vector<Vec3>& pos, const std::vector<char>
     }
 }
 
+/** addPair for the listed pairs first..last-1, with the square roots and the division of 8 pairs in one AVX-512
+ *  instruction each (they are correctly rounded, as the scalar ones, and every other operation is the scalar
+ *  code's in its order, without fused multiply-adds), then the sums pair by pair in list order: the same sums as
+ *  addPair's to the bit. At N = 20 the scalar pairs waited on the divider: 14 % of a step. */
+__attribute__((target("avx512f"), optimize("fp-contract=off")))     // no fused multiply-adds: addPair has none
+static void addPairsAvx512(const std::vector<Vec3>& pos, const std::vector<char>& clamped,
+                           const std::vector<std::pair<int, int>>& pairs, size_t first, size_t last, double d0,
+                           double d0Squared, ContactSums& out) {
+    alignas(64) double rx[8], ry[8], rz[8], energy[8], scale[8];
+    const __m512d limit = _mm512_set1_pd(d0Squared), contact = _mm512_set1_pd(d0), zero = _mm512_setzero_pd();
+    for (size_t start = first; start < last; start += 8) {
+        const int lanes = (int) std::min<size_t>(8, last - start);
+        __mmask8 keep = 0;
+        for (int l = 0; l < lanes; l++) {
+            const int i = pairs[start + l].first, j = pairs[start + l].second;
+            const Vec3 r = pos[j] - pos[i];
+            rx[l] = r[0];
+            ry[l] = r[1];
+            rz[l] = r[2];
+            if (!(clamped[i] && clamped[j]))
+                keep |= (__mmask8) (1u << l);
+        }
+        const __m512d x = _mm512_maskz_load_pd(keep, rx), y = _mm512_maskz_load_pd(keep, ry),
+                      z = _mm512_maskz_load_pd(keep, rz);
+        const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(x, x), _mm512_mul_pd(y, y)), _mm512_mul_pd(z, z));
+        keep &= _mm512_cmp_pd_mask(r2, limit, _CMP_LT_OQ);
+        const __m512d distance = _mm512_sqrt_pd(r2);
+        const __m512d delta = _mm512_sub_pd(contact, distance);
+        keep &= _mm512_cmp_pd_mask(delta, zero, _CMP_GT_OQ);
+        if (!keep)
+            continue;
+        const __m512d root = _mm512_maskz_sqrt_pd(keep, delta);
+        const __m512d deltaRoot = _mm512_mul_pd(delta, root);
+        _mm512_store_pd(energy, _mm512_mul_pd(_mm512_mul_pd(delta, delta), root));
+        const __mmask8 apart = keep & _mm512_cmp_pd_mask(distance, zero, _CMP_GT_OQ);
+        _mm512_store_pd(scale, _mm512_maskz_div_pd(apart, deltaRoot, distance));
+        for (unsigned bits = keep; bits; bits &= bits - 1) {
+            const int l = __builtin_ctz(bits);
+            out.energy += energy[l];
+            if ((apart >> l) & 1) {
+                const int i = pairs[start + l].first, j = pairs[start + l].second;
+                const Vec3 f = Vec3(rx[l], ry[l], rz[l]) * scale[l];
+                out.force[j] += f;
+                out.force[i] -= f;
+            }
+        }
+    }
+}
+
 /** The kernel for the CPU and Reference platforms (positions and forces of ReferencePlatform::PlatformData). */
 class CpuCalcMagnetHertzContactForceKernel : public ForceKernel<MagnetHertzContactForce> {
 public:
@@ -151,8 +202,11 @@ public:
             out.energy = 0.0;
             out.force.assign(n, Vec3());
             const size_t first = count * thread / numThreads, last = count * (thread + 1) / numThreads;
-            for (size_t p = first; p < last; p++)
-                addPair(pos, clamped, candidates[p].first, candidates[p].second, d0, d0Squared, out);
+            if (useAvx512())
+                addPairsAvx512(pos, clamped, candidates, first, last, d0, d0Squared, out);
+            else
+                for (size_t p = first; p < last; p++)
+                    addPair(pos, clamped, candidates[p].first, candidates[p].second, d0, d0Squared, out);
         });
         double energy = 0.0;
         std::vector<Vec3>& forces = *data->forces;
