@@ -38,8 +38,8 @@ the dipole update: the native step turns ``m`` about ``omega`` by the angle ``|o
 differ by 1.4e-2 of the dt/2 truncation error after 100 steps, tests/test_lammps_cylinder.py). Neither code limits
 the damped normal force to compression (LAMMPS without ``limit_damping``).
 
-The kernel (``GranularContactTerm`` in ``native/magnet_integrator.cpp``) finds the touching pairs with a cell list
-and keeps the histories in a contact list sorted by pair, carried from step to step and into checkpoints; it keeps
+The kernel (``GranularContactTerm`` in ``native/magnet_integrator.cpp``) finds the touching pairs in a Verlet list with
+a skin (``native/neighbour_list.h``, rebuilt when a sphere has moved 5 % of 2a) and keeps the histories in a contact list sorted by pair, carried from step to step and into checkpoints; it keeps
 an energy ledger per mechanism (sphere and table normal damping, sphere and table tangential) from each kick's
 exact kinetic-energy change, and reports the springs' energy ``(1/2) k_t |xi|^2`` as ``tangential_spring``.
 

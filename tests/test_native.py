@@ -316,8 +316,8 @@ def test_contact_random_overlaps_match_custom_force(plugin, platform, n, seed):
 @pytest.mark.parametrize("threads", [1, 2, 3])
 @pytest.mark.parametrize("all_pairs_below", [0, 10**9])
 def test_contact_threaded_search_matches_custom_force(plugin, threads, all_pairs_below):
-    # threads_above=0 sends 200 spheres through the threaded search (the default starts above 300): the cell list
-    # (all_pairs_below=0) or the all-pairs rows (all_pairs_below=10**9).
+    # threads_above=0 splits the pair list of 200 spheres over the threads (the default starts above 20,000): the
+    # list built from a cell list (all_pairs_below=0) or from all pairs (all_pairs_below=10**9).
     positions, clamped = overlapping_configuration(200, seed=4)
     assert_contact_same_as_custom(positions, 200, 2.0, 1.3, clamped, threads_above=0, threads=threads,
                                   all_pairs_below=all_pairs_below)

@@ -168,7 +168,7 @@ class GranularContact(DissipationNode):
     mindlin NULL 1.0 mu`` and ``fix wall/gran granular ... zplane``) minus its elastic normal force, which the
     conservative Hertz terms carry (``k delta^{3/2}``, ``k = (4/3) E* sqrt(R*)``); see
     :mod:`omm_magnets.granular` for the law and ``GranularContactTerm`` in ``magnet_integrator.cpp`` for the code.
-    Every touching sphere pair (cell list) and, with ``table``, each free sphere's contact with ``z = 0``; each
+    Every touching sphere pair (a Verlet list with a skin) and, with ``table``, each free sphere's contact with ``z = 0``; each
     contact keeps its tangential spring (history) in the kernel. Internal units.
 
     Parameters

@@ -260,6 +260,20 @@ static inline void addLanes(Lanes6& to, const Lanes6& from) {
     to.mx = _mm512_add_pd(to.mx, from.mx); to.my = _mm512_add_pd(to.my, from.my); to.mz = _mm512_add_pd(to.mz, from.mz);
 }
 
+/** Block xi against the block xj of another 8 spheres (rotations = 8) or a half block held twice (4): the forces
+ *  on xi added to fi, those on xj returned (in xj's lane order). */
+__attribute__((target("avx512f")))
+static inline Lanes6 tileAgainst(const Lanes6& xi, Lanes6 xj, int rotations, Lanes6& fi, __m512d& energy) {
+    const __m512d zero = _mm512_setzero_pd();
+    Lanes6 fj = {zero, zero, zero, zero, zero, zero};
+    for (int s = 0; s < rotations; s++) {
+        tilePairs(xi, xj, 0xFF, fi, fj, energy);
+        rotateLanes(xj);
+        rotateLanes(fj);
+    }
+    return fj;
+}
+
 /** Energy (without k) of the tiles of block row I (block I with itself and with every later block of the
  *  `blocksEnd` spheres in full blocks, then with the half block at blocksEnd if `halfBlock`), forces (without k)
  *  added into the six columns of `sums`. I == blocksEnd: the half block with itself. */
@@ -295,24 +309,10 @@ static double dipoleTileRow(int I, int blocksEnd, bool halfBlock, const double* 
             rotateLanes(fj);
         addLanes(fi, fj);
     }
-    for (int J = I + 8; J < blocksEnd; J += 8) {
-        Lanes6 xj = loadLanes(spheres, J), fj = none;
-        for (int s = 0; s < 8; s++) {
-            tilePairs(xi, xj, 0xFF, fi, fj, energy);
-            rotateLanes(xj);
-            rotateLanes(fj);
-        }
-        addToColumns(sums, J, fj);
-    }
-    if (halfBlock) {
-        Lanes6 xj = loadHalfBlock(spheres, blocksEnd), fj = none;
-        for (int s = 0; s < 4; s++) {
-            tilePairs(xi, xj, 0xFF, fi, fj, energy);
-            rotateLanes(xj);
-            rotateLanes(fj);
-        }
-        addHalfBlockToColumns(sums, blocksEnd, fj);
-    }
+    for (int J = I + 8; J < blocksEnd; J += 8)
+        addToColumns(sums, J, tileAgainst(xi, loadLanes(spheres, J), 8, fi, energy));
+    if (halfBlock)
+        addHalfBlockToColumns(sums, blocksEnd, tileAgainst(xi, loadHalfBlock(spheres, blocksEnd), 4, fi, energy));
     addToColumns(sums, I, fi);
     return _mm512_reduce_add_pd(energy);
 }
