@@ -48,7 +48,9 @@ def _ensure_mpi_library_path():
     paths = [p for p in os.environ.get("LD_LIBRARY_PATH", "").split(":") if p]
     if libdir not in paths and os.path.exists(os.path.join(libdir, "libmpi.so.12")):
         env = dict(os.environ, LD_LIBRARY_PATH=":".join([libdir] + paths))
-        os.execve(sys.executable, [sys.executable] + sys.argv, env)
+        # sys.orig_argv keeps `-c <code>` (sys.argv holds only "-c" then): importers run as `python -c` re-exec too
+        argv = getattr(sys, "orig_argv", None) or [sys.executable] + sys.argv
+        os.execve(sys.executable, [sys.executable] + list(argv[1:]), env)
 
 
 _ensure_mpi_library_path()
