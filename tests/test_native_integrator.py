@@ -1,10 +1,11 @@
 """The native rigid-dipole integrator (omm_magnets.native.integrator) against the CustomIntegrator it replaces.
 
-The native step performs the CustomIntegrator's operations in the same order on the same forces (one evaluation
-of the same force groups at the same positions), so on a near-integrable scene the two trajectories agree to
-round-off; where a difference appears it comes only from the order of a few floating-point operations (libm's
-sin/cos against Lepton's, the friction gradient written out by hand against Lepton's derivative), and it grows at
-most like the round-off of the scheme itself over the steps taken.
+The native step performs the CustomIntegrator's operations on the same forces (one evaluation of the same force
+groups at the same positions), equal to round-off, so on a near-integrable scene the two trajectories agree to
+round-off; where a difference appears it comes only from how a few floating-point operations are done (the half
+kicks multiply by K/m where the CustomIntegrator divides by m; the drift's rotation takes sin and cos from their
+Taylor series below 0.05 rad, and libm's above, against Lepton's; the friction gradient written out by hand
+against Lepton's derivative), and it grows at most like the round-off of the scheme itself over the steps taken.
 """
 from __future__ import annotations
 
