@@ -346,6 +346,12 @@ for n, seed in [(20, 1), (150, 2), (400, 3)]:
 """
 
 
+def test_unknown_simd_level_is_refused_naming_the_variable(monkeypatch):
+    monkeypatch.setenv("OMM_MAGNETS_SIMD", "sse9")
+    with pytest.raises(InputError, match="OMM_MAGNETS_SIMD.*avx512, avx2, portable"):
+        native_contact_force(3, 2.0, 1.0)
+
+
 def test_contact_vector_and_scalar_pairs_agree_to_the_bit(plugin):
     # With AVX-512 the pairs' square roots and division run 8 at a time (correctly rounded, as the scalar ones,
     # no fused multiply-adds) and the sums are still taken pair by pair: the same numbers as the portable path's,

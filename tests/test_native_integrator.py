@@ -555,18 +555,21 @@ print(worst)
 """
 
 
-def test_portable_kernels_without_avx512(plugin, tmp_path):
-    # OMM_MAGNETS_NO_AVX512 sends the dipole rows, the contact filter and the damping search through their
-    # portable paths (what a machine without AVX-512 runs): same closed forms, so the custom forces and the
-    # CustomIntegrator are matched to round-off (1e-12 for the forces as in test_native.py; the 300 dissipative
-    # steps stay far below 1e-9, as in the AVX-512 tests above).
+@pytest.mark.parametrize("variable,level", [("OMM_MAGNETS_NO_AVX512", "1"), ("OMM_MAGNETS_SIMD", "portable"),
+                                            ("OMM_MAGNETS_SIMD", "avx2")])
+def test_portable_kernels_without_avx512(plugin, tmp_path, variable, level):
+    # $OMM_MAGNETS_SIMD caps the kernels' instruction set: "avx2" sends the dipole pairs through the AVX2 rows and
+    # the contact pairs through the scalar code, "portable" (or the older OMM_MAGNETS_NO_AVX512) everything through
+    # plain C++ (what a machine without AVX-512, or without AVX2, runs): same closed forms, so the custom forces
+    # and the CustomIntegrator are matched to round-off (1e-12 for the forces as in test_native.py; the 300
+    # dissipative steps stay far below 1e-9, as in the AVX-512 tests above).
     import os
     import subprocess
     import sys
 
     script = tmp_path / "portable.py"
     script.write_text(PORTABLE_CHECK)
-    env = dict(os.environ, OMM_MAGNETS_NO_AVX512="1")
+    env = dict(os.environ, **{variable: level})
     result = subprocess.run([sys.executable, str(script), str(Path(__file__).resolve().parent)], env=env,
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]

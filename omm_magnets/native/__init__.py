@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 import threading
 from xml.sax.saxutils import quoteattr
 
@@ -61,6 +62,12 @@ CONTACT_FORCE_TYPE = "MagnetHertzContactForce"
 # per cent of a step, and the per-thread force buffers cross cores): one thread below 20,000 spheres.
 ALL_PAIRS_BELOW, THREADS_ABOVE = 200, 20000
 
+#: Environment variable capping the instruction set of the kernels (read by the library when a kernel first runs):
+#: ``avx512`` (the default: the widest the CPU has), ``avx2`` or ``portable`` (plain C++). It lets a machine with
+#: AVX-512 run, and test, the paths that a machine without it runs. ``OMM_MAGNETS_NO_AVX512`` (any value) is the
+#: older spelling of ``portable``.
+SIMD_VARIABLE, SIMD_LEVELS = "OMM_MAGNETS_SIMD", ("avx512", "avx2", "portable")
+
 _lock = threading.Lock()
 _loaded: dict = {}          # "path" -> library loaded into this process, or "error" -> why it cannot be
 
@@ -68,8 +75,12 @@ _loaded: dict = {}          # "path" -> library loaded into this process, or "er
 def load_plugin() -> str:
     """Build (if needed) and load the plugin into this process once; returns the library's path.
 
-    Raises :class:`NativeBuildError` with the reason when the compiler, the headers or the build fail.
+    Raises :class:`NativeBuildError` with the reason when the compiler, the headers or the build fail, and
+    :class:`~omm_magnets.errors.InputError` when ``$OMM_MAGNETS_SIMD`` is set to a level it does not know.
     """
+    level = os.environ.get(SIMD_VARIABLE, "").strip()
+    require(level in ("",) + SIMD_LEVELS, SIMD_VARIABLE,
+            f"one of {', '.join(SIMD_LEVELS)} (the widest instruction set of the native kernels), or unset", level)
     with _lock:
         if "path" in _loaded:
             return _loaded["path"]

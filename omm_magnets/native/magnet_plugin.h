@@ -169,15 +169,27 @@ private:
     const double* value = nullptr;
 };
 
-/** OMM_MAGNETS_NO_AVX512 set (any value) before the library loads forces the portable (plain C++) paths of every
- *  kernel, so that they can be tested on a machine with AVX-512 or AVX2. */
-inline bool portableOnly() { return std::getenv("OMM_MAGNETS_NO_AVX512") != nullptr; }
+/** The widest instruction set the kernels may use, 2 (AVX-512), 1 (AVX2 + FMA) or 0 (plain C++), whatever the CPU
+ *  has beyond it: $OMM_MAGNETS_SIMD = avx512 (the default), avx2 or portable, read when a kernel first asks, so that
+ *  a machine with AVX-512 can run (and test) the paths of one without. OMM_MAGNETS_NO_AVX512 set (any value) is the
+ *  older spelling of portable. The Python side refuses any other value before the library loads. */
+inline int simdCeiling() {
+    static const int value = [] {
+        if (std::getenv("OMM_MAGNETS_NO_AVX512") != nullptr)
+            return 0;
+        const char* level = std::getenv("OMM_MAGNETS_SIMD");
+        if (level == nullptr || std::string(level).empty() || std::string(level) == "avx512")
+            return 2;
+        return std::string(level) == "avx2" ? 1 : 0;
+    }();
+    return value;
+}
 inline bool useAvx512() {
-    static const bool value = __builtin_cpu_supports("avx512f") && !portableOnly();
+    static const bool value = __builtin_cpu_supports("avx512f") && simdCeiling() >= 2;
     return value;
 }
 inline bool useAvx2() {
-    static const bool value = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && !portableOnly();
+    static const bool value = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && simdCeiling() >= 1;
     return value;
 }
 
