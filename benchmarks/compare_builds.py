@@ -22,20 +22,16 @@ from pathlib import Path
 BENCHMARKS = Path(__file__).resolve().parent
 
 CHILD = r"""
-import sys, time
+import sys
 sys.path.insert(0, {benchmarks!r})
-from lammps_ring_benchmark import OmmRing
+from lammps_ring_benchmark import OmmRing, steps_per_second
 rings = {{n: OmmRing(n, "Reference", {threads}) for n in {sizes!r}}}
 for ring in rings.values():
     ring.step(50)
 print("ready", flush=True)
 for line in sys.stdin:
     n, seconds = line.split()
-    ring, seconds = rings[int(n)], float(seconds)
-    start = time.perf_counter(); ring.step(20); probe = time.perf_counter() - start
-    steps = max(20, int(20 * seconds / max(probe, 1e-9)))
-    start = time.perf_counter(); ring.step(steps)
-    print(steps / (time.perf_counter() - start), flush=True)
+    print(steps_per_second(rings[int(n)], float(seconds), 1)[0], flush=True)
 """
 
 

@@ -88,6 +88,12 @@ def alternate(codes, seconds, rounds, repeats=1, per_round=None):
     return rates
 
 
+def median_paired(per_round, name, reference):
+    """Median over the rounds of code ``name``'s rate over code ``reference``'s in the same round (the machine's
+    drift between rounds cancels)."""
+    return float(np.median(np.array(per_round[name]) / np.array(per_round[reference])))
+
+
 def two_processes_rate(n, seconds):
     """Steps/s of two independent one-thread rings of N stepping at once, each in its own process, summed: what
     this machine's two cores give this very kernel with no sharing at all, the ceiling of a two-thread run. (On
@@ -113,8 +119,7 @@ def scaling(sizes, thread_counts, seconds, rounds):
         rates = alternate(codes, seconds, rounds, per_round=per_round)
         first = f"reference_{thread_counts[0]}"
         one = rates[first] / thread_counts[0]
-        paired = {t: float(np.median(np.array(per_round[f"reference_{t}"]) / np.array(per_round[first])))
-                  for t in thread_counts}
+        paired = {t: median_paired(per_round, f"reference_{t}", first) for t in thread_counts}
         row = {"n": n, "load_before": before, "load_after": load(), "other_jobs_cores": others.cores(),
                "steps_per_s": rates, "steps_per_s_rounds": per_round,
                "speedup": {t: rates[f"reference_{t}"] / rates[first] for t in thread_counts},
@@ -154,21 +159,18 @@ def lammps(sizes, mpi, seconds, rounds, workdir):
         serial = LammpsRing(n, workdir)
         codes = {"omm_1_thread": OmmRing(n, "Reference", 1), f"omm_{mpi}_threads": OmmRing(n, "Reference", mpi),
                  "lammps_serial": serial}
-        rates = {name: 0.0 for name in codes}
-        rates[f"lammps_mpirun_np{mpi}"] = rates["lammps_mpirun_np1"] = 0.0
         steps = max(20, int(seconds / rounds * steps_per_second(serial, 0.2, 1)[0]))
-        paired = []         # omm 1 thread / LAMMPS serial within each round: the machine's drift cancels
+        per_round = {}
         for _ in range(rounds):
-            this_round = alternate(codes, seconds, 1)
-            paired.append(this_round["omm_1_thread"] / this_round["lammps_serial"])
-            for name, rate in this_round.items():
-                rates[name] = max(rates[name], rate)
+            alternate(codes, seconds, 1, per_round=per_round)
             for processes in (1, mpi):     # separate processes: their loop times, started between the others
                 rate = lammps_mpi_rate(serial, steps * processes, processes, workdir)
-                rates[f"lammps_mpirun_np{processes}"] = max(rates[f"lammps_mpirun_np{processes}"], rate or 0.0)
+                per_round.setdefault(f"lammps_mpirun_np{processes}", []).append(rate or 0.0)
+        rates = {name: max(values) for name, values in per_round.items()}
         row = {"n": n, "load_before": before, "load_after": load(), "other_jobs_cores": others.cores(),
                "steps_per_s": rates, "omm_1_thread_over_lammps_serial": rates["omm_1_thread"] / rates["lammps_serial"],
-               "omm_1_thread_over_lammps_serial_median_paired": float(np.median(paired)),
+               "omm_1_thread_over_lammps_serial_median_paired": median_paired(per_round, "omm_1_thread",
+                                                                              "lammps_serial"),
                f"omm_{mpi}_threads_over_lammps_np{mpi}": (rates[f"omm_{mpi}_threads"] / rates[f"lammps_mpirun_np{mpi}"]
                                                         if rates[f"lammps_mpirun_np{mpi}"] else None)}
         rows.append(row)

@@ -102,8 +102,8 @@ struct DipoleArrays {
 
 /** Energy of the pairs (i, j) for j = i+1 .. n-1, forces (without k) added into f: one row of the triangle.
  *  The portable path (plain C++), used where neither AVX-512 nor AVX2+FMA is present or $OMM_MAGNETS_SIMD is
- *  portable (simdCeiling in magnet_plugin.h). (GCC leaves this loop scalar even under "omp simd": it was 22 ns per pair on an AVX2 machine, where the
- *  intrinsics row below takes a fraction of that.) */
+ *  portable (simdCeiling in magnet_plugin.h). (GCC leaves this loop scalar even under "omp simd": it was 22 ns per
+ *  pair on an AVX2 machine, where the intrinsics row below takes a fraction of that.) */
 static double dipoleRowGeneric(int i, int n, const double* __restrict x, const double* __restrict y,
                         const double* __restrict z, const double* __restrict mx, const double* __restrict my,
                         const double* __restrict mz, double* __restrict fx, double* __restrict fy,

@@ -37,9 +37,6 @@ public:
             build(pos, n, cutoff);
         return list;
     }
-    const std::vector<std::pair<int, int>>& pairs() const { return list; }
-    /** How many times the list was built (for tests and benchmarks). */
-    long long builds() const { return numBuilds; }
 
 private:
     bool stale(const std::vector<OpenMM::Vec3>& pos, int n, double cutoff) const {
@@ -55,7 +52,6 @@ private:
     }
 
     void build(const std::vector<OpenMM::Vec3>& pos, int n, double cutoff) {
-        numBuilds++;
         builtN = n;
         builtCutoff = cutoff;
         skin = SKIN_FRACTION * cutoff;
@@ -140,7 +136,6 @@ private:
     int allPairsBelow;
     int builtN = -1;
     double builtCutoff = 0.0, skin = 0.0;
-    long long numBuilds = 0;
     std::vector<OpenMM::Vec3> reference;
     std::vector<std::pair<int, int>> list;
     int dims[3] = {1, 1, 1};
