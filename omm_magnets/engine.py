@@ -19,7 +19,7 @@ from . import units
 from .assembly import SphereAssembly
 from .errors import InputError, require
 from .integrators import rigid_dipole_integrator, set_particle_masks
-from .native import native_available
+from .native import announce_fallback, native_available
 from .precision import check_precision
 from .native.integrator import native_rigid_dipole_integrator
 from .native.platforms import MAX_THREADS, PlatformChoice, platform_choice
@@ -274,7 +274,7 @@ class MagnetSystem:
 
 #: Keys of ``MagnetSystem.parameters`` that :func:`build_system` writes itself.
 _BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "terms", "planar", "clamped", "integrator",
-               "dipole_engine", "platform", "platform_choice", "threads", "precision")
+               "dipole_engine", "native_unavailable", "platform", "platform_choice", "threads", "precision")
 
 
 def _topology(n, with_slots):
@@ -284,6 +284,21 @@ def _topology(n, with_slots):
         for _ in range(n):
             topology.addAtom(residue_name, None, topology.addResidue(residue_name, chain))
     return topology
+
+
+def _fallback(plan, requested: EngineOptions, platform: str) -> str | None:
+    """Why the plugin is not used where ``"auto"`` would have used it (the one-line notice printed, once per
+    process), or None where it is used or was not wanted (``"custom"`` asked, a GPU platform, no native term)."""
+    if plan.plugin is None or plan.plugin[0] or platform not in NATIVE_PLATFORMS:
+        return None
+    instead = [what for wanted, what in ((plan.pair_kernels and requested.dipole_engine == "auto",
+                                          "OpenMM custom forces"),
+                                         (requested.integrator == "auto" and not plan.uncarried, "the CustomIntegrator"))
+               if wanted]
+    if not instead:
+        return None
+    announce_fallback(plan.plugin[1], " and ".join(instead))
+    return plan.plugin[1]
 
 
 def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None = None, scene: str = "custom",
@@ -310,6 +325,7 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
         options = replace(options, precision=check_precision(options.platform, options.precision, scene))
     native = plan.pair_kernels and options._native("dipole_engine", "the native forces", (), plan.plugin)
     native_step = options._native("integrator", "the native integrator", plan.uncarried, plan.plugin)
+    unavailable = _fallback(plan, requested, options.platform)
     built = term_forces(plan, assembly, native, native_step, options.threads)
 
     sphere = assembly.units
@@ -337,6 +353,7 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
                   "density": assembly.density, "terms": built.parameters, "planar": built.planar,
                   "clamped": list(plan.clamped), **(metadata or {}),
                   "dipole_engine": ("native" if native else "custom") if plan.pair_kernels else None,
+                  "native_unavailable": unavailable,
                   "integrator": integrator, "platform": options.platform,
                   "platform_choice": plan.platform_choice.reason, "threads": plan.threads,
                   "precision": options.precision}

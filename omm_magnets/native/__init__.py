@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import sys
 import threading
 from xml.sax.saxutils import quoteattr
 
@@ -48,7 +49,7 @@ from omm_magnets.errors import require
 from omm_magnets.native.build import NativeBuildError, ensure_built
 
 __all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
-           "kernel_threads",
+           "kernel_threads", "simd_level", "announce_fallback", "fallback_notice", "CUSTOM_FORCES_COST",
            "FORCE_TYPE", "CONTACT_FORCE_TYPE",
            # the native rigid-dipole integrator (omm_magnets.native.integrator)
            "native_rigid_dipole_integrator", "Dissipation", "TableFriction",
@@ -68,8 +69,25 @@ ALL_PAIRS_BELOW, THREADS_ABOVE = 200, 20000
 #: older spelling of ``portable``.
 SIMD_VARIABLE, SIMD_LEVELS = "OMM_MAGNETS_SIMD", ("avx512", "avx2", "portable")
 
+#: What falling back to the custom forces costs, from a measurement: ``benchmarks/fallback_cost.py`` (``omm-magnets
+#: bench ring --threads 1``, the native kernels and step against the custom forces on the CPU platform and the
+#: CustomIntegrator, paired alternating rounds, medians of the ratios: 137x at N = 20, 79x at N = 100 on a shared
+#: 2-core AMD EPYC with AVX2 and no AVX-512; docs/native_integrator.md, "When the plugin is unavailable").
+CUSTOM_FORCES_COST = "stepping about 80-140x slower (ring of 20-100 spheres, one thread, measured on an AVX2 AMD EPYC)"
+
 _lock = threading.Lock()
 _loaded: dict = {}          # "path" -> library loaded into this process, or "error" -> why it cannot be
+_announced: list = []       # the fallback notice, once printed in this process
+
+
+def simd_level() -> str:
+    """``$OMM_MAGNETS_SIMD`` checked: one of :data:`SIMD_LEVELS`, or "" where unset (the widest the CPU has).
+
+    Raises :class:`~omm_magnets.errors.InputError` naming the variable for any other value."""
+    level = os.environ.get(SIMD_VARIABLE, "").strip()
+    require(level in ("",) + SIMD_LEVELS, SIMD_VARIABLE,
+            f"one of {', '.join(SIMD_LEVELS)} (the widest instruction set of the native kernels), or unset", level)
+    return level
 
 
 def load_plugin() -> str:
@@ -78,23 +96,24 @@ def load_plugin() -> str:
     Raises :class:`NativeBuildError` with the reason when the compiler, the headers or the build fail, and
     :class:`~omm_magnets.errors.InputError` when ``$OMM_MAGNETS_SIMD`` is set to a level it does not know.
     """
-    level = os.environ.get(SIMD_VARIABLE, "").strip()
-    require(level in ("",) + SIMD_LEVELS, SIMD_VARIABLE,
-            f"one of {', '.join(SIMD_LEVELS)} (the widest instruction set of the native kernels), or unset", level)
+    simd_level()
     with _lock:
         if "path" in _loaded:
             return _loaded["path"]
         if "error" in _loaded:
-            raise NativeBuildError(_loaded["error"])
+            raise NativeBuildError(str(_loaded["error"]), _loaded["error"].detail)
         try:
             path, _ = ensure_built()
-            openmm.Platform.loadPluginLibrary(str(path))
         except NativeBuildError as error:
-            _loaded["error"] = str(error)
+            _loaded["error"] = error
             raise
+        try:
+            openmm.Platform.loadPluginLibrary(str(path))
         except Exception as error:  # OpenMMException from dlopen or a hook: keep the message, fall back
-            _loaded["error"] = f"loading the plugin failed: {error}"
-            raise NativeBuildError(_loaded["error"]) from error
+            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            _loaded["error"] = NativeBuildError(f"the cached plugin {path} does not load ({first}); delete it to "
+                                                f"rebuild", str(error))
+            raise _loaded["error"] from error
         _loaded["path"] = str(path)
         return _loaded["path"]
 
@@ -105,6 +124,27 @@ def native_available() -> tuple[bool, str]:
         return True, load_plugin()
     except NativeBuildError as error:
         return False, str(error)
+
+
+def fallback_notice(reason: str, instead: str = "OpenMM custom forces") -> str:
+    """The one line a run prints when the native kernels are not used although it would have used them:
+    ``native kernels unavailable (REASON): running INSTEAD, COST`` (the reason's first line, at most 300
+    characters; ``omm-magnets doctor`` gives the whole of it)."""
+    first = (reason.strip().splitlines() or ["no reason given"])[0]
+    first = first if len(first) <= 300 else first[:297] + "..."
+    return (f"native kernels unavailable ({first}): running {instead}, {CUSTOM_FORCES_COST}; "
+            f"'omm-magnets doctor' says more")
+
+
+def announce_fallback(reason: str, instead: str = "OpenMM custom forces") -> bool:
+    """Print :func:`fallback_notice` on stderr, once per process (a sweep worker or a reproduce stage prints it
+    once, not at every system it builds); True where this call printed it."""
+    with _lock:
+        if _announced:
+            return False
+        _announced.append(fallback_notice(reason, instead))
+    print(f"omm-magnets: {_announced[0]}", file=sys.stderr, flush=True)
+    return True
 
 
 def kernel_threads(threads) -> int:
