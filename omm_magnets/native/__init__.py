@@ -110,7 +110,8 @@ def load_plugin() -> str:
         try:
             openmm.Platform.loadPluginLibrary(str(path))
         except Exception as error:  # OpenMMException from dlopen or a hook: keep the message, fall back
-            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            # dlopen's message repeats the path ("Error loading library P: P: invalid ELF header"): its tail
+            first = (str(error).strip().splitlines() or [type(error).__name__])[0].rsplit(": ", 1)[-1]
             _loaded["error"] = NativeBuildError(f"the cached plugin {path} does not load ({first}); delete it to "
                                                 f"rebuild", str(error))
             raise _loaded["error"] from error
