@@ -43,6 +43,21 @@ def native_plugin():
     return reason
 
 
+@pytest.fixture
+def fresh_native(monkeypatch, tmp_path):
+    """This process as a new one would be for the native plugin: not asked for yet, its fallback notice not yet
+    printed, an empty cache (``tmp_path/cache``), ``$OMM_MAGNETS_SIMD`` unset, ``tmp_path`` the working folder.
+    Returns ``monkeypatch``, to set more of the environment (``$CXX``, ``PATH``). The library loaded before, if any,
+    stays loaded (a process cannot unload it); what is tested is what the package decides and says."""
+    import omm_magnets.native as native
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setattr(native, "_announced", [])
+    monkeypatch.setenv("OMM_MAGNETS_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("OMM_MAGNETS_SIMD", raising=False)
+    monkeypatch.chdir(tmp_path)
+    return monkeypatch
+
+
 @pytest.fixture(autouse=True)
 def _native_where_a_test_asks_for_it(request):
     """A test parametrised with ``integrator="native"`` or ``engine="native"`` needs the plugin (skip/fail as

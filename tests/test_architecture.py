@@ -44,7 +44,8 @@ LAYERS = [
                  "omm_magnets.reproduce"]),
     ("cli", ["omm_magnets.cli", "omm_magnets.commands", "omm_magnets.commands.analyze", "omm_magnets.commands.bench",
              "omm_magnets.commands.buckling", "omm_magnets.commands.energy", "omm_magnets.commands.modes",
-             "omm_magnets.commands.reproduce", "omm_magnets.commands.run", "omm_magnets.commands.stiffness",
+             "omm_magnets.commands.doctor", "omm_magnets.commands.reproduce", "omm_magnets.commands.run",
+             "omm_magnets.commands.stiffness",
              "omm_magnets.commands.sweep"]),
 ]
 LAYER_OF = {module: rank for rank, (_, modules) in enumerate(LAYERS) for module in modules}

@@ -1,8 +1,8 @@
 """Where the native plugin cannot be built or loaded, the package still imports and runs on the OpenMM custom forces,
 and says so: one line on stderr per process, with the reason and the cost, never a traceback (issue 28).
 
-Each case runs the command line in this process with the plugin's state of this process set aside (``fresh``: the
-plugin not yet asked for, the notice not yet printed), its own environment and an empty cache of its own unless
+Each case runs the command line in this process with the plugin's state of this process set aside (``fresh``:
+tests/conftest.py's ``fresh_native``), its own environment and an empty cache of its own unless
 the case is about a cached library; the hidden ``fcntl`` (absent on Windows) needs a fresh process. The ring of
 ``omm-magnets bench ring`` at N = 8 for a few steps costs well under a second on the custom forces.
 """
@@ -28,15 +28,8 @@ BENCH = ["bench", "ring", "--n", "8", "--steps", "20", "--warmup", "0", "--repea
 
 
 @pytest.fixture
-def fresh(monkeypatch, tmp_path):
-    """This process as a new one would be for the plugin: not asked for yet, no notice printed, an empty cache
-    (``tmp_path/cache``), ``$OMM_MAGNETS_SIMD`` unset. Returns ``monkeypatch`` to set more of the environment."""
-    monkeypatch.setattr(native, "_loaded", {})
-    monkeypatch.setattr(native, "_announced", [])
-    monkeypatch.setenv("OMM_MAGNETS_CACHE", str(tmp_path / "cache"))
-    monkeypatch.delenv("OMM_MAGNETS_SIMD", raising=False)
-    monkeypatch.chdir(tmp_path)
-    return monkeypatch
+def fresh(fresh_native):
+    return fresh_native
 
 
 def run(args, capsys):

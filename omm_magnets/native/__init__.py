@@ -36,9 +36,11 @@ Usage::
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import numbers
 import os
+import platform
 import sys
 import threading
 from xml.sax.saxutils import quoteattr
@@ -47,9 +49,11 @@ import openmm
 
 from omm_magnets.errors import require
 from omm_magnets.native.build import NativeBuildError, ensure_built
+from omm_magnets.native.platforms import instruction_sets
 
 __all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
-           "kernel_threads", "simd_level", "announce_fallback", "fallback_notice", "CUSTOM_FORCES_COST",
+           "kernel_threads", "simd_level", "kernel_instruction_set", "announce_fallback", "fallback_notice",
+           "CUSTOM_FORCES_COST",
            "FORCE_TYPE", "CONTACT_FORCE_TYPE",
            # the native rigid-dipole integrator (omm_magnets.native.integrator)
            "native_rigid_dipole_integrator", "Dissipation", "TableFriction",
@@ -88,6 +92,32 @@ def simd_level() -> str:
     require(level in ("",) + SIMD_LEVELS, SIMD_VARIABLE,
             f"one of {', '.join(SIMD_LEVELS)} (the widest instruction set of the native kernels), or unset", level)
     return level
+
+
+def kernel_instruction_set(features=None, machine=None) -> str:
+    """The instruction set the dipole and contact kernels run with here: ``"avx512"``, ``"avx2"`` or ``"portable"``.
+
+    The library decides it itself when a kernel first runs (``useAvx512``/``useAvx2`` in magnet_plugin.h); where the
+    loaded library says (an exported ``ommMagnetsSimdLevel``), that answer is taken, else this mirrors its rule: the
+    widest of AVX-512 (``AVX512F``), AVX2 with FMA, or plain C++ that the CPU has (``features``, default
+    :func:`~omm_magnets.native.platforms.instruction_sets`) and :func:`simd_level` allows; plain C++ on a machine
+    that is not x86-64 (``machine``, default :func:`platform.machine`).
+    """
+    ceiling = "portable" if os.environ.get("OMM_MAGNETS_NO_AVX512") is not None else (simd_level() or "avx512")
+    if features is None and machine is None and "path" in _loaded:
+        asked = getattr(ctypes.CDLL(_loaded["path"]), "ommMagnetsSimdLevel", None)
+        if asked is not None:
+            asked.restype = ctypes.c_char_p
+            return asked().decode()
+    features = set(instruction_sets() if features is None else features)
+    machine = (machine or platform.machine()).lower()
+    if machine not in ("x86_64", "amd64", "x64"):
+        return "portable"
+    if "AVX512F" in features and ceiling == "avx512":
+        return "avx512"
+    if {"AVX2", "FMA3"} <= features and ceiling in ("avx512", "avx2"):
+        return "avx2"
+    return "portable"
 
 
 def load_plugin() -> str:

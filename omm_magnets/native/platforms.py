@@ -12,17 +12,27 @@ The rule (no measurement, so the same answer idle and under load):
   run the custom forces many times faster than the Reference platform's single-threaded ones at every size.
 
 GPU platforms are used only when named.
+
+What the CPU offers the kernels (:func:`cpu_model`, :func:`instruction_sets`) is read here too, for
+``omm-magnets doctor``.
 """
 from __future__ import annotations
 
 import numbers
 import os
+import platform as _platform
+import subprocess
 from dataclasses import dataclass
+from pathlib import Path
 
 from omm_magnets.errors import require
 
 __all__ = ["PlatformChoice", "choose_platform", "platform_choice", "fastest_platform", "available_cores", "MAX_THREADS",
-           "THREADS_VARIABLE"]
+           "THREADS_VARIABLE", "cpu_model", "instruction_sets", "SIMD_FEATURES"]
+
+#: Instruction sets the kernels' paths are written for (x86: AVX-512, AVX2 with FMA; ARM: NEON/ASIMD, SVE), by the
+#: names numpy's CPU dispatcher gives them (``numpy._core._multiarray_umath.__cpu_features__``).
+SIMD_FEATURES = ("AVX512F", "AVX2", "FMA3", "NEON", "ASIMD", "SVE")
 
 #: The largest thread count the options accept (a sanity bound: far beyond any core count here).
 MAX_THREADS = 1024
@@ -88,3 +98,36 @@ def platform_choice(platform: str, n_spheres: int, threads: int | None, native) 
 def fastest_platform(n_spheres: int, threads: int | None = None, native: bool = True) -> str:
     """``choose_platform(n_spheres, native, threads).platform``: "Reference" for the native kernels, else "CPU"."""
     return choose_platform(n_spheres, native, threads).platform
+
+
+def cpu_model() -> str:
+    """The CPU's model name: Linux's ``/proc/cpuinfo``, macOS's ``sysctl machdep.cpu.brand_string``, else what
+    :func:`platform.processor` says (Windows), else the machine type."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.split(":", 1)[0].strip() in ("model name", "Model", "Hardware"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    if _platform.system() == "Darwin":
+        try:
+            name = subprocess.run(["sysctl", "-n", "machdep.cpu.brand_string"], capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+            if name:
+                return name
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return _platform.processor() or _platform.machine() or "unknown"
+
+
+def instruction_sets() -> tuple:
+    """Which of :data:`SIMD_FEATURES` this CPU has, as numpy's run-time dispatcher detected them (it asks the CPU
+    itself, on every OS numpy runs on); ``()`` where numpy does not say."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features      # numpy >= 2
+    except ImportError:                                                            # pragma: no cover - numpy 1.x
+        try:
+            from numpy.core._multiarray_umath import __cpu_features__ as features
+        except ImportError:
+            return ()
+    return tuple(name for name in SIMD_FEATURES if features.get(name))
