@@ -75,9 +75,10 @@ SIMD_VARIABLE, SIMD_LEVELS = "OMM_MAGNETS_SIMD", ("avx512", "avx2", "portable")
 
 #: What falling back to the custom forces costs, from a measurement: ``benchmarks/fallback_cost.py`` (``omm-magnets
 #: bench ring --threads 1``, the native kernels and step against the custom forces on the CPU platform and the
-#: CustomIntegrator, paired alternating rounds, medians of the ratios: 137x at N = 20, 79x at N = 100 on a shared
-#: 2-core AMD EPYC with AVX2 and no AVX-512; docs/native_integrator.md, "When the plugin is unavailable").
-CUSTOM_FORCES_COST = "stepping about 80-140x slower (ring of 20-100 spheres, one thread, measured on an AVX2 AMD EPYC)"
+#: CustomIntegrator, 5 paired alternating rounds: medians of the ratios 111x at N = 20, 66x at N = 100, on a shared
+#: 2-core AMD EPYC with AVX2 and no AVX-512, load 5-9; benchmarks/fallback_cost.json, docs/native_integrator.md,
+#: "When the plugin is unavailable").
+CUSTOM_FORCES_COST = "stepping about 65-110x slower (ring of 20-100 spheres, one thread, measured on an AVX2 AMD EPYC)"
 
 _lock = threading.Lock()
 _loaded: dict = {}          # "path" -> library loaded into this process, or "error" -> why it cannot be
