@@ -8,6 +8,8 @@ the case is about a cached library; the hidden ``fcntl`` (absent on Windows) nee
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import stat
@@ -185,12 +187,12 @@ def test_notice_once_per_process_and_reason_recorded(fresh):
     fresh.setenv("CXX", "/nowhere/c++")
     reason = "no C++ compiler '/nowhere/c++' on PATH; set $CXX"
     printed = []
-    fresh.setattr(native, "print", lambda *args, **kwargs: printed.append(args), raising=False)
+    fresh.setattr(native, "notify", printed.append)
     for options in (EngineOptions(), EngineOptions(integrator="custom")):
         msys = RingScene(8, amplitude=0.02).build(options)
         assert (msys.dipole_engine, msys.integrator, msys.parameters["native_unavailable"]) == \
             ("custom", "custom", reason)
-    assert printed == [("omm-magnets: " + fallback_notice(reason, "OpenMM custom forces and the CustomIntegrator"),)]
+    assert printed == [fallback_notice(reason, "OpenMM custom forces and the CustomIntegrator")]
     # custom asked for: nothing fell back, nothing to say
     msys = RingScene(8, amplitude=0.02).build(EngineOptions(dipole_engine="custom", integrator="custom"))
     assert msys.parameters["native_unavailable"] is None
@@ -207,6 +209,21 @@ def test_summary_records_the_fallback(fresh, capsys, tmp_path):
     parameters = json.loads((tmp_path / "out" / "summary.json").read_text())["parameters"]
     assert parameters["dipole_engine"] == "custom"
     assert parameters["native_unavailable"] == "no C++ compiler '/nowhere/c++' on PATH; set $CXX"
+
+
+def test_notice_reaches_the_user_through_a_captured_stderr(fresh, capfd):
+    # A sweep runs each point with stdout and stderr redirected into a string buffer (omm_magnets.sweep.run_point,
+    # validate_point): the notice goes to the process's own stderr as well, so a sweep's workers and a reproduce
+    # run still say it, once each.
+    from omm_magnets.engine import EngineOptions
+    from omm_magnets.systems.ring import RingScene
+    fresh.setenv("CXX", "/nowhere/c++")
+    for _ in range(2):
+        captured = io.StringIO()
+        with contextlib.redirect_stderr(captured):
+            RingScene(8, amplitude=0.02).build(EngineOptions())
+    real = [line for line in capfd.readouterr().err.splitlines() if NOTICE in line]
+    assert len(real) == 1 and "no C++ compiler '/nowhere/c++'" in real[0]
 
 
 def test_unknown_simd_level_still_exits_2_naming_the_variable(fresh, capsys):

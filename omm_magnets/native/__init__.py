@@ -41,14 +41,13 @@ import math
 import numbers
 import os
 import platform
-import sys
 import threading
 from xml.sax.saxutils import quoteattr
 
 import openmm
 
 from omm_magnets.errors import require
-from omm_magnets.native.build import NativeBuildError, ensure_built
+from omm_magnets.native.build import NativeBuildError, ensure_built, notify
 from omm_magnets.native.platforms import instruction_sets
 
 __all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
@@ -169,13 +168,13 @@ def fallback_notice(reason: str, instead: str = "OpenMM custom forces") -> str:
 
 
 def announce_fallback(reason: str, instead: str = "OpenMM custom forces") -> bool:
-    """Print :func:`fallback_notice` on stderr, once per process (a sweep worker or a reproduce stage prints it
-    once, not at every system it builds); True where this call printed it."""
+    """Print :func:`fallback_notice` on stderr (:func:`~omm_magnets.native.build.notify`), once per process (a sweep
+    worker prints it once, not at every point it runs); True where this call printed it."""
     with _lock:
         if _announced:
             return False
         _announced.append(fallback_notice(reason, instead))
-    print(f"omm-magnets: {_announced[0]}", file=sys.stderr, flush=True)
+    notify(_announced[0])
     return True
 
 

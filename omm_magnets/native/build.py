@@ -20,6 +20,7 @@ Every failure (no compiler, a compiler that does not run or fails, missing heade
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import platform
 import shutil
@@ -177,8 +178,18 @@ def compile_command(toolchain: Toolchain, output: Path) -> list[str]:
 
 
 def notify(message: str) -> None:
-    """One line on stderr, flushed (the build's progress: a first run waits for the compiler)."""
-    print(f"omm-magnets: {message}", file=sys.stderr, flush=True)
+    """``omm-magnets: message`` as one line on stderr, flushed: the build's progress and the fallback notice.
+
+    Where stderr is redirected into a string buffer (a sweep point's captured output, :mod:`omm_magnets.sweep`,
+    which ``reproduce`` runs on too), the line goes to the process's own stderr as well: it is for the user, and a
+    sweep's workers and its parent (which builds each point once to validate it) would otherwise swallow it."""
+    line = f"omm-magnets: {message}\n"
+    streams = [sys.stderr]
+    if isinstance(sys.stderr, io.StringIO) and sys.__stderr__ is not None:
+        streams.append(sys.__stderr__)
+    for stream in streams:
+        stream.write(line)
+        stream.flush()
 
 
 def compiler_error_line(output: str) -> str:
