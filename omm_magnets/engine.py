@@ -353,7 +353,9 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
                   "density": assembly.density, "terms": built.parameters, "planar": built.planar,
                   "clamped": list(plan.clamped), **(metadata or {}),
                   "dipole_engine": ("native" if native else "custom") if plan.pair_kernels else None,
-                  "native_unavailable": unavailable,
+                  # only where it fell back: a run that uses the plugin keeps the parameters (and so the checkpoints
+                  # that --resume compares them with) of the code before this key
+                  **({"native_unavailable": unavailable} if unavailable else {}),
                   "integrator": integrator, "platform": options.platform,
                   "platform_choice": plan.platform_choice.reason, "threads": plan.threads,
                   "precision": options.precision}

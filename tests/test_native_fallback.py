@@ -195,7 +195,7 @@ def test_notice_once_per_process_and_reason_recorded(fresh):
     assert printed == [fallback_notice(reason, "OpenMM custom forces and the CustomIntegrator")]
     # custom asked for: nothing fell back, nothing to say
     msys = RingScene(8, amplitude=0.02).build(EngineOptions(dipole_engine="custom", integrator="custom"))
-    assert msys.parameters["native_unavailable"] is None
+    assert "native_unavailable" not in msys.parameters
 
 
 def test_summary_records_the_fallback(fresh, capsys, tmp_path):
