@@ -62,11 +62,14 @@ def test_doctor_without_a_compiler_says_why_and_what_runs_instead(fresh_native, 
     assert found["plugin"]["loads"] is False and found["plugin"]["problem"] == reason
     assert found["runs"]["dipole_engine"] == "custom" and found["runs"]["platform"] == "CPU"
     assert reason in found["runs"]["why"]
+    assert found["cpu"]["kernels_use"] is None            # no kernels run: none is claimed
+    assert found["cpu"]["instruction_sets"] == list(instruction_sets())
     fresh_native.setattr("omm_magnets.native._loaded", {})
     status, out, _ = run_doctor(capsys)
     assert status == 0
     assert f"C++ compiler:     {reason}" in out
     assert f"not built, not loaded: {reason}" in out
+    assert "kernels use:      none: the plugin is not loaded" in out
     assert "dipole_engine custom, integrator custom, platform CPU" in out
 
 

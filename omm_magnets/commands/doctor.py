@@ -1,7 +1,7 @@
 """``omm-magnets doctor [--json] [--no-build]``: what this machine will run, and why.
 
-Reports the CPU (model, the instruction sets the kernels are written for that it has, the one the kernels will
-use and ``$OMM_MAGNETS_SIMD``), the C++ compiler (``$CXX`` or the default, its version, or why there is none), the
+Reports the CPU (model, the instruction sets the kernels are written for that it has, the one the loaded
+kernels use, as the library says where it does, and ``$OMM_MAGNETS_SIMD``), the C++ compiler (``$CXX`` or the default, its version, or why there is none), the
 OpenMM version, its platforms and why the others (OpenCL, CUDA) did not load, the threads the kernels get, the
 plugin cache (folder, writable or not, the library of this build), whether the native plugin builds and loads
 (or why not, with the compiler's output), and what ``--platform auto --dipole-engine auto --integrator auto`` runs
@@ -22,8 +22,8 @@ from pathlib import Path
 import openmm
 
 from .. import __version__
-from ..native import (CUSTOM_FORCES_COST, SIMD_VARIABLE, NativeBuildError, build, kernel_instruction_set,
-                      load_plugin, simd_level)
+from ..native import (CUSTOM_FORCES_COST, SIMD_VARIABLE, NativeBuildError, build, kernel_build_description,
+                      kernel_instruction_set, load_plugin, simd_level)
 from ..native.platforms import THREADS_VARIABLE, available_cores, choose_platform, cpu_model, instruction_sets
 
 #: The GPU platforms a user may look for, reported as present or with OpenMM's reason for their absence.
@@ -126,7 +126,8 @@ def report(build_it: bool = True) -> dict:
         "python": platform.python_version(),
         "system": f"{platform.system()} {platform.release()} ({platform.machine()})",
         "cpu": {"model": cpu_model(), "machine": platform.machine(), "instruction_sets": list(instruction_sets()),
-                "kernels_use": kernel_instruction_set(), SIMD_VARIABLE: level or None},
+                "kernels_use": kernel_instruction_set() if native else None,
+                "kernels_build": kernel_build_description() if native else None, SIMD_VARIABLE: level or None},
         "compiler": compiler_report(),
         "openmm": openmm_report(),
         "threads": {"kernels": threads, THREADS_VARIABLE: os.environ.get(THREADS_VARIABLE) or None},
@@ -148,8 +149,9 @@ def text(found: dict) -> str:
         ("omm-magnets", f"{found['omm_magnets']} on Python {found['python']}, {found['system']}"),
         ("CPU", cpu["model"]),
         ("instruction sets", ", ".join(cpu["instruction_sets"]) or "none of AVX2, AVX-512, NEON, SVE detected"),
-        ("kernels use", f"{cpu['kernels_use']} (${SIMD_VARIABLE}: {cpu[SIMD_VARIABLE] or 'unset, the widest'})"
-                        + ("" if plugin["loads"] else "; once the plugin loads")),
+        ("kernels use", (f"{cpu['kernels_use']} (${SIMD_VARIABLE}: {cpu[SIMD_VARIABLE] or 'unset, the default'})"
+                         + (f"; {cpu['kernels_build']}" if cpu["kernels_build"] else "")) if cpu["kernels_use"] else
+                        "none: the plugin is not loaded (the custom forces run instead)"),
         ("C++ compiler", f"{compiler['path']}: {compiler['version']}" if compiler["path"] else compiler["problem"]),
         ("OpenMM", f"{mm['version']}, platforms {', '.join(mm['platforms'])}"),
         *((f"  {name}", state) for name, state in mm["gpu"].items()),

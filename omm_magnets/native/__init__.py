@@ -51,7 +51,7 @@ from omm_magnets.native.build import NativeBuildError, ensure_built, notify
 from omm_magnets.native.platforms import instruction_sets
 
 __all__ = ["native_available", "native_dipole_force", "native_contact_force", "load_plugin", "NativeBuildError",
-           "kernel_threads", "simd_level", "kernel_instruction_set", "announce_fallback", "fallback_notice",
+           "kernel_threads", "simd_level", "kernel_instruction_set", "kernel_build_description", "announce_fallback", "fallback_notice",
            "CUSTOM_FORCES_COST",
            "FORCE_TYPE", "CONTACT_FORCE_TYPE",
            # the native rigid-dipole integrator (omm_magnets.native.integrator)
@@ -94,21 +94,32 @@ def simd_level() -> str:
     return level
 
 
-def kernel_instruction_set(features=None, machine=None) -> str:
-    """The instruction set the dipole and contact kernels run with here: ``"avx512"``, ``"avx2"`` or ``"portable"``.
+def _library_answer(name: str) -> str | None:
+    """The string the loaded plugin's exported C function ``name`` returns, or None (not loaded, no such export)."""
+    if "path" not in _loaded:
+        return None
+    function = getattr(ctypes.CDLL(_loaded["path"]), name, None)
+    if function is None:
+        return None
+    function.restype = ctypes.c_char_p
+    return function().decode()
 
-    The library decides it itself when a kernel first runs (``useAvx512``/``useAvx2`` in magnet_plugin.h); where the
-    loaded library says (an exported ``ommMagnetsSimdLevel``), that answer is taken, else this mirrors its rule: the
-    widest of AVX-512 (``AVX512F``), AVX2 with FMA, or plain C++ that the CPU has (``features``, default
-    :func:`~omm_magnets.native.platforms.instruction_sets`) and :func:`simd_level` allows; plain C++ on a machine
-    that is not x86-64 (``machine``, default :func:`platform.machine`).
+
+def kernel_instruction_set(features=None, machine=None) -> str:
+    """The instruction set the dipole and contact kernels of the loaded plugin run with: ``"avx512"``, ``"avx2"`` or
+    ``"portable"`` (the names of :data:`SIMD_LEVELS`).
+
+    The library decides it when a kernel first runs; where it says (an exported ``ommMagnetsSimdPath``), its answer
+    is taken. Else (or where ``features``/``machine`` are given) this is the rule of ``useAvx512``/``useAvx2`` in
+    magnet_plugin.h: the widest of AVX-512 (``AVX512F``), AVX2 with FMA (``AVX2``, ``FMA3``), or plain C++ that the
+    CPU has (``features``, default :func:`~omm_magnets.native.platforms.instruction_sets`) and
+    :func:`simd_level` allows; plain C++ off x86-64 (``machine``, default :func:`platform.machine`).
     """
     ceiling = "portable" if os.environ.get("OMM_MAGNETS_NO_AVX512") is not None else (simd_level() or "avx512")
-    if features is None and machine is None and "path" in _loaded:
-        asked = getattr(ctypes.CDLL(_loaded["path"]), "ommMagnetsSimdLevel", None)
-        if asked is not None:
-            asked.restype = ctypes.c_char_p
-            return asked().decode()
+    if features is None and machine is None:
+        answer = _library_answer("ommMagnetsSimdPath")
+        if answer is not None:
+            return answer
     features = set(instruction_sets() if features is None else features)
     machine = (machine or platform.machine()).lower()
     if machine not in ("x86_64", "amd64", "x64"):
@@ -118,6 +129,11 @@ def kernel_instruction_set(features=None, machine=None) -> str:
     if {"AVX2", "FMA3"} <= features and ceiling in ("avx512", "avx2"):
         return "avx2"
     return "portable"
+
+
+def kernel_build_description() -> str | None:
+    """The loaded plugin's own sentence on its vector build (an exported ``ommMagnetsSimdDescription``), or None."""
+    return _library_answer("ommMagnetsSimdDescription")
 
 
 def load_plugin() -> str:
