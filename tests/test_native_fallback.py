@@ -262,3 +262,24 @@ def test_openmm_library_is_found_under_each_systems_name(monkeypatch, tmp_path, 
     (fake / "lib" / openmm_names[-1]).write_text("")
     assert build.openmm_folders() == (fake / "include", fake / "lib")
     assert build.default_compiler() == ("clang++" if system == "Darwin" else "g++")
+
+
+@pytest.mark.slow
+def test_sweep_workers_say_it_and_record_it(tmp_path):
+    # A real sweep (2 points, 1 Dask worker process) with no compiler: the parent (which builds each point once to
+    # validate it) and the worker each print the notice once, through the sweep's captured output, and every
+    # point's summary.json records the reason. About 45 s here.
+    env = {k: v for k, v in os.environ.items() if k != "OMM_MAGNETS_SIMD"}
+    env.update(CXX="/nowhere/c++", OMM_MAGNETS_CACHE=str(tmp_path / "cache"))
+    result = subprocess.run([sys.executable, "-m", "omm_magnets.cli", "sweep", "ring", "--param", "n=8:12:4",
+                             "--set", "periods=1", "--set", "no_pictures=true", "--workers", "1", "--no-progress",
+                             "--out", str(tmp_path / "sweep")], capture_output=True, text=True, env=env,
+                            cwd=tmp_path, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.count(NOTICE) == 2, result.stderr          # the parent and the one worker
+    summaries = sorted((tmp_path / "sweep").rglob("summary.json"))
+    assert len(summaries) == 2
+    for path in summaries:
+        parameters = json.loads(path.read_text())["parameters"]
+        assert parameters["dipole_engine"] == "custom"
+        assert parameters["native_unavailable"] == "no C++ compiler '/nowhere/c++' on PATH; set $CXX"
