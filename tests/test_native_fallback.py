@@ -240,6 +240,20 @@ def test_notice_is_one_line_of_a_long_reason():
     assert len(fallback_notice("y" * 5000)) < 600
 
 
+@pytest.mark.parametrize("output,line", [
+    # GCC's "included from" lines name the file, not the error: the reason is the line that reports it
+    ("In file included from /x/error_codes.h:3,\n/x/a.cpp:1:10: fatal error: simde/x86/avx512.h: No such file\n"
+     "compilation terminated.", "/x/a.cpp:1:10: fatal error: simde/x86/avx512.h: No such file"),
+    ("a.cpp(3): error C2065: 'x': undeclared identifier", "a.cpp(3): error C2065: 'x': undeclared identifier"),
+    ("/usr/bin/ld: a.o: in function f:\n/usr/bin/ld: a.o: undefined reference to `g'\ncollect2: error: ld returned 1",
+     "/usr/bin/ld: a.o: undefined reference to `g'"),
+    ("something odd\nthe last word", "the last word"),
+    ("", "no output"),
+])
+def test_compile_failure_reason_is_the_line_that_reports_the_error(output, line):
+    assert build.compiler_error_line(output) == line
+
+
 @pytest.mark.parametrize("system,openmm_names,plugin", [
     ("Linux", ("libOpenMM.so",), "libMagnetDipolePlugin.so"),
     ("Darwin", ("libOpenMM.dylib",), "libMagnetDipolePlugin.dylib"),

@@ -193,10 +193,14 @@ def notify(message: str) -> None:
 
 
 def compiler_error_line(output: str) -> str:
-    """The first line of the compiler's output that names an error (else its last line), for a one-line reason."""
+    """The first line of the compiler's output that reports an error (GCC and clang ``file:line:col: error: ...``,
+    ``fatal error:``, the linker's ``undefined reference``; MSVC ``error C2065:``), else the first that names one,
+    else the last line: the one-line reason of a failed build (300 characters at most)."""
     lines = [line.strip() for line in output.splitlines() if line.strip()]
-    errors = [line for line in lines if "error" in line.lower()]
-    return (errors or lines or ["no output"])[0][:300]
+    reports = [line for line in lines if "error:" in line.lower() or " error " in line.lower()
+               or "undefined reference" in line]
+    named = [line for line in lines if "error" in line.lower()]
+    return (reports or named or lines[-1:] or ["no output"])[0][:300]
 
 
 def library_path(toolchain: Toolchain | None = None) -> Path:
