@@ -28,6 +28,9 @@ from ..native.platforms import THREADS_VARIABLE, available_cores, choose_platfor
 
 #: The GPU platforms a user may look for, reported as present or with OpenMM's reason for their absence.
 GPU_PLATFORMS = ("OpenCL", "CUDA", "HIP")
+#: Where a platform's plugin is missing altogether: how to get it (docs/gpu.md has the details).
+GPU_HINTS = {"CUDA": "; with an NVIDIA GPU: python -m pip install \"openmm[cuda12]\", see docs/gpu.md",
+             "OpenCL": "; see docs/gpu.md (POCL runs OpenCL on the CPU)"}
 
 
 def register(subparsers) -> None:
@@ -67,7 +70,7 @@ def openmm_report() -> dict:
             why = [reason for library, reason in map(_load_failure, failures)
                    if Path(library).stem.removeprefix("lib") == f"OpenMM{platform_name}"]
             gpu[platform_name] = (f"not available: {why[0]}" if why else
-                                  "not available (OpenMM has no plugin for it here)")
+                                  f"not available (OpenMM has no plugin for it here{GPU_HINTS.get(platform_name, '')})")
     try:
         include_dir, library_dir = build.openmm_folders()
         problem = None
