@@ -11,7 +11,8 @@ the compiler's version and the flags: a changed source or a new OpenMM builds a 
 reused. A file lock (the ``filelock`` package: ``flock`` on POSIX, ``msvcrt.locking`` on Windows) on
 ``native/<key>.lock`` keeps two processes from building at once; the library is written to a temporary name and
 renamed into place, so a reader never sees half a file. A build says on stderr that it compiles and how long it
-took (a first run waits tens of seconds for it: 22 s on the shared 2-core AMD EPYC this was written on).
+took (a first run waits for it: 22 s for these sources, 86 s with issue 28's SIMDe kernels, on the shared 2-core
+AMD EPYC this was written on).
 
 Every failure (no compiler, a compiler that does not run or fails, missing headers, an unwritable cache) raises
 :class:`NativeBuildError` with a one-line reason; the compiler's own output, where there is one, is in its
@@ -247,7 +248,7 @@ def ensure_built() -> tuple[Path, bool]:
 def _compile(toolchain: Toolchain, library: Path) -> None:
     """Compile into a scratch folder beside ``library`` and rename the result into place."""
     notify(f"compiling the native kernels with {Path(toolchain.compiler).name} into {library.parent} (once for these "
-           f"sources, this OpenMM and this compiler; it takes tens of seconds)")
+           f"sources, this OpenMM and this compiler; it can take a minute or two)")
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
         partial = Path(scratch) / LIBRARY_NAME
