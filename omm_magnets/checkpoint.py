@@ -2,9 +2,17 @@
 
 A checkpoint is one file beside the trajectory, ``trajectory.h5`` -> ``trajectory.checkpoint``: a first line of
 JSON (the step, the frames written up to it, the requested length, the report interval, the run's parameters, the
-command line that started it) and then the bytes of ``Context.createCheckpoint()``. It is written atomically (a
-temporary file in the same directory, fsync, rename), so a run killed at any moment leaves the previous checkpoint
-or the new one, never half of one.
+command line that started it, the scene and sphere count, the SHA-256 of the last frame it counts) and then the
+bytes of ``Context.createCheckpoint()``. It is written atomically (a temporary file in the same directory, fsync,
+rename), so a run killed at any moment leaves the previous checkpoint or the new one, never half of one.
+
+It is verified when read (:func:`read_checkpoint`): the JSON line carries ``sha256``, the SHA-256 of the rest of
+that line (the canonical JSON of every other field) and of the state bytes, so one flipped or missing byte anywhere
+is refused; every field is checked for its type and range (``0 <= step <= n_steps``, frames that the step can have
+written). :func:`verify_resume` then checks the checkpoint against the run about to resume and its trajectory,
+reading only: the sphere count and scene, the length and report interval, the parameters, the frames on disk, the
+step of the last frame it counts and that frame's SHA-256. A checkpoint of format 1 (before checksums) is refused:
+it cannot be verified, and resuming it unverified could continue another run's state without a word.
 
 ``Context.createCheckpoint`` carries positions, velocities, time, step count, context parameters and the
 integrator's own state: the CustomIntegrator's global and per-DOF variables, and for the native
@@ -21,7 +29,9 @@ This module imports nothing of the package above :mod:`omm_magnets.errors`, so i
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -31,11 +41,13 @@ from .errors import InputError
 from .jsontypes import plain
 
 __all__ = ["CHECKPOINT_SUFFIX", "Checkpoint", "RunOptions", "checkpoint_path", "read_checkpoint",
-           "write_checkpoint", "restart_advice", "run_options_of", "Validated"]
+           "write_checkpoint", "restart_advice", "run_options_of", "Validated", "verify_resume"]
 
 CHECKPOINT_SUFFIX = ".checkpoint"
 CHECKPOINT_FORMAT = "omm-magnets-checkpoint"
-CHECKPOINT_VERSION = 1
+#: 2: with ``sha256``, ``n_spheres``, ``scene`` and ``frame_digest`` (format 1, without them, is refused)
+CHECKPOINT_VERSION = 2
+STATUSES = ("running", "interrupted", "stopped_early", "complete")
 #: Default least wall-clock seconds between two checkpoints: 1 s. A checkpoint is always written with the first frame,
 #: then with the first frame at least this long after the previous one, at the end and on SIGINT/SIGTERM, so a run
 #: killed at any moment after its first frame resumes, redoing at most about a second. One with every frame (0)
@@ -59,6 +71,9 @@ class Checkpoint:
     wall_seconds: float
     state: bytes                   # Context.createCheckpoint()
     extra: dict = dataclasses.field(default_factory=dict)   # the divergence test's reference energy and limit
+    n_spheres: int | None = None   # the run's spheres, and its scene: checked before its trajectory is opened
+    scene: str | None = None
+    frame_digest: str | None = None   # SHA-256 of frame ``frames - 1`` (MagnetTrajectoryFile.frame_digest)
 
     @property
     def complete(self) -> bool:
@@ -70,8 +85,18 @@ def checkpoint_path(trajectory) -> Path:
     return Path(trajectory).with_suffix(CHECKPOINT_SUFFIX)
 
 
+def _canonical(meta: dict) -> bytes:
+    """The JSON line of ``meta`` (without its ``sha256``), byte for byte as written and as re-made when read."""
+    return json.dumps(meta, sort_keys=True, allow_nan=True).encode("utf-8")
+
+
+def _digest(line: bytes, state: bytes) -> str:
+    return hashlib.sha256(line + b"\n" + state).hexdigest()
+
+
 def write_checkpoint(path, checkpoint: Checkpoint, sync: bool = True) -> None:
-    """Write ``checkpoint`` to ``path`` atomically (temporary file in the same directory, fsync, rename).
+    """Write ``checkpoint`` to ``path`` atomically (temporary file in the same directory, fsync, rename), with the
+    SHA-256 of its fields and state.
 
     ``sync=False`` skips the fsync: the rename alone is atomic against the death of the process (SIGKILL, a
     crash), whose written data the operating system keeps; only a crash of the machine itself needs the fsync
@@ -80,7 +105,10 @@ def write_checkpoint(path, checkpoint: Checkpoint, sync: bool = True) -> None:
     path = Path(path)
     meta = {key: value for key, value in dataclasses.asdict(checkpoint).items() if key != "state"}
     meta.update(format=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION, state_bytes=len(checkpoint.state))
-    header = json.dumps(plain(meta), sort_keys=True, default=str).encode("utf-8")
+    # through JSON once, so that the line hashed is the line a reader re-makes from what it parses
+    meta = json.loads(json.dumps(plain(meta), sort_keys=True, default=str))
+    meta["sha256"] = _digest(_canonical(meta), checkpoint.state)
+    header = _canonical(meta)
     handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(handle, "wb") as stream:
@@ -96,8 +124,40 @@ def write_checkpoint(path, checkpoint: Checkpoint, sync: bool = True) -> None:
         raise
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+#: Each field of the JSON line: (what it must be, the test).
+_FIELDS = {
+    "step": ("an integer >= 0", lambda v: _is_int(v) and v >= 0),
+    "frames": ("an integer >= 1", lambda v: _is_int(v) and v >= 1),
+    "n_steps": ("an integer >= 1", lambda v: _is_int(v) and v >= 1),
+    "report_interval": ("an integer >= 1", lambda v: _is_int(v) and v >= 1),
+    "time_s": ("a finite number", lambda v: _is_number(v) and math.isfinite(v)),
+    "status": (f"one of {', '.join(STATUSES)}", lambda v: v in STATUSES),
+    "parameters": ("an object", lambda v: isinstance(v, dict)),
+    "command": ("a list of strings or null", lambda v: v is None or (isinstance(v, list)
+                                                                     and all(isinstance(a, str) for a in v))),
+    "wall_seconds": ("a finite number >= 0", lambda v: _is_number(v) and math.isfinite(v) and v >= 0),
+    "extra": ("an object", lambda v: isinstance(v, dict)),
+    # null only in a checkpoint written from Python without a run (verify_resume refuses it for a resume)
+    "n_spheres": ("an integer >= 1 or null", lambda v: v is None or (_is_int(v) and v >= 1)),
+    "scene": ("a string or null", lambda v: v is None or isinstance(v, str)),
+    "frame_digest": ("a SHA-256 in hex or null", lambda v: v is None or (isinstance(v, str) and len(v) == 64
+                                                                          and all(c in "0123456789abcdef"
+                                                                                  for c in v))),
+}
+
+
 def read_checkpoint(path) -> Checkpoint:
-    """Read a checkpoint written by :func:`write_checkpoint`; an :class:`InputError` naming the file otherwise."""
+    """Read and verify a checkpoint written by :func:`write_checkpoint`: its format, its SHA-256 over the fields
+    and the state, each field's type and range; an :class:`InputError` of one line naming the file and what is
+    wrong otherwise."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -106,15 +166,98 @@ def read_checkpoint(path) -> Checkpoint:
     line, _, state = data.partition(b"\n")
     try:
         meta = json.loads(line)
-    except ValueError:
+    except (ValueError, RecursionError):
         meta = None
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
-        raise InputError(f"--resume: {path} is not an omm-magnets checkpoint")
+        raise InputError(f"--resume: {path} is not an omm-magnets checkpoint (damaged, or another kind of file); "
+                         f"start the run again with --overwrite")
+    version = meta.get("version")
+    if version != CHECKPOINT_VERSION:
+        why = ("written by an older omm-magnets (checkpoint format 1, without a checksum) and cannot be verified"
+               if version == 1 else f"of an unknown checkpoint format version {version!r} (this omm-magnets "
+                                    f"reads version {CHECKPOINT_VERSION})")
+        raise InputError(f"--resume: checkpoint {path} is {why}; start the run again with --overwrite (its "
+                         f"trajectory stays readable by analyze)")
+    recorded = meta.pop("sha256", None)
+    if not isinstance(recorded, str) or recorded != _digest(_canonical(meta), state):
+        size = meta.get("state_bytes")
+        cut = (f" (truncated: {len(state)} of {size} state bytes)" if _is_int(size) and len(state) < size else "")
+        raise InputError(f"--resume: checkpoint {path} is damaged: its SHA-256 does not match its contents{cut}; "
+                         f"start the run again with --overwrite")
+    for name, (allowed, valid) in _FIELDS.items():
+        if name not in meta or not valid(meta[name]):
+            raise InputError(f"--resume: checkpoint {path} is damaged: field {name!r} must be {allowed}, got "
+                             f"{meta.get(name, 'nothing')!r:.80}; start the run again with --overwrite")
     if meta.get("state_bytes") != len(state):
-        raise InputError(f"--resume: checkpoint {path} is truncated ({len(state)} of {meta.get('state_bytes')} "
-                         f"bytes)")
+        raise InputError(f"--resume: checkpoint {path} is damaged ({len(state)} state bytes, "
+                         f"{meta.get('state_bytes')!r} recorded); start the run again with --overwrite")
+    step, frames, interval = meta["step"], meta["frames"], meta["report_interval"]
+    if step > meta["n_steps"]:
+        raise InputError(f"--resume: checkpoint {path} is damaged: step {step} is beyond the run's "
+                         f"{meta['n_steps']} steps; start the run again with --overwrite")
+    if frames > step // interval + 2:
+        raise InputError(f"--resume: checkpoint {path} is damaged: {frames} frames cannot have been written in "
+                         f"{step} steps at a frame every {interval}; start the run again with --overwrite")
     fields = {f.name for f in dataclasses.fields(Checkpoint)} - {"state"}
     return Checkpoint(state=state, **{key: meta[key] for key in fields if key in meta})
+
+
+def verify_resume(chk_path, trajectory, n_steps: int, report_interval: int, parameters: dict, n_spheres: int,
+                  scene: str | None = None) -> Checkpoint:
+    """The checkpoint ``chk_path`` of the run about to resume into ``trajectory``, checked against that run and
+    that file by reading only (nothing is opened for writing): an :class:`InputError` of one line otherwise.
+
+    ``n_steps`` and ``report_interval`` are the resuming command's, ``parameters`` its JSON-normal run
+    parameters (those in the trajectory's header), ``n_spheres`` and ``scene`` its system's.
+    """
+    from .trajectory import MagnetTrajectoryFile       # the same I/O layer; imported here to keep this module light
+
+    chk_path, trajectory = Path(chk_path), Path(trajectory)
+    where = trajectory.parent
+    if not chk_path.exists():
+        raise InputError(f"--resume: {where} has no checkpoint ({chk_path.name}); {restart_advice(where)}")
+    chk = read_checkpoint(chk_path)
+    if chk.n_spheres != n_spheres or (scene is not None and chk.scene is not None and chk.scene != scene):
+        raise InputError(f"--resume: checkpoint {chk_path} is of another run ({chk.n_spheres} spheres, scene "
+                         f"{chk.scene!r}; this run has {n_spheres}, scene {scene!r}); start the run again with "
+                         f"--overwrite")
+    if not trajectory.exists():
+        raise InputError(f"--resume: {where} has a checkpoint but no {trajectory.name}; {restart_advice(where)}")
+    if (chk.n_steps, chk.report_interval) != (n_steps, report_interval):
+        raise InputError(f"--resume: the run in {where} was started for {chk.n_steps} steps with a frame every "
+                         f"{chk.report_interval}; this command asks for {n_steps} every {report_interval}")
+    if chk.parameters != parameters:
+        keys = sorted(k for k in set(chk.parameters) | set(parameters) if chk.parameters.get(k) != parameters.get(k))
+        raise InputError(f"--resume: the run in {where} was started with other parameters ({', '.join(keys)}); "
+                         f"resume it with the command that started it")
+    with MagnetTrajectoryFile(trajectory, "r") as file:
+        if not file.has_header:
+            raise InputError(f"--resume: {trajectory} has no header: it cannot be the trajectory of checkpoint "
+                             f"{chk_path.name}; start the run again with --overwrite")
+        if file.n_spheres != n_spheres:
+            raise InputError(f"--resume: checkpoint {chk_path} is not of the run in {trajectory}: the trajectory "
+                             f"holds {file.n_spheres} spheres, the checkpoint's run {n_spheres}; start the run "
+                             f"again with --overwrite")
+        if file.parameters != chk.parameters:
+            held = file.parameters
+            keys = sorted(k for k in set(held) | set(chk.parameters) if held.get(k) != chk.parameters.get(k))
+            raise InputError(f"--resume: checkpoint {chk_path} is not of the run in {trajectory}: their "
+                             f"parameters differ ({', '.join(keys)}); start the run again with --overwrite")
+        if file.n_frames < chk.frames:
+            raise InputError(f"--resume: {trajectory} holds {file.n_frames} frames, fewer than the {chk.frames} "
+                             f"of its checkpoint; the run cannot be resumed: start it again with --overwrite")
+        steps = file.frame_steps()
+        if steps is not None:
+            last = int(steps[chk.frames - 1] - steps[0])
+            if not last <= chk.step < last + report_interval:
+                raise InputError(f"--resume: checkpoint {chk_path} is at step {chk.step}, but frame "
+                                 f"{chk.frames - 1} of {trajectory} is at step {last}: they are not of one run; "
+                                 f"start the run again with --overwrite")
+        if file.frame_digest(chk.frames - 1) != chk.frame_digest:
+            raise InputError(f"--resume: frame {chk.frames - 1} of {trajectory} is not the one its checkpoint "
+                             f"{chk_path.name} counts (another run's, or changed since); start the run again with "
+                             f"--overwrite")
+    return chk
 
 
 def restart_advice(directory, scene: str | None = None) -> str:
@@ -122,17 +265,17 @@ def restart_advice(directory, scene: str | None = None) -> str:
     rerun: resume it when it holds a readable checkpoint beside its trajectory, else start it again."""
     directory = Path(directory)
     found = sorted(directory.rglob(f"*{CHECKPOINT_SUFFIX}")) if directory.is_dir() else []
-    usable = False
+    readable = []
     for path in found:
         try:
             read_checkpoint(path)
         except InputError:
             continue
-        usable = path.with_suffix(".h5").exists()
-        break
-    if usable:
+        readable.append(path)
+    if any(path.with_suffix(".h5").exists() for path in readable[:1]):
         return f"resume it with: omm-magnets run {scene or 'SCENE'} --resume {directory}"
-    why = "its checkpoint has no trajectory beside it" if found else "it stopped before its first frame"
+    why = ("its checkpoint has no trajectory beside it" if readable else
+           "its checkpoint is damaged or of an older format" if found else "it stopped before its first frame")
     return f"it cannot be resumed ({why}): start it again with --overwrite"
 
 

@@ -188,6 +188,10 @@ class HDF5Reporter:
         """Frames written by this reporter."""
         return self._frames_written
 
+    def frame_digest(self, index: int) -> str:
+        """SHA-256 of frame ``index`` of the file (:meth:`MagnetTrajectoryFile.frame_digest`)."""
+        return self._file.frame_digest(index)
+
     @property
     def frames_on_disk(self) -> int:
         """Frames in the file (a resumed run's earlier frames included)."""

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import openmm
 
-from .checkpoint import Checkpoint, RunOptions, Validated, checkpoint_path, read_checkpoint, restart_advice
+from .checkpoint import Checkpoint, RunOptions, Validated, checkpoint_path, restart_advice, verify_resume
 from .errors import InputError, OmmMagnetsError, SimulationDiverged
 from .reporters import (CheckpointReporter, EnergyRiseReporter, HDF5Reporter, ProgressReporter,
                         StopRuleReporter)
@@ -200,30 +200,24 @@ class _Run:
             self.chk_path.unlink()
 
     def resume(self) -> None:
-        """Load the checkpoint into the simulation and cut the file back to it; check it is this run."""
-        where, chk_path, trajectory = Path(self.trajectory).parent, self.chk_path, self.trajectory
-        if not chk_path.exists():
-            raise InputError(f"--resume: {where} has no checkpoint ({chk_path.name}); {restart_advice(where)}")
-        chk = read_checkpoint(chk_path)
-        if not Path(trajectory).exists():
-            raise InputError(f"--resume: {where} has a checkpoint but no {Path(trajectory).name}; "
-                             f"{restart_advice(where)}")
-        if (chk.n_steps, chk.report_interval) != (self.n_steps, self.report_interval):
-            raise InputError(f"--resume: the run in {where} was started for {chk.n_steps} steps with a frame every "
-                             f"{chk.report_interval}; this command asks for {self.n_steps} every "
-                             f"{self.report_interval}")
-        wanted = _json_normal(self.parameters)
-        if chk.parameters != wanted:
-            keys = sorted(k for k in set(chk.parameters) | set(wanted) if chk.parameters.get(k) != wanted.get(k))
-            raise InputError(f"--resume: the run in {where} was started with other parameters ({', '.join(keys)});"
-                             f" resume it with the command that started it")
-        file = MagnetTrajectoryFile(trajectory, "a")
+        """Load the checkpoint into the simulation and cut the file back to it, once every check passed.
+
+        Every check reads only (:func:`~omm_magnets.checkpoint.verify_resume`: the checkpoint's checksum, this
+        run's spheres, length and parameters, the trajectory's frames and the last frame's digest), and the state
+        goes into the context before the trajectory is opened for writing: a refused resume changes no file.
+        """
+        parameters = _json_normal(self.parameters)
+        chk = verify_resume(self.chk_path, self.trajectory, self.n_steps, self.report_interval, parameters,
+                            int(self.msys.n_spheres), parameters.get("scene"))
         try:
-            if file.n_frames < chk.frames:
-                raise InputError(f"--resume: {trajectory} holds {file.n_frames} frames, fewer than the {chk.frames} "
-                                 f"of its checkpoint; the run cannot be resumed: start it again with --overwrite")
-            file.truncate(chk.frames)                 # frames written after the checkpoint are written again
             self.simulation.context.loadCheckpoint(chk.state)
+        except openmm.OpenMMException as error:
+            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            raise InputError(f"--resume: the state in {self.chk_path} does not load into this run's system "
+                             f"({first}); start the run again with --overwrite") from None
+        file = MagnetTrajectoryFile(self.trajectory, "a")
+        try:
+            file.truncate(chk.frames)                 # frames written after the checkpoint are written again
             self.writer = HDF5Reporter(file, self.report_interval, self.msys, parameters=self.parameters)
         except BaseException:
             file.close()
@@ -280,10 +274,14 @@ class _Run:
             extra["stop_state"] = _plain_state(self.stop_rule)
         if status == "running" and self.stopped:
             status = "stopped_early"
-        return Checkpoint(step=self.done, frames=self.writer.frames_on_disk, n_steps=self.n_steps,
+        parameters = _json_normal(self.parameters)
+        frames = self.writer.frames_on_disk
+        return Checkpoint(step=self.done, frames=frames, n_steps=self.n_steps,
                           report_interval=self.report_interval, time_s=simulation.time, status=status,
-                          parameters=_json_normal(self.parameters), command=self.options.command,
-                          wall_seconds=self.wall(), state=simulation.context.createCheckpoint(), extra=extra)
+                          parameters=parameters, command=self.options.command,
+                          wall_seconds=self.wall(), state=simulation.context.createCheckpoint(), extra=extra,
+                          n_spheres=int(self.msys.n_spheres), scene=parameters.get("scene"),
+                          frame_digest=self.writer.frame_digest(frames - 1))
 
     def save(self, status: str) -> None:
         if self.checkpointer is not None:

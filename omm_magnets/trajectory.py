@@ -35,6 +35,7 @@ Frames are flushed to disk one by one: after a crash the file holds every frame 
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -422,6 +423,24 @@ class MagnetTrajectoryFile:
             if node.shape[0] > n_frames:
                 node.truncate(int(n_frames))
         self._handle.flush()
+
+    def frame_steps(self):
+        """The step of every whole frame (an array), or None for a file written without steps."""
+        handle = self._require_open()
+        if not self._has_header or "/step" not in handle:
+            return None
+        return handle.root.step[:self.n_frames]
+
+    def frame_digest(self, index: int) -> str:
+        """SHA-256 (hex) of frame ``index`` as stored: every per-frame dataset's row, in a fixed order, names
+        included; a checkpoint records the one of its last frame, so that a resume knows the file is its run's."""
+        self._require_header()
+        digest = hashlib.sha256()
+        for node in sorted(self._frame_nodes(), key=lambda node: node._v_pathname):
+            row = np.ascontiguousarray(node[int(index)])
+            digest.update(f"{node._v_pathname}:{row.dtype.str}:{row.shape}:".encode())
+            digest.update(row.tobytes())
+        return digest.hexdigest()
 
     @property
     def n_frames(self) -> int:
