@@ -144,7 +144,9 @@ _FIELDS = {
     "command": ("a list of strings or null", lambda v: v is None or (isinstance(v, list)
                                                                      and all(isinstance(a, str) for a in v))),
     "wall_seconds": ("a finite number >= 0", lambda v: _is_number(v) and math.isfinite(v) and v >= 0),
-    "extra": ("an object", lambda v: isinstance(v, dict)),
+    "extra": ("an object with the finite numbers initial_total and energy_limit", lambda v: isinstance(v, dict)
+              and all(_is_number(v.get(k)) and math.isfinite(v[k]) for k in ("initial_total", "energy_limit"))
+              and isinstance(v.get("stop_state", {}), dict) and isinstance(v.get("cwd", ""), str)),
     # null only in a checkpoint written from Python without a run (verify_resume refuses it for a resume)
     "n_spheres": ("an integer >= 1 or null", lambda v: v is None or (_is_int(v) and v >= 1)),
     "scene": ("a string or null", lambda v: v is None or isinstance(v, str)),
@@ -203,9 +205,11 @@ def read_checkpoint(path) -> Checkpoint:
 
 
 def verify_resume(chk_path, trajectory, n_steps: int, report_interval: int, parameters: dict, n_spheres: int,
-                  scene: str | None = None) -> Checkpoint:
+                  scene: str | None = None) -> tuple[Checkpoint, int | None]:
     """The checkpoint ``chk_path`` of the run about to resume into ``trajectory``, checked against that run and
-    that file by reading only (nothing is opened for writing): an :class:`InputError` of one line otherwise.
+    that file by reading only (nothing is opened for writing), and the step of the trajectory's first frame (the
+    context's step count at the run's step 0; None for a file without steps): an :class:`InputError` of one line
+    otherwise.
 
     ``n_steps`` and ``report_interval`` are the resuming command's, ``parameters`` its JSON-normal run
     parameters (those in the trajectory's header), ``n_spheres`` and ``scene`` its system's.
@@ -247,6 +251,7 @@ def verify_resume(chk_path, trajectory, n_steps: int, report_interval: int, para
             raise InputError(f"--resume: {trajectory} holds {file.n_frames} frames, fewer than the {chk.frames} "
                              f"of its checkpoint; the run cannot be resumed: start it again with --overwrite")
         steps = file.frame_steps()
+        first = None if steps is None else int(steps[0])
         if steps is not None:
             last = int(steps[chk.frames - 1] - steps[0])
             if not last <= chk.step < last + report_interval:
@@ -257,7 +262,7 @@ def verify_resume(chk_path, trajectory, n_steps: int, report_interval: int, para
             raise InputError(f"--resume: frame {chk.frames - 1} of {trajectory} is not the one its checkpoint "
                              f"{chk_path.name} counts (another run's, or changed since); start the run again with "
                              f"--overwrite")
-    return chk
+    return chk, first
 
 
 def restart_advice(directory, scene: str | None = None) -> str:

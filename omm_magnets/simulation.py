@@ -164,6 +164,24 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
     return run.timing()
 
 
+def restore_finished(simulation, trajectory, n_steps: int, report_interval: int = 100,
+                     metadata: dict | None = None) -> Checkpoint:
+    """Put ``simulation`` in the final state of the finished run of :func:`integrate` into ``trajectory`` (same
+    ``n_steps``, ``report_interval`` and ``metadata``), from its checkpoint, writing nothing: what a run of several
+    integrations (column-growth's stages) does on ``--resume`` with the ones that finished before the stop.
+
+    The checkpoint is verified as by a resume (:func:`~omm_magnets.checkpoint.verify_resume`) and must be of a
+    finished run (status ``complete`` or ``stopped_early``); an :class:`InputError` otherwise.
+    """
+    run = _Run(simulation, n_steps, trajectory, report_interval, None, metadata, None, RunOptions())
+    chk = run.load()
+    if not chk.complete:
+        raise InputError(f"--resume: the run of {trajectory} stopped at step {chk.step} of {chk.n_steps} "
+                         f"({chk.status}), yet a later one began after it: the directory is not one run's; "
+                         f"start it again with --overwrite")
+    return chk
+
+
 class _Run:
     """One call of :func:`integrate`: the run's place (steps done, frames on disk, the stop rule's history) and
     its reporters; what a checkpoint saves and a resume restores."""
@@ -199,6 +217,27 @@ class _Run:
         if self.chk_path is not None and self.chk_path.exists():
             self.chk_path.unlink()
 
+    def load(self) -> Checkpoint:
+        """The verified checkpoint, its state loaded into the context; no file opened for writing."""
+        parameters = _json_normal(self.parameters)
+        chk, first_step = verify_resume(self.chk_path, self.trajectory, self.n_steps, self.report_interval,
+                                        parameters, int(self.msys.n_spheres), parameters.get("scene"))
+        try:
+            self.simulation.context.loadCheckpoint(chk.state)
+        except openmm.OpenMMException as error:
+            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            raise InputError(f"--resume: the state in {self.chk_path} does not load into this run's system "
+                             f"({first}); start the run again with --overwrite") from None
+        # The state keeps its own step count and time: they must be the checkpoint's (time_s is the state's time
+        # as a float through JSON, exact; the tolerance only absorbs a different unit conversion order).
+        state_step = self.simulation.currentStep - (first_step or 0)
+        if (first_step is not None and state_step != chk.step) or not math.isclose(self.simulation.time, chk.time_s,
+                                                                                    rel_tol=1e-12, abs_tol=1e-300):
+            raise InputError(f"--resume: checkpoint {self.chk_path} says step {chk.step} at t = {chk.time_s:.6g} s, "
+                             f"its state is at step {state_step}, t = {self.simulation.time:.6g} s; start the run "
+                             f"again with --overwrite")
+        return chk
+
     def resume(self) -> None:
         """Load the checkpoint into the simulation and cut the file back to it, once every check passed.
 
@@ -206,15 +245,7 @@ class _Run:
         run's spheres, length and parameters, the trajectory's frames and the last frame's digest), and the state
         goes into the context before the trajectory is opened for writing: a refused resume changes no file.
         """
-        parameters = _json_normal(self.parameters)
-        chk = verify_resume(self.chk_path, self.trajectory, self.n_steps, self.report_interval, parameters,
-                            int(self.msys.n_spheres), parameters.get("scene"))
-        try:
-            self.simulation.context.loadCheckpoint(chk.state)
-        except openmm.OpenMMException as error:
-            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
-            raise InputError(f"--resume: the state in {self.chk_path} does not load into this run's system "
-                             f"({first}); start the run again with --overwrite") from None
+        chk = self.load()
         file = MagnetTrajectoryFile(self.trajectory, "a")
         try:
             file.truncate(chk.frames)                 # frames written after the checkpoint are written again

@@ -38,8 +38,10 @@ from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, a
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError, require
-from omm_magnets.checkpoint import run_options_of
-from omm_magnets.simulation import integrate, prepare_output_directory, write_json
+from omm_magnets.checkpoint import (CHECKPOINT_SUFFIX, RunOptions, checkpoint_path, read_checkpoint,
+                                    run_options_of)
+from omm_magnets.simulation import (RunInterrupted, integrate, prepare_output_directory, restore_finished,
+                                    write_json)
 from omm_magnets.validation import damping_rate, sphere_count, work
 from omm_magnets.systems.column import MagneticColumn
 from omm_magnets.systems.scene import scene_of_trajectory
@@ -144,13 +146,20 @@ def _rates_text(decision) -> str:
 
 
 def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflection, stage_directory,
-         options=None, samples=50, progress=True, log=print):
+         options=None, samples=50, progress=True, log=print, run_options=None):
     """Grow ``column`` from ``start`` spheres until it buckles, one trajectory per stage in ``stage_directory``.
 
     Each stage is the scene with ``n`` spheres built on the state of the last one plus a leaned sphere, run by
     :func:`~omm_magnets.simulation.integrate` until the tip passes ``buckled_deflection`` radii or
     ``time_per_sphere`` is up. Returns the paths of the stage trajectories and the final state.
+
+    ``run_options`` (:class:`~omm_magnets.checkpoint.RunOptions`) go to every stage's integration: each stage's
+    checkpoint records the command. When they resume ``stage_directory``, the growth is replayed: a stage that
+    finished before the stop takes its final state from its checkpoint (:func:`restore_finished`, nothing
+    written), the stage that was running resumes from its checkpoint, and the next ones run as new; the stages
+    equal an uninterrupted growth's bit for bit (the input of each is the exact final state of the last).
     """
+    run_options = run_options if run_options is not None else RunOptions()
     a = column.radius
     assembly = column.assembly(tilt=0.0, n_spheres=start)
     # Seed the first column like every later sphere: lean its top sphere.
@@ -170,9 +179,18 @@ def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflectio
             return tip_deflection(sim.magnet_system.read_state(sim.context).positions[None], a)[0] > buckled_deflection
 
         clock = time.perf_counter()
-        integrate(simulation, samples * steps_per_sample, paths[-1], steps_per_sample, progress=progress,
-                  overwrite=True, description=f"column N={n}", stop=buckled,
-                  metadata={"buckled_deflection": buckled_deflection, "seed_tilt": seed_tilt, "stage_n": n})
+        metadata = {"buckled_deflection": buckled_deflection, "seed_tilt": seed_tilt, "stage_n": n}
+        checkpoint = checkpoint_path(paths[-1])
+        stage_steps = samples * steps_per_sample
+        finished = False
+        if run_options.covers(paths[-1]) and checkpoint.exists():
+            finished = read_checkpoint(checkpoint).complete
+        if finished:
+            restore_finished(simulation, paths[-1], stage_steps, steps_per_sample, metadata)
+        else:
+            integrate(simulation, stage_steps, paths[-1], steps_per_sample, progress=progress,
+                      overwrite=True, description=f"column N={n}", stop=buckled, metadata=metadata,
+                      options=run_options, resume=run_options.covers(paths[-1]) and checkpoint.exists())
         state = simulation.magnet_system.read_state(simulation.context)
         stage_frames = load_trajectory(paths[-1])
         decision = stage_verdict(stage_frames.time, tip_deflection(stage_frames.positions, a), buckled_deflection,
@@ -186,6 +204,43 @@ def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflectio
         state.positions = _reproject(state, 2.0 * a * (1.0 + 2e-6))
         positions, directions, velocities, spins = _add_sphere(state, seed_tilt)
     return paths, state
+
+
+def check_resumable_stages(stages, start, max_n) -> None:
+    """Refuse, reading only, a ``stages`` directory that is not one stopped growth: its checkpoints must be of
+    the stages ``start, start + 1, ...`` without a gap, verified (:func:`read_checkpoint`), each but the last of
+    a finished stage with its trajectory, and no trajectory may follow the next stage to run."""
+    stages = Path(stages)
+    checkpoints = {_stage_number(path): path for path in stages.glob(f"n*{CHECKPOINT_SUFFIX}")}
+    trajectories = {_stage_number(path): path for path in stages.glob("n*.h5")}
+    if None in checkpoints or None in trajectories:
+        odd = checkpoints.get(None) or trajectories.get(None)
+        raise InputError(f"--resume: {odd} is not a stage of a column-growth run (stages are nNNN.h5 and "
+                         f"nNNN{CHECKPOINT_SUFFIX}); start the run again with --overwrite")
+    numbers = sorted(checkpoints)
+    expected = list(range(start, start + len(numbers)))
+    if not numbers or numbers != expected or numbers[-1] > max_n:
+        raise InputError(f"--resume: the checkpoints in {stages} are of stages {numbers}, not the stages "
+                         f"{start}, {start + 1}, ... of this growth (--start {start}, --max-n {max_n}); start the "
+                         f"run again with --overwrite")
+    for n in numbers:
+        chk = read_checkpoint(checkpoints[n])
+        if n != numbers[-1] and not chk.complete:
+            raise InputError(f"--resume: stage {n} ({checkpoints[n]}) stopped at step {chk.step} of {chk.n_steps}, "
+                             f"yet stage {n + 1} began after it; start the run again with --overwrite")
+        if n not in trajectories:
+            raise InputError(f"--resume: {stages} has the checkpoint of stage {n} but not its trajectory "
+                             f"{checkpoints[n].with_suffix('.h5').name}; start the run again with --overwrite")
+    beyond = sorted(n for n in trajectories if n > numbers[-1] + 1 or (n == numbers[-1] + 1 and not chk.complete))
+    if beyond:
+        raise InputError(f"--resume: {trajectories[beyond[0]]} follows the last checkpointed stage {numbers[-1]} "
+                         f"of {stages}: the directory is not one growth's; start the run again with --overwrite")
+
+
+def _stage_number(path):
+    """The sphere count of a stage file ``nNNN.h5`` / ``nNNN.checkpoint``, or None."""
+    digits = Path(path).stem[1:]
+    return int(digits) if digits.isascii() and digits.isdigit() else None
 
 
 def analyze(directory) -> dict:
@@ -257,9 +312,6 @@ def tip_figure(summary, out_png) -> None:
 
 def main(args) -> int:
     require(args.start <= args.max_n, "--start", f"an integer in [2, --max-n = {args.max_n}]", args.start)
-    if run_options_of(args).resume is not None:
-        raise InputError("--resume: a column-growth run keeps one trajectory per stage and does not resume; "
-                         "run it again with --overwrite")
     sphere_count("--max-n", args.max_n, low=2)
     resolve_time_step(args, MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
                                            contact_stiffness=args.contact_stiffness, drag=args.drag))
@@ -269,13 +321,22 @@ def main(args) -> int:
          getattr(args, "force", False))
     column = MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
                             contact_stiffness=args.contact_stiffness, drag=args.drag)
-    out = prepare_output_directory(args.out, args.overwrite, run_options_of(args))
+    run_options = run_options_of(args)
+    if run_options.resume is not None:
+        check_resumable_stages(Path(args.out) / "stages", args.start, args.max_n)   # before anything is written
+    out = prepare_output_directory(args.out, args.overwrite, run_options)
     (out / "stages").mkdir(exist_ok=True)
-    for stale in (out / "stages").glob("n*.h5"):
-        stale.unlink()
+    if not run_options.covers(out):
+        for stale in (out / "stages").glob("n*.h5"):
+            stale.unlink()
     clock = time.perf_counter()
-    paths, _ = grow(column, args.start, args.max_n, args.time_per_sphere, args.dt, args.seed_tilt,
-                    args.buckled_deflection, out / "stages", engine_options(args), progress=not args.no_progress)
+    try:
+        paths, _ = grow(column, args.start, args.max_n, args.time_per_sphere, args.dt, args.seed_tilt,
+                        args.buckled_deflection, out / "stages", engine_options(args),
+                        progress=not args.no_progress, run_options=run_options)
+    except RunInterrupted as stopped:
+        stopped.directory = out          # the growth resumes from its directory, not from stages/
+        raise
     summary = analyze(out)
     summary["timing"] = {"wall_seconds": time.perf_counter() - clock}
     summary["parameters"] = {**column.to_dict(), **{key: (str(value) if isinstance(value, Path) else value)
