@@ -205,6 +205,7 @@ class MagnetTrajectoryFile:
 
     def __init__(self, path, mode: str = "r", overwrite: bool = False, compress: bool = False):
         self._handle = None
+        self._last_rows = None               # (index, {dataset: row}) of the frame last written
         if mode not in _MODES:
             raise InputError(f"mode must be one of {_MODES}, got {mode!r}")
         self.path = os.fspath(path)
@@ -417,6 +418,7 @@ class MagnetTrajectoryFile:
         """Keep the first ``n_frames`` frames of every dataset (a resumed run drops frames after its checkpoint)."""
         self._require_header()
         self._require_mode(("w", "a"), "truncate")
+        self._last_rows = None
         if not (isinstance(n_frames, (int, np.integer)) and n_frames >= 0):
             raise InputError(f"n_frames must be an integer >= 0, got {n_frames!r}")
         for node in self._frame_nodes():
@@ -435,10 +437,16 @@ class MagnetTrajectoryFile:
         """SHA-256 (hex) of frame ``index`` as stored: every per-frame dataset's row, in a fixed order, names
         included; a checkpoint records the one of its last frame, so that a resume knows the file is its run's."""
         self._require_header()
+        nodes = sorted(self._frame_nodes(), key=lambda node: node._v_pathname)
+        written = self._last_rows
+        if written is not None and written[0] == index and set(written[1]) == {n._v_pathname for n in nodes}:
+            rows = written[1]                   # the frame this file just wrote: the same bytes, 0.01 ms not 1 ms
+        else:
+            rows = {node._v_pathname: node[int(index)] for node in nodes}
         digest = hashlib.sha256()
-        for node in sorted(self._frame_nodes(), key=lambda node: node._v_pathname):
-            row = np.ascontiguousarray(node[int(index)])
-            digest.update(f"{node._v_pathname}:{row.dtype.str}:{row.shape}:".encode())
+        for name in sorted(rows):
+            row = np.ascontiguousarray(rows[name])
+            digest.update(f"{name}:{row.dtype.str}:{row.shape}:".encode())
             digest.update(row.tobytes())
         return digest.hexdigest()
 
@@ -520,10 +528,14 @@ class MagnetTrajectoryFile:
                    (handle.root.time, columns.pop("time") / OMM_TIME)]
         appends += [(handle.get_node("/", name), array) for name, array in columns.items()]
         appends += [(handle.get_node("/energies", name), array) for name, array in energy_columns.items()]
+        self._last_rows = None
         try:                                   # a frame goes to every dataset or to none
             for node, array in appends:
                 node.append(array)
             handle.flush()
+            # the last frame's rows as stored (the atom's dtype), for frame_digest without reading them back
+            self._last_rows = (before + n_new - 1, {node._v_pathname: np.asarray(array[-1], dtype=node.dtype)
+                                                    for node, array in appends})
         except BaseException:
             for node, _ in appends:
                 if node.shape[0] > before:

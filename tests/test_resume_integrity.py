@@ -34,7 +34,7 @@ REF = ["--platform", "Reference", "--no-progress"]
 #: column a second one of other parameters (a foreign checkpoint of the same scene).
 SCENES = {
     "ring": ["run", "ring", "--n", "8", "--periods", "1", "--no-pictures", *REF],
-    "ring-other": ["run", "ring", "--n", "10", "--periods", "1", "--no-pictures", *REF],
+    "ring-other": ["run", "ring", "--n", "10", "--periods", "0.7", "--no-pictures", *REF],
     "cylinder": ["run", "cylinder", "--n", "4", "--straight", "6", "--duration", "0.005", "--report-interval", "20",
                  "--no-pictures", *REF],
     "spheres": ["run", "spheres", "--input", "two.csv", "--duration", "2e-4", "--no-pictures", *REF],
@@ -95,15 +95,26 @@ def assert_refused_unchanged(argv, cwd, watched, says=None):
     return lines[0]
 
 
+@contextlib.contextmanager
+def no_growth_animation():
+    """column-growth without its growth.gif (most of its time, and no part of what these tests compare: the
+    stages and the summary); the file is still made, empty, so the run's outputs are all there."""
+    import omm_magnets.runs.column_growth as column_growth
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(column_growth, "animate_trajectory", lambda paths, out, **kwargs: Path(out).write_bytes(b""))
+        yield
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """``root`` with one finished run of each of :data:`SCENES` in ``root/NAME``."""
     root = tmp_path_factory.mktemp("runs")
     (root / "two.csv").write_text(TWO_SPHERES)
     (root / "two-apart.csv").write_text(TWO_SPHERES_APART)
-    for name, argv in SCENES.items():
-        status, _, err = cli(argv + ["--out", name], root)
-        assert status == 0, (name, err)
+    with no_growth_animation():
+        for name, argv in SCENES.items():
+            status, _, err = cli(argv + ["--out", name], root)
+            assert status == 0, (name, err)
     return root
 
 
@@ -229,7 +240,7 @@ FOREIGN = {   # a run's directory -> whose checkpoint (or trajectory) replaces i
 @pytest.mark.parametrize("part", ["checkpoint", "trajectory"])
 def test_a_foreign_checkpoint_or_trajectory_is_refused_and_nothing_changes(work, name, part):
     """Another run's checkpoint (or trajectory) in DIR: refused before the trajectory is opened for writing. The
-    code before issue 27 cut ring/trajectory.h5 from 101 to 51 frames, then refused ('cannot append a system of
+    code before issue 27 cut ring/trajectory.h5 from 101 to 71 frames, then refused ('cannot append a system of
     10 spheres ... which holds 8')."""
     directory, other = work / name, work / FOREIGN[name]
     suffix = ".checkpoint" if part == "checkpoint" else ".h5"
@@ -298,6 +309,24 @@ def test_a_checkpoint_round_trips_with_its_checksum(work):
     assert json.loads(path.read_bytes().partition(b"\n")[0])["version"] == 2
     status, _, err = cli(["run", "ring", "--resume", "ring", "--no-progress"], work)
     assert status == 0, err
+
+
+def test_the_digest_of_a_frame_just_written_is_the_digest_read_back(tmp_path):
+    """frame_digest of the frame a file just wrote (from the rows in memory) equals the one read from disk."""
+    from omm_magnets.units import SphereUnits
+    rng = np.random.default_rng(1)
+    path = tmp_path / "t.h5"
+    with MagnetTrajectoryFile(path, "w") as file:
+        file.write_header(3, SphereUnits(3e-3, 1.195, 7500.0), {"scene": "test"}, scene="test")
+        digests = []
+        for k in range(3):
+            file.write(time=k * 1e-3, positions=rng.normal(size=(3, 3)), directions=rng.normal(size=(3, 3)),
+                       velocities=rng.normal(size=(3, 3)), angular_velocities=rng.normal(size=(3, 3)), step=7 * k,
+                       energies={"total": rng.normal(), "dipolar": rng.normal()})
+            digests.append(file.frame_digest(k))
+    with MagnetTrajectoryFile(path, "r") as file:
+        assert [file.frame_digest(k) for k in range(3)] == digests
+        assert len(set(digests)) == 3
 
 
 # ------------------------------------------------------------------------------------------------ hypothesis
@@ -458,7 +487,8 @@ def check_growth_resumes(tmp_path, kills):
     uninterrupted growth bit for bit (and the summary's history)."""
     (tmp_path / "two.csv").write_text(TWO_SPHERES)
     whole = tmp_path / "whole"
-    status, _, err = cli(GROWTH + ["--out", str(whole)], tmp_path)
+    with no_growth_animation():
+        status, _, err = cli(GROWTH + ["--out", str(whole)], tmp_path)
     assert status == 0, err
     reference, history = stage_frames(whole), summary_history(whole)
     assert len({key.split(":")[0] for key in reference}) == 3            # three stages: n003, n004, n005
@@ -473,7 +503,8 @@ def check_growth_resumes(tmp_path, kills):
             assert len(lines) == 1 and f"resume with: omm-magnets run column-growth --resume {out}" in lines[0], err
         if drop_checkpoint:        # as if killed after the stage's first frame and before its first checkpoint
             (out / "stages" / f"n{2 + stage:03d}.checkpoint").unlink()
-        status, _, err = cli(["run", "column-growth", "--resume", str(out), "--no-progress"], tmp_path)
+        with no_growth_animation():
+            status, _, err = cli(["run", "column-growth", "--resume", str(out), "--no-progress"], tmp_path)
         assert status == 0, (stage, step, err)
         resumed = stage_frames(out)
         assert sorted(resumed) == sorted(reference)
