@@ -9,10 +9,11 @@ rename), so a run killed at any moment leaves the previous checkpoint or the new
 It is verified when read (:func:`read_checkpoint`): the JSON line carries ``sha256``, the SHA-256 of the rest of
 that line (the canonical JSON of every other field) and of the state bytes, so one flipped or missing byte anywhere
 is refused; every field is checked for its type and range (``0 <= step <= n_steps``, frames that the step can have
-written). :func:`verify_resume` then checks the checkpoint against the run about to resume and its trajectory,
-reading only: the sphere count and scene, the length and report interval, the parameters, the frames on disk, the
-step of the last frame it counts and that frame's SHA-256. A checkpoint of format 1 (before checksums) is refused:
-it cannot be verified, and resuming it unverified could continue another run's state without a word.
+written). :func:`omm_magnets.simulation.verify_resume` then checks the checkpoint against the run about to resume
+and its trajectory, reading only: the sphere count and scene, the length and report interval, the parameters, the
+frames on disk, the step of the last frame it counts and that frame's SHA-256. A checkpoint of format 1 (before
+checksums) is refused: it cannot be verified, and resuming it unverified could continue another run's state
+without a word.
 
 ``Context.createCheckpoint`` carries positions, velocities, time, step count, context parameters and the
 integrator's own state: the CustomIntegrator's global and per-DOF variables, and for the native
@@ -41,7 +42,7 @@ from .errors import InputError
 from .jsontypes import plain
 
 __all__ = ["CHECKPOINT_SUFFIX", "Checkpoint", "RunOptions", "checkpoint_path", "read_checkpoint",
-           "write_checkpoint", "restart_advice", "run_options_of", "Validated", "verify_resume"]
+           "write_checkpoint", "restart_advice", "run_options_of", "Validated"]
 
 CHECKPOINT_SUFFIX = ".checkpoint"
 CHECKPOINT_FORMAT = "omm-magnets-checkpoint"
@@ -144,9 +145,11 @@ _FIELDS = {
     "command": ("a list of strings or null", lambda v: v is None or (isinstance(v, list)
                                                                      and all(isinstance(a, str) for a in v))),
     "wall_seconds": ("a finite number >= 0", lambda v: _is_number(v) and math.isfinite(v) and v >= 0),
-    "extra": ("an object with the finite numbers initial_total and energy_limit", lambda v: isinstance(v, dict)
-              and all(_is_number(v.get(k)) and math.isfinite(v[k]) for k in ("initial_total", "energy_limit"))
-              and isinstance(v.get("stop_state", {}), dict) and isinstance(v.get("cwd", ""), str)),
+    # the divergence test's reference (absent: measured again from the state), a stop rule's history, the cwd
+    "extra": ("an object whose initial_total and energy_limit are finite numbers", lambda v: isinstance(v, dict)
+              and all(v.get(k) is None or (_is_number(v[k]) and math.isfinite(v[k]))
+                      for k in ("initial_total", "energy_limit"))
+              and isinstance(v.get("stop_state") or {}, dict) and isinstance(v.get("cwd") or "", str)),
     # null only in a checkpoint written from Python without a run (verify_resume refuses it for a resume)
     "n_spheres": ("an integer >= 1 or null", lambda v: v is None or (_is_int(v) and v >= 1)),
     "scene": ("a string or null", lambda v: v is None or isinstance(v, str)),
@@ -202,67 +205,6 @@ def read_checkpoint(path) -> Checkpoint:
                          f"{step} steps at a frame every {interval}; start the run again with --overwrite")
     fields = {f.name for f in dataclasses.fields(Checkpoint)} - {"state"}
     return Checkpoint(state=state, **{key: meta[key] for key in fields if key in meta})
-
-
-def verify_resume(chk_path, trajectory, n_steps: int, report_interval: int, parameters: dict, n_spheres: int,
-                  scene: str | None = None) -> tuple[Checkpoint, int | None]:
-    """The checkpoint ``chk_path`` of the run about to resume into ``trajectory``, checked against that run and
-    that file by reading only (nothing is opened for writing), and the step of the trajectory's first frame (the
-    context's step count at the run's step 0; None for a file without steps): an :class:`InputError` of one line
-    otherwise.
-
-    ``n_steps`` and ``report_interval`` are the resuming command's, ``parameters`` its JSON-normal run
-    parameters (those in the trajectory's header), ``n_spheres`` and ``scene`` its system's.
-    """
-    from .trajectory import MagnetTrajectoryFile       # the same I/O layer; imported here to keep this module light
-
-    chk_path, trajectory = Path(chk_path), Path(trajectory)
-    where = trajectory.parent
-    if not chk_path.exists():
-        raise InputError(f"--resume: {where} has no checkpoint ({chk_path.name}); {restart_advice(where)}")
-    chk = read_checkpoint(chk_path)
-    if chk.n_spheres != n_spheres or (scene is not None and chk.scene is not None and chk.scene != scene):
-        raise InputError(f"--resume: checkpoint {chk_path} is of another run ({chk.n_spheres} spheres, scene "
-                         f"{chk.scene!r}; this run has {n_spheres}, scene {scene!r}); start the run again with "
-                         f"--overwrite")
-    if not trajectory.exists():
-        raise InputError(f"--resume: {where} has a checkpoint but no {trajectory.name}; {restart_advice(where)}")
-    if (chk.n_steps, chk.report_interval) != (n_steps, report_interval):
-        raise InputError(f"--resume: the run in {where} was started for {chk.n_steps} steps with a frame every "
-                         f"{chk.report_interval}; this command asks for {n_steps} every {report_interval}")
-    if chk.parameters != parameters:
-        keys = sorted(k for k in set(chk.parameters) | set(parameters) if chk.parameters.get(k) != parameters.get(k))
-        raise InputError(f"--resume: the run in {where} was started with other parameters ({', '.join(keys)}); "
-                         f"resume it with the command that started it")
-    with MagnetTrajectoryFile(trajectory, "r") as file:
-        if not file.has_header:
-            raise InputError(f"--resume: {trajectory} has no header: it cannot be the trajectory of checkpoint "
-                             f"{chk_path.name}; start the run again with --overwrite")
-        if file.n_spheres != n_spheres:
-            raise InputError(f"--resume: checkpoint {chk_path} is not of the run in {trajectory}: the trajectory "
-                             f"holds {file.n_spheres} spheres, the checkpoint's run {n_spheres}; start the run "
-                             f"again with --overwrite")
-        if file.parameters != chk.parameters:
-            held = file.parameters
-            keys = sorted(k for k in set(held) | set(chk.parameters) if held.get(k) != chk.parameters.get(k))
-            raise InputError(f"--resume: checkpoint {chk_path} is not of the run in {trajectory}: their "
-                             f"parameters differ ({', '.join(keys)}); start the run again with --overwrite")
-        if file.n_frames < chk.frames:
-            raise InputError(f"--resume: {trajectory} holds {file.n_frames} frames, fewer than the {chk.frames} "
-                             f"of its checkpoint; the run cannot be resumed: start it again with --overwrite")
-        steps = file.frame_steps()
-        first = None if steps is None else int(steps[0])
-        if steps is not None:
-            last = int(steps[chk.frames - 1] - steps[0])
-            if not last <= chk.step < last + report_interval:
-                raise InputError(f"--resume: checkpoint {chk_path} is at step {chk.step}, but frame "
-                                 f"{chk.frames - 1} of {trajectory} is at step {last}: they are not of one run; "
-                                 f"start the run again with --overwrite")
-        if file.frame_digest(chk.frames - 1) != chk.frame_digest:
-            raise InputError(f"--resume: frame {chk.frames - 1} of {trajectory} is not the one its checkpoint "
-                             f"{chk_path.name} counts (another run's, or changed since); start the run again with "
-                             f"--overwrite")
-    return chk, first
 
 
 def restart_advice(directory, scene: str | None = None) -> str:

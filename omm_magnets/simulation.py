@@ -13,7 +13,7 @@ from pathlib import Path
 
 import openmm
 
-from .checkpoint import Checkpoint, RunOptions, Validated, checkpoint_path, restart_advice, verify_resume
+from .checkpoint import Checkpoint, RunOptions, Validated, checkpoint_path, read_checkpoint, restart_advice
 from .errors import InputError, OmmMagnetsError, SimulationDiverged
 from .reporters import (CheckpointReporter, EnergyRiseReporter, HDF5Reporter, ProgressReporter,
                         StopRuleReporter)
@@ -164,13 +164,72 @@ def integrate(simulation, n_steps: int, trajectory=None, report_interval: int = 
     return run.timing()
 
 
+def verify_resume(chk_path, trajectory, n_steps: int, report_interval: int, parameters: dict, n_spheres: int,
+                  scene: str | None = None) -> tuple[Checkpoint, int | None]:
+    """The checkpoint ``chk_path`` of the run about to resume into ``trajectory``, checked against that run and
+    that file by reading only (nothing is opened for writing), and the step of the trajectory's first frame (the
+    context's step count at the run's step 0; None for a file without steps): an :class:`InputError` of one line
+    otherwise.
+
+    ``n_steps`` and ``report_interval`` are the resuming command's, ``parameters`` its JSON-normal run
+    parameters (those in the trajectory's header), ``n_spheres`` and ``scene`` its system's.
+    """
+    chk_path, trajectory = Path(chk_path), Path(trajectory)
+    where = trajectory.parent
+    if not chk_path.exists():
+        raise InputError(f"--resume: {where} has no checkpoint ({chk_path.name}); {restart_advice(where)}")
+    chk = read_checkpoint(chk_path)
+    if chk.n_spheres != n_spheres or (scene is not None and chk.scene is not None and chk.scene != scene):
+        raise InputError(f"--resume: checkpoint {chk_path} is of another run ({chk.n_spheres} spheres, scene "
+                         f"{chk.scene!r}; this run has {n_spheres}, scene {scene!r}); start the run again with "
+                         f"--overwrite")
+    if not trajectory.exists():
+        raise InputError(f"--resume: {where} has a checkpoint but no {trajectory.name}; {restart_advice(where)}")
+    if (chk.n_steps, chk.report_interval) != (n_steps, report_interval):
+        raise InputError(f"--resume: the run in {where} was started for {chk.n_steps} steps with a frame every "
+                         f"{chk.report_interval}; this command asks for {n_steps} every {report_interval}")
+    if chk.parameters != parameters:
+        keys = sorted(k for k in set(chk.parameters) | set(parameters) if chk.parameters.get(k) != parameters.get(k))
+        raise InputError(f"--resume: the run in {where} was started with other parameters ({', '.join(keys)}); "
+                         f"resume it with the command that started it")
+    with MagnetTrajectoryFile(trajectory, "r") as file:
+        if not file.has_header:
+            raise InputError(f"--resume: {trajectory} has no header: it cannot be the trajectory of checkpoint "
+                             f"{chk_path.name}; start the run again with --overwrite")
+        if file.n_spheres != n_spheres:
+            raise InputError(f"--resume: checkpoint {chk_path} is not of the run in {trajectory}: the trajectory "
+                             f"holds {file.n_spheres} spheres, the checkpoint's run {n_spheres}; start the run "
+                             f"again with --overwrite")
+        if file.parameters != chk.parameters:
+            held = file.parameters
+            keys = sorted(k for k in set(held) | set(chk.parameters) if held.get(k) != chk.parameters.get(k))
+            raise InputError(f"--resume: checkpoint {chk_path} is not of the run in {trajectory}: their "
+                             f"parameters differ ({', '.join(keys)}); start the run again with --overwrite")
+        if file.n_frames < chk.frames:
+            raise InputError(f"--resume: {trajectory} holds {file.n_frames} frames, fewer than the {chk.frames} "
+                             f"of its checkpoint; the run cannot be resumed: start it again with --overwrite")
+        steps = file.frame_steps()
+        first = None if steps is None else int(steps[0])
+        if steps is not None:
+            last = int(steps[chk.frames - 1] - steps[0])
+            if not last <= chk.step < last + report_interval:
+                raise InputError(f"--resume: checkpoint {chk_path} is at step {chk.step}, but frame "
+                                 f"{chk.frames - 1} of {trajectory} is at step {last}: they are not of one run; "
+                                 f"start the run again with --overwrite")
+        if file.frame_digest(chk.frames - 1) != chk.frame_digest:
+            raise InputError(f"--resume: frame {chk.frames - 1} of {trajectory} is not the one its checkpoint "
+                             f"{chk_path.name} counts (another run's, or changed since); start the run again with "
+                             f"--overwrite")
+    return chk, first
+
+
 def restore_finished(simulation, trajectory, n_steps: int, report_interval: int = 100,
                      metadata: dict | None = None) -> Checkpoint:
     """Put ``simulation`` in the final state of the finished run of :func:`integrate` into ``trajectory`` (same
     ``n_steps``, ``report_interval`` and ``metadata``), from its checkpoint, writing nothing: what a run of several
     integrations (column-growth's stages) does on ``--resume`` with the ones that finished before the stop.
 
-    The checkpoint is verified as by a resume (:func:`~omm_magnets.checkpoint.verify_resume`) and must be of a
+    The checkpoint is verified as by a resume (:func:`verify_resume`) and must be of a
     finished run (status ``complete`` or ``stopped_early``); an :class:`InputError` otherwise.
     """
     run = _Run(simulation, n_steps, trajectory, report_interval, None, metadata, None, RunOptions())
@@ -241,7 +300,7 @@ class _Run:
     def resume(self) -> None:
         """Load the checkpoint into the simulation and cut the file back to it, once every check passed.
 
-        Every check reads only (:func:`~omm_magnets.checkpoint.verify_resume`: the checkpoint's checksum, this
+        Every check reads only (:func:`verify_resume`: the checkpoint's checksum, this
         run's spheres, length and parameters, the trajectory's frames and the last frame's digest), and the state
         goes into the context before the trajectory is opened for writing: a refused resume changes no file.
         """

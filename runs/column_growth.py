@@ -19,7 +19,8 @@ at the first unstable length.
 
 Outputs in ``--out``: ``stages/nNN.h5`` (one trajectory per column length, loadable by ``mdtraj.load``),
 ``growth.gif`` (the whole growth, side view), ``tip_deflection.png`` and ``summary.json``;
-``omm-magnets analyze DIR`` rebuilds the summary from the stage trajectories alone.
+``omm-magnets analyze DIR`` rebuilds the summary from the stage trajectories alone; ``omm-magnets run column-growth
+--resume DIR`` continues a stopped growth (:func:`grow`), bit for bit as if it had not stopped.
 """
 from __future__ import annotations
 
