@@ -233,7 +233,8 @@ def test_a_damaged_run_is_refused_and_nothing_changes(work, name, damage):
 
 
 FOREIGN = {   # a run's directory -> whose checkpoint (or trajectory) replaces its own
-    "ring": "ring-other", "spheres": "spheres-other", "column": "column-other", "cylinder": "ring"}
+    "ring": "ring-other", "spheres": "spheres-other", "column": "column-other", "cylinder": "ring",
+    "confinement": "ring"}
 
 
 @pytest.mark.parametrize("name", sorted(FOREIGN))
@@ -511,6 +512,20 @@ def check_growth_resumes(tmp_path, kills):
         for key in reference:
             assert np.array_equal(resumed[key], reference[key]), (stage, step, key)
         assert summary_history(out) == history
+
+
+def test_resume_of_a_finished_growth_writes_no_stage(work):
+    """Every stage finished (a growth killed while drawing its pictures): the resume takes each stage's final
+    state from its checkpoint and writes none of them again; only the summary and pictures are made anew."""
+    stages = work / "column-growth" / "stages"
+    before = file_hashes(stages)
+    history = summary_history(work / "column-growth")
+    (work / "column-growth" / "summary.json").unlink()
+    with no_growth_animation():
+        status, _, err = cli(["run", "column-growth", "--resume", "column-growth", "--no-progress"], work)
+    assert status == 0, err
+    assert file_hashes(stages) == before
+    assert summary_history(work / "column-growth") == history
 
 
 def test_column_growth_resumes_bit_for_bit_after_sigkill_and_sigterm(tmp_path):
