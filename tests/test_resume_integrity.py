@@ -528,6 +528,22 @@ def test_resume_of_a_finished_growth_writes_no_stage(work):
     assert summary_history(work / "column-growth") == history
 
 
+def test_column_growth_killed_between_stages_resumes_bit_for_bit(runs, work):
+    """Killed after stage 3 finished and before stage 4 began (its files removed from a finished growth): the
+    resume restores stage 3 from its checkpoint and runs stages 4 and 5 to the uninterrupted growth's frames."""
+    out = work / "column-growth"
+    for path in [*(out / "stages").glob("n004.*"), *(out / "stages").glob("n005.*"), out / "summary.json"]:
+        path.unlink()
+    with no_growth_animation():
+        status, _, err = cli(["run", "column-growth", "--resume", "column-growth", "--no-progress"], work)
+    assert status == 0, err
+    reference, resumed = stage_frames(runs / "column-growth"), stage_frames(out)
+    assert sorted(resumed) == sorted(reference) and len(reference) > 0
+    for key in reference:
+        assert np.array_equal(resumed[key], reference[key]), key
+    assert summary_history(out) == summary_history(runs / "column-growth")
+
+
 def test_column_growth_resumes_bit_for_bit_after_sigkill_and_sigterm(tmp_path):
     """Killed in the middle of the second stage, stopped by SIGTERM in the third: each resumes to the
     uninterrupted growth bit for bit (three stages of 2800 steps, a frame every 56). Before issue 27 every one of
