@@ -2,9 +2,18 @@
 
 A checkpoint is one file beside the trajectory, ``trajectory.h5`` -> ``trajectory.checkpoint``: a first line of
 JSON (the step, the frames written up to it, the requested length, the report interval, the run's parameters, the
-command line that started it) and then the bytes of ``Context.createCheckpoint()``. It is written atomically (a
-temporary file in the same directory, fsync, rename), so a run killed at any moment leaves the previous checkpoint
-or the new one, never half of one.
+command line that started it, the scene and sphere count, the SHA-256 of the last frame it counts) and then the
+bytes of ``Context.createCheckpoint()``. It is written atomically (a temporary file in the same directory, fsync,
+rename), so a run killed at any moment leaves the previous checkpoint or the new one, never half of one.
+
+It is verified when read (:func:`read_checkpoint`): the JSON line carries ``sha256``, the SHA-256 of the rest of
+that line (the canonical JSON of every other field) and of the state bytes, so one flipped or missing byte anywhere
+is refused; every field is checked for its type and range (``0 <= step <= n_steps``, frames that the step can have
+written). :func:`omm_magnets.simulation.verify_resume` then checks the checkpoint against the run about to resume
+and its trajectory, reading only: the sphere count and scene, the length and report interval, the parameters, the
+frames on disk, the step of the last frame it counts and that frame's SHA-256. A checkpoint of format 1 (before
+checksums) is refused: it cannot be verified, and resuming it unverified could continue another run's state
+without a word.
 
 ``Context.createCheckpoint`` carries positions, velocities, time, step count, context parameters and the
 integrator's own state: the CustomIntegrator's global and per-DOF variables, and for the native
@@ -21,7 +30,9 @@ This module imports nothing of the package above :mod:`omm_magnets.errors`, so i
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -35,7 +46,9 @@ __all__ = ["CHECKPOINT_SUFFIX", "Checkpoint", "RunOptions", "checkpoint_path", "
 
 CHECKPOINT_SUFFIX = ".checkpoint"
 CHECKPOINT_FORMAT = "omm-magnets-checkpoint"
-CHECKPOINT_VERSION = 1
+#: 2: with ``sha256``, ``n_spheres``, ``scene`` and ``frame_digest`` (format 1, without them, is refused)
+CHECKPOINT_VERSION = 2
+STATUSES = ("running", "interrupted", "stopped_early", "complete")
 #: Default least wall-clock seconds between two checkpoints: 1 s. A checkpoint is always written with the first frame,
 #: then with the first frame at least this long after the previous one, at the end and on SIGINT/SIGTERM, so a run
 #: killed at any moment after its first frame resumes, redoing at most about a second. One with every frame (0)
@@ -59,6 +72,9 @@ class Checkpoint:
     wall_seconds: float
     state: bytes                   # Context.createCheckpoint()
     extra: dict = dataclasses.field(default_factory=dict)   # the divergence test's reference energy and limit
+    n_spheres: int | None = None   # the run's spheres, and its scene: checked before its trajectory is opened
+    scene: str | None = None
+    frame_digest: str | None = None   # SHA-256 of frame ``frames - 1`` (MagnetTrajectoryFile.frame_digest)
 
     @property
     def complete(self) -> bool:
@@ -70,8 +86,18 @@ def checkpoint_path(trajectory) -> Path:
     return Path(trajectory).with_suffix(CHECKPOINT_SUFFIX)
 
 
+def _canonical(meta: dict) -> bytes:
+    """The JSON line of ``meta`` (without its ``sha256``), byte for byte as written and as re-made when read."""
+    return json.dumps(meta, sort_keys=True, allow_nan=True).encode("utf-8")
+
+
+def _digest(line: bytes, state: bytes) -> str:
+    return hashlib.sha256(line + b"\n" + state).hexdigest()
+
+
 def write_checkpoint(path, checkpoint: Checkpoint, sync: bool = True) -> None:
-    """Write ``checkpoint`` to ``path`` atomically (temporary file in the same directory, fsync, rename).
+    """Write ``checkpoint`` to ``path`` atomically (temporary file in the same directory, fsync, rename), with the
+    SHA-256 of its fields and state.
 
     ``sync=False`` skips the fsync: the rename alone is atomic against the death of the process (SIGKILL, a
     crash), whose written data the operating system keeps; only a crash of the machine itself needs the fsync
@@ -80,7 +106,10 @@ def write_checkpoint(path, checkpoint: Checkpoint, sync: bool = True) -> None:
     path = Path(path)
     meta = {key: value for key, value in dataclasses.asdict(checkpoint).items() if key != "state"}
     meta.update(format=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION, state_bytes=len(checkpoint.state))
-    header = json.dumps(plain(meta), sort_keys=True, default=str).encode("utf-8")
+    # through JSON once, so that the line hashed is the line a reader re-makes from what it parses
+    meta = json.loads(json.dumps(plain(meta), sort_keys=True, default=str))
+    meta["sha256"] = _digest(_canonical(meta), checkpoint.state)
+    header = _canonical(meta)
     handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(handle, "wb") as stream:
@@ -96,8 +125,44 @@ def write_checkpoint(path, checkpoint: Checkpoint, sync: bool = True) -> None:
         raise
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+#: Each field of the JSON line: (what it must be, the test).
+_FIELDS = {
+    "step": ("an integer >= 0", lambda v: _is_int(v) and v >= 0),
+    "frames": ("an integer >= 1", lambda v: _is_int(v) and v >= 1),
+    "n_steps": ("an integer >= 1", lambda v: _is_int(v) and v >= 1),
+    "report_interval": ("an integer >= 1", lambda v: _is_int(v) and v >= 1),
+    "time_s": ("a finite number", lambda v: _is_number(v) and math.isfinite(v)),
+    "status": (f"one of {', '.join(STATUSES)}", lambda v: v in STATUSES),
+    "parameters": ("an object", lambda v: isinstance(v, dict)),
+    "command": ("a list of strings or null", lambda v: v is None or (isinstance(v, list)
+                                                                     and all(isinstance(a, str) for a in v))),
+    "wall_seconds": ("a finite number >= 0", lambda v: _is_number(v) and math.isfinite(v) and v >= 0),
+    # the divergence test's reference (absent: measured again from the state), a stop rule's history, the cwd
+    "extra": ("an object whose initial_total and energy_limit are finite numbers", lambda v: isinstance(v, dict)
+              and all(v.get(k) is None or (_is_number(v[k]) and math.isfinite(v[k]))
+                      for k in ("initial_total", "energy_limit"))
+              and isinstance(v.get("stop_state") or {}, dict) and isinstance(v.get("cwd") or "", str)),
+    # null only in a checkpoint written from Python without a run (verify_resume refuses it for a resume)
+    "n_spheres": ("an integer >= 1 or null", lambda v: v is None or (_is_int(v) and v >= 1)),
+    "scene": ("a string or null", lambda v: v is None or isinstance(v, str)),
+    "frame_digest": ("a SHA-256 in hex or null", lambda v: v is None or (isinstance(v, str) and len(v) == 64
+                                                                          and all(c in "0123456789abcdef"
+                                                                                  for c in v))),
+}
+
+
 def read_checkpoint(path) -> Checkpoint:
-    """Read a checkpoint written by :func:`write_checkpoint`; an :class:`InputError` naming the file otherwise."""
+    """Read and verify a checkpoint written by :func:`write_checkpoint`: its format, its SHA-256 over the fields
+    and the state, each field's type and range; an :class:`InputError` of one line naming the file and what is
+    wrong otherwise."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -106,13 +171,38 @@ def read_checkpoint(path) -> Checkpoint:
     line, _, state = data.partition(b"\n")
     try:
         meta = json.loads(line)
-    except ValueError:
+    except (ValueError, RecursionError):
         meta = None
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
-        raise InputError(f"--resume: {path} is not an omm-magnets checkpoint")
+        raise InputError(f"--resume: {path} is not an omm-magnets checkpoint (damaged, or another kind of file); "
+                         f"start the run again with --overwrite")
+    version = meta.get("version")
+    if version != CHECKPOINT_VERSION:
+        why = ("written by an older omm-magnets (checkpoint format 1, without a checksum) and cannot be verified"
+               if version == 1 else f"of an unknown checkpoint format version {version!r} (this omm-magnets "
+                                    f"reads version {CHECKPOINT_VERSION})")
+        raise InputError(f"--resume: checkpoint {path} is {why}; start the run again with --overwrite (its "
+                         f"trajectory stays readable by analyze)")
+    recorded = meta.pop("sha256", None)
+    if not isinstance(recorded, str) or recorded != _digest(_canonical(meta), state):
+        size = meta.get("state_bytes")
+        cut = (f" (truncated: {len(state)} of {size} state bytes)" if _is_int(size) and len(state) < size else "")
+        raise InputError(f"--resume: checkpoint {path} is damaged: its SHA-256 does not match its contents{cut}; "
+                         f"start the run again with --overwrite")
+    for name, (allowed, valid) in _FIELDS.items():
+        if name not in meta or not valid(meta[name]):
+            raise InputError(f"--resume: checkpoint {path} is damaged: field {name!r} must be {allowed}, got "
+                             f"{meta.get(name, 'nothing')!r:.80}; start the run again with --overwrite")
     if meta.get("state_bytes") != len(state):
-        raise InputError(f"--resume: checkpoint {path} is truncated ({len(state)} of {meta.get('state_bytes')} "
-                         f"bytes)")
+        raise InputError(f"--resume: checkpoint {path} is damaged ({len(state)} state bytes, "
+                         f"{meta.get('state_bytes')!r} recorded); start the run again with --overwrite")
+    step, frames, interval = meta["step"], meta["frames"], meta["report_interval"]
+    if step > meta["n_steps"]:
+        raise InputError(f"--resume: checkpoint {path} is damaged: step {step} is beyond the run's "
+                         f"{meta['n_steps']} steps; start the run again with --overwrite")
+    if frames > step // interval + 2:
+        raise InputError(f"--resume: checkpoint {path} is damaged: {frames} frames cannot have been written in "
+                         f"{step} steps at a frame every {interval}; start the run again with --overwrite")
     fields = {f.name for f in dataclasses.fields(Checkpoint)} - {"state"}
     return Checkpoint(state=state, **{key: meta[key] for key in fields if key in meta})
 
@@ -122,17 +212,17 @@ def restart_advice(directory, scene: str | None = None) -> str:
     rerun: resume it when it holds a readable checkpoint beside its trajectory, else start it again."""
     directory = Path(directory)
     found = sorted(directory.rglob(f"*{CHECKPOINT_SUFFIX}")) if directory.is_dir() else []
-    usable = False
+    readable = []
     for path in found:
         try:
             read_checkpoint(path)
         except InputError:
             continue
-        usable = path.with_suffix(".h5").exists()
-        break
-    if usable:
+        readable.append(path)
+    if any(path.with_suffix(".h5").exists() for path in readable[:1]):
         return f"resume it with: omm-magnets run {scene or 'SCENE'} --resume {directory}"
-    why = "its checkpoint has no trajectory beside it" if found else "it stopped before its first frame"
+    why = ("its checkpoint has no trajectory beside it" if readable else
+           "its checkpoint is damaged or of an older format" if found else "it stopped before its first frame")
     return f"it cannot be resumed ({why}): start it again with --overwrite"
 
 
