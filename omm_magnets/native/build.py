@@ -25,7 +25,64 @@ import openmm.version
 
 SOURCE_DIR = Path(__file__).resolve().parent
 LIBRARY_NAME = "libMagnetDipolePlugin.so"
-CXX_FLAGS = ("-O3", "-std=c++17", "-shared", "-fPIC", "-Wall", "-fopenmp-simd")
+# -ffp-contract=off: no fused multiply-add the source does not ask for (-march=native gives the compiler FMA on most
+# CPUs, and a contracted a*b + c would change the last bits of the integrator, which the tests compare to the bit
+# with OpenMM's CustomIntegrator); the kernels' own fused steps are explicit (simd.h).
+CXX_FLAGS = ("-O3", "-std=c++17", "-shared", "-fPIC", "-Wall", "-fopenmp-simd", "-ffp-contract=off",
+             "-Wno-psabi")
+#: $OMM_MAGNETS_SIMD: which vector path the kernels take (read by the library, simd.h; validated in __init__.py).
+SIMD_LEVELS = ("avx512", "avx2", "portable")
+
+
+def target_flags(machine: str | None = None) -> tuple[str, ...]:
+    """The instruction-set flags: the build runs on the machine that will use it, so on x86-64 it targets that CPU
+    (``-march=native``: AVX-512 where the CPU has it, AVX2 + FMA on an AVX2-only CPU; the CPU goes into the build
+    key, see :func:`cpu_identity`). aarch64 / arm64 need none: NEON is part of the base instruction set, and SIMDe
+    uses it. ``$OMM_MAGNETS_MARCH`` replaces the x86 choice (e.g. ``x86-64-v3``), for a cache shared by machines of
+    different CPUs."""
+    machine = (machine or platform.machine()).lower()
+    if machine in ("x86_64", "amd64", "i386", "i686"):
+        return (f"-march={os.environ.get('OMM_MAGNETS_MARCH') or 'native'}",)
+    return ()
+
+
+def simde_include() -> Path | None:
+    """The folder that holds ``simde/x86/avx512.h``: the ``simde-py`` package's (a dependency), or None where the
+    compiler finds it on its own path (Debian's ``libsimde-dev``: /usr/include/simde)."""
+    try:
+        import simde_py
+    except ImportError:
+        simde_py = None
+    if simde_py is not None:
+        folder = Path(simde_py.get_include())
+        if (folder / "simde" / "x86" / "avx512.h").is_file():
+            return folder
+    if Path("/usr/include/simde/x86/avx512.h").is_file():
+        return None
+    raise NativeBuildError("the SIMDe headers (simde/x86/avx512.h) are missing: pip install simde-py "
+                           "(or apt-get install libsimde-dev)")
+
+
+def cpu_identity() -> str:
+    """What the ``-march=native`` code depends on: the CPU model and its feature flags (Linux: /proc/cpuinfo; macOS:
+    the brand string; elsewhere the processor name), so that a cache shared by two machines keeps one library per
+    CPU."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as info:
+            lines = [line.strip() for line in info.read().split("\n\n", 1)[0].splitlines()]
+        wanted = [line for line in lines if line.split(":")[0].strip() in ("model name", "flags", "Features",
+                                                                           "CPU implementer", "CPU part")]
+        if wanted:
+            return "; ".join(wanted)
+    except OSError:
+        pass
+    if platform.system() == "Darwin":
+        try:
+            return subprocess.run(["sysctl", "-n", "machdep.cpu.brand_string"], capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return platform.processor()
 # Headers the plugin needs beyond the public API: the wheel must ship the internal and Reference-platform ones.
 REQUIRED_HEADERS = ("openmm/Force.h", "openmm/internal/ContextImpl.h",
                     "openmm/reference/ReferencePlatform.h", "openmm/serialization/SerializationProxy.h")
@@ -88,14 +145,18 @@ def build_key(toolchain: Toolchain) -> str:
     digest = hashlib.sha256()
     for path in source_files() + header_files():
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    simde = simde_include()
     for item in (openmm.version.full_version, openmm.version.git_revision, str(toolchain.library_dir),
-                 toolchain.compiler_version, " ".join(CXX_FLAGS), platform.machine()):
+                 toolchain.compiler_version, " ".join(CXX_FLAGS + target_flags()), platform.machine(),
+                 cpu_identity(), simde, (simde / "simde" / "simde-common.h").read_bytes() if simde else b""):
         digest.update(str(item).encode() + b"\0")
     return digest.hexdigest()[:20]
 
 
 def compile_command(toolchain: Toolchain, output: Path) -> list[str]:
-    return [toolchain.compiler, *CXX_FLAGS, f"-I{toolchain.include_dir}", *map(str, source_files()),
+    simde = simde_include()
+    return [toolchain.compiler, *CXX_FLAGS, *target_flags(), f"-I{toolchain.include_dir}",
+            *([f"-I{simde}"] if simde else []), *map(str, source_files()),
             f"-L{toolchain.library_dir}", "-lOpenMM", f"-Wl,-rpath,{toolchain.library_dir}", "-o", str(output)]
 
 

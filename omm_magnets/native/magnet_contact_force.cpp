@@ -14,18 +14,18 @@
  * (i, j) order, and each is tested exactly: the same pairs in the same order as the plain double loop, so the same
  * sums to the bit for any n. The build tests all pairs below `allPairsBelow` spheres (or if a position is not
  * finite) and uses a cell list above. Above `threadsAbove` spheres the listed pairs are split into contiguous
- * blocks over the Force's own threads (`threads`, 0 = every core; KernelThreads in magnet_plugin.h), each thread
+ * blocks over the Force's own threads (`threads`, 0 = every core; KernelThreads in plugin_support.h), each thread
  * with its own force buffer, summed in thread order, so a given configuration and thread count always give the
- * same sums.
+ * same sums. The pairs' arithmetic is contact_pairs.cpp (vector or scalar: simd.h; the same sums either way).
  */
-#include "magnet_plugin.h"
+#include "contact_pairs.h"
+#include "magnet_forces.h"
 #include "neighbour_list.h"
+#include "plugin_support.h"
 
 #include "openmm/Vec3.h"
 #include "openmm/reference/ReferencePlatform.h"
 #include "openmm/serialization/SerializationProxy.h"
-
-#include <immintrin.h>
 
 #include <algorithm>
 #include <cmath>
@@ -93,79 +93,10 @@ private:
  *  A cache line of its own: the threads add to `energy` pair by pair, and two sums sharing a line made two threads
  *  slower than one (N = 400 ring: 0.69x). */
 struct alignas(64) ContactSums {
+    static_assert(sizeof(Vec3) == 3 * sizeof(double), "contact_pairs.cpp reads a Vec3 array as 3 doubles a centre");
     double energy = 0.0;
     std::vector<Vec3> force;
 };
-
-/** Adds the pair (i, j) if it overlaps and is not a clamped-clamped pair. `d0Squared` rejects cheaply, with a
- *  margin so that the exact test `delta > 0` decides every pair near the contact distance. */
-static inline void addPair(const std::vector<Vec3>& pos, const std::vector<char>& clamped, int i, int j,
-                           double d0, double d0Squared, ContactSums& sums) {
-    const Vec3 r = pos[j] - pos[i];
-    const double r2 = r.dot(r);
-    if (!(r2 < d0Squared) || (clamped[i] && clamped[j]))
-        return;
-    const double distance = std::sqrt(r2);
-    const double delta = d0 - distance;
-    if (!(delta > 0.0))
-        return;
-    const double root = std::sqrt(delta);
-    sums.energy += delta * delta * root;
-    if (distance > 0.0) {
-        const Vec3 f = r * (delta * root / distance);
-        sums.force[j] += f;
-        sums.force[i] -= f;
-    }
-}
-
-/** addPair for the listed pairs first..last-1, with the square roots and the division of 8 pairs in one AVX-512
- *  instruction each (they are correctly rounded, as the scalar ones, and every other operation is the scalar
- *  code's in its order, without fused multiply-adds), then the sums pair by pair in list order: the same sums as
- *  addPair's to the bit. At N = 20 the scalar pairs waited on the divider: 14 % of a step. */
-__attribute__((target("avx512f"), optimize("fp-contract=off")))     // no fused multiply-adds: addPair has none
-static void addPairsAvx512(const std::vector<Vec3>& pos, const std::vector<char>& clamped,
-                           const std::vector<std::pair<int, int>>& pairs, size_t first, size_t last, double d0,
-                           double d0Squared, ContactSums& out) {
-    alignas(64) double rx[8], ry[8], rz[8], energy[8], scale[8];
-    const __m512d limit = _mm512_set1_pd(d0Squared), contact = _mm512_set1_pd(d0), zero = _mm512_setzero_pd();
-    for (size_t start = first; start < last; start += 8) {
-        const int lanes = (int) std::min<size_t>(8, last - start);
-        __mmask8 keep = 0;
-        for (int l = 0; l < lanes; l++) {
-            const int i = pairs[start + l].first, j = pairs[start + l].second;
-            const Vec3 r = pos[j] - pos[i];
-            rx[l] = r[0];
-            ry[l] = r[1];
-            rz[l] = r[2];
-            if (!(clamped[i] && clamped[j]))
-                keep |= (__mmask8) (1u << l);
-        }
-        const __m512d x = _mm512_maskz_load_pd(keep, rx), y = _mm512_maskz_load_pd(keep, ry),
-                      z = _mm512_maskz_load_pd(keep, rz);
-        const __m512d r2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(x, x), _mm512_mul_pd(y, y)), _mm512_mul_pd(z, z));
-        keep &= _mm512_cmp_pd_mask(r2, limit, _CMP_LT_OQ);
-        const __m512d distance = _mm512_sqrt_pd(r2);
-        const __m512d delta = _mm512_sub_pd(contact, distance);
-        keep &= _mm512_cmp_pd_mask(delta, zero, _CMP_GT_OQ);
-        if (!keep)
-            continue;
-        const __m512d root = _mm512_maskz_sqrt_pd(keep, delta);
-        const __m512d deltaRoot = _mm512_mul_pd(delta, root);
-        _mm512_store_pd(energy, _mm512_mul_pd(_mm512_mul_pd(delta, delta), root));
-        const __mmask8 apart = keep & _mm512_cmp_pd_mask(distance, zero, _CMP_GT_OQ);
-        _mm512_store_pd(scale, _mm512_maskz_div_pd(apart, deltaRoot, distance));
-        for (unsigned bits = keep; bits; bits &= bits - 1) {
-            const int l = __builtin_ctz(bits);
-            out.energy += energy[l];
-            if ((apart >> l) & 1) {
-                const int i = pairs[start + l].first, j = pairs[start + l].second;
-                const Vec3 f = Vec3(rx[l], ry[l], rz[l]) * scale[l];
-                out.force[j] += f;
-                out.force[i] -= f;
-            }
-        }
-    }
-}
 
 /** The kernel for the CPU and Reference platforms (positions and forces of ReferencePlatform::PlatformData). */
 class CpuCalcMagnetHertzContactForceKernel : public ForceKernel<MagnetHertzContactForce> {
@@ -180,6 +111,7 @@ public:
         neighbours = NeighbourList(force.allPairsBelow);
         threadsAbove = force.threadsAbove;
         threads.setRequested(force.getThreads());
+        path = simdPath();
         clamped.assign(n, 0);
         for (int i : force.getClamped())
             clamped[i] = 1;
@@ -202,11 +134,9 @@ public:
             out.energy = 0.0;
             out.force.assign(n, Vec3());
             const size_t first = count * thread / numThreads, last = count * (thread + 1) / numThreads;
-            if (useAvx512())
-                addPairsAvx512(pos, clamped, candidates, first, last, d0, d0Squared, out);
-            else
-                for (size_t p = first; p < last; p++)
-                    addPair(pos, clamped, candidates[p].first, candidates[p].second, d0, d0Squared, out);
+            accumulateContactPairs(reinterpret_cast<const double*>(pos.data()), clamped.data(), candidates.data(),
+                                   first, last, d0, d0Squared, &out.energy,
+                                   reinterpret_cast<double*>(out.force.data()), path);
         });
         double energy = 0.0;
         std::vector<Vec3>& forces = *data->forces;
@@ -221,6 +151,7 @@ public:
 
 private:
     int n = 0, threadsAbove = DEFAULT_THREADS_ABOVE;
+    SimdPath path = SimdPath::Portable;
     KernelThreads threads;
     ParameterReader stiffnessParameter, distanceParameter;
     std::vector<char> clamped;
@@ -255,7 +186,6 @@ public:
     }
 };
 
-/** Called by the library's hooks in magnet_dipole_force.cpp. */
 void registerContactKernelFactory(OpenMM::Platform& platform) {
     registerSingleKernel<MagnetHertzContactForce, CpuCalcMagnetHertzContactForceKernel>(platform);
 }

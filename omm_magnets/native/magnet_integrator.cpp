@@ -43,8 +43,9 @@
  * parameters changing through the Context invalidates them). Python creates it by deserialising its XML (the
  * serialization proxy below); there is no SWIG wrapper.
  */
-#include "magnet_plugin.h"
+#include "magnet_forces.h"
 #include "neighbour_list.h"
+#include "plugin_support.h"
 
 #include "openmm/Integrator.h"
 #include "openmm/KernelImpl.h"
@@ -57,8 +58,6 @@
 #include "openmm/reference/ReferencePlatform.h"
 #include "openmm/serialization/SerializationNode.h"
 #include "openmm/serialization/SerializationProxy.h"
-
-#include <immintrin.h>
 
 #include <algorithm>
 #include <cmath>

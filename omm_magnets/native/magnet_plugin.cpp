@@ -1,23 +1,15 @@
-/* The library's hooks: OpenMM's Platform::loadPluginLibrary calls registerPlatforms() and then
- * registerKernelFactories() of a plugin; the serialization proxies are registered when the library is loaded (the
- * way OpenMM's own plugins do it). One library holds the dipole force, the Hertz contact force and the rigid-dipole
- * integrator, each registering itself through the functions declared here.
+/* The library's hooks, the top of the plugin's units: OpenMM's Platform::loadPluginLibrary calls
+ * registerPlatforms() and then registerKernelFactories() of a plugin; the serialization proxies are registered when
+ * the library is loaded (the way OpenMM's own plugins do it). One library holds the dipole force, the Hertz contact
+ * force and the rigid-dipole integrator, each registered through its functions in magnet_forces.h. Nothing else
+ * calls into this unit (the Python side looks up its C functions by name).
  */
+#include "magnet_forces.h"
+#include "simd_path.h"
+
 #include "openmm/Platform.h"
 
 #include <exception>
-
-namespace MagnetPlugin {
-// magnet_dipole_force.cpp
-void registerDipoleKernelFactory(OpenMM::Platform& platform);
-void registerDipoleSerializationProxy();
-// magnet_contact_force.cpp
-void registerContactKernelFactory(OpenMM::Platform& platform);
-void registerContactSerializationProxy();
-// magnet_integrator.cpp
-void registerIntegratorKernelFactory(OpenMM::Platform& platform);
-void registerIntegratorSerializationProxy();
-}  // namespace MagnetPlugin
 
 extern "C" __attribute__((visibility("default"))) void registerPlatforms() {}
 
@@ -38,6 +30,20 @@ extern "C" __attribute__((visibility("default"), constructor)) void registerMagn
     MagnetPlugin::registerDipoleSerializationProxy();
     MagnetPlugin::registerContactSerializationProxy();
     MagnetPlugin::registerIntegratorSerializationProxy();
+}
+
+/* What the loaded build runs on this machine, for `omm-magnets doctor`: the native or emulated instruction sets of
+ * the two tile widths (simd.h, dipole_pairs.cpp), and the path $OMM_MAGNETS_SIMD selects. */
+extern "C" __attribute__((visibility("default"))) const char* ommMagnetsSimdDescription() {
+    return MagnetPlugin::simdBuildDescription();
+}
+
+extern "C" __attribute__((visibility("default"))) const char* ommMagnetsSimdPath() {
+    switch (MagnetPlugin::simdPath()) {
+    case MagnetPlugin::SimdPath::Lanes8: return "avx512";
+    case MagnetPlugin::SimdPath::Lanes4: return "avx2";
+    default: return "portable";
+    }
 }
 
 /* Lets Python check that the loaded library is the one it built. */

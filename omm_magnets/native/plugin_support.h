@@ -1,5 +1,7 @@
-/* What the plugin's forces share: the kernel/ForceImpl/factory plumbing of a Force with one CPU kernel, the
- * serialization header of every plugin Force, the CPU feature switches, and the worker threads of a kernel.
+/* What the plugin's forces share (below them; magnet_plugin.cpp, which registers them, is above them): the
+ * kernel/ForceImpl/factory plumbing of a Force with one CPU kernel, the serialization header of every plugin Force,
+ * and the worker threads of a kernel. The SIMD path the kernels take is in simd.h, their arithmetic (no OpenMM) in
+ * dipole_pairs.h and contact_pairs.h.
  *
  * A plugin Force `F` provides
  *     static std::string kernelName();                         the name its kernel is registered under
@@ -8,8 +10,8 @@
  * and a kernel class `K : ForceKernel<F>` with initialize(system, force) and execute(context, forces, energy);
  * `PluginForceImpl<F>` and `SingleKernelFactory<K>` are then all it needs.
  */
-#ifndef MAGNET_PLUGIN_H_
-#define MAGNET_PLUGIN_H_
+#ifndef MAGNET_PLUGIN_SUPPORT_H_
+#define MAGNET_PLUGIN_SUPPORT_H_
 
 #include "openmm/Force.h"
 #include "openmm/KernelFactory.h"
@@ -22,9 +24,10 @@
 #include "openmm/serialization/SerializationNode.h"
 #include "openmm/serialization/SerializationProxy.h"
 
-#include <immintrin.h>
 #include <pthread.h>
+#if defined(__linux__)
 #include <sched.h>
+#endif
 
 #include <atomic>
 #include <chrono>
@@ -94,7 +97,7 @@ public:
     }
 };
 
-/** What a plugin Force's hooks (magnet_plugin.cpp) do: register the one kernel `K` of Force `F` on a platform,
+/** What a plugin Force's registration functions (magnet_forces.h, called by magnet_plugin.cpp) do: register the one kernel `K` of Force `F` on a platform,
  *  and the serialization proxy `P` of `F` (a Force or the integrator). */
 template <class F, class K>
 void registerSingleKernel(OpenMM::Platform& platform) {
@@ -169,30 +172,6 @@ private:
     const double* value = nullptr;
 };
 
-/** The widest instruction set the kernels may use, 2 (AVX-512), 1 (AVX2 + FMA) or 0 (plain C++), whatever the CPU
- *  has beyond it: $OMM_MAGNETS_SIMD = avx512 (the default), avx2 or portable, read when a kernel first asks, so that
- *  a machine with AVX-512 can run (and test) the paths of one without. OMM_MAGNETS_NO_AVX512 set (any value) is the
- *  older spelling of portable. The Python side refuses any other value before the library loads. */
-inline int simdCeiling() {
-    static const int value = [] {
-        if (std::getenv("OMM_MAGNETS_NO_AVX512") != nullptr)
-            return 0;
-        const char* level = std::getenv("OMM_MAGNETS_SIMD");
-        if (level == nullptr || std::string(level).empty() || std::string(level) == "avx512")
-            return 2;
-        return std::string(level) == "avx2" ? 1 : 0;
-    }();
-    return value;
-}
-inline bool useAvx512() {
-    static const bool value = __builtin_cpu_supports("avx512f") && simdCeiling() >= 2;
-    return value;
-}
-inline bool useAvx2() {
-    static const bool value = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && simdCeiling() >= 1;
-    return value;
-}
-
 /** Cores this process may run on (its CPU affinity; the machine's count if that cannot be read), or
  *  $OMM_MAGNETS_THREADS where it is set to an integer >= 1 (as platforms.available_cores on the Python side, which
  *  validates it: a sweep's local workers get their share of the cores that way). */
@@ -202,9 +181,11 @@ inline int availableCores() {
         if (count >= 1)
             return count;
     }
+#if defined(__linux__)     // the affinity mask: Linux only (macOS and Windows have no sched_getaffinity)
     cpu_set_t set;
     if (sched_getaffinity(0, sizeof(set), &set) == 0 && CPU_COUNT(&set) > 0)
         return CPU_COUNT(&set);
+#endif
     const unsigned hardware = std::thread::hardware_concurrency();
     return hardware > 0 ? (int) hardware : 1;
 }
@@ -372,4 +353,4 @@ private:
 
 }  // namespace MagnetPlugin
 
-#endif  // MAGNET_PLUGIN_H_
+#endif  // MAGNET_PLUGIN_SUPPORT_H_

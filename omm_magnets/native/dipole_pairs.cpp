@@ -1,0 +1,335 @@
+/* The dipole pairs on plain arrays (dipole_pairs.h): one template of 8 x 8 / 4 x 4 tiles for the vector paths
+ * (Lanes8, Lanes4 of simd.h: one source for AVX-512, AVX2 and NEON) and the plain C++ rows for the portable one.
+ * No OpenMM here: the aarch64 build of this file runs under qemu in the tests against the x86 build.
+ */
+#include "dipole_pairs.h"
+#include "simd.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace MagnetPlugin {
+
+/** Energy of the pairs (i, j) for j = i+1 .. n-1, forces (without k) added into f: one row of the triangle.
+ *  The portable path (plain C++), used where $OMM_MAGNETS_SIMD is
+ *  portable (simd.h). (GCC leaves this loop scalar even under "omp simd": it was 22 ns per
+ *  pair on an AVX2 machine, where the tiles below take a fraction of that.) */
+static double dipoleRowGeneric(int i, int n, const double* __restrict x, const double* __restrict y,
+                        const double* __restrict z, const double* __restrict mx, const double* __restrict my,
+                        const double* __restrict mz, double* __restrict fx, double* __restrict fy,
+                        double* __restrict fz, double* __restrict gx, double* __restrict gy, double* __restrict gz) {
+    const double xi = x[i], yi = y[i], zi = z[i], mxi = mx[i], myi = my[i], mzi = mz[i];
+    double energy = 0.0, fxi = 0.0, fyi = 0.0, fzi = 0.0, gxi = 0.0, gyi = 0.0, gzi = 0.0;
+    for (int j = i + 1; j < n; j++) {
+        const double rx = x[j] - xi, ry = y[j] - yi, rz = z[j] - zi;
+        const double r2 = rx * rx + ry * ry + rz * rz;
+        const double invR = 1.0 / std::sqrt(r2);
+        const double invR2 = invR * invR;
+        const double invR3 = invR2 * invR;
+        const double invR5 = invR3 * invR2;
+        const double a = mxi * mx[j] + myi * my[j] + mzi * mz[j];
+        const double b = mxi * rx + myi * ry + mzi * rz;
+        const double c = mx[j] * rx + my[j] * ry + mz[j] * rz;
+        energy += a * invR3 - 3.0 * b * c * invR5;
+        // dU/dr / k (force on j is -dU/dr, on i +dU/dr)
+        const double s = (-3.0 * a + 15.0 * b * c * invR2) * invR5, t = 3.0 * invR5;
+        const double dx = rx * s - (mxi * c + mx[j] * b) * t;
+        const double dy = ry * s - (myi * c + my[j] * b) * t;
+        const double dz = rz * s - (mzi * c + mz[j] * b) * t;
+        fxi += dx;
+        fyi += dy;
+        fzi += dz;
+        fx[j] -= dx;
+        fy[j] -= dy;
+        fz[j] -= dz;
+        // dU/dm_i / k = m_j/r^3 - 3 c r/r^5, dU/dm_j / k = m_i/r^3 - 3 b r/r^5
+        const double tc = 3.0 * c * invR5, tb = 3.0 * b * invR5;
+        gxi -= mx[j] * invR3 - rx * tc;
+        gyi -= my[j] * invR3 - ry * tc;
+        gzi -= mz[j] * invR3 - rz * tc;
+        gx[j] -= mxi * invR3 - rx * tb;
+        gy[j] -= myi * invR3 - ry * tb;
+        gz[j] -= mzi * invR3 - rz * tb;
+    }
+    fx[i] += fxi;
+    fy[i] += fyi;
+    fz[i] += fzi;
+    gx[i] += gxi;
+    gy[i] += gyi;
+    gz[i] += gzi;
+    return energy;
+}
+
+
+/* The vector paths: W x W tiles (W = L::W, 8 or 4). The spheres are padded (dipole zero, centres outside the
+ * assembly, so a padding sphere adds exactly nothing to a real one) and dealt into blocks of W. A tile pairs the W
+ * lanes of block I with the W of block J rotated by one lane at a time (s = 0..W-1: lane l meets sphere
+ * J + (l+s) mod W), so the forces on both blocks accumulate in registers, lane by lane, with no horizontal sum and
+ * no store into the j spheres inside the loop; block J's sums rotate with its spheres and are back in order after
+ * W rotations. The tile of a block with itself takes s = 1..W/2, lanes 0..W/2-1 only at s = W/2 (l and l + W/2
+ * would meet twice). Against rows (one i against W j at a time, the j forces loaded and stored in the loop, 7
+ * horizontal sums a row) the 8-lane tiles were 1.15x at N = 20, 1.4x at N = 32 and 1.07-1.09x at N = 100-400 (one
+ * thread, AVX-512). 1/r: L::invSqrt (simd.h). */
+
+/** One block of W spheres: the centres and dipoles, or the forces on them (x, y, z) and on their dipoles. */
+template <class L>
+struct Block {
+    typename L::V x, y, z, mx, my, mz;
+};
+
+template <class L>
+static inline Block<L> zeroBlock() {
+    const typename L::V o = L::zero();
+    return {o, o, o, o, o, o};
+}
+
+template <class L>
+static inline void rotateLanes(Block<L>& v) {
+    v.x = L::rotate(v.x); v.y = L::rotate(v.y); v.z = L::rotate(v.z);
+    v.mx = L::rotate(v.mx); v.my = L::rotate(v.my); v.mz = L::rotate(v.mz);
+}
+
+template <class L>
+static inline Block<L> loadBlock(const double* const* columns, int offset) {
+    return {L::load(columns[0] + offset), L::load(columns[1] + offset), L::load(columns[2] + offset),
+            L::load(columns[3] + offset), L::load(columns[4] + offset), L::load(columns[5] + offset)};
+}
+
+template <class L>
+static inline void addToColumns(double* const* columns, int offset, const Block<L>& v) {
+    const typename L::V* parts[6] = {&v.x, &v.y, &v.z, &v.mx, &v.my, &v.mz};
+    for (int c = 0; c < 6; c++)
+        L::store(columns[c] + offset, L::add(L::load(columns[c] + offset), *parts[c]));
+}
+
+/** The last W/2 spheres (a "half block", at `offset`) held twice in the W lanes: [a b c d a b c d]. A one-lane
+ *  rotation of the whole vector then rotates each half, so lane l meets sphere (l + s) mod W/2 of the half block:
+ *  against W spheres, W/2 rotations pair each of them with each of the W/2 (a full block would take W, half of
+ *  them on padding). */
+template <class L>
+static inline Block<L> loadHalfBlock(const double* const* columns, int offset) {
+    return {L::loadHalf(columns[0] + offset), L::loadHalf(columns[1] + offset), L::loadHalf(columns[2] + offset),
+            L::loadHalf(columns[3] + offset), L::loadHalf(columns[4] + offset), L::loadHalf(columns[5] + offset)};
+}
+
+/** Adds lanes q and q + W/2 of each part (the two copies of half-block sphere q) into the columns at offset + q. */
+template <class L>
+static inline void addHalfBlockToColumns(double* const* columns, int offset, const Block<L>& v) {
+    const typename L::V* parts[6] = {&v.x, &v.y, &v.z, &v.mx, &v.my, &v.mz};
+    for (int c = 0; c < 6; c++)
+        L::addHalf(columns[c] + offset, *parts[c]);
+}
+
+template <class L>
+static inline void addLanes(Block<L>& to, const Block<L>& from) {
+    to.x = L::add(to.x, from.x); to.y = L::add(to.y, from.y); to.z = L::add(to.z, from.z);
+    to.mx = L::add(to.mx, from.mx); to.my = L::add(to.my, from.my); to.mz = L::add(to.mz, from.mz);
+}
+
+/** The pairs (lane l of I, lane l of J) on the first `lanes` lanes (all W: lanes = W): dU/dr and dU/dm (without k)
+ *  added to fi and taken from fj (as the portable row's fxi and fx[j]), the energy added to `energy`. The lanes
+ *  past `lanes` add +0 (their terms are finite: distinct spheres or padding). */
+template <class L>
+static inline void tilePairs(const Block<L>& I, const Block<L>& J, int lanes, Block<L>& fi, Block<L>& fj,
+                             typename L::V& energy) {
+    using V = typename L::V;
+    const V three = L::set1(3.0), fifteen = L::set1(15.0);
+    auto keep = [lanes](V v) { return lanes == L::W ? v : L::prefix(v, lanes); };
+    const V rx = L::sub(J.x, I.x), ry = L::sub(J.y, I.y), rz = L::sub(J.z, I.z);
+    const V r2 = L::fmadd(rz, rz, L::fmadd(ry, ry, L::mul(rx, rx)));
+    const V invR = L::invSqrt(r2);
+    const V invR2 = L::mul(invR, invR), invR3 = L::mul(invR2, invR), invR5 = L::mul(invR3, invR2);
+    const V a = L::fmadd(I.mz, J.mz, L::fmadd(I.my, J.my, L::mul(I.mx, J.mx)));
+    const V b = L::fmadd(I.mz, rz, L::fmadd(I.my, ry, L::mul(I.mx, rx)));
+    const V c = L::fmadd(J.mz, rz, L::fmadd(J.my, ry, L::mul(J.mx, rx)));
+    const V bc = L::mul(b, c);
+    energy = L::add(energy, keep(L::fnmadd(L::mul(three, bc), invR5, L::mul(a, invR3))));
+    const V s = L::mul(L::fmsub(fifteen, L::mul(bc, invR2), L::mul(three, a)), invR5);
+    const V t = L::mul(three, invR5);
+    const V dx = keep(L::fnmadd(L::fmadd(I.mx, c, L::mul(J.mx, b)), t, L::mul(rx, s)));
+    const V dy = keep(L::fnmadd(L::fmadd(I.my, c, L::mul(J.my, b)), t, L::mul(ry, s)));
+    const V dz = keep(L::fnmadd(L::fmadd(I.mz, c, L::mul(J.mz, b)), t, L::mul(rz, s)));
+    fi.x = L::add(fi.x, dx);
+    fi.y = L::add(fi.y, dy);
+    fi.z = L::add(fi.z, dz);
+    fj.x = L::sub(fj.x, dx);
+    fj.y = L::sub(fj.y, dy);
+    fj.z = L::sub(fj.z, dz);
+    // dU/dm_i / k = m_j/r^3 - 3 c r/r^5, dU/dm_j / k = m_i/r^3 - 3 b r/r^5
+    const V tc = L::mul(L::mul(three, c), invR5), tb = L::mul(L::mul(three, b), invR5);
+    fi.mx = L::sub(fi.mx, keep(L::fnmadd(rx, tc, L::mul(J.mx, invR3))));
+    fi.my = L::sub(fi.my, keep(L::fnmadd(ry, tc, L::mul(J.my, invR3))));
+    fi.mz = L::sub(fi.mz, keep(L::fnmadd(rz, tc, L::mul(J.mz, invR3))));
+    fj.mx = L::sub(fj.mx, keep(L::fnmadd(rx, tb, L::mul(I.mx, invR3))));
+    fj.my = L::sub(fj.my, keep(L::fnmadd(ry, tb, L::mul(I.my, invR3))));
+    fj.mz = L::sub(fj.mz, keep(L::fnmadd(rz, tb, L::mul(I.mz, invR3))));
+}
+
+/** Block xi against the block xj of another W spheres (rotations = W) or a half block held twice (W/2): the forces
+ *  on xi added to fi, those on xj returned (in xj's lane order). */
+template <class L>
+static inline Block<L> tileAgainst(const Block<L>& xi, Block<L> xj, int rotations, Block<L>& fi,
+                                   typename L::V& energy) {
+    Block<L> fj = zeroBlock<L>();
+    for (int s = 0; s < rotations; s++) {
+        tilePairs<L>(xi, xj, L::W, fi, fj, energy);
+        rotateLanes<L>(xj);
+        rotateLanes<L>(fj);
+    }
+    return fj;
+}
+
+/** Energy (without k) of the tiles of block row I (block I with itself and with every later block of the
+ *  `blocksEnd` spheres in full blocks, then with the half block at blocksEnd if `halfBlock`), forces (without k)
+ *  added into the six columns of `sums`. I == blocksEnd: the half block with itself. */
+template <class L>
+__attribute__((noinline)) double dipoleTileRow(int I, int blocksEnd, bool halfBlock, const double* const* spheres,
+                                               double* const* sums) {
+    constexpr int W = L::W, H = L::W / 2;
+    typename L::V energy = L::zero();
+    if (I == blocksEnd) {    // the half block's H (H - 1) / 2 pairs: (q, q + s mod H) for s = 1 .. H/2
+        const Block<L> xi = loadHalfBlock<L>(spheres, I);
+        Block<L> xj = xi, fi = zeroBlock<L>(), fj = zeroBlock<L>();
+        for (int s = 1; 2 * s <= H; s++) {
+            rotateLanes<L>(xj);
+            rotateLanes<L>(fj);
+            tilePairs<L>(xi, xj, 2 * s < H ? H : H / 2, fi, fj, energy);
+        }
+        for (int s = H / 2; s < H; s++)     // rotated by H in all: lane l holds sphere l mod H again
+            rotateLanes<L>(fj);
+        addLanes<L>(fi, fj);
+        addHalfBlockToColumns<L>(sums, I, fi);
+        return L::sum(energy);
+    }
+    const Block<L> xi = loadBlock<L>(spheres, I);
+    Block<L> fi = zeroBlock<L>();
+    {
+        Block<L> xj = xi, fj = zeroBlock<L>();
+        for (int s = 1; 2 * s <= W; s++) {
+            rotateLanes<L>(xj);
+            rotateLanes<L>(fj);
+            tilePairs<L>(xi, xj, 2 * s < W ? W : H, fi, fj, energy);
+        }
+        for (int s = H; s < W; s++)       // back in order
+            rotateLanes<L>(fj);
+        addLanes<L>(fi, fj);
+    }
+    for (int J = I + W; J < blocksEnd; J += W)
+        addToColumns<L>(sums, J, tileAgainst<L>(xi, loadBlock<L>(spheres, J), W, fi, energy));
+    if (halfBlock)
+        addHalfBlockToColumns<L>(sums, blocksEnd, tileAgainst<L>(xi, loadHalfBlock<L>(spheres, blocksEnd), H, fi, energy));
+    addToColumns<L>(sums, I, fi);
+    return L::sum(energy);
+}
+
+bool lanes8Native() {
+#if defined(SIMDE_X86_AVX512F_NATIVE)
+    return true;
+#else
+    return false;
+#endif
+}
+
+bool lanes4Native() {
+#if defined(SIMDE_X86_AVX2_NATIVE) && defined(SIMDE_X86_FMA_NATIVE)
+    return true;
+#else
+    return false;
+#endif
+}
+
+/** What this build runs, for `omm-magnets doctor` and the build's own tests (ommMagnetsSimdDescription()). */
+const char* simdBuildDescription() {
+    if (lanes8Native())
+        return "native AVX-512 (8-lane tiles) and AVX2 (4-lane tiles)";
+    if (lanes4Native())
+        return "native AVX2+FMA (4-lane tiles); the 8-lane AVX-512 tiles emulated by SIMDe";
+#if defined(__aarch64__) || defined(_M_ARM64)
+    return "NEON through SIMDe (both tile widths)";
+#else
+    return "SIMDe's portable code (no native vector instructions for either tile width)";
+#endif
+}
+
+
+static int laneWidth(SimdPath path) {
+    return path == SimdPath::Lanes8 ? 8 : path == SimdPath::Lanes4 ? 4 : 1;
+}
+
+int dipolePaddedLength(int n, SimdPath path) {
+    const int W = laneWidth(path);
+    if (W == 1)
+        return n;
+    const int rest = n % W;
+    return n - rest + (rest == 0 ? 0 : rest <= W / 2 ? W / 2 : W);
+}
+
+void fillDipolePadding(DipoleArrays& p, int n) {
+    double reach = 0.0;
+    for (int i = 0; i < n; i++)
+        reach = std::max(reach, std::fabs(p.x()[i]) + std::fabs(p.y()[i]) + std::fabs(p.z()[i]));
+    for (int k = n; k < p.stride; k++) {
+        p.x()[k] = 2.0 * reach + 3.0 * (k - n + 1);
+        p.y()[k] = p.z()[k] = p.mx()[k] = p.my()[k] = p.mz()[k] = 0.0;
+    }
+}
+
+int dipoleWorkRows(int n, int stride, SimdPath path) {
+    const int W = laneWidth(path);
+    return W == 1 ? n : (stride + W - 1) / W;
+}
+
+template <class L>
+static double accumulateTiles(const DipoleArrays& p, int thread, int numThreads, DipoleArrays& f) {
+    const double* spheres[6] = {p.x(), p.y(), p.z(), p.mx(), p.my(), p.mz()};
+    double* sums[6] = {f.x(), f.y(), f.z(), f.mx(), f.my(), f.mz()};
+    const bool halfBlock = p.stride % L::W == L::W / 2;
+    const int blocksEnd = p.stride - (halfBlock ? L::W / 2 : 0);
+    const int period = 2 * numThreads;
+    double energy = 0.0;
+    for (int block = 0; L::W * block < p.stride; block++) {
+        const int slot = block % period;
+        if (slot == thread || slot == period - 1 - thread)
+            energy += dipoleTileRow<L>(L::W * block, blocksEnd, halfBlock, spheres, sums);
+    }
+    return energy;
+}
+
+double accumulateDipolePairs(const DipoleArrays& p, int n, int thread, int numThreads, DipoleArrays& f,
+                             SimdPath path) {
+    if (path == SimdPath::Lanes8)
+        return accumulateTiles<Lanes8>(p, thread, numThreads, f);
+    if (path == SimdPath::Lanes4)
+        return accumulateTiles<Lanes4>(p, thread, numThreads, f);
+    const int period = 2 * numThreads;
+    double energy = 0.0;
+    for (int i = 0; i < n - 1; i++) {
+        const int slot = i % period;
+        if (slot == thread || slot == period - 1 - thread)
+            energy += dipoleRowGeneric(i, n, p.x(), p.y(), p.z(), p.mx(), p.my(), p.mz(), f.x(), f.y(), f.z(),
+                                       f.mx(), f.my(), f.mz());
+    }
+    return energy;
+}
+
+double dipoleEnergyAndForces(int n, const double* centres, const double* dipoles, double* force, double* dipoleForce,
+                             SimdPath path) {
+    DipoleArrays spheres, sums;
+    spheres.reset(dipolePaddedLength(n, path));
+    sums.reset(spheres.stride);
+    for (int i = 0; i < n; i++)
+        for (int a = 0; a < 3; a++) {
+            spheres.column(a)[i] = centres[3 * i + a];
+            spheres.column(3 + a)[i] = dipoles[3 * i + a];
+        }
+    fillDipolePadding(spheres, n);
+    const double energy = accumulateDipolePairs(spheres, n, 0, 1, sums, path);
+    for (int i = 0; i < n; i++)
+        for (int a = 0; a < 3; a++) {
+            force[3 * i + a] = sums.column(a)[i];
+            dipoleForce[3 * i + a] = sums.column(3 + a)[i];
+        }
+    return energy;
+}
+
+}  // namespace MagnetPlugin
