@@ -353,17 +353,17 @@ def test_unknown_simd_level_is_refused_naming_the_variable(monkeypatch):
 
 
 def test_contact_vector_and_scalar_pairs_agree_to_the_bit(plugin):
-    # With AVX-512 the pairs' square roots and division run 8 at a time (correctly rounded, as the scalar ones,
-    # no fused multiply-adds) and the sums are still taken pair by pair: the same numbers as the portable path's,
-    # to the bit. (On a machine without AVX-512 both runs take the portable path.)
+    # On the vector paths the pairs' square roots and division run 8 ("avx512": native AVX-512, or SIMDe's
+    # emulation where the CPU lacks it) or 4 ("avx2") at a time (correctly rounded, as the scalar ones, no fused
+    # multiply-adds) and the sums are still taken pair by pair: the same numbers as the portable path's, to the bit.
     script = _CONTACT_SUMS.format(tests=str(Path(__file__).resolve().parent))
     runs = []
-    for extra in ({}, {"OMM_MAGNETS_NO_AVX512": "1"}):
+    for extra in ({}, {"OMM_MAGNETS_NO_AVX512": "1"}, {"OMM_MAGNETS_SIMD": "avx512"}, {"OMM_MAGNETS_SIMD": "avx2"}):
         env = dict(os.environ, **extra)
         out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr
         runs.append(out.stdout)
-    assert runs[0] == runs[1] and len(runs[0].split()) == sum(1 + 3 * n for n in (20, 150, 400))
+    assert runs[0] == runs[1] == runs[2] == runs[3] and len(runs[0].split()) == sum(1 + 3 * n for n in (20, 150, 400))
 
 
 class ContactProbe:

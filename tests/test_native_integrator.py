@@ -526,13 +526,9 @@ import test_native_integrator as t
 from omm_magnets import forces
 from omm_magnets.native import native_contact_force, native_dipole_force
 rng = np.random.default_rng(7)
-n = 61                                   # all-pairs contact path, a ragged SIMD tail
-centres = np.cumsum(rng.uniform(1.8, 2.1, (n, 3)) * [1, 0.2, 0.1], axis=0)
-directions = rng.normal(size=(n, 3))
-positions = np.vstack([centres, directions / np.linalg.norm(directions, axis=1)[:, None]])
-def evaluate(force):
+def evaluate(force, positions):
     system = openmm.System()
-    for _ in range(2 * n):
+    for _ in range(len(positions)):
         system.addParticle(1.0)
     system.addForce(force)
     context = openmm.Context(system, openmm.VerletIntegrator(1e-6), openmm.Platform.getPlatformByName("Reference"))
@@ -540,11 +536,15 @@ def evaluate(force):
     state = context.getState(getEnergy=True, getForces=True)
     return state.getPotentialEnergy()._value, state.getForces(asNumpy=True)._value
 worst = 0.0
-for native, custom in ((native_dipole_force(n, 3.0), forces.dipole_force(n, 3.0)),
-                       (native_contact_force(n, 2.0, 5.0), forces.hertz_contact_force(n, 2.0, 5.0))):
-    (e1, f1), (e2, f2) = evaluate(native), evaluate(custom)
-    assert e2 != 0
-    worst = max(worst, abs(e1 - e2) / abs(e2), t.relative_difference(f1, f2))
+for n in (61, 20):                       # all-pairs contact path, ragged SIMD tails (see the test)
+    centres = np.cumsum(rng.uniform(1.8, 2.1, (n, 3)) * [1, 0.2, 0.1], axis=0)
+    directions = rng.normal(size=(n, 3))
+    positions = np.vstack([centres, directions / np.linalg.norm(directions, axis=1)[:, None]])
+    for native, custom in ((native_dipole_force(n, 3.0), forces.dipole_force(n, 3.0)),
+                           (native_contact_force(n, 2.0, 5.0), forces.hertz_contact_force(n, 2.0, 5.0))):
+        (e1, f1), (e2, f2) = evaluate(native, positions), evaluate(custom, positions)
+        assert e2 != 0
+        worst = max(worst, abs(e1 - e2) / abs(e2), t.relative_difference(f1, f2))
 msys = t.table_friction_system(restitution=0.5, clamped=(2,))
 a, b = t.native_context(msys, 2e-6, "Reference"), t.custom_context(msys, 2e-6, "Reference")
 a.getIntegrator().step(300)
@@ -556,13 +556,15 @@ print(worst)
 
 
 @pytest.mark.parametrize("variable,level", [("OMM_MAGNETS_NO_AVX512", "1"), ("OMM_MAGNETS_SIMD", "portable"),
-                                            ("OMM_MAGNETS_SIMD", "avx2")])
+                                            ("OMM_MAGNETS_SIMD", "avx2"), ("OMM_MAGNETS_SIMD", "avx512")])
 def test_portable_kernels_without_avx512(plugin, tmp_path, variable, level):
-    # $OMM_MAGNETS_SIMD caps the kernels' instruction set: "avx2" sends the dipole pairs through the AVX2 rows and
-    # the contact pairs through the scalar code, "portable" (or the older OMM_MAGNETS_NO_AVX512) everything through
-    # plain C++ (what a machine without AVX-512, or without AVX2, runs): same closed forms, so the custom forces
-    # and the CustomIntegrator are matched to round-off (1e-12 for the forces as in test_native.py; the 300
-    # dissipative steps stay far below 1e-9, as in the AVX-512 tests above).
+    # $OMM_MAGNETS_SIMD picks the kernels' path (native/simd_path.h): "avx512" the 8 x 8 tiles and 8 contact pairs
+    # at a time (native AVX-512, or SIMDe's emulation of it on a CPU without: so an AVX2-only CPU and CI run this
+    # path too), "avx2" the 4 x 4 tiles and 4 pairs at a time, "portable" (or the older OMM_MAGNETS_NO_AVX512)
+    # plain C++, one pair at a time: same closed forms, so the custom forces and the CustomIntegrator are matched
+    # to round-off (1e-12 for the forces as in test_native.py; the 300 dissipative steps stay far below 1e-9, as
+    # in the tests above). n = 61 = 7 x 8 + 5 (8 lanes: a padded last block) = 15 x 4 + 1 (4 lanes: a half block)
+    # and n = 20 = 2 x 8 + 4 (8 lanes: a half block) = 5 x 4, so both tile widths meet both kinds of tail.
     import os
     import subprocess
     import sys
