@@ -78,25 +78,25 @@ struct Block {
 };
 
 template <class L>
-static inline Block<L> zeroBlock() {
+static MAGNET_SIMD_INLINE Block<L> zeroBlock() {
     const typename L::V o = L::zero();
     return {o, o, o, o, o, o};
 }
 
 template <class L>
-static inline void rotateLanes(Block<L>& v) {
+static MAGNET_SIMD_INLINE void rotateLanes(Block<L>& v) {
     v.x = L::rotate(v.x); v.y = L::rotate(v.y); v.z = L::rotate(v.z);
     v.mx = L::rotate(v.mx); v.my = L::rotate(v.my); v.mz = L::rotate(v.mz);
 }
 
 template <class L>
-static inline Block<L> loadBlock(const double* const* columns, int offset) {
+static MAGNET_SIMD_INLINE Block<L> loadBlock(const double* const* columns, int offset) {
     return {L::load(columns[0] + offset), L::load(columns[1] + offset), L::load(columns[2] + offset),
             L::load(columns[3] + offset), L::load(columns[4] + offset), L::load(columns[5] + offset)};
 }
 
 template <class L>
-static inline void addToColumns(double* const* columns, int offset, const Block<L>& v) {
+static MAGNET_SIMD_INLINE void addToColumns(double* const* columns, int offset, const Block<L>& v) {
     const typename L::V* parts[6] = {&v.x, &v.y, &v.z, &v.mx, &v.my, &v.mz};
     for (int c = 0; c < 6; c++)
         L::store(columns[c] + offset, L::add(L::load(columns[c] + offset), *parts[c]));
@@ -107,21 +107,21 @@ static inline void addToColumns(double* const* columns, int offset, const Block<
  *  against W spheres, W/2 rotations pair each of them with each of the W/2 (a full block would take W, half of
  *  them on padding). */
 template <class L>
-static inline Block<L> loadHalfBlock(const double* const* columns, int offset) {
+static MAGNET_SIMD_INLINE Block<L> loadHalfBlock(const double* const* columns, int offset) {
     return {L::loadHalf(columns[0] + offset), L::loadHalf(columns[1] + offset), L::loadHalf(columns[2] + offset),
             L::loadHalf(columns[3] + offset), L::loadHalf(columns[4] + offset), L::loadHalf(columns[5] + offset)};
 }
 
 /** Adds lanes q and q + W/2 of each part (the two copies of half-block sphere q) into the columns at offset + q. */
 template <class L>
-static inline void addHalfBlockToColumns(double* const* columns, int offset, const Block<L>& v) {
+static MAGNET_SIMD_INLINE void addHalfBlockToColumns(double* const* columns, int offset, const Block<L>& v) {
     const typename L::V* parts[6] = {&v.x, &v.y, &v.z, &v.mx, &v.my, &v.mz};
     for (int c = 0; c < 6; c++)
         L::addHalf(columns[c] + offset, *parts[c]);
 }
 
 template <class L>
-static inline void addLanes(Block<L>& to, const Block<L>& from) {
+static MAGNET_SIMD_INLINE void addLanes(Block<L>& to, const Block<L>& from) {
     to.x = L::add(to.x, from.x); to.y = L::add(to.y, from.y); to.z = L::add(to.z, from.z);
     to.mx = L::add(to.mx, from.mx); to.my = L::add(to.my, from.my); to.mz = L::add(to.mz, from.mz);
 }
@@ -130,7 +130,7 @@ static inline void addLanes(Block<L>& to, const Block<L>& from) {
  *  added to fi and taken from fj (as the portable row's fxi and fx[j]), the energy added to `energy`. The lanes
  *  past `lanes` add +0 (their terms are finite: distinct spheres or padding). */
 template <class L>
-static inline void tilePairs(const Block<L>& I, const Block<L>& J, int lanes, Block<L>& fi, Block<L>& fj,
+static MAGNET_SIMD_INLINE void tilePairs(const Block<L>& I, const Block<L>& J, int lanes, Block<L>& fi, Block<L>& fj,
                              typename L::V& energy) {
     using V = typename L::V;
     const V three = L::set1(3.0), fifteen = L::set1(15.0);
@@ -168,7 +168,7 @@ static inline void tilePairs(const Block<L>& I, const Block<L>& J, int lanes, Bl
 /** Block xi against the block xj of another W spheres (rotations = W) or a half block held twice (W/2): the forces
  *  on xi added to fi, those on xj returned (in xj's lane order). */
 template <class L>
-static inline Block<L> tileAgainst(const Block<L>& xi, Block<L> xj, int rotations, Block<L>& fi,
+static MAGNET_SIMD_INLINE Block<L> tileAgainst(const Block<L>& xi, Block<L> xj, int rotations, Block<L>& fi,
                                    typename L::V& energy) {
     Block<L> fj = zeroBlock<L>();
     for (int s = 0; s < rotations; s++) {

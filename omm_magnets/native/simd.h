@@ -14,30 +14,34 @@
 
 #include <simde/x86/avx512.h>
 
+/* Every lane operation inlined: GCC for aarch64 left the split lanes' one-instruction members as calls. */
+#define MAGNET_SIMD_INLINE inline __attribute__((always_inline))
+
 namespace MagnetPlugin {
 
-/** The 8-double lanes: AVX-512's zmm registers where native. `V` the vector, `W` its width. */
-struct Lanes8 {
+/** The 8-double lanes on SIMDe's 512-bit type: AVX-512's zmm registers where native, two AVX2 registers (with
+ *  AVX2's fused multiply-adds) where SIMDe emulates it on an AVX2 CPU. `V` the vector, `W` its width. */
+struct Lanes8Wide {
     using V = simde__m512d;
     static constexpr int W = 8;
-    static V load(const double* p) { return simde_mm512_loadu_pd(p); }
-    static void store(double* p, V v) { simde_mm512_storeu_pd(p, v); }
-    static V set1(double x) { return simde_mm512_set1_pd(x); }
-    static V zero() { return simde_mm512_setzero_pd(); }
-    static V add(V a, V b) { return simde_mm512_add_pd(a, b); }
-    static V sub(V a, V b) { return simde_mm512_sub_pd(a, b); }
-    static V mul(V a, V b) { return simde_mm512_mul_pd(a, b); }
-    static V div(V a, V b) { return simde_mm512_div_pd(a, b); }
-    static V sqrt(V a) { return simde_mm512_sqrt_pd(a); }
-    static V fmadd(V a, V b, V c) { return simde_mm512_fmadd_pd(a, b, c); }     // a b + c, one rounding
-    static V fnmadd(V a, V b, V c) { return simde_mm512_fnmadd_pd(a, b, c); }   // c - a b
-    static V fmsub(V a, V b, V c) { return simde_mm512_fmsub_pd(a, b, c); }     // a b - c
+    static MAGNET_SIMD_INLINE V load(const double* p) { return simde_mm512_loadu_pd(p); }
+    static MAGNET_SIMD_INLINE void store(double* p, V v) { simde_mm512_storeu_pd(p, v); }
+    static MAGNET_SIMD_INLINE V set1(double x) { return simde_mm512_set1_pd(x); }
+    static MAGNET_SIMD_INLINE V zero() { return simde_mm512_setzero_pd(); }
+    static MAGNET_SIMD_INLINE V add(V a, V b) { return simde_mm512_add_pd(a, b); }
+    static MAGNET_SIMD_INLINE V sub(V a, V b) { return simde_mm512_sub_pd(a, b); }
+    static MAGNET_SIMD_INLINE V mul(V a, V b) { return simde_mm512_mul_pd(a, b); }
+    static MAGNET_SIMD_INLINE V div(V a, V b) { return simde_mm512_div_pd(a, b); }
+    static MAGNET_SIMD_INLINE V sqrt(V a) { return simde_mm512_sqrt_pd(a); }
+    static MAGNET_SIMD_INLINE V fmadd(V a, V b, V c) { return simde_mm512_fmadd_pd(a, b, c); }     // a b + c, one rounding
+    static MAGNET_SIMD_INLINE V fnmadd(V a, V b, V c) { return simde_mm512_fnmadd_pd(a, b, c); }   // c - a b
+    static MAGNET_SIMD_INLINE V fmsub(V a, V b, V c) { return simde_mm512_fmsub_pd(a, b, c); }     // a b - c
     /** a with the lanes l >= `lanes` set to +0. */
-    static V prefix(V a, int lanes) {
+    static MAGNET_SIMD_INLINE V prefix(V a, int lanes) {
         return simde_mm512_maskz_mov_pd((simde__mmask8) ((1u << lanes) - 1u), a);
     }
     /** lane l <- lane l + 1 (mod 8). */
-    static V rotate(V v) {
+    static MAGNET_SIMD_INLINE V rotate(V v) {
 #if defined(SIMDE_X86_AVX512F_NATIVE)
         return _mm512_castsi512_pd(_mm512_alignr_epi64(_mm512_castpd_si512(v), _mm512_castpd_si512(v), 1));
 #else
@@ -46,7 +50,7 @@ struct Lanes8 {
     }
     /** 1/sqrt(r2), relative error ~1e-16: AVX-512's 14-bit estimate and two Newton steps where native (the exact
      *  sqrt and division were ~3/4 of a pair's time there); the exact quotient elsewhere. */
-    static V invSqrt(V r2) {
+    static MAGNET_SIMD_INLINE V invSqrt(V r2) {
 #if defined(SIMDE_X86_AVX512F_NATIVE)
         const V half = set1(0.5), onehalf = set1(1.5);
         V y = _mm512_rsqrt14_pd(r2);
@@ -57,59 +61,134 @@ struct Lanes8 {
         return div(set1(1.0), sqrt(r2));
 #endif
     }
-    /** Sum of the lanes in a fixed order: the two halves added, then as Lanes4::sum. */
+    /** Sum of the lanes in a fixed order: the two halves added, then as Lanes4Wide::sum. */
     static double sum(V v);
     /** The half block: 4 doubles held twice, [a b c d a b c d]. */
-    static V loadHalf(const double* p) { return simde_mm512_broadcast_f64x4(simde_mm256_loadu_pd(p)); }
+    static MAGNET_SIMD_INLINE V loadHalf(const double* p) { return simde_mm512_broadcast_f64x4(simde_mm256_loadu_pd(p)); }
     /** p[q] += lane q + lane q + 4, q = 0..3 (the two copies of half-block sphere q). */
-    static void addHalf(double* p, V v) {
+    static MAGNET_SIMD_INLINE void addHalf(double* p, V v) {
         const simde__m256d folded = simde_mm256_add_pd(simde_mm512_castpd512_pd256(v), simde_mm512_extractf64x4_pd(v, 1));
         simde_mm256_storeu_pd(p, simde_mm256_add_pd(simde_mm256_loadu_pd(p), folded));
     }
     /** Bit l set where a[l] < b[l] (ordered), for l < 8. */
-    static unsigned lessMask(V a, V b) { return simde_mm512_cmp_pd_mask(a, b, SIMDE_CMP_LT_OQ); }
+    static MAGNET_SIMD_INLINE unsigned lessMask(V a, V b) { return simde_mm512_cmp_pd_mask(a, b, SIMDE_CMP_LT_OQ); }
 };
 
-/** The 4-double lanes: AVX2's ymm registers where native (two NEON registers on aarch64). */
-struct Lanes4 {
+/** The 4-double lanes on SIMDe's 256-bit type: AVX2's ymm registers (used where AVX2 + FMA are native). */
+struct Lanes4Wide {
     using V = simde__m256d;
     static constexpr int W = 4;
-    static V load(const double* p) { return simde_mm256_loadu_pd(p); }
-    static void store(double* p, V v) { simde_mm256_storeu_pd(p, v); }
-    static V set1(double x) { return simde_mm256_set1_pd(x); }
-    static V zero() { return simde_mm256_setzero_pd(); }
-    static V add(V a, V b) { return simde_mm256_add_pd(a, b); }
-    static V sub(V a, V b) { return simde_mm256_sub_pd(a, b); }
-    static V mul(V a, V b) { return simde_mm256_mul_pd(a, b); }
-    static V div(V a, V b) { return simde_mm256_div_pd(a, b); }
-    static V sqrt(V a) { return simde_mm256_sqrt_pd(a); }
-    static V fmadd(V a, V b, V c) { return simde_mm256_fmadd_pd(a, b, c); }
-    static V fnmadd(V a, V b, V c) { return simde_mm256_fnmadd_pd(a, b, c); }
-    static V fmsub(V a, V b, V c) { return simde_mm256_fmsub_pd(a, b, c); }
-    static V prefix(V a, int lanes) {
+    static MAGNET_SIMD_INLINE V load(const double* p) { return simde_mm256_loadu_pd(p); }
+    static MAGNET_SIMD_INLINE void store(double* p, V v) { simde_mm256_storeu_pd(p, v); }
+    static MAGNET_SIMD_INLINE V set1(double x) { return simde_mm256_set1_pd(x); }
+    static MAGNET_SIMD_INLINE V zero() { return simde_mm256_setzero_pd(); }
+    static MAGNET_SIMD_INLINE V add(V a, V b) { return simde_mm256_add_pd(a, b); }
+    static MAGNET_SIMD_INLINE V sub(V a, V b) { return simde_mm256_sub_pd(a, b); }
+    static MAGNET_SIMD_INLINE V mul(V a, V b) { return simde_mm256_mul_pd(a, b); }
+    static MAGNET_SIMD_INLINE V div(V a, V b) { return simde_mm256_div_pd(a, b); }
+    static MAGNET_SIMD_INLINE V sqrt(V a) { return simde_mm256_sqrt_pd(a); }
+    static MAGNET_SIMD_INLINE V fmadd(V a, V b, V c) { return simde_mm256_fmadd_pd(a, b, c); }
+    static MAGNET_SIMD_INLINE V fnmadd(V a, V b, V c) { return simde_mm256_fnmadd_pd(a, b, c); }
+    static MAGNET_SIMD_INLINE V fmsub(V a, V b, V c) { return simde_mm256_fmsub_pd(a, b, c); }
+    static MAGNET_SIMD_INLINE V prefix(V a, int lanes) {
         const simde__m256i lane = simde_mm256_set_epi64x(3, 2, 1, 0);
         return simde_mm256_and_pd(a, simde_mm256_castsi256_pd(simde_mm256_cmpgt_epi64(simde_mm256_set1_epi64x(lanes), lane)));
     }
-    static V rotate(V v) { return simde_mm256_permute4x64_pd(v, 0x39); }     // lanes (1, 2, 3, 0)
-    static V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
+    static MAGNET_SIMD_INLINE V rotate(V v) { return simde_mm256_permute4x64_pd(v, 0x39); }     // lanes (1, 2, 3, 0)
+    static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
     /** ((0 + 2) + (1 + 3)). */
-    static double sum(V v) {
+    static MAGNET_SIMD_INLINE double sum(V v) {
         const simde__m128d pair = simde_mm_add_pd(simde_mm256_castpd256_pd128(v), simde_mm256_extractf128_pd(v, 1));
         return simde_mm_cvtsd_f64(simde_mm_add_sd(pair, simde_mm_unpackhi_pd(pair, pair)));
     }
-    static V loadHalf(const double* p) { return simde_mm256_broadcast_pd(reinterpret_cast<const simde__m128d*>(p)); }
-    static void addHalf(double* p, V v) {
+    static MAGNET_SIMD_INLINE V loadHalf(const double* p) { return simde_mm256_broadcast_pd(reinterpret_cast<const simde__m128d*>(p)); }
+    static MAGNET_SIMD_INLINE void addHalf(double* p, V v) {
         const simde__m128d folded = simde_mm_add_pd(simde_mm256_castpd256_pd128(v), simde_mm256_extractf128_pd(v, 1));
         simde_mm_storeu_pd(p, simde_mm_add_pd(simde_mm_loadu_pd(p), folded));
     }
-    static unsigned lessMask(V a, V b) {
+    static MAGNET_SIMD_INLINE unsigned lessMask(V a, V b) {
         return (unsigned) simde_mm256_movemask_pd(simde_mm256_cmp_pd(a, b, SIMDE_CMP_LT_OQ));
     }
 };
 
-inline double Lanes8::sum(V v) {
-    return Lanes4::sum(simde_mm256_add_pd(simde_mm512_castpd512_pd256(v), simde_mm512_extractf64x4_pd(v, 1)));
+MAGNET_SIMD_INLINE double Lanes8Wide::sum(V v) {
+    return Lanes4Wide::sum(simde_mm256_add_pd(simde_mm512_castpd512_pd256(v), simde_mm512_extractf64x4_pd(v, 1)));
 }
+
+/** W = 2 P lanes as P registers of 2 doubles (SIMDe's 128-bit type): NEON's q registers on aarch64, SSE2's xmm
+ *  on an x86 CPU without AVX2. SIMDe's wider types would emulate their fused multiply-adds as a multiply and an
+ *  add there (two roundings: not the native builds' numbers, and no NEON fmla); its 128-bit fmadd is vfmaq_f64 on
+ *  NEON. The same interface, lane order and summation order as the wide types. */
+template <int P>
+struct SplitLanes {
+    struct V {
+        simde__m128d p[P];
+    };
+    static constexpr int W = 2 * P;
+    template <class F>
+    static MAGNET_SIMD_INLINE V each(F f) {
+        V r;
+        for (int k = 0; k < P; k++)
+            r.p[k] = f(k);
+        return r;
+    }
+    static MAGNET_SIMD_INLINE V load(const double* x) { return each([&](int k) { return simde_mm_loadu_pd(x + 2 * k); }); }
+    static MAGNET_SIMD_INLINE void store(double* x, V v) {
+        for (int k = 0; k < P; k++)
+            simde_mm_storeu_pd(x + 2 * k, v.p[k]);
+    }
+    static MAGNET_SIMD_INLINE V set1(double x) { return each([&](int) { return simde_mm_set1_pd(x); }); }
+    static MAGNET_SIMD_INLINE V zero() { return each([&](int) { return simde_mm_setzero_pd(); }); }
+    static MAGNET_SIMD_INLINE V add(V a, V b) { return each([&](int k) { return simde_mm_add_pd(a.p[k], b.p[k]); }); }
+    static MAGNET_SIMD_INLINE V sub(V a, V b) { return each([&](int k) { return simde_mm_sub_pd(a.p[k], b.p[k]); }); }
+    static MAGNET_SIMD_INLINE V mul(V a, V b) { return each([&](int k) { return simde_mm_mul_pd(a.p[k], b.p[k]); }); }
+    static MAGNET_SIMD_INLINE V div(V a, V b) { return each([&](int k) { return simde_mm_div_pd(a.p[k], b.p[k]); }); }
+    static MAGNET_SIMD_INLINE V sqrt(V a) { return each([&](int k) { return simde_mm_sqrt_pd(a.p[k]); }); }
+    static MAGNET_SIMD_INLINE V fmadd(V a, V b, V c) { return each([&](int k) { return simde_mm_fmadd_pd(a.p[k], b.p[k], c.p[k]); }); }
+    static MAGNET_SIMD_INLINE V fnmadd(V a, V b, V c) { return each([&](int k) { return simde_mm_fnmadd_pd(a.p[k], b.p[k], c.p[k]); }); }
+    /** a b - c as a b + (-c): one rounding (the negation is exact). */
+    static MAGNET_SIMD_INLINE V fmsub(V a, V b, V c) {
+        const simde__m128d sign = simde_mm_set1_pd(-0.0);
+        return each([&](int k) { return simde_mm_fmadd_pd(a.p[k], b.p[k], simde_mm_xor_pd(c.p[k], sign)); });
+    }
+    static MAGNET_SIMD_INLINE V prefix(V a, int lanes) {
+        return each([&](int k) {
+            const simde__m128i keep = simde_mm_set_epi64x(2 * k + 1 < lanes ? -1 : 0, 2 * k < lanes ? -1 : 0);
+            return simde_mm_and_pd(a.p[k], simde_mm_castsi128_pd(keep));
+        });
+    }
+    /** lane l <- lane l + 1 (mod W): register k takes (its lane 1, lane 0 of register k + 1). */
+    static MAGNET_SIMD_INLINE V rotate(V v) { return each([&](int k) { return simde_mm_shuffle_pd(v.p[k], v.p[(k + 1) % P], 1); }); }
+    static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
+    /** The wide types' order: halves added (P = 4), then ((0 + 2) + (1 + 3)). */
+    static MAGNET_SIMD_INLINE double sum(V v) {
+        simde__m128d pair = P == 4 ? simde_mm_add_pd(simde_mm_add_pd(v.p[0], v.p[2]), simde_mm_add_pd(v.p[1], v.p[3]))
+                                   : simde_mm_add_pd(v.p[0], v.p[P - 1]);
+        return simde_mm_cvtsd_f64(simde_mm_add_sd(pair, simde_mm_unpackhi_pd(pair, pair)));
+    }
+    static MAGNET_SIMD_INLINE V loadHalf(const double* x) { return each([&](int k) { return simde_mm_loadu_pd(x + 2 * (k % (P / 2))); }); }
+    static MAGNET_SIMD_INLINE void addHalf(double* x, V v) {
+        for (int k = 0; k < P / 2; k++)
+            simde_mm_storeu_pd(x + 2 * k, simde_mm_add_pd(simde_mm_loadu_pd(x + 2 * k),
+                                                          simde_mm_add_pd(v.p[k], v.p[k + P / 2])));
+    }
+    static MAGNET_SIMD_INLINE unsigned lessMask(V a, V b) {
+        unsigned bits = 0;
+        for (int k = 0; k < P; k++)
+            bits |= (unsigned) simde_mm_movemask_pd(simde_mm_cmplt_pd(a.p[k], b.p[k])) << (2 * k);
+        return bits;
+    }
+};
+
+/** The lanes the kernels use on this target: the wide SIMDe types where their instructions (or, for Lanes8 on an
+ *  AVX2 CPU, AVX2's) are native, the split 128-bit ones elsewhere (aarch64, x86 without AVX2). */
+#if defined(SIMDE_X86_AVX2_NATIVE) && defined(SIMDE_X86_FMA_NATIVE)
+using Lanes8 = Lanes8Wide;
+using Lanes4 = Lanes4Wide;
+#else
+using Lanes8 = SplitLanes<4>;
+using Lanes4 = SplitLanes<2>;
+#endif
 
 }  // namespace MagnetPlugin
 
