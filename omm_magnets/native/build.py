@@ -41,9 +41,12 @@ def target_flags(machine: str | None = None) -> tuple[str, ...]:
     uses it. ``$OMM_MAGNETS_MARCH`` replaces the x86 choice (e.g. ``x86-64-v3``), for a cache shared by machines of
     different CPUs."""
     machine = (machine or platform.machine()).lower()
+    # $OMM_MAGNETS_SIMDE_PORTABLE (any value; build time): SIMDe without any native intrinsic, so an x86 machine
+    # builds and times the code an aarch64 one gets (the 2-double split lanes of simd.h) with no x86 intrinsic.
+    portable = ("-DSIMDE_NO_NATIVE",) if os.environ.get("OMM_MAGNETS_SIMDE_PORTABLE") else ()
     if machine in ("x86_64", "amd64", "i386", "i686"):
-        return (f"-march={os.environ.get('OMM_MAGNETS_MARCH') or 'native'}",)
-    return ()
+        return (f"-march={os.environ.get('OMM_MAGNETS_MARCH') or 'native'}",) + portable
+    return portable
 
 
 def simde_include() -> Path | None:
