@@ -202,3 +202,20 @@ def test_plugin_builds_and_runs_with_clang(tmp_path):
         assert "clang" in version
         assert float(worst) < 1e-12, level
     assert len(list((tmp_path / "cache").glob(f"native/*/{build.LIBRARY_NAME}"))) == 1
+
+
+def test_native_avx512_branch_compiles_to_avx512_instructions(tmp_path):
+    # An AVX-512 machine builds the 8-lane tiles from SIMDe's native branch plus the two AVX-512 instructions
+    # simd.h names itself (vrsqrt14pd, valignq). This CPU may not run them, but the build for one
+    # (-march=x86-64-v4: AVX-512 F/BW/CD/DQ/VL) must compile and use zmm registers.
+    if not build.target_flags():
+        pytest.skip("not an x86-64 machine: no AVX-512 build to check")
+    toolchain = build.find_toolchain()
+    flags = [f for f in build.CXX_FLAGS if f != "-shared"] + ["-march=x86-64-v4"]
+    compile_or_fail([toolchain.compiler, *flags, *include_flags(), "-c", str(ARITHMETIC[0]), "-o", "tiles.o"], tmp_path)
+    objdump = shutil.which("objdump") or pytest.skip("objdump is not installed (binutils)")
+    listing = subprocess.run([objdump, "-dC", "--no-show-raw-insn", str(tmp_path / "tiles.o")], capture_output=True,
+                             text=True, check=True).stdout
+    wide = next(body for name, body in tile_functions(listing).items() if "Lanes8" in name)
+    assert "vrsqrt14pd" in wide and "valignq" in wide and "zmm" in wide
+    assert wide.count("vfmadd") + wide.count("vfnmadd") + wide.count("vfmsub") >= 20

@@ -27,9 +27,11 @@ SOURCE_DIR = Path(__file__).resolve().parent
 LIBRARY_NAME = "libMagnetDipolePlugin.so"
 # -ffp-contract=off: no fused multiply-add the source does not ask for (-march=native gives the compiler FMA on most
 # CPUs, and a contracted a*b + c would change the last bits of the integrator, which the tests compare to the bit
-# with OpenMM's CustomIntegrator); the kernels' own fused steps are explicit (simd.h).
+# with OpenMM's CustomIntegrator); the kernels' own fused steps are explicit (simd.h). -fno-math-errno: sqrt
+# becomes the instruction (nothing here reads errno; the results are the same, correctly rounded): the portable
+# rows ran 2.3x faster for it, and the vector extensions' sqrt vectorises only with it.
 CXX_FLAGS = ("-O3", "-std=c++17", "-shared", "-fPIC", "-Wall", "-fopenmp-simd", "-ffp-contract=off",
-             "-Wno-psabi")
+             "-fno-math-errno", "-Wno-psabi")
 #: $OMM_MAGNETS_SIMD: which vector path the kernels take (read by the library, simd.h; validated in __init__.py).
 SIMD_LEVELS = ("avx512", "avx2", "portable")
 

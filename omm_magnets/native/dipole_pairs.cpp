@@ -244,10 +244,10 @@ const char* simdBuildDescription() {
         return "native AVX-512 (8-lane tiles) and AVX2 (4-lane tiles)";
     if (lanes4Native())
         return "native AVX2+FMA (4-lane tiles); the 8-lane AVX-512 tiles emulated by SIMDe";
-#if defined(__aarch64__) || defined(_M_ARM64)
+#if defined(SIMDE_ARM_NEON_A64V8_NATIVE)
     return "NEON through SIMDe (both tile widths)";
 #else
-    return "SIMDe's portable code (no native vector instructions for either tile width)";
+    return "the compiler's vector extensions (no native intrinsics)";
 #endif
 }
 

@@ -14,6 +14,9 @@
 
 #include <simde/x86/avx512.h>
 
+#include <cstring>
+#include <type_traits>
+
 /* Every lane operation inlined: GCC for aarch64 left the split lanes' one-instruction members as calls. */
 #define MAGNET_SIMD_INLINE inline __attribute__((always_inline))
 
@@ -180,14 +183,109 @@ struct SplitLanes {
     }
 };
 
-/** The lanes the kernels use on this target: the wide SIMDe types where their instructions (or, for Lanes8 on an
- *  AVX2 CPU, AVX2's) are native, the split 128-bit ones elsewhere (aarch64, x86 without AVX2). */
-#if defined(SIMDE_X86_AVX2_NATIVE) && defined(SIMDE_X86_FMA_NATIVE)
+/** W lanes as a GCC/Clang vector extension (vector_size): the compiler lowers each operation to the target's own
+ *  registers (SSE/AVX on x86) with no intrinsic at all. The lane loops (sqrt, fma) are element-wise and
+ *  vectorise (-fno-math-errno: build.py). The 4-lane tiles in it ran at 0.88x the native AVX2 ones on an AVX2-only
+ *  EPYC (N = 100); the 8 lanes, wider than AVX2's registers, far slower. */
+typedef double DoubleVector8 __attribute__((vector_size(64)));
+typedef double DoubleVector4 __attribute__((vector_size(32)));
+typedef long long MaskVector8 __attribute__((vector_size(64)));
+typedef long long MaskVector4 __attribute__((vector_size(32)));
+
+template <int Width>
+struct VectorLanes {
+    // (GCC ignores vector_size on a typedef that depends on a template parameter: hence the named types above)
+    using V = std::conditional_t<Width == 8, DoubleVector8, DoubleVector4>;
+    using M = std::conditional_t<Width == 8, MaskVector8, MaskVector4>;
+    static constexpr int W = Width;
+    static MAGNET_SIMD_INLINE V load(const double* p) {
+        V v;
+        std::memcpy(&v, p, sizeof v);
+        return v;
+    }
+    static MAGNET_SIMD_INLINE void store(double* p, V v) { std::memcpy(p, &v, sizeof v); }
+    static MAGNET_SIMD_INLINE V set1(double x) { return V{} + x; }
+    static MAGNET_SIMD_INLINE V zero() { return V{}; }
+    static MAGNET_SIMD_INLINE V add(V a, V b) { return a + b; }
+    static MAGNET_SIMD_INLINE V sub(V a, V b) { return a - b; }
+    static MAGNET_SIMD_INLINE V mul(V a, V b) { return a * b; }
+    static MAGNET_SIMD_INLINE V div(V a, V b) { return a / b; }
+    static MAGNET_SIMD_INLINE V sqrt(V a) {
+        V r;
+        for (int l = 0; l < W; l++)
+            r[l] = __builtin_sqrt(a[l]);
+        return r;
+    }
+    static MAGNET_SIMD_INLINE V fmadd(V a, V b, V c) {
+        V r;
+        for (int l = 0; l < W; l++)
+            r[l] = __builtin_fma(a[l], b[l], c[l]);
+        return r;
+    }
+    static MAGNET_SIMD_INLINE V fnmadd(V a, V b, V c) { return fmadd(-a, b, c); }    // negation is exact
+    static MAGNET_SIMD_INLINE V fmsub(V a, V b, V c) { return fmadd(a, b, -c); }
+    static MAGNET_SIMD_INLINE V prefix(V a, int lanes) {
+        M keep;
+        for (int l = 0; l < W; l++)
+            keep[l] = l < lanes ? -1 : 0;
+        return (V) ((M) a & keep);
+    }
+    static MAGNET_SIMD_INLINE V rotate(V v) {
+#if defined(__clang__) || __GNUC__ >= 12
+        if constexpr (W == 8)
+            return __builtin_shufflevector(v, v, 1, 2, 3, 4, 5, 6, 7, 0);
+        else
+            return __builtin_shufflevector(v, v, 1, 2, 3, 0);
+#else
+        if constexpr (W == 8)
+            return __builtin_shuffle(v, M{1, 2, 3, 4, 5, 6, 7, 0});
+        else
+            return __builtin_shuffle(v, M{1, 2, 3, 0});
+#endif
+    }
+    static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
+    /** The wide types' order: halves added (W = 8), then ((0 + 2) + (1 + 3)). */
+    static MAGNET_SIMD_INLINE double sum(V v) {
+        if constexpr (W == 8)
+            return ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]));
+        else
+            return (v[0] + v[2]) + (v[1] + v[3]);
+    }
+    static MAGNET_SIMD_INLINE V loadHalf(const double* p) {
+        V v;
+        std::memcpy(&v, p, sizeof v / 2);
+        std::memcpy(reinterpret_cast<double*>(&v) + W / 2, p, sizeof v / 2);
+        return v;
+    }
+    static MAGNET_SIMD_INLINE void addHalf(double* p, V v) {
+        for (int q = 0; q < W / 2; q++)
+            p[q] += v[q] + v[q + W / 2];
+    }
+    static MAGNET_SIMD_INLINE unsigned lessMask(V a, V b) {
+        unsigned bits = 0;
+        for (int l = 0; l < W; l++)
+            bits |= (unsigned) (a[l] < b[l]) << l;
+        return bits;
+    }
+};
+
+/** The lanes the kernels use on this target, chosen by measurement (docs/native_integrator.md, issue 28):
+ *  - x86 with AVX2 + FMA (AVX-512 or not): SIMDe's wide types, native instructions (14 % faster than the vector
+ *    extensions' code for the 4-lane tiles on an AVX2-only EPYC; the 8-lane tiles on an AVX2-only CPU are the
+ *    emulated AVX-512 ones: slow, tested, not the default there);
+ *  - aarch64: the split 128-bit lanes, SIMDe's NEON intrinsics (every pair term a NEON fmla; the vector
+ *    extensions left half the fused multiply-adds scalar there);
+ *  - anything else, and the timing build without native intrinsics ($OMM_MAGNETS_SIMDE_PORTABLE: SIMDe's
+ *    SIMDE_NO_NATIVE): the compiler's vector extensions (VectorLanes). */
+#if defined(SIMDE_X86_AVX2_NATIVE) && defined(SIMDE_X86_FMA_NATIVE) && !defined(MAGNET_SPLIT_LANES)
 using Lanes8 = Lanes8Wide;
 using Lanes4 = Lanes4Wide;
-#else
+#elif defined(SIMDE_ARM_NEON_A64V8_NATIVE) || defined(MAGNET_SPLIT_LANES)
 using Lanes8 = SplitLanes<4>;
 using Lanes4 = SplitLanes<2>;
+#else
+using Lanes8 = VectorLanes<8>;
+using Lanes4 = VectorLanes<4>;
 #endif
 
 }  // namespace MagnetPlugin

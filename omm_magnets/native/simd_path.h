@@ -1,16 +1,10 @@
-/* The path a run's kernels take. (Without SIMDe, which is heavy to compile: only the kernels' arithmetic units
- * include simd.h, the vector types.)
- *
- * The kernels are written once, as templates over a "lanes" type (simd.h): Lanes8 (8 doubles, AVX-512's width) and
- * Lanes4 (4 doubles, AVX2's). Both are SIMDe types (simde/x86/avx512.h, the portable SIMD library): where the
- * compiler targets the instruction set (the plugin is built for the machine it runs on, -march=native on x86, see
- * build.py) each operation is that one instruction; where it does not, SIMDe emulates it with what the target has
- * (Lanes8 on an AVX2 CPU: two AVX2 registers; either on aarch64: NEON, 2 doubles a register), so every path
- * compiles, and runs, everywhere. Nothing here or in the kernels is x86-only.
+/* The path a run's kernels take. The kernels are written once, as templates over a "lanes" type (simd.h: 8 or 4
+ * doubles, SIMDe's types, native or emulated); only the arithmetic units (dipole_pairs.cpp, contact_pairs.cpp)
+ * include simd.h and SIMDe, which is heavy to compile, and nothing here is x86-only.
  *
  * The path, from $OMM_MAGNETS_SIMD (read once, when a kernel first asks; the Python side refuses unknown values):
- *   unset     the fastest for this build: Lanes8 where AVX-512 is native, Lanes4 otherwise (measured,
- *             docs/native_integrator.md: on an AVX2-only CPU the 4-lane tiles beat the emulated 8-lane ones)
+ *   unset     the fastest for this build: Lanes8 where AVX-512 is native, Lanes4 otherwise (measured on an
+ *             AVX2-only CPU: the 4-lane tiles 3x the emulated 8-lane ones; docs/native_integrator.md)
  *   avx512    Lanes8 (native AVX-512, or SIMDe's emulation of it: so an AVX2-only CPU runs and tests this path)
  *   avx2      Lanes4
  *   portable  plain C++, one pair at a time (the reference the vector paths are tested against)
