@@ -6,7 +6,8 @@ plugin source compiles for aarch64 against this OpenMM's headers and links into 
 symbols left unresolved; the dipole tiles in it are NEON fused multiply-adds (``fmla`` on ``.2d`` registers); and
 the kernels' arithmetic (dipole_pairs.cpp, contact_pairs.cpp: plain arrays in, forces out, no OpenMM) built for
 aarch64 into ``tests/native_driver/kernel_driver.cpp`` gives, under qemu, the numbers the x86 build gives. Each test
-skips, saying which, where a tool is not installed (``.ci/run`` installs them where it can).
+skips, saying which, where a tool is not installed (``.ci/run`` installs them where it can), and all skip where
+the plugin itself cannot be built (the ``native_plugin`` fixture: no compiler or no OpenMM headers).
 """
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ def compile_or_fail(command: list[str], cwd: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def aarch64_build(tmp_path_factory):
+def aarch64_build(tmp_path_factory, native_plugin):
     """Every plugin source compiled for aarch64 (the build's own flags, no x86 target flag: aarch64 needs none) into
     objects, the plugin library linked from them without libOpenMM, and the kernel driver linked statically."""
     compiler = require(CROSS, "g++-aarch64-linux-gnu")
@@ -127,7 +128,7 @@ def run_driver(command: list[str], text: str) -> dict[tuple[str, str], np.ndarra
 
 
 @pytest.fixture(scope="module")
-def x86_driver(tmp_path_factory):
+def x86_driver(tmp_path_factory, native_plugin):
     toolchain = build.find_toolchain()
     folder = tmp_path_factory.mktemp("host")
     driver = folder / "kernel_driver"
@@ -188,7 +189,7 @@ print(worst)
 """
 
 
-def test_plugin_builds_and_runs_with_clang(tmp_path):
+def test_plugin_builds_and_runs_with_clang(tmp_path, native_plugin):
     # clang++ is macOS's compiler: the plugin must build with it as with g++ (same flags), and its kernels match
     # the custom forces to round-off (1e-12 relative, as test_native.py), on the default path and on the 8-lane
     # tiles (emulated where the CPU has no AVX-512). One build serves both (the path is read at run time).
@@ -204,7 +205,7 @@ def test_plugin_builds_and_runs_with_clang(tmp_path):
     assert len(list((tmp_path / "cache").glob(f"native/*/{build.LIBRARY_NAME}"))) == 1
 
 
-def test_native_avx512_branch_compiles_to_avx512_instructions(tmp_path):
+def test_native_avx512_branch_compiles_to_avx512_instructions(tmp_path, native_plugin):
     # An AVX-512 machine builds the 8-lane tiles from SIMDe's native branch plus the two AVX-512 instructions
     # simd.h names itself (vrsqrt14pd, valignq). This CPU may not run them, but the build for one
     # (-march=x86-64-v4: AVX-512 F/BW/CD/DQ/VL) must compile and use zmm registers.
