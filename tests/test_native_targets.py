@@ -22,6 +22,7 @@ import pytest
 
 from omm_magnets.native import build
 
+CPU_IDENTITY = build.cpu_identity
 DRIVER = Path(__file__).resolve().parent / "native_driver" / "kernel_driver.cpp"
 ARITHMETIC = [build.SOURCE_DIR / "dipole_pairs.cpp", build.SOURCE_DIR / "contact_pairs.cpp"]
 CROSS, QEMU = "aarch64-linux-gnu-g++", "qemu-aarch64-static"
@@ -220,3 +221,23 @@ def test_native_avx512_branch_compiles_to_avx512_instructions(tmp_path, native_p
     wide = next(body for name, body in tile_functions(listing).items() if "Lanes8" in name)
     assert "vrsqrt14pd" in wide and "valignq" in wide and "zmm" in wide
     assert wide.count("vfmadd") + wide.count("vfnmadd") + wide.count("vfmsub") >= 20
+
+
+def test_build_key_follows_the_cpu_and_the_target_flags(monkeypatch, native_plugin):
+    # The library is compiled for this CPU (-march=native on x86): a cache shared with another CPU model, or a
+    # build without native intrinsics ($OMM_MAGNETS_SIMDE_PORTABLE), must get a library of its own.
+    monkeypatch.delenv("OMM_MAGNETS_SIMDE_PORTABLE", raising=False)
+    monkeypatch.delenv("OMM_MAGNETS_MARCH", raising=False)
+    toolchain = build.find_toolchain()
+    key = build.build_key(toolchain)
+    monkeypatch.setattr(build, "cpu_identity", lambda: "model name: another CPU")
+    assert build.build_key(toolchain) != key
+    monkeypatch.setattr(build, "cpu_identity", CPU_IDENTITY)
+    assert build.build_key(toolchain) == key
+    monkeypatch.setenv("OMM_MAGNETS_SIMDE_PORTABLE", "1")
+    assert "-DSIMDE_NO_NATIVE" in build.compile_command(toolchain, Path("lib.so"))
+    assert build.build_key(toolchain) != key
+    assert build.target_flags("aarch64") == ("-DSIMDE_NO_NATIVE",) and build.target_flags("arm64") == \
+        ("-DSIMDE_NO_NATIVE",)
+    monkeypatch.delenv("OMM_MAGNETS_SIMDE_PORTABLE")
+    assert build.target_flags("aarch64") == () and build.target_flags("x86_64") == ("-march=native",)
