@@ -32,8 +32,6 @@ LIBRARY_NAME = "libMagnetDipolePlugin.so"
 # rows ran 2.3x faster for it, and the vector extensions' sqrt vectorises only with it.
 CXX_FLAGS = ("-O3", "-std=c++17", "-shared", "-fPIC", "-Wall", "-fopenmp-simd", "-ffp-contract=off",
              "-fno-math-errno", "-Wno-psabi")
-#: $OMM_MAGNETS_SIMD: which vector path the kernels take (read by the library, simd.h; validated in __init__.py).
-SIMD_LEVELS = ("avx512", "avx2", "portable")
 
 
 def target_flags(machine: str | None = None) -> tuple[str, ...]:
