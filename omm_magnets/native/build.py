@@ -42,7 +42,8 @@ def target_flags(machine: str | None = None) -> tuple[str, ...]:
     different CPUs."""
     machine = (machine or platform.machine()).lower()
     # $OMM_MAGNETS_SIMDE_PORTABLE (any value; build time): SIMDe without any native intrinsic, so an x86 machine
-    # builds and times the code an aarch64 one gets (the 2-double split lanes of simd.h) with no x86 intrinsic.
+    # builds and times the kernels with no x86 intrinsic (the compiler's vector extensions, simd.h's VectorLanes:
+    # the build of a target SIMDe has no native code for; benchmarks/simd_paths_benchmark.py's "ARM build").
     portable = ("-DSIMDE_NO_NATIVE",) if os.environ.get("OMM_MAGNETS_SIMDE_PORTABLE") else ()
     if machine in ("x86_64", "amd64", "i386", "i686"):
         return (f"-march={os.environ.get('OMM_MAGNETS_MARCH') or 'native'}",) + portable
@@ -86,6 +87,8 @@ def cpu_identity() -> str:
         except (OSError, subprocess.SubprocessError):
             pass
     return platform.processor()
+
+
 # Headers the plugin needs beyond the public API: the wheel must ship the internal and Reference-platform ones.
 REQUIRED_HEADERS = ("openmm/Force.h", "openmm/internal/ContextImpl.h",
                     "openmm/reference/ReferencePlatform.h", "openmm/serialization/SerializationProxy.h")
