@@ -1,4 +1,5 @@
-"""The input of every simulation: a set of identical magnetic spheres, in SI units, validated."""
+"""The input of every simulation: a set of magnetic spheres (identical, or each with its own radius, remanence and
+density), in SI units, validated."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -13,6 +14,21 @@ from .units import DEFAULT_DENSITY, SphereUnits
 TOUCHING_TOLERANCE = 1e-6
 
 
+def _per_sphere(name, value, n, low_inclusive: bool, unit: str):
+    """``value`` as an ``(n,)`` array of finite numbers > 0 (``>= 0`` where ``low_inclusive``), or None."""
+    if value is None:
+        return None
+    array = np.asarray(value, dtype=float)
+    if array.shape != (n,):
+        raise InputError(f"{name} must have one value per sphere, shape ({n},), got {array.shape}")
+    bad = ~np.isfinite(array) | ((array < 0) if low_inclusive else (array <= 0))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{name} of sphere {k} must be a finite number {'>= 0' if low_inclusive else '> 0'} "
+                         f"({unit}), got {array[k]:g}")
+    return array
+
+
 def _vectors(name, value, n):
     array = np.asarray(value, dtype=float)
     if array.shape != (n, 3):
@@ -25,7 +41,13 @@ def _vectors(name, value, n):
 
 @dataclass
 class SphereAssembly:
-    """Identical uniformly magnetised spheres: state and material, all SI.
+    """Uniformly magnetised spheres: state and material, all SI.
+
+    The scalars ``radius``, ``remanence`` and ``density`` are the reference sphere (the natural units,
+    :attr:`units`); ``radii``, ``remanences`` and ``densities`` give each sphere its own (a polydisperse assembly,
+    or non-magnetic spheres of remanence 0 among magnets). Every force term reads the per-sphere values
+    (:attr:`sphere_radii`, :attr:`masses`, :attr:`dipole_moments`); where they are all the reference's the assembly
+    is :attr:`uniform` and runs exactly the identical-sphere code.
 
     Parameters
     ----------
@@ -48,6 +70,12 @@ class SphereAssembly:
     allowed_overlap : float
         Overlap, m, that initial spheres may have (the compression of loaded contacts, for a start in contact
         equilibrium); in [0, 2 radius). Default 0: initial spheres may touch but not interpenetrate.
+    radii : (n,) array, optional
+        Radius of each sphere, m (> 0; default ``radius`` for all).
+    remanences : (n,) array, optional
+        Remanent field of each sphere, T (>= 0: 0 is a non-magnetic sphere, steel or glass; default ``remanence``).
+    densities : (n,) array, optional
+        Density of each sphere, kg/m^3 (> 0; default ``density``).
     """
 
     positions: np.ndarray
@@ -59,6 +87,9 @@ class SphereAssembly:
     angular_velocities: np.ndarray | None = None
     clamped: tuple = field(default_factory=tuple)
     allowed_overlap: float = 0.0
+    radii: np.ndarray | None = None
+    remanences: np.ndarray | None = None
+    densities: np.ndarray | None = None
 
     def __post_init__(self):
         for name, allowed in (("radius", "a finite length > 0 (m)"), ("remanence", "a finite field > 0 (T)"),
@@ -84,6 +115,9 @@ class SphereAssembly:
         for i in clamped:
             require(0 <= i < n, "clamped", f"sphere indices in [0, {n - 1}]", i)
         self.clamped = clamped
+        self.radii = _per_sphere("radii", self.radii, n, False, "m")
+        self.remanences = _per_sphere("remanences", self.remanences, n, True, "T")
+        self.densities = _per_sphere("densities", self.densities, n, False, "kg/m^3")
         require(np.isfinite(self.allowed_overlap) and 0 <= self.allowed_overlap < 2 * self.radius, "allowed_overlap",
                 f"in [0, 2 * radius = {2 * self.radius:g}) (m)", self.allowed_overlap)
         self._check_overlaps()
@@ -92,17 +126,64 @@ class SphereAssembly:
         if self.n_spheres < 2:
             return
         distances = squareform(pdist(self.positions))
-        np.fill_diagonal(distances, np.inf)
-        i, j = np.unravel_index(np.argmin(distances), distances.shape)
-        closest = 2.0 * self.radius - self.allowed_overlap
-        if distances[i, j] < closest * (1.0 - TOUCHING_TOLERANCE):
+        a = self.sphere_radii
+        closest = a[:, None] + a[None, :] - self.allowed_overlap
+        gap = distances / closest
+        np.fill_diagonal(gap, np.inf)
+        i, j = np.unravel_index(np.argmin(gap), gap.shape)
+        if gap[i, j] < 1.0 - TOUCHING_TOLERANCE:
             raise InputError(
                 f"positions: spheres {min(i, j)} and {max(i, j)} overlap (centre distance {distances[i, j]:.6g} m "
-                f"< {closest:.6g} m); initial centres must be at least 2 * radius - allowed_overlap apart")
+                f"< {closest[i, j]:.6g} m); initial centres must be at least the sum of their radii - "
+                f"allowed_overlap apart")
 
     @property
     def n_spheres(self) -> int:
         return self.positions.shape[0]
+
+    @property
+    def uniform(self) -> bool:
+        """Whether every sphere is the reference sphere (no per-sphere value differs from the scalar)."""
+        return all(values is None or np.all(values == reference) for values, reference in
+                   ((self.radii, self.radius), (self.remanences, self.remanence), (self.densities, self.density)))
+
+    @property
+    def sphere_radii(self) -> np.ndarray:
+        """Radius of each sphere, m."""
+        return np.full(self.n_spheres, float(self.radius)) if self.radii is None else self.radii
+
+    @property
+    def sphere_remanences(self) -> np.ndarray:
+        """Remanent field of each sphere, T (0: non-magnetic)."""
+        return np.full(self.n_spheres, float(self.remanence)) if self.remanences is None else self.remanences
+
+    @property
+    def sphere_densities(self) -> np.ndarray:
+        """Density of each sphere, kg/m^3."""
+        return np.full(self.n_spheres, float(self.density)) if self.densities is None else self.densities
+
+    @property
+    def masses(self) -> np.ndarray:
+        """``m_i = (4/3) pi a_i^3 rho_i``, kg."""
+        if self.uniform:
+            return np.full(self.n_spheres, self.units.mass)
+        return 4.0 / 3.0 * np.pi * self.sphere_radii**3 * self.sphere_densities
+
+    @property
+    def moments_of_inertia(self) -> np.ndarray:
+        """``I_i = (2/5) m_i a_i^2``, kg m^2."""
+        if self.uniform:
+            return np.full(self.n_spheres, self.units.moment_of_inertia)
+        return 0.4 * self.masses * self.sphere_radii**2
+
+    @property
+    def dipole_moments(self) -> np.ndarray:
+        """``|m_i| = (4/3) pi a_i^3 B_i / mu0``, A m^2 (0 for a non-magnetic sphere)."""
+        if self.uniform:
+            return np.full(self.n_spheres, self.units.dipole_moment)
+        reference = self.units
+        return reference.dipole_moment * (self.sphere_radii / reference.radius)**3 \
+            * (self.sphere_remanences / reference.remanence)
 
     @property
     def units(self) -> SphereUnits:

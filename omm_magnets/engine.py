@@ -273,8 +273,17 @@ class MagnetSystem:
 
 
 #: Keys of ``MagnetSystem.parameters`` that :func:`build_system` writes itself.
-_BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "terms", "planar", "clamped", "integrator",
+_BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "sphere_radii", "sphere_remanences",
+               "sphere_densities", "terms", "planar", "clamped", "integrator",
                "dipole_engine", "platform", "platform_choice", "threads", "precision")
+
+
+def _per_sphere_parameters(assembly: SphereAssembly) -> dict:
+    """Each sphere's radius, remanence and density (SI lists) where the assembly gives them, for the file."""
+    if assembly.uniform:
+        return {}
+    return {"sphere_radii": assembly.sphere_radii.tolist(), "sphere_remanences": assembly.sphere_remanences.tolist(),
+            "sphere_densities": assembly.sphere_densities.tolist()}
 
 
 def _topology(n, with_slots):
@@ -308,16 +317,20 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
     # on GPU platforms: the cheapest precision that keeps the scene's stated accuracy, single refused where it can't
     if options.precision_policy:
         options = replace(options, precision=check_precision(options.platform, options.precision, scene))
-    native = plan.pair_kernels and options._native("dipole_engine", "the native forces", (), plan.plugin)
+    if not assembly.uniform and plan.pair_kernels and options.dipole_engine == "native":
+        raise InputError("dipole_engine: the native dipole and contact kernels take spheres of one radius, "
+                         "remanence and density; this assembly gives each sphere its own, which the custom forces "
+                         "carry: use dipole_engine='custom' (or 'auto')")
+    native = (plan.pair_kernels and assembly.uniform
+              and options._native("dipole_engine", "the native forces", (), plan.plugin))
     native_step = options._native("integrator", "the native integrator", plan.uncarried, plan.plugin)
     built = term_forces(plan, assembly, native, native_step, options.threads)
 
-    sphere = assembly.units
     system = openmm.System()
-    for _ in range(n):
-        system.addParticle(units.mass_to_omm(sphere.mass))
-    for _ in range(n):
-        system.addParticle(units.mass_to_omm(sphere.moment_of_inertia) / units.OMM_LENGTH**2)
+    for mass in assembly.masses:
+        system.addParticle(units.mass_to_omm(mass))
+    for inertia in assembly.moments_of_inertia:
+        system.addParticle(units.mass_to_omm(inertia) / units.OMM_LENGTH**2)
     if built.dissipation:
         for _ in range(n):
             system.addParticle(1.0)   # slots are never kicked; any mass > 0 keeps the integrator updating them
@@ -334,7 +347,8 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
 
     integrator = "native" if native_step else "custom"
     parameters = {"scene": scene, "n_spheres": n, "radius": assembly.radius, "remanence": assembly.remanence,
-                  "density": assembly.density, "terms": built.parameters, "planar": built.planar,
+                  "density": assembly.density, **_per_sphere_parameters(assembly),
+                  "terms": built.parameters, "planar": built.planar,
                   "clamped": list(plan.clamped), **(metadata or {}),
                   "dipole_engine": ("native" if native else "custom") if plan.pair_kernels else None,
                   "integrator": integrator, "platform": options.platform,

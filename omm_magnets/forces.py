@@ -29,7 +29,7 @@ def all_pairs(n, skip=()):
     return [(i, j) for i, j in itertools.combinations(range(n), 2) if not (i in skip and j in skip)]
 
 
-def dipole_force(n, prefactor):
+def dipole_force(n, prefactor, scales=None):
     r"""All-pairs point-dipole interaction.
 
     .. math:: U = k \sum_{i<j} \left[\frac{\hat m_i\cdot\hat m_j}{r^3} - 3\frac{(\hat m_i\cdot r)(\hat m_j\cdot r)}{r^5}\right]
@@ -39,17 +39,33 @@ def dipole_force(n, prefactor):
     n : int
         Number of spheres.
     prefactor : float
-        ``k = mu0 |m|^2 / (4 pi)``, mJ mm^3.
+        ``k = mu0 |m|^2 / (4 pi)``, mJ mm^3, of the reference sphere.
+    scales : (n,) sequence, optional
+        ``s_i = |m_i| / |m|`` of spheres with their own moments: each pair then has ``k_ij = k s_i s_j`` (a
+        per-bond parameter), and a pair with a non-magnetic sphere (``s = 0``) no bond.
     """
-    force = openmm.CustomCompoundBondForce(4, DIPOLE_ENERGY)
-    force.addGlobalParameter("k_dip", prefactor)
-    for i, j in all_pairs(n):
-        force.addBond([i, j, n + i, n + j], [])
+    if scales is None:
+        force = openmm.CustomCompoundBondForce(4, DIPOLE_ENERGY)
+        force.addGlobalParameter("k_dip", prefactor)
+        for i, j in all_pairs(n):
+            force.addBond([i, j, n + i, n + j], [])
+    else:
+        force = openmm.CustomCompoundBondForce(4, DIPOLE_ENERGY.replace("k_dip", "k_pair"))
+        force.addPerBondParameter("k_pair")
+        for i, j in all_pairs(n):
+            if scales[i] * scales[j] != 0:
+                force.addBond([i, j, n + i, n + j], [prefactor * scales[i] * scales[j]])
     force.setName("dipole")
     return force
 
 
-def hertz_contact_force(n, diameter, stiffness, clamped=(), offset=0.0):
+def pair_hertz_scale(radii, reference_radius, i, j) -> float:
+    """``sqrt(R*_ij / R*)``: a Hertz constant ``(4/3) E* sqrt(R*)`` of spheres ``i``, ``j`` over the reference
+    pair's (``R* = a/2``), with ``R*_ij = a_i a_j / (a_i + a_j)`` (any length unit, the same for both)."""
+    return (2.0 * radii[i] * radii[j] / ((radii[i] + radii[j]) * reference_radius)) ** 0.5
+
+
+def hertz_contact_force(n, diameter, stiffness, clamped=(), offset=0.0, radii=None):
     r"""Hertz contact between every pair of spheres.
 
     .. math:: U = \tfrac{2}{5} k\,\delta^{5/2},\quad F = k\,\delta^{3/2},\quad \delta = \max(0,\ d_0 - r)
@@ -63,47 +79,73 @@ def hertz_contact_force(n, diameter, stiffness, clamped=(), offset=0.0):
     offset : float
         Added to the contact distance ``d0 = 2a + offset``, mm; a positive offset lets a loaded contact rest at
         exactly ``2a`` (see the ring scene).
+    radii : (n,) sequence, optional
+        Each sphere's radius, mm: pair ``i, j`` then touches at ``d0 = a_i + a_j + offset`` with the constant
+        ``k sqrt(R*_ij / R*)`` (:func:`pair_hertz_scale`; ``diameter`` is the reference pair's ``2a``).
     """
-    force = openmm.CustomBondForce("0.4*k_hertz*max(0, d0 - r)^2.5")
-    force.addGlobalParameter("k_hertz", stiffness)
-    force.addGlobalParameter("d0", diameter + offset)
-    for i, j in all_pairs(n, skip=clamped):
-        force.addBond(i, j, [])
+    if radii is None:
+        force = openmm.CustomBondForce("0.4*k_hertz*max(0, d0 - r)^2.5")
+        force.addGlobalParameter("k_hertz", stiffness)
+        force.addGlobalParameter("d0", diameter + offset)
+        for i, j in all_pairs(n, skip=clamped):
+            force.addBond(i, j, [])
+    else:
+        force = openmm.CustomBondForce("0.4*k_pair*max(0, d0_pair - r)^2.5")
+        force.addPerBondParameter("k_pair")
+        force.addPerBondParameter("d0_pair")
+        for i, j in all_pairs(n, skip=clamped):
+            force.addBond(i, j, [stiffness * pair_hertz_scale(radii, 0.5 * diameter, i, j),
+                                 radii[i] + radii[j] + offset])
     force.setName("contact")
     return force
 
 
-def _external_force(name, expression, parameters, particles):
-    """A ``CustomExternalForce`` named ``name`` with global ``parameters`` acting on ``particles``."""
+def _external_force(name, expression, parameters, particles, per_particle=None):
+    """A ``CustomExternalForce`` named ``name`` with global ``parameters`` acting on ``particles``; or, with
+    ``per_particle`` (one row of values per particle, in the order of ``parameters``), with those as per-particle
+    parameters."""
     force = openmm.CustomExternalForce(expression)
-    for parameter, value in parameters.items():
-        force.addGlobalParameter(parameter, float(value))
-    for i in particles:
-        force.addParticle(i, [])
+    if per_particle is None:
+        for parameter, value in parameters.items():
+            force.addGlobalParameter(parameter, float(value))
+        for i in particles:
+            force.addParticle(i, [])
+    else:
+        for parameter in parameters:
+            force.addPerParticleParameter(parameter)
+        for i, values in zip(particles, per_particle):
+            force.addParticle(i, [float(v) for v in values])
     force.setName(name)
     return force
 
 
-def gravity_force(n, weight, clamped=()):
-    """Uniform gravity along -z: ``U = m g z`` for each free centre. ``weight`` is ``m g`` in N."""
+def gravity_force(n, weight, clamped=(), scales=None):
+    """Uniform gravity along -z: ``U = m g z`` for each free centre. ``weight`` is ``m g`` in N; ``scales``
+    (optional, one per sphere) ``m_i / m`` of spheres of their own masses."""
     free = [i for i in range(n) if i not in clamped]
-    return _external_force("gravity", "weight*z", {"weight": weight}, free)
+    rows = None if scales is None else [(weight * scales[i],) for i in free]
+    return _external_force("gravity", "weight*z", {"weight": weight}, free, rows)
 
 
-def field_force(n, moment_field):
-    """Uniform external field: ``U = -m . B`` on each orientation particle; ``moment_field = |m| B`` in mJ."""
+def field_force(n, moment_field, scales=None):
+    """Uniform external field: ``U = -m . B`` on each orientation particle; ``moment_field = |m| B`` in mJ;
+    ``scales`` (optional, one per sphere) ``|m_i| / |m|``."""
     parameters = dict(zip(("mBx", "mBy", "mBz"), moment_field))
-    return _external_force("field", "-(mBx*x + mBy*y + mBz*z)", parameters, range(n, 2 * n))
+    rows = None if scales is None else [tuple(b * scales[i] for b in moment_field) for i in range(n)]
+    return _external_force("field", "-(mBx*x + mBy*y + mBz*z)", parameters, range(n, 2 * n), rows)
 
 
-def table_force(n, radius, stiffness, clamped=()):
+def table_force(n, radius, stiffness, clamped=(), radii=None):
     r"""Hertz contact of each sphere with the plane ``z = 0``: ``U = (2/5) k_t max(0, a - z)^{5/2}``.
 
-    ``stiffness`` is ``k_t`` in N / mm^1.5 (sphere on a flat of the same material: ``sqrt(2)`` times the pair constant).
+    ``stiffness`` is ``k_t`` in N / mm^1.5 (sphere on a flat of the same material: ``sqrt(2)`` times the pair
+    constant). ``radii`` (optional, mm, one per sphere): sphere ``i`` touches at ``z < a_i`` with
+    ``k_t sqrt(a_i / a)`` (``k_t`` is ``(4/3) E* sqrt(R*)``, ``R* = a_i`` at a flat).
     """
     free = [i for i in range(n) if i not in clamped]
+    rows = None if radii is None else [(stiffness * (radii[i] / radius) ** 0.5, radii[i]) for i in free]
     return _external_force("table", "0.4*k_table*max(0, a_table - z)^2.5",
-                           {"k_table": stiffness, "a_table": radius}, free)
+                           {"k_table": stiffness, "a_table": radius}, free, rows)
 
 
 def position_copy_force(n):
@@ -115,7 +157,8 @@ def position_copy_force(n):
     return force
 
 
-def table_friction_dissipation(n, radius, stiffness, friction_coefficient, mass, clamped=()):
+def table_friction_dissipation(n, radius, stiffness, friction_coefficient, mass, clamped=(), radii=None,
+                               masses=None):
     r"""Coulomb friction at each sphere's table contact, as the dissipation function of an exact stick-slip kick.
 
     Evaluated while the centre particle holds the velocity ``v``, the orientation particle the angular
@@ -137,6 +180,9 @@ def table_friction_dissipation(n, radius, stiffness, friction_coefficient, mass,
         Coulomb ``mu`` (dimensionless, >= 0).
     mass : float
         Sphere mass, g (sets ``kappa``).
+    radii, masses : (n,) sequences, optional
+        Each sphere's radius (mm) and mass (g), both or neither: per-sphere ``a``, ``kappa = 7/(2 m_i)`` and
+        ``k_t sqrt(a_i / a)`` (as :func:`table_force`).
     """
     expression = (
         "select(step(s_star - slip), slip2/(2*kappa_f*dt_friction), mu_table*normal*(slip - 0.5*s_star));"
@@ -147,18 +193,24 @@ def table_friction_dissipation(n, radius, stiffness, friction_coefficient, mass,
     )
     force = openmm.CustomCompoundBondForce(3, expression)
     force.addGlobalParameter("mu_table", friction_coefficient)
-    force.addGlobalParameter("kappa_f", 3.5 / mass)
     force.addGlobalParameter("dt_friction", 1.0)
-    force.addGlobalParameter("k_table_f", stiffness)
-    force.addGlobalParameter("a_f", radius)
+    if radii is None:
+        force.addGlobalParameter("kappa_f", 3.5 / mass)
+        force.addGlobalParameter("k_table_f", stiffness)
+        force.addGlobalParameter("a_f", radius)
+    else:
+        for name in ("kappa_f", "k_table_f", "a_f"):
+            force.addPerBondParameter(name)
     for i in range(n):
         if i not in clamped:
-            force.addBond([i, n + i, 2 * n + i], [])
+            force.addBond([i, n + i, 2 * n + i], [] if radii is None else
+                          [3.5 / masses[i], stiffness * (radii[i] / radius) ** 0.5, radii[i]])
     force.setName("table-friction")
     return force
 
 
-def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0):
+def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0, radii=None, masses=None,
+                                mass_reference=None):
     r"""Rayleigh dissipation of normal damping at sphere-sphere contacts (Tsuji-Hertz form).
 
     Evaluated while centres hold velocities and slots hold positions (Lepton reads a definition only from
@@ -169,7 +221,10 @@ def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0
               \delta = \max(0, d_0 - |s_j - s_i|)
 
     With ``c = alpha sqrt(m* k)`` the coefficient of restitution depends on ``alpha`` only
-    (see :mod:`omm_magnets.restitution`). ``coefficient`` is ``c`` in internal units.
+    (see :mod:`omm_magnets.restitution`). ``coefficient`` is ``c`` in internal units. ``radii`` and ``masses``
+    (optional, mm and g, one per sphere): pair ``i, j`` then touches at ``a_i + a_j + offset`` with
+    ``c sqrt((m*_ij / m*) (k_ij / k))``, ``m*_ij = m_i m_j / (m_i + m_j)``, ``m* = m/2`` and ``k_ij / k`` of
+    :func:`pair_hertz_scale` (``diameter`` and ``mass_reference``: the reference sphere's ``2a`` and ``m``, g).
     """
     expression = (
         "0.5*c_damp*select(step(d0_damp - r), (d0_damp - r)^0.25, 0)*vn^2;"
@@ -177,9 +232,20 @@ def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0
         "r = distance(p3, p4)"
     )
     force = openmm.CustomCompoundBondForce(4, expression)
-    force.addGlobalParameter("c_damp", coefficient)
-    force.addGlobalParameter("d0_damp", diameter + offset)
+    if radii is None:
+        force.addGlobalParameter("c_damp", coefficient)
+        force.addGlobalParameter("d0_damp", diameter + offset)
+    else:
+        force.addPerBondParameter("c_damp")
+        force.addPerBondParameter("d0_damp")
+        reference_mass = masses[0] if mass_reference is None else mass_reference
     for i, j in all_pairs(n, skip=clamped):
-        force.addBond([i, j, 2 * n + i, 2 * n + j], [])
+        if radii is None:
+            force.addBond([i, j, 2 * n + i, 2 * n + j], [])
+        else:
+            reduced = masses[i] * masses[j] / (masses[i] + masses[j]) / (0.5 * reference_mass)
+            force.addBond([i, j, 2 * n + i, 2 * n + j],
+                          [coefficient * (reduced * pair_hertz_scale(radii, 0.5 * diameter, i, j)) ** 0.5,
+                           radii[i] + radii[j] + offset])
     force.setName("contact-damping")
     return force

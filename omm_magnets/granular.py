@@ -30,6 +30,12 @@ and ``j`` of radius ``a`` (the table: the plane ``z = 0``, ``j`` absent):
 * force :math:`F_{nd} n + F_s` on ``i``, its opposite on ``j``; torques :math:`-(n\times F_s)(a - \delta/2)` on both
   spheres (:math:`-(n\times F_s)\,a` at the table).
 
+Spheres of different radii and masses (a polydisperse :class:`~omm_magnets.assembly.SphereAssembly`): the same law
+with LAMMPS's pair geometry, :math:`\delta = a_i + a_j - r`, :math:`R^* = a_i a_j/(a_i + a_j)`,
+:math:`m^* = m_i m_j/(m_i + m_j)`, :math:`v_{tr} = v_t - (a_i\omega_i + a_j\omega_j)\times n`, torque arms
+:math:`a_i - \delta/2` and :math:`a_j - \delta/2`; at the table :math:`R^* = a_i`, :math:`m^* = m_i` (checked
+against LAMMPS ``pair granular`` on a pair of unequal spheres, tests/test_spheres_granular.py).
+
 Integration: as LAMMPS's ``fix nve/sphere`` (velocity Verlet), the contact forces are evaluated with the
 conservative forces at the end-of-step positions and the half-step velocities, the history advanced there by
 ``h v_tr`` once a step, and applied in both half kicks (``GranularContactTerm::verlet()``). What still differs is
@@ -163,7 +169,8 @@ class GranularContact(ForceTerm):
             normal_pair=4.0 / 3.0 * e_star, normal_table=4.0 / 3.0 * e_star,
             shear_pair=8.0 * g_star, shear_table=8.0 * g_star,
             damping=damping_from_restitution(self.restitution), tangential_damping=float(self.tangential_damping),
-            friction_pair=float(self.friction), friction_table=float(table_mu), table=bool(self.table))]
+            friction_pair=float(self.friction), friction_table=float(table_mu), table=bool(self.table),
+            radii=context.radii_omm, masses=context.masses_omm)]
 
 
 __all__ = ["GranularContact", "damping_from_restitution", "effective_modulus", "effective_shear_modulus",

@@ -49,18 +49,36 @@ class TermContext:
     native: bool
     clamped: tuple
     threads: int | None = None
-    #: Read from the assembly once: spheres, radius (m), sphere mass (g), diameter (mm).
+    #: Read from the assembly once: spheres, radius (m), sphere mass (g), diameter (mm) of the reference sphere.
     n: int = field(init=False)
     radius: float = field(init=False)
     mass_omm: float = field(init=False)
     diameter_omm: float = field(init=False)
+    #: Spheres of their own sizes (None where the assembly is uniform): radii (mm) and masses (g) of each, and the
+    #: ratios of each sphere's mass and dipole moment to the reference sphere's.
+    radii_omm: tuple | None = field(init=False)
+    masses_omm: tuple | None = field(init=False)
+    mass_scales: tuple | None = field(init=False)
+    moment_scales: tuple | None = field(init=False)
 
     def __post_init__(self):
         spheres = self.assembly
         derived = {"n": spheres.n_spheres, "radius": spheres.radius, "mass_omm": units.mass_to_omm(spheres.units.mass),
-                   "diameter_omm": units.length_to_omm(2 * spheres.radius)}
+                   "diameter_omm": units.length_to_omm(2 * spheres.radius), "radii_omm": None, "masses_omm": None,
+                   "mass_scales": None, "moment_scales": None}
+        if not spheres.uniform:
+            reference = spheres.units
+            derived.update(radii_omm=tuple(units.length_to_omm(spheres.sphere_radii).tolist()),
+                           masses_omm=tuple(units.mass_to_omm(spheres.masses).tolist()),
+                           mass_scales=tuple((spheres.masses / reference.mass).tolist()),
+                           moment_scales=tuple((spheres.dipole_moments / reference.dipole_moment).tolist()))
         for name, value in derived.items():
             object.__setattr__(self, name, value)
+
+    @property
+    def uniform(self) -> bool:
+        """Whether every sphere is the reference sphere (the identical-sphere forces and kernels apply)."""
+        return self.radii_omm is None
 
 
 @dataclass(frozen=True)
@@ -96,6 +114,11 @@ class ForceTerm:
     #: ``native_dissipation(context) -> [node, ...]``: its ``native.integrator.DissipationNode`` specification(s),
     #: each one node of the integrator's XML and one C++ term with its own kick.
     native_dissipation: ClassVar = None
+
+    def native_carries(self, assembly) -> bool:
+        """Whether the native step's node of this dissipative term runs ``assembly`` (the kernels that take one
+        sphere size say no to spheres of their own sizes)."""
+        return self.native_dissipation is not None
 
     def specifications(self, context: TermContext) -> list:
         """The :class:`ForceSpecification` of each OpenMM force of this term (none for a motion term)."""
@@ -163,6 +186,8 @@ class Dipoles(ForceTerm):
 
     def specifications(self, context):
         prefactor = units.energy_to_omm(context.assembly.units.dipole_prefactor) / units.OMM_LENGTH**3
+        if not context.uniform:       # k_ij = k s_i s_j: the custom force (the native kernel takes one moment)
+            return [ForceSpecification(forces.dipole_force, (context.n, prefactor, context.moment_scales))]
         native = functools.partial(native_dipole_force, threads=context.threads)
         return [ForceSpecification(forces.dipole_force, (context.n, prefactor), native)]
 
@@ -173,6 +198,9 @@ class Dipoles(ForceTerm):
 @dataclass(frozen=True)
 class HertzContact(HertzStiffness, ForceTerm):
     r"""Hertz contact between every pair of spheres: ``F = k delta^{3/2}``, ``delta = max(0, 2a + offset - r)``.
+
+    Spheres of their own radii: ``delta = a_i + a_j + offset - r`` and ``k_ij = k sqrt(R*_ij / (a/2))``,
+    ``R*_ij = a_i a_j / (a_i + a_j)`` (the Hertz law's effective radius; ``k`` is the reference pair's).
 
     Parameters
     ----------
@@ -194,7 +222,9 @@ class HertzContact(HertzStiffness, ForceTerm):
     def specifications(self, context):
         arguments = (context.n, context.diameter_omm, self.stiffness_omm(context), context.clamped,
                      units.length_to_omm(self.offset))
-        return [ForceSpecification(forces.hertz_contact_force, arguments, 
+        if not context.uniform:       # each pair its own contact distance and constant: the custom force
+            return [ForceSpecification(forces.hertz_contact_force, arguments + (context.radii_omm,))]
+        return [ForceSpecification(forces.hertz_contact_force, arguments,
                                   functools.partial(native_contact_force, threads=context.threads))]
 
 
@@ -211,7 +241,8 @@ class Gravity(ForceTerm):
 
     def specifications(self, context):
         weight = context.mass_omm * units.acceleration_to_omm(self.acceleration)
-        return [ForceSpecification(forces.gravity_force, (context.n, weight, context.clamped))]
+        extra = () if context.uniform else (context.mass_scales,)
+        return [ForceSpecification(forces.gravity_force, (context.n, weight, context.clamped) + extra)]
 
 
 @dataclass(frozen=True)
@@ -227,7 +258,8 @@ class UniformField(ForceTerm):
 
     def specifications(self, context):
         moment_field = units.energy_to_omm(context.assembly.units.dipole_moment * np.asarray(self.field))
-        return [ForceSpecification(forces.field_force, (context.n, moment_field))]
+        extra = () if context.uniform else (context.moment_scales,)
+        return [ForceSpecification(forces.field_force, (context.n, moment_field) + extra)]
 
 
 @dataclass(frozen=True)
@@ -248,7 +280,8 @@ class Table(HertzStiffness, ForceTerm):
 
     def specifications(self, context):
         arguments = (context.n, units.length_to_omm(context.radius), self.stiffness_omm(context), context.clamped)
-        return [ForceSpecification(forces.table_force, arguments)]
+        extra = () if context.uniform else (context.radii_omm,)
+        return [ForceSpecification(forces.table_force, arguments + extra)]
 
 
 @dataclass(frozen=True)
@@ -270,7 +303,11 @@ class TableFriction(HertzStiffness, ForceTerm):
     def forces(self, context):
         return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius),
                                                   self.stiffness_omm(context), self.friction, context.mass_omm,
-                                                  context.clamped)]
+                                                  context.clamped, context.radii_omm, context.masses_omm)]
+
+    def native_carries(self, assembly) -> bool:
+        """The kernel's table friction takes one sphere size: spheres of their own run the custom path."""
+        return assembly.uniform
 
     def native_dissipation(self, context):
         if self.friction == 0:
@@ -300,8 +337,12 @@ class ContactDamping(HertzStiffness, ForceTerm):
         if self.restitution >= 1:
             return []
         return [forces.contact_damping_dissipation(context.n, context.diameter_omm, self._coefficient(context),
-                                                   context.clamped,
-                                                   units.length_to_omm(self.offset))]
+                                                   context.clamped, units.length_to_omm(self.offset),
+                                                   context.radii_omm, context.masses_omm, context.mass_omm)]
+
+    def native_carries(self, assembly) -> bool:
+        """The kernel's contact damping takes one sphere size: spheres of their own run the custom path."""
+        return assembly.uniform
 
     def native_dissipation(self, context):
         if self.restitution >= 1:
@@ -412,7 +453,7 @@ def plan_terms(terms, assembly: SphereAssembly, platform: str, dipole_engine: st
     if choice.platform in native_platforms and (dipole_engine, integrator) != ("custom", "custom"):
         plugin()
     return TermPlan(tuple(terms), clamped, any(isinstance(t, (Dipoles, HertzContact)) for t in terms),
-                    tuple(t.name for t in terms if t.kind == "dissipative" and t.native_dissipation is None),
+                    tuple(t.name for t in terms if t.kind == "dissipative" and not t.native_carries(assembly)),
                     choice, answers[0] if answers else None, threads or available_cores())
 
 

@@ -1,4 +1,10 @@
-"""Any arrangement of identical spheres with the forces a user switches on (``omm-magnets run spheres``)."""
+"""Any arrangement of spheres with the forces a user switches on (``omm-magnets run spheres``).
+
+Each sphere may have its own radius, remanence (0: a non-magnetic steel or glass sphere) and density; the contact
+law is chosen by name: ``"hertz"`` (the conservative Hertz law, an optional restitution damping and a Coulomb table)
+or ``"granular"`` (the Hertz-Mindlin DEM contact with history of :mod:`omm_magnets.granular`, exactly the cylinder
+scene's, with Young's modulus, Poisson ratio, restitution and friction at sphere pairs and at the table).
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,11 +13,22 @@ from typing import ClassVar
 import numpy as np
 
 from omm_magnets.assembly import SphereAssembly
+from omm_magnets.errors import InputError
 from omm_magnets.terms import (ContactDamping, Dipoles, Drag, Gravity, HertzContact, Table, TableFriction,
                                UniformField, default_table_stiffness)
 from omm_magnets.systems.scene import Scene
-from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_REMANENCE
-from omm_magnets.validation import positive, unit_interval
+from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_REMANENCE, NDFEB_POISSON_RATIO, NDFEB_YOUNG_MODULUS
+from omm_magnets.validation import non_negative, one_of, positive, unit_interval
+
+#: The contact laws, by name.
+CONTACTS = ("hertz", "granular")
+#: Defaults of the granular law: the cylinder scene's restitution and friction (systems/cylinder.py); Young's
+#: modulus NdFeB's own (the hertz law's default constant is NdFeB's too).
+GRANULAR_RESTITUTION = 0.5
+GRANULAR_FRICTION = 0.3
+#: Options of one law only (scene field -> the command line's name), refused with the other.
+HERTZ_ONLY = {"contact_stiffness": "--contact-stiffness"}
+GRANULAR_ONLY = {"youngs_modulus": "--youngs-modulus", "poisson_ratio": "--poisson", "friction": "--friction"}
 
 
 @dataclass(frozen=True)
@@ -25,11 +42,20 @@ class SpheresScene(Scene):
     velocities, angular_velocities : sequence of 3-sequences, optional
         m/s and rad/s (default at rest).
     radius, remanence, density : float
-        m, T, kg/m^3.
+        m, T, kg/m^3: every sphere's, or the reference sphere's where ``radii`` etc. are given.
+    radii, remanences, densities : sequence of float, optional
+        Each sphere's own radius (m, > 0), remanence (T, >= 0; 0 is non-magnetic) and density (kg/m^3, > 0).
     clamped : tuple of int
         Spheres held fixed.
+    contact : {"hertz", "granular"}
+        The contact law (module docstring; default ``"hertz"``).
     contact_stiffness : float, optional
-        Hertz constant, N/m^1.5 (default NdFeB).
+        Hertz constant of a reference pair, N/m^1.5 (``"hertz"`` only; default NdFeB). A pair of other radii has
+        ``k sqrt(R*_ij / (a/2))``.
+    youngs_modulus, poisson_ratio : float, optional
+        ``E`` (Pa, default NdFeB's 160 GPa) and ``nu`` (default 0.24) of the granular law.
+    friction : float, optional
+        Coulomb ``mu`` between spheres (granular only; default 0.3).
     gravity : float, optional
         m/s^2 along -z.
     field : 3-tuple, optional
@@ -37,7 +63,8 @@ class SpheresScene(Scene):
     table_friction : float, optional
         Adds a table at z = 0 with this Coulomb coefficient (0 = smooth).
     restitution : float, optional
-        Coefficient of restitution of sphere contacts, in (0, 1].
+        Coefficient of restitution of contacts, in (0, 1] (hertz: of sphere pairs, default elastic; granular: of
+        sphere pairs and the table, default 0.5).
     drag : float, optional
         Global viscous damping rate, 1/s.
     """
@@ -56,6 +83,13 @@ class SpheresScene(Scene):
     table_friction: float | None = None
     restitution: float | None = None
     drag: float | None = None
+    radii: tuple | None = None
+    remanences: tuple | None = None
+    densities: tuple | None = None
+    contact: str = "hertz"
+    youngs_modulus: float | None = None
+    poisson_ratio: float | None = None
+    friction: float | None = None
     name: ClassVar[str] = "spheres"
 
     def __post_init__(self):
@@ -63,20 +97,65 @@ class SpheresScene(Scene):
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, tuple(tuple(float(c) for c in row) for row in np.asarray(value)))
+        for name in ("radii", "remanences", "densities"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(float(c) for c in np.asarray(value, dtype=float).ravel()))
         object.__setattr__(self, "clamped", tuple(int(i) for i in self.clamped))
         if self.field is not None:
             object.__setattr__(self, "field", tuple(float(b) for b in self.field))
         positive("radius", self.radius, "m")
+        one_of("contact", self.contact, CONTACTS)
+        other = GRANULAR_ONLY if self.contact == "hertz" else HERTZ_ONLY
+        for name, option in other.items():
+            if getattr(self, name) is not None:
+                raise InputError(f"{option} belongs to the {'granular' if self.contact == 'hertz' else 'hertz'} "
+                                 f"contact law; give --contact {'granular' if self.contact == 'hertz' else 'hertz'} "
+                                 f"or leave {option} out (the {self.contact} law is chosen)")
+        if self.contact == "granular":
+            positive("youngs_modulus", self.granular_modulus, "Pa")
+            nu = self.granular_poisson_ratio
+            if not (isinstance(nu, (int, float)) and -1.0 < nu < 0.5):
+                raise InputError(f"--poisson must be in (-1, 0.5), got {nu}")
+            non_negative("friction", self.granular_friction)
+        if self.restitution is not None:
+            unit_interval("restitution", self.restitution, open_high=False)
         self.assembly()                                   # validates shapes, overlaps and clamps now
 
+    # ---- the granular law's values, defaults resolved -------------------------------------------------------
+    @property
+    def granular_modulus(self) -> float:
+        return NDFEB_YOUNG_MODULUS if self.youngs_modulus is None else self.youngs_modulus
+
+    @property
+    def granular_poisson_ratio(self) -> float:
+        return NDFEB_POISSON_RATIO if self.poisson_ratio is None else self.poisson_ratio
+
+    @property
+    def granular_friction(self) -> float:
+        return GRANULAR_FRICTION if self.friction is None else self.friction
+
+    @property
+    def granular_restitution(self) -> float:
+        return GRANULAR_RESTITUTION if self.restitution is None else self.restitution
+
     def assembly(self) -> SphereAssembly:
+        def array(value):
+            return None if value is None else np.array(value)
         return SphereAssembly(np.array(self.positions), np.array(self.directions), self.radius, self.remanence,
-                              self.density, None if self.velocities is None else np.array(self.velocities),
-                              None if self.angular_velocities is None else np.array(self.angular_velocities),
-                              self.clamped)
+                              self.density, array(self.velocities), array(self.angular_velocities), self.clamped,
+                              radii=array(self.radii), remanences=array(self.remanences),
+                              densities=array(self.densities))
 
     def terms(self) -> list:
-        """Dipoles and Hertz contacts always; the table's stiffness is ``sqrt(2)`` times the pair constant."""
+        """Dipoles and the contact law; gravity, field, table, drag as asked."""
+        terms = self._granular_terms() if self.contact == "granular" else self._hertz_terms()
+        if self.drag is not None:
+            terms.append(Drag(self.drag))
+        return terms
+
+    def _hertz_terms(self) -> list:
+        """Hertz contacts; the table's stiffness is ``sqrt(2)`` times the pair constant."""
         contact = HertzContact(self.contact_stiffness)
         terms = [Dipoles(), contact]
         if self.gravity:
@@ -88,8 +167,26 @@ class SpheresScene(Scene):
             terms.append(Table(k_table))
             if self.table_friction > 0:
                 terms.append(TableFriction(self.table_friction, k_table))
-        if self.restitution is not None and unit_interval("restitution", self.restitution, open_high=False) < 1:
+        if self.restitution is not None and self.restitution < 1:
             terms.append(ContactDamping(self.restitution, contact.stiffness_for(self.radius)))
-        if self.drag is not None:
-            terms.append(Drag(self.drag))
+        return terms
+
+    def _granular_terms(self) -> list:
+        """The cylinder scene's model, term for term and in its order (systems/cylinder.py ``terms``): the Hertz
+        constants of :func:`~omm_magnets.granular.pair_hertz_constant` and ``table_hertz_constant`` carry the elastic
+        normal force, :class:`~omm_magnets.granular.GranularContact` the rest."""
+        from omm_magnets.granular import GranularContact, pair_hertz_constant, table_hertz_constant
+
+        modulus, nu = self.granular_modulus, self.granular_poisson_ratio
+        table = self.table_friction is not None
+        terms = [Dipoles(), HertzContact(pair_hertz_constant(self.radius, modulus, nu))]
+        if table:
+            terms.append(Table(table_hertz_constant(self.radius, modulus, nu)))
+        if self.gravity:
+            terms.append(Gravity(self.gravity))
+        if self.field is not None:
+            terms.append(UniformField(self.field))
+        terms.append(GranularContact(modulus, self.granular_restitution, self.granular_friction,
+                                     table_friction=self.table_friction if table else None, poisson_ratio=nu,
+                                     table=table))
         return terms

@@ -92,7 +92,11 @@ class DissipationNode:
         raise NotImplementedError
 
     def xml(self) -> str:
-        text = " ".join(f"{key}={quoteattr(repr(float(value)))}" for key, value in self.properties().items())
+        def written(value):                  # a number, or a per-sphere list as space-separated numbers
+            if isinstance(value, tuple):
+                return " ".join(repr(float(v)) for v in value)
+            return repr(float(value))
+        text = " ".join(f"{key}={quoteattr(written(value))}" for key, value in self.properties().items())
         return f"<{self.node} {text}/>"
 
 
@@ -190,6 +194,10 @@ class GranularContact(DissipationNode):
         Coulomb ``mu`` at sphere and table contacts (>= 0).
     table : bool
         Whether the table at ``z = 0`` is a contact.
+    radii, masses : tuple of float, optional
+        Each sphere's radius (mm) and mass (g), both or neither: spheres of different sizes, ``delta = a_i + a_j -
+        r``, ``R* = a_i a_j / (a_i + a_j)``, ``m* = m_i m_j / (m_i + m_j)`` (``radius`` and ``mass`` are then the
+        reference sphere's, unused by the law).
     """
 
     radius: float
@@ -203,6 +211,8 @@ class GranularContact(DissipationNode):
     friction_pair: float = 0.0
     friction_table: float = 0.0
     table: bool = True
+    radii: tuple | None = None
+    masses: tuple | None = None
     node: ClassVar[str] = "GranularContact"
     mechanisms: ClassVar[tuple] = ("sphere_normal_damping", "sphere_tangential", "table_normal_damping",
                                    "table_tangential")
@@ -215,13 +225,24 @@ class GranularContact(DissipationNode):
             value = getattr(self, name)
             require(isinstance(value, numbers.Real) and math.isfinite(value) and value >= 0,
                     f"granular_contact.{name}", "a finite number >= 0", value)
+        require((self.radii is None) == (self.masses is None), "granular_contact.radii",
+                "given together with masses, one of each per sphere", self.radii)
+        if self.radii is not None:
+            object.__setattr__(self, "radii", tuple(float(a) for a in self.radii))
+            object.__setattr__(self, "masses", tuple(float(m) for m in self.masses))
+            require(len(self.radii) == len(self.masses), "granular_contact.masses", "one per sphere, as radii",
+                    len(self.masses))
+            for name in ("radii", "masses"):
+                for value in getattr(self, name):
+                    _require_positive(f"granular_contact.{name}", value)
 
     def properties(self):
+        each = {} if self.radii is None else {"radii": self.radii, "masses": self.masses}
         return {"radius": self.radius, "mass": self.mass, "normalPair": self.normal_pair,
                 "normalTable": self.normal_table, "shearPair": self.shear_pair, "shearTable": self.shear_table,
                 "damping": self.damping, "tangentialDamping": self.tangential_damping,
                 "frictionPair": self.friction_pair, "frictionTable": self.friction_table,
-                "table": 1.0 if self.table else 0.0}
+                "table": 1.0 if self.table else 0.0, **each}
 
 
 def _require_positive(name, value):

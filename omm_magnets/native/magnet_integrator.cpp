@@ -67,6 +67,7 @@
 #include <map>
 #include <memory>
 #include <ostream>
+#include <sstream>
 #include <string>
 #include <typeinfo>
 #include <vector>
@@ -99,6 +100,18 @@ struct DissipationSpec {
         if (it == properties.end())
             throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: " + type + " needs the property " + key);
         return std::stod(it->second);
+    }
+    /** A per-sphere list written as space-separated numbers, or an empty one where the property is absent. */
+    std::vector<double> numbers(const std::string& key) const {
+        std::vector<double> values;
+        auto it = properties.find(key);
+        if (it == properties.end())
+            return values;
+        std::istringstream stream(it->second);
+        std::string word;
+        while (stream >> word)
+            values.push_back(std::stod(word));
+        return values;
     }
 };
 
@@ -236,6 +249,10 @@ private:
  *     x_t eta v_tr)/k_t (the spring rescaled on slip), or F_s = 0 when xi = 0;
  *   force on i: F_nd n + F_s, on j its opposite; torques T_i = -(n x F_s)(a - delta/2), T_j the same vector
  *     times (a - delta/2) (pair); T_i = -(n x F_s) a at the table.
+ *  Spheres of different radii and masses (the optional per-sphere lists `radii` and `masses`): delta = a_i + a_j - r,
+ *  R* = a_i a_j/(a_i + a_j), m* = m_i m_j/(m_i + m_j), v_tr = v_t - (a_i w_i + a_j w_j) x n, torque arms a_i - delta/2
+ *  and a_j - delta/2 (pair); at the table delta = a_i - z, R* = a_i, m* = m_i (LAMMPS's GranularModel with radi,
+ *  radj and its meff). Without the lists every sphere is (radius, mass) and the identical-sphere expressions run.
  *  The history of a contact is created at zero when it closes and deleted when it opens (r >= 2a, z >= a).
  *  Mechanisms: 0 sphere normal damping, 1 sphere tangential, 2 table normal damping, 3 table tangential; the
  *  springs' energy (1/2) k_t |xi|^2 is the stored energy of 1 and 3. */
@@ -246,7 +263,14 @@ public:
           normalPair(s.number("normalPair")), normalTable(s.number("normalTable")),
           shearPair(s.number("shearPair")), shearTable(s.number("shearTable")), damp(s.number("damping")),
           tangentialDamping(s.number("tangentialDamping")), muPair(s.number("frictionPair")),
-          muTable(s.number("frictionTable")), table(s.number("table") != 0.0) {}
+          muTable(s.number("frictionTable")), table(s.number("table") != 0.0), radii(s.numbers("radii")),
+          masses(s.numbers("masses")) {
+        if (radii.size() != masses.size())
+            throw OpenMM::OpenMMException("GranularContact: radii and masses must be given together, one per sphere");
+        cutoff = 2.0 * radius;
+        for (double a : radii)
+            cutoff = std::max(cutoff, 2.0 * a);
+    }
 
     void kick(const KickInput& in) override {
         const int n = in.n;
@@ -254,7 +278,10 @@ public:
         newPairs.clear();
         size_t old = 0;
         storedPair = 0.0;
-        for (const auto& p : neighbours.update(in.pos, n, 2.0 * radius)) {
+        const bool each = !radii.empty();
+        if (each && (int) radii.size() != n)
+            throw OpenMM::OpenMMException("GranularContact: radii and masses need one value per sphere");
+        for (const auto& p : neighbours.update(in.pos, n, cutoff)) {
             const int i = p.first, j = p.second;
             if (in.isClamped[i] && in.isClamped[j])
                 continue;
@@ -265,18 +292,21 @@ public:
                 history = pairContacts[old].history;
             const Vec3 dx = in.pos[i] - in.pos[j];
             const double r = std::sqrt(dx.dot(dx));
-            const double delta = 2.0 * radius - r;
+            const double ai = each ? radii[i] : radius, aj = each ? radii[j] : radius;
+            const double delta = (each ? ai + aj : 2.0 * radius) - r;
             if (!(delta > 0) || r == 0.0)
                 continue;
             const Vec3 nx = dx / r;
             const Vec3 vr = in.vel[i] - in.vel[j];
-            const Vec3 wr = (in.vel[n + i] + in.vel[n + j]) * radius;
+            const Vec3 wr = each ? in.vel[n + i] * ai + in.vel[n + j] * aj : (in.vel[n + i] + in.vel[n + j]) * radius;
+            const double reff = each ? ai * aj / (ai + aj) : 0.5 * radius;
+            const double meff = each ? masses[i] * masses[j] / (masses[i] + masses[j]) : 0.5 * mass;
             double k = 0.0;
-            const Vec3 fs = contact(nx, vr, wr, delta, 0.5 * radius, 0.5 * mass, normalPair, shearPair, muPair,
+            const Vec3 fs = contact(nx, vr, wr, delta, reff, meff, normalPair, shearPair, muPair,
                                     in.dt, in.update, history, 0, 1, i, j, k);
-            const Vec3 torque = nx.cross(fs) * -(radius - 0.5 * delta);
-            forces[1][n + i] += torque;
-            forces[1][n + j] += torque;
+            const Vec3 torque = nx.cross(fs);
+            forces[1][n + i] += torque * -(ai - 0.5 * delta);
+            forces[1][n + j] += torque * -(aj - 0.5 * delta);
             newPairs.push_back({i, j, history});
             storedPair += 0.5 * k * history.dot(history);
         }
@@ -290,7 +320,8 @@ public:
             if (in.isClamped[i])
                 continue;
             const double z = in.pos[i][2];
-            const double delta = radius - z;
+            const double ai = each ? radii[i] : radius, mi = each ? masses[i] : mass;
+            const double delta = ai - z;
             if (!(delta > 0) || !(z > 0))
                 continue;
             while (old < tableContacts.size() && tableContacts[old].i < i)
@@ -299,11 +330,11 @@ public:
             if (old < tableContacts.size() && tableContacts[old].i == i)
                 history = tableContacts[old].history;
             const Vec3 nx(0.0, 0.0, 1.0);
-            const Vec3 wr = in.vel[n + i] * radius;
+            const Vec3 wr = in.vel[n + i] * ai;
             double k = 0.0;
-            const Vec3 fs = contact(nx, in.vel[i], wr, delta, radius, mass, normalTable, shearTable, muTable,
+            const Vec3 fs = contact(nx, in.vel[i], wr, delta, ai, mi, normalTable, shearTable, muTable,
                                     in.dt, in.update, history, 2, 3, i, -1, k);
-            forces[3][n + i] += nx.cross(fs) * -radius;
+            forces[3][n + i] += nx.cross(fs) * -ai;
             newTable.push_back({i, -1, history});
             storedTable += 0.5 * k * history.dot(history);
         }
@@ -397,6 +428,8 @@ private:
 
     double radius, mass, normalPair, normalTable, shearPair, shearTable, damp, tangentialDamping, muPair, muTable;
     bool table;
+    std::vector<double> radii, masses;   // per sphere (mm, g), or empty: every sphere (radius, mass)
+    double cutoff;                       // the largest contact distance, 2 max a
     NeighbourList neighbours;
     std::vector<Contact> pairContacts, newPairs, tableContacts, newTable;
     double storedPair = 0.0, storedTable = 0.0;
