@@ -53,9 +53,12 @@ def import_lammps():
     """``lammps.lammps``, with the mpich wheel's ``libmpi`` loaded first (it lies in the environment's ``lib``
     folder, which the loader does not search, so ``import lammps`` alone fails without ``LD_LIBRARY_PATH``)."""
     import ctypes
-    libmpi = os.path.join(sysconfig.get_config_var("LIBDIR") or os.path.join(sys.prefix, "lib"), "libmpi.so.12")
-    if os.path.exists(libmpi):
-        ctypes.CDLL(libmpi, mode=ctypes.RTLD_GLOBAL)
+    # a virtual environment's lib (where pip puts the wheel's library) first, then the interpreter's
+    for folder in (os.path.join(sys.prefix, "lib"), sysconfig.get_config_var("LIBDIR")):
+        libmpi = os.path.join(folder or "", "libmpi.so.12")
+        if folder and os.path.exists(libmpi):
+            ctypes.CDLL(libmpi, mode=ctypes.RTLD_GLOBAL)
+            break
     from lammps import lammps
     return lammps
 

@@ -1,12 +1,21 @@
 """Scene ``spheres``: any arrangement of spheres read from a CSV file, with the forces you switch on.
 
 The CSV has a header and one row per sphere: ``x,y,z,mx,my,mz`` (centre in m, dipole direction), optionally
-followed by ``vx,vy,vz`` (m/s) and ``wx,wy,wz`` (rad/s).
+``vx,vy,vz`` (m/s), ``wx,wy,wz`` (rad/s) and each sphere's ``radius`` (m), ``remanence`` (T; 0: a non-magnetic
+steel or glass sphere) and ``density`` (kg/m^3), which override ``--radius``, ``--remanence`` and ``--density``.
+Columns are read by their header names (any order); a header of other names is read by position (6, 9 or 12
+columns, as before the per-sphere columns existed).
+
+The contact law is ``--contact hertz`` (default: Hertz, ``--restitution`` damping, a Coulomb ``--table-friction``)
+or ``--contact granular`` (the Hertz-Mindlin DEM law with history of :mod:`omm_magnets.granular`, the cylinder
+scene's: ``--youngs-modulus``, ``--poisson``, ``--restitution``, ``--friction`` between spheres and
+``--table-friction`` at the table).
 """
 from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,12 +28,14 @@ from omm_magnets.errors import InputError
 from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.stability import CONTACT_FRACTION, auto_time_step, time_step_candidates
-from omm_magnets.systems.spheres import SpheresScene
+from omm_magnets.systems.spheres import CONTACTS, SpheresScene
 from omm_magnets.trajectory import load_trajectory
 from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
 
 #: Columns of the CSV header (the first 6 required, then velocities and spins).
 COLUMNS = ("x", "y", "z", "mx", "my", "mz", "vx", "vy", "vz", "wx", "wy", "wz")
+#: Optional per-sphere columns, named in the header: whether 0 is allowed, and the unit.
+PROPERTY_COLUMNS = {"radius": (False, "m"), "remanence": (True, "T"), "density": (False, "kg/m^3")}
 #: Relative tolerance of "a sphere touches the table": the CSV's decimal digits (z = a written to 1e-9).
 TABLE_TOLERANCE = 1e-9
 #: Largest |coordinate| of a sphere centre, in radii: float64 positions then still resolve 1e-10 a, far below
@@ -34,8 +45,23 @@ MAX_EXTENT_RADII = 1e6
 SCENE = "spheres"
 
 
-def read_spheres_csv(path):
-    """Columns of the CSV as arrays: positions, directions, velocities or None, angular velocities or None."""
+@dataclass(frozen=True)
+class SpheresInput:
+    """What an input file gives: positions (m), directions, and optionally velocities (m/s), angular velocities
+    (rad/s) and each sphere's radius (m), remanence (T) and density (kg/m^3)."""
+
+    positions: np.ndarray
+    directions: np.ndarray
+    velocities: np.ndarray | None = None
+    spins: np.ndarray | None = None
+    radii: np.ndarray | None = None
+    remanences: np.ndarray | None = None
+    densities: np.ndarray | None = None
+
+
+def read_spheres_csv(path) -> SpheresInput:
+    """The CSV's columns (module docstring): by their header names where every name is one of :data:`COLUMNS` or
+    :data:`PROPERTY_COLUMNS`, else by position (6, 9 or 12 columns, the header only labels them)."""
     try:
         with open(path) as stream:
             first = stream.readline()
@@ -46,7 +72,8 @@ def read_spheres_csv(path):
     cells = [cell.strip() for cell in first.split(",")]
     if any(_is_number(cell) for cell in cells if cell):
         raise InputError(f"--input: {path} has no header; its first line must name the columns "
-                         f"({','.join(COLUMNS[:6])}[,vx,vy,vz[,wx,wy,wz]]), got {first.strip()[:60]!r}")
+                         f"({','.join(COLUMNS[:6])}[,vx,vy,vz[,wx,wy,wz]][,radius][,remanence][,density]), got "
+                         f"{first.strip()[:60]!r}")
     try:
         with warnings.catch_warnings():          # "input contained no data": answered below, naming --input
             warnings.simplefilter("ignore", UserWarning)
@@ -57,17 +84,56 @@ def read_spheres_csv(path):
         raise InputError(f"--input: {path} is not a numeric CSV ({error})") from None
     if data.size == 0:
         raise InputError(f"--input: {path} lists no spheres; at least one row (x,y,z,mx,my,mz) is needed")
-    if not np.all(np.isfinite(data)):
-        row, column = (int(i[0]) for i in np.nonzero(~np.isfinite(data)))
-        field = ("positions", "directions", "velocities", "angular velocities")[min(column // 3, 3)]
-        raise InputError(f"--input: row {row + 1} of {path}: {COLUMNS[column] if column < 12 else column} (of the "
-                         f"{field}) is {data[row, column]}, not a finite number")
-    if data.shape[1] not in (6, 9, 12):
-        raise InputError(f"--input: rows must have 6, 9 or 12 columns (x,y,z,mx,my,mz[,vx,vy,vz[,wx,wy,wz]]), "
-                         f"got {data.shape[1]}")
+    names = [cell.lower() for cell in cells]
+    known = set(COLUMNS) | set(PROPERTY_COLUMNS)
+    if set(names) <= known and len(set(names)) == len(names) == data.shape[1]:
+        return _columns_by_name(path, data, names)
+    unknown = [cell for cell in cells if cell.lower() not in known]
+    if any(name in PROPERTY_COLUMNS for name in names) or data.shape[1] not in (6, 9, 12):
+        raise InputError(f"--input: the header of {path} must name each column once, from "
+                         f"{','.join(COLUMNS + tuple(PROPERTY_COLUMNS))}"
+                         + (f" (unknown: {', '.join(unknown)})" if unknown else "")
+                         + f"; or rows of 6, 9 or 12 columns (x,y,z,mx,my,mz[,vx,vy,vz[,wx,wy,wz]]), got "
+                           f"{data.shape[1]} columns")
+    _check_finite(path, data, list(COLUMNS[:data.shape[1]]))
     velocities = data[:, 6:9] if data.shape[1] >= 9 else None
     spins = data[:, 9:12] if data.shape[1] == 12 else None
-    return data[:, :3], data[:, 3:6], velocities, spins
+    return SpheresInput(data[:, :3], data[:, 3:6], velocities, spins)
+
+
+def _check_finite(path, data, names) -> None:
+    if not np.all(np.isfinite(data)):
+        row, column = (int(i[0]) for i in np.nonzero(~np.isfinite(data)))
+        raise InputError(f"--input: row {row + 1} of {path}: {names[column]} is {data[row, column]}, not a finite "
+                         f"number")
+
+
+def _columns_by_name(path, data, names) -> SpheresInput:
+    _check_finite(path, data, names)
+    column = {name: data[:, k] for k, name in enumerate(names)}
+    missing = [name for name in COLUMNS[:6] if name not in column]
+    if missing:
+        raise InputError(f"--input: {path} lacks the column(s) {','.join(missing)} (x,y,z,mx,my,mz are required)")
+
+    def triple(group):
+        present = [name in column for name in group]
+        if any(present) and not all(present):
+            raise InputError(f"--input: {path} gives {','.join(n for n in group if n in column)} without "
+                             f"{','.join(n for n in group if n not in column)}; give all three or none")
+        return np.column_stack([column[name] for name in group]) if all(present) else None
+
+    properties = {}
+    for name, (low_inclusive, unit) in PROPERTY_COLUMNS.items():
+        values = column.get(name)
+        if values is not None:
+            bad = (values < 0) if low_inclusive else (values <= 0)
+            if bad.any():
+                row = int(np.flatnonzero(bad)[0])
+                raise InputError(f"--input: row {row + 1} of {path}: {name} must be {'>= 0' if low_inclusive else '> 0'}"
+                                 f" {unit}, got {values[row]:g}")
+        properties[name] = values
+    return SpheresInput(triple(COLUMNS[:3]), triple(COLUMNS[3:6]), triple(COLUMNS[6:9]), triple(COLUMNS[9:12]),
+                        properties["radius"], properties["remanence"], properties["density"])
 
 
 def _is_number(text: str) -> bool:
@@ -78,16 +144,19 @@ def _is_number(text: str) -> bool:
     return True
 
 
-def check_arguments(args, positions, n_steps) -> None:
+def check_arguments(args, positions, n_steps, radii=None) -> None:
     """Refuse, before anything is built or written: too many spheres, spheres that start inside the table, a
-    drag the time step cannot resolve, a run beyond the work limit, a report interval longer than the run."""
+    drag the time step cannot resolve, a run beyond the work limit, a report interval longer than the run.
+    ``radii``: each sphere's radius (m), where the input gives them."""
     sphere_count("--input (rows)", len(positions))
     if args.table_friction is not None:
-        low = positions[:, 2] < args.radius * (1 - TABLE_TOLERANCE)
+        radius = np.full(len(positions), args.radius) if radii is None else np.asarray(radii)
+        low = positions[:, 2] < radius * (1 - TABLE_TOLERANCE)
         if low.any():
             k = int(np.flatnonzero(low)[0])
+            needed = f"--radius = {args.radius:g} m" if radii is None else f"its radius {radius[k]:g} m"
             raise InputError(f"--input: sphere {k} starts inside the table (z = {positions[k, 2]:.6g} m; a sphere "
-                             f"on the table at z = 0 needs z >= --radius = {args.radius:g} m)"
+                             f"on the table at z = 0 needs z >= {needed})"
                              + (f", and {int(low.sum()) - 1} more" if low.sum() > 1 else ""))
     if args.drag is not None:
         damping_rate("--drag", args.drag, args.dt)
@@ -107,14 +176,27 @@ def analyze(directory) -> dict:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--input", required=True, help="CSV of spheres (x,y,z,mx,my,mz[,vx,vy,vz[,wx,wy,wz]]), SI")
+    parser.add_argument("--input", required=True,
+                        help="CSV of spheres, SI: x,y,z,mx,my,mz[,vx,vy,vz][,wx,wy,wz][,radius][,remanence]"
+                             "[,density] (columns by header name; radius, remanence, density per sphere)")
+    parser.add_argument("--contact", choices=CONTACTS, default="hertz",
+                        help="contact law: 'hertz' (Hertz, --restitution damping, Coulomb --table-friction; "
+                             "default) or 'granular' (Hertz-Mindlin with history, the cylinder's: --youngs-modulus, "
+                             "--poisson, --restitution, --friction, --table-friction)")
+    parser.add_argument("--youngs-modulus", type=bounded(unit="Pa"), default=None,
+                        help="granular: Young's modulus E, Pa (default NdFeB's 1.6e11)")
+    parser.add_argument("--poisson", type=bounded(float, -1, 0.5, low_inclusive=False), default=None,
+                        help="granular: Poisson ratio nu, in (-1, 0.5) (default 0.24)")
+    parser.add_argument("--friction", type=bounded(low=0, low_inclusive=True), default=None,
+                        help="granular: Coulomb coefficient between spheres, >= 0 (default 0.3)")
     parser.add_argument("--duration", type=bounded(unit="s"), default=1e-3, help="simulated time, s (default 1e-3)")
     parser.add_argument("--gravity", type=bounded(low=0, low_inclusive=True, unit="m/s^2"), default=None,
                         help="gravity along -z, m/s^2")
     parser.add_argument("--table-friction", type=bounded(low=0, low_inclusive=True), default=None,
                         help="add a table at z = 0 with this Coulomb friction coefficient (0 = smooth)")
     parser.add_argument("--restitution", type=bounded(low=0, high=1), default=None,
-                        help="coefficient of restitution of sphere contacts, in (0, 1]")
+                        help="coefficient of restitution, in (0, 1]: hertz of sphere contacts (default elastic), "
+                             "granular of sphere and table contacts (default 0.5)")
     parser.add_argument("--field", type=bounded(float, -10.0, 10.0, low_inclusive=True, unit="T"), nargs=3,
                         metavar=("BX", "BY", "BZ"), default=None, help="uniform external field, T, each in [-10, 10]")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=None,
@@ -133,8 +215,8 @@ def check_extent(positions, radius: float) -> None:
     if far.any():
         row, column = (int(i[0]) for i in np.nonzero(far))
         raise InputError(f"--input: row {row + 1}: {COLUMNS[column]} = {positions[row, column]:g} m; every coordinate "
-                         f"must be in [-{extent:g}, {extent:g}] m ({MAX_EXTENT_RADII:g} radii of --radius "
-                         f"{radius:g} m)")
+                         f"must be in [-{extent:g}, {extent:g}] m ({MAX_EXTENT_RADII:g} radii of the smallest "
+                         f"sphere, {radius:g} m)")
 
 
 def check_time_step(args, scene, speed) -> None:
@@ -150,17 +232,19 @@ def check_time_step(args, scene, speed) -> None:
 
 
 def main(args) -> int:
-    positions, directions, velocities, spins = read_spheres_csv(args.input)
+    spheres = read_spheres_csv(args.input)
+    positions, velocities = spheres.positions, spheres.velocities
     sphere_count("--input (rows)", len(positions))
-    check_extent(positions, args.radius)
-    scene = SpheresScene(positions, directions, args.radius, args.remanence, args.density, velocities, spins,
-                         tuple(args.clamp), args.contact_stiffness, args.gravity, args.field, args.table_friction,
-                         args.restitution, args.drag)
+    check_extent(positions, args.radius if spheres.radii is None else float(spheres.radii.min()))
+    scene = SpheresScene(positions, spheres.directions, args.radius, args.remanence, args.density, velocities,
+                         spheres.spins, tuple(args.clamp), args.contact_stiffness, args.gravity, args.field,
+                         args.table_friction, args.restitution, args.drag, spheres.radii, spheres.remanences,
+                         spheres.densities, args.contact, args.youngs_modulus, args.poisson, args.friction)
     speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3)
     check_time_step(args, scene, speed)
     resolve_time_step(args, scene, speed=speed)   # the fastest initial speed sets the impact overlap
     n_raw = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))
-    check_arguments(args, positions, n_raw)
+    check_arguments(args, positions, n_raw, spheres.radii)
     plane_axes(args.plane)                                       # a bad --plane fails before anything is written
     simulation = create_simulation(scene.build(engine_options(args)), dt=args.dt)
     n_steps = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))   # 2e-5/1e-6 is 20.000000000000004
