@@ -104,8 +104,11 @@ def read_spheres_csv(path) -> SpheresInput:
 def _check_finite(path, data, names) -> None:
     if not np.all(np.isfinite(data)):
         row, column = (int(i[0]) for i in np.nonzero(~np.isfinite(data)))
-        raise InputError(f"--input: row {row + 1} of {path}: {names[column]} is {data[row, column]}, not a finite "
-                         f"number")
+        name = names[column]
+        field = ("positions", "directions", "velocities", "angular velocities")[COLUMNS.index(name) // 3] \
+            if name in COLUMNS else f"the sphere's {name}"
+        raise InputError(f"--input: row {row + 1} of {path}: {name} (of the {field}) is {data[row, column]}, not a "
+                         f"finite number")
 
 
 def _columns_by_name(path, data, names) -> SpheresInput:
