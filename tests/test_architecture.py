@@ -28,7 +28,7 @@ LAYERS = [
     ("integrators", ["omm_magnets.integrators"]),
     ("engine", ["omm_magnets.engine", "omm_magnets.precision", "omm_magnets.stability",
                 "omm_magnets.stability.rules", "omm_magnets.stability.diagnosis", "omm_magnets.stability.trials"]),
-    ("io", ["omm_magnets.trajectory", "omm_magnets.reporters", "omm_magnets.simulation"]),
+    ("io", ["omm_magnets.trajectory", "omm_magnets.reporters", "omm_magnets.simulation", "omm_magnets.export"]),
     ("scenes", ["omm_magnets.systems", "omm_magnets.systems.scene", "omm_magnets.systems.ring",
                 "omm_magnets.systems.column", "omm_magnets.systems.confinement", "omm_magnets.systems.cylinder",
                 "omm_magnets.systems.spheres"]),
@@ -45,6 +45,7 @@ LAYERS = [
     ("cli", ["omm_magnets.cli", "omm_magnets.commands", "omm_magnets.commands.analyze", "omm_magnets.commands.bench",
              "omm_magnets.commands.buckling", "omm_magnets.commands.energy", "omm_magnets.commands.modes",
              "omm_magnets.commands.reproduce", "omm_magnets.commands.run", "omm_magnets.commands.stiffness",
+             "omm_magnets.commands.export",
              "omm_magnets.commands.sweep"]),
 ]
 LAYER_OF = {module: rank for rank, (_, modules) in enumerate(LAYERS) for module in modules}
