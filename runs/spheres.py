@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +27,7 @@ from omm_magnets.errors import InputError
 from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.stability import CONTACT_FRACTION, auto_time_step, time_step_candidates
+from omm_magnets.runs.sphere_files import SpheresInput, is_lammps_data, is_xyz, read_extxyz, read_lammps_data
 from omm_magnets.systems.spheres import CONTACTS, SpheresScene
 from omm_magnets.trajectory import load_trajectory
 from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
@@ -45,18 +45,14 @@ MAX_EXTENT_RADII = 1e6
 SCENE = "spheres"
 
 
-@dataclass(frozen=True)
-class SpheresInput:
-    """What an input file gives: positions (m), directions, and optionally velocities (m/s), angular velocities
-    (rad/s) and each sphere's radius (m), remanence (T) and density (kg/m^3)."""
-
-    positions: np.ndarray
-    directions: np.ndarray
-    velocities: np.ndarray | None = None
-    spins: np.ndarray | None = None
-    radii: np.ndarray | None = None
-    remanences: np.ndarray | None = None
-    densities: np.ndarray | None = None
+def read_spheres(path, radius: float, density: float) -> SpheresInput:
+    """The spheres of ``--input``: a LAMMPS data file or an extended XYZ file by its name
+    (:mod:`omm_magnets.runs.sphere_files`), else the CSV; ``radius`` and ``density`` where an XYZ file has none."""
+    if is_lammps_data(path):
+        return read_lammps_data(path)
+    if is_xyz(path):
+        return read_extxyz(path, radius, density)
+    return read_spheres_csv(path)
 
 
 def read_spheres_csv(path) -> SpheresInput:
@@ -154,10 +150,12 @@ def check_arguments(args, positions, n_steps, radii=None) -> None:
     sphere_count("--input (rows)", len(positions))
     if args.table_friction is not None:
         radius = np.full(len(positions), args.radius) if radii is None else np.asarray(radii)
-        low = positions[:, 2] < radius * (1 - TABLE_TOLERANCE)
+        low = positions[:, 2] < radius * (1 - TABLE_TOLERANCE) - args.allowed_overlap
         if low.any():
             k = int(np.flatnonzero(low)[0])
             needed = f"--radius = {args.radius:g} m" if radii is None else f"its radius {radius[k]:g} m"
+            if args.allowed_overlap:
+                needed += f" - --allowed-overlap {args.allowed_overlap:g} m"
             raise InputError(f"--input: sphere {k} starts inside the table (z = {positions[k, 2]:.6g} m; a sphere "
                              f"on the table at z = 0 needs z >= {needed})"
                              + (f", and {int(low.sum()) - 1} more" if low.sum() > 1 else ""))
@@ -181,7 +179,9 @@ def analyze(directory) -> dict:
 def add_arguments(parser) -> None:
     parser.add_argument("--input", required=True,
                         help="CSV of spheres, SI: x,y,z,mx,my,mz[,vx,vy,vz][,wx,wy,wz][,radius][,remanence]"
-                             "[,density] (columns by header name; radius, remanence, density per sphere)")
+                             "[,density] (columns by header name; radius, remanence, density per sphere); or a "
+                             "LAMMPS data file (*.data, *.lmp: atom_style hybrid sphere dipole, SI or 'units cgs' "
+                             "on its title line) or an extended XYZ file (*.xyz, *.extxyz: pos, dipoles in A m^2)")
     parser.add_argument("--contact", choices=CONTACTS, default="hertz",
                         help="contact law: 'hertz' (Hertz, --restitution damping, Coulomb --table-friction; "
                              "default) or 'granular' (Hertz-Mindlin with history, the cylinder's: --youngs-modulus, "
@@ -205,6 +205,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=None,
                         help="global viscous damping rate, 1/s")
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
+    parser.add_argument("--allowed-overlap", type=bounded(low=0, low_inclusive=True, unit="m"), default=0.0,
+                        help="overlap, m, that initial spheres may have with each other and the table (the "
+                             "compression of loaded contacts: a frame of an earlier run); default 0")
     parser.add_argument("--plane", default="xy", help="projection plane of DIR/animation.gif (default xy)")
     add_sphere_arguments(parser)
     add_engine_arguments(parser)
@@ -235,14 +238,15 @@ def check_time_step(args, scene, speed) -> None:
 
 
 def main(args) -> int:
-    spheres = read_spheres_csv(args.input)
+    spheres = read_spheres(args.input, args.radius, args.density)
     positions, velocities = spheres.positions, spheres.velocities
     sphere_count("--input (rows)", len(positions))
     check_extent(positions, args.radius if spheres.radii is None else float(spheres.radii.min()))
     scene = SpheresScene(positions, spheres.directions, args.radius, args.remanence, args.density, velocities,
                          spheres.spins, tuple(args.clamp), args.contact_stiffness, args.gravity, args.field,
                          args.table_friction, args.restitution, args.drag, spheres.radii, spheres.remanences,
-                         spheres.densities, args.contact, args.youngs_modulus, args.poisson, args.friction)
+                         spheres.densities, args.contact, args.youngs_modulus, args.poisson, args.friction,
+                         args.allowed_overlap)
     speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3)
     check_time_step(args, scene, speed)
     resolve_time_step(args, scene, speed=speed)   # the fastest initial speed sets the impact overlap

@@ -67,6 +67,8 @@ class SpheresScene(Scene):
         sphere pairs and the table, default 0.5).
     drag : float, optional
         Global viscous damping rate, 1/s.
+    allowed_overlap : float
+        Overlap, m, initial spheres may have (loaded contacts; :class:`~omm_magnets.assembly.SphereAssembly`).
     """
 
     positions: tuple
@@ -90,6 +92,7 @@ class SpheresScene(Scene):
     youngs_modulus: float | None = None
     poisson_ratio: float | None = None
     friction: float | None = None
+    allowed_overlap: float = 0.0
     name: ClassVar[str] = "spheres"
 
     def __post_init__(self):
@@ -145,7 +148,7 @@ class SpheresScene(Scene):
         return SphereAssembly(np.array(self.positions), np.array(self.directions), self.radius, self.remanence,
                               self.density, array(self.velocities), array(self.angular_velocities), self.clamped,
                               radii=array(self.radii), remanences=array(self.remanences),
-                              densities=array(self.densities))
+                              densities=array(self.densities), allowed_overlap=self.allowed_overlap)
 
     def terms(self) -> list:
         """Dipoles and the contact law; gravity, field, table, drag as asked."""

@@ -37,7 +37,7 @@ LAYERS = [
                   "omm_magnets.analysis.ring_frequency"]),
     ("runs", ["omm_magnets.arguments", "omm_magnets.runs", "omm_magnets.runs.ring", "omm_magnets.runs.column",
               "omm_magnets.runs.column_growth", "omm_magnets.runs.confinement", "omm_magnets.runs.cylinder",
-              "omm_magnets.runs.spheres"]),
+              "omm_magnets.runs.spheres", "omm_magnets.runs.sphere_files"]),
     ("drivers", ["omm_magnets.analysis.figure1", "omm_magnets.analysis.figure5", "omm_magnets.analysis.figure6",
                  "omm_magnets.analysis.figure8", "omm_magnets.analysis.report", "omm_magnets.analysis.speed_accuracy",
                  "omm_magnets.sweep",
