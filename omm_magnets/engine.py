@@ -18,6 +18,7 @@ from openmm import app
 from . import units
 from .assembly import SphereAssembly
 from .errors import InputError, require
+from .forces import FIELD_TIME
 from .integrators import rigid_dipole_integrator, set_particle_masks
 from .native import native_available
 from .precision import check_precision
@@ -218,9 +219,17 @@ class MagnetSystem:
                 "'native' for distance constraints or multiple time stepping (this system runs the "
                 "CustomIntegrator)", self.integrator)
         integrator = rigid_dipole_integrator(h, self.conservative_groups, COPY_GROUP if self.dissipative else None,
-                                             DISSIPATION_GROUP if self.dissipative else None, self.drag_rate)
+                                             DISSIPATION_GROUP if self.dissipative else None, self.drag_rate,
+                                             FIELD_TIME if self.time_dependent else None)
         set_particle_masks(integrator, self.n_spheres, self.system.getNumParticles(), self.clamped, self.planar)
         return integrator
+
+    @property
+    def time_dependent(self) -> bool:
+        """Whether a force depends on the time (a global parameter :data:`~omm_magnets.forces.FIELD_TIME`, which
+        both integrators advance: the native step in its kernel, the CustomIntegrator by a step of its own)."""
+        return any(force.getGlobalParameterName(k) == FIELD_TIME for force in self.system.getForces()
+                   if hasattr(force, "getNumGlobalParameters") for k in range(force.getNumGlobalParameters()))
 
     def energies(self, context: openmm.Context) -> dict:
         """Physical energies in J: one entry per conservative term, kinetic terms, ``potential`` and ``total``."""

@@ -249,3 +249,59 @@ def contact_damping_dissipation(n, diameter, coefficient, clamped=(), offset=0.0
                            radii[i] + radii[j] + offset])
     force.setName("contact-damping")
     return force
+
+
+#: The global parameter of a time-dependent field: the time (ms) at which the forces are evaluated. Both integrators
+#: advance it to ``t + dt`` before the end-of-step force evaluation (the CustomIntegrator by a computeGlobal step, the
+#: native step in its kernel), so the field enters the velocity Verlet step at the times its positions have.
+FIELD_TIME = "field_time"
+
+
+def rotating_field_force(n, moment_amplitude, angular_frequency, first, second, scales=None):
+    r"""A uniform field turning in a plane: ``U = -m . B(t)``, ``B(t) = B (cos(w t) e1 + sin(w t) e2)``.
+
+    Parameters
+    ----------
+    moment_amplitude : float
+        ``|m| B``, mJ (the reference sphere's moment; ``scales`` ``|m_i|/|m|`` per sphere, optional).
+    angular_frequency : float
+        ``w = 2 pi f``, rad/ms.
+    first, second : 3-sequences
+        Orthonormal ``e1``, ``e2``: the field's direction at ``t = 0`` and a quarter turn later.
+    """
+    expression = (f"-s_field*mB_rot*(cos(w_field*{FIELD_TIME})*(e1x*x1 + e1y*y1 + e1z*z1)"
+                  f" + sin(w_field*{FIELD_TIME})*(e2x*x1 + e2y*y1 + e2z*z1))")
+    force = openmm.CustomCompoundBondForce(1, expression)
+    force.addGlobalParameter(FIELD_TIME, 0.0)
+    for name, value in (("mB_rot", moment_amplitude), ("w_field", angular_frequency),
+                        *zip(("e1x", "e1y", "e1z"), first), *zip(("e2x", "e2y", "e2z"), second)):
+        force.addGlobalParameter(name, float(value))
+    force.addPerBondParameter("s_field")
+    for i in range(n):
+        scale = 1.0 if scales is None else float(scales[i])
+        if scale != 0:
+            force.addBond([n + i], [scale])
+    force.setName("field")
+    return force
+
+
+def tabulated_field_force(n, start, end, moment_fields, scales=None):
+    r"""A uniform field read from a table: ``U = -m . B(t)``, each component the natural cubic spline through
+    evenly spaced samples on ``[start, end]`` (ms; OpenMM's ``Continuous1DFunction``, zero outside it).
+
+    ``moment_fields`` is ``(k, 3)``: ``|m| B`` (mJ) at the ``k >= 2`` sample times; ``scales`` as
+    :func:`rotating_field_force`.
+    """
+    expression = f"-s_field*(mBx_tab({FIELD_TIME})*x1 + mBy_tab({FIELD_TIME})*y1 + mBz_tab({FIELD_TIME})*z1)"
+    force = openmm.CustomCompoundBondForce(1, expression)
+    force.addGlobalParameter(FIELD_TIME, 0.0)
+    for k, name in enumerate(("mBx_tab", "mBy_tab", "mBz_tab")):
+        force.addTabulatedFunction(name, openmm.Continuous1DFunction([float(v) for v in moment_fields[:, k]],
+                                                                     float(start), float(end)))
+    force.addPerBondParameter("s_field")
+    for i in range(n):
+        scale = 1.0 if scales is None else float(scales[i])
+        if scale != 0:
+            force.addBond([n + i], [scale])
+    force.setName("field")
+    return force

@@ -25,7 +25,7 @@ import openmm
 
 
 def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, dissipative_group=None,
-                            drag_rate=0.0):
+                            drag_rate=0.0, time_parameter=None):
     """Build the integrator.
 
     Parameters
@@ -39,6 +39,10 @@ def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, diss
     drag_rate : float
         Global viscous drag, 1/ms: velocities and angular velocities decay as ``exp(-drag_rate t)``
         (exactly integrated; used to relax structures).
+    time_parameter : str, optional
+        A context parameter holding the time (ms) of a time-dependent force (:data:`omm_magnets.forces.FIELD_TIME`):
+        advanced by ``dt`` after the drift, before the end-of-step force evaluation, so the closing half kick
+        (and the next step's opening one, from the same forces) sees the field at ``t + dt``.
 
     Per-DOF variables set by :func:`set_particle_masks`: ``is_rot`` (1 on orientation particles), ``is_slot``
     (1 on slot particles) and ``kick`` (1 where a degree of freedom may move; 0 for clamps and in-plane locks).
@@ -85,6 +89,8 @@ def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, diss
         drift(1.0)
         if drag_rate:
             integrator.addComputePerDof("v", f"v*exp(-{drag_rate}*dt)")
+    if time_parameter:
+        integrator.addComputeGlobal(time_parameter, f"{time_parameter} + dt")
     half_kick()
     return integrator
 

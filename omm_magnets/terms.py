@@ -262,6 +262,83 @@ class UniformField(ForceTerm):
         return [ForceSpecification(forces.field_force, (context.n, moment_field) + extra)]
 
 
+def _field_basis(axis) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal ``e1, e2`` with ``e1 x e2 = axis / |axis|``: the field points along ``e1`` at ``t = 0`` and turns
+    right-handed about the axis; ``e1`` is whichever of x, y, z is least parallel to the axis, projected onto the
+    plane of rotation (the axis z: ``e1 = x``, ``e2 = y``)."""
+    n = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    helper = np.eye(3)[int(np.argmin(np.abs(n)))]
+    first = helper - (helper @ n) * n
+    first /= np.linalg.norm(first)
+    return first, np.cross(n, first)
+
+
+@dataclass(frozen=True)
+class RotatingField(UniformField):
+    r"""A uniform field of strength ``amplitude`` (T) turning at ``frequency`` (Hz) about ``axis``:
+    ``B(t) = B (cos(2 pi f t) e1 + sin(2 pi f t) e2)``, ``U = -m . B(t)`` on every dipole (:func:`_field_basis`:
+    ``e1 x e2 = axis``). A time-dependent term: the energy it reports is ``-m . B(t)`` at the frame's time, and the
+    total energy changes by the field's work. ``field`` is ``B e1``, the field at ``t = 0``."""
+
+    amplitude: float = 0.0
+    frequency: float = 0.0
+    axis: tuple = (0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        non_negative("field_rotating.amplitude", self.amplitude, "T")
+        non_negative("field_rotating.frequency", self.frequency, "Hz")
+        axis = finite_vector("field_rotating.axis", self.axis, 3)
+        require(np.linalg.norm(axis) > 0, "field_rotating.axis", "a non-zero vector", tuple(axis))
+        object.__setattr__(self, "axis", tuple(float(a) for a in axis))
+        object.__setattr__(self, "field", tuple(float(b) for b in self.amplitude * _field_basis(axis)[0]))
+
+    def specifications(self, context):
+        moment = units.energy_to_omm(context.assembly.units.dipole_moment * self.amplitude)
+        first, second = _field_basis(self.axis)
+        omega = 2.0 * math.pi * self.frequency * units.OMM_TIME            # rad / ms
+        return [ForceSpecification(forces.rotating_field_force,
+                                   (context.n, moment, omega, tuple(first), tuple(second), context.moment_scales))]
+
+    def field_at(self, time: float) -> np.ndarray:
+        """``B(t)``, T, at ``time`` (s)."""
+        first, second = _field_basis(self.axis)
+        phase = 2.0 * math.pi * self.frequency * time
+        return self.amplitude * (math.cos(phase) * first + math.sin(phase) * second)
+
+
+@dataclass(frozen=True)
+class TabulatedField(UniformField):
+    r"""A uniform field read from samples ``fields`` (``(k, 3)``, T) at evenly spaced ``times`` (s, ``k >= 2``,
+    increasing): each component is the natural cubic spline through them (OpenMM's ``Continuous1DFunction``),
+    ``U = -m . B(t)``; outside ``[times[0], times[-1]]`` there is no field, so a run must lie inside
+    (``runs/spheres.py`` checks). ``field`` is the sample of largest ``|B|``."""
+
+    times: tuple = ()
+    fields: tuple = ()
+    #: Relative tolerance of "evenly spaced": the CSV's decimal digits.
+    SPACING_TOLERANCE: ClassVar[float] = 1e-6
+
+    def __post_init__(self):
+        times = np.asarray(self.times, dtype=float)
+        values = np.asarray(self.fields, dtype=float)
+        require(times.ndim == 1 and times.size >= 2 and np.all(np.isfinite(times)), "field_csv.t",
+                "at least two finite sample times (s)", times.size)
+        require(values.shape == (times.size, 3) and np.all(np.isfinite(values)), "field_csv.B",
+                f"one finite (Bx, By, Bz) row, T, per sample time ({times.size})", values.shape)
+        steps = np.diff(times)
+        require(np.all(steps > 0) and np.ptp(steps) <= self.SPACING_TOLERANCE * steps.mean(), "field_csv.t",
+                "evenly spaced increasing times (the spline's grid)", f"steps from {steps.min():g} to {steps.max():g}")
+        object.__setattr__(self, "times", tuple(float(t) for t in times))
+        object.__setattr__(self, "fields", tuple(tuple(float(b) for b in row) for row in values))
+        object.__setattr__(self, "field", tuple(float(b) for b in values[int(np.argmax(np.linalg.norm(values, axis=1)))]))
+
+    def specifications(self, context):
+        moment = units.energy_to_omm(context.assembly.units.dipole_moment)
+        start, end = (units.time_to_omm(t) for t in (self.times[0], self.times[-1]))
+        return [ForceSpecification(forces.tabulated_field_force,
+                                   (context.n, start, end, moment * np.asarray(self.fields), context.moment_scales))]
+
+
 @dataclass(frozen=True)
 class Table(HertzStiffness, ForceTerm):
     """A table at ``z = 0``: Hertz contact ``U = (2/5) k_t max(0, a - z)^{5/2}`` of each free sphere.
@@ -495,6 +572,7 @@ def term_forces(plan: TermPlan, assembly: SphereAssembly, native: bool, native_s
 
 
 __all__ = ["ForceTerm", "ForceSpecification", "HertzStiffness", "TermContext", "TermPlan", "TermForces",
-           "plan_terms", "term_forces", "Dipoles", "HertzContact", "Gravity", "UniformField", "Table",
+           "plan_terms", "term_forces", "Dipoles", "HertzContact", "Gravity", "UniformField", "RotatingField",
+           "TabulatedField", "Table",
            "TableFriction", "ContactDamping", "Clamp", "Drag", "PlanarMotion", "check_terms", "COPY_GROUP",
            "DISSIPATION_GROUP", "default_pair_stiffness", "default_table_stiffness"]

@@ -202,6 +202,13 @@ def add_arguments(parser) -> None:
                              "granular of sphere and table contacts (default 0.5)")
     parser.add_argument("--field", type=bounded(float, -10.0, 10.0, low_inclusive=True, unit="T"), nargs=3,
                         metavar=("BX", "BY", "BZ"), default=None, help="uniform external field, T, each in [-10, 10]")
+    parser.add_argument("--field-rotating", type=float, nargs=5, metavar=("B", "F", "AX", "AY", "AZ"), default=None,
+                        help="a uniform field of B T (in [0, 10]) turning at F Hz (>= 0) about the axis (AX, AY, "
+                             "AZ), right-handed, at t = 0 along the least parallel of x, y, z projected onto its plane "
+                             "(axis z: from x towards y)")
+    parser.add_argument("--field-csv", default=None, metavar="FILE",
+                        help="a uniform field B(t) from a CSV with the header t,Bx,By,Bz (s, T; evenly spaced "
+                             "times covering the run): each component the cubic spline through the samples")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=None,
                         help="global viscous damping rate, 1/s")
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
@@ -212,6 +219,55 @@ def add_arguments(parser) -> None:
     add_sphere_arguments(parser)
     add_engine_arguments(parser)
     add_output_arguments(parser, pictures="the animation DIR/animation.gif")
+
+
+#: Steps a turn of a rotating field at least (the field's phase moves 2 pi / this a step: resolved by the step).
+STEPS_PER_TURN = 20
+
+
+def read_field_csv(path) -> tuple[np.ndarray, np.ndarray]:
+    """``--field-csv``: the times (s) and fields (T) of a CSV with the header ``t,Bx,By,Bz``."""
+    try:
+        with open(path) as stream:
+            header = [cell.strip().lower() for cell in stream.readline().split(",")]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, UnicodeDecodeError) as error:
+        raise InputError(f"--field-csv: cannot read {path}: {error}") from None
+    except ValueError as error:
+        raise InputError(f"--field-csv: {path} is not a numeric CSV ({error})") from None
+    if header != ["t", "bx", "by", "bz"] or data.shape[1] != 4 or data.shape[0] < 2:
+        raise InputError(f"--field-csv: {path} must have the header t,Bx,By,Bz and at least two rows, got "
+                         f"{','.join(header)} and {data.shape[0]} rows")
+    if not np.all(np.isfinite(data)) or np.abs(data[:, 1:]).max() > 10:
+        raise InputError(f"--field-csv: {path}: every value must be finite and each field component in [-10, 10] T")
+    return data[:, 0], data[:, 1:]
+
+
+def check_field_values(args) -> None:
+    """``--field-rotating``'s values in range, before anything is built."""
+    if args.field_rotating is not None:
+        amplitude, frequency, *axis = args.field_rotating
+        if not (0 <= amplitude <= 10) or not (frequency >= 0) or not all(map(math.isfinite, args.field_rotating)):
+            raise InputError(f"--field-rotating: B must be in [0, 10] T and F >= 0 Hz, finite, got {amplitude:g} T, "
+                             f"{frequency:g} Hz")
+        if np.linalg.norm(axis) == 0:
+            raise InputError("--field-rotating: the axis (AX, AY, AZ) must be a non-zero vector")
+
+
+def check_field(args, n_steps: int) -> None:
+    """A rotating field's turn resolved by the step; a tabulated field covering the whole run (``n_steps``)."""
+    if args.field_rotating is not None:
+        frequency = args.field_rotating[1]
+        if frequency * args.dt > 1.0 / STEPS_PER_TURN:
+            raise InputError(f"--field-rotating: F = {frequency:g} Hz needs --dt <= {1 / (STEPS_PER_TURN * frequency):.3g} "
+                             f"s ({STEPS_PER_TURN} steps a turn), got {args.dt:g}")
+    if args.field_times is not None:
+        end = n_steps * args.dt
+        if args.field_times[0] > 0 or args.field_times[-1] < end * (1 - 1e-12):
+            raise InputError(f"--field-csv: its times [{args.field_times[0]:g}, {args.field_times[-1]:g}] s must "
+                             f"cover the run, [0, {end:g}] s (there is no field outside them)")
 
 
 def check_extent(positions, radius: float) -> None:
@@ -239,6 +295,8 @@ def check_time_step(args, scene, speed) -> None:
 
 def main(args) -> int:
     spheres = read_spheres(args.input, args.radius, args.density)
+    args.field_times, args.field_values = read_field_csv(args.field_csv) if args.field_csv else (None, None)
+    check_field_values(args)
     positions, velocities = spheres.positions, spheres.velocities
     sphere_count("--input (rows)", len(positions))
     check_extent(positions, args.radius if spheres.radii is None else float(spheres.radii.min()))
@@ -246,7 +304,7 @@ def main(args) -> int:
                          spheres.spins, tuple(args.clamp), args.contact_stiffness, args.gravity, args.field,
                          args.table_friction, args.restitution, args.drag, spheres.radii, spheres.remanences,
                          spheres.densities, args.contact, args.youngs_modulus, args.poisson, args.friction,
-                         args.allowed_overlap)
+                         args.allowed_overlap, args.field_rotating, args.field_times, args.field_values)
     speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3)
     check_time_step(args, scene, speed)
     resolve_time_step(args, scene, speed=speed)   # the fastest initial speed sets the impact overlap
@@ -257,6 +315,7 @@ def main(args) -> int:
     n_steps = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))   # 2e-5/1e-6 is 20.000000000000004
     interval = args.report_interval or max(1, n_steps // 200)
     n_steps = interval * int(math.ceil(n_steps / interval))     # the last step is a frame: analyze sees the end
+    check_field(args, n_steps)
     # Everything is validated before the output directory is touched: bad input leaves nothing behind.
     out = prepare_output_directory(args.out, args.overwrite, run_options_of(args))
     timing = integrate(simulation, n_steps, out / "trajectory.h5", interval, progress=not args.no_progress,

@@ -14,8 +14,8 @@ import numpy as np
 
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.errors import InputError
-from omm_magnets.terms import (ContactDamping, Dipoles, Drag, Gravity, HertzContact, Table, TableFriction,
-                               UniformField, default_table_stiffness)
+from omm_magnets.terms import (ContactDamping, Dipoles, Drag, Gravity, HertzContact, RotatingField, Table,
+                               TableFriction, TabulatedField, UniformField, default_table_stiffness)
 from omm_magnets.systems.scene import Scene
 from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_REMANENCE, NDFEB_POISSON_RATIO, NDFEB_YOUNG_MODULUS
 from omm_magnets.validation import non_negative, one_of, positive, unit_interval
@@ -69,6 +69,12 @@ class SpheresScene(Scene):
         Global viscous damping rate, 1/s.
     allowed_overlap : float
         Overlap, m, initial spheres may have (loaded contacts; :class:`~omm_magnets.assembly.SphereAssembly`).
+    field_rotating : 5-tuple, optional
+        ``(B, f, ax, ay, az)``: a uniform field of ``B`` T turning at ``f`` Hz about the axis
+        (:class:`~omm_magnets.terms.RotatingField`).
+    field_times, field_values : tuples, optional
+        A uniform field ``B(t)`` sampled at evenly spaced times (s) with one ``(Bx, By, Bz)`` (T) each
+        (:class:`~omm_magnets.terms.TabulatedField`). At most one of ``field``, ``field_rotating``, ``field_times``.
     """
 
     positions: tuple
@@ -93,6 +99,9 @@ class SpheresScene(Scene):
     poisson_ratio: float | None = None
     friction: float | None = None
     allowed_overlap: float = 0.0
+    field_rotating: tuple | None = None
+    field_times: tuple | None = None
+    field_values: tuple | None = None
     name: ClassVar[str] = "spheres"
 
     def __post_init__(self):
@@ -107,6 +116,16 @@ class SpheresScene(Scene):
         object.__setattr__(self, "clamped", tuple(int(i) for i in self.clamped))
         if self.field is not None:
             object.__setattr__(self, "field", tuple(float(b) for b in self.field))
+        if self.field_rotating is not None:
+            object.__setattr__(self, "field_rotating", tuple(float(b) for b in self.field_rotating))
+        if self.field_times is not None:
+            object.__setattr__(self, "field_times", tuple(float(t) for t in self.field_times))
+            object.__setattr__(self, "field_values", tuple(tuple(float(b) for b in row) for row in self.field_values))
+        given = [name for name, value in (("--field", self.field), ("--field-rotating", self.field_rotating),
+                                          ("--field-csv", self.field_times)) if value is not None]
+        if len(given) > 1:
+            raise InputError(f"{' and '.join(given)}: give one uniform field (constant, rotating or from a CSV)")
+        self.field_term()                                 # validates the field now
         positive("radius", self.radius, "m")
         one_of("contact", self.contact, CONTACTS)
         other = GRANULAR_ONLY if self.contact == "hertz" else HERTZ_ONLY
@@ -142,6 +161,15 @@ class SpheresScene(Scene):
     def granular_restitution(self) -> float:
         return GRANULAR_RESTITUTION if self.restitution is None else self.restitution
 
+    def field_term(self):
+        """The uniform field's term: constant, rotating or tabulated (None without a field)."""
+        if self.field_rotating is not None:
+            amplitude, frequency, *axis = self.field_rotating
+            return RotatingField(amplitude=amplitude, frequency=frequency, axis=tuple(axis))
+        if self.field_times is not None:
+            return TabulatedField(times=self.field_times, fields=self.field_values)
+        return None if self.field is None else UniformField(self.field)
+
     def assembly(self) -> SphereAssembly:
         def array(value):
             return None if value is None else np.array(value)
@@ -163,8 +191,8 @@ class SpheresScene(Scene):
         terms = [Dipoles(), contact]
         if self.gravity:
             terms.append(Gravity(self.gravity))
-        if self.field is not None:
-            terms.append(UniformField(self.field))
+        if self.field_term() is not None:
+            terms.append(self.field_term())
         if self.table_friction is not None:
             k_table = default_table_stiffness(self.radius, contact.stiffness_for(self.radius))
             terms.append(Table(k_table))
@@ -187,8 +215,8 @@ class SpheresScene(Scene):
             terms.append(Table(table_hertz_constant(self.radius, modulus, nu)))
         if self.gravity:
             terms.append(Gravity(self.gravity))
-        if self.field is not None:
-            terms.append(UniformField(self.field))
+        if self.field_term() is not None:
+            terms.append(self.field_term())
         terms.append(GranularContact(modulus, self.granular_restitution, self.granular_friction,
                                      table_friction=self.table_friction if table else None, poisson_ratio=nu,
                                      table=table))

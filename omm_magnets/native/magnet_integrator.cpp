@@ -91,6 +91,9 @@ using OpenMM::Vec3;
  * each term's per-contact state.
  * ------------------------------------------------------------------------------------------------------------- */
 
+/** The context parameter of a time-dependent force (omm_magnets.forces.FIELD_TIME), in the step's time unit. */
+static const char* const FIELD_TIME = "field_time";
+
 /** One dissipative term as written in the XML: its node name and its properties (as strings, as OpenMM keeps them). */
 struct DissipationSpec {
     std::string type;
@@ -736,9 +739,20 @@ public:
     }
 
     void invalidateForces() override {
+        if (settingFieldTime)        // the kernel's own change of the field's time: the step evaluates the forces next
+            return;
         forcesValid = false;
         contactValid = false;
     }
+
+    /** Sets the context parameter FIELD_TIME (ContextImpl::setParameter tells the integrator that the state changed,
+     *  which must not drop the contact forces of the step in progress). */
+    void setFieldTime(ContextImpl& context, double time) {
+        settingFieldTime = true;
+        context.setParameter(FIELD_TIME, time);
+        settingFieldTime = false;
+    }
+    bool settingFieldTime = false;
 
     double computeKineticEnergy(ContextImpl& context) override {
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
@@ -762,9 +776,14 @@ public:
         const int slow = groups & settings.slowGroups, fast = groups & ~settings.slowGroups;
         const bool mts = slow != 0;
         const int interval = settings.slowInterval;
+        // A time-dependent field (omm_magnets.forces.FIELD_TIME): its forces are evaluated at the time of the
+        // positions, t at a (re)start and t + dt at the end of the step, as the CustomIntegrator does.
+        const bool timed = context.getParameters().count(FIELD_TIME) != 0;
         for (int step = 0; step < steps; step++) {
             if (context.updateContextState())
                 forcesValid = false;
+            if (timed && (!forcesValid || groups != forceGroups))
+                setFieldTime(context, data->time);
             if (mts) {
                 if (!forcesValid || groups != forceGroups) {
                     context.calcForcesAndEnergy(true, false, slow);
@@ -806,6 +825,8 @@ public:
                 if (dragFactor != 1.0)
                     applyDrag(vel, dragFactor);
             }
+            if (timed)
+                setFieldTime(context, data->time + dt);
             context.calcForcesAndEnergy(true, false, mts ? fast : groups);
             savedForces = force;
             forceGroups = groups;
