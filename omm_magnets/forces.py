@@ -305,3 +305,23 @@ def tabulated_field_force(n, start, end, moment_fields, scales=None):
             force.addBond([n + i], [scale])
     force.setName("field")
     return force
+
+
+def wall_force(n, point, normal, radius, stiffness, clamped=(), radii=None, index=0):
+    r"""Hertz contact of each sphere with the plane through ``point`` (mm) of unit ``normal`` (towards the spheres):
+    ``U = (2/5) k_w max(0, a - d)^{5/2}``, ``d = (x - p) . n``. ``stiffness`` is ``k_w`` (N/mm^1.5) of the reference
+    sphere, ``radius`` its ``a`` (mm); ``radii`` (optional, mm) each sphere's, with ``k_w sqrt(a_i / a)``.
+    ``index`` names the plane's parameters (one force per wall)."""
+    free = [i for i in range(n) if i not in clamped]
+    a = [radius] * n if radii is None else list(radii)
+    w = f"_w{index}"
+    expression = (f"0.4*k{w}*max(0, a{w} - ((x - px{w})*nx{w} + (y - py{w})*ny{w} + (z - pz{w})*nz{w}))^2.5")
+    force = openmm.CustomExternalForce(expression)
+    for name, value in zip(("px", "py", "pz", "nx", "ny", "nz"), (*point, *normal)):
+        force.addGlobalParameter(name + w, float(value))
+    force.addPerParticleParameter("k" + w)
+    force.addPerParticleParameter("a" + w)
+    for i in free:
+        force.addParticle(i, [stiffness * (a[i] / radius) ** 0.5, a[i]])
+    force.setName("wall")
+    return force

@@ -59,6 +59,8 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+
 from . import units
 from .errors import InputError, require
 from .terms import ForceTerm
@@ -130,6 +132,9 @@ class GranularContact(ForceTerm):
         ``x_t`` (>= 0; LAMMPS's 1.0).
     table : bool
         Whether the table at ``z = 0`` is a contact (the scene's Table term must be there too).
+    walls : tuple of 7-tuples
+        Planes ``(px, py, pz, nx, ny, nz, mu)`` (a point in m, the normal towards the spheres, their own Coulomb
+        ``mu``) with the table's law (the scene's :class:`~omm_magnets.terms.Walls` term carries their elastic force).
     """
 
     youngs_modulus: float
@@ -139,6 +144,7 @@ class GranularContact(ForceTerm):
     poisson_ratio: float = NDFEB_POISSON_RATIO
     tangential_damping: float = DEFAULT_TANGENTIAL_DAMPING
     table: bool = True
+    walls: tuple = ()
     name: ClassVar[str] = "granular_contact"
     kind: ClassVar[str] = "dissipative"
 
@@ -151,6 +157,15 @@ class GranularContact(ForceTerm):
         require(isinstance(self.poisson_ratio, (int, float)) and -1.0 < self.poisson_ratio < 0.5, "poisson_ratio",
                 "in (-1, 0.5)", self.poisson_ratio)
         non_negative("tangential_damping", self.tangential_damping)
+        walls = []
+        for wall in self.walls:
+            require(len(wall) == 7, "wall", "(px, py, pz, nx, ny, nz, mu)", wall)
+            normal = np.asarray(wall[3:6], dtype=float)
+            require(np.all(np.isfinite(wall)) and np.linalg.norm(normal) > 0, "wall",
+                    "finite numbers with a non-zero normal", wall)
+            non_negative("wall friction", wall[6])
+            walls.append((*(float(v) for v in wall[:3]), *(normal / np.linalg.norm(normal)).tolist(), float(wall[6])))
+        object.__setattr__(self, "walls", tuple(walls))
 
     def forces(self, context):
         raise InputError("granular_contact: the DEM contact keeps a tangential spring per contact, which only the "
@@ -170,7 +185,8 @@ class GranularContact(ForceTerm):
             shear_pair=8.0 * g_star, shear_table=8.0 * g_star,
             damping=damping_from_restitution(self.restitution), tangential_damping=float(self.tangential_damping),
             friction_pair=float(self.friction), friction_table=float(table_mu), table=bool(self.table),
-            radii=context.radii_omm, masses=context.masses_omm)]
+            radii=context.radii_omm, masses=context.masses_omm,
+            walls=tuple((*units.length_to_omm(np.array(w[:3])).tolist(), *w[3:]) for w in self.walls))]
 
 
 __all__ = ["GranularContact", "damping_from_restitution", "effective_modulus", "effective_shear_modulus",

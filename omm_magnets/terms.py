@@ -362,6 +362,42 @@ class Table(HertzStiffness, ForceTerm):
 
 
 @dataclass(frozen=True)
+class Walls(HertzStiffness, ForceTerm):
+    """Planes the spheres rest against: Hertz contact ``U = (2/5) k_w max(0, a - d)^{5/2}`` of each free sphere,
+    ``d = (x - p) . n`` its distance from the plane through ``p`` (m) of unit normal ``n`` (towards the spheres).
+
+    ``planes`` is a tuple of ``(px, py, pz, nx, ny, nz)`` (the normal is normalised here); ``stiffness`` ``k_w``
+    (N/m^1.5) as the :class:`Table`'s (default ``sqrt(2)`` times the NdFeB pair constant; spheres of their own
+    radii ``k_w sqrt(a_i / a)``). Their friction is the granular law's (:class:`~omm_magnets.granular.GranularContact`
+    ``walls``)."""
+
+    planes: tuple = ()
+    stiffness: float | None = None
+    name: ClassVar[str] = "wall"
+    group: ClassVar[int] = 5
+    stiffness_parameter: ClassVar[str] = "wall.stiffness"
+    default_stiffness: ClassVar[Callable] = staticmethod(default_table_stiffness)
+
+    def __post_init__(self):
+        self._check_stiffness()
+        planes = []
+        for plane in self.planes:
+            values = finite_vector("wall", plane, 6, "m")
+            normal = values[3:]
+            require(np.linalg.norm(normal) > 0, "wall", "a plane with a non-zero normal (NX, NY, NZ)", tuple(plane))
+            planes.append(tuple(float(v) for v in (*values[:3], *(normal / np.linalg.norm(normal)))))
+        require(len(planes) >= 1, "wall", "at least one plane", planes)
+        object.__setattr__(self, "planes", tuple(planes))
+
+    def specifications(self, context):
+        radius = units.length_to_omm(context.radius)
+        return [ForceSpecification(forces.wall_force, (context.n, tuple(units.length_to_omm(np.array(plane[:3]))),
+                                                       plane[3:], radius, self.stiffness_omm(context),
+                                                       context.clamped, context.radii_omm, k))
+                for k, plane in enumerate(self.planes)]
+
+
+@dataclass(frozen=True)
 class TableFriction(HertzStiffness, ForceTerm):
     """Coulomb friction ``mu`` at each sphere's table contact, an exact stick-slip impulse per step
     (:func:`omm_magnets.forces.table_friction_dissipation`); ``stiffness`` must equal the :class:`Table`'s."""
@@ -573,6 +609,6 @@ def term_forces(plan: TermPlan, assembly: SphereAssembly, native: bool, native_s
 
 __all__ = ["ForceTerm", "ForceSpecification", "HertzStiffness", "TermContext", "TermPlan", "TermForces",
            "plan_terms", "term_forces", "Dipoles", "HertzContact", "Gravity", "UniformField", "RotatingField",
-           "TabulatedField", "Table",
+           "TabulatedField", "Table", "Walls",
            "TableFriction", "ContactDamping", "Clamp", "Drag", "PlanarMotion", "check_terms", "COPY_GROUP",
            "DISSIPATION_GROUP", "default_pair_stiffness", "default_table_stiffness"]

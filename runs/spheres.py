@@ -209,6 +209,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--field-csv", default=None, metavar="FILE",
                         help="a uniform field B(t) from a CSV with the header t,Bx,By,Bz (s, T; evenly spaced "
                              "times covering the run): each component the cubic spline through the samples")
+    parser.add_argument("--wall", type=float, nargs=7, action="append", default=None,
+                        metavar=("PX", "PY", "PZ", "NX", "NY", "NZ", "MU"),
+                        help="a plane through (PX, PY, PZ) m with the normal (NX, NY, NZ) towards the spheres and "
+                             "its own Coulomb MU (granular law; 0 with hertz); repeat for more walls")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=None,
                         help="global viscous damping rate, 1/s")
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
@@ -304,7 +308,8 @@ def main(args) -> int:
                          spheres.spins, tuple(args.clamp), args.contact_stiffness, args.gravity, args.field,
                          args.table_friction, args.restitution, args.drag, spheres.radii, spheres.remanences,
                          spheres.densities, args.contact, args.youngs_modulus, args.poisson, args.friction,
-                         args.allowed_overlap, args.field_rotating, args.field_times, args.field_values)
+                         args.allowed_overlap, args.field_rotating, args.field_times, args.field_values,
+                         tuple(map(tuple, args.wall or ())))
     speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3)
     check_time_step(args, scene, speed)
     resolve_time_step(args, scene, speed=speed)   # the fastest initial speed sets the impact overlap

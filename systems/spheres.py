@@ -15,7 +15,7 @@ import numpy as np
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.errors import InputError
 from omm_magnets.terms import (ContactDamping, Dipoles, Drag, Gravity, HertzContact, RotatingField, Table,
-                               TableFriction, TabulatedField, UniformField, default_table_stiffness)
+                               TableFriction, TabulatedField, UniformField, Walls, default_table_stiffness)
 from omm_magnets.systems.scene import Scene
 from omm_magnets.units import DEFAULT_DENSITY, DEFAULT_REMANENCE, NDFEB_POISSON_RATIO, NDFEB_YOUNG_MODULUS
 from omm_magnets.validation import non_negative, one_of, positive, unit_interval
@@ -75,6 +75,10 @@ class SpheresScene(Scene):
     field_times, field_values : tuples, optional
         A uniform field ``B(t)`` sampled at evenly spaced times (s) with one ``(Bx, By, Bz)`` (T) each
         (:class:`~omm_magnets.terms.TabulatedField`). At most one of ``field``, ``field_rotating``, ``field_times``.
+    walls : tuple of 7-tuples
+        Planes ``(px, py, pz, nx, ny, nz, mu)``: a point (m), the normal towards the spheres and the plane's own
+        Coulomb ``mu`` (the granular law's; with the hertz law a wall is smooth, ``mu = 0``). Hertz constant that
+        of the table.
     """
 
     positions: tuple
@@ -102,6 +106,7 @@ class SpheresScene(Scene):
     field_rotating: tuple | None = None
     field_times: tuple | None = None
     field_values: tuple | None = None
+    walls: tuple = ()
     name: ClassVar[str] = "spheres"
 
     def __post_init__(self):
@@ -126,6 +131,14 @@ class SpheresScene(Scene):
         if len(given) > 1:
             raise InputError(f"{' and '.join(given)}: give one uniform field (constant, rotating or from a CSV)")
         self.field_term()                                 # validates the field now
+        object.__setattr__(self, "walls", tuple(tuple(float(v) for v in wall) for wall in self.walls))
+        for k, wall in enumerate(self.walls):
+            if len(wall) != 7 or not all(map(np.isfinite, wall)) or np.linalg.norm(wall[3:6]) == 0 or wall[6] < 0:
+                raise InputError(f"--wall {k + 1}: give PX PY PZ NX NY NZ MU (a point in m, a non-zero normal towards "
+                                 f"the spheres, mu >= 0), got {' '.join(f'{v:g}' for v in wall)}")
+            if self.contact == "hertz" and wall[6] > 0:
+                raise InputError(f"--wall {k + 1}: a wall's friction (mu = {wall[6]:g}) is the granular law's; give "
+                                 f"--contact granular, or mu = 0 for a smooth wall")
         positive("radius", self.radius, "m")
         one_of("contact", self.contact, CONTACTS)
         other = GRANULAR_ONLY if self.contact == "hertz" else HERTZ_ONLY
@@ -142,7 +155,7 @@ class SpheresScene(Scene):
             non_negative("friction", self.granular_friction)
         if self.restitution is not None:
             unit_interval("restitution", self.restitution, open_high=False)
-        self.assembly()                                   # validates shapes, overlaps and clamps now
+        self._check_walls(self.assembly())                # validates shapes, overlaps and clamps now
 
     # ---- the granular law's values, defaults resolved -------------------------------------------------------
     @property
@@ -160,6 +173,20 @@ class SpheresScene(Scene):
     @property
     def granular_restitution(self) -> float:
         return GRANULAR_RESTITUTION if self.restitution is None else self.restitution
+
+    def _check_walls(self, assembly) -> None:
+        """No sphere starts behind a wall: its centre at least its radius (less ``allowed_overlap``) in front."""
+        for k, wall in enumerate(self.walls):
+            normal = np.asarray(wall[3:6]) / np.linalg.norm(wall[3:6])
+            distance = (assembly.positions - np.asarray(wall[:3])) @ normal
+            low = distance < assembly.sphere_radii * (1 - 1e-9) - self.allowed_overlap
+            if low.any():
+                i = int(np.flatnonzero(low)[0])
+                raise InputError(f"--wall {k + 1}: sphere {i} starts inside it (its centre {distance[i]:.6g} m in "
+                                 f"front of the plane, its radius {assembly.sphere_radii[i]:g} m)")
+
+    def _walls_term(self, stiffness):
+        return [Walls(tuple(wall[:6] for wall in self.walls), stiffness)] if self.walls else []
 
     def field_term(self):
         """The uniform field's term: constant, rotating or tabulated (None without a field)."""
@@ -200,7 +227,7 @@ class SpheresScene(Scene):
                 terms.append(TableFriction(self.table_friction, k_table))
         if self.restitution is not None and self.restitution < 1:
             terms.append(ContactDamping(self.restitution, contact.stiffness_for(self.radius)))
-        return terms
+        return terms + self._walls_term(default_table_stiffness(self.radius, contact.stiffness_for(self.radius)))
 
     def _granular_terms(self) -> list:
         """The cylinder scene's model, term for term and in its order (systems/cylinder.py ``terms``): the Hertz
@@ -217,7 +244,8 @@ class SpheresScene(Scene):
             terms.append(Gravity(self.gravity))
         if self.field_term() is not None:
             terms.append(self.field_term())
+        terms += self._walls_term(table_hertz_constant(self.radius, modulus, nu))
         terms.append(GranularContact(modulus, self.granular_restitution, self.granular_friction,
                                      table_friction=self.table_friction if table else None, poisson_ratio=nu,
-                                     table=table))
+                                     table=table, walls=self.walls))
         return terms

@@ -198,6 +198,9 @@ class GranularContact(DissipationNode):
         Each sphere's radius (mm) and mass (g), both or neither: spheres of different sizes, ``delta = a_i + a_j -
         r``, ``R* = a_i a_j / (a_i + a_j)``, ``m* = m_i m_j / (m_i + m_j)`` (``radius`` and ``mass`` are then the
         reference sphere's, unused by the law).
+    walls : tuple of 7-tuples
+        Planes ``(px, py, pz, nx, ny, nz, mu)``: a point (mm), the unit normal towards the spheres and the Coulomb
+        ``mu``; each the table's law with its own friction (their energy is credited to the table's mechanisms).
     """
 
     radius: float
@@ -213,6 +216,7 @@ class GranularContact(DissipationNode):
     table: bool = True
     radii: tuple | None = None
     masses: tuple | None = None
+    walls: tuple = ()
     node: ClassVar[str] = "GranularContact"
     mechanisms: ClassVar[tuple] = ("sphere_normal_damping", "sphere_tangential", "table_normal_damping",
                                    "table_tangential")
@@ -225,6 +229,11 @@ class GranularContact(DissipationNode):
             value = getattr(self, name)
             require(isinstance(value, numbers.Real) and math.isfinite(value) and value >= 0,
                     f"granular_contact.{name}", "a finite number >= 0", value)
+        object.__setattr__(self, "walls", tuple(tuple(float(v) for v in wall) for wall in self.walls))
+        for wall in self.walls:
+            require(len(wall) == 7 and all(map(math.isfinite, wall)) and wall[6] >= 0
+                    and abs(math.hypot(*wall[3:6]) - 1.0) < 1e-12, "granular_contact.walls",
+                    "(px, py, pz, nx, ny, nz, mu) with a unit normal and mu >= 0", wall)
         require((self.radii is None) == (self.masses is None), "granular_contact.radii",
                 "given together with masses, one of each per sphere", self.radii)
         if self.radii is not None:
@@ -238,6 +247,8 @@ class GranularContact(DissipationNode):
 
     def properties(self):
         each = {} if self.radii is None else {"radii": self.radii, "masses": self.masses}
+        if self.walls:
+            each["walls"] = tuple(float(v) for wall in self.walls for v in wall)
         return {"radius": self.radius, "mass": self.mass, "normalPair": self.normal_pair,
                 "normalTable": self.normal_table, "shearPair": self.shear_pair, "shearTable": self.shear_table,
                 "damping": self.damping, "tangentialDamping": self.tangential_damping,

@@ -267,9 +267,11 @@ public:
           shearPair(s.number("shearPair")), shearTable(s.number("shearTable")), damp(s.number("damping")),
           tangentialDamping(s.number("tangentialDamping")), muPair(s.number("frictionPair")),
           muTable(s.number("frictionTable")), table(s.number("table") != 0.0), radii(s.numbers("radii")),
-          masses(s.numbers("masses")) {
+          masses(s.numbers("masses")), walls(s.numbers("walls")) {
         if (radii.size() != masses.size())
             throw OpenMM::OpenMMException("GranularContact: radii and masses must be given together, one per sphere");
+        if (walls.size() % 7 != 0)
+            throw OpenMM::OpenMMException("GranularContact: walls are 7 numbers each (point, unit normal, mu)");
         cutoff = 2.0 * radius;
         for (double a : radii)
             cutoff = std::max(cutoff, 2.0 * a);
@@ -314,6 +316,7 @@ public:
             storedPair += 0.5 * k * history.dot(history);
         }
         pairContacts.swap(newPairs);
+        wallKick(in, each);
         if (!table)
             return;
         newTable.clear();
@@ -344,11 +347,55 @@ public:
         tableContacts.swap(newTable);
     }
 
-    double stored(int k) const override { return k == 1 ? storedPair : (k == 3 ? storedTable : 0.0); }
+    /** The walls: planes through p with unit normal n (the side the spheres are on), each with its own Coulomb mu;
+     *  sphere i touches wall w where its distance d = (x_i - p).n is below a_i: the table's law with n for +z and d
+     *  for z (R* = a_i, m* = m_i, torque arm a_i), its history kept per (wall, sphere) and credited to the table's
+     *  mechanisms (2, 3). */
+    void wallKick(const KickInput& in, bool each) {
+        const int n = in.n;
+        newWalls.clear();
+        size_t old = 0;
+        storedWalls = 0.0;
+        for (int w = 0; 7 * w < (int) walls.size(); w++) {
+            const Vec3 point(walls[7 * w], walls[7 * w + 1], walls[7 * w + 2]);
+            const Vec3 nx(walls[7 * w + 3], walls[7 * w + 4], walls[7 * w + 5]);
+            const double mu = walls[7 * w + 6];
+            for (int i = 0; i < n; i++) {
+                if (in.isClamped[i])
+                    continue;
+                const double ai = each ? radii[i] : radius, mi = each ? masses[i] : mass;
+                const double d = (in.pos[i] - point).dot(nx);
+                const double delta = ai - d;
+                if (!(delta > 0) || !(d > 0))
+                    continue;
+                while (old < wallContacts.size() && key(wallContacts[old]) < key(w, i))
+                    old++;
+                Vec3 history;
+                if (old < wallContacts.size() && key(wallContacts[old]) == key(w, i))
+                    history = wallContacts[old].history;
+                const Vec3 wr = in.vel[n + i] * ai;
+                double k = 0.0;
+                const Vec3 fs = contact(nx, in.vel[i], wr, delta, ai, mi, normalTable, shearTable, mu, in.dt,
+                                        in.update, history, 2, 3, i, -1, k);
+                forces[3][n + i] += nx.cross(fs) * -ai;
+                newWalls.push_back({w, i, history});
+                storedWalls += 0.5 * k * history.dot(history);
+            }
+        }
+        wallContacts.swap(newWalls);
+    }
+
+    double stored(int k) const override {
+        return k == 1 ? storedPair : (k == 3 ? storedTable + storedWalls : 0.0);
+    }
     bool verlet() const override { return true; }
 
     void writeState(std::ostream& stream) const override {
-        for (const std::vector<Contact>* list : {&pairContacts, &tableContacts}) {
+        // the walls' contacts only where there are walls: a run without them keeps its checkpoint layout
+        std::vector<const std::vector<Contact>*> lists = {&pairContacts, &tableContacts};
+        if (!walls.empty())
+            lists.push_back(&wallContacts);
+        for (const std::vector<Contact>* list : lists) {
             writeInt(stream, (long long) list->size());
             for (const Contact& c : *list) {
                 writeInt(stream, c.i);
@@ -359,10 +406,15 @@ public:
         }
         writeDoubles(stream, &storedPair, 1);
         writeDoubles(stream, &storedTable, 1);
+        if (!walls.empty())
+            writeDoubles(stream, &storedWalls, 1);
     }
 
     void readState(std::istream& stream) override {
-        for (std::vector<Contact>* list : {&pairContacts, &tableContacts}) {
+        std::vector<std::vector<Contact>*> lists = {&pairContacts, &tableContacts};
+        if (!walls.empty())
+            lists.push_back(&wallContacts);
+        for (std::vector<Contact>* list : lists) {
             list->resize((size_t) readInt(stream));
             for (Contact& c : *list) {
                 c.i = (int) readInt(stream);
@@ -374,6 +426,8 @@ public:
         }
         readDoubles(stream, &storedPair, 1);
         readDoubles(stream, &storedTable, 1);
+        if (!walls.empty())
+            readDoubles(stream, &storedWalls, 1);
     }
 
 private:
@@ -432,6 +486,9 @@ private:
     double radius, mass, normalPair, normalTable, shearPair, shearTable, damp, tangentialDamping, muPair, muTable;
     bool table;
     std::vector<double> radii, masses;   // per sphere (mm, g), or empty: every sphere (radius, mass)
+    std::vector<double> walls;           // 7 numbers a wall: point (mm), unit normal, mu
+    std::vector<Contact> wallContacts, newWalls;
+    double storedWalls = 0.0;
     double cutoff;                       // the largest contact distance, 2 max a
     NeighbourList neighbours;
     std::vector<Contact> pairContacts, newPairs, tableContacts, newTable;
