@@ -171,7 +171,16 @@ def load_config(path) -> dict:
     nested = sorted(k for k, v in data.items() if isinstance(v, dict))
     if nested:
         raise InputError(f"--config: {path}: tables are not options ({', '.join(nested)}); use flat KEY = VALUE")
+    # a file an option names is relative to the scene file (a scene folder moves as a whole)
+    for key in FILE_OPTIONS:
+        value = data.get(key)
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            data[key] = str(Path(path).resolve().parent / value)
     return data
+
+
+#: Options whose value is a file name: in a scene file, relative to the file.
+FILE_OPTIONS = ("input", "field-csv", "field_csv")
 
 
 def config_tokens(parser: argparse.ArgumentParser, config: dict, source: str = "--config") -> list:
@@ -197,8 +206,8 @@ def config_tokens(parser: argparse.ArgumentParser, config: dict, source: str = "
                 tokens.append(flag)
         elif isinstance(value, list):
             if isinstance(action, argparse._AppendAction):
-                for item in value:
-                    tokens += [flag, str(item)]
+                for item in value:              # one value each, or a list of nargs values each (--wall)
+                    tokens += [flag, *map(str, item)] if isinstance(item, list) else [flag, str(item)]
             else:
                 tokens += [flag, *map(str, value)]
         else:
