@@ -57,7 +57,7 @@ def test_a_scene_file_is_refused_with_the_command_lines_messages(tmp_path, capsy
 
 @pytest.mark.slow
 def test_the_examples_do_what_they_say(tmp_path):
-    """Whole runs (about 1 min together here): the open ring closes (its ends touch), the knocked cube travels and
+    """Whole runs (about 30 s together here): the open ring closes (its ends touch), the knocked cube travels and
     tips (its top layer moves by more than a sphere), the chain turns with the field (a quarter turn: along y at the
     end, within 15 degrees), the steel balls are stopped by the chain (slower than they were thrown)."""
     for name in NAMES:
