@@ -67,3 +67,28 @@ def test_walls_refuse_spheres_behind_them_and_friction_without_the_granular_law(
         SpheresScene([[0, 0, 0.01]], [[1, 0, 0]], walls=((0, 0, 0, 0, 0, 1, 0.4),))
     with pytest.raises(InputError, match="--wall 1: give PX PY PZ NX NY NZ MU"):
         sphere([0, 0, 0.01], [0, 0, 0], [0, 0, 0], walls=((0, 0, 0, 0, 0, 0, 0.4),))
+
+
+def test_a_checkpoint_carries_the_walls_contacts_and_the_fields_time():
+    """A sphere sliding on a tilted wall under gravity in a rotating field, checkpointed after 200 steps: the
+    run resumed from the checkpoint in a new simulation steps on exactly as the one that went on (the wall's
+    tangential springs and the field's time travel in the checkpoint)."""
+    turn = Rotation.from_euler("xyz", [0.3, 0.2, 0.0]).as_matrix()
+    normal = turn @ [0, 0, 1]
+    scene = SpheresScene([turn @ [0, 0, 3.0e-3]], [[1.0, 0, 0]], 3e-3, 1.195, 7500, [turn @ [0.3, 0.1, 0.0]],
+                         [[5.0, -3.0, 10.0]], contact="granular", youngs_modulus=1e9, restitution=0.6, friction=0.3,
+                         gravity=9.81,
+                         walls=((0, 0, 0, *normal, 0.4),), field_rotating=(0.01, 20.0, 0.0, 0.0, 1.0),
+                         allowed_overlap=1e-6)
+    first = create_simulation(scene.build(EngineOptions()), dt=1e-6)
+    first.step(200)
+    checkpoint = first.context.createCheckpoint()
+    first.step(200)
+    second = create_simulation(scene.build(EngineOptions()), dt=1e-6)
+    second.context.loadCheckpoint(checkpoint)
+    second.step(200)
+    a, b = (s.magnet_system.read_state(s.context) for s in (first, second))
+    energies = second.energies()
+    assert energies["wall"] > 0 and energies["tangential_spring"] > 0          # mid-contact, the spring loaded
+    for name in ("positions", "velocities", "angular_velocities", "directions"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
