@@ -562,7 +562,10 @@ def plan_terms(terms, assembly: SphereAssembly, platform: str, dipole_engine: st
             answers.append(native_available())
         return answers[0]
 
-    choice = platform_choice(platform, n, threads, lambda: dipole_engine != "custom" and plugin()[0])
+    # the native pair kernels take one sphere size: spheres of their own run the custom forces, so 'auto' picks
+    # the platform of the custom forces for them
+    choice = platform_choice(platform, n, threads,
+                             lambda: dipole_engine != "custom" and assembly.uniform and plugin()[0])
     if choice.platform in native_platforms and (dipole_engine, integrator) != ("custom", "custom"):
         plugin()
     return TermPlan(tuple(terms), clamped, any(isinstance(t, (Dipoles, HertzContact)) for t in terms),
