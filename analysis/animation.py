@@ -56,16 +56,20 @@ def _limits(positions_mm: np.ndarray, axes: tuple[int, int], radius_mm: float, m
 
 
 class _SpheresArtist:
-    """Circles of the true radius and dipole arrows of one frame, updatable in place (fast animation)."""
+    """Circles of the true radii and dipole arrows of one frame, updatable in place (fast animation)."""
 
     def __init__(self, ax, trajectory: MagnetTrajectory, axes, frame: int, colour="tab:grey",
                  arrow_colour="tab:red", arrow_length: float = 1.6, alpha: float = 0.6):
         self.ax, self.axes, self.trajectory = ax, axes, trajectory
-        self.radius_mm = trajectory.radius * _MM
-        self.arrow_length = arrow_length
         n = trajectory.n_spheres
+        # spheres of their own radii (a polydisperse run's parameters) drawn at their size, a non-magnetic one
+        # without an arrow
+        parameters = trajectory.parameters or {}
+        self.radii_mm = np.asarray(parameters.get("sphere_radii", [trajectory.radius] * n), float) * _MM
+        magnetic = np.asarray(parameters.get("sphere_remanences", [trajectory.remanence] * n), float) > 0
+        self.arrow_scale = (arrow_length * self.radii_mm * magnetic)[:, None]
         centres, arrows = self._geometry(frame)
-        diameters = np.full(n, 2 * self.radius_mm)
+        diameters = 2 * self.radii_mm
         # units="xy": widths in data units, so the circles keep the true radius at any zoom
         self.circles = EllipseCollection(diameters, diameters, np.zeros(n), units="xy", offsets=centres,
                                          offset_transform=ax.transData, facecolors=colour, edgecolors="black",
@@ -78,7 +82,7 @@ class _SpheresArtist:
     def _geometry(self, frame: int):
         i, j = self.axes
         centres = self.trajectory.positions[frame][:, [i, j]] * _MM
-        arrows = self.trajectory.directions[frame][:, [i, j]] * self.arrow_length * self.radius_mm
+        arrows = self.trajectory.directions[frame][:, [i, j]] * self.arrow_scale
         return centres, arrows
 
     def remove(self) -> None:

@@ -317,3 +317,24 @@ def test_run_spheres_granular_with_steel_and_magnets(tmp_path, capsys):
         assert cli_main(common + bad + ["--out", str(tmp_path / "refused")]) == 2
         assert option in capsys.readouterr().err
         assert not (tmp_path / "refused").exists()
+
+
+def test_the_animation_draws_each_sphere_at_its_size(tmp_path):
+    """A run of a magnet and a smaller steel ball writes its animation with the steel ball at its radius and no
+    arrow (the dipole of a non-magnetic sphere is no physical direction)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from omm_magnets.analysis.animation import _SpheresArtist
+    from omm_magnets.trajectory import load_trajectory
+
+    path = tmp_path / "s.csv"
+    path.write_text("x,y,z,mx,my,mz,radius,remanence\n0,0,0,1,0,0,3e-3,1.195\n0.006,0,0,1,0,0,2e-3,0\n")
+    assert cli_main(["run", "spheres", "--input", str(path), "--duration", "2e-5", "--dt", "1e-6", "--no-progress",
+                     "--out", str(tmp_path / "run")]) == 0
+    assert (tmp_path / "run" / "animation.gif").stat().st_size > 0
+    figure, ax = plt.subplots()
+    artist = _SpheresArtist(ax, load_trajectory(tmp_path / "run" / "trajectory.h5"), (0, 1), 0)
+    assert np.allclose(artist.radii_mm, [3.0, 2.0]) and artist.arrow_scale[1, 0] == 0 < artist.arrow_scale[0, 0]
+    plt.close(figure)
