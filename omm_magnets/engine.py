@@ -18,6 +18,7 @@ from openmm import app
 from . import units
 from .assembly import SphereAssembly
 from .errors import InputError, require
+from .forces import FIELD_TIME
 from .integrators import rigid_dipole_integrator, set_particle_masks
 from .native import announce_fallback, native_available
 from .precision import check_precision
@@ -218,9 +219,17 @@ class MagnetSystem:
                 "'native' for distance constraints or multiple time stepping (this system runs the "
                 "CustomIntegrator)", self.integrator)
         integrator = rigid_dipole_integrator(h, self.conservative_groups, COPY_GROUP if self.dissipative else None,
-                                             DISSIPATION_GROUP if self.dissipative else None, self.drag_rate)
+                                             DISSIPATION_GROUP if self.dissipative else None, self.drag_rate,
+                                             FIELD_TIME if self.time_dependent else None)
         set_particle_masks(integrator, self.n_spheres, self.system.getNumParticles(), self.clamped, self.planar)
         return integrator
+
+    @property
+    def time_dependent(self) -> bool:
+        """Whether a force depends on the time (a global parameter :data:`~omm_magnets.forces.FIELD_TIME`, which
+        both integrators advance: the native step in its kernel, the CustomIntegrator by a step of its own)."""
+        return any(force.getGlobalParameterName(k) == FIELD_TIME for force in self.system.getForces()
+                   if hasattr(force, "getNumGlobalParameters") for k in range(force.getNumGlobalParameters()))
 
     def energies(self, context: openmm.Context) -> dict:
         """Physical energies in J: one entry per conservative term, kinetic terms, ``potential`` and ``total``."""
@@ -273,8 +282,17 @@ class MagnetSystem:
 
 
 #: Keys of ``MagnetSystem.parameters`` that :func:`build_system` writes itself.
-_BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "terms", "planar", "clamped", "integrator",
+_BUILT_KEYS = ("scene", "n_spheres", "radius", "remanence", "density", "sphere_radii", "sphere_remanences",
+               "sphere_densities", "terms", "planar", "clamped", "integrator",
                "dipole_engine", "native_unavailable", "platform", "platform_choice", "threads", "precision")
+
+
+def _per_sphere_parameters(assembly: SphereAssembly) -> dict:
+    """Each sphere's radius, remanence and density (SI lists) where the assembly gives them, for the file."""
+    if assembly.uniform:
+        return {}
+    return {"sphere_radii": assembly.sphere_radii.tolist(), "sphere_remanences": assembly.sphere_remanences.tolist(),
+            "sphere_densities": assembly.sphere_densities.tolist()}
 
 
 def _topology(n, with_slots):
@@ -323,17 +341,21 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
     # on GPU platforms: the cheapest precision that keeps the scene's stated accuracy, single refused where it can't
     if options.precision_policy:
         options = replace(options, precision=check_precision(options.platform, options.precision, scene))
-    native = plan.pair_kernels and options._native("dipole_engine", "the native forces", (), plan.plugin)
+    if not assembly.uniform and plan.pair_kernels and options.dipole_engine == "native":
+        raise InputError("dipole_engine: the native dipole and contact kernels take spheres of one radius, "
+                         "remanence and density; this assembly gives each sphere its own, which the custom forces "
+                         "carry: use dipole_engine='custom' (or 'auto')")
+    native = (plan.pair_kernels and assembly.uniform
+              and options._native("dipole_engine", "the native forces", (), plan.plugin))
     native_step = options._native("integrator", "the native integrator", plan.uncarried, plan.plugin)
     unavailable = _fallback(plan, requested, options.platform)
     built = term_forces(plan, assembly, native, native_step, options.threads)
 
-    sphere = assembly.units
     system = openmm.System()
-    for _ in range(n):
-        system.addParticle(units.mass_to_omm(sphere.mass))
-    for _ in range(n):
-        system.addParticle(units.mass_to_omm(sphere.moment_of_inertia) / units.OMM_LENGTH**2)
+    for mass in assembly.masses:
+        system.addParticle(units.mass_to_omm(mass))
+    for inertia in assembly.moments_of_inertia:
+        system.addParticle(units.mass_to_omm(inertia) / units.OMM_LENGTH**2)
     if built.dissipation:
         for _ in range(n):
             system.addParticle(1.0)   # slots are never kicked; any mass > 0 keeps the integrator updating them
@@ -350,7 +372,8 @@ def build_system(assembly: SphereAssembly, terms, options: EngineOptions | None 
 
     integrator = "native" if native_step else "custom"
     parameters = {"scene": scene, "n_spheres": n, "radius": assembly.radius, "remanence": assembly.remanence,
-                  "density": assembly.density, "terms": built.parameters, "planar": built.planar,
+                  "density": assembly.density, **_per_sphere_parameters(assembly),
+                  "terms": built.parameters, "planar": built.planar,
                   "clamped": list(plan.clamped), **(metadata or {}),
                   "dipole_engine": ("native" if native else "custom") if plan.pair_kernels else None,
                   # only where it fell back: a run that uses the plugin keeps the parameters (and so the checkpoints

@@ -30,6 +30,12 @@ and ``j`` of radius ``a`` (the table: the plane ``z = 0``, ``j`` absent):
 * force :math:`F_{nd} n + F_s` on ``i``, its opposite on ``j``; torques :math:`-(n\times F_s)(a - \delta/2)` on both
   spheres (:math:`-(n\times F_s)\,a` at the table).
 
+Spheres of different radii and masses (a polydisperse :class:`~omm_magnets.assembly.SphereAssembly`): the same law
+with LAMMPS's pair geometry, :math:`\delta = a_i + a_j - r`, :math:`R^* = a_i a_j/(a_i + a_j)`,
+:math:`m^* = m_i m_j/(m_i + m_j)`, :math:`v_{tr} = v_t - (a_i\omega_i + a_j\omega_j)\times n`, torque arms
+:math:`a_i - \delta/2` and :math:`a_j - \delta/2`; at the table :math:`R^* = a_i`, :math:`m^* = m_i` (checked
+against LAMMPS ``pair granular`` on a pair of unequal spheres, tests/test_spheres_granular.py).
+
 Integration: as LAMMPS's ``fix nve/sphere`` (velocity Verlet), the contact forces are evaluated with the
 conservative forces at the end-of-step positions and the half-step velocities, the history advanced there by
 ``h v_tr`` once a step, and applied in both half kicks (``GranularContactTerm::verlet()``). What still differs is
@@ -52,6 +58,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import ClassVar
+
+import numpy as np
 
 from . import units
 from .errors import InputError, require
@@ -124,6 +132,9 @@ class GranularContact(ForceTerm):
         ``x_t`` (>= 0; LAMMPS's 1.0).
     table : bool
         Whether the table at ``z = 0`` is a contact (the scene's Table term must be there too).
+    walls : tuple of 7-tuples
+        Planes ``(px, py, pz, nx, ny, nz, mu)`` (a point in m, the normal towards the spheres, their own Coulomb
+        ``mu``) with the table's law (the scene's :class:`~omm_magnets.terms.Walls` term carries their elastic force).
     """
 
     youngs_modulus: float
@@ -133,6 +144,7 @@ class GranularContact(ForceTerm):
     poisson_ratio: float = NDFEB_POISSON_RATIO
     tangential_damping: float = DEFAULT_TANGENTIAL_DAMPING
     table: bool = True
+    walls: tuple = ()
     name: ClassVar[str] = "granular_contact"
     kind: ClassVar[str] = "dissipative"
 
@@ -145,6 +157,15 @@ class GranularContact(ForceTerm):
         require(isinstance(self.poisson_ratio, (int, float)) and -1.0 < self.poisson_ratio < 0.5, "poisson_ratio",
                 "in (-1, 0.5)", self.poisson_ratio)
         non_negative("tangential_damping", self.tangential_damping)
+        walls = []
+        for wall in self.walls:
+            require(len(wall) == 7, "wall", "(px, py, pz, nx, ny, nz, mu)", wall)
+            normal = np.asarray(wall[3:6], dtype=float)
+            require(np.all(np.isfinite(wall)) and np.linalg.norm(normal) > 0, "wall",
+                    "finite numbers with a non-zero normal", wall)
+            non_negative("wall friction", wall[6])
+            walls.append((*(float(v) for v in wall[:3]), *(normal / np.linalg.norm(normal)).tolist(), float(wall[6])))
+        object.__setattr__(self, "walls", tuple(walls))
 
     def forces(self, context):
         raise InputError("granular_contact: the DEM contact keeps a tangential spring per contact, which only the "
@@ -163,7 +184,9 @@ class GranularContact(ForceTerm):
             normal_pair=4.0 / 3.0 * e_star, normal_table=4.0 / 3.0 * e_star,
             shear_pair=8.0 * g_star, shear_table=8.0 * g_star,
             damping=damping_from_restitution(self.restitution), tangential_damping=float(self.tangential_damping),
-            friction_pair=float(self.friction), friction_table=float(table_mu), table=bool(self.table))]
+            friction_pair=float(self.friction), friction_table=float(table_mu), table=bool(self.table),
+            radii=context.radii_omm, masses=context.masses_omm,
+            walls=tuple((*units.length_to_omm(np.array(w[:3])).tolist(), *w[3:]) for w in self.walls))]
 
 
 __all__ = ["GranularContact", "damping_from_restitution", "effective_modulus", "effective_shear_modulus",

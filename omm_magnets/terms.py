@@ -49,18 +49,36 @@ class TermContext:
     native: bool
     clamped: tuple
     threads: int | None = None
-    #: Read from the assembly once: spheres, radius (m), sphere mass (g), diameter (mm).
+    #: Read from the assembly once: spheres, radius (m), sphere mass (g), diameter (mm) of the reference sphere.
     n: int = field(init=False)
     radius: float = field(init=False)
     mass_omm: float = field(init=False)
     diameter_omm: float = field(init=False)
+    #: Spheres of their own sizes (None where the assembly is uniform): radii (mm) and masses (g) of each, and the
+    #: ratios of each sphere's mass and dipole moment to the reference sphere's.
+    radii_omm: tuple | None = field(init=False)
+    masses_omm: tuple | None = field(init=False)
+    mass_scales: tuple | None = field(init=False)
+    moment_scales: tuple | None = field(init=False)
 
     def __post_init__(self):
         spheres = self.assembly
         derived = {"n": spheres.n_spheres, "radius": spheres.radius, "mass_omm": units.mass_to_omm(spheres.units.mass),
-                   "diameter_omm": units.length_to_omm(2 * spheres.radius)}
+                   "diameter_omm": units.length_to_omm(2 * spheres.radius), "radii_omm": None, "masses_omm": None,
+                   "mass_scales": None, "moment_scales": None}
+        if not spheres.uniform:
+            reference = spheres.units
+            derived.update(radii_omm=tuple(units.length_to_omm(spheres.sphere_radii).tolist()),
+                           masses_omm=tuple(units.mass_to_omm(spheres.masses).tolist()),
+                           mass_scales=tuple((spheres.masses / reference.mass).tolist()),
+                           moment_scales=tuple((spheres.dipole_moments / reference.dipole_moment).tolist()))
         for name, value in derived.items():
             object.__setattr__(self, name, value)
+
+    @property
+    def uniform(self) -> bool:
+        """Whether every sphere is the reference sphere (the identical-sphere forces and kernels apply)."""
+        return self.radii_omm is None
 
 
 @dataclass(frozen=True)
@@ -96,6 +114,11 @@ class ForceTerm:
     #: ``native_dissipation(context) -> [node, ...]``: its ``native.integrator.DissipationNode`` specification(s),
     #: each one node of the integrator's XML and one C++ term with its own kick.
     native_dissipation: ClassVar = None
+
+    def native_carries(self, assembly) -> bool:
+        """Whether the native step's node of this dissipative term runs ``assembly`` (the kernels that take one
+        sphere size say no to spheres of their own sizes)."""
+        return self.native_dissipation is not None
 
     def specifications(self, context: TermContext) -> list:
         """The :class:`ForceSpecification` of each OpenMM force of this term (none for a motion term)."""
@@ -163,6 +186,8 @@ class Dipoles(ForceTerm):
 
     def specifications(self, context):
         prefactor = units.energy_to_omm(context.assembly.units.dipole_prefactor) / units.OMM_LENGTH**3
+        if not context.uniform:       # k_ij = k s_i s_j: the custom force (the native kernel takes one moment)
+            return [ForceSpecification(forces.dipole_force, (context.n, prefactor, context.moment_scales))]
         native = functools.partial(native_dipole_force, threads=context.threads)
         return [ForceSpecification(forces.dipole_force, (context.n, prefactor), native)]
 
@@ -173,6 +198,9 @@ class Dipoles(ForceTerm):
 @dataclass(frozen=True)
 class HertzContact(HertzStiffness, ForceTerm):
     r"""Hertz contact between every pair of spheres: ``F = k delta^{3/2}``, ``delta = max(0, 2a + offset - r)``.
+
+    Spheres of their own radii: ``delta = a_i + a_j + offset - r`` and ``k_ij = k sqrt(R*_ij / (a/2))``,
+    ``R*_ij = a_i a_j / (a_i + a_j)`` (the Hertz law's effective radius; ``k`` is the reference pair's).
 
     Parameters
     ----------
@@ -194,7 +222,9 @@ class HertzContact(HertzStiffness, ForceTerm):
     def specifications(self, context):
         arguments = (context.n, context.diameter_omm, self.stiffness_omm(context), context.clamped,
                      units.length_to_omm(self.offset))
-        return [ForceSpecification(forces.hertz_contact_force, arguments, 
+        if not context.uniform:       # each pair its own contact distance and constant: the custom force
+            return [ForceSpecification(forces.hertz_contact_force, arguments + (context.radii_omm,))]
+        return [ForceSpecification(forces.hertz_contact_force, arguments,
                                   functools.partial(native_contact_force, threads=context.threads))]
 
 
@@ -211,7 +241,8 @@ class Gravity(ForceTerm):
 
     def specifications(self, context):
         weight = context.mass_omm * units.acceleration_to_omm(self.acceleration)
-        return [ForceSpecification(forces.gravity_force, (context.n, weight, context.clamped))]
+        extra = () if context.uniform else (context.mass_scales,)
+        return [ForceSpecification(forces.gravity_force, (context.n, weight, context.clamped) + extra)]
 
 
 @dataclass(frozen=True)
@@ -227,7 +258,85 @@ class UniformField(ForceTerm):
 
     def specifications(self, context):
         moment_field = units.energy_to_omm(context.assembly.units.dipole_moment * np.asarray(self.field))
-        return [ForceSpecification(forces.field_force, (context.n, moment_field))]
+        extra = () if context.uniform else (context.moment_scales,)
+        return [ForceSpecification(forces.field_force, (context.n, moment_field) + extra)]
+
+
+def _field_basis(axis) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal ``e1, e2`` with ``e1 x e2 = axis / |axis|``: the field points along ``e1`` at ``t = 0`` and turns
+    right-handed about the axis; ``e1`` is whichever of x, y, z is least parallel to the axis, projected onto the
+    plane of rotation (the axis z: ``e1 = x``, ``e2 = y``)."""
+    n = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    helper = np.eye(3)[int(np.argmin(np.abs(n)))]
+    first = helper - (helper @ n) * n
+    first /= np.linalg.norm(first)
+    return first, np.cross(n, first)
+
+
+@dataclass(frozen=True)
+class RotatingField(UniformField):
+    r"""A uniform field of strength ``amplitude`` (T) turning at ``frequency`` (Hz) about ``axis``:
+    ``B(t) = B (cos(2 pi f t) e1 + sin(2 pi f t) e2)``, ``U = -m . B(t)`` on every dipole (:func:`_field_basis`:
+    ``e1 x e2 = axis``). A time-dependent term: the energy it reports is ``-m . B(t)`` at the frame's time, and the
+    total energy changes by the field's work. ``field`` is ``B e1``, the field at ``t = 0``."""
+
+    amplitude: float = 0.0
+    frequency: float = 0.0
+    axis: tuple = (0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        non_negative("field_rotating.amplitude", self.amplitude, "T")
+        non_negative("field_rotating.frequency", self.frequency, "Hz")
+        axis = finite_vector("field_rotating.axis", self.axis, 3)
+        require(np.linalg.norm(axis) > 0, "field_rotating.axis", "a non-zero vector", tuple(axis))
+        object.__setattr__(self, "axis", tuple(float(a) for a in axis))
+        object.__setattr__(self, "field", tuple(float(b) for b in self.amplitude * _field_basis(axis)[0]))
+
+    def specifications(self, context):
+        moment = units.energy_to_omm(context.assembly.units.dipole_moment * self.amplitude)
+        first, second = _field_basis(self.axis)
+        omega = 2.0 * math.pi * self.frequency * units.OMM_TIME            # rad / ms
+        return [ForceSpecification(forces.rotating_field_force,
+                                   (context.n, moment, omega, tuple(first), tuple(second), context.moment_scales))]
+
+    def field_at(self, time: float) -> np.ndarray:
+        """``B(t)``, T, at ``time`` (s)."""
+        first, second = _field_basis(self.axis)
+        phase = 2.0 * math.pi * self.frequency * time
+        return self.amplitude * (math.cos(phase) * first + math.sin(phase) * second)
+
+
+@dataclass(frozen=True)
+class TabulatedField(UniformField):
+    r"""A uniform field read from samples ``fields`` (``(k, 3)``, T) at evenly spaced ``times`` (s, ``k >= 2``,
+    increasing): each component is the natural cubic spline through them (OpenMM's ``Continuous1DFunction``),
+    ``U = -m . B(t)``; outside ``[times[0], times[-1]]`` there is no field, so a run must lie inside
+    (``runs/spheres.py`` checks). ``field`` is the sample of largest ``|B|``."""
+
+    times: tuple = ()
+    fields: tuple = ()
+    #: Relative tolerance of "evenly spaced": the CSV's decimal digits.
+    SPACING_TOLERANCE: ClassVar[float] = 1e-6
+
+    def __post_init__(self):
+        times = np.asarray(self.times, dtype=float)
+        values = np.asarray(self.fields, dtype=float)
+        require(times.ndim == 1 and times.size >= 2 and np.all(np.isfinite(times)), "field_csv.t",
+                "at least two finite sample times (s)", times.size)
+        require(values.shape == (times.size, 3) and np.all(np.isfinite(values)), "field_csv.B",
+                f"one finite (Bx, By, Bz) row, T, per sample time ({times.size})", values.shape)
+        steps = np.diff(times)
+        require(np.all(steps > 0) and np.ptp(steps) <= self.SPACING_TOLERANCE * steps.mean(), "field_csv.t",
+                "evenly spaced increasing times (the spline's grid)", f"steps from {steps.min():g} to {steps.max():g}")
+        object.__setattr__(self, "times", tuple(float(t) for t in times))
+        object.__setattr__(self, "fields", tuple(tuple(float(b) for b in row) for row in values))
+        object.__setattr__(self, "field", tuple(float(b) for b in values[int(np.argmax(np.linalg.norm(values, axis=1)))]))
+
+    def specifications(self, context):
+        moment = units.energy_to_omm(context.assembly.units.dipole_moment)
+        start, end = (units.time_to_omm(t) for t in (self.times[0], self.times[-1]))
+        return [ForceSpecification(forces.tabulated_field_force,
+                                   (context.n, start, end, moment * np.asarray(self.fields), context.moment_scales))]
 
 
 @dataclass(frozen=True)
@@ -248,7 +357,44 @@ class Table(HertzStiffness, ForceTerm):
 
     def specifications(self, context):
         arguments = (context.n, units.length_to_omm(context.radius), self.stiffness_omm(context), context.clamped)
-        return [ForceSpecification(forces.table_force, arguments)]
+        extra = () if context.uniform else (context.radii_omm,)
+        return [ForceSpecification(forces.table_force, arguments + extra)]
+
+
+@dataclass(frozen=True)
+class Walls(HertzStiffness, ForceTerm):
+    """Planes the spheres rest against: Hertz contact ``U = (2/5) k_w max(0, a - d)^{5/2}`` of each free sphere,
+    ``d = (x - p) . n`` its distance from the plane through ``p`` (m) of unit normal ``n`` (towards the spheres).
+
+    ``planes`` is a tuple of ``(px, py, pz, nx, ny, nz)`` (the normal is normalised here); ``stiffness`` ``k_w``
+    (N/m^1.5) as the :class:`Table`'s (default ``sqrt(2)`` times the NdFeB pair constant; spheres of their own
+    radii ``k_w sqrt(a_i / a)``). Their friction is the granular law's (:class:`~omm_magnets.granular.GranularContact`
+    ``walls``)."""
+
+    planes: tuple = ()
+    stiffness: float | None = None
+    name: ClassVar[str] = "wall"
+    group: ClassVar[int] = 5
+    stiffness_parameter: ClassVar[str] = "wall.stiffness"
+    default_stiffness: ClassVar[Callable] = staticmethod(default_table_stiffness)
+
+    def __post_init__(self):
+        self._check_stiffness()
+        planes = []
+        for plane in self.planes:
+            values = finite_vector("wall", plane, 6, "m")
+            normal = values[3:]
+            require(np.linalg.norm(normal) > 0, "wall", "a plane with a non-zero normal (NX, NY, NZ)", tuple(plane))
+            planes.append(tuple(float(v) for v in (*values[:3], *(normal / np.linalg.norm(normal)))))
+        require(len(planes) >= 1, "wall", "at least one plane", planes)
+        object.__setattr__(self, "planes", tuple(planes))
+
+    def specifications(self, context):
+        radius = units.length_to_omm(context.radius)
+        return [ForceSpecification(forces.wall_force, (context.n, tuple(units.length_to_omm(np.array(plane[:3]))),
+                                                       plane[3:], radius, self.stiffness_omm(context),
+                                                       context.clamped, context.radii_omm, k))
+                for k, plane in enumerate(self.planes)]
 
 
 @dataclass(frozen=True)
@@ -270,7 +416,11 @@ class TableFriction(HertzStiffness, ForceTerm):
     def forces(self, context):
         return [forces.table_friction_dissipation(context.n, units.length_to_omm(context.radius),
                                                   self.stiffness_omm(context), self.friction, context.mass_omm,
-                                                  context.clamped)]
+                                                  context.clamped, context.radii_omm, context.masses_omm)]
+
+    def native_carries(self, assembly) -> bool:
+        """The kernel's table friction takes one sphere size: spheres of their own run the custom path."""
+        return assembly.uniform
 
     def native_dissipation(self, context):
         if self.friction == 0:
@@ -300,8 +450,12 @@ class ContactDamping(HertzStiffness, ForceTerm):
         if self.restitution >= 1:
             return []
         return [forces.contact_damping_dissipation(context.n, context.diameter_omm, self._coefficient(context),
-                                                   context.clamped,
-                                                   units.length_to_omm(self.offset))]
+                                                   context.clamped, units.length_to_omm(self.offset),
+                                                   context.radii_omm, context.masses_omm, context.mass_omm)]
+
+    def native_carries(self, assembly) -> bool:
+        """The kernel's contact damping takes one sphere size: spheres of their own run the custom path."""
+        return assembly.uniform
 
     def native_dissipation(self, context):
         if self.restitution >= 1:
@@ -408,11 +562,14 @@ def plan_terms(terms, assembly: SphereAssembly, platform: str, dipole_engine: st
             answers.append(native_available())
         return answers[0]
 
-    choice = platform_choice(platform, n, threads, lambda: dipole_engine != "custom" and plugin()[0])
+    # the native pair kernels take one sphere size: spheres of their own run the custom forces, so 'auto' picks
+    # the platform of the custom forces for them
+    choice = platform_choice(platform, n, threads,
+                             lambda: dipole_engine != "custom" and assembly.uniform and plugin()[0])
     if choice.platform in native_platforms and (dipole_engine, integrator) != ("custom", "custom"):
         plugin()
     return TermPlan(tuple(terms), clamped, any(isinstance(t, (Dipoles, HertzContact)) for t in terms),
-                    tuple(t.name for t in terms if t.kind == "dissipative" and t.native_dissipation is None),
+                    tuple(t.name for t in terms if t.kind == "dissipative" and not t.native_carries(assembly)),
                     choice, answers[0] if answers else None, threads or available_cores())
 
 
@@ -454,6 +611,7 @@ def term_forces(plan: TermPlan, assembly: SphereAssembly, native: bool, native_s
 
 
 __all__ = ["ForceTerm", "ForceSpecification", "HertzStiffness", "TermContext", "TermPlan", "TermForces",
-           "plan_terms", "term_forces", "Dipoles", "HertzContact", "Gravity", "UniformField", "Table",
+           "plan_terms", "term_forces", "Dipoles", "HertzContact", "Gravity", "UniformField", "RotatingField",
+           "TabulatedField", "Table", "Walls",
            "TableFriction", "ContactDamping", "Clamp", "Drag", "PlanarMotion", "check_terms", "COPY_GROUP",
            "DISSIPATION_GROUP", "default_pair_stiffness", "default_table_stiffness"]

@@ -66,6 +66,7 @@
 #include <map>
 #include <memory>
 #include <ostream>
+#include <sstream>
 #include <string>
 #include <typeinfo>
 #include <vector>
@@ -89,6 +90,9 @@ using OpenMM::Vec3;
  * each term's per-contact state.
  * ------------------------------------------------------------------------------------------------------------- */
 
+/** The context parameter of a time-dependent force (omm_magnets.forces.FIELD_TIME), in the step's time unit. */
+static const char* const FIELD_TIME = "field_time";
+
 /** One dissipative term as written in the XML: its node name and its properties (as strings, as OpenMM keeps them). */
 struct DissipationSpec {
     std::string type;
@@ -98,6 +102,18 @@ struct DissipationSpec {
         if (it == properties.end())
             throw OpenMM::OpenMMException("MagnetRigidDipoleIntegrator: " + type + " needs the property " + key);
         return std::stod(it->second);
+    }
+    /** A per-sphere list written as space-separated numbers, or an empty one where the property is absent. */
+    std::vector<double> numbers(const std::string& key) const {
+        std::vector<double> values;
+        auto it = properties.find(key);
+        if (it == properties.end())
+            return values;
+        std::istringstream stream(it->second);
+        std::string word;
+        while (stream >> word)
+            values.push_back(std::stod(word));
+        return values;
     }
 };
 
@@ -235,6 +251,10 @@ private:
  *     x_t eta v_tr)/k_t (the spring rescaled on slip), or F_s = 0 when xi = 0;
  *   force on i: F_nd n + F_s, on j its opposite; torques T_i = -(n x F_s)(a - delta/2), T_j the same vector
  *     times (a - delta/2) (pair); T_i = -(n x F_s) a at the table.
+ *  Spheres of different radii and masses (the optional per-sphere lists `radii` and `masses`): delta = a_i + a_j - r,
+ *  R* = a_i a_j/(a_i + a_j), m* = m_i m_j/(m_i + m_j), v_tr = v_t - (a_i w_i + a_j w_j) x n, torque arms a_i - delta/2
+ *  and a_j - delta/2 (pair); at the table delta = a_i - z, R* = a_i, m* = m_i (LAMMPS's GranularModel with radi,
+ *  radj and its meff). Without the lists every sphere is (radius, mass) and the identical-sphere expressions run.
  *  The history of a contact is created at zero when it closes and deleted when it opens (r >= 2a, z >= a).
  *  Mechanisms: 0 sphere normal damping, 1 sphere tangential, 2 table normal damping, 3 table tangential; the
  *  springs' energy (1/2) k_t |xi|^2 is the stored energy of 1 and 3. */
@@ -245,7 +265,16 @@ public:
           normalPair(s.number("normalPair")), normalTable(s.number("normalTable")),
           shearPair(s.number("shearPair")), shearTable(s.number("shearTable")), damp(s.number("damping")),
           tangentialDamping(s.number("tangentialDamping")), muPair(s.number("frictionPair")),
-          muTable(s.number("frictionTable")), table(s.number("table") != 0.0) {}
+          muTable(s.number("frictionTable")), table(s.number("table") != 0.0), radii(s.numbers("radii")),
+          masses(s.numbers("masses")), walls(s.numbers("walls")) {
+        if (radii.size() != masses.size())
+            throw OpenMM::OpenMMException("GranularContact: radii and masses must be given together, one per sphere");
+        if (walls.size() % 7 != 0)
+            throw OpenMM::OpenMMException("GranularContact: walls are 7 numbers each (point, unit normal, mu)");
+        cutoff = 2.0 * radius;
+        for (double a : radii)
+            cutoff = std::max(cutoff, 2.0 * a);
+    }
 
     void kick(const KickInput& in) override {
         const int n = in.n;
@@ -253,7 +282,10 @@ public:
         newPairs.clear();
         size_t old = 0;
         storedPair = 0.0;
-        for (const auto& p : neighbours.update(in.pos, n, 2.0 * radius)) {
+        const bool each = !radii.empty();
+        if (each && (int) radii.size() != n)
+            throw OpenMM::OpenMMException("GranularContact: radii and masses need one value per sphere");
+        for (const auto& p : neighbours.update(in.pos, n, cutoff)) {
             const int i = p.first, j = p.second;
             if (in.isClamped[i] && in.isClamped[j])
                 continue;
@@ -264,22 +296,26 @@ public:
                 history = pairContacts[old].history;
             const Vec3 dx = in.pos[i] - in.pos[j];
             const double r = std::sqrt(dx.dot(dx));
-            const double delta = 2.0 * radius - r;
+            const double ai = each ? radii[i] : radius, aj = each ? radii[j] : radius;
+            const double delta = (each ? ai + aj : 2.0 * radius) - r;
             if (!(delta > 0) || r == 0.0)
                 continue;
             const Vec3 nx = dx / r;
             const Vec3 vr = in.vel[i] - in.vel[j];
-            const Vec3 wr = (in.vel[n + i] + in.vel[n + j]) * radius;
+            const Vec3 wr = each ? in.vel[n + i] * ai + in.vel[n + j] * aj : (in.vel[n + i] + in.vel[n + j]) * radius;
+            const double reff = each ? ai * aj / (ai + aj) : 0.5 * radius;
+            const double meff = each ? masses[i] * masses[j] / (masses[i] + masses[j]) : 0.5 * mass;
             double k = 0.0;
-            const Vec3 fs = contact(nx, vr, wr, delta, 0.5 * radius, 0.5 * mass, normalPair, shearPair, muPair,
+            const Vec3 fs = contact(nx, vr, wr, delta, reff, meff, normalPair, shearPair, muPair,
                                     in.dt, in.update, history, 0, 1, i, j, k);
-            const Vec3 torque = nx.cross(fs) * -(radius - 0.5 * delta);
-            forces[1][n + i] += torque;
-            forces[1][n + j] += torque;
+            const Vec3 torque = nx.cross(fs);
+            forces[1][n + i] += torque * -(ai - 0.5 * delta);
+            forces[1][n + j] += torque * -(aj - 0.5 * delta);
             newPairs.push_back({i, j, history});
             storedPair += 0.5 * k * history.dot(history);
         }
         pairContacts.swap(newPairs);
+        wallKick(in, each);
         if (!table)
             return;
         newTable.clear();
@@ -289,7 +325,8 @@ public:
             if (in.isClamped[i])
                 continue;
             const double z = in.pos[i][2];
-            const double delta = radius - z;
+            const double ai = each ? radii[i] : radius, mi = each ? masses[i] : mass;
+            const double delta = ai - z;
             if (!(delta > 0) || !(z > 0))
                 continue;
             while (old < tableContacts.size() && tableContacts[old].i < i)
@@ -298,22 +335,66 @@ public:
             if (old < tableContacts.size() && tableContacts[old].i == i)
                 history = tableContacts[old].history;
             const Vec3 nx(0.0, 0.0, 1.0);
-            const Vec3 wr = in.vel[n + i] * radius;
+            const Vec3 wr = in.vel[n + i] * ai;
             double k = 0.0;
-            const Vec3 fs = contact(nx, in.vel[i], wr, delta, radius, mass, normalTable, shearTable, muTable,
+            const Vec3 fs = contact(nx, in.vel[i], wr, delta, ai, mi, normalTable, shearTable, muTable,
                                     in.dt, in.update, history, 2, 3, i, -1, k);
-            forces[3][n + i] += nx.cross(fs) * -radius;
+            forces[3][n + i] += nx.cross(fs) * -ai;
             newTable.push_back({i, -1, history});
             storedTable += 0.5 * k * history.dot(history);
         }
         tableContacts.swap(newTable);
     }
 
-    double stored(int k) const override { return k == 1 ? storedPair : (k == 3 ? storedTable : 0.0); }
+    /** The walls: planes through p with unit normal n (the side the spheres are on), each with its own Coulomb mu;
+     *  sphere i touches wall w where its distance d = (x_i - p).n is below a_i: the table's law with n for +z and d
+     *  for z (R* = a_i, m* = m_i, torque arm a_i), its history kept per (wall, sphere) and credited to the table's
+     *  mechanisms (2, 3). */
+    void wallKick(const KickInput& in, bool each) {
+        const int n = in.n;
+        newWalls.clear();
+        size_t old = 0;
+        storedWalls = 0.0;
+        for (int w = 0; 7 * w < (int) walls.size(); w++) {
+            const Vec3 point(walls[7 * w], walls[7 * w + 1], walls[7 * w + 2]);
+            const Vec3 nx(walls[7 * w + 3], walls[7 * w + 4], walls[7 * w + 5]);
+            const double mu = walls[7 * w + 6];
+            for (int i = 0; i < n; i++) {
+                if (in.isClamped[i])
+                    continue;
+                const double ai = each ? radii[i] : radius, mi = each ? masses[i] : mass;
+                const double d = (in.pos[i] - point).dot(nx);
+                const double delta = ai - d;
+                if (!(delta > 0) || !(d > 0))
+                    continue;
+                while (old < wallContacts.size() && key(wallContacts[old]) < key(w, i))
+                    old++;
+                Vec3 history;
+                if (old < wallContacts.size() && key(wallContacts[old]) == key(w, i))
+                    history = wallContacts[old].history;
+                const Vec3 wr = in.vel[n + i] * ai;
+                double k = 0.0;
+                const Vec3 fs = contact(nx, in.vel[i], wr, delta, ai, mi, normalTable, shearTable, mu, in.dt,
+                                        in.update, history, 2, 3, i, -1, k);
+                forces[3][n + i] += nx.cross(fs) * -ai;
+                newWalls.push_back({w, i, history});
+                storedWalls += 0.5 * k * history.dot(history);
+            }
+        }
+        wallContacts.swap(newWalls);
+    }
+
+    double stored(int k) const override {
+        return k == 1 ? storedPair : (k == 3 ? storedTable + storedWalls : 0.0);
+    }
     bool verlet() const override { return true; }
 
     void writeState(std::ostream& stream) const override {
-        for (const std::vector<Contact>* list : {&pairContacts, &tableContacts}) {
+        // the walls' contacts only where there are walls: a run without them keeps its checkpoint layout
+        std::vector<const std::vector<Contact>*> lists = {&pairContacts, &tableContacts};
+        if (!walls.empty())
+            lists.push_back(&wallContacts);
+        for (const std::vector<Contact>* list : lists) {
             writeInt(stream, (long long) list->size());
             for (const Contact& c : *list) {
                 writeInt(stream, c.i);
@@ -324,10 +405,15 @@ public:
         }
         writeDoubles(stream, &storedPair, 1);
         writeDoubles(stream, &storedTable, 1);
+        if (!walls.empty())
+            writeDoubles(stream, &storedWalls, 1);
     }
 
     void readState(std::istream& stream) override {
-        for (std::vector<Contact>* list : {&pairContacts, &tableContacts}) {
+        std::vector<std::vector<Contact>*> lists = {&pairContacts, &tableContacts};
+        if (!walls.empty())
+            lists.push_back(&wallContacts);
+        for (std::vector<Contact>* list : lists) {
             list->resize((size_t) readInt(stream));
             for (Contact& c : *list) {
                 c.i = (int) readInt(stream);
@@ -339,6 +425,8 @@ public:
         }
         readDoubles(stream, &storedPair, 1);
         readDoubles(stream, &storedTable, 1);
+        if (!walls.empty())
+            readDoubles(stream, &storedWalls, 1);
     }
 
 private:
@@ -396,6 +484,11 @@ private:
 
     double radius, mass, normalPair, normalTable, shearPair, shearTable, damp, tangentialDamping, muPair, muTable;
     bool table;
+    std::vector<double> radii, masses;   // per sphere (mm, g), or empty: every sphere (radius, mass)
+    std::vector<double> walls;           // 7 numbers a wall: point (mm), unit normal, mu
+    std::vector<Contact> wallContacts, newWalls;
+    double storedWalls = 0.0;
+    double cutoff;                       // the largest contact distance, 2 max a
     NeighbourList neighbours;
     std::vector<Contact> pairContacts, newPairs, tableContacts, newTable;
     double storedPair = 0.0, storedTable = 0.0;
@@ -702,9 +795,20 @@ public:
     }
 
     void invalidateForces() override {
+        if (settingFieldTime)        // the kernel's own change of the field's time: the step evaluates the forces next
+            return;
         forcesValid = false;
         contactValid = false;
     }
+
+    /** Sets the context parameter FIELD_TIME (ContextImpl::setParameter tells the integrator that the state changed,
+     *  which must not drop the contact forces of the step in progress). */
+    void setFieldTime(ContextImpl& context, double time) {
+        settingFieldTime = true;
+        context.setParameter(FIELD_TIME, time);
+        settingFieldTime = false;
+    }
+    bool settingFieldTime = false;
 
     double computeKineticEnergy(ContextImpl& context) override {
         auto* data = reinterpret_cast<OpenMM::ReferencePlatform::PlatformData*>(context.getPlatformData());
@@ -728,9 +832,14 @@ public:
         const int slow = groups & settings.slowGroups, fast = groups & ~settings.slowGroups;
         const bool mts = slow != 0;
         const int interval = settings.slowInterval;
+        // A time-dependent field (omm_magnets.forces.FIELD_TIME): its forces are evaluated at the time of the
+        // positions, t at a (re)start and t + dt at the end of the step, as the CustomIntegrator does.
+        const bool timed = context.getParameters().count(FIELD_TIME) != 0;
         for (int step = 0; step < steps; step++) {
             if (context.updateContextState())
                 forcesValid = false;
+            if (timed && (!forcesValid || groups != forceGroups))
+                setFieldTime(context, data->time);
             if (mts) {
                 if (!forcesValid || groups != forceGroups) {
                     context.calcForcesAndEnergy(true, false, slow);
@@ -772,6 +881,8 @@ public:
                 if (dragFactor != 1.0)
                     applyDrag(vel, dragFactor);
             }
+            if (timed)
+                setFieldTime(context, data->time + dt);
             context.calcForcesAndEnergy(true, false, mts ? fast : groups);
             savedForces = force;
             forceGroups = groups;
