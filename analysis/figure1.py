@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -156,8 +157,12 @@ def plot_shapes(directory: Path, path: Path) -> None:
         plot_compression(centres, dipoles, elastica_in_frame(scene, entry["compression"], centres),
                          entry["compression"], results, scene.radius, None, ax=ax)
         ax.set_title(f"({'abcd'[index]}) " + ax.get_title(), fontsize=8)
-    fig.suptitle(f"Figure 1: N = {scene.n}, 2a = {2e3 * scene.radius:g} mm, B = {scene.remanence:g} T, both ends "
-                 "clamped; blue: elastica, K = K_eff, L = 2aN", fontsize=9 if columns == 1 else 10)
+    size = 9 if columns == 1 else 10
+    title = (f"Figure 1: N = {scene.n}, 2a = {2e3 * scene.radius:g} mm, B = {scene.remanence:g} T, both ends "
+             "clamped; blue: elastica, K = K_eff, L = 2aN")
+    # wrapped to the figure's width (a glyph is about 0.6 em wide): one column is narrower than the line, and a
+    # suptitle wider than the canvas is cut on both sides
+    fig.suptitle(textwrap.fill(title, width=int(fig.get_figwidth() * 72 / (0.6 * size))), fontsize=size)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
 

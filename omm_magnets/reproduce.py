@@ -91,6 +91,19 @@ def _figure(path, draw, size=(5.0, 3.6)) -> Path:
     return Path(path)
 
 
+def _readable_log_ticks(ax, which: str = "x") -> None:
+    """Label a log axis at 1, 2, 5 x 10^k in plain numbers and leave its minor ticks unlabelled: over less than
+    about two decades matplotlib labels every minor tick (3 x 10^0, 4 x 10^0, ...) and the labels overlap."""
+    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    formatter = ScalarFormatter()
+    formatter.set_scientific(False)
+    axis.set_major_formatter(formatter)
+    axis.set_minor_formatter(NullFormatter())
+
+
 def _data(path, payload) -> Path:
     write_json(path, payload)
     return Path(path)
@@ -260,12 +273,15 @@ def energetics_section(out: Path, root: Path, quick: bool, sweep_options: dict) 
         inset.loglog(error_ns, np.abs(errors), "o", ms=2)
         inset.loglog(error_ns, np.abs(a3) / error_ns**3, "k:", lw=1)
         inset.set_title("|dU_N - A1/N|, A3/N^3", fontsize=6)
-        inset.tick_params(labelsize=5)
+        inset.tick_params(labelsize=5, which="both")
         right.semilogx(ns, ftilde, "o", ms=3, label="exact ftilde(N) = N dU_N / pi^2")
         right.axhline(energetics.K_EFF_NATURAL, color="k", ls="--", lw=1, label="limit (pi/18)(zeta(3)+1/6)")
         right.set_xlabel("N")
         right.set_ylabel("ftilde")
         right.legend(fontsize=7)
+        for axes in (left, inset, right):
+            _readable_log_ticks(axes, "x")
+        _readable_log_ticks(left, "y")
     figure.images.append(_rel(root, _figure(out / "fig4_stiffness.png", draw, size=(9.0, 3.8))))
     figure.data.append(_rel(root, _data(out / "fig4_data.json", {
         "n": ns.tolist(), "delta_u": excess.tolist(), "asymptote_A1": a1, "A3": a3, "error_n": error_ns.tolist(),

@@ -48,7 +48,10 @@ function __resolves(url) {
 }
 window.addEventListener('load', async function () {
   var images = Array.prototype.map.call(document.images, function (img) {
-    return {src: img.getAttribute('src'), width: img.naturalWidth, height: img.naturalHeight, complete: img.complete};
+    var r = img.getBoundingClientRect();
+    return {src: img.getAttribute('src'), width: img.naturalWidth, height: img.naturalHeight, complete: img.complete,
+            shown: {x: r.left + window.scrollX + img.clientLeft, y: r.top + window.scrollY + img.clientTop,
+                    width: img.clientWidth, height: img.clientHeight}};
   });
   var links = [];
   for (var a of document.querySelectorAll('a[href]')) {
@@ -62,7 +65,10 @@ window.addEventListener('load', async function () {
   var out = document.createElement('pre');
   out.id = 'browser-check';
   out.textContent = JSON.stringify({images: images, links: links, problems: __problems, captions: captions,
-                                    title: document.title});
+                                    title: document.title,
+                                    page: {width: document.documentElement.scrollWidth,
+                                           height: document.documentElement.scrollHeight,
+                                           viewport: window.innerWidth}});
   document.body.appendChild(out);
 });
 </script>"""
@@ -81,9 +87,15 @@ def _run(browser: str, arguments, timeout: float) -> subprocess.CompletedProcess
     return subprocess.run([browser, *FLAGS, *arguments], capture_output=True, text=True, timeout=timeout)
 
 
+#: The reader's window: the width every check lays the page out at.
+WINDOW_WIDTH = 1280
+
+
 def check_page(page, browser: str | None = None, timeout: float = 120.0) -> dict:
-    """What the rendered ``page`` shows: ``images`` (src, natural width and height), ``links`` (href, ok),
-    ``problems`` (load failures and console errors), ``captions`` (each figure's caption text)."""
+    """What the rendered ``page`` shows: ``images`` (src, natural width and height, and ``shown``: the box the
+    image's pixels occupy on the page, CSS px, at :data:`WINDOW_WIDTH`), ``links`` (href, ok), ``problems`` (load
+    failures and console errors), ``captions`` (each figure's caption text), ``page`` (its scroll size and the
+    viewport's width)."""
     browser = browser or find_chromium()
     if browser is None:
         raise FileNotFoundError("no chromium found (apt-get install chromium)")
@@ -92,7 +104,8 @@ def check_page(page, browser: str | None = None, timeout: float = 120.0) -> dict
     text = page.read_text()
     probe.write_text(re.sub(r"(<head[^>]*>)", lambda m: m.group(1) + PROBE, text, count=1))
     try:
-        result = _run(browser, ["--virtual-time-budget=20000", "--dump-dom", probe.as_uri()], timeout)
+        result = _run(browser, [f"--window-size={WINDOW_WIDTH},2200", "--virtual-time-budget=20000", "--dump-dom",
+                                probe.as_uri()], timeout)
     finally:
         probe.unlink(missing_ok=True)
     found = re.search(r'<pre id="browser-check">(.*?)</pre>', result.stdout, re.S)
@@ -114,6 +127,27 @@ def screenshot(page, png, width: int = 1280, height: int = 2200, browser: str | 
     if not png.exists():
         raise RuntimeError(f"chromium wrote no screenshot (exit {result.returncode}): {result.stderr[-2000:]}")
     return png
+
+
+def figure_screenshots(page, found: dict, directory, browser: str | None = None, timeout: float = 120.0) -> list:
+    """Each image of ``page`` as the reader sees it: one screenshot of the whole page at :data:`WINDOW_WIDTH`,
+    cropped to every image's ``shown`` box of :func:`check_page` (``found``); the crops' paths, in page order
+    (``directory/figure-K.png``)."""
+    from PIL import Image
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    height = int(found["page"]["height"]) + 16
+    whole = screenshot(page, directory / "page.png", WINDOW_WIDTH, height, browser, timeout)
+    crops = []
+    with Image.open(whole) as image:
+        for k, entry in enumerate(found["images"]):
+            box = entry["shown"]
+            left, top = round(box["x"]), round(box["y"])
+            crop = image.crop((left, top, left + round(box["width"]), top + round(box["height"])))
+            crops.append(directory / f"figure-{k}.png")
+            crop.save(crops[-1])
+    return crops
 
 
 if __name__ == "__main__":  # pragma: no cover

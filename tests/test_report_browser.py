@@ -10,7 +10,8 @@ from __future__ import annotations
 import pytest
 from PIL import Image
 
-from browser_check import check_page, find_chromium, screenshot
+from browser_check import check_page, figure_screenshots, find_chromium, screenshot
+from figure_layout import edge_problems, recording_layouts
 from omm_magnets.cli import main
 from omm_magnets.reproduce import reproduce
 
@@ -39,12 +40,29 @@ def assert_renders(page, expected_figures):
     png = screenshot(page, page.with_name("report.png"))
     with Image.open(png) as image:
         assert image.format == "PNG" and image.size[0] > 0 and image.size[1] > 0
+    # every figure as the reader sees it: inside the window, and nothing of it cut at its own edges (a title wider
+    # than the canvas leaves ink on the first and last pixel columns)
+    viewport = found["page"]["viewport"]
+    assert [i["src"] for i in found["images"] if i["shown"]["x"] + i["shown"]["width"] > viewport + 1] == []
+    crops = figure_screenshots(page, found, page.parent / "screenshots")
+    assert len(crops) == len(found["images"])
+    assert [problem for crop in crops for problem in edge_problems(crop)] == []
     return found
+
+
+def assert_laid_out(layouts):
+    """Every figure the report saved, checked by matplotlib's renderer (tests/figure_layout.py): no text cut at
+    the canvas, no overlapping tick labels."""
+    assert layouts, "no figure was saved"
+    assert {path: problems for path, problems in layouts.items() if problems} == {}
 
 
 @needs_chromium
 def test_small_report_renders_in_chromium(tmp_path):
-    sections = reproduce(tmp_path, quick=True, workers=0, sections=("growth", "energetics"), log=lambda *_: None)
+    with recording_layouts() as layouts:
+        sections = reproduce(tmp_path, quick=True, workers=0, sections=("growth", "energetics"),
+                             log=lambda *_: None)
+    assert_laid_out(layouts)
     found = assert_renders(tmp_path / "report.html", [f.paper_figure for s in sections for f in s.figures])
     # the quick report says so on every figure
     assert all("Quick report:" in caption for caption in found["captions"])
@@ -58,6 +76,8 @@ def test_small_report_renders_in_chromium(tmp_path):
 @pytest.mark.slow
 def test_quick_reproduce_renders_every_figure_in_chromium(tmp_path):
     # 7 min 51 s here with the rendering (2 cores under a load average of about 9; the --quick run alone: 5 min 48 s)
-    assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 0
+    with recording_layouts() as layouts:
+        assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 0
+    assert_laid_out(layouts)
     found = assert_renders(tmp_path / "report.html", PAPER_FIGURES)
     assert sorted(i["src"].rsplit(".", 1)[1] for i in found["images"]).count("gif") >= 3   # 2a, 2b, 2c animated

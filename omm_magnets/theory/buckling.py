@@ -174,14 +174,16 @@ def column_geometry(n: int, q):
     ----------
     n : int
         Number of spheres, the clamped one included (>= 2).
-    q : (2 (n-1),) array
-        Bond angles ``theta_1 .. theta_{n-1}`` then dipole angles ``phi_1 .. phi_{n-1}``, rad from the vertical.
+    q : (2 (n-1),) or (2 n - 1,) array
+        Bond angles ``theta_1 .. theta_{n-1}`` then dipole angles ``phi_1 .. phi_{n-1}``, rad from the vertical;
+        with ``2 n - 1`` entries the base's dipole angle ``phi_0`` is a coordinate too (a base held by a finite
+        rotational stiffness, ``base_stiffness`` of :func:`column_derivatives`), ``phi_0 .. phi_{n-1}``.
     """
     q = np.asarray(q, dtype=float)
     theta, phi = q[: n - 1], q[n - 1:]
     x = np.concatenate([[0.0], np.cumsum(2.0 * np.sin(theta))])
     z = np.concatenate([[0.0], np.cumsum(2.0 * np.cos(theta))])
-    return np.stack([x, z], axis=1), np.concatenate([[0.0], phi])
+    return np.stack([x, z], axis=1), (phi if len(phi) == n else np.concatenate([[0.0], phi]))
 
 
 def column_energy(n: int, q, g: float, prefactor=DIPOLE_PREFACTOR_NATURAL) -> float:
@@ -214,7 +216,8 @@ class ColumnDerivatives:
         return self.magnetic_hessian + g * self.gravity_hessian
 
 
-def column_derivatives(n: int, q, prefactor=DIPOLE_PREFACTOR_NATURAL, max_separation=None) -> ColumnDerivatives:
+def column_derivatives(n: int, q, prefactor=DIPOLE_PREFACTOR_NATURAL, max_separation=None,
+                       base_stiffness: float = math.inf) -> ColumnDerivatives:
     r"""Exact energy, gradient and Hessian of the clamped column at ``q`` (see module docstring).
 
     The pair energies are differentiated in their local variables ``(X_ij, Z_ij, phi_i, phi_j)`` with hyper-dual
@@ -222,9 +225,18 @@ def column_derivatives(n: int, q, prefactor=DIPOLE_PREFACTOR_NATURAL, max_separa
     ``H_q = J^T H_local J + sum (dE/dX) d2X/dtheta^2 + ...`` where the second derivatives of ``X``, ``Z`` are
     diagonal in ``theta``. ``max_separation`` (int or None) keeps only pairs with ``j - i <= max_separation``:
     a diagnostic that measures how much of the stiffness comes from beyond nearest neighbours.
+
+    ``base_stiffness`` ``k_b`` (E0 / rad^2): the clamp holds the base's dipole vertical; a finite ``k_b`` lets it
+    turn against the restoring energy ``(k_b / 2) phi_0^2`` (a base that is not an ideal clamp), and ``q`` then
+    has ``2 n - 1`` entries with ``phi_0`` first among the dipole angles (:func:`column_geometry`). ``k_b = 0`` is
+    a freely pivoting base: the straight column is then an inverted pendulum (a zero mode at ``G = 0``).
     """
     q = np.asarray(q, dtype=float)
     nb = n - 1
+    free_base = math.isfinite(base_stiffness)
+    if free_base and not base_stiffness >= 0:
+        raise ValueError(f"base_stiffness must be >= 0 (E0 / rad^2) or inf (an ideal clamp), got {base_stiffness}")
+    n_phi = n if free_base else nb
     theta = q[:nb]
     centres, phi = column_geometry(n, q)
     i, j = np.triu_indices(n, 1)
@@ -237,14 +249,15 @@ def column_derivatives(n: int, q, prefactor=DIPOLE_PREFACTOR_NATURAL, max_separa
     # Bond l (1-based, joining spheres l-1 and l) lies between spheres i and j when i < l <= j.
     bonds = np.arange(1, n)
     between = (i[:, None] < bonds[None, :]) & (bonds[None, :] <= j[:, None])      # (npairs, nb)
-    jac = np.zeros((len(i), 4, 2 * nb))
+    jac = np.zeros((len(i), 4, nb + n_phi))
     jac[:, 0, :nb] = between * (2.0 * np.cos(theta))
     jac[:, 1, :nb] = between * (-2.0 * np.sin(theta))
-    # phi_0 is clamped: sphere 0 contributes no dipole coordinate.
+    # With an ideal clamp phi_0 is held: sphere 0 contributes no dipole coordinate.
     rows = np.arange(len(i))
-    free_i, free_j = i > 0, j > 0
-    jac[rows[free_i], 2, nb + i[free_i] - 1] = 1.0
-    jac[rows[free_j], 3, nb + j[free_j] - 1] = 1.0
+    first = 0 if free_base else 1
+    free_i, free_j = i >= first, j >= first
+    jac[rows[free_i], 2, nb + i[free_i] - first] = 1.0
+    jac[rows[free_j], 3, nb + j[free_j] - first] = 1.0
 
     gradient = np.einsum("pa,pam->m", grad_local, jac)
     hessian = np.einsum("pam,pab,pbn->mn", jac, hess_local, jac, optimize=True)
@@ -253,11 +266,16 @@ def column_derivatives(n: int, q, prefactor=DIPOLE_PREFACTOR_NATURAL, max_separa
 
     # Gravity per unit G: (4 pi/3) sum_k z_k, and z_k depends on bonds l <= k, so bond l carries n - l spheres.
     above = n - bonds
-    grav_grad = np.zeros(2 * nb)
+    grav_grad = np.zeros(nb + n_phi)
     grav_grad[:nb] = -GRAVITY_COEFFICIENT * 2.0 * np.sin(theta) * above
-    grav_hess = np.zeros((2 * nb, 2 * nb))
+    grav_hess = np.zeros((nb + n_phi, nb + n_phi))
     grav_hess[:nb, :nb] = np.diag(-GRAVITY_COEFFICIENT * 2.0 * np.cos(theta) * above)
-    return ColumnDerivatives(float(value.sum()), gradient, 0.5 * (hessian + hessian.T),
+    energy = float(value.sum())
+    if free_base:                      # the base's holding spring (k_b / 2) phi_0^2
+        energy += 0.5 * base_stiffness * phi[0] ** 2
+        gradient[nb] += base_stiffness * phi[0]
+        hessian[nb, nb] += base_stiffness
+    return ColumnDerivatives(energy, gradient, 0.5 * (hessian + hessian.T),
                              float(GRAVITY_COEFFICIENT * centres[:, 1].sum()), grav_grad, grav_hess)
 
 
@@ -314,14 +332,18 @@ def tangent_map(n: int) -> np.ndarray:
 
 
 def bending_stiffness_matrix(n: int, dipoles: str = "free", prefactor=DIPOLE_PREFACTOR_NATURAL,
-                             max_separation=None):
+                             max_separation=None, base_stiffness: float = math.inf):
     """Magnetic stiffness of the straight column on the bond angles (E0 / rad^2) and the dipole map ``phi = P theta``.
 
     ``dipoles='free'``: the dipole angles relax (Schur complement ``H_tt - H_tp H_pp^-1 H_pt``), the exact model.
     ``dipoles='tangent'``: each dipole is held along the local tangent (:func:`tangent_map`), which measures what
     the dipoles' freedom to tilt off the tangent is worth.
     """
-    der = column_derivatives(n, np.zeros(2 * (n - 1)), prefactor, max_separation)
+    free_base = math.isfinite(base_stiffness)
+    if free_base and dipoles != "free":
+        raise ValueError("a base with finite base_stiffness needs dipoles='free'")
+    der = column_derivatives(n, np.zeros(2 * n - 1 if free_base else 2 * (n - 1)), prefactor, max_separation,
+                             base_stiffness)
     nb = n - 1
     h = der.magnetic_hessian
     h_tt, h_tp, h_pp = h[:nb, :nb], h[:nb, nb:], h[nb:, nb:]
@@ -335,15 +357,18 @@ def bending_stiffness_matrix(n: int, dipoles: str = "free", prefactor=DIPOLE_PRE
     return 0.5 * (stiffness + stiffness.T), p, der
 
 
-def critical_g(n: int, dipoles: str = "free", max_separation=None) -> StabilityResult:
+def critical_g(n: int, dipoles: str = "free", max_separation=None, base_stiffness: float = math.inf
+               ) -> StabilityResult:
     """Exact critical ``G`` of the ``n``-sphere clamped column (linear stability, generalized eigenproblem).
 
     Solves ``S v = G D v`` with ``S`` from :func:`bending_stiffness_matrix` and ``D = -H_grav`` (positive
     diagonal); the smallest eigenvalue is ``G_c``. The mode's dipole angles follow from ``phi = P v``.
+    ``base_stiffness`` (E0 / rad^2, default an ideal clamp): see :func:`column_derivatives`.
     """
     if n < 2:
         raise ValueError(f"n must be >= 2, got {n}")
-    stiffness, dipole_map, der = bending_stiffness_matrix(n, dipoles, max_separation=max_separation)
+    stiffness, dipole_map, der = bending_stiffness_matrix(n, dipoles, max_separation=max_separation,
+                                                          base_stiffness=base_stiffness)
     nb = n - 1
     weight = -der.gravity_hessian[:nb, :nb]
     values, vectors = scipy.linalg.eigh(stiffness, weight)
