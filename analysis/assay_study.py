@@ -9,9 +9,9 @@ r"""The ring assay's finite-amplitude shift measured over N, and the worked exam
   residual, ``c`` and ``d`` are the finite-amplitude shift that :mod:`omm_magnets.theory.assay` tabulates
   (:data:`~omm_magnets.theory.assay.AMPLITUDE_SHIFT`). Prints the table and draws ``DIR/assay_amplitude.png``.
   Points are cached in ``DIR/assay_amplitude.json`` (figure 6's cache format).
-* ``example``: the worked example: a ring of 12 spheres (a = 2.5 mm, B = 1.195 T) simulated and tracked as a
-  phone camera would (centres every 1/240 s, the paper's frame rate, in pixels with 0.1 mm per pixel and 0.3 px
-  of noise), written as ``DIR/ring_track.csv``, then assayed like any user's file: ``DIR/assay_ring.png``.
+* ``example``: the worked example: a ring of 12 spheres (a = 2.5 mm, B = 1.195 T, NdFeB contacts, eps = 0.1)
+  simulated for 10 periods and filmed as a phone's slow motion would (centres every 1/960 s in pixels of 0.1 mm with
+  0.3 px of noise), written as ``DIR/ring_track.csv``, then assayed like any user's file: ``DIR/assay_ring.png``.
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 from omm_magnets.analysis import figure6
 from omm_magnets.analysis.ring_track import assay_track, camera_frames, track_figure, write_track_csv
@@ -85,31 +86,44 @@ def fit_shift(points) -> dict:
     return out
 
 
-def plot_amplitude(fits: dict, path: Path) -> None:
-    fig = Figure(figsize=(6.0, 4.0), dpi=110)
+def plot_amplitude(fits: dict, path: Path, shown=(6, 8, 9, 12, 20, 80)) -> None:
+    """Left: the shift against eps for a few N (points simulated, lines the fits); right: c(N), every row of the
+    table."""
+    fig = Figure(figsize=(9.0, 3.8), dpi=110)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    grid = np.linspace(0, 0.3, 61)
-    for n, f in fits.items():
+    left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    grid = np.linspace(0, max(STUDY_EPS), 41)
+    for n in [k for k in shown if k in fits]:
+        f = fits[n]
         eps, rel = np.array(f["eps"]), np.array(f["rel"])
-        line, = ax.plot(eps, 100 * (rel - f["r0"]), "o", ms=4, label=f"N = {n}: c = {f['c']:.3f}, d = {f['d']:.2f}")
-        ax.plot(grid, 100 * (f["c"] * grid**2 + f["d"] * grid**4), "-", lw=0.8, color=line.get_color())
-    ax.set_xlabel(r"pinch amplitude $\varepsilon$ (relative n = 2 radial amplitude)")
-    ax.set_ylabel(r"$\Omega(\varepsilon)/\Omega_{modes} - 1 - r_0$  (%)")
-    ax.set_title(r"finite-amplitude shift: $c\,\varepsilon^2 + d\,\varepsilon^4$ (simulated, 3 periods)", fontsize=9)
-    ax.legend(fontsize=7)
+        line, = left.plot(eps, 100 * (rel - f["r0"]), "o", ms=4, label=f"N = {n}")
+        left.plot(grid, 100 * (f["c"] * grid**2 + f["d"] * grid**4), "-", lw=0.8, color=line.get_color())
+    left.set_xlabel(r"pinch amplitude $\varepsilon$ (relative n = 2 radial amplitude)")
+    left.set_ylabel(r"$\Omega(\varepsilon)/\Omega_{modes} - 1 - r_0$  (%)")
+    left.set_title(r"simulated (points), fit $c\,\varepsilon^2 + d\,\varepsilon^4$ (lines)", fontsize=9)
+    left.legend(fontsize=7, loc="lower left")
+    ns = np.array(sorted(fits))
+    right.plot(ns, [fits[n]["c"] for n in ns], "o-", ms=3)
+    right.set_ylabel(r"$c$: the shift is $c\,\varepsilon^2 + d\,\varepsilon^4$")
+    right.set_xscale("log")
+    right.set_xticks([6, 8, 10, 20, 40, 80], labels=["6", "8", "10", "20", "40", "80"])
+    right.xaxis.set_minor_formatter(NullFormatter())
+    right.set_xlabel("N (spheres in the ring)")
+    right.set_title("every N to 20, then 24 .. 80 (interpolated in 1/N^2)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
 
 
 def example(out: Path, n: int = 12, radius: float = 2.5e-3, remanence: float = 1.195, amplitude: float = 0.1,
-            frame_rate: float = 240.0, pixel: float = 1e-4, noise_px: float = 0.3, seed: int = 7) -> dict:
-    """The worked example of docs/assay.md: simulate, track at ``frame_rate`` with noise, write, assay, draw."""
-    scene = RingScene(n, radius, remanence, contact_stiffness=1e-3 * hertz_stiffness(radius), amplitude=amplitude)
+            frame_rate: float = 960.0, periods: float = 10.0, pixel: float = 1e-4, noise_px: float = 0.3,
+            seed: int = 7) -> dict:
+    """The worked example of docs/assay.md: a ring with NdFeB contacts simulated, filmed at ``frame_rate`` (a
+    phone's slow motion) in pixels of ``pixel`` m with ``noise_px`` of tracking noise, written, assayed, drawn."""
+    scene = RingScene(n, radius, remanence, amplitude=amplitude)
     directory = Path(tempfile.mkdtemp(prefix="assay_example_"))
     try:
-        run_ring(scene, directory, periods=4.0, dt=0.4 * scene.contact_time, progress=False, overwrite=True,
-                 threads=1, report_interval=1)
+        run_ring(scene, directory, periods=periods, dt=0.4 * scene.contact_time, progress=False, overwrite=True,
+                 threads=1, report_interval=5)
         trajectory = load_trajectory(directory / "trajectory.h5")
     finally:
         shutil.rmtree(directory, ignore_errors=True)
@@ -120,7 +134,7 @@ def example(out: Path, n: int = 12, radius: float = 2.5e-3, remanence: float = 1
     write_track_csv(csv, frames, pixels)
     result = assay_track(csv, n, radius, frame_rate=frame_rate, scale=pixel)
     track_figure(result, out / "assay_ring.png",
-                 title=f"simulated ring N = {n}, a = {radius * 1e3:g} mm, B = {remanence:g} T, tracked at "
+                 title=f"simulated ring N = {n}, a = {radius * 1e3:g} mm, B = {remanence:g} T, filmed at "
                        f"{frame_rate:g} fps")
     return {"truth_T": remanence, **result.as_dict()}
 

@@ -208,7 +208,7 @@ def track_figure(result: TrackAssay, out_png, title: str = "") -> None:
     shapes.set_aspect("equal")
     shapes.set_xlabel("x (mm)")
     shapes.set_ylabel("y (mm)")
-    shapes.legend(fontsize=7, loc="upper center")
+    shapes.legend(fontsize=7, loc="center")                 # inside the ring, clear of its spheres
     shapes.set_title("tracked centres", fontsize=9)
     model = _damped_cosine(t, fit.amplitude, fit.omega, fit.phase, fit.decay_rate, fit.offset)
     top.plot(t * 1e3, q, ".", ms=3, label="tracked quadrupole")
@@ -216,8 +216,9 @@ def track_figure(result: TrackAssay, out_png, title: str = "") -> None:
                                               f"+- {fit.omega_error / (2 * math.pi):.1g} Hz")
     top.set_ylabel("signed quadrupole")
     top.legend(fontsize=7, loc="upper right")
-    top.set_title(f"B = {assay.remanence:.4f} +- {assay.remanence_error:.4f} T (exact modes, eps = "
-                  f"{result.amplitude:.3f}); the paper's formula: {assay.remanence_continuum:.4f} T", fontsize=9)
+    top.set_title(f"B = {assay.remanence:.4f} +- {assay.remanence_error:.4f} T (exact n = 2 mode, eps = "
+                  f"{result.amplitude:.3f})\nthe paper's continuum formula: {assay.remanence_continuum:.4f} T",
+                  fontsize=9)
     bottom.plot(t * 1e3, q - model, ".", ms=2, color="0.4")
     bottom.set_xlabel("time (ms)")
     bottom.set_ylabel("residual")

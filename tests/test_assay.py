@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from figure_layout import recording_layouts
 from omm_magnets.cli import main
 from omm_magnets.theory import assay
 from omm_magnets.theory.buckling import column_derivatives, column_energy, critical_g
@@ -214,9 +215,11 @@ def test_round_trip_a_simulated_ring_recovers_its_remanence(tmp_path, capsys, n,
     csv, summary = tracked_ring(tmp_path, n=n, frame_rate=frame_rate, periods=periods,
                                 stiffness_factor=stiffness_factor)
     picture = tmp_path / "assay.png"
-    out = run_json(capsys, ["assay", "ring", "--n", str(n), "--radius", "3e-3", "--track", str(csv),
-                            "--frame-rate", f"{frame_rate:g}", "--scale", "5e-5", "--picture", str(picture),
-                            "--json"])
+    with recording_layouts() as layouts:
+        out = run_json(capsys, ["assay", "ring", "--n", str(n), "--radius", "3e-3", "--track", str(csv),
+                                "--frame-rate", f"{frame_rate:g}", "--scale", "5e-5", "--picture", str(picture),
+                                "--json"])
+    assert layouts == {str(picture): []}                              # nothing of the picture cut or overlapping
     error = out["remanence_error"]
     assert abs(out["remanence"] - 1.195) <= error                      # within its stated (1 sigma) error
     assert error / 1.195 < 2e-3                                        # and that error is small

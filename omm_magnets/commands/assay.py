@@ -123,6 +123,14 @@ def handle_ring(args) -> int:
     return 0
 
 
+def _pm(value: float, error: float, unit: str) -> str:
+    """``value +- error unit`` with the value rounded to the error's second significant digit."""
+    if not error > 0 or not math.isfinite(error):
+        return f"{value:.6g} {unit}"
+    digits = max(0, 1 - math.floor(math.log10(error)))
+    return f"{value:.{digits}f} +- {error:.{digits}f} {unit}"
+
+
 def ring_lines(result, track=None) -> list:
     """The printed ring assay: B with its budget, the paper's formula beside it."""
     r, budget = result, result.budget
@@ -134,11 +142,11 @@ def ring_lines(result, track=None) -> list:
                      f"+- {fit.omega_error / (2 * math.pi):.2g} Hz, decay {fit.decay_rate:.3g} /s, "
                      f"{fit.periods_observed:.1f} periods; eps = {track.amplitude:.3g}; spacing / 2a = "
                      f"{track.spacing_over_2a:.3f}")
-    eps = "no pinch correction" if r.amplitude is None else f"eps = {r.amplitude:g}"
+    eps = "no pinch correction" if r.amplitude is None else f"eps = {r.amplitude:.3g}"
     lines += [
-        f"ring of N = {r.n} (a = {r.radius * 1e3:g} mm, rho = {r.density:g} kg/m^3): f = {r.frequency:.6g} +- "
-        f"{r.frequency_error:.2g} Hz, {eps}",
-        f"B = {r.remanence:.5g} +- {r.remanence_error:.2g} T  (exact discrete n = 2 mode: Omega N^2 = "
+        f"ring of N = {r.n} (a = {r.radius * 1e3:g} mm, rho = {r.density:g} kg/m^3): f = "
+        f"{_pm(r.frequency, r.frequency_error, 'Hz')}, {eps}",
+        f"B = {_pm(r.remanence, r.remanence_error, 'T')}  (exact discrete n = 2 mode: Omega N^2 = "
         f"{r.Omega_N2_modes:.5f}; finite-amplitude shift {100 * r.amplitude_shift:+.3f} %)",
         f"  relative uncertainty: frequency {100 * budget['frequency']:.3f} %, amplitude shift "
         f"{100 * budget['amplitude_shift']:.3f} %, contact elasticity (NdFeB against rigid contacts) "
@@ -179,7 +187,7 @@ def column_lines(result) -> list:
                     if n is not None)
     lines = [f"column of spheres a = {r.radius * 1e3:g} mm, rho = {r.density:g} kg/m^3, g = {r.gravity:g} m/s^2, "
              f"clamped base: {seen} (N counts the base sphere)",
-             f"{_interval(r.low, r.high)}" + (f"  ({r.central:.4g} +- {r.half_width:.2g} T)" if r.central else "")
+             f"{_interval(r.low, r.high)}" + (f"  ({_pm(r.central, r.half_width, 'T')})" if r.central else "")
              + f"  (exact {g_c}; G = mu0 rho g a / B^2)",
              f"the paper's N_c = {PAPER_PREFACTOR} G^(-1/3): {_interval(r.paper_low, r.paper_high)}",
              f"a base that is not an ideal clamp holds the bottom dipole with a finite stiffness k_b (E0/rad^2; one "
