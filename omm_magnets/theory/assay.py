@@ -265,20 +265,18 @@ def column_remanence(radius: float, stands: int | None = None, buckles: int | No
                 "buckles with more spheres", buckles)
     weight = MU0 * density * gravity * radius                 # G B^2, T^2
 
-    def bound(count, g_c):
-        return None if count is None else math.sqrt(weight / g_c)
+    def bound(count, base_stiffness=math.inf):
+        """B (T) at the threshold of ``count`` spheres (None without a count)."""
+        return None if count is None else math.sqrt(weight / critical_g(count, base_stiffness=base_stiffness).g_c)
 
-    g_stands = critical_g(stands).g_c if stands is not None else None
-    g_buckles = critical_g(buckles).g_c if buckles is not None else None
-    rows = []
-    for k in base_stiffnesses:
-        rows.append([float(k),
-                     bound(stands, critical_g(stands, base_stiffness=k).g_c) if stands is not None else None,
-                     bound(buckles, critical_g(buckles, base_stiffness=k).g_c) if buckles is not None else None])
-    return ColumnAssay(radius, density, gravity, stands, buckles, g_stands, g_buckles, bound(stands, g_stands),
-                       bound(buckles, g_buckles),
-                       bound(stands, float(paper_critical_g(stands))) if stands is not None else None,
-                       bound(buckles, float(paper_critical_g(buckles))) if buckles is not None else None, rows)
+    def paper(count):
+        return None if count is None else math.sqrt(weight / float(paper_critical_g(count)))
+
+    rows = [[float(k), bound(stands, k), bound(buckles, k)] for k in base_stiffnesses]
+    return ColumnAssay(radius, density, gravity, stands, buckles,
+                       None if stands is None else critical_g(stands).g_c,
+                       None if buckles is None else critical_g(buckles).g_c,
+                       bound(stands), bound(buckles), paper(stands), paper(buckles), rows)
 
 
 def quadrupole_per_amplitude(n: int) -> float:
