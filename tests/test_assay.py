@@ -210,8 +210,8 @@ def test_round_trip_a_simulated_ring_recovers_its_remanence(tmp_path, capsys, n,
                                                             stiffness_factor):
     """B = 1.195 T, eps = 0.12, filmed with 0.2 px noise (a phone's 960 fps slow motion; the paper's 240 fps
     camera in the slow case): the assay recovers B within its stated error. The shift table was measured with
-    contacts 1e-3 x NdFeB; these rings have 1e-2 x NdFeB (default, about 10 s here) and NdFeB itself (slow, 50 s
-    under load). Measured: N = 11 NdFeB gives B = 1.19504 +- 0.00062 T, eps read back 0.1203."""
+    contacts 1e-3 x NdFeB; these rings have 1e-2 x NdFeB (default, 20 s under a load average of 15) and NdFeB
+    itself (slow: 48 s on a quieter minute, 11 min under that load). Measured: N = 11 NdFeB gives B = 1.19504 +- 0.00062 T, eps read back 0.1203."""
     csv, summary = tracked_ring(tmp_path, n=n, frame_rate=frame_rate, periods=periods,
                                 stiffness_factor=stiffness_factor)
     picture = tmp_path / "assay.png"

@@ -54,7 +54,8 @@ def assert_laid_out(layouts):
     """Every figure the report saved, checked by matplotlib's renderer (tests/figure_layout.py): no text cut at
     the canvas, no overlapping tick labels."""
     assert layouts, "no figure was saved"
-    assert {path: problems for path, problems in layouts.items() if problems} == {}
+    bad = {path: problems for path, problems in layouts.items() if problems}
+    assert bad == {}, "\n".join(f"{path}: {'; '.join(problems)}" for path, problems in bad.items())
 
 
 @needs_chromium
