@@ -161,8 +161,12 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
     every_position = np.concatenate([stage.positions[f].reshape(-1, 3) for stage, f in zip(stages, frames)])
     _style_axes(ax, plane, *_limits(every_position * _MM, axes, stages[0].radius * _MM))
     label = title or (stages[0].scene or "omm-magnets")
-    text = ax.set_title(" ")
-    fig.tight_layout()
+    # laid out with the widest title any frame will show, in a font small enough for it to fit the canvas (a
+    # frame's title is set after the layout and was cut at the right edge)
+    longest = max((frame_title(label, stage.n_spheres, stage.time[f]) for stage, fs in zip(stages, frames)
+                   for f in fs), key=len)
+    text = ax.set_title(longest)
+    _fit_title(fig, text)
     with writer.saving(fig, str(out_path), dpi):
         for stage, stage_frames in zip(stages, frames):
             spheres = _SpheresArtist(ax, stage, axes, stage_frames[0], arrow_length=arrow_length)
@@ -172,6 +176,17 @@ def animate_trajectory(traj_or_path, out_path, plane: str = "xy", fps: float = 1
                 writer.grab_frame()
             spheres.remove()
     return out_path
+
+
+def _fit_title(fig, text, smallest: float = 5.0) -> None:
+    """``tight_layout`` with ``text`` (an axes title) shrunk by 10 % steps until it lies inside the canvas."""
+    renderer = fig.canvas.get_renderer()
+    while True:
+        fig.tight_layout()
+        box = text.get_window_extent(renderer)
+        if (box.x0 >= fig.bbox.x0 and box.x1 <= fig.bbox.x1) or text.get_fontsize() * 0.9 < smallest:
+            return
+        text.set_fontsize(text.get_fontsize() * 0.9)
 
 
 def frame_title(label: str, n_spheres: int, time: float) -> str:

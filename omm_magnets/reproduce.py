@@ -87,7 +87,9 @@ def _figure(path, draw, size=(5.0, 3.6)) -> Path:
     FigureCanvasAgg(fig)
     draw(fig)
     fig.tight_layout()
-    fig.savefig(path)
+    # tight_layout places equal-aspect axes before their aspect shrinks them, which can leave a label a few pixels
+    # past the canvas (the tube's 'y / a'); the tight box saves everything drawn
+    fig.savefig(path, bbox_inches="tight", pad_inches=0.05)
     return Path(path)
 
 

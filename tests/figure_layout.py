@@ -64,8 +64,10 @@ def _overlap(a, b) -> bool:
     return (min(a.x1, b.x1) - max(a.x0, b.x0) > SLACK_PX) and (min(a.y1, b.y1) - max(a.y0, b.y0) > SLACK_PX)
 
 
-def layout_problems(fig: Figure) -> list:
-    """Clipped texts, a tight box past the canvas and overlapping tick labels of ``fig``, each as one sentence."""
+def layout_problems(fig: Figure, saved_tight: bool = False) -> list:
+    """Clipped texts, a tight box past the canvas and overlapping tick labels of ``fig``, each as one sentence.
+    ``saved_tight``: the figure is saved with ``bbox_inches="tight"`` (the PNG is the drawing's own box, so nothing
+    can be cut at the canvas; only overlaps are looked for)."""
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     canvas = fig.bbox
@@ -73,7 +75,7 @@ def layout_problems(fig: Figure) -> list:
     tick_labels = set(map(id, _tick_label_texts(fig)))
     all_ticks = {id(label) for ax in _all_axes(fig) for axis in (ax.xaxis, ax.yaxis)
                  for tick in axis.get_major_ticks() + axis.get_minor_ticks() for label in (tick.label1, tick.label2)}
-    for text in fig.findobj(Text):
+    for text in [] if saved_tight else fig.findobj(Text):
         if not _shown(text) or (id(text) in all_ticks and id(text) not in tick_labels):
             continue                                     # a tick outside the view is not drawn
         box = text.get_window_extent(renderer)
@@ -85,7 +87,7 @@ def layout_problems(fig: Figure) -> list:
     tight = fig.get_tightbbox(renderer)
     inches = fig.bbox_inches
     past = max(inches.x0 - tight.x0, tight.x1 - inches.x1, inches.y0 - tight.y0, tight.y1 - inches.y1)
-    if past * fig.dpi > SLACK_PX:
+    if past * fig.dpi > SLACK_PX and not saved_tight:
         problems.append(f"the drawing reaches {past * fig.dpi:.0f} px past the canvas (tight box {tight.bounds} in "
                         f"a {inches.width:g} x {inches.height:g} in figure)")
     for index, ax in enumerate(_all_axes(fig)):
@@ -119,7 +121,7 @@ def recording_layouts():
     original = Figure.savefig
 
     def checked(self, fname, *args, **kwargs):
-        found[str(fname)] = layout_problems(self)
+        found[str(fname)] = layout_problems(self, saved_tight=kwargs.get("bbox_inches") == "tight")
         return original(self, fname, *args, **kwargs)
 
     Figure.savefig = checked
