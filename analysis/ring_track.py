@@ -155,7 +155,11 @@ def assay_track(path, n: int, radius: float, frame_rate: float | None = None, sc
                          f"{scale:g} m per unit, but touching spheres of --radius {radius:g} m are {2 * radius:.3g} m "
                          f"apart: give --scale in metres per pixel (or per file unit), within "
                          f"{100 * SPACING_TOLERANCE:.0f} %")
-    fit = fit_frequency(track.time, quadrupole(track.positions))
+    try:
+        fit = fit_frequency(track.time, quadrupole(track.positions))
+    except InputError as error:                  # its advice is run ring's (--periods); a video is filmed longer
+        raise InputError(f"--track: {path}: {str(error).split(' (run longer')[0]}; film more of the "
+                         f"oscillation") from None
     if not math.isfinite(fit.omega_error):
         raise InputError(f"--track: the oscillation in {path} could not be fitted (no error estimate): is it a "
                          f"ring oscillating in its prolate-oblate mode?")

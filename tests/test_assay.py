@@ -235,6 +235,8 @@ def test_round_trip_a_simulated_ring_recovers_its_remanence(tmp_path, capsys, n,
 
 
 def test_track_file_errors_name_the_problem(tmp_path, capsys):
+    from omm_magnets.systems.ring import RingScene
+
     base = ["assay", "ring", "--n", "8", "--radius", "3e-3", "--track"]
     cases = {
         "missing.csv": (None, "no such file"),
@@ -245,6 +247,11 @@ def test_track_file_errors_name_the_problem(tmp_path, capsys):
         "frames.csv": ("frame,x,y\n" + "".join(f"{k},{s},{s}\n" for k in range(20) for s in range(8)),
                        "--frame-rate"),
     }
+    # a record shorter than half a period: refused with the video's advice, not run ring's
+    positions, _ = RingScene(8, 3e-3, amplitude=0.05).natural_configuration()
+    short = "".join(f"{k * 1e-4},{x * 3e-3},{y * 3e-3}\n" for k in range(10)
+                    for x, y in positions[:, :2] * (1 + 0.05 * np.cos(k / 40) * np.array([1, -1])))
+    cases["short.csv"] = ("time,x,y\n" + short, "film more")
     for name, (text, expected) in cases.items():
         path = tmp_path / name
         if text is not None:

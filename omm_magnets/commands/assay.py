@@ -106,6 +106,8 @@ def handle_ring(args) -> int:
     else:
         if args.amplitude is not None or args.frequency_error:
             raise InputError("--amplitude and --frequency-error come from the --track file's fit; give neither")
+        if args.picture is not None and not args.picture.parent.is_dir():
+            raise InputError(f"--picture must be a PNG path in an existing directory, got {str(args.picture)!r}")
         from ..analysis.ring_track import assay_track, track_figure     # matplotlib only where it is needed
         track = assay_track(args.track, args.n, args.radius, args.frame_rate, args.scale, args.density)
         result = track.assay
