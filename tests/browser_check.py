@@ -13,6 +13,7 @@ prints the findings and writes the screenshot (default: ``report.png`` beside th
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import subprocess
@@ -143,8 +144,12 @@ def figure_screenshots(page, found: dict, directory, browser: str | None = None,
     with Image.open(whole) as image:
         for k, entry in enumerate(found["images"]):
             box = entry["shown"]
-            left, top = round(box["x"]), round(box["y"])
-            crop = image.crop((left, top, left + round(box["width"]), top + round(box["height"])))
+            # whole pixels inside the box, one more in from each side: at a fractional position the image's 1 px
+            # border (#eee) would otherwise fall into the crop's outermost row or column
+            left, top = math.ceil(box["x"]) + 1, math.ceil(box["y"]) + 1
+            right = math.floor(box["x"] + box["width"]) - 1
+            bottom = math.floor(box["y"] + box["height"]) - 1
+            crop = image.crop((left, top, right, bottom))
             crops.append(directory / f"figure-{k}.png")
             crop.save(crops[-1])
     return crops

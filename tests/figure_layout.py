@@ -8,8 +8,8 @@
 * tick labels of one axis whose boxes overlap (a log axis over less than a decade labels its minor ticks
   ``3 x 10^0, 4 x 10^0, ...`` on top of each other).
 
-:func:`edge_problems` reads a PNG (the figure as written, or as Chromium shows it) and reports ink on its outermost
-pixel rows and columns: whatever touches the edge of a figure was cut there. :func:`recording_layouts` wraps
+:func:`edge_problems` reads a PNG or GIF (the figure as written; every frame) and reports ink on its outermost pixel
+rows and columns: whatever touches the edge of a figure was cut there. :func:`recording_layouts` wraps
 ``Figure.savefig`` so that every figure saved inside the block (every figure of a report) is checked.
 """
 from __future__ import annotations
@@ -103,15 +103,28 @@ def layout_problems(fig: Figure, saved_tight: bool = False) -> list:
 
 
 def edge_problems(png, margin: int = 1) -> list:
-    """Ink in the outermost ``margin`` pixels of each side of ``png``: what reaches the edge was cut there."""
+    """Ink in the outermost ``margin`` pixels of each side of ``png`` (every frame of an animation): what reaches
+    the edge was cut there."""
+    from PIL import Image, ImageSequence
+
+    found = []
+    with Image.open(png) as image:
+        for index, frame in enumerate(ImageSequence.Iterator(image)):
+            pixels = np.asarray(frame.convert("L"), dtype=float)
+            sides = {"top": pixels[:margin], "bottom": pixels[-margin:], "left": pixels[:, :margin],
+                     "right": pixels[:, -margin:]}
+            where = f"{Path(png).name}" + (f" frame {index}" if index else "")
+            found += [f"{where}: ink at the {side} edge ({int((strip < INK_BELOW).sum())} px): something is cut "
+                      f"there" for side, strip in sides.items() if (strip < INK_BELOW).any()]
+    return found
+
+
+def ink_fraction(png) -> float:
+    """Share of ``png``'s pixels that are ink (a blank screenshot of a figure is 0)."""
     from PIL import Image
 
     with Image.open(png) as image:
-        pixels = np.asarray(image.convert("L"), dtype=float)
-    sides = {"top": pixels[:margin], "bottom": pixels[-margin:], "left": pixels[:, :margin],
-             "right": pixels[:, -margin:]}
-    return [f"{Path(png).name}: ink at the {side} edge ({int((strip < INK_BELOW).sum())} px): something is cut there"
-            for side, strip in sides.items() if (strip < INK_BELOW).any()]
+        return float((np.asarray(image.convert("L"), dtype=float) < INK_BELOW).mean())
 
 
 @contextlib.contextmanager

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from browser_check import check_page, figure_screenshots, find_chromium, screenshot
-from figure_layout import edge_problems, recording_layouts
+from figure_layout import edge_problems, ink_fraction, recording_layouts
 from omm_magnets.cli import main
 from omm_magnets.reproduce import reproduce
 
@@ -40,13 +40,19 @@ def assert_renders(page, expected_figures):
     png = screenshot(page, page.with_name("report.png"))
     with Image.open(png) as image:
         assert image.format == "PNG" and image.size[0] > 0 and image.size[1] > 0
-    # every figure as the reader sees it: inside the window, and nothing of it cut at its own edges (a title wider
-    # than the canvas leaves ink on the first and last pixel columns)
+    # every figure as the reader sees it: whole inside the window, at its own aspect ratio (nothing cropped by the
+    # page), drawn (the screenshot of it is not blank), and nothing of it cut at its own edges (a title wider than
+    # the canvas leaves ink on the first and last pixel columns of every frame; checked on the file at full
+    # resolution, which a downscaled screenshot blurs into its neighbours)
     viewport = found["page"]["viewport"]
     assert [i["src"] for i in found["images"] if i["shown"]["x"] + i["shown"]["width"] > viewport + 1] == []
+    squeezed = [i["src"] for i in found["images"]
+                if abs(i["shown"]["width"] * i["height"] / (i["shown"]["height"] * i["width"]) - 1) > 0.02]
+    assert squeezed == []                      # 2 %: a box rounded to whole CSS pixels on a 100-px-tall figure
     crops = figure_screenshots(page, found, page.parent / "screenshots")
     assert len(crops) == len(found["images"])
-    assert [problem for crop in crops for problem in edge_problems(crop)] == []
+    assert [crop.name for crop in crops if ink_fraction(crop) < 1e-3] == []
+    assert [problem for i in found["images"] for problem in edge_problems(page.parent / i["src"])] == []
     return found
 
 
