@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -58,11 +59,37 @@ def physical(name: str):
     return bounded(float, low, high, low_inclusive=True, unit=unit)
 
 
+#: Longest name of one path component when the file system does not say (255 bytes: ext4, APFS, NTFS).
+NAME_MAX = 255
+
+
+def path_name_limit(path: Path) -> int:
+    """The longest file name (bytes) the file system holding ``path`` (or its nearest existing parent) allows."""
+    probe = Path(path).absolute()
+    try:
+        while not os.path.isdir(probe) and probe.parent != probe:      # isdir: False (no error) for a long name
+            probe = probe.parent
+        return int(os.pathconf(probe, "PC_NAME_MAX"))
+    except (AttributeError, OSError, ValueError):          # Windows has no pathconf
+        return NAME_MAX
+
+
 def output_directory(text: str) -> Path:
-    """``--out``: a non-empty path (``""`` is not the working directory)."""
+    """``--out``: a non-empty path (``""`` is not the working directory) whose every name the file system allows
+    (a name longer than its limit, 255 bytes on most, cannot be made; found here, before any work)."""
     if not text.strip():
         raise argparse.ArgumentTypeError("must be a directory name, got ''")
-    return Path(text)
+    if "\0" in text:
+        raise argparse.ArgumentTypeError("must be a directory name without NUL characters")
+    path = Path(text)
+    limit = path_name_limit(path)
+    for part in path.parts:
+        # the run writes DIR/.NAME.replaced-PID beside it (--overwrite): 24 bytes more than the name itself
+        if len(os.fsencode(part)) + 24 > limit:
+            raise argparse.ArgumentTypeError(f"the name {part[:20]}... is {len(os.fsencode(part))} bytes; this file "
+                                             f"system allows {limit}, of which a run needs 24 for the files it puts "
+                                             f"beside it: at most {limit - 24} bytes a name")
+    return path
 
 
 def add_sphere_arguments(parser, radius=3e-3, remanence=1.195, density=DEFAULT_DENSITY):
@@ -156,13 +183,36 @@ def engine_options(args) -> EngineOptions:
                          getattr(args, "threads", None), getattr(args, "integrator", "auto"))
 
 
+def packaged_configs() -> list:
+    """Names of the scene files shipped with the package (``omm_magnets/systems/*.toml``), for ``--config NAME``."""
+    from importlib import resources
+    return sorted(entry.name[:-5] for entry in resources.files("omm_magnets.systems").iterdir()
+                  if entry.name.endswith(".toml"))
+
+
+def config_path(text: str):
+    """``--config`` FILE: the path as given when it names a file, else the packaged scene file of that name
+    (``ring`` or ``ring.toml``: ``omm_magnets/systems/ring.toml``, found wherever the package is installed).
+    The path as given (to be refused by :func:`load_config`, naming it) when it is neither."""
+    path = Path(text)
+    if os.path.exists(path) or not text.strip():      # os.path.exists: False, not an error, for a 300-byte name
+        return path
+    from importlib import resources
+    name = path.name[:-5] if path.name.endswith(".toml") else path.name
+    if name in packaged_configs() and (path.parent == Path(".") or path.parent == Path("systems")):
+        return resources.files("omm_magnets.systems") / f"{name}.toml"
+    return path
+
+
 def load_config(path) -> dict:
     """A scene file (TOML, one flat table of option names in SI) as a dict; a clear error when unreadable."""
     try:
         with open(path, "rb") as stream:
             data = tomllib.load(stream)
     except OSError as error:
-        raise InputError(f"--config: cannot read {path}: {error}") from None
+        shipped = ", ".join(packaged_configs())
+        raise InputError(f"--config: cannot read {path}: {error.strerror or error} (a TOML file, or the name of a "
+                         f"scene file shipped with the package: {shipped})") from None
     except tomllib.TOMLDecodeError as error:
         raise InputError(f"--config: {path} is not valid TOML ({error})") from None
     except UnicodeDecodeError as error:            # a binary file: TOML is UTF-8 text
@@ -196,11 +246,27 @@ def config_tokens(parser: argparse.ArgumentParser, config: dict, source: str = "
             if value == isinstance(action, argparse._StoreTrueAction):
                 tokens.append(flag)
         elif isinstance(value, list):
+            if any(isinstance(item, (list, dict)) for item in value):
+                raise InputError(f"{source}: {key} must be a list of numbers or names, not of lists or tables")
             if isinstance(action, argparse._AppendAction):
                 for item in value:
-                    tokens += [flag, str(item)]
+                    tokens += [flag, _token(item)]
+            elif (action.nargs in ("*", "+") or isinstance(action.nargs, int) and action.nargs == len(value)) \
+                    and (value or action.nargs == "*"):
+                tokens += [flag, *map(_token, value)]
             else:
-                tokens += [flag, *map(str, value)]
+                wanted = f"{action.nargs} values" if isinstance(action.nargs, int) else "one value"
+                raise InputError(f"{source}: {key} takes {wanted}, got a list of {len(value)} ({value!r}); write "
+                                 f"{key} = VALUE")
+        elif isinstance(value, dict):
+            raise InputError(f"{source}: {key} must be a value, not a table")
         else:
-            tokens += [flag, str(value)]
+            tokens += [flag, _token(value)]
     return tokens
+
+
+def _token(value) -> str:
+    """A TOML value as a command-line token (booleans as true/false, dates and times in ISO form)."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    return value.isoformat() if hasattr(value, "isoformat") else str(value)

@@ -20,8 +20,9 @@ import traceback
 from pathlib import Path
 
 from . import __version__, commands
-from .arguments import config_tokens, load_config
-from .checkpoint import CHECKPOINT_SUFFIX, DEFAULT_CHECKPOINT_INTERVAL, RunOptions, read_checkpoint, restart_advice
+from .arguments import config_path, config_tokens, load_config, packaged_configs
+from .checkpoint import (CHECKPOINT_SUFFIX, DEFAULT_CHECKPOINT_INTERVAL, RunOptions, Validated, read_checkpoint,
+                         restart_advice)
 from .errors import InputError, OmmMagnetsError
 from .runs import scene_modules, scene_parser
 from .simulation import RunInterrupted
@@ -59,24 +60,43 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def expand_config(argv: list) -> list:
-    """Replace ``--config FILE`` of ``run SCENE`` / ``sweep SCENE`` by the file's options, placed before the
-    user's own so that any option given on the command line overrides the file."""
-    flags = [i for i, a in enumerate(argv) if a == "--config" or a.startswith("--config=")]
-    if not flags:
+    """Replace every ``--config FILE`` of ``run SCENE`` / ``sweep SCENE`` by the files' options, merged in the
+    order given (a key of a later file overrides an earlier one's) and placed before the user's own options, so
+    that any option given on the command line overrides them all. ``FILE`` is a path or the name of a scene file
+    shipped with the package (``--config ring``: :func:`~omm_magnets.arguments.config_path`)."""
+    paths, rest, i = [], [], 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--config" or token.startswith("--config="):
+            if "=" in token:
+                paths.append(token.split("=", 1)[1])
+                i += 1
+                continue
+            if i + 1 >= len(argv) or argv[i + 1].startswith("--"):
+                raise InputError("--config: expected a file name (a TOML scene file, or a packaged one: "
+                                 f"{', '.join(packaged_configs())})")
+            paths.append(argv[i + 1])
+            i += 2
+            continue
+        rest.append(token)
+        i += 1
+    if not paths:
         return argv
-    i = flags[-1]
-    path = argv[i].split("=", 1)[1] if "=" in argv[i] else (argv[i + 1] if i + 1 < len(argv) else None)
-    if path is None:
-        raise InputError("--config: expected a file name")
-    rest = argv[:i] + argv[i + (1 if "=" in argv[i] else 2):]
     if len(rest) < 2 or rest[0] not in ("run", "sweep") or rest[1] not in scene_modules():
         raise InputError("--config: only 'run SCENE' and 'sweep SCENE' take a scene file")
-    config = load_config(path)
+    parser = scene_parser(rest[1])
+    config, sources = {}, {}
+    for path in paths:
+        resolved = config_path(path)
+        loaded = load_config(resolved)
+        config_tokens(parser, loaded, source=f"--config {path}")        # each file's keys checked, naming it
+        for key, value in loaded.items():
+            key = key.replace("-", "_")
+            config[key], sources[key] = value, path
     if rest[0] == "run":
-        return rest[:2] + config_tokens(scene_parser(rest[1]), config) + rest[2:]
+        return rest[:2] + config_tokens(parser, config) + rest[2:]
     given = {value.split("=", 1)[0].replace("-", "_") for flag, value in zip(rest, rest[1:]) if flag == "--set"}
-    config_tokens(scene_parser(rest[1]), config)           # validates every key against the scene
-    tokens = [t for key, value in config.items() if key.replace("-", "_") not in given
+    tokens = [t for key, value in config.items() if key not in given
               for t in ("--set", f"{key}={str(value).lower() if isinstance(value, bool) else value}")]
     return rest[:2] + tokens + rest[2:]
 
@@ -137,18 +157,71 @@ def resume_command(argv: list) -> tuple[list, Path, str | None]:
     return _strip(rebuilt, {"--resume": 1}), directory, cwd
 
 
-def _log_internal_error(command: str) -> Path:
-    """Write the traceback of the exception being handled to a log file; its path."""
-    directory = Path(os.environ.get("OMM_MAGNETS_LOG_DIR") or tempfile.gettempdir())
+def _log_internal_error(command: str) -> tuple[Path | None, str]:
+    """Write the traceback of the exception being handled to a log file in ``$OMM_MAGNETS_LOG_DIR`` (or, where
+    that cannot be written, the temporary directory): its path, or None, and a note on where it went."""
+    variable = os.environ.get(LOG_DIR_VARIABLE, "").strip()
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    handle, name = tempfile.mkstemp(dir=directory, prefix=f"omm-magnets-{command}-{stamp}-", suffix=".log")
-    with os.fdopen(handle, "w") as stream:
-        stream.write(f"omm-magnets {__version__}: {' '.join(sys.argv)}\n")
-        traceback.print_exc(file=stream)
-    return Path(name)
+    note = ""
+    for directory in ([variable] if variable else []) + [tempfile.gettempdir()]:
+        try:
+            handle, name = tempfile.mkstemp(dir=directory, prefix=f"omm-magnets-{command}-{stamp}-", suffix=".log")
+            with os.fdopen(handle, "w") as stream:
+                stream.write(f"omm-magnets {__version__}: {' '.join(sys.argv)}\n")
+                traceback.print_exc(file=stream)
+            return Path(name), note
+        except (OSError, ValueError) as error:     # a directory that is not there, not writable, or not a path
+            note += f"; {LOG_DIR_VARIABLE}={directory!r} cannot hold it ({getattr(error, 'strerror', None) or error})" \
+                if directory == variable else f"; {directory} cannot hold it either"
+    return None, note
 
 
-def main(argv=None) -> int:
+#: Environment variable naming the directory of internal-error logs (default: the temporary directory).
+LOG_DIR_VARIABLE = "OMM_MAGNETS_LOG_DIR"
+#: Seconds after which a command that has printed nothing says what it is doing (every command prints within 2 s).
+QUIET_SECONDS = 1.0
+#: Options that set the size of a job, by the parsed name: the memory error names the one the command has.
+SIZE_OPTIONS = ("n", "n_max", "input", "param", "compression", "n_spheres", "spheres", "max_n")
+
+
+class _Watched:
+    """A text stream that records whether anything was written to it (the quiet-command notice)."""
+
+    def __init__(self, stream, flag: threading.Event):
+        self._stream, self._flag = stream, flag
+
+    def write(self, text):
+        if text:
+            self._flag.set()
+        return self._stream.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _what_it_does(name: str, argv: list) -> str:
+    """The notice of a command that has printed nothing yet: what it was asked and what it is doing."""
+    shown = " ".join(argv)
+    if len(shown) > 160:
+        shown = shown[:157] + "..."
+    return f"omm-magnets {name}: working on: omm-magnets {shown}"
+
+
+def _size_advice(args) -> str:
+    """``reduce ...`` naming the size options this command has (never one it lacks)."""
+    present = [name for name in SIZE_OPTIONS if getattr(args, name, None) not in (None, [], ())]
+    if not present:
+        return "the job is larger than this machine's memory"
+    return "reduce " + " or ".join("--" + name.replace("_", "-") for name in present)
+
+
+def main(argv=None, *, validate_only: bool = False) -> int:
+    """Run the command ``argv`` (default ``sys.argv[1:]``); its exit status: 0 done, 2 refused (one line on
+    stderr naming the input), 1 an internal error (one line, the traceback in a log file), 128 + N a signal.
+
+    ``validate_only``: check the input of ``run`` and ``sweep`` and stop where they would write (exit 0), as a
+    sweep checks its points; the fuzzer of the command line (tests/test_fuzz_cli.py) uses it.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     resume, cwd = None, None
     try:
@@ -161,21 +234,33 @@ def main(argv=None) -> int:
         return 2
     if cwd and os.path.isdir(cwd):
         os.chdir(cwd)                            # relative inputs (--input FILE) resolve as when the run began
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:                  # argparse's one-line refusal, --help and --version
+        return exit_.code if isinstance(exit_.code, int) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
     interval = getattr(args, "checkpoint_interval", None)
     options = RunOptions(resume=resume, checkpoint_interval=DEFAULT_CHECKPOINT_INTERVAL if interval is None
                          else interval, command=argv if args.command == "run" else None,
-                         force=getattr(args, "force", False), cwd=os.getcwd())
+                         force=getattr(args, "force", False), cwd=os.getcwd(), validate_only=validate_only)
     args.run_options = options                   # the run script passes them on (no process-wide state)
     name = args.command + (f" {args.scene}" if getattr(args, "scene", None) else "")
     previous_term = signal.getsignal(signal.SIGTERM)
-    if threading.current_thread() is threading.main_thread():
+    main_thread = threading.current_thread() is threading.main_thread()
+    if main_thread:
         signal.signal(signal.SIGTERM, _terminated)        # integrate() catches it itself while it steps
+    printed, stdout, stderr = threading.Event(), sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _Watched(stdout, printed), _Watched(stderr, printed)
+    notice = threading.Timer(QUIET_SECONDS, lambda: printed.is_set() or print(_what_it_does(name, argv),
+                                                                              file=stderr, flush=True))
+    notice.daemon = True
+    notice.start()
     try:
         status = int(args.func(args) or 0)
+    except Validated:
+        status = 0
     except RunInterrupted as stopped:
         options.discard_aside()
         where = stopped.directory or getattr(args, "out", "DIR")
@@ -186,15 +271,19 @@ def main(argv=None) -> int:
         restored = options.restore_aside()
         if isinstance(error, InputError) and not restored:
             options.remove_created()             # bad input leaves nothing behind, even when found late
-        print(f"omm-magnets {name}: error: {error}" + ("; the earlier run is restored" if restored else ""),
+        message = " ".join(str(error).split("\n"))
+        print(f"omm-magnets {name}: error: {message}" + ("; the earlier run is restored" if restored else ""),
               file=sys.stderr)
         return 2
     except MemoryError as error:
         if not options.restore_aside():
             options.remove_created()
-        print(f"omm-magnets {name}: error: not enough memory ({error or 'allocation failed'}): reduce the "
-              f"number of spheres (--n)", file=sys.stderr)
+        print(f"omm-magnets {name}: error: not enough memory ({error or 'allocation failed'}): "
+              f"{_size_advice(args)}", file=sys.stderr)
         return 2
+    except BrokenPipeError:                      # the reader of stdout went away (| head, | true): nothing to say
+        _silence_stdout()
+        return 0
     except (KeyboardInterrupt, Terminated) as stopped:
         options.restore_aside()
         number = signal.SIGTERM if isinstance(stopped, Terminated) else signal.SIGINT
@@ -203,20 +292,36 @@ def main(argv=None) -> int:
         return 128 + int(number)
     except Exception as error:                     # a bug: one line here, the traceback in a log file
         options.restore_aside()
-        log = _log_internal_error(args.command)
+        log, note = _log_internal_error(args.command)
         first = (str(error).splitlines() or [""])[0]
-        print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} (traceback in {log})",
+        where = f"traceback in {log}" if log else "no traceback written"
+        print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} ({where}{note})",
               file=sys.stderr)
         return 1
     finally:
-        if threading.current_thread() is threading.main_thread():
+        notice.cancel()
+        sys.stdout, sys.stderr = stdout, stderr
+        if main_thread:
             signal.signal(signal.SIGTERM, previous_term)
-    if status == 0:
-        options.announce_now()
-        options.discard_aside()
-    else:
-        options.restore_aside()
+    try:
+        if status == 0:
+            options.announce_now()
+            options.discard_aside()
+        else:
+            options.restore_aside()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _silence_stdout()
     return status
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so that the interpreter's last flush does not fail on the closed pipe."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):        # not a real file (a test's capture)
+        pass
 
 
 class Terminated(Exception):

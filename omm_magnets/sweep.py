@@ -40,6 +40,8 @@ RETRIES = 1
 #: Most points a sweep runs without ``--force``: each point is one run, and every point is validated through its
 #: scene (built, not run) before the first one starts, which takes 0.1-1 s a point.
 MAX_POINTS = 1000
+#: Most points even with ``--force``: every point is validated (0.1-1 s each) and kept in memory before any runs.
+FORCED_MAX_POINTS = 10**6
 #: Options a sweep sets itself for every point (its directory, no progress bar, replace a failed attempt).
 SWEEP_OWNED = {"out": "DIR/points/KEY", "resume": "none", "overwrite": "on", "no_progress": "on", "config": "none",
                "help": "none"}
@@ -48,18 +50,34 @@ SWEEP_OWNED = {"out": "DIR/points/KEY", "resume": "none", "overwrite": "on", "no
 SCHEDULER_TIMEOUT = 10
 
 
-def parse_values(text: str) -> list:
-    """``"8:40:4"`` (start:stop:step, stop included when reached), ``"2.5e-3,3e-3"`` or ``"mode"``: a list."""
+def parse_values(text: str, key: str = "KEY", limit: int | None = None) -> list:
+    """``"8:40:4"`` (start:stop:step, stop included when reached), ``"2.5e-3,3e-3"`` or ``"mode"``: a list.
+
+    Errors name ``--param key=text``; a range of more than ``limit`` values (default :data:`MAX_POINTS`) is
+    refused before it is made (``n=0:1e15:1`` would need petabytes)."""
+    given = f"--param {key}={text}"
+    limit = MAX_POINTS if limit is None else limit
     if text.count(":") == 2 and "," not in text:
-        start, stop, step = (float(part) for part in text.split(":"))
+        try:
+            start, stop, step = (float(part) for part in text.split(":"))
+        except ValueError:
+            raise InputError(f"{given}: a range is start:stop:step of three numbers, e.g. {key}=8:20:4") from None
         if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)) or step <= 0 or stop < start:
-            raise InputError(f"--param: a range must be start:stop:step with step > 0 and stop >= start, "
-                             f"got {text!r}")
-        count = int(math.floor((stop - start) / step + 1e-9)) + 1
-        values = [start + k * step for k in range(count)]
+            raise InputError(f"{given}: a range must be start:stop:step with finite numbers, step > 0 and "
+                             f"stop >= start")
+        count = math.floor((stop - start) / step + 1e-9) + 1
+        if count > limit:
+            lift = "even with --force" if limit >= FORCED_MAX_POINTS else \
+                f"without --force (omm_magnets.sweep.MAX_POINTS; --force lifts it to {FORCED_MAX_POINTS})"
+            raise InputError(f"{given}: the range has {count:.3g} values; a sweep runs at most {limit} points {lift}: "
+                             f"raise the step or narrow the range")
+        values = [start + k * step for k in range(int(count))]
         integral = all(float(v).is_integer() for v in (start, stop, step))
         return [int(round(v)) if integral else float(v) for v in values]
-    return [_number_or_text(part) for part in text.split(",") if part != ""]
+    values = [_number_or_text(part) for part in text.split(",") if part != ""]
+    if len(values) > limit:
+        raise InputError(f"{given}: {len(values)} values; a sweep runs at most {limit} points")
+    return values
 
 
 def _number_or_text(text: str):
@@ -141,8 +159,11 @@ def check_options(scene: str, options) -> None:
 
 def check_size(params: dict, n_points: int, force: bool = False) -> None:
     """Refuse more than :data:`MAX_POINTS` points unless ``force``: the message counts the values of each key."""
-    if n_points > MAX_POINTS and not force:
+    if n_points > (FORCED_MAX_POINTS if force else MAX_POINTS):
         counts = " x ".join(f"{len(values)} {name}" for name, values in sorted(params.items()))
+        if force:
+            raise InputError(f"--param: the sweep has {n_points:.3g} points ({counts}); even with --force the limit "
+                             f"is {FORCED_MAX_POINTS} points: narrow the grid")
         raise InputError(f"--param: the sweep has {n_points} points ({counts}); the limit is {MAX_POINTS} points "
                          f"(each one a run, each validated before the first runs): narrow the grid or pass --force")
 
@@ -179,8 +200,10 @@ def run_point(point: SweepPoint, directory: Path) -> dict:
     directory = Path(directory)
     marker, summary_path = directory / "point.json", directory / "summary.json"
     record = {"key": point.key, "scene": point.scene, "options": dict(point.options)}
-    if marker.exists() and summary_path.exists() and json.loads(marker.read_text()).get("key") == point.key:
-        return {**record, "status": "skipped", "summary": json.loads(summary_path.read_text())}
+    marked, summary = _json_object(marker), _json_object(summary_path)
+    if marked is not None and summary is not None and marked.get("key") == point.key:
+        return {**record, "status": "skipped", "summary": summary}
+    # not finished, or its point.json / summary.json is damaged (truncated, hand-edited): the point runs again
     directory.mkdir(parents=True, exist_ok=True)
     error = None
     for _ in range(1 + RETRIES):
@@ -189,15 +212,40 @@ def run_point(point: SweepPoint, directory: Path) -> dict:
             with contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
                 args = scene_parser(point.scene).parse_args(point.argv(directory)[2:])
                 status = args.func(args)
-            if status == 0 and summary_path.exists():
+            summary = _json_object(summary_path) if status == 0 else None
+            if summary is not None:
                 write_json(marker, record)
-                return {**record, "status": "done", "summary": json.loads(summary_path.read_text())}
+                return {**record, "status": "done", "summary": summary}
             error = f"exit status {status}"
         except SystemExit as exit_:          # argparse's rejection of a value
             error = f"bad option (exit {exit_.code}): {stream.getvalue().strip().splitlines()[-1:]}"
         except Exception as caught:          # noqa: BLE001 - a point's failure is reported, never fatal
             error = f"{type(caught).__name__}: {caught}\n{traceback.format_exc(limit=3)}"
     return {**record, "status": "failed", "error": str(error)}
+
+
+def _json_object(path: Path):
+    """The JSON object in ``path``, or None where it is missing, unreadable, damaged or not an object."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):            # missing, unreadable, truncated, not UTF-8, not JSON
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def execution_mode(scheduler: str | None, workers: int) -> str:
+    """How a sweep runs its points, in words: on the scheduler, on local Dask workers, or one at a time here
+    (``workers=0``, or dask.distributed not installed, which is said, naming what --workers asked)."""
+    if scheduler is not None:
+        return f"on the Dask scheduler at {scheduler}"
+    if workers == 0:
+        return "one point at a time in this process (--workers 0)"
+    try:
+        import dask.distributed  # noqa: F401 - only whether it imports
+    except ImportError:
+        return (f"one point at a time in this process: dask.distributed is not installed, so --workers {workers} "
+                f"is not used (pip install 'omm-magnets[sweep]')")
+    return f"on {workers} local Dask worker process{'es' if workers > 1 else ''}"
 
 
 def flatten(data, prefix: str = "") -> dict:
@@ -249,11 +297,11 @@ def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None 
     Before anything is written or any point runs: every key is checked against the scene, the size against
     :data:`MAX_POINTS` (``force`` lifts it), every point through its scene (:func:`validate_point`), the
     scheduler reached, and ``out`` made writable (directories it makes are appended to ``created``)."""
+    check_size(params, math.prod(len(values) for values in params.values()), force)   # before the grid is made
     points = sweep_points(scene, params, fixed)
     if not points:
         raise InputError("--param: the sweep has no points")
     check_options(scene, dict(points[0].options))
-    check_size(params, len(points), force)
     for point in tqdm(points, desc=f"{scene} sweep: checking", unit="point", disable=not progress or len(points) < 20):
         validate_point(point)
     client = _client(scheduler, workers)
@@ -263,6 +311,8 @@ def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None 
         _close(client, scheduler)
         raise
     directories = [out / "points" / point.key for point in points]
+    print(f"{scene} sweep: {len(points)} point{'s' if len(points) > 1 else ''} "
+          f"{execution_mode(scheduler, workers)} -> {out}", flush=True)
     bar = tqdm(total=len(points), desc=f"{scene} sweep", unit="point", disable=not progress)
     records = []
     try:
@@ -303,19 +353,67 @@ def _client(scheduler, workers):
             raise InputError("--scheduler: dask.distributed is not installed (pip install 'omm-magnets[sweep]')")
         return None
     if scheduler is not None:
+        probe_scheduler(scheduler)
         try:
             return Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as error:     # refused, unreachable, or not an address
-            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        except (Exception, MemoryError) as error:     # noqa: BLE001 - refused, unreachable, not Dask, not an address
+            first = (str(error).strip().splitlines() or [type(error).__name__])[0][:200]
             raise InputError(f"--scheduler: cannot reach a Dask scheduler at {scheduler} within "
-                             f"{SCHEDULER_TIMEOUT} s ({first}); start one (dask scheduler) or give its address as "
-                             f"tcp://HOST:PORT") from None
+                             f"{SCHEDULER_TIMEOUT} s ({type(error).__name__}: {first}); start one (dask scheduler) "
+                             f"or give its address as tcp://HOST:PORT") from None
     # Each worker process gets its share of the cores for the native kernels' threads (all of them each would
     # put workers x cores busy threads on the cores); a count the user set is kept.
     share = os.environ.get(THREADS_VARIABLE) or str(max(1, available_cores() // workers))
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.ERROR, env={THREADS_VARIABLE: share})
     return Client(cluster)
+
+
+#: Most bytes of a Dask handshake frame (its msgpack of compression, python and pickle versions is about 60).
+HANDSHAKE_MAX_BYTES = 1 << 16
+
+
+def probe_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT) -> None:
+    """Check, within ``timeout`` seconds in all, that ``tcp://HOST:PORT`` answers as a Dask scheduler: one sends
+    its handshake (an 8-byte frame length, then a msgpack naming ``python`` and ``pickle-protocol``) as soon as a
+    connection opens. A server that sends nothing (HTTP, a closed port behind a firewall) or something else (SSH's
+    banner read as a frame length is exabytes) is refused here, naming ``--scheduler``, before Dask would wait on
+    it or try to allocate what it announced. Other schemes (tls://, ucx://) are left to Dask's own timeout."""
+    import socket
+    import time
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    if scheme != "tcp":
+        return
+    host, colon, port_text = rest.rstrip("/").rpartition(":")
+    host = host.strip("[]")
+    if not colon or not host or not port_text.isascii() or not port_text.isdigit() or \
+            not 0 < int(port_text) < 65536:
+        raise InputError(f"--scheduler: {address!r} is not an address tcp://HOST:PORT (PORT in [1, 65535])")
+    deadline = time.monotonic() + timeout
+    refused = f"--scheduler: {address} does not answer as a Dask scheduler within {timeout:g} s"
+    try:
+        with socket.create_connection((host, int(port_text)), timeout=timeout) as connection:
+            data = b""
+            while len(data) < 8 or len(data) < 8 + int.from_bytes(data[:8], "little"):
+                left = deadline - time.monotonic()
+                if left <= 0 or (len(data) >= 8 and int.from_bytes(data[:8], "little") > HANDSHAKE_MAX_BYTES):
+                    break
+                connection.settimeout(left)
+                chunk = connection.recv(4096)
+                if not chunk:
+                    break
+                data += chunk
+    except socket.timeout:
+        raise InputError(f"{refused} (it sent no Dask handshake); start one (dask scheduler) or give its "
+                         f"address as tcp://HOST:PORT") from None
+    except (OSError, UnicodeError) as error:
+        raise InputError(f"--scheduler: cannot reach {address} ({error.strerror or error}); start a Dask "
+                         f"scheduler (dask scheduler) or give its address as tcp://HOST:PORT") from None
+    if len(data) < 8 or int.from_bytes(data[:8], "little") > HANDSHAKE_MAX_BYTES or b"python" not in data:
+        raise InputError(f"{refused} (what it sent, {data[:24]!r}, is not a Dask handshake); give the address of a "
+                         f"Dask scheduler as tcp://HOST:PORT")
 
 
 def summary_table(records) -> list:

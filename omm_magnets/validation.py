@@ -184,3 +184,27 @@ def physical_memory() -> int:
         return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
     except (ValueError, OSError, AttributeError):
         return 16 * 2**30
+
+
+def input_file(option: str, path, max_bytes: int | None = None, what: str = "file") -> "os.PathLike":
+    """``path`` as given, once it is a regular file of at most ``max_bytes``: a FIFO, a device (``/dev/zero``), a
+    socket or a directory is refused naming ``option`` (reading one would block forever or never end), as is a
+    file larger than ``max_bytes`` (the size of the largest input the command can hold in memory)."""
+    import os
+    import stat
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError) as error:
+        raise InputError(f"{option}: cannot read {path}: {getattr(error, 'strerror', None) or error}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise InputError(f"{option}: {path} is a directory, not a {what}")
+    if not stat.S_ISREG(info.st_mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(info.st_mode) else "a device" if
+                stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else "a socket" if
+                stat.S_ISSOCK(info.st_mode) else "not a regular file")
+        raise InputError(f"{option}: {path} is {kind}; give a regular {what} (a stream is refused: it could "
+                         f"block or never end)")
+    if max_bytes is not None and info.st_size > max_bytes:
+        raise InputError(f"{option}: {path} is {info.st_size / 2**20:.4g} MiB; at most {max_bytes / 2**20:.4g} MiB "
+                         f"is read (the largest {what} whose contents this machine's memory can hold)")
+    return path

@@ -21,7 +21,8 @@ from omm_magnets.simulation import integrate, prepare_output_directory, write_js
 from omm_magnets.stability import CONTACT_FRACTION, auto_time_step, time_step_candidates
 from omm_magnets.systems.spheres import SpheresScene
 from omm_magnets.trajectory import load_trajectory
-from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
+from omm_magnets.validation import (damping_rate, input_file, max_sphere_count, report_interval as check_report_interval,
+                                   sphere_count, work)
 
 #: Columns of the CSV header (the first 6 required, then velocities and spins).
 COLUMNS = ("x", "y", "z", "mx", "my", "mz", "vx", "vy", "vz", "wx", "wy", "wz")
@@ -30,12 +31,19 @@ TABLE_TOLERANCE = 1e-9
 #: Largest |coordinate| of a sphere centre, in radii: float64 positions then still resolve 1e-10 a, far below
 #: the contact overlaps (1e-4..1e-2 a) the Hertz law acts on, and r^2 of a pair stays far from overflow.
 MAX_EXTENT_RADII = 1e6
+#: Most characters of one number of the CSV with its comma ("-1.2345678901234567e-300,": 25), for its size limit.
+CSV_BYTES_PER_NUMBER = 32
+#: Fastest initial speed of a sphere, m/s: the Hertz contact is quasi-static only far below the speed of sound of
+#: NdFeB (about 4e3 m/s); 1e4 m/s is beyond any meaning of the model and keeps every rule's arithmetic finite.
+MAX_SPEED = 1e4
 
 SCENE = "spheres"
 
 
 def read_spheres_csv(path):
     """Columns of the CSV as arrays: positions, directions, velocities or None, angular velocities or None."""
+    # a row is at most 12 numbers of about 25 characters: a larger file holds more spheres than memory allows
+    input_file("--input", path, max_bytes=max_sphere_count() * len(COLUMNS) * CSV_BYTES_PER_NUMBER, what="CSV")
     try:
         with open(path) as stream:
             first = stream.readline()
@@ -67,6 +75,11 @@ def read_spheres_csv(path):
                          f"got {data.shape[1]}")
     velocities = data[:, 6:9] if data.shape[1] >= 9 else None
     spins = data[:, 9:12] if data.shape[1] == 12 else None
+    if velocities is not None and np.abs(velocities).max() > MAX_SPEED:     # spins: against --radius, in main()
+        row, column = (int(i[0]) for i in np.nonzero(np.abs(velocities) > MAX_SPEED))
+        raise InputError(f"--input: row {row + 1} of {path}: {COLUMNS[6 + column]} = {velocities[row, column]:g} "
+                         f"m/s; each component must be within +-{MAX_SPEED:g} m/s (far beyond it the quasi-static "
+                         f"Hertz contact means nothing: NdFeB's speed of sound is 4e3 m/s)")
     return data[:, :3], data[:, 3:6], velocities, spins
 
 
@@ -153,6 +166,11 @@ def main(args) -> int:
     positions, directions, velocities, spins = read_spheres_csv(args.input)
     sphere_count("--input (rows)", len(positions))
     check_extent(positions, args.radius)
+    if spins is not None and np.abs(spins).max() * args.radius > MAX_SPEED:
+        row, column = (int(i[0]) for i in np.nonzero(np.abs(spins) * args.radius > MAX_SPEED))
+        raise InputError(f"--input: row {row + 1}: {COLUMNS[9 + column]} = {spins[row, column]:g} rad/s; each "
+                         f"component must be within +-{MAX_SPEED / args.radius:.3g} rad/s (a surface speed of "
+                         f"{MAX_SPEED:g} m/s at --radius {args.radius:g} m)")
     scene = SpheresScene(positions, directions, args.radius, args.remanence, args.density, velocities, spins,
                          tuple(args.clamp), args.contact_stiffness, args.gravity, args.field, args.table_friction,
                          args.restitution, args.drag)

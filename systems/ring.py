@@ -227,11 +227,16 @@ class RingScene(Scene):
             return 2.0 / self.n * np.sum(radial * np.exp(-2j * theta))
 
         z = [c2(m) for m in pair]
-        weights = np.array([z[1].imag, -z[0].imag])           # Im(w0 z0 + w1 z1) = 0
-        weights /= np.linalg.norm(weights)
-        u = weights[0] * pair[0].displacement + weights[1] * pair[1].displacement
-        rot = weights[0] * pair[0].rotation + weights[1] * pair[1].rotation
-        amplitude = (weights[0] * z[0] + weights[1] * z[1]).real
+        if len(pair) == 1:
+            # N = 4: n = 2 is the Nyquist wavenumber N/2, where sin(2 theta_k) = sin(k pi) vanishes at every sphere;
+            # the mode is single (not a degenerate pair) and already along x (c2 real)
+            weights = np.array([1.0])
+        else:
+            weights = np.array([z[1].imag, -z[0].imag])       # Im(w0 z0 + w1 z1) = 0
+            weights /= np.linalg.norm(weights)
+        u = sum(w * m.displacement for w, m in zip(weights, pair))
+        rot = sum(w * m.rotation for w, m in zip(weights, pair))
+        amplitude = sum(w * zi for w, zi in zip(weights, z)).real
         return u / amplitude, rot / amplitude, 0.0
 
     def natural_configuration(self):

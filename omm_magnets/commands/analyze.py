@@ -34,13 +34,23 @@ def analyze_directory(directory) -> dict:
     if not directory.is_dir():
         raise InputError(f"DIR: {directory} is not a directory")
     path = _a_trajectory_of(directory)
-    with MagnetTrajectoryFile(path, "r") as trajectory:
-        scene = trajectory.scene
-        frames = trajectory.n_frames
-        status = run_status(trajectory)
+    try:
+        with MagnetTrajectoryFile(path, "r") as trajectory:
+            scene = trajectory.scene
+            parameters = trajectory.parameters
+            frames = trajectory.n_frames
+            status = run_status(trajectory)
+    except InputError:
+        raise
+    except (Exception, MemoryError) as error:     # noqa: BLE001 - a damaged or hand-edited file, not a bug here
+        raise InputError(f"DIR: {path} is not a readable omm-magnets trajectory ({_why(error)}); it is damaged or "
+                         f"was edited: run it again with --overwrite") from None
     module = scene_modules().get(scene)
     if module is None or not hasattr(module, "analyze"):
-        raise InputError(f"DIR: no analysis is defined for scene {scene!r} (trajectory {path})")
+        known = ", ".join(sorted(name for name, m in scene_modules().items() if hasattr(m, "analyze")))
+        raise InputError(f"DIR: {path} records scene {scene[:60]!r} (its 'scene' attribute), which has no analysis "
+                         f"(known: {known})")
+    _check_parameters(path, scene, parameters)
     if frames < 2:
         advice = restart_advice(directory, scene) if not status["complete"] else "run it again with --overwrite"
         raise InputError(f"DIR: {path} holds {frames} frame(s); an analysis needs at least 2: {advice}")
@@ -51,9 +61,36 @@ def analyze_directory(directory) -> dict:
             raise
         raise InputError(f"{error}; the run did not reach its requested length ({status['message']}): "
                          f"{restart_advice(directory, scene)}") from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, ArithmeticError, OSError) as error:
+        # the header checked out, yet its values do not describe the frames (an attribute edited by hand)
+        raise InputError(f"DIR: {path}: its recorded parameters do not fit its frames ({_why(error)}); the file "
+                         f"was damaged or edited: run it again with --overwrite") from None
     if isinstance(summary, dict):
         summary["status"] = status
     return summary
+
+
+def _why(error: BaseException) -> str:
+    """``Type: first line`` of an exception, short enough for a one-line refusal."""
+    first = (str(error).strip().splitlines() or [""])[0][:160]
+    return f"{type(error).__name__}: {first}" if first else type(error).__name__
+
+
+def _check_parameters(path: Path, scene: str, parameters) -> None:
+    """The header's ``parameters`` must be a JSON object from which the recorded scene rebuilds: an
+    :class:`InputError` naming the attribute otherwise (it was edited, or the file is foreign)."""
+    from ..systems.scene import scene_of_trajectory
+    if not isinstance(parameters, dict):
+        raise InputError(f"DIR: {path}: its 'parameters' attribute is {type(parameters).__name__}, not the JSON "
+                         f"object a run writes; the file was edited: run it again with --overwrite")
+    try:
+        scene_of_trajectory(parameters)
+    except InputError as error:
+        raise InputError(f"DIR: {path}: its 'parameters' attribute does not rebuild the scene ({error}); the file "
+                         f"was edited: run it again with --overwrite") from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, ArithmeticError) as error:
+        raise InputError(f"DIR: {path}: its 'parameters' attribute does not rebuild the scene ({_why(error)}); the "
+                         f"file was edited: run it again with --overwrite") from None
 
 
 def run_status(trajectory: MagnetTrajectoryFile) -> dict:

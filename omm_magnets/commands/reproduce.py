@@ -13,6 +13,7 @@ from ..arguments import bounded
 from ..checkpoint import run_options_of
 from ..simulation import writable_directory
 from ..reproduce import SECTIONS, reproduce
+from ..sweep import execution_mode
 
 
 def register(subparsers) -> None:
@@ -34,6 +35,10 @@ def handle(args) -> int:
                + ("" if tuple(args.only) == tuple(SECTIONS) else " --only " + " ".join(args.only))
                + (f" --scheduler {args.scheduler}" if args.scheduler else f" --workers {args.workers}")
                + f" --out {args.out}")
+    mode = execution_mode(args.scheduler, args.workers)
+    command += f" (sweeps run {mode})"           # the header records how it ran, not only what was asked
+    print(f"omm-magnets reproduce{' --quick' if args.quick else ''}: sections {', '.join(args.only)}; sweeps run "
+          f"{mode} -> {args.out}", flush=True)
     # refused before any section runs, with nothing left behind (issue 18: it was an internal error at the end)
     writable_directory("--out", args.out, run_options_of(args).created)
     sections = reproduce(args.out, args.quick, args.scheduler, args.workers, args.only, command=command)

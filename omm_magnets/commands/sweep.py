@@ -13,7 +13,7 @@ from pathlib import Path
 from ..arguments import bounded
 from ..checkpoint import run_options_of
 from ..errors import InputError
-from ..sweep import parse_assignments, parse_values, run_sweep, summary_table
+from ..sweep import FORCED_MAX_POINTS, MAX_POINTS, parse_assignments, parse_values, run_sweep, summary_table
 
 
 def register(subparsers) -> None:
@@ -37,7 +37,8 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    swept = {key: parse_values(value) for key, value in parse_assignments(args.param, "--param").items()}
+    limit = FORCED_MAX_POINTS if args.force else MAX_POINTS
+    swept = {key: parse_values(value, key, limit) for key, value in parse_assignments(args.param, "--param").items()}
     if not swept:
         raise InputError("--param: give at least one swept option, e.g. --param n=8:20:4")
     fixed = parse_assignments(args.set, "--set")

@@ -37,7 +37,7 @@ def available_cores() -> int:
     workers of T threads each do not put W x T busy threads on T cores (the kernels' workers spin between jobs)."""
     value = os.environ.get(THREADS_VARIABLE, "").strip()
     if value:
-        require(value.isdigit() and 1 <= int(value) <= MAX_THREADS, THREADS_VARIABLE,
+        require(value.isascii() and value.isdigit() and 1 <= int(value) <= MAX_THREADS, THREADS_VARIABLE,
                 f"an integer in [1, {MAX_THREADS}] (threads of each native kernel), or unset (every core)", value)
         return int(value)
     try:
