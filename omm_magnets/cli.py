@@ -23,9 +23,9 @@ from . import __version__, commands
 from .arguments import config_path, config_tokens, load_config, packaged_configs
 from .checkpoint import (CHECKPOINT_SUFFIX, DEFAULT_CHECKPOINT_INTERVAL, RunOptions, Validated, read_checkpoint,
                          restart_advice)
-from .errors import InputError, OmmMagnetsError
+from .errors import InputError, OmmMagnetsError, SimulationDiverged
 from .runs import scene_modules, scene_parser
-from .simulation import RunInterrupted
+from .simulation import DIVERGENCE_ADVICE, RunInterrupted
 
 #: Options of ``run SCENE`` that ``--resume DIR`` accepts beside it (all others come from the run's checkpoint).
 RESUME_OPTIONS = {"--no-progress": 0, "--checkpoint-interval": 1, "--force": 0}
@@ -207,6 +207,26 @@ def _what_it_does(name: str, argv: list) -> str:
     return f"omm-magnets {name}: working on: omm-magnets {shown}"
 
 
+def divergence_advice(options) -> str:
+    """What to change after a divergence, naming only options the command has (``options``: its flags)."""
+    knobs = ["reduce the time step (--dt" + (" or --dt auto" if "--dt" in options else "") + ")"]
+    for flag, what in (("--contact-stiffness", "soften the contact (--contact-stiffness)"),
+                       ("--youngs-modulus", "soften the contact (--youngs-modulus)")):
+        if flag in options:
+            knobs.append(what)
+    return " or ".join(knobs)
+
+
+def _options_of(parser, argv: list) -> set:
+    """The flags of the (sub)command ``argv`` names: every option string of its leaf parser."""
+    for token in argv:
+        choices = next((a.choices for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if not choices or token not in choices:
+            continue
+        parser = choices[token]
+    return {flag for action in parser._actions for flag in action.option_strings}
+
+
 def _size_advice(args) -> str:
     """``reduce ...`` naming the size options this command has (never one it lacks)."""
     present = [name for name in SIZE_OPTIONS if getattr(args, name, None) not in (None, [], ())]
@@ -272,6 +292,8 @@ def main(argv=None, *, validate_only: bool = False) -> int:
         if isinstance(error, InputError) and not restored:
             options.remove_created()             # bad input leaves nothing behind, even when found late
         message = " ".join(str(error).split("\n"))
+        if isinstance(error, SimulationDiverged):
+            message = message.replace(DIVERGENCE_ADVICE, divergence_advice(_options_of(parser, argv)))
         print(f"omm-magnets {name}: error: {message}" + ("; the earlier run is restored" if restored else ""),
               file=sys.stderr)
         return 2

@@ -165,6 +165,65 @@ RING_MODES_BYTES_PER_N2 = 640
 CHAIN_BYTES_PER_N3 = 150
 
 
+# ------------------------------------------------------------------------------------------------ job estimates
+#: A job estimated at more than this many seconds or bytes prints its estimate before it starts.
+ANNOUNCE_SECONDS = 60.0
+ANNOUNCE_BYTES = 2**30
+#: A job estimated beyond this many seconds is refused unless ``--force`` (the runs' own wall-time limit,
+#: :data:`MAX_WALL_SECONDS`); one beyond half the physical memory is refused as well (it would swap or be killed).
+MAX_JOB_SECONDS = MAX_WALL_SECONDS
+#: Cost models of the dense theory every such job computes first, fitted to measured sizes on this project's
+#: shared 2-core EPYC (load 7-9 from other jobs, 2026-12-23, wall seconds, so an upper estimate on an idle one):
+#: the ring's normal modes (RingScene(N).predicted_period() and .theory(): dense eigenproblems of 3N unknowns,
+#: solved four times) took 1.2, 4.4 and 43.6 s at N = 40, 80, 160: t = 1 s + 1.06e-5 s N^3;
+#: the column's buckling bisection by minimisation (buckling --check-minimisation) 1.1, 12.1 and 74.7 s at
+#: N = 10, 20, 40: t = 1.5e-3 s N^3 (the largest of the three ratios); the linear threshold alone (critical_g)
+#: 0.45, 1.9 and 10.3 s at N = 50, 100, 200 (peak RSS 0.09, 0.21, 1.09 GB): t = 1.3e-6 s N^3.
+RING_MODES_SECONDS = (1.0, 1.06e-5)
+MINIMISATION_SECONDS_PER_N3 = 1.5e-3
+BUCKLING_SECONDS_PER_N3 = 1.3e-6
+
+
+def ring_modes_seconds(n: int) -> float:
+    """Estimated wall seconds of the ring's normal modes at ``n`` spheres (:data:`RING_MODES_SECONDS`)."""
+    fixed, per_n3 = RING_MODES_SECONDS
+    return fixed + per_n3 * float(n) ** 3
+
+
+def job_estimate(option: str, what: str, seconds: float, nbytes: float, force: bool = False,
+                 memory_bytes: int | None = None, stream=None) -> str | None:
+    """Print the estimate of a job over :data:`ANNOUNCE_SECONDS` or :data:`ANNOUNCE_BYTES` (to stderr, before it
+    starts) and refuse one over :data:`MAX_JOB_SECONDS` unless ``force``, or over half the memory, naming ``option``
+    (what sets its size). The printed line, or None for a small job."""
+    import sys
+    memory_bytes = physical_memory() if memory_bytes is None else memory_bytes
+    text = f"{_duration(seconds)} and {nbytes / 2**30:.2g} GB"
+    if nbytes > memory_bytes / 2:
+        raise InputError(f"{option}: {what} needs about {nbytes / 2**30:.3g} GB, more than half of this machine's "
+                         f"{memory_bytes / 2**30:.0f} GiB (cost model of omm_magnets.validation): reduce {option}")
+    if seconds > MAX_JOB_SECONDS and not force:
+        raise InputError(f"{option}: {what} is estimated at {text} (cost model of omm_magnets.validation, measured "
+                         f"on a shared 2-core machine); the limit is {_duration(MAX_JOB_SECONDS)}: reduce {option} "
+                         f"or pass --force")
+    if seconds <= ANNOUNCE_SECONDS and nbytes <= ANNOUNCE_BYTES:
+        return None
+    line = (f"estimate: {what}: about {text} (cost model of omm_magnets.validation, measured on a shared 2-core "
+            f"machine; the limit without --force is {_duration(MAX_JOB_SECONDS)})")
+    print(line, file=stream or sys.stderr, flush=True)
+    return line
+
+
+def _duration(seconds: float) -> str:
+    """``42 s``, ``3.5 min``, ``7.1 h`` or ``12 days``."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.3g} days"
+
+
 def ring_sphere_count(name: str, n, memory_bytes: int | None = None) -> int:
     """The ring's N: >= 4 and within the memory of its normal modes and its all-pairs arrays."""
     return sphere_count(name, n, memory_bytes, low=4, bytes_per_unit=max(RING_MODES_BYTES_PER_N2, BYTES_PER_PAIR),

@@ -16,6 +16,7 @@ the verdict beside the exact linear-stability threshold. ``omm-magnets analyze D
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -59,7 +60,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=5.0,
                         help="dynamics: viscous damping rate, 1/s (default 5)")
     add_engine_arguments(parser, contact=False, dipole_engine=False)
-    add_output_arguments(parser, report_interval=False)
+    add_output_arguments(parser, report_interval=False, pictures="DIR/shape.png")
 
 
 def plot_shape(centres, dipole_angles, column, verdict, tip, path) -> None:
@@ -158,11 +159,21 @@ def main(args) -> int:
     summary = analyze(out)
     summary["timing"] = timing
     write_json(out / "summary.json", summary)
-    plot_shape(np.array(summary["shape_centres_a"]), np.array(summary["shape_dipole_angles_rad"]), column,
-               summary["outcome"], summary["tip_deflection_a"], out / "shape.png")
+    if not args.no_pictures:
+        plot_shape(np.array(summary["shape_centres_a"]), np.array(summary["shape_dipole_angles_rad"]), column,
+                   summary["outcome"], summary["tip_deflection_a"], out / "shape.png")
     print(f"column of N = {column.n}: G = {column.G:.6g} (exact G_c = {summary['exact_G_c']:.6g}, "
           f"paper N_c = {column.paper_critical_n():.3f})")
     print(f"{args.method}: {summary['outcome']} (linear stability: {summary['linear_stability_predicts']}); "
           f"tip deflection {summary['tip_deflection_a']:.4g} a = {summary['tip_deflection_m'] * 1e3:.4g} mm")
-    print(f"wrote {out / 'trajectory.h5'}, {out / 'summary.json'} and {out / 'shape.png'}")
+    if summary["outcome"] != summary["linear_stability_predicts"]:
+        ratio = column.G / summary["exact_G_c"]
+        print(f"omm-magnets run column: warning: {args.method} says the column {summary['outcome']} but linear "
+              f"stability says it {summary['linear_stability_predicts']} (G = {ratio:.3g} G_c): "
+              + ("near the threshold the verdicts may differ by the finite --tilt; "
+                 if 0.5 < ratio < 2 else "this far from the threshold the relaxation's verdict is not reliable "
+                 "(a --gravity outside the model's useful range; --method dynamics is a second method); ")
+              + "trust linear stability", file=sys.stderr)
+    pictures = "" if args.no_pictures else f" and {out / 'shape.png'}"
+    print(f"wrote {out / 'trajectory.h5'}, {out / 'summary.json'}{pictures}")
     return 0

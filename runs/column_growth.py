@@ -53,6 +53,10 @@ TRANSIENT_FRACTION = 0.3
 LINEAR_DEFLECTION = 1.0
 
 
+#: Tip samples (frames) of one stage.
+STAGE_SAMPLES = 50
+
+
 def add_arguments(parser) -> None:
     add_sphere_arguments(parser, radius=4e-3)
     parser.add_argument("--gravity", type=bounded(unit="m/s^2"), default=9.81, help="gravity along -z, m/s^2 (default 9.81)")
@@ -69,7 +73,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--buckled-deflection", type=bounded(), default=2.0,
                         help="sideways tip displacement, in radii, that counts as buckled (default 2)")
     add_engine_arguments(parser, dipole_engine=False)
-    add_output_arguments(parser, report_interval=False)
+    add_output_arguments(parser, report_interval=False, pictures="DIR/tip_deflection.png and DIR/growth.gif")
 
 
 def _add_sphere(assembly, seed_tilt):
@@ -144,7 +148,7 @@ def _rates_text(decision) -> str:
 
 
 def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflection, stage_directory,
-         options=None, samples=50, progress=True, log=print):
+         options=None, samples=None, progress=True, log=print):
     """Grow ``column`` from ``start`` spheres until it buckles, one trajectory per stage in ``stage_directory``.
 
     Each stage is the scene with ``n`` spheres built on the state of the last one plus a leaned sphere, run by
@@ -152,6 +156,7 @@ def grow(column, start, max_n, time_per_sphere, dt, seed_tilt, buckled_deflectio
     ``time_per_sphere`` is up. Returns the paths of the stage trajectories and the final state.
     """
     a = column.radius
+    samples = STAGE_SAMPLES if samples is None else samples
     assembly = column.assembly(tilt=0.0, n_spheres=start)
     # Seed the first column like every later sphere: lean its top sphere.
     positions, directions, velocities, spins = _add_sphere(
@@ -264,6 +269,12 @@ def main(args) -> int:
     resolve_time_step(args, MagneticColumn(args.max_n, args.radius, args.remanence, args.density, args.gravity,
                                            contact_stiffness=args.contact_stiffness, drag=args.drag))
     damping_rate("--drag", args.drag, args.dt)
+    if args.time_per_sphere < STAGE_SAMPLES * args.dt:
+        # a stage samples the tip STAGE_SAMPLES times, a step at least apart: a shorter stage would silently run
+        # STAGE_SAMPLES steps instead of the time asked
+        raise InputError(f"--time-per-sphere must be >= {STAGE_SAMPLES} x --dt = {STAGE_SAMPLES * args.dt:.3g} s (a "
+                         f"stage samples the tip {STAGE_SAMPLES} times, at least one step apart), got "
+                         f"{args.time_per_sphere:g}")
     stage_steps = int(round(args.time_per_sphere / args.dt))
     work("--time-per-sphere/--dt", stage_steps * (args.max_n - args.start + 1), args.max_n, args.dt,
          getattr(args, "force", False))
@@ -282,9 +293,11 @@ def main(args) -> int:
                                                     for key, value in vars(args).items()
                                                     if key not in ("func", "run_options")}}
     write_json(out / "summary.json", summary)
-    tip_figure(summary, out / "tip_deflection.png")
-    animate_trajectory(paths, out / "growth.gif", plane="xz", max_frames=40 * len(paths), fps=20,
-                       title="column growth")
+    if not args.no_pictures:
+        tip_figure(summary, out / "tip_deflection.png")
+        animate_trajectory(paths, out / "growth.gif", plane="xz", max_frames=40 * len(paths), fps=20,
+                           title="column growth")
     print(verdict_line(summary, column.paper_critical_n()))
-    print(f"wrote {out / 'summary.json'}, {out / 'growth.gif'}, {out / 'tip_deflection.png'}")
+    pictures = "" if args.no_pictures else f", {out / 'growth.gif'}, {out / 'tip_deflection.png'}"
+    print(f"wrote {out / 'summary.json'}{pictures}")
     return 0

@@ -26,7 +26,8 @@ from omm_magnets.systems.ring import RingScene
 from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
 from omm_magnets.trajectory import load_trajectory
 from omm_magnets.units import SphereUnits
-from omm_magnets.validation import damping_rate, report_interval as check_report_interval, ring_sphere_count, work
+from omm_magnets.validation import (RING_MODES_BYTES_PER_N2, damping_rate, job_estimate, report_interval as check_report_interval,
+                                   ring_modes_seconds, ring_sphere_count, work)
 
 SCENE = "ring"
 #: The finite pinch lowers the frequency by about this times eps^2, relative to the normal modes (least-squares fit
@@ -174,7 +175,9 @@ def check_arguments(args) -> None:
     period = 2 * math.pi * args.n**2 / OMEGA_N2_CONTINUUM * SphereUnits(args.radius, args.remanence,
                                                                          args.density).time
     n_steps = max(1, int(math.ceil(args.periods * period / args.dt)))
-    work("--periods/--dt", n_steps, args.n, args.dt, getattr(args, "force", False))
+    seconds = work("--periods/--dt", n_steps, args.n, args.dt, getattr(args, "force", False))
+    job_estimate("--periods/--dt", f"{n_steps} steps of the ring of N = {args.n}", seconds, 0.0,
+                 force=getattr(args, "force", False))
     if args.report_interval is not None and args.report_interval > n_steps:
         check_report_interval("--report-interval", args.report_interval, n_steps)
 
@@ -190,6 +193,9 @@ def check_time_step(scene, dt) -> None:
 
 def main(args) -> int:
     ring_sphere_count("--n", args.n)                 # before anything of that size is built
+    # the normal modes (the initial shape, --dt auto, the prediction) come first and dominate at large N
+    job_estimate("--n", f"the normal modes of the ring of N = {args.n}", ring_modes_seconds(args.n),
+                 RING_MODES_BYTES_PER_N2 * float(args.n) ** 2, force=getattr(args, "force", False))
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     resolve_time_step(args, scene)

@@ -131,9 +131,15 @@ class ConfinementScene(Scene):
         s = positive("step", self.step)
         require(s <= 0.05, "step", "in (0, 0.05] (dL/2aN)", s)
         object.__setattr__(self, "step", s)
-        require(self.perturbation**2 / 4 < min(self.compressions) and self.perturbation**2 / 4 < self.step,
-                "perturbation", "small enough that its shortening perturbation^2/4 is below the first step "
-                "and the smallest compression", self.perturbation)
+        shortening = self.perturbation**2 / 4          # the start's own end shortening dL/(2aN)
+        # the message names the value that was given out of line: a --step (or compression) below the start's
+        # shortening is the step's fault, not the (default) perturbation's
+        require(shortening < self.step, "step", f"> perturbation^2/4 = {shortening:.3g} (the end shortening of "
+                f"the perturbed start, perturbation = {self.perturbation:g} rad; or lower the perturbation)",
+                self.step)
+        require(shortening < min(self.compressions), "compression", f"> perturbation^2/4 = {shortening:.3g} "
+                f"(the end shortening of the perturbed start, perturbation = {self.perturbation:g} rad; or lower "
+                f"the perturbation)", min(self.compressions))
         if self.pair_range is not None:
             object.__setattr__(self, "pair_range", integer_at_least("pair_range", self.pair_range, 1))
 

@@ -16,6 +16,7 @@ import time
 
 from ..arguments import add_engine_arguments, bounded, engine_options
 from ..engine import create_simulation
+from ..stability import auto_time_step
 from ..systems.ring import RingScene
 
 
@@ -38,6 +39,9 @@ def register(subparsers) -> None:
 
 def bench_ring(args) -> int:
     scene = RingScene(args.n, amplitude=0.02, contact_stiffness=args.contact_stiffness, contact_offset="none")
+    dt_rule = None
+    if args.dt == "auto":                        # the scene's stability rule, recorded in the JSON with its reason
+        args.dt, dt_rule = auto_time_step(scene)
     msys = scene.build(engine_options(args))
     simulation = create_simulation(msys, dt=args.dt)
     if args.warmup:
@@ -53,5 +57,7 @@ def bench_ring(args) -> int:
               "platform": msys.options.platform, "platform_choice": msys.parameters["platform_choice"],
               "threads": msys.parameters["threads"], "integrator": msys.parameters["integrator"],
               "dipole_engine": msys.dipole_engine}
+    if dt_rule is not None:
+        result["dt_rule"] = dt_rule
     print(json.dumps(result))
     return 0

@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import json
 
-from ..validation import chain_sphere_count
+from ..arguments import bounded
+
+from ..validation import (BUCKLING_SECONDS_PER_N3, CHAIN_BYTES_PER_N3, MAX_JOB_SECONDS, MINIMISATION_SECONDS_PER_N3,
+                          chain_sphere_count, job_estimate)
 from ..theory.buckling import critical_g, critical_g_by_minimisation
 
 
@@ -15,15 +18,25 @@ def register(subparsers) -> None:
                     "magnetic spheres, the bottom one clamped (N counts it), from the generalized eigenproblem "
                     "of the energy Hessian (all-pairs dipoles, dipoles free to tilt, contacts held). Prints the "
                     "paper's N_c = 0.4817 G^(-1/3) for comparison.")
-    parser.add_argument("--n", type=int, required=True, help="number of spheres, the clamped one included (>= 2)")
+    parser.add_argument("--n", type=bounded(int, 2, low_inclusive=True), required=True,
+                        help="number of spheres, the clamped one included (>= 2)")
     parser.add_argument("--check-minimisation", action="store_true",
                         help="also bisect on G with energy minimisation from a pi/100 tilt (second method)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--force", action="store_true",
+                        help=f"run even when the estimate exceeds {MAX_JOB_SECONDS / 3600:g} h (it is printed first "
+                             f"for any job over a minute or a GB)")
     parser.set_defaults(func=handle)
 
 
 def handle(args) -> int:
     chain_sphere_count("--n", args.n, low=2)    # before the dense derivatives are allocated
+    seconds = BUCKLING_SECONDS_PER_N3 * args.n**3
+    what = f"the buckling threshold of N = {args.n}"
+    if args.check_minimisation:
+        seconds += MINIMISATION_SECONDS_PER_N3 * args.n**3
+        what += " with its check by minimisation"
+    job_estimate("--n", what, seconds, CHAIN_BYTES_PER_N3 * float(args.n)**3, force=args.force)
     result = critical_g(args.n)
     out = result.as_dict()
     if args.check_minimisation:
