@@ -199,12 +199,30 @@ class _Watched:
         return getattr(self._stream, name)
 
 
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):          # closed, or not a file
+        return False
+
+
 def _what_it_does(name: str, argv: list) -> str:
     """The notice of a command that has printed nothing yet: what it was asked and what it is doing."""
     shown = " ".join(argv)
     if len(shown) > 160:
         shown = shown[:157] + "..."
     return f"omm-magnets {name}: working on: omm-magnets {shown}"
+
+
+def _as_option(message: str, options) -> str:
+    """A message of the scenes' own checks names their parameter (``contact_stiffness must be ...``): on the
+    command line it names the option the user gave (``--contact-stiffness must be ...``) where the command has it."""
+    match = re.match(r"([a-z][a-z0-9]*(?:_[a-z0-9]+)*)\b", message)
+    if match:
+        flag = "--" + match.group(1).replace("_", "-")
+        if flag in options:
+            return flag + message[match.end():]
+    return message
 
 
 def divergence_advice(options) -> str:
@@ -273,10 +291,13 @@ def main(argv=None, *, validate_only: bool = False) -> int:
         signal.signal(signal.SIGTERM, _terminated)        # integrate() catches it itself while it steps
     printed, stdout, stderr = threading.Event(), sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Watched(stdout, printed), _Watched(stderr, printed)
+    # on a terminal, a command that has printed nothing within QUIET_SECONDS says what it is doing (in a pipe or a
+    # log the refusal stays the one line it is, however slow the machine)
     notice = threading.Timer(QUIET_SECONDS, lambda: printed.is_set() or print(_what_it_does(name, argv),
                                                                               file=stderr, flush=True))
     notice.daemon = True
-    notice.start()
+    if _is_terminal(stderr):
+        notice.start()
     try:
         status = int(args.func(args) or 0)
     except Validated:
@@ -291,7 +312,7 @@ def main(argv=None, *, validate_only: bool = False) -> int:
         restored = options.restore_aside()
         if isinstance(error, InputError) and not restored:
             options.remove_created()             # bad input leaves nothing behind, even when found late
-        message = " ".join(str(error).split("\n"))
+        message = _as_option(" ".join(str(error).split("\n")), _options_of(parser, argv))
         if isinstance(error, SimulationDiverged):
             message = message.replace(DIVERGENCE_ADVICE, divergence_advice(_options_of(parser, argv)))
         print(f"omm-magnets {name}: error: {message}" + ("; the earlier run is restored" if restored else ""),
@@ -306,6 +327,15 @@ def main(argv=None, *, validate_only: bool = False) -> int:
     except BrokenPipeError:                      # the reader of stdout went away (| head, | true): nothing to say
         _silence_stdout()
         return 0
+    except OSError as error:
+        option = _option_of_path(error, argv)
+        if option is None:                           # not a path the user gave: a bug, handled below
+            return _internal_error(error, args, name, options)
+        if not options.restore_aside():
+            options.remove_created()
+        print(f"omm-magnets {name}: error: {option}: cannot use {error.filename}: {error.strerror or error}",
+              file=sys.stderr)
+        return 2
     except (KeyboardInterrupt, Terminated) as stopped:
         options.restore_aside()
         number = signal.SIGTERM if isinstance(stopped, Terminated) else signal.SIGINT
@@ -313,13 +343,7 @@ def main(argv=None, *, validate_only: bool = False) -> int:
               f"atomically; a run with a checkpoint resumes with --resume)", file=sys.stderr)
         return 128 + int(number)
     except Exception as error:                     # a bug: one line here, the traceback in a log file
-        options.restore_aside()
-        log, note = _log_internal_error(args.command)
-        first = (str(error).splitlines() or [""])[0]
-        where = f"traceback in {log}" if log else "no traceback written"
-        print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} ({where}{note})",
-              file=sys.stderr)
-        return 1
+        return _internal_error(error, args, name, options)
     finally:
         notice.cancel()
         sys.stdout, sys.stderr = stdout, stderr
@@ -335,6 +359,43 @@ def main(argv=None, *, validate_only: bool = False) -> int:
     except BrokenPipeError:
         _silence_stdout()
     return status
+
+
+def _internal_error(error, args, name: str, options) -> int:
+    """A bug: one line on stderr, the traceback in a log file; exit status 1."""
+    options.restore_aside()
+    log, note = _log_internal_error(args.command)
+    first = (str(error).splitlines() or [""])[0]
+    where = f"traceback in {log}" if log else "no traceback written"
+    print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} ({where}{note})", file=sys.stderr)
+    return 1
+
+
+def _option_of_path(error: OSError, argv: list):
+    """The option (or positional, as ``DIR``/``PATH``) whose value is the path of ``error`` or a folder above it:
+    a file the user named could not be used (too long a name, not there, not allowed). None when it is not one."""
+    failed = getattr(error, "filename", None)
+    if not isinstance(failed, (str, os.PathLike)):
+        return None
+    failed = os.path.abspath(os.fspath(failed))
+    flag = None
+    for i, token in enumerate(argv):
+        if token.startswith("-"):
+            flag, value = (token.split("=", 1) + [None])[:2] if "=" in token else (token, None)
+            if value is None:
+                continue
+        else:
+            value = token
+        try:
+            given = os.path.abspath(value)
+        except (TypeError, ValueError):
+            continue
+        if value and (failed == given or failed.startswith(given.rstrip(os.sep) + os.sep)):
+            previous = argv[i - 1] if i and "=" not in token else None
+            if token.startswith("-"):
+                return flag
+            return previous if previous and previous.startswith("-") else "DIR"
+    return None
 
 
 def _silence_stdout() -> None:

@@ -291,7 +291,8 @@ def write_table(records, out: Path) -> Path:
 
 
 def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None = None, workers: int = 2,
-              progress: bool = True, force: bool = False, created: list | None = None) -> list:
+              progress: bool = True, force: bool = False, created: list | None = None,
+              validate_only: bool = False) -> list:
     """Run every point of the sweep; returns the records (status ``done``, ``skipped`` or ``failed``).
 
     Before anything is written or any point runs: every key is checked against the scene, the size against
@@ -304,6 +305,11 @@ def run_sweep(scene: str, params: dict, fixed: dict, out, scheduler: str | None 
     check_options(scene, dict(points[0].options))
     for point in tqdm(points, desc=f"{scene} sweep: checking", unit="point", disable=not progress or len(points) < 20):
         validate_point(point)
+    if validate_only:
+        if scheduler is not None:
+            probe_scheduler(scheduler)
+        from .checkpoint import Validated
+        raise Validated(out)
     client = _client(scheduler, workers)
     try:
         out = writable_directory("--out", out, created)

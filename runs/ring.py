@@ -45,8 +45,10 @@ def add_arguments(parser) -> None:
     add_sphere_arguments(parser, radius=3e-3)
     parser.add_argument("--amplitude", type=bounded(float, 0, 0.5), default=0.05,
                         help="pinch amplitude eps: relative n = 2 radial amplitude, in (0, 0.5] (default 0.05)")
-    parser.add_argument("--periods", type=bounded(float, 0.5, 1000, low_inclusive=True),
-                        default=DEFAULTS["periods"], help="run length in predicted periods (default 3)")
+    # >= 1, not 0.5: the fit needs half a period of the measured frequency, which the finite pinch puts up to 6 %
+    # below the normal modes' prediction that sets the run length (at eps = 0.5), so 0.5 predicted periods fail
+    parser.add_argument("--periods", type=bounded(float, 1, 1000, low_inclusive=True),
+                        default=DEFAULTS["periods"], help="run length in predicted periods, in [1, 1000] (default 3)")
     parser.add_argument("--damping", type=bounded(float, 0, low_inclusive=True), default=0.0,
                         help="global viscous damping rate, 1/s (default 0)")
     parser.add_argument("--contact-offset", choices=("auto", "none"), default="auto",

@@ -6,7 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..checkpoint import checkpoint_path, read_checkpoint, restart_advice
+from ..checkpoint import checkpoint_path, read_checkpoint, restart_advice, run_options_of
 from ..errors import InputError
 from ..simulation import write_json
 from ..trajectory import MagnetTrajectoryFile
@@ -137,6 +137,8 @@ def handle(args) -> int:
     if directory.is_dir() and not os.access(directory, os.W_OK | os.X_OK):     # say so before the analysis
         raise InputError(f"DIR: cannot write {directory / 'summary.json'}: {directory} is read-only")
     summary = analyze_directory(args.directory)
+    if run_options_of(args).validate_only:       # the fuzzer's check: analysed, nothing written
+        return 0
     try:
         write_json(directory / "summary.json", summary)
     except OSError as error:

@@ -15,9 +15,11 @@ import json
 import time
 
 from ..arguments import add_engine_arguments, bounded, engine_options
+from ..checkpoint import Validated, run_options_of
 from ..engine import create_simulation
 from ..stability import auto_time_step
 from ..systems.ring import RingScene
+from ..validation import BYTES_PER_PAIR, job_estimate, projected_seconds
 
 
 def register(subparsers) -> None:
@@ -33,6 +35,7 @@ def register(subparsers) -> None:
     ring.add_argument("--repeats", type=bounded(int, 1, 100, low_inclusive=True), default=3,
                       help="timings, the best is reported (default 3)")
     add_engine_arguments(ring, dt=2e-6)
+    ring.add_argument("--force", action="store_true", help="run even when the estimate exceeds the job limit")
     ring.add_argument("--json", action="store_true", help="print only the JSON object (the default prints it too)")
     ring.set_defaults(func=bench_ring)
 
@@ -42,7 +45,12 @@ def bench_ring(args) -> int:
     dt_rule = None
     if args.dt == "auto":                        # the scene's stability rule, recorded in the JSON with its reason
         args.dt, dt_rule = auto_time_step(scene)
+    seconds = projected_seconds(args.warmup + args.steps * args.repeats, args.n)
+    job_estimate("--steps/--repeats", f"{args.warmup} + {args.repeats} x {args.steps} steps of the ring of "
+                 f"N = {args.n}", seconds, BYTES_PER_PAIR * float(args.n) ** 2, force=args.force)
     msys = scene.build(engine_options(args))
+    if run_options_of(args).validate_only:
+        raise Validated(None)
     simulation = create_simulation(msys, dt=args.dt)
     if args.warmup:
         simulation.step(args.warmup)

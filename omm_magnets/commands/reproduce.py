@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..arguments import bounded
-from ..checkpoint import run_options_of
+from ..arguments import bounded, output_directory
+from ..checkpoint import Validated, run_options_of
 from ..simulation import writable_directory
 from ..reproduce import SECTIONS, reproduce
 from ..sweep import execution_mode
@@ -25,7 +25,7 @@ def register(subparsers) -> None:
     parser.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://host:port)")
     parser.add_argument("--workers", type=bounded(int, 0, 256, low_inclusive=True), default=2,
                         help="local Dask worker processes (default 2; 0 runs everything here)")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--out", type=output_directory, required=True, help="output directory")
     parser.set_defaults(func=handle)
 
 
@@ -39,6 +39,8 @@ def handle(args) -> int:
     command += f" (sweeps run {mode})"           # the header records how it ran, not only what was asked
     print(f"omm-magnets reproduce{' --quick' if args.quick else ''}: sections {', '.join(args.only)}; sweeps run "
           f"{mode} -> {args.out}", flush=True)
+    if run_options_of(args).validate_only:
+        raise Validated(args.out)
     # refused before any section runs, with nothing left behind (issue 18: it was an internal error at the end)
     writable_directory("--out", args.out, run_options_of(args).created)
     sections = reproduce(args.out, args.quick, args.scheduler, args.workers, args.only, command=command)

@@ -15,9 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from omm_magnets.theory import energetics as en
-from omm_magnets.checkpoint import run_options_of
+from omm_magnets.arguments import bounded, output_directory
+from omm_magnets.checkpoint import Validated, run_options_of
 from omm_magnets.errors import require
 from omm_magnets.simulation import writable_directory
+from omm_magnets.validation import job_estimate
 
 FIT_N_MIN = 10  # the error's exponent is fitted over N >= 10, where the next order (N^-5) is below 1 %
 
@@ -30,10 +32,13 @@ def register(subparsers) -> None:
                     "paper's asymptote (pi^3/18)(zeta(3)+1/6)/N, its error and ftilde(N) = N dU_N / pi^2, for "
                     "N = n_min .. n_max; writes stiffness.csv, fig4_delta_u.png and fig4_ftilde.png.",
     )
-    p.add_argument("--n-max", type=int, required=True, help="largest ring (>= 12)")
-    p.add_argument("--n-min", type=int, default=3, help="smallest ring (>= 2, default 3)")
-    p.add_argument("--out", type=Path, default=Path("."), help="output folder (default: current folder)")
+    p.add_argument("--n-max", type=bounded(int, 2, low_inclusive=True), required=True,
+                   help="largest ring (>= 12)")
+    p.add_argument("--n-min", type=bounded(int, 2, low_inclusive=True), default=3,
+                   help="smallest ring (>= 2, default 3)")
+    p.add_argument("--out", type=output_directory, default=Path("."), help="output folder (default: current folder)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--force", action="store_true", help="run even when the estimate exceeds the job limit")
     p.set_defaults(func=main)
 
 
@@ -135,6 +140,9 @@ def main(args) -> int:
             f"an integer >= {max(FIT_N_MIN + 2, args.n_min + 2)} (the error fit needs N >= {FIT_N_MIN})",
             args.n_max)
     require(args.n_max <= 20000, "--n-max", "<= 20000 (mpmath cost grows like N^2)", args.n_max)
+    stiffness_estimate(args.n_min, args.n_max, args.force)
+    if run_options_of(args).validate_only:
+        raise Validated(args.out)
     writable_directory("--out", args.out, run_options_of(args).created)
     rows = stiffness_table(args.n_min, args.n_max)
     summary = summarise(rows)
@@ -158,6 +166,19 @@ def main(args) -> int:
     for path in summary["files"]:
         print(f"  wrote {path}")
     return 0
+
+
+#: Cost of one row of the table (the exact sums of one N, mpmath at 30 digits among them), wall seconds
+#: ``fixed + per_n2 N^2``: measured 0.027, 0.027 and 0.061 s at N = 100, 200, 400 on the shared 2-core machine
+#: (load 7-9, 2026-12-23; see omm_magnets.validation's cost models).
+STIFFNESS_ROW_SECONDS = (0.03, 2.5e-7)
+
+
+def stiffness_estimate(n_min: int, n_max: int, force: bool = False) -> None:
+    """Print the estimate of a table beyond a minute, before it starts; refuse one beyond the job limit."""
+    fixed, per_n2 = STIFFNESS_ROW_SECONDS
+    seconds = sum(fixed + per_n2 * n * n for n in range(n_min, n_max + 1))
+    job_estimate("--n-max", f"the exact energetics of rings N = {n_min} .. {n_max}", seconds, 0.0, force=force)
 
 
 def _ranges(values):

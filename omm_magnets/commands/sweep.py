@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..arguments import bounded
+from ..arguments import bounded, output_directory
 from ..checkpoint import run_options_of
 from ..errors import InputError
 from ..sweep import FORCED_MAX_POINTS, MAX_POINTS, parse_assignments, parse_values, run_sweep, summary_table
@@ -32,7 +32,7 @@ def register(subparsers) -> None:
     parser.add_argument("--force", action="store_true",
                         help="run more points than the limit (omm_magnets.sweep.MAX_POINTS); give --set force=true to "
                              "lift the runs' own work limit")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--out", type=output_directory, required=True, help="output directory")
     parser.set_defaults(func=handle)
 
 
@@ -43,7 +43,8 @@ def handle(args) -> int:
         raise InputError("--param: give at least one swept option, e.g. --param n=8:20:4")
     fixed = parse_assignments(args.set, "--set")
     records = run_sweep(args.scene, swept, fixed, args.out, args.scheduler, args.workers,
-                        progress=not args.no_progress, force=args.force, created=run_options_of(args).created)
+                        progress=not args.no_progress, force=args.force, created=run_options_of(args).created,
+                        validate_only=run_options_of(args).validate_only)
     for line in summary_table(records):
         print(line)
     failed = [r for r in records if r["status"] == "failed"]
