@@ -26,7 +26,7 @@ from pathlib import Path
 
 from omm_magnets import __version__
 
-#: The repository's docs folder (present in a source checkout, absent in an installed wheel).
+#: The repository's docs folder (in a source checkout; an installed package has its pages as omm_magnets.docs).
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DOCS = REPO_ROOT / "docs"
 
@@ -126,7 +126,9 @@ def copy_docs(pages, out: Path) -> dict:
     links = {}
     for page in sorted(set(p for p in pages if p)):
         source = REPO_ROOT / page
-        if source.is_file():
+        if not source.is_file() and page.startswith("docs/"):
+            source = _installed_page(page[len("docs/"):])
+        if source is not None and source.is_file():
             target = out / page
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(source, target)
@@ -134,6 +136,16 @@ def copy_docs(pages, out: Path) -> dict:
         else:
             links[page] = None
     return links
+
+
+def _installed_page(name: str):
+    """The docs page ``name`` shipped with an installed package (``omm_magnets/docs/``), or None."""
+    from importlib import resources
+    try:
+        page = resources.files("omm_magnets.docs") / name
+    except (ModuleNotFoundError, TypeError):           # a checkout without the mapping installed
+        return None
+    return page if page.is_file() else None
 
 
 COLUMNS = ("section", "claim", "paper", "simulated", "exact", "verdict")

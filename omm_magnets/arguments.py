@@ -18,7 +18,7 @@ from .native.platforms import MAX_THREADS, available_cores
 from .errors import InputError
 from .units import DEFAULT_DENSITY
 from .stability import auto_time_step
-from .validation import PHYSICAL_RANGES
+from .validation import PHYSICAL_RANGES, input_file
 
 
 def bounded(kind=float, low=0.0, high=None, low_inclusive=False, unit=""):
@@ -204,8 +204,13 @@ def config_path(text: str):
     return path
 
 
+#: Largest scene file read (a scene file is a few lines of KEY = VALUE; 1 MiB is far beyond any).
+MAX_CONFIG_BYTES = 2**20
+
+
 def load_config(path) -> dict:
     """A scene file (TOML, one flat table of option names in SI) as a dict; a clear error when unreadable."""
+    input_file("--config", path, max_bytes=MAX_CONFIG_BYTES, what="TOML scene file")   # not a FIFO or a device
     try:
         with open(path, "rb") as stream:
             data = tomllib.load(stream)

@@ -24,6 +24,7 @@ import io
 import json
 import os
 import shutil
+import signal
 from pathlib import Path
 
 import pytest
@@ -239,6 +240,19 @@ def environment(values: dict):
                 os.environ[name] = value
 
 
+#: Seconds one case may take: every case only validates, so one that takes longer hangs (a FIFO opened, a
+#: scheduler waited on); the alarm turns the hang into a failure naming the case instead of a stuck test run.
+CASE_TIMEOUT = 120
+
+
+class Hung(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise Hung(f"the case ran more than {CASE_TIMEOUT} s")
+
+
 def run_case(root: Path, argv: list, env: dict):
     """``main(argv, validate_only=True)`` in ``root`` under ``env``: (status, stdout, stderr, changed files)."""
     before = snapshot(root)
@@ -246,12 +260,18 @@ def run_case(root: Path, argv: list, env: dict):
     old = os.getcwd()
     os.chdir(root)
     try:
+        previous = signal.signal(signal.SIGALRM, _alarm)
+        signal.alarm(CASE_TIMEOUT)
         with environment(env), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
                 status = main(list(argv), validate_only=True)
             except SystemExit as exit_:           # only --help and --version may leave this way
                 status = exit_.code
+            except Hung as hung:
+                status = f"hung: {hung}"
     finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
         os.chdir(old)
     after = snapshot(root)
     changed = sorted(k for k in set(before) | set(after) if before.get(k, "absent") != after.get(k, "absent"))
