@@ -37,12 +37,12 @@ def handle(args) -> int:
                + f" --out {args.out}")
     mode = execution_mode(args.scheduler, args.workers)
     command += f" (sweeps run {mode})"           # the header records how it ran, not only what was asked
-    print(f"omm-magnets reproduce{' --quick' if args.quick else ''}: sections {', '.join(args.only)}; sweeps run "
-          f"{mode} -> {args.out}", flush=True)
     if run_options_of(args).validate_only:
         raise Validated(args.out)
     # refused before any section runs, with nothing left behind (issue 18: it was an internal error at the end)
     writable_directory("--out", args.out, run_options_of(args).created)
+    print(f"omm-magnets reproduce{' --quick' if args.quick else ''}: sections {', '.join(args.only)}; sweeps run "
+          f"{mode} -> {args.out}", flush=True)
     sections = reproduce(args.out, args.quick, args.scheduler, args.workers, args.only, command=command)
     markdown, page = Path(args.out) / "report.md", Path(args.out) / "report.html"
     for section in sections:
