@@ -272,10 +272,7 @@ def main(argv=None, *, validate_only: bool = False) -> int:
         return 2
     if cwd and os.path.isdir(cwd):
         os.chdir(cwd)                            # relative inputs (--input FILE) resolve as when the run began
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exit_:                  # argparse's one-line refusal, --help and --version
-        return exit_.code if isinstance(exit_.code, int) else 2
+    args = parser.parse_args(argv)               # argparse's one-line refusal (exit 2), --help and --version exit
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
