@@ -379,7 +379,7 @@ def _client(scheduler, workers):
 HANDSHAKE_MAX_BYTES = 1 << 16
 
 
-def probe_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT) -> None:
+def probe_scheduler(address: str, timeout: float | None = None) -> None:
     """Check, within ``timeout`` seconds in all, that ``tcp://HOST:PORT`` answers as a Dask scheduler: one sends
     its handshake (an 8-byte frame length, then a msgpack naming ``python`` and ``pickle-protocol``) as soon as a
     connection opens. A server that sends nothing (HTTP, a closed port behind a firewall) or something else (SSH's
@@ -387,6 +387,7 @@ def probe_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT) -> None:
     it or try to allocate what it announced. Other schemes (tls://, ucx://) are left to Dask's own timeout."""
     import socket
     import time
+    timeout = SCHEDULER_TIMEOUT if timeout is None else timeout
     scheme, sep, rest = address.partition("://")
     if not sep:
         scheme, rest = "tcp", address
