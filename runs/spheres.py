@@ -30,7 +30,8 @@ from omm_magnets.stability import CONTACT_FRACTION, auto_time_step, time_step_ca
 from omm_magnets.runs.sphere_files import SpheresInput, is_lammps_data, is_xyz, read_extxyz, read_lammps_data
 from omm_magnets.systems.spheres import CONTACTS, SpheresScene
 from omm_magnets.trajectory import load_trajectory
-from omm_magnets.validation import damping_rate, report_interval as check_report_interval, sphere_count, work
+from omm_magnets.validation import (damping_rate, input_file, max_sphere_count, report_interval as check_report_interval,
+                                   sphere_count, work)
 
 #: Columns of the CSV header (the first 6 required, then velocities and spins).
 COLUMNS = ("x", "y", "z", "mx", "my", "mz", "vx", "vy", "vz", "wx", "wy", "wz")
@@ -41,6 +42,11 @@ TABLE_TOLERANCE = 1e-9
 #: Largest |coordinate| of a sphere centre, in radii: float64 positions then still resolve 1e-10 a, far below
 #: the contact overlaps (1e-4..1e-2 a) the Hertz law acts on, and r^2 of a pair stays far from overflow.
 MAX_EXTENT_RADII = 1e6
+#: Most characters of one number of the CSV with its comma ("-1.2345678901234567e-300,": 25), for its size limit.
+CSV_BYTES_PER_NUMBER = 32
+#: Fastest initial speed of a sphere, m/s: the Hertz contact is quasi-static only far below the speed of sound of
+#: NdFeB (about 4e3 m/s); 1e4 m/s is beyond any meaning of the model and keeps every rule's arithmetic finite.
+MAX_SPEED = 1e4
 
 SCENE = "spheres"
 
@@ -48,6 +54,9 @@ SCENE = "spheres"
 def read_spheres(path, radius: float, density: float) -> SpheresInput:
     """The spheres of ``--input``: a LAMMPS data file or an extended XYZ file by its name
     (:mod:`omm_magnets.runs.sphere_files`), else the CSV; ``radius`` and ``density`` where an XYZ file has none."""
+    # a row is at most a dozen numbers of about 25 characters: a larger file holds more spheres than memory allows
+    input_file("--input", path, max_bytes=max_sphere_count() * len(COLUMNS) * CSV_BYTES_PER_NUMBER,
+               what="sphere file")
     if is_lammps_data(path):
         return read_lammps_data(path)
     if is_xyz(path):
@@ -105,6 +114,25 @@ def _check_finite(path, data, names) -> None:
             if name in COLUMNS else f"the sphere's {name}"
         raise InputError(f"--input: row {row + 1} of {path}: {name} (of the {field}) is {data[row, column]}, not a "
                          f"finite number")
+
+
+def check_speeds(path, velocities, spins, radius) -> None:
+    """Each velocity component within +-MAX_SPEED and each spin within a surface speed of MAX_SPEED (``radius``: m,
+    one or per sphere): far beyond it the quasi-static Hertz contact means nothing (NdFeB's speed of sound is
+    4e3 m/s)."""
+    if velocities is not None and np.abs(velocities).max() > MAX_SPEED:
+        row, column = (int(i[0]) for i in np.nonzero(np.abs(velocities) > MAX_SPEED))
+        raise InputError(f"--input: row {row + 1} of {path}: {COLUMNS[6 + column]} = {velocities[row, column]:g} "
+                         f"m/s; each component must be within +-{MAX_SPEED:g} m/s (far beyond it the quasi-static "
+                         f"Hertz contact means nothing: NdFeB's speed of sound is 4e3 m/s)")
+    if spins is None:
+        return
+    radii = np.broadcast_to(np.asarray(radius, dtype=float).reshape(-1, 1), spins.shape)
+    if (np.abs(spins) * radii).max() > MAX_SPEED:
+        row, column = (int(i[0]) for i in np.nonzero(np.abs(spins) * radii > MAX_SPEED))
+        raise InputError(f"--input: row {row + 1} of {path}: {COLUMNS[9 + column]} = {spins[row, column]:g} rad/s; "
+                         f"each component must be within +-{MAX_SPEED / radii[row, column]:.3g} rad/s (a surface "
+                         f"speed of {MAX_SPEED:g} m/s at the sphere's radius {radii[row, column]:g} m)")
 
 
 def _columns_by_name(path, data, names) -> SpheresInput:
@@ -304,6 +332,7 @@ def main(args) -> int:
     positions, velocities = spheres.positions, spheres.velocities
     sphere_count("--input (rows)", len(positions))
     check_extent(positions, args.radius if spheres.radii is None else float(spheres.radii.min()))
+    check_speeds(args.input, velocities, spheres.spins, args.radius if spheres.radii is None else spheres.radii)
     scene = SpheresScene(positions, spheres.directions, args.radius, args.remanence, args.density, velocities,
                          spheres.spins, tuple(args.clamp), args.contact_stiffness, args.gravity, args.field,
                          args.table_friction, args.restitution, args.drag, spheres.radii, spheres.remanences,
