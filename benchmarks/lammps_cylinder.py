@@ -96,15 +96,11 @@ def make_scene(n, seed_turns=3, **overrides) -> CylinderScene:
 
 def perturbed_assembly(scene, start: int):
     """The scene's assembly with random velocities (``PERTURBATION_SPEED`` per component) on the free spheres;
-    ``start = 0``: unperturbed."""
-    assembly = scene.assembly()
-    velocities = np.zeros_like(assembly.positions)
-    if start:
-        rng = np.random.default_rng(start)
-        velocities = rng.normal(0.0, PERTURBATION_SPEED, velocities.shape)
-        velocities[list(assembly.clamped)] = 0.0
-    return assembly.with_state(assembly.positions, assembly.directions, velocities,
-                               np.zeros_like(assembly.positions))
+    ``start = 0``: unperturbed. The package's perturbed start (:func:`omm_magnets.assembly.perturbed`:
+    ``numpy.random.default_rng(start)``), the one ``omm-magnets run cylinder --no-relaxation --perturbation 1e-3
+    --start K`` begins from."""
+    from omm_magnets.assembly import perturbed
+    return perturbed(scene.assembly(), PERTURBATION_SPEED, start) if start else scene.assembly()
 
 
 # ------------------------------------------------------------------------------------------------- LAMMPS

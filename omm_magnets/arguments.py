@@ -150,6 +150,57 @@ def add_output_arguments(parser, report_interval=True, pictures: str | None = No
                         help="run even when the work estimate exceeds the limit (steps or projected wall time)")
 
 
+#: Largest perturbation speed, m/s: a perturbation is a nudge (rolling, oscillation and falling speeds here are
+#: 0.01-1 m/s; the side by side with LAMMPS perturbs by 1e-3 m/s).
+MAX_PERTURBATION_SPEED = 1.0
+#: Largest position jitter, in sphere radii: a jitter presses touching spheres into each other by about its size.
+MAX_JITTER_RADII = 0.05
+
+
+def add_perturbation_arguments(parser) -> None:
+    """``--perturbation`` (m/s), ``--position-jitter`` (m) and ``--start K``: a perturbed start
+    (:func:`omm_magnets.assembly.perturbed`), the same to the bit for the same K and thread count."""
+    parser.add_argument("--perturbation", type=bounded(float, 0, MAX_PERTURBATION_SPEED, low_inclusive=True,
+                                                       unit="m/s"), default=0.0, metavar="SPEED",
+                        help="random velocity added to every free sphere at the start, standard deviation of each "
+                             f"component, m/s, in [0, {MAX_PERTURBATION_SPEED:g}] (default 0: no perturbation; "
+                             "benchmarks/lammps_cylinder.py uses 1e-3)")
+    parser.add_argument("--position-jitter", type=bounded(float, 0, low_inclusive=True, unit="m"), default=0.0,
+                        metavar="M", help="random displacement of every free sphere's centre at the start, standard "
+                                          f"deviation of each component, m, at most {MAX_JITTER_RADII:g} radius "
+                                          "(default 0; it presses touching spheres into each other)")
+    parser.add_argument("--start", type=bounded(int, 0, low_inclusive=True), default=None, metavar="K",
+                        help="number of the random stream of the perturbation, an integer >= 0 "
+                             "(numpy.random.default_rng(K); default 1 when a perturbation is given)")
+
+
+def perturbation_of(args, radius: float) -> dict:
+    """The perturbation the parsed options ask for, checked: ``{"speed_m_s", "position_jitter_m", "start",
+    "stream"}`` (``start`` None when there is none); recorded in the run's parameters."""
+    from .assembly import PERTURBATION_STREAM
+    speed, jitter = float(args.perturbation), float(args.position_jitter)
+    start = getattr(args, "start", None)
+    if not speed and not jitter:
+        if start is not None:
+            raise InputError("--start: the number of a random stream needs a perturbation (--perturbation SPEED "
+                             "or --position-jitter M > 0)")
+        return {"speed_m_s": 0.0, "position_jitter_m": 0.0, "start": None, "stream": None}
+    if jitter > MAX_JITTER_RADII * radius:
+        raise InputError(f"--position-jitter: must be in [0, {MAX_JITTER_RADII * radius:g}] m ({MAX_JITTER_RADII:g} "
+                         f"of the radius {radius:g} m), got {jitter:g}")
+    return {"speed_m_s": speed, "position_jitter_m": jitter, "start": 1 if start is None else int(start),
+            "stream": PERTURBATION_STREAM}
+
+
+def perturb_start(assembly, perturbation: dict, plane_normal=None):
+    """``assembly`` perturbed as :func:`perturbation_of` recorded (unchanged when there is no perturbation)."""
+    from .assembly import perturbed
+    if perturbation["start"] is None:
+        return assembly
+    return perturbed(assembly, perturbation["speed_m_s"], perturbation["start"], perturbation["position_jitter_m"],
+                     plane_normal)
+
+
 def engine_options(args) -> EngineOptions:
     """The :class:`~omm_magnets.engine.EngineOptions` of parsed engine arguments."""
     return EngineOptions(args.platform, getattr(args, "precision", None), getattr(args, "dipole_engine", "auto"),

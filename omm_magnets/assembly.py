@@ -120,3 +120,56 @@ class SphereAssembly:
         new.positions, new.directions = np.array(positions, float), np.array(directions, float)
         new.velocities, new.angular_velocities = np.array(velocities, float), np.array(angular_velocities, float)
         return new
+
+
+#: The random stream of perturbed start K: ``numpy.random.default_rng(K)``, i.e. PCG64 seeded by
+#: ``SeedSequence(K)`` (the same numbers on every platform and numpy >= 1.17). Drawn in this order: the velocities
+#: (every sphere, x, y, z), then the position jitter. It is the start of ``benchmarks/lammps_cylinder.py``.
+PERTURBATION_STREAM = "numpy.random.default_rng(SeedSequence(start)): velocities N(0, speed) per component, then " \
+                      "positions N(0, jitter) per component; clamped spheres and out-of-plane components left as are"
+
+
+def perturbed(assembly: SphereAssembly, speed: float, start: int, jitter: float = 0.0,
+              plane_normal=None) -> SphereAssembly:
+    r"""``assembly`` with a random perturbation of start ``start``: every free sphere gets
+
+    .. math:: \Delta v_{i\alpha} \sim \mathcal N(0, s^2), \qquad \Delta x_{i\alpha} \sim \mathcal N(0, j^2)
+
+    added to its velocity and its centre, drawn from :data:`PERTURBATION_STREAM` (``numpy.random.default_rng``
+    seeded with ``start``): the same ``start`` gives the same numbers, to the bit, on any machine.
+
+    Parameters
+    ----------
+    speed : float
+        ``s``, standard deviation of each velocity component, m/s (>= 0).
+    start : int
+        ``K``, the number of the random stream (>= 0).
+    jitter : float
+        ``j``, standard deviation of each position component, m (>= 0; default 0). A jitter moves touching spheres
+        into each other by about ``j``: their contacts start loaded.
+    plane_normal : (3,) array, optional
+        For an in-plane scene: the components along this normal are not perturbed (the draws are made and
+        discarded, so that the stream of the other components does not depend on it).
+
+    Clamped spheres are left as they are. ``speed = jitter = 0`` returns the assembly unchanged.
+    """
+    require(isinstance(start, (int, np.integer)) and not isinstance(start, bool) and start >= 0, "start",
+            "an integer >= 0 (the number of the random stream)", start)
+    for name, value, unit in (("speed", speed, "m/s"), ("jitter", jitter, "m")):
+        require(isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value >= 0, name,
+                f"a finite number >= 0 ({unit})", value)
+    if speed == 0 and jitter == 0:
+        return assembly
+    rng = np.random.default_rng(int(start))
+    shape = assembly.positions.shape
+    dv = rng.normal(0.0, float(speed), shape)
+    dx = rng.normal(0.0, float(jitter), shape) if jitter else np.zeros(shape)
+    free = np.ones(shape[0], bool)
+    free[list(assembly.clamped)] = False
+    dv[~free], dx[~free] = 0.0, 0.0
+    if plane_normal is not None:
+        normal = np.asarray(plane_normal, float) / np.linalg.norm(plane_normal)
+        dv -= np.outer(dv @ normal, normal)
+        dx -= np.outer(dx @ normal, normal)
+    return assembly.with_state(assembly.positions + dx, assembly.directions, assembly.velocities + dv,
+                               assembly.angular_velocities)

@@ -25,11 +25,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
-                                   engine_options, resolve_time_step)
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_perturbation_arguments,
+                                   add_sphere_arguments, bounded, engine_options, perturb_start, perturbation_of,
+                                   resolve_time_step)
 from omm_magnets.dipolar import dipole_energy
 from omm_magnets.engine import create_simulation
-from omm_magnets.errors import require
+from omm_magnets.errors import InputError, require
 from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.systems.column import MagneticColumn
@@ -58,6 +59,7 @@ def add_arguments(parser) -> None:
                         help="dynamics: simulated time, s (default 2)")
     parser.add_argument("--drag", type=bounded(low=0, low_inclusive=True, unit="1/s"), default=5.0,
                         help="dynamics: viscous damping rate, 1/s (default 5)")
+    add_perturbation_arguments(parser)
     add_engine_arguments(parser, contact=False, dipole_engine=False)
     add_output_arguments(parser, report_interval=False)
 
@@ -104,9 +106,12 @@ def relax_by_minimisation(column, tilt, path) -> None:
             trajectory.write(float(k), positions * column.radius, directions)
 
 
-def relax_by_dynamics(column, args, path) -> dict:
-    """Damped dynamics on the OpenMM engine from the tilted start; returns the timing."""
-    simulation = create_simulation(column.build(engine_options(args)), dt=args.dt)
+def relax_by_dynamics(column, args, path, perturbation=None) -> dict:
+    """Damped dynamics on the OpenMM engine from the tilted start (perturbed by ``perturbation``,
+    :func:`omm_magnets.arguments.perturbation_of`, recorded in the run's parameters); returns the timing."""
+    perturbation = perturbation or {"speed_m_s": 0.0, "position_jitter_m": 0.0, "start": None, "stream": None}
+    simulation = create_simulation(column.build(engine_options(args), metadata={"perturbation": perturbation},
+                                                assembly=perturb_start(column.assembly(), perturbation)), dt=args.dt)
     n_steps = max(1, int(math.ceil(args.duration / args.dt)))
     return integrate(simulation, n_steps, path, max(1, n_steps // 200), progress=not args.no_progress,
                      overwrite=True, metadata={"method": "dynamics", "tilt": args.tilt},
@@ -148,13 +153,17 @@ def main(args) -> int:
              getattr(args, "force", False))
     column = MagneticColumn(args.n, args.radius, args.remanence, args.density, args.gravity, drag=args.drag,
                             tilt=args.tilt)
+    perturbation = perturbation_of(args, column.radius)
+    if args.method == "minimise" and perturbation["start"] is not None:
+        raise InputError("--perturbation/--position-jitter/--start: a perturbed start needs --method dynamics "
+                         "(the minimiser starts from the tilted column and has no velocities)")
     out = prepare_output_directory(args.out, args.overwrite, run_options_of(args))
     clock = time.perf_counter()
     if args.method == "minimise":
         relax_by_minimisation(column, args.tilt, out / "trajectory.h5")
         timing = {"wall_seconds": time.perf_counter() - clock}
     else:
-        timing = relax_by_dynamics(column, args, out / "trajectory.h5")
+        timing = relax_by_dynamics(column, args, out / "trajectory.h5", perturbation)
     summary = analyze(out)
     summary["timing"] = timing
     write_json(out / "summary.json", summary)

@@ -19,7 +19,8 @@ import numpy as np
 
 from omm_magnets.analysis import cylinder as reduce
 from omm_magnets.analysis.dissipation import dissipation_by_mechanism
-from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_perturbation_arguments,
+                                   add_sphere_arguments, bounded, engine_options, perturb_start, perturbation_of,
                                    resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.checkpoint import run_options_of
@@ -63,6 +64,10 @@ def add_arguments(parser) -> None:
                         help="stop when no sphere was wound for this long and the assembly has been at rest for a "
                              "quarter of it, s (default: the scene's, CylinderScene.stall_time: 0.23 s for N = 12, "
                              "a = 3 mm); runs without dissipation never stop on a stall")
+    parser.add_argument("--no-relaxation", action="store_true",
+                        help="start from the geometry at exactly 2a (every contact unloaded, not at rest under its "
+                             "loads), as benchmarks/lammps_cylinder.py does, instead of relaxing it first")
+    add_perturbation_arguments(parser)
     add_engine_arguments(parser, contact=False)
     add_output_arguments(parser, pictures="DIR/cylinder.png")
 
@@ -92,10 +97,10 @@ def main(args) -> int:
         f"{scene.suggested_dt() / scene.contact_time():.2g} of the cylinder's contact time "
         f"{scene.contact_time():.3g} s (CylinderScene.suggested_dt: 0.1 with the DEM contact, whose explicit "
         f"tangential damping gains energy from 0.2; 0.2 without dissipation)")))
-    summary = run_cylinder(scene, args.out, args.duration, args.dt, EngineOptions(
-        args.platform, args.precision, args.dipole_engine), args.report_interval, progress=not args.no_progress,
-        overwrite=args.overwrite, pictures=not args.no_pictures, stall_time=args.stall_time,
-        run_options=run_options_of(args))
+    summary = run_cylinder(scene, args.out, args.duration, args.dt, engine_options(args), args.report_interval,
+                           progress=not args.no_progress, overwrite=args.overwrite, pictures=not args.no_pictures,
+                           stall_time=args.stall_time, run_options=run_options_of(args),
+                           perturbation=perturbation_of(args, scene.radius), relax=not args.no_relaxation)
     r, t, timing = summary["results"], summary["theory"], summary["timing"]
     state = "rolled" if r["rolled"] else "did not roll"
     print(f"cylinder N = {scene.n}, P = {scene.seed}, M = {scene.straight} (a = {scene.radius * 1e3:g} mm, "
@@ -200,10 +205,12 @@ def relaxed_start(scene, options=None, dt=None):
 
 
 def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=None, report_interval=None,
-                 progress=True, overwrite=False, pictures=False, stall_time=None, run_options=None) -> dict:
-    """Relax the start (:func:`relaxed_start`), then integrate ``scene`` for at most ``duration`` s into
-    ``out/trajectory.h5``; return the summary (with ``results.stop_rule``: why the run ended, as the stop rule saw
-    it)."""
+                 progress=True, overwrite=False, pictures=False, stall_time=None, run_options=None,
+                 perturbation=None, relax=True) -> dict:
+    """Relax the start (:func:`relaxed_start`; not with ``relax=False``), perturb it (``perturbation``, as
+    :func:`omm_magnets.arguments.perturbation_of` gives it; none by default), then integrate ``scene`` for at most
+    ``duration`` s into ``out/trajectory.h5``; return the summary (with ``results.stop_rule``: why the run ended, as
+    the stop rule saw it). The perturbation and the relaxation are recorded in the run's parameters."""
     dt = dt or scene.suggested_dt()
     options = options or EngineOptions()
     n_steps = max(1, int(math.ceil(duration / dt)))
@@ -213,9 +220,13 @@ def run_cylinder(scene, out, duration=DEFAULTS["duration"], dt=None, options=Non
     out = prepare_output_directory(out, overwrite, run_options)
     # A resumed run takes its state from the checkpoint: relaxing the start again would be thrown away.
     resuming = run_options is not None and run_options.covers(out / "trajectory.h5")
-    start = scene.assembly() if resuming else relaxed_start(scene, options, dt)
-    simulation = create_simulation(scene.build(options, metadata={"relaxation_s": scene.relaxation_time()},
-                                               assembly=start), dt=dt)
+    perturbation = perturbation or {"speed_m_s": 0.0, "position_jitter_m": 0.0, "start": None, "stream": None}
+    start = scene.assembly() if resuming or not relax else relaxed_start(scene, options, dt)
+    if not resuming:
+        start = perturb_start(start, perturbation)
+    simulation = create_simulation(scene.build(options, metadata={
+        "relaxation_s": scene.relaxation_time() if relax else 0.0, "perturbation": perturbation},
+        assembly=start), dt=dt)
     rule = StopRule(scene, stall_time)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
               overwrite=overwrite, description=f"cylinder N={scene.n}", stop=rule, options=run_options,

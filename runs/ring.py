@@ -15,8 +15,8 @@ import numpy as np
 
 from omm_magnets.analysis.animation import animate_trajectory
 from omm_magnets.analysis.ring_frequency import aspect_ratio, frequency_figure, quadrupole, ring_frequency
-from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
-                                   resolve_time_step)
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_perturbation_arguments,
+                                   add_sphere_arguments, bounded, perturb_start, perturbation_of, resolve_time_step)
 from omm_magnets.engine import EngineOptions, create_simulation
 from omm_magnets.errors import InputError
 from omm_magnets.checkpoint import run_options_of
@@ -53,6 +53,7 @@ def add_arguments(parser) -> None:
                              "(default); 'none' is the plain Hertz contact")
     parser.add_argument("--shape", choices=("mode", "inextensible"), default="mode",
                         help="initial pinch: the n = 2 normal mode (default) or the inextensible continuum shape")
+    add_perturbation_arguments(parser)
     add_engine_arguments(parser)
     add_output_arguments(parser, pictures="DIR/frequency.png and the animation DIR/ring.gif")
 
@@ -106,10 +107,12 @@ def analyze(directory) -> dict:
 
 def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platform="auto", precision=None,
              report_interval=None, progress=True, overwrite=False, threads=None, dipole_engine="auto",
-             pictures=False, integrator="auto", precision_policy=True, run_options=None) -> dict:
+             pictures=False, integrator="auto", precision_policy=True, run_options=None, perturbation=None) -> dict:
     """Integrate ``scene`` for ``periods`` predicted periods into ``out/trajectory.h5``; return the summary.
 
-    The simulation is built before ``out`` is touched, so bad input leaves no file behind.
+    ``perturbation`` (:func:`omm_magnets.arguments.perturbation_of`; none by default) adds random in-plane velocities
+    and displacements to the pinched start, recorded in the run's parameters. The simulation is built before
+    ``out`` is touched, so bad input leaves no file behind.
     """
     period = scene.predicted_period()
     n_steps = max(1, int(math.ceil(periods * period / dt)))
@@ -117,7 +120,10 @@ def run_ring(scene, out, periods=DEFAULTS["periods"], dt=DEFAULTS["dt"], platfor
         check_report_interval("--report-interval", report_interval, n_steps)
     interval = report_interval or max(1, int(round(period / (DEFAULTS["frames_per_period"] * dt))))
     options = EngineOptions(platform, precision, dipole_engine, threads, integrator, precision_policy)
-    simulation = create_simulation(scene.build(options), dt=dt)
+    perturbation = perturbation or {"speed_m_s": 0.0, "position_jitter_m": 0.0, "start": None, "stream": None}
+    start = perturb_start(scene.assembly(), perturbation, plane_normal=(0.0, 0.0, 1.0))   # the ring's plane is xy
+    simulation = create_simulation(scene.build(options, metadata={"perturbation": perturbation}, assembly=start),
+                                   dt=dt)
     out = prepare_output_directory(out, overwrite, run_options)
     integrate(simulation, n_steps, trajectory=out / "trajectory.h5", report_interval=interval, progress=progress,
               overwrite=overwrite, description=f"ring N={scene.n}", options=run_options,
@@ -198,7 +204,7 @@ def main(args) -> int:
     summary = run_ring(scene, args.out, args.periods, args.dt, args.platform, args.precision, args.report_interval,
                        progress=not args.no_progress, overwrite=args.overwrite, dipole_engine=args.dipole_engine,
                        pictures=not args.no_pictures, integrator=args.integrator, threads=args.threads,
-                       run_options=run_options_of(args))
+                       run_options=run_options_of(args), perturbation=perturbation_of(args, scene.radius))
     r, timing = summary["results"], summary["timing"]
     print(f"ring of N = {scene.n} (a = {scene.radius * 1e3:g} mm, B = {scene.remanence:g} T, "
           f"rho = {scene.density:g} kg/m^3, eps = {scene.amplitude:g}): "
