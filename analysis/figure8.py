@@ -1,6 +1,7 @@
 """Figure 8 of the paper from a sweep: ``v_inf^2 mu0 rho / B^2`` against ``N^-2`` for the self-assembling
 cylinder, several sphere sizes, with and without dissipation, beside the paper's line (eq. 4.5), its line with the
-efficiency ``alpha -> alpha (6.17/9)^2``, and the exact-energetics line.
+efficiency ``alpha -> alpha (6.17/9)^2``, and the exact-energetics line; from an ensemble of perturbed starts
+(:func:`ensemble_figure`, the report's) with error bars and a second panel, the probability of rolling against N.
 
     python -m omm_magnets.analysis.figure8 --n 6 8 10 12 14 16 --radii 3e-3 6e-3 --straight 30 \\
         --duration 0.5 --out out/figure8
@@ -162,6 +163,90 @@ def figure(records, path, lines=()) -> None:
     ax.set_title("self-assembling cylinder (open: did not roll, plotted at 0)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def ensemble_records(reduction: dict) -> list:
+    """One point of the figure per N of an ensemble (:func:`omm_magnets.ensemble.reduce_ensemble` of a cylinder
+    run over N): V2 the mean over the starts that rolled, its error bar the standard error of that mean (the
+    spread where one start rolled: None), and how many starts rolled with the Wilson interval of P(roll)."""
+    records = []
+    for point in reduction["points"]:
+        options, q = point["options"], point["quantities"].get("v2_scaled") or {}
+        rolled = point["probabilities"].get("rolled") or {}
+        records.append({"n": int(options["n"]), "radius": float(options.get("radius", 3e-3)),
+                        "dissipation": str(options.get("no_dissipation", "false")).lower() != "true",
+                        "contact_model": "omm-magnets", "starts": len(point["starts"]),
+                        "rolled_starts": rolled.get("successes", 0), "p_rolled": rolled.get("p"),
+                        "p_rolled_interval": [rolled.get("low"), rolled.get("high")],
+                        "rolled": bool(rolled.get("successes")) and q.get("mean") is not None,
+                        "v2_scaled": q.get("mean"), "v2_scaled_error": q.get("standard_error"),
+                        "v2_scaled_sd": q.get("sd"), "v2_count": q.get("count", 0)})
+    return sorted(records, key=lambda r: r["n"])
+
+
+def ensemble_figure(records, path, lines=(), lammps=(), confidence: float = 0.95, title: str = "") -> None:
+    """Figure 8 from an ensemble: (left) V2 = v_inf^2 mu0 rho / B^2 against N^-2, the mean over the starts that
+    rolled with its standard error, beside eq. 4.5, the exact energetics and the fitted ``lines`` (``(label, fit,
+    colour)``, :func:`omm_magnets.analysis.ensemble.bootstrap_v2_line` or ``v2_line``); (right) P(roll | N) with
+    its Wilson interval at ``confidence`` and the experiments' threshold 9 +- 1 as a band. ``records``:
+    :func:`ensemble_records`; ``lammps``: :func:`records_of_benchmark`'s (mean and sd of its starts, and the
+    fraction that rolled)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from omm_magnets.analysis.ensemble import wilson_interval
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11.0, 4.6))
+    x = np.linspace(0, 1 / 36, 100)
+    n = np.where(x > 0, x, np.nan) ** -0.5
+    left.plot(x, paper_v2_scaled(n), "k--", label="paper eq. 4.5")
+    left.plot(x, paper_v2_scaled(n, efficiency=PAPER["efficiency"]), "k:", label="eq. 4.5, alpha x 0.47")
+    ns = np.arange(5, 25)
+    exact = np.array([exact_v2_scaled(int(k)) for k in ns])
+    left.plot(ns**-2.0, exact, "g-", lw=1, label="exact energetics")
+    left.plot(ns**-2.0, 0.5 * exact, "g--", lw=1, label="exact, inelastic capture")
+    for name, fit, colour in lines:
+        if fit is not None:
+            crossing = fit.get("zero_crossing_n")
+            left.plot(x, fit["intercept"] + fit["slope"] * x, "-.", color=colour, lw=1,
+                      label=f"{name}: {fit['intercept']:.4f} {fit['slope']:+.3f} N^-2"
+                            + ("" if crossing is None else f", N_0 = {crossing:.2f}"))
+    for group, colour, marker, label in ((records, "tab:red", "o", "omm-magnets: mean +- standard error"),
+                                         (lammps, "k", "s", "LAMMPS granular: mean +- sd of its starts")):
+        shown = False
+        for r in group:
+            rolled = r["rolled"] and r["v2_scaled"] is not None
+            left.errorbar(r["n"] ** -2.0, r["v2_scaled"] if rolled else 0.0,
+                          yerr=(r.get("v2_scaled_error") or 0.0) if rolled else None, marker=marker, ls="none",
+                          color=colour, mfc=None if rolled else "none", capsize=3, ms=5,
+                          label=None if shown else label)
+            shown = True
+            k, trials = r.get("rolled_starts"), r.get("starts")
+            if trials:
+                low, high = wilson_interval(k, trials, confidence)
+                p = k / trials
+                right.errorbar(r["n"] + (0.12 if group is lammps else 0.0), p, yerr=[[p - low], [high - p]],
+                               marker=marker, ls="none", color=colour, capsize=3, ms=5,
+                               label=(f"omm-magnets ({trials} starts a point)" if group is records else
+                                      f"LAMMPS ({trials} starts a point)") if r is group[0] else None)
+    left.axhline(0, color="grey", lw=0.5)
+    left.set_xlabel("N^-2")
+    left.set_ylabel("v_inf^2 mu0 rho / B^2")
+    left.set_ylim(-0.001, 0.016)
+    left.legend(fontsize=7, loc="upper right")
+    left.set_title("terminal velocity (open, at 0: no start rolled)", fontsize=9)
+    right.axvspan(8, 10, color="tab:blue", alpha=0.15, label="experiments: N >= 9 +- 1")
+    right.axvline(PAPER["critical_turn_theory"], color="k", ls="--", lw=1, label="eq. 4.5: N_c = 6.17")
+    right.set_xlabel("N (spheres a turn)")
+    right.set_ylabel(f"P(roll | N), {100 * confidence:.0f} % Wilson interval")
+    right.set_ylim(-0.05, 1.05)
+    right.legend(fontsize=7, loc="lower right")
+    right.set_title("probability that a perturbed start rolls", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 

@@ -68,15 +68,19 @@ def ensemble_fixed(fixed: dict, perturbation: float, jitter: float) -> dict:
 def run_ensemble(scene: str, params: dict, fixed: dict, out, starts: int, perturbation: float = DEFAULT_PERTURBATION,
                  jitter: float = 0.0, first: int = 1, scheduler: str | None = None, workers: int = 2,
                  progress: bool = True, force: bool = False, created: list | None = None,
-                 resamples: int = BOOTSTRAP_RESAMPLES, confidence: float = CONFIDENCE) -> dict:
+                 resamples: int = BOOTSTRAP_RESAMPLES, confidence: float = CONFIDENCE,
+                 records: list | None = None) -> dict:
     """Run every point of ``params`` x ``fixed`` from ``starts`` perturbed starts (streams ``first`` ..) on the Dask
     engine of :func:`omm_magnets.sweep.run_sweep` and reduce them (:func:`reduce_ensemble`); write
-    ``out/ensemble.json``, ``out/ensemble.csv``, ``out/ensemble.png``; return the reduction."""
+    ``out/ensemble.json``, ``out/ensemble.csv``, ``out/ensemble.png``; return the reduction (``records``, when
+    given, is extended by the sweep's records: one a run, its directory ``out/points/<key>``)."""
     check_ensemble(scene, params, fixed, starts, first, perturbation, jitter)
     axes = {**params, "start": list(range(first, first + starts))}
-    records = run_sweep(scene, axes, ensemble_fixed(fixed, perturbation, jitter), out, scheduler, workers,
-                        progress=progress, force=force, created=created)
-    reduction = reduce_ensemble(records, scene, resamples, confidence)
+    runs = run_sweep(scene, axes, ensemble_fixed(fixed, perturbation, jitter), out, scheduler, workers,
+                     progress=progress, force=force, created=created)
+    if records is not None:
+        records.extend(runs)
+    reduction = reduce_ensemble(runs, scene, resamples, confidence)
     reduction.update({"perturbation_m_s": perturbation, "position_jitter_m": jitter,
                       "starts": list(range(first, first + starts)), "swept": sorted(params)})
     out = Path(out)

@@ -36,6 +36,7 @@ from .errors import InputError
 from .runs import scene_modules
 from .simulation import write_json
 from .sweep import run_sweep
+from .ensemble import run_ensemble
 from .analysis.cylinder import v2_line
 from .theory import energetics
 from .theory.buckling import critical_g
@@ -422,59 +423,62 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         section.engines = []
         return section
     from .analysis.animation import animate_trajectory, snapshot_figure
-    from .analysis.figure8 import figure as figure8, record_of
+    from .analysis.figure8 import ensemble_figure as figure8, ensemble_records
     from .trajectory import load_trajectory
 
-    ns = [8, 12] if quick else list(range(6, 17))
-    # quick: a 30-sphere chain. Full: the parameter set run side by side with LAMMPS granular (issue 20:
-    # benchmarks/lammps_cylinder.py; a = 3 mm, E = 1e9 Pa, e = 0.5, mu = 0.3, P = 3N, M = 80), for 2.5 s so that a
-    # seed that waits before it rolls still winds most of the chain and its v_inf comes from a steady window. At
-    # the scene's softer default E = 1.6e8 Pa the seeds N = 11-14 stopped after winding 29-41 % of the chain.
-    fixed = {"straight": "30", "no_pictures": "true"} if quick else {
-        "no_pictures": "true", "duration": "2.5", **CYLINDER_CHECKED_SET}
-    records = run_sweep("cylinder", {"n": ns}, fixed, out / "cylinder", progress=False, **sweep_options)
+    plan = cylinder_plan(quick)
+    ns, starts = plan["ns"], plan["starts"]
+    records = []
+    reduction = run_ensemble("cylinder", {"n": ns}, plan["fixed"], out / "cylinder", starts, plan["perturbation"],
+                             progress=False, records=records, **sweep_options)
     section.engines = _engines(records)
-    finished = sorted(_points(records, out / "cylinder"), key=lambda rd: rd[0]["options"]["n"])
-    points = [(r["options"]["n"], r["summary"]["results"]) for r, _ in finished]
-    rolled = [n for n, res in points if res.get("rolled")]
-    quick_note = (f"N = {ns}, a 30-sphere chain rolled for 1 s; the full report: "
-                  "N = 6..16 on the 80-sphere chain for 2.5 s, on the parameter set checked against LAMMPS."
-                  if quick else "")
+    finished = sorted(_points(records, out / "cylinder"),
+                      key=lambda rd: (rd[0]["options"]["n"], rd[0]["options"]["start"]))
+    points = ensemble_records(reduction)
+    rolled = [r["n"] for r in points if r["rolled_starts"]]
+    quick_note = (f"N = {ns}, {starts} perturbed starts a point (the full report: "
+                  f"{CYLINDER_PLANS['full']['starts']}), a 30-sphere chain rolled for "
+                  f"{plan['fixed']['duration']} s; the full report: N = 6..16 on the 80-sphere chain for 2.5 s, on "
+                  "the parameter set checked against LAMMPS. Its error bars and intervals come from "
+                  f"{starts} starts and mean little." if quick else "")
     lammps = [] if quick else lammps_cylinder_records()
+    confidence = reduction["confidence"]
     fig8 = ReportFigure(
         "8", "the terminal velocity of the self-assembling cylinder", [],
         simulated=f"a straight chain on a table, one end clamped, the other rolled into a seed helix of N spheres "
-                  f"a turn (N = {ns}), full 3D rigid-sphere dynamics with Hertz-Mindlin contacts; v_inf from the "
-                  "steady roll (filled: rolled; open, at 0: did not roll)"
-                  + ("" if quick else "; a = 3 mm, E = 1e9 Pa, e = 0.5, mu = 0.3, P = 3N, M = 80, the scene's dt. "
+                  f"a turn (N = {ns}), full 3D rigid-sphere dynamics with Hertz-Mindlin contacts, each N from "
+                  f"{starts} starts (the relaxed seed given a random velocity of {plan['perturbation']:g} m/s a "
+                  "component, streams 1.." f"{starts}); left: v_inf^2 mu0 rho / B^2 from the steady roll, the mean "
+                  "over the starts that rolled +- its standard error, and the line A + B N^-2 through them (open, "
+                  "at 0: no start rolled); right: the fraction of starts that rolled with its "
+                  f"{100 * confidence:.0f} % Wilson interval against the experiments' 9 +- 1"
+                  + ("" if quick else "; a = 3 mm, E = 1e9 Pa, e = 0.5, mu = 0.3, P = 3N, M = 80, dt = 1e-5 s. "
                      "Black: LAMMPS granular + dipoles on the same scene (benchmarks/lammps_cylinder.py, dt = 1e-5 s, "
-                     "mean and spread of 3 perturbed starts), where that file is at hand") + ".",
+                     "mean and spread of 3 perturbed starts of the unrelaxed seed), where that file is at hand") + ".",
         exact="eq. 4.5 with the exact energetics (green), and halved by the inelastic capture of each sphere "
               "(green dashed).",
         paper_drew="measured v_inf^2 mu0 rho / B^2 against N^-2 for several sphere sizes, with eq. 4.5 (dashed) "
-                   "and eq. 4.5 with alpha scaled by an efficiency (dotted).",
+                   "and eq. 4.5 with alpha scaled by an efficiency (dotted); the experiments' threshold N >= 9 +- 1 "
+                   "in the text.",
         page="docs/cylinder.md", quick_note=quick_note)
     fig8.claims.append(Claim(
         "cylinder", "the seed rolls only for N >= 7 (theory) / 9 +- 1 (experiments)",
         f"{PAPER_CYLINDER_THRESHOLD_N} / {EXPERIMENT_CYLINDER_THRESHOLD_N[0]} +- {EXPERIMENT_CYLINDER_THRESHOLD_N[1]}",
-        f"rolled at N = {rolled} of {[n for n, _ in points]}", "4.21 (exact energetics, no dissipation)",
-        "see docs/cylinder.md", "docs/cylinder.md"))
-    for (record, _), (n, res) in zip(finished, points):
-        if res.get("v2_scaled") is None:
+        _rolling_text(points, confidence), "4.21 (exact energetics, no dissipation)",
+        _threshold_verdict(points), "docs/cylinder.md"))
+    for point in points:
+        if point["v2_scaled"] is None:
             continue
-        v2 = res["v2_scaled"]
+        n, v2 = point["n"], point["v2_scaled"]
         paper = float(energetics.paper_terminal_velocity_squared(n))
-        theory = record["summary"].get("theory", {})
+        theory = next(r["summary"].get("theory", {}) for r, _ in finished if r["options"]["n"] == n)
         exact = (f"{_fmt(theory.get('v2_scaled_exact_energetics'), 4)} (exact energetics), "
                  f"{_fmt(theory.get('v2_scaled_exact_inelastic_capture'), 4)} (with the inelastic capture)")
-        # how far the roll got beside its speed: a seed that stops part way gives the speed of its advance only
-        fraction = res.get("fraction_wound")
-        wound = f" ({res.get('spheres_wound')} spheres wound, {res.get('ending')})"
+        wound = [r["summary"]["results"].get("spheres_wound") for r, _ in finished if r["options"]["n"] == n]
         verdict = f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-"
-        if fraction is not None and fraction < 0.5 and res.get("ending") != "reached the clamp":
-            verdict += f"; stopped after winding {fraction:.0%} of the chain: the speed of its advance only"
         fig8.claims.append(Claim("cylinder", f"N = {n}: v^2 mu0 rho / B^2 (eq. 4.5)", _fmt(paper, 4),
-                                 _fmt(v2, 4) + wound, exact, verdict, "docs/cylinder.md"))
+                                 f"{_mean_text(point)} (spheres wound in the {len(wound)} starts: "
+                                 f"{', '.join(str(w) for w in wound)})", exact, verdict, "docs/cylinder.md"))
     fig2c = ReportFigure(
         "2c", "a self-assembled chiral tube", [],
         simulated="the roll-up of the largest seed of the figure-8 sweep that rolled, seen from above "
@@ -483,25 +487,24 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
         exact="none: a picture of the motion (its numbers are figure 8's).",
         paper_drew="a photograph of a chiral 'nano-tube' of 2a = 5 mm, B = 1.195 T spheres.",
         page="docs/cylinder.md", quick_note=quick_note)
-    rolled_points = [(n, res["v2_scaled"], res.get("v2_scaled_error")) for n, res in points
-                     if res.get("rolled") and res.get("v2_scaled") is not None]
-    line = _line_through(rolled_points)
+    line = next((entry["v2_line"] for entry in reduction["v2_lines"]), None)
     lammps_line = _line_through([(r["n"], r["v2_scaled"], r["v2_scaled_error"]) for r in lammps if r["rolled"]])
     if line is not None:
         fig8.claims.append(_v2_line_claim(line, lammps_line))
     if finished:
-        summaries = [r["summary"] for r, _ in finished]
-        records = [record_of(s) for s in summaries]
-        figure8(records + lammps, out / "fig8_cylinder.png",
-                lines=[("fit, this report", line, "tab:red"), ("fit, LAMMPS", lammps_line, "k")])
+        figure8(points, out / "fig8_cylinder.png", lines=[("fit, this report", line, "tab:red"),
+                                                          ("fit, LAMMPS", lammps_line, "k")],
+                lammps=lammps, confidence=confidence)
         fig8.images.append(_rel(root, out / "fig8_cylinder.png"))
         fig8.data.append(_rel(root, _data(out / "fig8_data.json", {
-            "records": records, "lammps_records": lammps, "v2_line": line, "lammps_v2_line": lammps_line})))
-        # figure 2c: the largest seed that rolled (the largest run when none did)
-        record, directory = next(((r, d) for r, d in reversed(finished) if r["summary"]["results"].get("rolled")),
-                                 finished[-1])
+            "records": points, "lammps_records": lammps, "v2_line": line, "lammps_v2_line": lammps_line,
+            "ensemble": _rel(root, out / "cylinder" / "ensemble.json")})))
+        # figure 2c: the largest seed that rolled, its first start that did (the largest run when none did)
+        record, directory = next(((r, d) for r, d in sorted(finished, key=lambda rd: (-rd[0]["options"]["n"],
+                                                                                      rd[0]["options"]["start"]))
+                                  if r["summary"]["results"].get("rolled")), finished[-1])
         trajectory = load_trajectory(directory / "trajectory.h5")
-        title = f"cylinder, seed of {record['options']['n']} a turn"
+        title = f"cylinder, seed of {record['options']['n']} a turn, start {record['options']['start']}"
         animate_trajectory(trajectory, out / "fig2c_rollup.gif", plane="xy", max_frames=48, fps=12, dpi=60,
                            size_inches=4.5, title=title)
         times = np.linspace(trajectory.time[0], trajectory.time[-1], 4)
@@ -521,6 +524,62 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
 
 # The parameter set of issue 20, run side by side with LAMMPS granular (benchmarks/lammps_cylinder.py).
 CYLINDER_CHECKED_SET = {"radius": "3e-3", "youngs_modulus": "1e9", "restitution": "0.5", "friction": "0.3"}
+#: The cylinder ensembles of the report. Full: N = 6..16, 8 perturbed starts each (88 runs), on the checked set for
+#: 2.5 s at the side by side's dt = 1e-5 s (the scene's own 4.1e-6 s would cost 2.4x: 88 runs would not fit the
+#: report's 40 minutes on 2 cores; docs/cylinder.md measures both). Quick: N = 8 and 12 from 2 starts each on a
+#: 30-sphere chain for 0.5 s: the same simulated time as the quick report's two 1 s runs before the ensemble.
+CYLINDER_PLANS = {
+    "full": {"ns": list(range(6, 17)), "starts": 8, "perturbation": 1e-3,
+             "fixed": {"no_pictures": "true", "duration": "2.5", "dt": "1e-05", **CYLINDER_CHECKED_SET}},
+    "quick": {"ns": [8, 12], "starts": 2, "perturbation": 1e-3,
+              "fixed": {"straight": "30", "no_pictures": "true", "duration": "0.5"}},
+}
+
+
+def cylinder_plan(quick: bool) -> dict:
+    """The report's cylinder ensemble (:data:`CYLINDER_PLANS`): ``ns``, ``starts``, ``perturbation`` (m/s) and the
+    ``fixed`` options of every run."""
+    return CYLINDER_PLANS["quick" if quick else "full"]
+
+
+def cylinder_plan_work(plan: dict) -> float:
+    """The simulated sphere-seconds the plan asks for at most (runs x duration x spheres), the measure of its cost
+    that does not depend on the machine: a run costs about this over its step's rate in sphere-steps a second."""
+    straight = int(plan["fixed"].get("straight", 80))
+    duration = float(plan["fixed"].get("duration", 1.0))
+    return sum(plan["starts"] * duration * (3 * n + straight) for n in plan["ns"])
+
+
+def _interval_text(low, high, digits=2) -> str:
+    return f"[{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def _rolling_text(points, confidence) -> str:
+    """P(roll | N) at every N of the ensemble: ``k/K [low, high]`` (Wilson)."""
+    return (f"rolled (of the starts; {100 * confidence:.0f} % Wilson interval): "
+            + "; ".join(f"N = {p['n']}: {p['rolled_starts']}/{p['starts']} "
+                        f"{_interval_text(*p['p_rolled_interval'])}" for p in points))
+
+
+def _threshold_verdict(points) -> str:
+    """Where P(roll) passes one half, with the Ns whose interval contains it (the threshold is not sharper)."""
+    above = [p["n"] for p in points if p["p_rolled"] is not None and p["p_rolled"] >= 0.5]
+    unsure = [p["n"] for p in points if p["p_rolled_interval"][0] is not None
+              and p["p_rolled_interval"][0] <= 0.5 <= p["p_rolled_interval"][1]]
+    if not above:
+        return "no N rolled in half its starts"
+    first = min(above)
+    return (f"P(roll) >= 1/2 from N = {first}" + (f"; P = 1/2 inside the interval at N = {unsure}" if unsure else "")
+            + f"; experiments 9 +- 1: {'inside' if 8 <= first <= 10 else 'outside'}")
+
+
+def _mean_text(point) -> str:
+    """``mean +- SE (sd s, k of K rolled)`` of a point's V2."""
+    se, sd = point["v2_scaled_error"], point["v2_scaled_sd"]
+    return (f"{point['v2_scaled']:.3g}" + ("" if se is None else f" +- {se:.2g}") + " (mean +- standard error; "
+            + ("" if sd is None else f"sd {sd:.2g}, ") + f"{point['v2_count']} of {point['starts']} starts rolled)")
+
+
 LAMMPS_CYLINDER_JSON = Path(__file__).resolve().parents[1] / "benchmarks" / "lammps_cylinder.json"
 
 
@@ -539,21 +598,32 @@ def _line_through(points) -> dict | None:
 
 
 def _v2_line_claim(line: dict, lammps_line: dict | None) -> Claim:
-    """V2 = A + B N^-2 fitted through the rolled seeds, beside eq. 4.5's line and LAMMPS's fit."""
+    """V2 = A + B N^-2 fitted through the ensemble's means (with bootstrap intervals where it has them), beside
+    eq. 4.5's line and LAMMPS's fit."""
     paper_a = float(energetics.paper_terminal_velocity_squared(math.inf))
     paper_b = float(energetics.paper_terminal_velocity_squared(1.0)) - paper_a
+
     def text(fit):
         crossing = fit["zero_crossing_n"]
+        level = f"{100 * fit['confidence']:.0f} %" if "confidence" in fit else ""
+        if "intercept_interval" in fit:
+            ci = fit["intercept_interval"], fit["slope_interval"], fit["zero_crossing_interval"]
+            return (f"A = {fit['intercept']:.2e} [{ci[0][0]:.2e}, {ci[0][1]:.2e}], B = {fit['slope']:.3f} "
+                    f"[{ci[1][0]:.3f}, {ci[1][1]:.3f}], V2 = 0 at N_0 = "
+                    + ("-" if crossing is None else f"{crossing:.2f}")
+                    + ("" if ci[2] is None else f" [{ci[2][0]:.2f}, {ci[2][1]:.2f}]")
+                    + f" ({level} bootstrap over starts, {fit['resamples']} resamples; chi2/dof "
+                      f"{fit['chi2_per_dof']:.1f}; N = {fit['ns']})")
         return (f"A = {fit['intercept']:.2e} +- {fit['intercept_error']:.1e}, B = {fit['slope']:.3f} +- "
                 f"{fit['slope_error']:.3f}, V2 = 0 at N = {'-' if crossing is None else f'{crossing:.1f}'}"
                 + (f", chi2/dof {fit['chi2_per_dof']:.1f}" if fit["weighted"] else ", unweighted")
                 + f" (N = {fit['ns']})")
     verdict = f"A / paper = {line['intercept'] / paper_a:.2f}, B / paper = {line['slope'] / paper_b:.2f}"
     if lammps_line is not None:
-        verdict += f"; LAMMPS: {text(lammps_line)}"
+        verdict += f"; LAMMPS (3 starts, standard errors of the fit): {text(lammps_line)}"
     return Claim("cylinder", "V2 linear in N^-2 (eq. 4.5: V2 = A + B N^-2)",
-                 f"A = {paper_a:.4f}, B = {paper_b:.3f}, V2 = 0 at N = {math.sqrt(-paper_b / paper_a):.2f}",
-                 text(line), "-", verdict, "docs/cylinder.md")
+                 f"A = {paper_a:.4f}, B = {paper_b:.3f}, V2 = 0 at N = {math.sqrt(-paper_b / paper_a):.2f} "
+                 "(theory: no uncertainty)", text(line), "-", verdict, "docs/cylinder.md")
 
 
 def _draw_tube(fig, trajectory) -> None:

@@ -283,3 +283,57 @@ def test_bad_ensembles_are_refused_before_anything_runs(tmp_path, capsys, argv, 
 def test_starts_out_of_range_exit_2(tmp_path, capsys):
     assert _status(["ensemble", "ring", "--starts", "1", "--out", str(tmp_path / "x")]) == 2
     assert "--starts" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+# ------------------------------------------------------------------------------------------------ the report
+def test_the_report_runs_the_cylinder_as_an_ensemble_and_the_quick_one_stays_cheap():
+    from omm_magnets.reproduce import CYLINDER_CHECKED_SET, cylinder_plan, cylinder_plan_work
+    full = cylinder_plan(quick=False)
+    assert full["ns"] == list(range(6, 17)) and full["starts"] >= 8
+    assert {k: full["fixed"][k] for k in CYLINDER_CHECKED_SET} == CYLINDER_CHECKED_SET
+    assert float(full["fixed"]["dt"]) == 1e-5 and float(full["fixed"]["duration"]) == 2.5
+    quick = cylinder_plan(quick=True)
+    assert quick["starts"] >= 2 and len(quick["ns"]) * quick["starts"] <= 4
+    # the quick report before the ensemble: N = 8 and 12, one run each, a 30-sphere chain for 1 s. The quick
+    # ensemble asks for no more simulated sphere-seconds (the cost, whatever the machine's speed).
+    before = {"ns": [8, 12], "starts": 1, "fixed": {"straight": "30", "duration": "1.0"}}
+    assert cylinder_plan_work(quick) <= cylinder_plan_work(before)
+    assert cylinder_plan_work(full) > 20 * cylinder_plan_work(quick)
+
+
+def test_the_cylinder_section_states_every_uncertainty(tmp_path, monkeypatch):
+    """The report's cylinder section on a tiny ensemble (N = 4..6, 2 starts, 20 ms: nothing rolls, the section's
+    every path but the fit runs): the rolling claim gives k/K with its Wilson interval at every N, the quick note
+    names the smaller ensemble, figure 8 is drawn, the ensemble's reduction lies beside it. The roll-up animation
+    and stills of figure 2c are replaced by empty files (their drawing is tested with the report)."""
+    from omm_magnets import reproduce as report
+    from omm_magnets.analysis import animation
+    monkeypatch.setitem(report.CYLINDER_PLANS, "quick", {
+        "ns": [4, 5, 6], "starts": 2, "perturbation": 1e-3,
+        "fixed": {"straight": "8", "no_pictures": "true", "duration": "0.02", "threads": "1"}})
+    monkeypatch.setattr(animation, "animate_trajectory", lambda trajectory, path, **_: Path(path).write_bytes(b""))
+    monkeypatch.setattr(animation, "snapshot_figure", lambda trajectory, times, path, **_: Path(path).write_bytes(b""))
+    monkeypatch.setattr(report, "_draw_tube", lambda fig, trajectory: None)
+    section = report.cylinder_section(tmp_path, tmp_path, True, {"workers": 0})
+    rolling = next(c for c in section.all_claims() if "rolls only" in c.claim)
+    for n in (4, 5, 6):
+        low, high = wilson_interval(0, 2)
+        assert f"N = {n}: 0/2 [{low:.2f}, {high:.2f}]" in rolling.simulated
+    assert "Wilson" in rolling.simulated
+    fig8 = section.figures[0]
+    assert "2 perturbed starts a point" in fig8.quick_note and "mean little" in fig8.quick_note
+    assert (tmp_path / "fig8_cylinder.png").stat().st_size > 0
+    reduction = json.loads((tmp_path / "cylinder" / "ensemble.json").read_text())
+    assert [len(p["starts"]) for p in reduction["points"]] == [2, 2, 2]
+    data = json.loads((tmp_path / "fig8_data.json").read_text())
+    assert [r["p_rolled_interval"][1] for r in data["records"]] == pytest.approx([high] * 3)
+
+
+def test_the_v2_line_claim_states_its_bootstrap_intervals():
+    from omm_magnets.reproduce import _v2_line_claim
+    samples = {n: [0.003 - 0.19 / n**2 + d for d in (-2e-4, 0.0, 2e-4, 1e-4)] for n in (8, 10, 12, 14, 16)}
+    line = bootstrap_v2_line(samples, resamples=200)
+    claim = _v2_line_claim(line, None)
+    low, high = line["zero_crossing_interval"]
+    assert f"N_0 = {line['zero_crossing_n']:.2f} [{low:.2f}, {high:.2f}]" in claim.simulated
+    assert "95 % bootstrap over starts" in claim.simulated
