@@ -375,7 +375,8 @@ def ring_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Sec
     points.sort(key=lambda p: p["n"])
     for p in points:
         figure.claims.append(Claim(
-            "ring", f"ring N = {p['n']}: Omega N^2 = 8.944 (eq. 4.3)", _fmt(OMEGA_N2_CONTINUUM), _fmt(p["Omega_N2"], 6),
+            "ring", f"ring N = {p['n']}: Omega N^2 = 8.944 (eq. 4.3)", _fmt(OMEGA_N2_CONTINUUM),
+            f"{_fmt(p['Omega_N2'], 6)} +- {p['Omega_N2_error']:.1g} (the fit's standard error)",
             _fmt(p["Omega_N2_modes"], 6) + " (normal modes)",
             f"paper {100 * (OMEGA_N2_CONTINUUM / p['Omega_N2'] - 1):+.1f} %, simulation vs modes "
             f"{100 * (p['Omega_N2'] / p['Omega_N2_modes'] - 1):+.3f} %", "docs/ring_dynamics.md"))

@@ -27,7 +27,8 @@ def test_quick_ring_and_energetics_report(tmp_path):
     for claim, n in zip(figure6.claims, (8, 12)):
         # the quick ring (soft contact with the loaded-spacing offset, pinch 0.02) is within 0.2 % of the
         # discrete normal modes (docs/ring_dynamics.md: < 0.05 % for this stiffness; 2 periods fit to ~1e-3)
-        assert float(claim.simulated) == pytest.approx(ring_normal_modes(n).Omega_N2, rel=2e-3)
+        assert float(claim.simulated.split()[0]) == pytest.approx(ring_normal_modes(n).Omega_N2, rel=2e-3)
+        assert "+-" in claim.simulated and "standard error" in claim.simulated      # every claim states its error
     figure2b = next(f for f in ring.figures if f.paper_figure == "2b")
     assert figure2b.images[0].endswith(".gif") and figure2b.images[1].endswith(".png")   # animation, then still
     energetics = next(s for s in sections if s.name == "energetics")
@@ -59,7 +60,7 @@ def test_quick_ring_and_energetics_report(tmp_path):
     # the simulated number in the report is the one in the run's own summary
     summaries = [json.loads(p.read_text()) for p in (tmp_path / "ring" / "ring" / "points").glob("*/summary.json")]
     # (the report prints 6 significant digits: equal to 1e-5 relative)
-    assert sorted(float(c.simulated) for c in figure6.claims) == \
+    assert sorted(float(c.simulated.split()[0]) for c in figure6.claims) == \
         pytest.approx(sorted(s["results"]["Omega_N2"] for s in summaries), rel=1e-5)
     # report.json carries the same claims: the README's table is generated from it
     assert results_table(load_claims(tmp_path / "report.json")) in report
