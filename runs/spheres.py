@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from omm_magnets.analysis.animation import animate_trajectory, plane_axes
-from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_sphere_arguments, bounded,
-                                   engine_options, resolve_time_step)
+from omm_magnets.arguments import (add_engine_arguments, add_output_arguments, add_perturbation_arguments,
+                                   add_sphere_arguments, bounded, engine_options, perturb_start, perturbation_of,
+                                   resolve_time_step)
 from omm_magnets.engine import create_simulation
 from omm_magnets.errors import InputError
 from omm_magnets.checkpoint import run_options_of
@@ -122,6 +123,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--clamp", type=int, nargs="*", default=(), help="indices of clamped spheres")
     parser.add_argument("--plane", default="xy", help="projection plane of DIR/animation.gif (default xy)")
     add_sphere_arguments(parser)
+    add_perturbation_arguments(parser)
     add_engine_arguments(parser)
     add_output_arguments(parser, pictures="the animation DIR/animation.gif")
 
@@ -156,13 +158,18 @@ def main(args) -> int:
     scene = SpheresScene(positions, directions, args.radius, args.remanence, args.density, velocities, spins,
                          tuple(args.clamp), args.contact_stiffness, args.gravity, args.field, args.table_friction,
                          args.restitution, args.drag)
-    speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3)
+    perturbation = perturbation_of(args, args.radius)
+    # a perturbation's components are normal: 5 standard deviations bound every one of them here
+    speed = max(float(np.abs(np.asarray(velocities)).max()) if velocities is not None else 0.0, 1e-3) \
+        + 5 * perturbation["speed_m_s"]
     check_time_step(args, scene, speed)
     resolve_time_step(args, scene, speed=speed)   # the fastest initial speed sets the impact overlap
     n_raw = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))
     check_arguments(args, positions, n_raw)
     plane_axes(args.plane)                                       # a bad --plane fails before anything is written
-    simulation = create_simulation(scene.build(engine_options(args)), dt=args.dt)
+    start = perturb_start(scene.assembly(), perturbation)
+    simulation = create_simulation(scene.build(engine_options(args), metadata={"perturbation": perturbation},
+                                               assembly=start), dt=args.dt)
     n_steps = max(1, int(math.ceil(args.duration / args.dt - 1e-9)))   # 2e-5/1e-6 is 20.000000000000004
     interval = args.report_interval or max(1, n_steps // 200)
     n_steps = interval * int(math.ceil(n_steps / interval))     # the last step is a frame: analyze sees the end

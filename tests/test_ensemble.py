@@ -126,9 +126,9 @@ def test_bad_perturbations_are_refused_and_write_nothing(tmp_path, capsys, extra
     assert not out.exists()
 
 
-def test_ring_and_column_take_a_perturbed_start(tmp_path, capsys):
+def test_ring_column_and_spheres_take_a_perturbed_start(tmp_path, capsys):
     from omm_magnets.runs import scene_parser
-    for scene in ("ring", "column", "cylinder"):
+    for scene in ("ring", "column", "cylinder", "spheres"):
         dests = {a.dest for a in scene_parser(scene)._actions}
         assert {"perturbation", "position_jitter", "start"} <= dests
     assert main(["run", "ring", "--n", "8", "--periods", "1", "--dt", "2e-5", "--contact-stiffness", "4.4e6",
@@ -140,6 +140,16 @@ def test_ring_and_column_take_a_perturbed_start(tmp_path, capsys):
     assert main(["run", "column", "--n", "4", "--perturbation", "1e-3", "--out", str(tmp_path / "col")]) == 2
     assert "needs --method dynamics" in capsys.readouterr().err
     assert not (tmp_path / "col").exists()
+    csv_path = tmp_path / "two.csv"
+    csv_path.write_text("x,y,z,mx,my,mz\n0,0,0,1,0,0\n0.0061,0,0,1,0,0\n")
+    for name, extra in (("s1", ["--perturbation", "1e-2", "--start", "4"]),
+                        ("s2", ["--perturbation", "1e-2", "--start", "4"]), ("s0", [])):
+        assert main(["run", "spheres", "--input", str(csv_path), "--duration", "1e-4", *extra, "--no-pictures",
+                     "--no-progress", "--threads", "1", "--out", str(tmp_path / name)]) == 0
+    first, again, still = (load_trajectory(tmp_path / name / "trajectory.h5") for name in ("s1", "s2", "s0"))
+    assert first.parameters["perturbation"]["start"] == 4 and still.parameters["perturbation"]["start"] is None
+    assert np.array_equal(first.positions, again.positions)
+    assert not np.array_equal(first.positions[-1], still.positions[-1])
 
 
 # ------------------------------------------------------------------------------------------------ statistics
