@@ -220,8 +220,8 @@ def ensemble_figure(records, path, lines=(), lammps=(), confidence: float = 0.95
             left.errorbar(r["n"] ** -2.0, r["v2_scaled"] if rolled else 0.0,
                           yerr=(r.get("v2_scaled_error") or 0.0) if rolled else None, marker=marker, ls="none",
                           color=colour, mfc=None if rolled else "none", capsize=3, ms=5,
-                          label=None if shown else label)
-            shown = True
+                          label=label if rolled and not shown else None)
+            shown = shown or rolled
             k, trials = r.get("rolled_starts"), r.get("starts")
             if trials:
                 low, high = wilson_interval(k, trials, confidence)

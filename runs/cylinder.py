@@ -1,10 +1,12 @@
 """Scene ``cylinder``: a straight chain on a table winds itself onto a seeded helical cylinder (paper section 4b).
 
 ``omm-magnets run cylinder --n N [--seed SPHERES] [--straight M] [--radius M] [--remanence T] [--density KG_M3]
-[--friction MU] [--restitution E] [--youngs-modulus PA] [--gravity M_S2] [--duration S] [--dt S] --out DIR``
+[--friction MU] [--restitution E] [--youngs-modulus PA] [--gravity M_S2] [--duration S] [--dt S]
+[--perturbation SPEED [--position-jitter M] --start K] [--no-relaxation] --out DIR``
 integrates the full 3D rigid-sphere dynamics (dipoles, gravity, the clamp, and the DEM contact of
 :mod:`omm_magnets.granular` at every touching pair and the table: Hertz, restitution damping, Mindlin tangential
-springs with per-contact history, Coulomb friction), after relaxing the start to rest (:func:`relaxed_start`); it stops
+springs with per-contact history, Coulomb friction), after relaxing the start to rest (:func:`relaxed_start`; not
+with ``--no-relaxation``) and perturbing it (random stream ``K``, :func:`omm_magnets.assembly.perturbed`); it stops
 by itself when the cylinder reaches the clamp or has stalled (:class:`StopRule`), and writes ``DIR/trajectory.h5``,
 ``DIR/summary.json`` (``results.rolled``, ``results.v_inf_m_s`` +- ``results.v_inf_error_m_s``,
 ``results.v2_scaled``, ``results.fraction_wound``, the energy budget, and ``theory``) and ``DIR/cylinder.png``.
