@@ -347,3 +347,14 @@ def test_the_v2_line_claim_states_its_bootstrap_intervals():
     low, high = line["zero_crossing_interval"]
     assert f"N_0 = {line['zero_crossing_n']:.2f} [{low:.2f}, {high:.2f}]" in claim.simulated
     assert "95 % bootstrap over starts" in claim.simulated
+
+
+def test_an_ensembles_runs_are_the_equivalent_sweeps_points():
+    """``ensemble SCENE --starts K --perturbation 0.001`` runs the points of ``sweep SCENE --param start=1:K:1
+    --set perturbation=0.001``: the same keys, so either finds the other's finished runs."""
+    from omm_magnets.ensemble import ensemble_fixed
+    from omm_magnets.sweep import parse_values, sweep_points
+    ensemble = sweep_points("ring", {"n": [8, 10], "start": list(range(1, 4))}, ensemble_fixed({"periods": "1"}, 1e-3, 0))
+    sweep = sweep_points("ring", {"n": parse_values("8,10"), "start": parse_values("1:3:1")},
+                         {"periods": "1", "perturbation": "0.001"})
+    assert [p.key for p in ensemble] == [p.key for p in sweep]
