@@ -108,6 +108,7 @@ def reduce_ensemble(records, scene: str, resamples: int = BOOTSTRAP_RESAMPLES,
         groups.setdefault(json.dumps(options, sort_keys=True, default=str), (options, []))[1].append(record)
     points = []
     for options, members in groups.values():
+        members = sorted(members, key=lambda m: m["options"]["start"])       # values listed start by start
         done = [m for m in members if m["status"] in ("done", "skipped")]
         rows = [_results(m["summary"]) for m in done]
         names = list(dict.fromkeys(k for row in rows for k in row))
