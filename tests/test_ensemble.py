@@ -88,6 +88,9 @@ def test_a_perturbed_cylinder_run_is_reproducible_to_the_bit_and_recorded(tmp_pa
     assert recorded["speed_m_s"] == 1e-3 and recorded["start"] == 3 and recorded["position_jitter_m"] == 0.0
     assert "default_rng" in recorded["stream"]
     assert first.parameters["threads"] == 1
+    # two threads (the native kernels' reductions have a fixed order): again the same to the bit
+    two = [_run(tmp_path, name, "--perturbation", "1e-3", "--start", "3", "--threads", "2") for name in ("d", "e")]
+    assert two[0].parameters["threads"] == 2 and np.array_equal(two[0].positions, two[1].positions)
 
 
 def test_an_unrelaxed_perturbed_run_starts_from_the_benchmarks_state(tmp_path):
