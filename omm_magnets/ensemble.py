@@ -28,6 +28,8 @@ from .sweep import run_sweep
 ENSEMBLE_OWNED = ("start", "perturbation", "position_jitter")
 #: Most starts a point (each one a run).
 MAX_STARTS = 1000
+#: Quantities printed first where a scene has them (its headline numbers).
+HEADLINE = ("v2_scaled", "Omega_N2")
 #: The perturbation of an ensemble unless given: the side by side's with LAMMPS (benchmarks/lammps_cylinder.py).
 DEFAULT_PERTURBATION = 1e-3
 
@@ -230,7 +232,9 @@ def ensemble_lines(reduction: dict) -> list:
                                                      if point["failed_starts"] else "")]
         for name, p in list(point["probabilities"].items())[:2]:
             parts.append(f"P({name}) = {p['successes']}/{p['trials']} [{p['low']:.2f}, {p['high']:.2f}]")
-        for name, q in list(point["quantities"].items())[:2]:
+        # the scenes' headline numbers first (the cylinder's V2, the ring's frequency), then the others in order
+        ordered = sorted(point["quantities"].items(), key=lambda item: item[0] not in HEADLINE)
+        for name, q in ordered[:2]:
             if q["mean"] is not None:
                 se = "" if q["standard_error"] is None else f" +- {q['standard_error']:.3g}"
                 parts.append(f"{name} = {q['mean']:.4g}{se} (n = {q['count']})")
