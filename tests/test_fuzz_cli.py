@@ -278,6 +278,14 @@ def run_case(root: Path, argv: list, env: dict):
     return status, out.getvalue(), err.getvalue(), changed
 
 
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 def names_an_input(line: str, argv: list, env: dict) -> bool:
     """Whether a refusal's line names something the user gave: an option, a positional's name, a variable, a
     file, or the command word argparse refused."""
@@ -286,8 +294,12 @@ def names_an_input(line: str, argv: list, env: dict) -> bool:
     if words_of in LEAVES:                        # a refusal may name an option the command has but was not given
         flags |= {flag for action in LEAVES[words_of]._actions for flag in action.option_strings}
         flags |= {action.dest.upper() for action in LEAVES[words_of]._actions if not action.option_strings}
+    # a positional the user gave, quoted in the line (a directory, a file in it), names the input as well as its
+    # name would; short tokens are left out, since a number such as "8" can appear in any message
+    given = {token for token in argv[len(words_of):]
+             if not token.startswith("-") and len(token) >= 3 and not _is_number(token)}
     words = {"DIR", "SCENE", "COMMAND", "KEY", "argument", "--out", "--config", "--resume", "--input", "--param",
-             "--set", "--scheduler"} | flags | {name for name, value in env.items() if value}
+             "--set", "--scheduler"} | flags | given | {name for name, value in env.items() if value}
     return any(word and word in line for word in words)
 
 

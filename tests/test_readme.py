@@ -35,6 +35,8 @@ CHEAP = {
     ("bench",): ["--steps", "50", "--warmup", "0", "--repeats", "1"],
     ("reproduce",): ["--only", "energetics", "--workers", "0"],
     ("stiffness",): ["--n-max", "40"],
+    ("ensemble",): ["--starts", "2", "--set", "duration=0.005", "--set", "no_pictures=true", "--workers", "0",
+                    "--no-progress"],
 }
 #: Snippets that are not omm-magnets commands, and why they are not run here.
 NOT_RUN = {
@@ -45,8 +47,8 @@ NOT_RUN = {
     "python -m omm_magnets.analysis.report": "rewrites the README from a report (tests/test_reproduce.py checks it)",
     "time omm-magnets": "the timed runs of the report section (minutes); the same commands run without time",
 }
-#: The spheres the README's ``--input my.csv`` reads (two touching spheres, head to tail).
-MY_CSV = "x,y,z,mx,my,mz\n0,0,0,1,0,0\n0.006,0,0,1,0,0\n"
+#: The spheres the README's ``--input my.csv`` reads (two touching spheres, head to tail, resting on the table z = 0).
+MY_CSV = "x,y,z,mx,my,mz\n0,0,0.003,1,0,0\n0.006,0,0.003,1,0,0\n"
 
 
 def snippets():
@@ -56,10 +58,14 @@ def snippets():
     found = []
     for block in re.findall(r"```python\n(.*?)```", text, flags=re.S):
         found.append(("python", block))
-    for line in text.splitlines():
+    lines = text.splitlines()
+    for number, line in enumerate(lines):
         if not line.startswith("    ") or line.startswith("     "):
             continue
         command = line.strip()
+        while command.endswith("\\") and number + 1 < len(lines):   # a command continued on the next line
+            number += 1
+            command = command[:-1] + " " + lines[number].strip()
         if not command.startswith(("omm-magnets", "python ", "time ")):
             continue
         found.append(("shell", command))
@@ -101,6 +107,11 @@ def run_cli(argv):
 def run_all(folder: Path, exact: bool) -> list:
     """Run every snippet in ``folder``; the failures."""
     (folder / "my.csv").write_text(MY_CSV)
+    # the commands that name a file of the checkout (a worked example's scene file, a tracked ring) are written to
+    # run from the repository's root, as a user who cloned it runs them
+    for name in ("docs", "systems"):
+        if not (folder / name).exists():
+            (folder / name).symlink_to(ROOT / name, target_is_directory=True)
     failures = []
     old = os.getcwd()
     os.chdir(folder)
