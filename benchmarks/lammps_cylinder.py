@@ -43,33 +43,68 @@ import json
 import math
 import os
 import re
-import sys
-import sysconfig
 import time
 from pathlib import Path
 
 
+def mpi_library() -> str | None:
+    """The path of the mpich wheel's ``libmpi`` (``lib/libmpi.so.12`` of the environment it is installed in, a
+    venv's own ``lib`` included), or None where the ``mpich`` distribution is not installed or ships none."""
+    from importlib import metadata
+    try:
+        distribution = metadata.distribution("mpich")
+    except metadata.PackageNotFoundError:
+        return None
+    names = [f for f in distribution.files or () if Path(f.name).name.startswith("libmpi.")
+             and not Path(f.name).name.startswith("libmpi_abi")]
+    # libmpi.so.12 (Linux, the soname liblammps links to) before libmpi.so; libmpi.12.dylib on macOS
+    names.sort(key=lambda f: (".12" not in f.name, f.name))
+    for name in names:
+        path = Path(distribution.locate_file(name)).resolve()
+        if path.exists():
+            return str(path)
+    return None
+
+
+def lammps_installed() -> bool:
+    """Whether the ``lammps`` distribution is installed (it is in the ``[test]`` extra where a wheel exists)."""
+    from importlib import metadata
+    try:
+        metadata.distribution("lammps")
+    except metadata.PackageNotFoundError:
+        return False
+    return True
+
+
 def import_lammps():
-    """``lammps.lammps``, with the mpich wheel's ``libmpi`` loaded first (it lies in the environment's ``lib``
-    folder, which the loader does not search, so ``import lammps`` alone fails without ``LD_LIBRARY_PATH``)."""
+    """``lammps.lammps``, with the mpich wheel's ``libmpi`` (:func:`mpi_library`) loaded first: it lies in the
+    environment's ``lib`` folder, which the dynamic loader does not search, so ``import lammps`` alone fails
+    without ``LD_LIBRARY_PATH``."""
     import ctypes
-    libmpi = os.path.join(sysconfig.get_config_var("LIBDIR") or os.path.join(sys.prefix, "lib"), "libmpi.so.12")
-    if os.path.exists(libmpi):
+    libmpi = mpi_library()
+    if libmpi is not None:
         ctypes.CDLL(libmpi, mode=ctypes.RTLD_GLOBAL)
     from lammps import lammps
     return lammps
 
 
 def lammps_unavailable() -> str | None:
-    """Why LAMMPS cannot run here (a one-line reason), or None."""
+    """Why LAMMPS is not here (a one-line reason: the ``lammps`` distribution is not installed), or None.
+
+    Where it IS installed, a LAMMPS that does not load or lacks a style this comparison needs raises (RuntimeError
+    naming the cause): a declared dependency that is broken must fail the tests that need it, never skip them."""
+    if not lammps_installed():
+        return "the lammps package is not installed (pip install -e '.[test]' installs it)"
     try:
         instance = import_lammps()(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-    except Exception as error:  # noqa: BLE001 - any failure to load means: skip the LAMMPS side
-        return f"lammps not importable: {error}"
+    except Exception as error:  # noqa: BLE001 - re-raised with its cause, never swallowed
+        raise RuntimeError(f"lammps is installed but does not load (libmpi: {mpi_library()}): {error}") from error
     missing = [style for kind, style in (("pair", "granular"), ("pair", "lj/cut/dipole/cut"), ("fix", "wall/gran"))
                if not instance.has_style(kind, style)]
     instance.close()
-    return f"this LAMMPS lacks {', '.join(missing)}" if missing else None
+    if missing:
+        raise RuntimeError(f"this LAMMPS lacks {', '.join(missing)}")
+    return None
 
 
 import numpy as np  # noqa: E402

@@ -50,3 +50,22 @@ def _native_where_a_test_asks_for_it(request):
     params = getattr(getattr(request.node, "callspec", None), "params", {})
     if "native" in (params.get("integrator"), params.get("engine")):
         request.getfixturevalue("native_plugin")
+
+
+@pytest.fixture(scope="session")
+def lammps_library():
+    """``lammps.lammps`` with the mpich wheel's libmpi loaded (benchmarks/lammps_cylinder.py's loader). A skip only
+    where the ``lammps`` distribution is not installed (a platform without its wheel); where it is installed (the
+    ``[test]`` extra declares it) a LAMMPS that does not load, or lacks pair granular, fails every test that needs
+    it, with the reason."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "lammps_cylinder.py"
+    spec = importlib.util.spec_from_file_location("lammps_cylinder_loader", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    reason = module.lammps_unavailable()     # raises where lammps is installed but broken
+    if reason:
+        pytest.skip(reason)
+    return module.import_lammps()
