@@ -142,3 +142,30 @@ def test_the_two_codes_step_the_same_contact_law(bench, tmp_path):
     assert between_codes < 0.1 * truncation
     assert np.abs(x - frictionless.positions()).max() > 0.1 * motion
     lmp.close()
+
+
+def test_an_installed_lammps_that_does_not_load_fails_and_only_a_missing_one_skips(bench, monkeypatch):
+    """lammps is a declared test dependency: where it is installed but does not load (here: its libmpi not found)
+    the tests that need it fail with the cause; a skip is only for a platform where it is not installed."""
+    def broken_loader():
+        raise OSError("libmpi.so.12: cannot open shared object file")
+    monkeypatch.setattr(bench, "lammps_installed", lambda: True)
+    monkeypatch.setattr(bench, "import_lammps", broken_loader)
+    with pytest.raises(RuntimeError, match="installed but does not load.*libmpi.so.12"):
+        bench.lammps_unavailable()
+    monkeypatch.setattr(bench, "lammps_installed", lambda: False)
+    assert "not installed" in bench.lammps_unavailable()
+
+
+def test_the_mpi_library_is_found_in_the_environment_that_has_mpich(bench):
+    """The mpich wheel's libmpi is located from the distribution's own file list (a venv's lib/, not the base
+    interpreter's), so no LD_LIBRARY_PATH is needed."""
+    import sys
+    from importlib import metadata
+    try:
+        metadata.distribution("mpich")
+    except metadata.PackageNotFoundError:
+        pytest.skip("mpich is not installed on this platform (not in the [test] extra on Windows)")
+    path = Path(bench.mpi_library())
+    assert path.exists() and path.name.startswith("libmpi")
+    assert Path(sys.prefix).resolve() in path.parents
