@@ -32,6 +32,8 @@ from dataclasses import dataclass, asdict
 
 import numpy as np
 
+from omm_magnets.units import MU0
+
 DEFAULT_CONTACT_TOLERANCE = 0.02
 
 
@@ -379,7 +381,7 @@ def cumulative_work(times, power):
 
 def v2_scaled(v_inf, remanence, density):
     """``v^2 mu0 rho / B^2``."""
-    return float(v_inf) ** 2 * 4e-7 * math.pi * density / remanence**2
+    return float(v_inf) ** 2 * MU0 * density / remanence**2
 
 
 def v2_line(ns, v2, errors=None, scale_errors=False) -> dict | None:

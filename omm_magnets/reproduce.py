@@ -39,8 +39,9 @@ from .sweep import run_sweep
 from .analysis.cylinder import v2_line
 from .theory import energetics
 from .theory.buckling import critical_g
-from .theory.constants import (EXPERIMENT_CYLINDER_THRESHOLD_N, OMEGA_N2_CONTINUUM, PAPER_ALPHA,
-                               PAPER_CYLINDER_THRESHOLD_N, PAPER_PREFACTOR)
+from .theory.constants import (EXPERIMENT_CYLINDER_THRESHOLD_N, INFINITE_CHAIN_ENERGY_PER_SPHERE, OMEGA_N2_CONTINUUM,
+                               PAPER_ALPHA, PAPER_CYLINDER_THRESHOLD_N, PAPER_PREFACTOR)
+from .units import MU0
 
 __all__ = ["Claim", "Section", "ReportFigure", "SECTIONS", "reproduce", "write_report"]
 
@@ -239,7 +240,7 @@ def energetics_section(out: Path, root: Path, quick: bool, sweep_options: dict) 
         quick_note=f"rings up to N = {n_max} (the full report to 200)." if quick else "")
     figure.claims += [
         Claim("energetics", "infinite chain energy per sphere -pi zeta(3)/9 (E0)",
-              _fmt(-math.pi * 1.2020569031595942 / 9, 10), "exact sum", _fmt(u_inf, 15), "holds",
+              _fmt(INFINITE_CHAIN_ENERGY_PER_SPHERE, 10), "exact sum", _fmt(u_inf, 15), "holds",
               "docs/energetics.md"),
         Claim("energetics", "ring excess energy dU_N N -> (pi^3/18)(zeta(3)+1/6)", _fmt(a1, 8), "exact sum",
               _fmt(excess[-1] * ns[-1], 8) + f" at N = {ns[-1]}", "holds", "docs/energetics.md"),
@@ -276,7 +277,7 @@ def energetics_section(out: Path, root: Path, quick: bool, sweep_options: dict) 
 
 # ------------------------------------------------------------------------------------------------ section 3
 def _column_g(radius, remanence, density=7500.0, gravity=9.81):
-    return 4e-7 * math.pi * density * gravity * radius / remanence**2
+    return MU0 * density * gravity * radius / remanence**2
 
 
 def column_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:

@@ -29,8 +29,8 @@ import numpy as np
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.errors import require
 from omm_magnets.systems.scene import Scene
-from omm_magnets.units import (DEFAULT_DENSITY, DIPOLE_PREFACTOR_NATURAL, NDFEB_POISSON_RATIO, NDFEB_YOUNG_MODULUS,
-                                SphereUnits, hertz_stiffness)
+from omm_magnets.units import (DEFAULT_DENSITY, DIPOLE_PREFACTOR_NATURAL, MU0, NDFEB_POISSON_RATIO,
+                                NDFEB_YOUNG_MODULUS, SphereUnits, hertz_stiffness)
 from omm_magnets.validation import integer_at_least, non_negative, positive, unit_interval
 from omm_magnets.systems.helix import ContactHelix, contact_helix, helix_directions, helix_positions
 from omm_magnets.theory import energetics
@@ -172,7 +172,7 @@ def exact_critical_turn(n_range=range(3, 8)) -> float:
 
 def velocity_unit(remanence: float, density: float) -> float:
     """``B / sqrt(mu0 rho)``, m/s: ``v^2 mu0 rho / B^2`` is ``(v / unit)^2``."""
-    return remanence / math.sqrt(4e-7 * math.pi * density)
+    return remanence / math.sqrt(MU0 * density)
 
 
 def theory(n_per_turn: int, remanence: float, density: float) -> dict:

@@ -177,12 +177,10 @@ def literal_constants(path: Path):
     return found
 
 
-#: Modules that still write a constant as a literal, each with the issue whose owner rewrites the file (issue 19 may
-#: not edit them). Strict xfail: once the literal is gone the test passes, fails as XPASS, and the entry must go.
-PENDING_LITERALS = {"omm_magnets.systems.cylinder": "issue 20 (dem) rewrites systems/cylinder.py: units.MU0",
-                    "omm_magnets.analysis.cylinder": "issue 20 (dem) owns analysis/cylinder.py: units.MU0",
-                    "omm_magnets.reproduce": "issue 22 (report) rewrites reproduce.py: INFINITE_CHAIN_ENERGY_PER_SPHERE, "
-                                             "SphereUnits.magneto_gravitational_number"}
+#: Modules that still write a constant as a literal, each with the issue whose owner rewrites the file. Strict xfail:
+#: once the literal is gone the test passes, fails as XPASS, and the entry must go. (Empty since issue 29: the
+#: cylinder scene, its analysis and the report take mu0 from units.MU0.)
+PENDING_LITERALS: dict = {}
 
 
 def duplicated_constants(module_name: str):

@@ -14,6 +14,7 @@ from omm_magnets.dipolar import dipole_energy
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
 from omm_magnets.systems.helix import contact_helix, finite_helix, helix_directions, helix_positions
 from omm_magnets.systems.lattice import lattice_patch
+from omm_magnets.engine import dipole_energy_openmm
 
 K = 4.0 * math.pi / 9.0   # mu0 |m|^2 / 4 pi in E0 a^3
 
@@ -267,17 +268,8 @@ def test_paper_terminal_velocity_formula_is_its_energy_balance():
 
 
 # ----------------------------------------------------------------------------------------------- OpenMM
-def _openmm():
-    try:
-        from omm_magnets.engine import dipole_energy_openmm
-    except ImportError:
-        pytest.skip("omm_magnets.engine is not available yet")
-    return dipole_energy_openmm
-
-
 @pytest.mark.parametrize("system", ["chain", "ring", "helix", "helix2", "lattice"])
 def test_exact_sums_match_openmm_engine(system):
-    dipole_energy_openmm = _openmm()
     if system == "chain":
         (x, u), exact = straight_chain(12), en.chain_energy(12)
     elif system == "ring":

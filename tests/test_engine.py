@@ -91,7 +91,7 @@ def test_random_configurations_match_numpy_sums(seed, platform, engine, random_c
 
 
 def test_two_uniform_spheres_match_magpylib(random_configuration):
-    magpy = pytest.importorskip("magpylib")
+    import magpylib as magpy     # a declared test dependency: missing, this fails (never skips the only magpylib check)
     rng = np.random.default_rng(7)
     for _ in range(3):
         x, m = random_configuration(rng, 2, -3.0, 3.0)

@@ -77,7 +77,14 @@ def test_every_3d_term_with_dissipation_moves_alike_on_both_integrators():
     assert_same_motion(result, assembly)
     native = result["native"][0]
     np.testing.assert_array_equal(native.positions[5], assembly.positions[5])        # the clamp holds
-    assert result["native"][1]["total"] < 0.999 * result["custom"][1]["total"] + 1   # sanity: finite energies
+    # every energy term (each conservative term, the two kinetic ones) the same on both integrators: the same
+    # operations in the same order, so round-off of the largest term (ROUND_OFF as for the motion)
+    native_energies, custom_energies = result["native"][1], result["custom"][1]
+    terms = [name for name in custom_energies if name in native_energies]
+    scale = max(abs(custom_energies[name]) for name in terms)
+    assert {"dipole", "contact", "gravity", "table", "kinetic_translational", "kinetic_rotational"} <= set(terms)
+    for name in terms:
+        assert native_energies[name] == pytest.approx(custom_energies[name], rel=0, abs=ROUND_OFF * scale), name
 
 
 def test_auto_takes_the_native_step_where_it_carries_every_term():

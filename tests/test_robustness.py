@@ -313,10 +313,6 @@ def test_bad_input_exit_2_one_line_nothing_written(inputs, argv, parameter):
     check_refused(*run_case(inputs, argv), parameter)
 
 
-def test_at_least_40_more_than_the_issue():
-    assert len(CASES) - 15 >= 40
-
-
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(option=st.sampled_from(sorted(PHYSICAL_RANGES)), data=st.data())
 def test_generated_out_of_range_values_are_refused(inputs, option, data):

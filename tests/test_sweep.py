@@ -85,7 +85,6 @@ def test_points_run_skip_and_a_failure_does_not_stop_the_sweep(tmp_path, monkeyp
 
 
 def test_points_fan_out_on_a_local_dask_cluster(tmp_path):
-    pytest.importorskip("dask.distributed")
     serial = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "serial", workers=0, progress=False)
     parallel = run_sweep("ring", {"n": [8, 9]}, FAST, tmp_path / "dask", workers=2, progress=False)
     assert [r["status"] for r in parallel] == ["done", "done"]
@@ -107,7 +106,7 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
     """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1; one worker is SIGKILLed mid-sweep.
     The scheduler reruns the lost point on the other worker: every point finishes, no summary is half-written,
     and a rerun of the finished sweep does no work."""
-    distributed = pytest.importorskip("dask.distributed")
+    import dask.distributed as distributed     # declared in [test]: missing, this fails
     # the scheduler and workers of this interpreter's environment (a `dask` found on PATH may be another one's,
     # whose omm_magnets cannot unpickle this one's points)
     if importlib.util.find_spec("dask.__main__") is None:
@@ -164,7 +163,6 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
 def test_local_workers_share_the_cores_for_the_kernels_threads(tmp_path, monkeypatch):
     # Two local workers on C cores: each point's kernels get C // 2 threads (at least 1), recorded in the run's
     # parameters, instead of every core each (2 C busy threads on C cores, the kernels' workers spinning).
-    pytest.importorskip("dask.distributed")
     from omm_magnets.native.platforms import THREADS_VARIABLE, available_cores
     monkeypatch.delenv(THREADS_VARIABLE, raising=False)
     records = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "dask", workers=2, progress=False)
