@@ -191,10 +191,14 @@ def test_two_spheres_collide_with_the_requested_restitution(restitution):
 
 
 # ------------------------------------------------------------------------------------------- the cylinder
-def test_energy_budget_of_a_short_cylinder_run_closes_to_one_percent(tmp_path):
+def test_energy_budget_of_a_short_cylinder_run_closes_to_the_integration_error(tmp_path):
     """magnetic + elastic + gravitational released = kinetic + dissipated, with the dissipated energy as the sum of
-    the integrator's per-mechanism ledger: the closure is the integration error of the conservative part, which
-    must be below 1 % of the energy released (it is ~1e-4 here)."""
+    the integrator's per-mechanism ledger: the closure is the integration error of the conservative part, second
+    order in dt (measured: closure 5.0e-5 of the energy released at the scene's dt, 1.3e-5 at dt/2; the part of the
+    dissipated energy no mechanism's ledger holds 1.4e-4 of it, 3.6e-5 at dt/2). Bounds of 3x the measured values:
+    the run is deterministic, the margin is for the other platforms' and SIMD levels' round-off and the chaotic
+    contacts amplifying it; a ledger that misses a mechanism or a force left out of the energy misses by 1e-2 or
+    more."""
     from omm_magnets.runs import cylinder as run
     from omm_magnets.systems.cylinder import CylinderScene
 
@@ -207,8 +211,8 @@ def test_energy_budget_of_a_short_cylinder_run_closes_to_one_percent(tmp_path):
                                "dissipated_table_normal_damping_J", "dissipated_table_tangential_J"}
     assert all(v >= 0 for v in mechanisms.values())
     assert budget["dissipated_total_J"] > 0
-    assert budget["closure_relative"] < 0.01
-    assert abs(budget["unattributed_J"]) < 0.01 * budget["dissipated_total_J"]
+    assert budget["closure_relative"] < 1.5e-4
+    assert abs(budget["unattributed_J"]) < 4e-4 * budget["dissipated_total_J"]
 
 
 def test_the_contact_history_survives_a_checkpoint_bit_for_bit():

@@ -83,6 +83,12 @@ def assert_same_as_custom(centres, directions, prefactor, platform="CPU"):
     torque_custom = np.cross(directions, f_custom[n:])
     scale = torque_scale(directions, f_custom[n:])
     assert relative_error(torque_native, torque_custom, scale) <= ROUND_OFF
+    # Independent truth: the exact numpy pair sums of omm_magnets.dipolar (no OpenMM, no C++), same prefactor;
+    # a third ordering of the same sums, so the same round-off bound.
+    assert abs(e_native - dipolar.dipole_energy(centres, directions, prefactor)) <= ROUND_OFF * abs(e_custom)
+    assert relative_error(f_native[:n], dipolar.dipole_forces(centres, directions, prefactor),
+                          np.max(np.abs(f_custom[:n]))) <= ROUND_OFF
+    assert relative_error(torque_native, dipolar.dipole_torques(centres, directions, prefactor), scale) <= ROUND_OFF
     return e_native, f_native
 
 
@@ -299,7 +305,32 @@ def assert_contact_same_as_custom(positions, n, diameter, stiffness, clamped=(),
     assert abs(e_native - e_custom) <= ROUND_OFF * abs(e_custom)
     assert relative_error(f_native[:n], f_custom[:n]) <= ROUND_OFF
     assert not np.any(f_native[n:])                            # orientation (and other) particles untouched
+    # Independent truth: the closed form by brute force in numpy, U = (2/5) k delta^{5/2} and F = k delta^{3/2} r_hat
+    # over every pair but clamped-clamped ones, delta = diameter + offset - r (the same round-off bound).
+    d0 = diameter + offset
+    if parameters:
+        d0 = parameters.get("d0", d0)                          # the forces' global parameters, set per Context
+        stiffness = parameters.get("k_hertz", stiffness)
+    energy, force = hertz_sums(positions[:n], d0, stiffness, clamped)
+    assert abs(e_native - energy) <= ROUND_OFF * abs(e_custom)
+    assert relative_error(f_native[:n], force, np.max(np.abs(f_custom[:n]))) <= ROUND_OFF
     return e_native, f_native
+
+
+def hertz_sums(centres, d0, stiffness, clamped=()):
+    """Energy and forces of the Hertz contact by brute force over all pairs (numpy)."""
+    i, j = np.triu_indices(len(centres), 1)
+    keep = ~(np.isin(i, clamped) & np.isin(j, clamped))
+    i, j = i[keep], j[keep]
+    r = centres[j] - centres[i]
+    distance = np.linalg.norm(r, axis=1)
+    delta = np.clip(d0 - distance, 0.0, None)
+    energy = 0.4 * stiffness * np.sum(delta**2.5)
+    pair = (stiffness * delta**1.5 / np.where(distance > 0, distance, 1.0))[:, None] * r
+    force = np.zeros_like(centres)
+    np.add.at(force, j, pair)
+    np.add.at(force, i, -pair)
+    return energy, force
 
 
 @pytest.mark.parametrize("platform", ["CPU", "Reference"])

@@ -104,8 +104,9 @@ def _wait_for(condition, timeout, what):
 
 def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
     """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1; one worker is SIGKILLed mid-sweep.
-    The scheduler reruns the lost point on the other worker: every point finishes, no summary is half-written,
-    and a rerun of the finished sweep does no work."""
+    The scheduler reruns the lost point on the other worker (seen: the task w0 was running when it died is then
+    running on, or held by, w1), every point finishes, no summary is half-written, and a rerun of the finished
+    sweep does no work."""
     import dask.distributed as distributed     # declared in [test]: missing, this fails
     # the scheduler and workers of this interpreter's environment (a `dask` found on PATH may be another one's,
     # whose omm_magnets cannot unpickle this one's points)
@@ -124,17 +125,31 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
             processes.append(subprocess.Popen(
                 [*dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1", "--no-nanny",
                  "--name", name, *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        with distributed.Client(address, timeout=60) as client:
-            _wait_for(lambda: len(client.scheduler_info()["workers"]) == 2, 120, "two workers")
+        observer = distributed.Client(address, timeout=60)      # watches the scheduler beside the sweep's client
+        _wait_for(lambda: len(observer.scheduler_info()["workers"]) == 2, 120, "two workers")
+        w0 = next(a for a, info in observer.scheduler_info()["workers"].items() if info["name"] == "w0")
         out = tmp_path / "sweep"
         result = {}
         thread = threading.Thread(target=lambda: result.update(records=run_sweep(
             "ring", {"n": [8, 9, 10, 11]}, FAST, out, scheduler=address, progress=False)))
         thread.start()
-        _wait_for(lambda: any((out / "points").glob("*/trajectory.h5")) if (out / "points").exists() else False,
-                  180, "the first point to start")
+        _wait_for(lambda: bool(observer.processing().get(w0)), 180, "a point running on w0")
+        lost = set(observer.processing()[w0])             # the point(s) w0 is running when it dies
         processes[1].send_signal(signal.SIGKILL)          # worker w0 dies mid-sweep
+
+        def rerun_elsewhere():
+            """Every lost point is running on, or its result held by, a worker other than w0."""
+            elsewhere = {k for worker, keys in observer.processing().items() if worker != w0 for k in keys}
+            held = {k for k, workers in observer.who_has().items() if set(workers) - {w0}}
+            return lost <= elsewhere | held
+        rerun_seen = True
+        try:
+            _wait_for(rerun_elsewhere, 300, "the killed worker's point to run on w1")
+        except AssertionError:
+            rerun_seen = False
         thread.join(timeout=600)
+        observer.close()
+        assert lost and rerun_seen, f"w0's point {lost} was not seen running again on w1"
         assert not thread.is_alive()
         records = result["records"]
         # A point that the killed worker had finished (its summary written) but whose result the scheduler had
