@@ -105,13 +105,48 @@ def test_nearest_neighbour_chain_tends_to_its_continuum_euler_load():
         ratios[n] = euler_load(n, pair_range=1)[0] / continuum
     assert ratios[25] > ratios[50] > ratios[100] > 1.0
     assert 2 * ratios[100] - ratios[50] == pytest.approx(1.0, abs=3e-3)
-    # The full chain at N = 25 (paper's figure 1): its Euler load is 3.20 % above 4 pi^2 K_eff / L^2. That is the
-    # measured finite-N difference (docs/confinement.md: end stiffening as above, against the non-local pairs'
-    # deficit, which wins for N >~ 45); checked here against the minimiser's own force below, not widened.
-    # The number is deterministic to ~1e-12; the 5e-5 is the rounding of the quoted 1.0320.
+    # The full chain at N = 25 (paper's figure 1): its Euler load is 3.20 % above 4 pi^2 K_eff / L^2, the
+    # finite-N difference docs/confinement.md explains (end stiffening as above, against the non-local pairs'
+    # deficit, which wins for N >~ 45). The hyper-dual Hessian behind euler_load is checked against an
+    # independent one: central finite differences of the exact numpy pair sum (omm_magnets.dipolar) over the
+    # chain's coordinates, reduced the same way (free dipoles eliminated, sum theta = 0); 1e-5: the extrapolated
+    # differences' truncation h^4 and round-off eps E / h^2 (h = 1e-3 rad), amplified by the load being the
+    # smallest eigenvalue of a stiffness whose entries are ~100 times larger (measured: 1.3e-6).
     p_c, mode = euler_load(N)
-    assert p_c / (4 * math.pi**2 * K_EFF_NATURAL / (2 * N) ** 2) == pytest.approx(1.0320, abs=5e-5)
+    p_fd = euler_load_by_finite_differences(N)
+    assert p_c == pytest.approx(p_fd, rel=1e-5)
+    assert p_fd / (4 * math.pi**2 * K_EFF_NATURAL / (2 * N) ** 2) == pytest.approx(1.0320, abs=5e-5)
     np.testing.assert_allclose(mode, -mode[::-1], atol=1e-10)        # theta odd about the middle: y symmetric
+
+
+def euler_load_by_finite_differences(n, h=2e-3):
+    """The straight clamped chain's buckling load from a finite-difference Hessian of the exact dipole sum
+    (central differences at h and h/2, Richardson-extrapolated: truncation O(h^4), round-off ~eps E / h^2)."""
+    size = 2 * n - 3
+    nb = n - 1
+
+    def energy(q):
+        centres, phi = chain_state(n, q)
+        return dipole_energy(centres, _dipoles(phi))
+
+    def hessian(step):
+        e0, shifts = energy(np.zeros(size)), np.eye(size) * step
+        result = np.zeros((size, size))
+        for a in range(size):
+            for b in range(a, size):
+                if a == b:
+                    value = (energy(shifts[a]) - 2 * e0 + energy(-shifts[a])) / step**2
+                else:
+                    value = (energy(shifts[a] + shifts[b]) - energy(shifts[a] - shifts[b])
+                             - energy(shifts[b] - shifts[a]) + energy(-shifts[a] - shifts[b])) / (4 * step**2)
+                result[a, b] = result[b, a] = value
+        return result
+    hess = (4 * hessian(h / 2) - hessian(h)) / 3
+    h_tt, h_tp, h_pp = hess[:nb, :nb], hess[:nb, nb:], hess[nb:, nb:]
+    stiffness = h_tt - h_tp @ np.linalg.solve(h_pp, h_tp.T)
+    # sum theta_l = 0 (the clamp's transverse position): an orthonormal basis of that plane
+    basis = np.linalg.svd(np.ones((1, nb)))[2][1:].T
+    return 0.5 * float(np.linalg.eigvalsh(basis.T @ stiffness @ basis)[0])
 
 
 # ------------------------------------------------------------------------------------------------ the path
