@@ -174,9 +174,11 @@ def check_imports(tree: Path, env: dict) -> None:
             raise RuntimeError(f"the copy imports {line}, outside {tree}: the mutants would test the wrong tree")
 
 
-def run_tests(tree: Path, env: dict, tests: tuple, timeout: float) -> tuple[int, list, str]:
-    """pytest on ``tests`` in the copy: (exit code, failed test ids, output tail)."""
-    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf", *tests]
+def run_tests(tree: Path, env: dict, tests: tuple, timeout: float, first_failure=False) -> tuple[int, list, str]:
+    """pytest on ``tests`` in the copy: (exit code, failed test ids, output tail); ``first_failure``: stop at the
+    first failed test (``-x``: a kill in less time, one catching test named)."""
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf", *(["-x"] if first_failure else []),
+               *tests]
     try:
         done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -205,6 +207,8 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default="benchmarks/mutants.json")
     parser.add_argument("--table", default=None, help="also write the markdown table here")
     parser.add_argument("--timeout", type=float, default=900.0, help="seconds per pytest run")
+    parser.add_argument("--first-failure", action="store_true",
+                        help="stop each mutant's tests at the first failure (pytest -x): faster, names one test")
     args = parser.parse_args(argv)
     mutants = [m for m in MUTANTS if args.only is None or m.name in args.only]
     if args.only is not None and len(mutants) != len(args.only):
@@ -213,6 +217,23 @@ def main(argv=None) -> int:
         return 2
     flags = cpu_flags()
     results = []
+    # with --only, the other mutants' results of an earlier run (--json) are kept beside the new ones
+    kept = []
+    if args.only is not None and args.json and Path(args.json).exists():
+        kept = [Result(**r) for r in json.loads(Path(args.json).read_text()).get("results", [])
+                if r["name"] not in args.only]
+
+    def save():
+        order = {m.name: k for k, m in enumerate(MUTANTS)}
+        everything = sorted(kept + results, key=lambda r: order.get(r.name, len(order)))
+        record = {"machine": {"cpu": platform.processor() or platform.machine(), "python": platform.python_version(),
+                              "avx512f": None if flags is None else "avx512f" in flags,
+                              "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None},
+                  "first_failure": args.first_failure, "control": None if args.no_control else "passed",
+                  "results": [asdict(r) for r in everything]}
+        if args.json:
+            Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
+        return everything
     with tempfile.TemporaryDirectory(prefix="omm-mutants-") as scratch:
         scratch = Path(scratch)
         cache = scratch / "cache"
@@ -244,7 +265,7 @@ def main(argv=None) -> int:
             source.write_text(text.replace(mutant.old, mutant.new))
             env = environment(tree, cache)
             check_imports(tree, env)
-            code, failed, tail = run_tests(tree, env, mutant.tests, args.timeout)
+            code, failed, tail = run_tests(tree, env, mutant.tests, args.timeout, args.first_failure)
             result.seconds = round(time.perf_counter() - start, 1)
             result.caught_by = failed
             if code == 1 and failed:
@@ -255,14 +276,10 @@ def main(argv=None) -> int:
                 result.note = f"pytest exit {code}: {tail[-300:]}"
             shutil.rmtree(tree.parent)
             tqdm.write(f"{mutant.name}: {result.status} ({len(failed)} failed, {result.seconds} s)")
+            save()
+    results = save()
     table = markdown_table(results)
     print(table)
-    record = {"machine": {"cpu": platform.processor() or platform.machine(), "python": platform.python_version(),
-                          "avx512f": None if flags is None else "avx512f" in flags,
-                          "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None},
-              "results": [asdict(r) for r in results]}
-    if args.json:
-        Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
     if args.table:
         Path(args.table).parent.mkdir(parents=True, exist_ok=True)
         Path(args.table).write_text(table)
