@@ -22,6 +22,7 @@ from omm_magnets import granular, units
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import EngineOptions, build_system, create_simulation
 from omm_magnets.errors import InputError
+from omm_magnets.terms import HertzContact
 from omm_magnets.native.integrator import Dissipation, GranularContact, native_rigid_dipole_integrator
 from omm_magnets.restitution import damping_for_restitution, restitution_from_damping
 
@@ -181,9 +182,39 @@ def test_the_kernel_force_is_lammps_formula_for_two_spheres_and_the_table(mu):
     assert np.max(np.abs(native[-1][1] - native[0][1])) > 1e-4
 
 
+@pytest.mark.parametrize("mu,speed", [(0.02, 0.5), (0.3, 1e-5)])
+def test_the_kernel_caps_the_tangential_force_at_mu_times_the_normal_one(mu, speed):
+    """The kernel itself (elastic Hertz term + GranularContact), two spheres overlapping by 0.01 a, one sliding at
+    0.5 m/s across the other with mu = 0.02: steps of 1e-9 s; the tangential force is at the Coulomb cap in both
+    evaluations of the second step, so its impulse on the sphere is tangential/normal = mu (1e-5: the normal force
+    changes between the two evaluations as the overlap does; measured 6e-6). Sliding at 1e-5 m/s with mu = 0.3,
+    the spring and its damping stay below the cap (a ratio below mu/2)."""
+    positions = np.array([[0.0, 0.0, 0.01], [1.99 * A, 0.0, 0.01]])
+    velocities = np.array([[0.0, speed, 0.0], [0.0, 0.0, 0.0]])
+    assembly = SphereAssembly(positions, np.tile([0.0, 0.0, 1.0], (2, 1)), A, 1.195, RHO, velocities=velocities,
+                              allowed_overlap=0.02 * A)
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
+             granular.GranularContact(E, 0.5, mu, poisson_ratio=NU, table=False)]
+    msys = build_system(assembly, terms, EngineOptions(platform="Reference", integrator="native"))
+    simulation = create_simulation(msys, dt=1e-9)
+    # the first step's first half kick has no tangential force: the start's history is zero, and LAMMPS's cap
+    # sets F_s = 0 for a zero history over the cap (gran_sub_mod_tangential.cpp); the second step is capped twice
+    simulation.step(1)
+    v1 = msys.read_state(simulation.context).velocities[0]
+    simulation.step(1)
+    dv = msys.read_state(simulation.context).velocities[0] - v1
+    normal, tangential = abs(dv[0]), np.hypot(dv[1], dv[2])
+    assert normal > 0
+    if mu == 0.02:
+        assert tangential / normal == pytest.approx(mu, rel=1e-5)
+    else:
+        assert tangential / normal < 0.5 * mu
+
+
 def test_the_slip_case_saturates_the_springs():
     """mu = 0.02 with these velocities: the Coulomb cap binds at the pair contact (|F_s| = mu |F_n| after the
-    rescale), checked on the reference itself so the parametrised test above covers the rescale branch."""
+    rescale), checked on the reference itself so the parametrised test above covers the rescale branch (the kernel's
+    own cap: the test before)."""
     mass = 4 / 3 * math.pi * A**3 * RHO
     xi, xj = np.zeros(3), np.array([1.99 * A, 0.0, 0.0])
     f, _, _, h, elastic = lammps_contact(xi, xj, np.array([0.0, 0.5, 0.0]), np.zeros(3), np.zeros(3), np.zeros(3),
