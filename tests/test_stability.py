@@ -268,3 +268,10 @@ def test_quoted_margins_are_those_the_map_measured():
         low, high = stability.MEASURED_MARGINS[kind]
         assert min(margins) == pytest.approx(low, rel=0.03), kind
         assert max(margins) == pytest.approx(high, rel=0.03), kind
+    # ... and the map's numbers are what a bisection measures now, not only what it once wrote: the cheap routes
+    # (a head-on collision, a drop on the table; 0.1 s of CPU each) measured again here, to the 3 % bisection
+    for label, builder, args in (("collision v=1.0", stability_map.collision_system, (1.0, 1.0)),
+                                 ("drop v=1.0", stability_map.drop_system, (1.0, 1.0))):
+        recorded = next(r for r in data["records"] if r["route"] == label and r["args"] == list(args))
+        again = stability_map.measure(label, builder, *args, speed=args[1])
+        assert again["margin"] == pytest.approx(recorded["margin"], rel=0.03), label
