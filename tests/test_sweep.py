@@ -85,7 +85,6 @@ def test_points_run_skip_and_a_failure_does_not_stop_the_sweep(tmp_path, monkeyp
 
 
 def test_points_fan_out_on_a_local_dask_cluster(tmp_path):
-    pytest.importorskip("dask.distributed")
     serial = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "serial", workers=0, progress=False)
     parallel = run_sweep("ring", {"n": [8, 9]}, FAST, tmp_path / "dask", workers=2, progress=False)
     assert [r["status"] for r in parallel] == ["done", "done"]
@@ -105,9 +104,10 @@ def _wait_for(condition, timeout, what):
 
 def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
     """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1; one worker is SIGKILLed mid-sweep.
-    The scheduler reruns the lost point on the other worker: every point finishes, no summary is half-written,
-    and a rerun of the finished sweep does no work."""
-    distributed = pytest.importorskip("dask.distributed")
+    The scheduler reruns the lost point on the other worker (seen: the task w0 was running when it died is then
+    running on, or held by, w1), every point finishes, no summary is half-written, and a rerun of the finished
+    sweep does no work."""
+    import dask.distributed as distributed     # declared in [test]: missing, this fails
     # the scheduler and workers of this interpreter's environment (a `dask` found on PATH may be another one's,
     # whose omm_magnets cannot unpickle this one's points)
     if importlib.util.find_spec("dask.__main__") is None:
@@ -125,17 +125,31 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
             processes.append(subprocess.Popen(
                 [*dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1", "--no-nanny",
                  "--name", name, *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        with distributed.Client(address, timeout=60) as client:
-            _wait_for(lambda: len(client.scheduler_info()["workers"]) == 2, 120, "two workers")
+        observer = distributed.Client(address, timeout=60)      # watches the scheduler beside the sweep's client
+        _wait_for(lambda: len(observer.scheduler_info()["workers"]) == 2, 120, "two workers")
+        w0 = next(a for a, info in observer.scheduler_info()["workers"].items() if info["name"] == "w0")
         out = tmp_path / "sweep"
         result = {}
         thread = threading.Thread(target=lambda: result.update(records=run_sweep(
             "ring", {"n": [8, 9, 10, 11]}, FAST, out, scheduler=address, progress=False)))
         thread.start()
-        _wait_for(lambda: any((out / "points").glob("*/trajectory.h5")) if (out / "points").exists() else False,
-                  180, "the first point to start")
+        _wait_for(lambda: bool(observer.processing().get(w0)), 180, "a point running on w0")
+        lost = set(observer.processing()[w0])             # the point(s) w0 is running when it dies
         processes[1].send_signal(signal.SIGKILL)          # worker w0 dies mid-sweep
+
+        def rerun_elsewhere():
+            """Every lost point is running on, or its result held by, a worker other than w0."""
+            elsewhere = {k for worker, keys in observer.processing().items() if worker != w0 for k in keys}
+            held = {k for k, workers in observer.who_has().items() if set(workers) - {w0}}
+            return lost <= elsewhere | held
+        rerun_seen = True
+        try:
+            _wait_for(rerun_elsewhere, 300, "the killed worker's point to run on w1")
+        except AssertionError:
+            rerun_seen = False
         thread.join(timeout=600)
+        observer.close()
+        assert lost and rerun_seen, f"w0's point {lost} was not seen running again on w1"
         assert not thread.is_alive()
         records = result["records"]
         # A point that the killed worker had finished (its summary written) but whose result the scheduler had
@@ -164,7 +178,6 @@ def test_sweep_on_a_running_scheduler_survives_a_killed_worker(tmp_path):
 def test_local_workers_share_the_cores_for_the_kernels_threads(tmp_path, monkeypatch):
     # Two local workers on C cores: each point's kernels get C // 2 threads (at least 1), recorded in the run's
     # parameters, instead of every core each (2 C busy threads on C cores, the kernels' workers spinning).
-    pytest.importorskip("dask.distributed")
     from omm_magnets.native.platforms import THREADS_VARIABLE, available_cores
     monkeypatch.delenv(THREADS_VARIABLE, raising=False)
     records = run_sweep("ring", {"n": [8]}, FAST, tmp_path / "dask", workers=2, progress=False)
