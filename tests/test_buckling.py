@@ -157,7 +157,9 @@ def test_cli_buckling_json(capsys):
     assert out["G_c"] == pytest.approx(bk.critical_g(8).g_c, rel=1e-14)
     assert out["G_c_N3"] == pytest.approx(out["G_c"] * 8**3, rel=1e-14)
     assert out["paper_G_c_N3"] == pytest.approx(0.4817**3, rel=1e-12)
-    assert main(["buckling", "--n", "1"]) == 2
+    with pytest.raises(SystemExit) as refused:       # --n is checked by argparse now: its exit, status 2
+        main(["buckling", "--n", "1"])
+    assert refused.value.code == 2
 
 
 def test_run_column_writes_summary_and_picture(tmp_path):

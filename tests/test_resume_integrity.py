@@ -34,7 +34,7 @@ REF = ["--platform", "Reference", "--no-progress"]
 #: column a second one of other parameters (a foreign checkpoint of the same scene).
 SCENES = {
     "ring": ["run", "ring", "--n", "8", "--periods", "1", "--no-pictures", *REF],
-    "ring-other": ["run", "ring", "--n", "10", "--periods", "0.7", "--no-pictures", *REF],
+    "ring-other": ["run", "ring", "--n", "10", "--periods", "1", "--no-pictures", *REF],
     "cylinder": ["run", "cylinder", "--n", "4", "--straight", "6", "--duration", "0.005", "--report-interval", "20",
                  "--no-pictures", *REF],
     "spheres": ["run", "spheres", "--input", "two.csv", "--duration", "2e-4", "--no-pictures", *REF],
