@@ -23,16 +23,18 @@ from omm_magnets.checkpoint import run_options_of
 from omm_magnets.simulation import integrate, prepare_output_directory, write_json
 from omm_magnets.runs import load_run
 from omm_magnets.systems.ring import RingScene
+from omm_magnets.theory.assay import AMPLITUDE_SHIFT, amplitude_shift, shift_coefficients
 from omm_magnets.theory.constants import OMEGA_N2_CONTINUUM
 from omm_magnets.trajectory import load_trajectory
 from omm_magnets.units import SphereUnits
-from omm_magnets.validation import (RING_MODES_BYTES_PER_N2, damping_rate, job_estimate, report_interval as check_report_interval,
-                                   ring_modes_seconds, ring_sphere_count, work)
+from omm_magnets.validation import (RING_MODES_BYTES_PER_N2, damping_rate, job_estimate,
+                                   report_interval as check_report_interval, ring_modes_seconds, ring_sphere_count,
+                                   work)
 
 SCENE = "ring"
-#: The finite pinch lowers the frequency by about this times eps^2, relative to the normal modes (least-squares fit
-#: over eps = 0.01 .. 0.3 at N = 12, NdFeB contact; docs/ring_dynamics.md, "Pinch amplitude").
-AMPLITUDE_SHIFT_PER_EPS2 = -0.24
+#: The finite pinch lowers the frequency by ``c eps^2 + d eps^4`` relative to the normal modes, with (c, d) measured
+#: at each N (``theory.assay.AMPLITUDE_SHIFT``: c = -0.60 at N = 8, -0.28 at 12, -0.21 at 20); the single -0.24 eps^2
+#: of docs/ring_dynamics.md's "Pinch amplitude" is N = 12's fit, 2.5x too small at N = 8.
 #: What else separates the simulated frequency from the modes at small amplitude (contact compliance and the fit;
 #: docs/ring_dynamics.md: within 0.02 % at eps = 0.02 for every contact stiffness measured).
 RESIDUAL_TOLERANCE = 2e-4
@@ -149,21 +151,30 @@ def draw_pictures(out, scene, summary) -> None:
     animate_trajectory(trajectory, Path(out) / "ring.gif", plane="xy", max_frames=120, title="ring")
 
 
+def expected_shift(n: int, amplitude: float) -> float:
+    """The relative frequency shift of an ``n``-sphere ring pinched by ``amplitude`` from its normal modes:
+    ``c eps^2 + d eps^4`` with the (c, d) measured at each N (:func:`omm_magnets.theory.assay.amplitude_shift`;
+    below the table's smallest N, its first row)."""
+    return amplitude_shift(n, amplitude)
+
+
 def result_lines(summary, scene) -> list:
     """The printed result: each number named, with how close it should be and why.
 
-    The simulation should sit ``AMPLITUDE_SHIFT_PER_EPS2 eps^2`` below the normal modes (finite amplitude), to
+    The simulation should sit :func:`expected_shift` below the normal modes (finite amplitude), to
     within :data:`RESIDUAL_TOLERANCE`; the paper's 8.944 is the continuum limit (``8.944 (1 - 11.5/N^2)``); the
     FFT peak is a cross-check good only to its frequency resolution ``2 pi / duration``.
     """
     r, t = summary["results"], summary["theory"]
     amplitude = scene.amplitude
-    expected = AMPLITUDE_SHIFT_PER_EPS2 * amplitude**2
+    expected = expected_shift(scene.n, amplitude)
+    c, d = shift_coefficients(scene.n)
+    measured_at = "" if scene.n >= min(AMPLITUDE_SHIFT) else f", N = {min(AMPLITUDE_SHIFT)}'s coefficients: none below"
     return [
         f"Omega N^2 = {r['Omega_N2']:.5f} +- {r['Omega_N2_error']:.5f} (fit of the ring's quadrupole)",
         f"  vs the discrete normal modes {t['Omega_N2_modes']:.5f}: {100 * r['relative_difference_modes']:+.3f} %; "
         f"expected {100 * expected:+.3f} % +- {100 * RESIDUAL_TOLERANCE:.2f} % (the pinch's finite-amplitude shift "
-        f"{AMPLITUDE_SHIFT_PER_EPS2:g} eps^2 at eps = {amplitude:g}: 0.02 % needs eps <= 0.02; "
+        f"{c:.3g} eps^2 {d:+.3g} eps^4 at N = {scene.n}, eps = {amplitude:g}{measured_at}; theory.assay; "
         f"docs/ring_dynamics.md)",
         f"  vs the paper's continuum 8.944: {100 * r['relative_difference_continuum']:+.2f} % (expected: the modes' "
         f"{100 * (t['Omega_N2_modes'] / t['Omega_N2_continuum'] - 1):+.2f} % at N = {scene.n}"

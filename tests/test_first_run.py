@@ -12,7 +12,8 @@ from omm_magnets.theory.ring_modes import ring_normal_modes
 
 
 def test_ring_line_names_each_number_and_how_close_it_should_be(tmp_path, capsys):
-    from omm_magnets.runs.ring import AMPLITUDE_SHIFT_PER_EPS2, RESIDUAL_TOLERANCE
+    from omm_magnets.runs.ring import RESIDUAL_TOLERANCE
+    from omm_magnets.theory.assay import amplitude_shift
 
     eps = 0.02
     assert main(["run", "ring", "--n", "8", "--periods", "2", "--amplitude", str(eps), "--no-pictures",
@@ -22,7 +23,7 @@ def test_ring_line_names_each_number_and_how_close_it_should_be(tmp_path, capsys
     modes_line = next(line for line in out.splitlines() if "vs the discrete normal modes" in line)
     # the line quotes the exact discrete prediction and the amplitude it was measured at
     assert f"{ring_normal_modes(8).Omega_N2:.5f}" in modes_line and f"eps = {eps:g}" in modes_line
-    expected = AMPLITUDE_SHIFT_PER_EPS2 * eps**2
+    expected = amplitude_shift(8, eps)        # the shift measured at N = 8 (theory.assay), not N = 12's -0.24 eps^2
     assert f"expected {100 * expected:+.3f} %" in modes_line
     # and the simulation lies where the line says it should (NdFeB contact: docs/ring_dynamics.md)
     assert abs(summary["results"]["relative_difference_modes"] - expected) < RESIDUAL_TOLERANCE
