@@ -276,6 +276,12 @@ def rotating_field_force(n, moment_amplitude, angular_frequency, first, second, 
     for name, value in (("mB_rot", moment_amplitude), ("w_field", angular_frequency),
                         *zip(("e1x", "e1y", "e1z"), first), *zip(("e2x", "e2y", "e2z"), second)):
         force.addGlobalParameter(name, float(value))
+    return _field_on_orientations(force, n, scales)
+
+
+def _field_on_orientations(force, n, scales):
+    """``force`` (a one-particle ``CustomCompoundBondForce`` with ``s_field`` in its expression) on each sphere's
+    orientation particle, scaled by ``|m_i| / |m|`` (``scales``; a non-magnetic sphere, scale 0, gets no bond)."""
     force.addPerBondParameter("s_field")
     for i in range(n):
         scale = 1.0 if scales is None else float(scales[i])
@@ -298,13 +304,7 @@ def tabulated_field_force(n, start, end, moment_fields, scales=None):
     for k, name in enumerate(("mBx_tab", "mBy_tab", "mBz_tab")):
         force.addTabulatedFunction(name, openmm.Continuous1DFunction([float(v) for v in moment_fields[:, k]],
                                                                      float(start), float(end)))
-    force.addPerBondParameter("s_field")
-    for i in range(n):
-        scale = 1.0 if scales is None else float(scales[i])
-        if scale != 0:
-            force.addBond([n + i], [scale])
-    force.setName("field")
-    return force
+    return _field_on_orientations(force, n, scales)
 
 
 def wall_force(n, point, normal, radius, stiffness, clamped=(), radii=None, index=0):
