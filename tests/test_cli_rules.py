@@ -22,26 +22,10 @@ import pytest
 
 from omm_magnets import cli
 from omm_magnets.cli import main
+from cli_runner import run_cli as run
 
 ROOT = Path(__file__).resolve().parents[1]
 RING = ["run", "ring", "--n", "8", "--periods", "1", "--no-pictures", "--no-progress"]
-
-
-def run(argv, cwd=None, validate_only=False):
-    """``main(argv)`` in this process: (exit status, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    old = os.getcwd()
-    try:
-        if cwd is not None:
-            os.chdir(cwd)
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                status = main(list(argv), validate_only=validate_only)
-            except SystemExit as exit_:
-                status = exit_.code
-    finally:
-        os.chdir(old)
-    return status, out.getvalue(), err.getvalue()
 
 
 def refused(result, names):

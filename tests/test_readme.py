@@ -7,8 +7,6 @@ is neither run here nor listed as skipped (with the reason) fails the test, so a
 """
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 import re
 import subprocess
@@ -17,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from omm_magnets.cli import main
+from cli_runner import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -92,16 +90,6 @@ def cheap(argv):
         if tuple(argv[:len(words)]) == words:
             return argv + extra
     return argv
-
-
-def run_cli(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            status = main(list(argv))
-        except SystemExit as exit_:
-            status = exit_.code
-    return status, out.getvalue(), err.getvalue()
 
 
 def run_all(folder: Path, exact: bool) -> list:

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -26,7 +24,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from omm_magnets.checkpoint import _canonical, _digest, read_checkpoint
-from omm_magnets.cli import main
+from cli_runner import run_cli as cli
 from omm_magnets.trajectory import MagnetTrajectoryFile
 
 REF = ["--platform", "Reference", "--no-progress"]
@@ -52,20 +50,6 @@ TWO_SPHERES_APART = "x,y,z,mx,my,mz\n0,0,0.003,0,0,1\n0.0065,0,0.003,0,0,1\n"
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def cli(argv, cwd):
-    """Run the CLI in this process in ``cwd``: (exit status, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    old = os.getcwd()
-    try:
-        os.chdir(cwd)
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                status = main(list(argv))
-            except SystemExit as exit_:
-                status = exit_.code
-    finally:
-        os.chdir(old)
-    return status, out.getvalue(), err.getvalue()
 
 
 def file_hashes(*directories) -> dict:

@@ -6,8 +6,6 @@ docs/robustness.md.
 """
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 import os
@@ -26,7 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from omm_magnets.checkpoint import Checkpoint, checkpoint_path, read_checkpoint, write_checkpoint
-from omm_magnets.cli import main
+from cli_runner import run_cli as cli
 from omm_magnets.trajectory import MagnetTrajectoryFile
 from omm_magnets.units import SphereUnits
 from omm_magnets.validation import PHYSICAL_RANGES
@@ -38,21 +36,6 @@ FRAME_NODES = ("coordinates", "time", "positions", "directions", "velocities", "
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def cli(argv, cwd=None):
-    """Run the CLI in this process: (exit status, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    old = os.getcwd()
-    try:
-        if cwd is not None:
-            os.chdir(cwd)
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                status = main(list(argv))
-            except SystemExit as exit_:
-                status = exit_.code
-    finally:
-        os.chdir(old)
-    return status, out.getvalue(), err.getvalue()
 
 
 def tree(directory: Path) -> dict:
