@@ -100,7 +100,12 @@ def export_run(directory, fmt: str, output=None) -> Path:
     source = directory / "trajectory.h5"
     if not source.is_file():
         raise InputError(f"DIR: {directory} holds no trajectory.h5 of an omm-magnets run")
-    trajectory = load_trajectory(source)
+    try:
+        trajectory = load_trajectory(source)
+        per_sphere(trajectory)
+    except (ValueError, TypeError, AttributeError) as error:    # a header edited by hand, refused as analyze does
+        raise InputError(f"DIR: {source}: its recorded parameters are not what a run writes ({type(error).__name__}: "
+                         f"{str(error)[:160]}); the file was edited: run it again with --overwrite") from None
     target = Path(output) if output is not None else directory / FORMATS[fmt]
     partial = target.with_name(target.name + ".partial")
     try:
