@@ -105,6 +105,18 @@ def test_linear_stability_and_minimisation_agree(n):
     assert low <= exact <= high
 
 
+def test_a_column_of_two_folds_over_its_base_and_minimisation_still_brackets_the_exact_threshold():
+    """Above G_c = 1/32 (the two-sphere Hessian, derived above) the free sphere rolls round the clamped one and
+    hangs straight below it: its tip deflection is 0 there, so 'buckled' must also count a tip that went down.
+    Found by the slow CLI fuzzer (``buckling --n 2 --check-minimisation`` was an internal error)."""
+    hanging = bk.relax_column(2, 1.1 / 32)
+    assert hanging.converged and hanging.buckled
+    assert hanging.centres[-1] == pytest.approx([0.0, -2.0], abs=1e-9)    # straight below the base, one contact
+    assert not bk.relax_column(2, 0.9 / 32).buckled
+    low, high = bk.critical_g_by_minimisation(2, 0.9 / 32, 1.1 / 32, rtol=1e-6)
+    assert low <= 1 / 32 <= high
+
+
 @pytest.mark.parametrize("radius, remanence", [(1.5e-3, 1.4), (4e-3, 1.195)])
 def test_threshold_depends_on_a_and_b_only_through_g(radius, remanence):
     n = 10

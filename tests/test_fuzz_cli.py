@@ -13,7 +13,8 @@ fraction of a second; a command that does heavy work should honour ``validate_on
   nothing on stdout, no traceback, and no file of the working directory changed; or
 - a clean run: exit 0, no traceback.
 
-The default run draws 120 cases (deterministic: ``derandomize``), the slow one 2,000.
+The default run draws 120 cases (deterministic: ``derandomize``), the slow one 2,000 (deterministic too unless
+``OMM_MAGNETS_FUZZ_RANDOM=1``).
 """
 from __future__ import annotations
 
@@ -346,8 +347,14 @@ def test_no_input_reaches_an_internal_error(inputs, case):
     check_case(inputs, *case)
 
 
+#: CI runs the 2,000 cases derandomized, so that a pass or a failure there is the same on every rerun of one
+#: commit; ``OMM_MAGNETS_FUZZ_RANDOM=1`` draws fresh cases each run, which is how new failures are looked for
+#: (each found case is fixed at its cause and kept as a test beside the code it concerns).
+EXPLORE = os.environ.get("OMM_MAGNETS_FUZZ_RANDOM", "") == "1"
+
+
 @pytest.mark.slow
-@settings(max_examples=2000, deadline=None, database=None,
+@settings(max_examples=2000, deadline=None, database=None, derandomize=not EXPLORE,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                  HealthCheck.data_too_large])
 @given(case=command_lines())

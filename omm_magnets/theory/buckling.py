@@ -491,7 +491,9 @@ class RelaxedColumn:
     """Minimum-energy shape reached from the tilted start.
 
     ``centres`` (n, 2) and ``dipole_angles`` (n,) in natural units (a, rad); ``tip_deflection``: horizontal
-    displacement of the top sphere's centre (a); ``buckled``: tip deflection above ``buckling_tolerance``.
+    displacement of the top sphere's centre (a); ``buckled``: the top sphere left the straight column's tip,
+    sideways (tip deflection) or downwards (a column of 2 folds over its clamped base to hang straight below it,
+    tip deflection 0), by more than ``BUCKLING_TOLERANCE``.
     """
 
     n: int
@@ -557,7 +559,10 @@ def relax_column(n: int, g: float, tilt: float = math.pi / 100, gtol: float = 1e
     dist = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
     gaps = dist[np.triu_indices(n, 2)] - 2.0
     tip = float(abs(centres[-1, 0]))
-    return RelaxedColumn(n, g, q, centres, phi, float(result.fun), tip, tip > BUCKLING_TOLERANCE, lowest,
+    # the straight column's tip is at height 2 (n - 1); a tilt q lowers it by O(q^2) ~ 1e-30 at a straight minimum
+    drop = float(2.0 * (n - 1) - centres[-1, 1])
+    buckled = tip > BUCKLING_TOLERANCE or drop > BUCKLING_TOLERANCE
+    return RelaxedColumn(n, g, q, centres, phi, float(result.fun), tip, buckled, lowest,
                          converged, float(gaps.min()) if len(gaps) else math.inf)
 
 
