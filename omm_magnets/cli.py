@@ -270,6 +270,15 @@ def main(argv=None, *, validate_only: bool = False) -> int:
     except OmmMagnetsError as error:
         print(f"omm-magnets: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:                     # a --config or --resume path that cannot be used (too long a name)
+        option = _option_of_path(error, argv)
+        if option is None:
+            return _early_internal_error(error, argv)
+        print(f"omm-magnets: error: {option}: cannot use {error.filename}: {error.strerror or error}",
+              file=sys.stderr)
+        return 2
+    except Exception as error:                     # a bug before the command is known: one line, a log file
+        return _early_internal_error(error, argv)
     if cwd and os.path.isdir(cwd):
         os.chdir(cwd)                            # relative inputs (--input FILE) resolve as when the run began
     args = parser.parse_args(argv)               # argparse's one-line refusal (exit 2), --help and --version exit
@@ -356,6 +365,16 @@ def main(argv=None, *, validate_only: bool = False) -> int:
     except BrokenPipeError:
         _silence_stdout()
     return status
+
+
+def _early_internal_error(error, argv: list) -> int:
+    """A bug while the command line is read (``--config``, ``--resume``): as :func:`_internal_error`."""
+    command = argv[0] if argv and argv[0].isidentifier() else "cli"
+    log, note = _log_internal_error(command)
+    first = (str(error).splitlines() or [""])[0]
+    where = f"traceback in {log}" if log else "no traceback written"
+    print(f"omm-magnets: internal error: {type(error).__name__}: {first} ({where}{note})", file=sys.stderr)
+    return 1
 
 
 def _internal_error(error, args, name: str, options) -> int:

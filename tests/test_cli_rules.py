@@ -68,6 +68,15 @@ def test_a_300_character_out_name_is_refused(tmp_path):
     refused(run(RING + ["--out", "a" * 300], cwd=tmp_path), "--out")
 
 
+@pytest.mark.parametrize("option", ["--resume", "--config"])
+def test_a_name_too_long_for_the_file_system_given_to_resume_or_config_is_refused(tmp_path, option):
+    """Read before the command is parsed, these two paths reached pathlib's OSError (ENAMETOOLONG) as a traceback
+    (found by the slow fuzzer: ``run column-growth --resume=`` 130 x 'é', 260 bytes)."""
+    name = str(tmp_path / ("é" * 130))
+    line = refused(run(["run", "column-growth", f"{option}={name}"]), option)
+    assert "File name too long" in line
+
+
 def test_a_csv_velocity_of_1e300_is_refused(tmp_path):
     """Was an internal error: OverflowError in the impact-overlap rule of --dt auto."""
     (tmp_path / "fast.csv").write_text("x,y,z,mx,my,mz,vx,vy,vz\n0,0,0,1,0,0,1e300,0,0\n0.006,0,0,1,0,0,0,0,0\n")
