@@ -191,10 +191,14 @@ def ring_modes_seconds(n: int) -> float:
 
 
 def job_estimate(option: str, what: str, seconds: float, nbytes: float, force: bool = False,
-                 memory_bytes: int | None = None, stream=None) -> str | None:
+                 memory_bytes: int | None = None, stream=None, validate_only: bool = False) -> str | None:
     """Print the estimate of a job over :data:`ANNOUNCE_SECONDS` or :data:`ANNOUNCE_BYTES` (to stderr, before it
     starts) and refuse one over :data:`MAX_JOB_SECONDS` unless ``force``, or over half the memory, naming ``option``
-    (what sets its size). The printed line, or None for a small job."""
+    (what sets its size). The printed line, or None for a small job.
+
+    ``validate_only`` (a command run to check its input, ``RunOptions.validate_only``): an announced job stops
+    here, raising :class:`omm_magnets.checkpoint.Validated`, since its input is checked and its long work is next.
+    """
     import sys
     memory_bytes = physical_memory() if memory_bytes is None else memory_bytes
     text = f"{_duration(seconds)} and {nbytes / 2**30:.2g} GB"
@@ -210,6 +214,9 @@ def job_estimate(option: str, what: str, seconds: float, nbytes: float, force: b
     line = (f"estimate: {what}: about {text} (cost model of omm_magnets.validation, measured on a shared 2-core "
             f"machine; the limit without --force is {_duration(MAX_JOB_SECONDS)})")
     print(line, file=stream or sys.stderr, flush=True)
+    if validate_only:
+        from .checkpoint import Validated
+        raise Validated(None)
     return line
 
 

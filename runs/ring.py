@@ -196,7 +196,7 @@ def check_arguments(args) -> None:
     n_steps = max(1, int(math.ceil(args.periods * period / args.dt)))
     seconds = work("--periods/--dt", n_steps, args.n, args.dt, getattr(args, "force", False))
     job_estimate("--periods/--dt", f"{n_steps} steps of the ring of N = {args.n}", seconds, 0.0,
-                 force=getattr(args, "force", False))
+                 force=getattr(args, "force", False), validate_only=run_options_of(args).validate_only)
     if args.report_interval is not None and args.report_interval > n_steps:
         check_report_interval("--report-interval", args.report_interval, n_steps)
 
@@ -214,7 +214,8 @@ def main(args) -> int:
     ring_sphere_count("--n", args.n)                 # before anything of that size is built
     # the normal modes (the initial shape, --dt auto, the prediction) come first and dominate at large N
     job_estimate("--n", f"the normal modes of the ring of N = {args.n}", ring_modes_seconds(args.n),
-                 RING_MODES_BYTES_PER_N2 * float(args.n) ** 2, force=getattr(args, "force", False))
+                 RING_MODES_BYTES_PER_N2 * float(args.n) ** 2, force=getattr(args, "force", False),
+                 validate_only=run_options_of(args).validate_only)
     scene = RingScene(args.n, args.radius, args.remanence, args.density, args.contact_stiffness,
                       args.contact_offset, args.amplitude, args.damping, args.shape)
     resolve_time_step(args, scene)

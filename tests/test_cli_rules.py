@@ -169,7 +169,8 @@ def test_a_fifo_or_a_device_as_input_is_refused(tmp_path):
 @pytest.mark.parametrize("argv,option", [(["run", "ring", "--n", "4000", "--out", "o"], "--n"),
                                          (["buckling", "--n", "400", "--check-minimisation"], "--n"),
                                          (["stiffness", "--n-max", "20000", "--out", "o"], "--n-max"),
-                                         (["bench", "ring", "--n", "2000", "--steps", "1e8"], "--steps")])
+                                         (["bench", "ring", "--n", "200", "--steps", "1e8"], "--steps"),
+                                         (["bench", "ring", "--n", "2000"], "--n")])
 def test_jobs_beyond_the_limit_are_refused_with_their_estimate(tmp_path, argv, option):
     """``run ring --n 4000`` ran silently for minutes (its normal modes are a dense O(N^3) problem),
     ``buckling --n 300 --check-minimisation`` likewise: now refused at once with the estimate, naming the option."""
@@ -177,6 +178,25 @@ def test_jobs_beyond_the_limit_are_refused_with_their_estimate(tmp_path, argv, o
     line = refused(run(argv, cwd=tmp_path), option)
     assert "estimated at" in line and "--force" in line
     assert time.monotonic() - start < 60            # not a timing of the machine: the refusal comes before the work
+
+
+@pytest.mark.parametrize("argv", [["bench", "ring", "--n", "2000", "--force"],
+                                  ["run", "ring", "--n", "2000", "--force", "--out", "o"]])
+def test_a_forced_long_job_checked_with_validate_only_stops_after_its_estimate(tmp_path, argv):
+    """``bench ring --force --n 7500`` under the fuzzer's ``validate_only`` solved the ring's normal modes (its
+    pinched start; 23.6 h at N = 2000 on the cost model) and hung: bench's estimate had left the modes out. The
+    estimate now counts them, and a checked-only command stops where its announced work would start."""
+    old = os.getcwd()
+    os.chdir(tmp_path)
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            status = main(argv, validate_only=True)
+    finally:
+        os.chdir(old)
+    assert status == 0
+    assert err.getvalue().startswith("estimate: the normal modes of the ring of N = 2000")
+    assert list(tmp_path.iterdir()) == []                 # nothing written
 
 
 def test_buckling_300_with_minimisation_prints_its_estimate_before_the_work(monkeypatch):

@@ -19,7 +19,8 @@ from ..checkpoint import Validated, run_options_of
 from ..engine import create_simulation
 from ..stability import auto_time_step
 from ..systems.ring import RingScene
-from ..validation import BYTES_PER_PAIR, job_estimate, projected_seconds
+from ..validation import (BYTES_PER_PAIR, RING_MODES_BYTES_PER_N2, job_estimate, projected_seconds,
+                          ring_modes_seconds, ring_sphere_count)
 
 
 def register(subparsers) -> None:
@@ -41,13 +42,19 @@ def register(subparsers) -> None:
 
 
 def bench_ring(args) -> int:
+    ring_sphere_count("--n", args.n)             # as run ring: the modes' memory, before anything is built
+    # the scene's start (its pinched n = 2 mode) solves the ring's normal modes first: N^3, it dominates at large N
+    modes = ring_modes_seconds(args.n)
+    steps = projected_seconds(args.warmup + args.steps * args.repeats, args.n)
+    job_estimate("--n" if modes >= steps else "--steps/--repeats",
+                 f"the normal modes of the ring of N = {args.n} (its pinched start) and {args.warmup} + "
+                 f"{args.repeats} x {args.steps} steps", modes + steps,
+                 max(RING_MODES_BYTES_PER_N2, BYTES_PER_PAIR) * float(args.n) ** 2, force=args.force,
+                 validate_only=run_options_of(args).validate_only)
     scene = RingScene(args.n, amplitude=0.02, contact_stiffness=args.contact_stiffness, contact_offset="none")
     dt_rule = None
     if args.dt == "auto":                        # the scene's stability rule, recorded in the JSON with its reason
         args.dt, dt_rule = auto_time_step(scene)
-    seconds = projected_seconds(args.warmup + args.steps * args.repeats, args.n)
-    job_estimate("--steps/--repeats", f"{args.warmup} + {args.repeats} x {args.steps} steps of the ring of "
-                 f"N = {args.n}", seconds, BYTES_PER_PAIR * float(args.n) ** 2, force=args.force)
     msys = scene.build(engine_options(args))
     if run_options_of(args).validate_only:
         raise Validated(None)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 from ..arguments import bounded
+from ..checkpoint import run_options_of
 
 from ..validation import (BUCKLING_SECONDS_PER_N3, CHAIN_BYTES_PER_N3, MAX_JOB_SECONDS, MINIMISATION_SECONDS_PER_N3,
                           chain_sphere_count, job_estimate)
@@ -36,7 +37,8 @@ def handle(args) -> int:
     if args.check_minimisation:
         seconds += MINIMISATION_SECONDS_PER_N3 * args.n**3
         what += " with its check by minimisation"
-    job_estimate("--n", what, seconds, CHAIN_BYTES_PER_N3 * float(args.n)**3, force=args.force)
+    job_estimate("--n", what, seconds, CHAIN_BYTES_PER_N3 * float(args.n)**3, force=args.force,
+                 validate_only=run_options_of(args).validate_only)
     result = critical_g(args.n)
     out = result.as_dict()
     if args.check_minimisation:

@@ -140,7 +140,7 @@ def main(args) -> int:
             f"an integer >= {max(FIT_N_MIN + 2, args.n_min + 2)} (the error fit needs N >= {FIT_N_MIN})",
             args.n_max)
     require(args.n_max <= 20000, "--n-max", "<= 20000 (mpmath cost grows like N^2)", args.n_max)
-    stiffness_estimate(args.n_min, args.n_max, args.force)
+    stiffness_estimate(args.n_min, args.n_max, args.force, run_options_of(args).validate_only)
     if run_options_of(args).validate_only:
         raise Validated(args.out)
     writable_directory("--out", args.out, run_options_of(args).created)
@@ -174,11 +174,12 @@ def main(args) -> int:
 STIFFNESS_ROW_SECONDS = (0.03, 2.5e-7)
 
 
-def stiffness_estimate(n_min: int, n_max: int, force: bool = False) -> None:
+def stiffness_estimate(n_min: int, n_max: int, force: bool = False, validate_only: bool = False) -> None:
     """Print the estimate of a table beyond a minute, before it starts; refuse one beyond the job limit."""
     fixed, per_n2 = STIFFNESS_ROW_SECONDS
     seconds = sum(fixed + per_n2 * n * n for n in range(n_min, n_max + 1))
-    job_estimate("--n-max", f"the exact energetics of rings N = {n_min} .. {n_max}", seconds, 0.0, force=force)
+    job_estimate("--n-max", f"the exact energetics of rings N = {n_min} .. {n_max}", seconds, 0.0, force=force,
+                 validate_only=validate_only)
 
 
 def _ranges(values):
