@@ -1,0 +1,165 @@
+"""External fields in the engine (uniform, rotating, tabulated) against closed forms: the energy ``-m . B``, the torque
+``m x B``, no force on a centre in a uniform field, the rotating field's right-handed turn, the tabulated field as the
+natural cubic spline of its samples (scipy's, an independent implementation), and the torque as minus the angular
+derivative of the engine's own field energy (central differences). SI throughout; ``|m| = 4 pi a^3 B_r / (3 mu0)``
+with scipy's ``mu_0``."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import openmm
+import pytest
+from scipy.constants import mu_0
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation
+
+from omm_magnets import units
+from omm_magnets.assembly import SphereAssembly
+from omm_magnets.engine import EngineOptions, build_system
+from omm_magnets.forces import FIELD_TIME
+from omm_magnets.terms import RotatingField, TabulatedField, UniformField
+
+RADIUS, REMANENCE = 3e-3, 1.195
+MOMENT = 4 * math.pi * RADIUS**3 * REMANENCE / (3 * mu_0)     # A m^2, the uniformly magnetised sphere's
+
+
+def spheres(directions, remanences=None, radii=None):
+    """Spheres 10 a apart along x (far enough that the tests read the field term alone) with these dipoles."""
+    n = len(directions)
+    positions = [[10.0 * RADIUS * i, 0, 0] for i in range(n)]
+    return SphereAssembly(positions, directions, RADIUS, REMANENCE, remanences=remanences, radii=radii)
+
+
+def field_context(assembly, term):
+    msys = build_system(assembly, [term], EngineOptions(platform="Reference", dipole_engine="custom",
+                                                        integrator="custom"))
+    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName("Reference"))
+    msys.set_state(context)
+    return msys, context
+
+
+def field_state(msys, context, time=None):
+    """Field energy (J), forces on the centres (N) and torques ``m x (-dU/dm)`` (N m) at ``time`` (s)."""
+    if time is not None:
+        context.setParameter(FIELD_TIME, units.time_to_omm(time))
+    state = context.getState(getEnergy=True, getForces=True, getPositions=True, groups={msys.force_groups["field"]})
+    f = state.getForces(asNumpy=True)._value
+    x = state.getPositions(asNumpy=True)._value
+    n = msys.n_spheres
+    energy = units.energy_from_omm(state.getPotentialEnergy().value_in_unit(openmm.unit.kilojoule_per_mole))
+    return energy, f[:n] * units.OMM_FORCE, np.cross(x[n:2 * n], f[n:2 * n]) * units.OMM_ENERGY
+
+
+def random_directions(seed, n):
+    m = np.random.default_rng(seed).normal(size=(n, 3))
+    return m / np.linalg.norm(m, axis=1)[:, None]
+
+
+def test_uniform_field_energy_is_minus_m_dot_b_and_torque_is_m_cross_b_with_no_force():
+    """Four dipoles in 25 mT along a skew direction: each carries ``-|m| m^.B`` and ``|m| m^ x B`` (closed forms,
+    ``|m|`` from scipy's ``mu_0``), and a uniform field pushes no centre."""
+    field = np.array([0.01, -0.02, 0.005])
+    directions = random_directions(1, 4)
+    msys, context = field_context(spheres(directions), UniformField(tuple(field)))
+    energy, forces, torques = field_state(msys, context)
+    # rel 1e-12: the engine's double-precision sum; CODATA mu_0 is the one constant both sides use
+    assert energy == pytest.approx(-MOMENT * float(np.sum(directions @ field)), rel=1e-12)
+    np.testing.assert_allclose(torques, MOMENT * np.cross(directions, field), rtol=1e-12, atol=1e-18)
+    assert np.abs(forces).max() == 0.0
+
+
+def test_each_sphere_feels_the_field_with_its_own_moment():
+    """Per-sphere remanence and radius: ``|m_i| = 4 pi a_i^3 B_i / (3 mu0)``; a sphere of half the remanence and one
+    of 1.5 times the radius (3.375 times the moment) carry ``|m_i| B sin(angle)`` each; a non-magnetic one none."""
+    field = np.array([0.0, 0.0, 0.03])
+    directions = np.array([[1.0, 0, 0], [0, 1.0, 0], [1.0, 0, 1.0], [0, 1.0, 0]]) / [[1], [1], [math.sqrt(2)], [1]]
+    remanences = [REMANENCE, REMANENCE / 2, REMANENCE, 0.0]
+    radii = [RADIUS, RADIUS, 1.5 * RADIUS, RADIUS]
+    msys, context = field_context(spheres(directions, remanences, radii), UniformField(tuple(field)))
+    energy, _, torques = field_state(msys, context)
+    moments = np.array([4 * math.pi * a**3 * b / (3 * mu_0) for a, b in zip(radii, remanences)])
+    np.testing.assert_allclose(torques, moments[:, None] * np.cross(directions, field), rtol=1e-12, atol=1e-18)
+    assert energy == pytest.approx(-float(np.sum(moments * (directions @ field))), rel=1e-12)
+    assert moments[2] / moments[0] == pytest.approx(3.375, rel=1e-15)
+
+
+def test_rotating_field_turns_right_handed_about_its_axis_at_the_set_frequency():
+    """``B(t) = B (cos wt e1 + sin wt e2)`` with ``e1 x e2 = axis``: a dipole along ``e1`` has ``U = -|m| B cos wt``
+    and torque ``|m| B sin(wt) axis`` (``e1 x e2``); one along the axis has no energy at any time (``m`` is
+    perpendicular to ``B``) and the largest torque, ``|m| B (cos wt e2 - sin wt e1)``; the field's basis is
+    orthonormal and right-handed for a skew axis."""
+    axis = np.array([1.0, 2.0, -0.5])
+    axis_hat = axis / np.linalg.norm(axis)
+    term = RotatingField(amplitude=0.02, frequency=7.0, axis=tuple(axis))
+    e1 = np.asarray(term.field) / 0.02
+    quarter = term.field_at(1 / 28.0) / 0.02                       # a quarter period later: e2
+    np.testing.assert_allclose([e1 @ e1, quarter @ quarter, e1 @ quarter, e1 @ axis_hat], [1, 1, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(np.cross(e1, quarter), axis_hat, atol=1e-15)   # right-handed about the axis
+    msys, context = field_context(spheres([e1, axis_hat]), term)
+    omega = 2 * math.pi * 7.0
+    for t in (0.0, 0.013, 0.05, 0.31):
+        energy, forces, torques = field_state(msys, context, t)
+        assert energy == pytest.approx(-MOMENT * 0.02 * math.cos(omega * t), rel=1e-12, abs=1e-15 * MOMENT * 0.02)
+        np.testing.assert_allclose(torques[0], MOMENT * 0.02 * math.sin(omega * t) * axis_hat, rtol=1e-12,
+                                   atol=1e-12 * MOMENT * 0.02)
+        np.testing.assert_allclose(torques[1], MOMENT * 0.02 * (math.cos(omega * t) * quarter
+                                                                - math.sin(omega * t) * e1), rtol=1e-12,
+                                   atol=1e-12 * MOMENT * 0.02)
+        assert np.abs(forces).max() == 0.0
+
+
+def test_tabulated_field_is_the_natural_cubic_spline_of_its_samples():
+    """A table of 12 irregular samples: between them the engine's field is the natural cubic spline (OpenMM's
+    ``Continuous1DFunction``), compared with scipy's ``CubicSpline(bc_type='natural')`` through the same samples,
+    read through ``U = -m . B(t)`` of three dipoles along x, y and z."""
+    times = np.linspace(0.0, 0.011, 12)
+    samples = np.random.default_rng(4).uniform(-0.03, 0.03, (12, 3))
+    term = TabulatedField(times=tuple(times), fields=tuple(map(tuple, samples)))
+    msys, context = field_context(spheres(np.eye(3)), term)
+    spline = CubicSpline(times, samples, bc_type="natural")
+    for t in np.linspace(0.0002, 0.0108, 9):
+        energy, _, torques = field_state(msys, context, t)
+        b = spline(t)
+        # rel 1e-10: two float64 spline solvers (OpenMM's tridiagonal and scipy's banded) on the same knots
+        assert energy == pytest.approx(-MOMENT * b.sum(), rel=1e-10, abs=1e-12 * MOMENT * 0.03)
+        np.testing.assert_allclose(torques, MOMENT * np.cross(np.eye(3), b), rtol=1e-10, atol=1e-12 * MOMENT * 0.03)
+
+
+def test_a_linear_field_table_is_reproduced_exactly_between_its_samples():
+    """A field ramped linearly in time: its natural cubic spline is the straight line itself (zero second
+    derivative satisfies the end conditions), so between samples the field is ``B0 + (B1 - B0) t / T`` exactly
+    (to round-off), where a table held piecewise constant would be off by up to half a step."""
+    times = np.linspace(0.0, 0.01, 6)
+    start, end = np.array([0.02, 0.0, -0.01]), np.array([-0.01, 0.03, 0.02])
+    samples = start + np.outer(times / 0.01, end - start)
+    term = TabulatedField(times=tuple(times), fields=tuple(map(tuple, samples)))
+    msys, context = field_context(spheres(np.eye(3)), term)
+    for t in (0.0013, 0.0041, 0.0099):
+        energy, _, _ = field_state(msys, context, t)
+        assert energy == pytest.approx(-MOMENT * float(np.sum(start + (end - start) * t / 0.01)), rel=1e-12,
+                                       abs=1e-13 * MOMENT)
+
+
+def test_rotating_field_torque_is_minus_the_angular_derivative_of_its_energy():
+    """At a time in the turn the engine's torque on each of three dipoles equals ``-dU/d alpha`` of its own field
+    energy under a rotation of that dipole (Rodrigues, exact rotation), by central differences with step 1e-6 rad."""
+    term = RotatingField(amplitude=0.05, frequency=3.0, axis=(0.3, -1.0, 0.8))
+    directions = random_directions(5, 3)
+    msys, context = field_context(spheres(directions), term)
+    _, _, torques = field_state(msys, context, 0.021)
+    positions = context.getState(getPositions=True).getPositions(asNumpy=True)._value
+    group = {msys.force_groups["field"]}
+    h, n = 1e-6, 3
+    numeric = np.zeros((n, 3))
+    for i in range(n):
+        for c in range(3):
+            energies = []
+            for angle in (h, -h):
+                moved = positions.copy()
+                moved[n + i] = Rotation.from_rotvec(angle * np.eye(3)[c]).apply(positions[n + i])
+                context.setPositions(moved)
+                energies.append(context.getState(getEnergy=True, groups=group).getPotentialEnergy()._value)
+            numeric[i, c] = -(energies[0] - energies[1]) / (2 * h) * units.OMM_ENERGY
+    # the energy is linear in m, so truncation is h^2/6 |tau| ~ 2e-13; round-off eps |U| / h ~ 1e-10 |tau|
+    np.testing.assert_allclose(torques, numeric, rtol=0, atol=1e-8 * np.abs(torques).max())
