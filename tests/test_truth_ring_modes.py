@@ -1,0 +1,169 @@
+"""The ring's exact discrete normal modes (:mod:`omm_magnets.theory.ring_modes`) against truth that does not share
+their code: the same ring built here from its energy (a planar point-dipole sum written here, differentiated by
+central differences) with its contacts as stiff springs or Hertz contacts (bond Hessians written here, equilibrium
+from the virial of the ``1/r^3`` energy), the virial's contact force, the variational (Courant-Fischer) order of
+the model's variants mode by mode, and Hoppe's continuum formula.
+
+Natural units: length ``a``, energy ``E0``, time ``a sqrt(mu0 rho) / B``; sphere mass ``4 pi / 3``, moment of
+inertia ``(2/5)(4 pi / 3)``."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.optimize import brentq
+
+from omm_magnets.theory import energetics as en
+from omm_magnets.theory import ring_modes as rm
+from omm_magnets.theory.constants import CHAIN_CONTACT_LOAD
+
+K = 4 * math.pi / 9
+MASS, INERTIA = 4 * math.pi / 3, 0.4 * 4 * math.pi / 3
+
+
+def planar_dipole_energy(q, n):
+    """``sum_{i<j} k [m_i.m_j - 3 (m_i.r)(m_j.r)/r^2] / r^3`` of centres ``q[:2n]`` and dipole angles ``q[2n:]``."""
+    x = q[: 2 * n].reshape(n, 2)
+    m = np.stack([np.cos(q[2 * n:]), np.sin(q[2 * n:])], axis=1)
+    i, j = np.triu_indices(n, 1)
+    r = x[j] - x[i]
+    d2 = np.einsum("pk,pk->p", r, r)
+    mi_r, mj_r = np.einsum("pk,pk->p", m[i], r), np.einsum("pk,pk->p", m[j], r)
+    return float(np.sum(K * (np.einsum("pk,pk->p", m[i], m[j]) / d2**1.5 - 3 * mi_r * mj_r / d2**2.5)))
+
+
+def central_hessian(f, q, h=2e-4):
+    """Second-order central-difference Hessian, ``[f(+,+) - f(+,-) - f(-,+) + f(-,-)] / 4 h^2``."""
+    dim = len(q)
+    eye = np.eye(dim) * h
+    out = np.empty((dim, dim))
+    for a in range(dim):
+        for b in range(a, dim):
+            out[a, b] = out[b, a] = (f(q + eye[a] + eye[b]) - f(q + eye[a] - eye[b]) - f(q - eye[a] + eye[b])
+                                     + f(q - eye[a] - eye[b])) / (4 * h * h)
+    return out
+
+
+def bond_hessian(positions, first, second):
+    """Position Hessian (2n, 2n) of ``sum_k V(|r_{k+1} - r_k|)`` (cyclic) given ``V'`` and ``V''`` at the bond
+    length: the 2 x 2 block ``V'' e e^T + (V'/s)(I - e e^T)`` in the bond vector, assembled with signs +, +, -, -."""
+    n = len(positions)
+    out = np.zeros((2 * n, 2 * n))
+    for k in range(n):
+        i, j = k, (k + 1) % n
+        d = positions[j] - positions[i]
+        s = np.linalg.norm(d)
+        e = d / s
+        block = second * np.outer(e, e) + first / s * (np.eye(2) - np.outer(e, e))
+        for a, b, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            out[2 * a:2 * a + 2, 2 * b:2 * b + 2] += sign * block
+    return out
+
+
+def ring_state(n, spacing):
+    theta = 2 * np.pi * np.arange(n) / n
+    radius = 0.5 * spacing / math.sin(math.pi / n)
+    positions = radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    return positions, theta + math.pi / 2
+
+
+def independent_modes(n, spacing, first, second):
+    """``Omega`` (ascending, signed) of the ring at ``spacing`` whose bonds have ``V'``, ``V''`` there: the dipole
+    Hessian by central differences of :func:`planar_dipole_energy` plus :func:`bond_hessian`, mass-weighted."""
+    positions, angles = ring_state(n, spacing)
+    q = np.r_[positions.ravel(), angles]
+    hessian = central_hessian(lambda p: planar_dipole_energy(p, n), q)
+    hessian[: 2 * n, : 2 * n] += bond_hessian(positions, first, second)
+    mass = np.r_[np.full(2 * n, MASS), np.full(n, INERTIA)]
+    omega2 = scipy.linalg.eigh(hessian, np.diag(mass), eigvals_only=True)
+    return np.sign(omega2) * np.sqrt(np.abs(omega2))
+
+
+@pytest.mark.parametrize("n", [8, 12])
+def test_rigid_contact_modes_are_the_stiff_spring_limit_of_the_ring_built_here(n):
+    """Rigid contacts as springs of stiffness ``k_s = 1e6`` (``V'' = k_s``) loaded to hold the spacing at 2: the
+    virial of the ``s^-3`` dipole energy gives the bond force ``V'(2) = 3 U / (2 N)`` (compressive). The lowest
+    ``2N`` modes of this ring (the N stretch modes go to ``sqrt(k_s / m)``) are the constrained model's."""
+    u = planar_dipole_energy(np.r_[ring_state(n, 2.0)[0].ravel(), ring_state(n, 2.0)[1]], n)
+    omega = independent_modes(n, 2.0, first=3 * u / (2 * n), second=1e6)[: 2 * n]
+    exact = np.array([mode.Omega for mode in rm.ring_normal_modes(n).modes])
+    assert len(exact) == 2 * n
+    # rigid modes: zero to the differences' error (Omega^2 ~ 1e-7); the others to 3e-6 relative, measured 6e-7:
+    # central differences with h = 2e-4 (h^2 U'''' ~ 1e-7 of the Hessian), Omega^2 m / k_s ~ 1e-8 of the spring's
+    # give, and eigh's eps k_s ~ 2e-10 (a stiffer spring would lose the soft modes to round-off)
+    assert np.abs(omega[:3]).max() < 1e-3 and np.abs(exact[:3]).max() < 1e-6
+    np.testing.assert_allclose(omega[3:], exact[3:], rtol=3e-6)
+
+
+def test_hertz_contact_modes_equal_the_hertz_ring_built_here():
+    """Hertz contacts ``V = (2/5) k delta^{5/2}`` (``k = 1e4``): the spacing where the contacts balance the
+    virial of the dipole energy, ``k (2 - s)^{3/2} = -3 U(s) / (N s)`` with ``U(s) = U(2) (2/s)^3``, found here by
+    brentq; then all ``3N`` modes (``V' = -k delta^{3/2}``, ``V'' = (3/2) k delta^{1/2}``) against the model's."""
+    n, k = 10, 1e4
+    u2 = planar_dipole_energy(np.r_[ring_state(n, 2.0)[0].ravel(), ring_state(n, 2.0)[1]], n)
+    spacing = brentq(lambda s: k * (2 - s) ** 1.5 + 3 * u2 * (2 / s) ** 3 / (n * s), 2 - 1e-2, 2 - 1e-14,
+                     xtol=1e-16)
+    delta = 2 - spacing
+    model = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=k)
+    assert model.spacing == pytest.approx(spacing, rel=1e-13)
+    omega = independent_modes(n, spacing, first=-k * delta**1.5, second=1.5 * k * delta**0.5)
+    exact = np.array([mode.Omega for mode in model.modes])
+    assert np.abs(omega[:3]).max() < 1e-3 and np.abs(exact[:3]).max() < 1e-5
+    np.testing.assert_allclose(omega[3:], exact[3:], rtol=3e-6)   # the differences' error (measured 3e-7)
+
+
+@pytest.mark.parametrize("n", [6, 12, 40])
+def test_contact_force_of_the_ring_is_its_virial(n):
+    """The constrained model's multiplier is the contact force: a uniform dilation ``s -> s + ds`` changes the
+    dipole energy by ``-3 U ds / s`` and stretches every bond by ``ds``, so ``lambda = -3 U_ring / (2 N)`` with
+    ``U_ring`` of eq. (2.13). The infinite chain's load is the same virial of ``u_chain = -pi zeta(3)/9``, so the
+    ring's falls short of ``(pi/6) zeta(3)`` by exactly ``3 dU_N / (2N)``, its excess energy's share."""
+    force = rm.ring_normal_modes(n).multiplier
+    assert force == pytest.approx(-3 * en.ring_energy(n) / (2 * n), rel=1e-12)   # lstsq on the equilibrium
+    assert CHAIN_CONTACT_LOAD - force == pytest.approx(3 * en.ring_excess_energy(n) / (2 * n), rel=1e-10)
+    assert 0 < force < CHAIN_CONTACT_LOAD
+
+
+@pytest.mark.parametrize("n", [8, 16])
+def test_freeing_the_dipoles_lowers_every_mode_courant_fischer(n):
+    """Without rotational inertia the free dipoles follow the centres at the minimum of the energy over their
+    angles, the clamped ones are held on the tangent: the free stiffness is the minimum of the clamped one's
+    quadratic form, with the same (translational) mass, so every eigenvalue is lower or equal, mode by mode."""
+    free = [m.Omega for m in rm.ring_normal_modes(n, dipoles="free", rotational_inertia=False).modes]
+    clamped = [m.Omega for m in rm.ring_normal_modes(n, dipoles="clamped", rotational_inertia=False).modes]
+    assert len(free) == len(clamped) == n
+    assert np.all(np.array(free[3:]) <= np.array(clamped[3:]) * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("dipoles", ["free", "clamped"])
+def test_rotational_inertia_lowers_every_mode_courant_fischer(dipoles):
+    """Giving the spheres their moment of inertia adds a positive semi-definite term to the mass matrix at a fixed
+    stiffness, so every eigenfrequency can only fall (free dipoles: the massless ones are the condensed limit)."""
+    n = 12
+    with_spin = rm.ring_normal_modes(n, dipoles=dipoles, rotational_inertia=True)
+    without = rm.ring_normal_modes(n, dipoles=dipoles, rotational_inertia=False)
+    a = np.array([m.Omega for m in with_spin.modes if m.kind != "rigid"])
+    b = np.array([m.Omega for m in without.modes if m.kind != "rigid"])
+    k = min(len(a), len(b))
+    assert np.all(a[:k] <= b[:k] * (1 + 1e-12))
+    assert with_spin.Omega_N2 < without.Omega_N2
+
+
+def test_hoppe_formula_ratios_of_the_n_equals_3_and_4_modes():
+    """Hoppe: ``omega_n^2 ~ n^2 (n^2 - 1)^2 / (n^2 + 1)``, so ``omega_3 / omega_2 = sqrt(8)`` and
+    ``omega_4 / omega_2 = sqrt(16 * 225 / 17 / 7.2)`` exactly; the discrete elastic ring of N = 200 has them to
+    its discreteness, ``O((n/N)^2)`` (measured -2.4e-4, -6.3e-4, -1.2e-3 for n = 2, 3, 4)."""
+    assert rm.hoppe_omega_n2(3) / rm.hoppe_omega_n2(2) == pytest.approx(math.sqrt(8), rel=1e-14)
+    assert rm.hoppe_omega_n2(4) / rm.hoppe_omega_n2(2) == pytest.approx(math.sqrt(16 * 225 / 17 / 7.2), rel=1e-14)
+    ring = rm.discrete_elastic_ring_modes(200)
+    for n in (2, 3, 4):
+        assert ring.mode(n).Omega_N2 == pytest.approx(rm.hoppe_omega_n2(n), rel=2e-3)   # below (pi n / N)^2 = 4e-3 at n = 4
+
+
+@pytest.mark.parametrize("n", [5, 12, 30])
+def test_uniform_ring_stiffness_is_the_exact_ring_sum_of_eq_2_13(n):
+    """``K(N)`` of the ring-modes module (an all-pairs sum of planar dipoles) against ``ftilde(N)`` of
+    :mod:`~omm_magnets.theory.energetics` (the closed trigonometric sum of eq. 2.13): two formulas, one number."""
+    assert rm.uniform_ring_stiffness(n) == pytest.approx(en.ftilde(n), rel=1e-12)
