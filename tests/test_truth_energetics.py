@@ -1,0 +1,135 @@
+"""Energetics of chains, rings, sheets and helices (:mod:`omm_magnets.theory.energetics`) against truth that does
+not share their code: the finite chain's energy in Hurwitz zeta functions (mpmath) at every length and its
+Euler-Maclaurin series to ``N^-3``, the ring of two by hand, the infinite helix by a brute-force sum of the pair
+energy written here with a bounded tail, the paper's cylinder formulas at their own root, and the small numerical
+helpers on inputs whose answer is known in closed form."""
+from __future__ import annotations
+
+import math
+
+import mpmath
+import numpy as np
+import pytest
+
+from omm_magnets.theory import energetics as en
+from omm_magnets.systems.helix import contact_helix
+from omm_magnets.units import SphereUnits
+
+K = 4 * math.pi / 9
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 17, 1000, 100000])
+def test_finite_chain_energy_in_hurwitz_zeta_functions(n):
+    """``sum_{j<n} (n - j)/j^3 = n H^(3)_{n-1} - H^(2)_{n-1}`` and ``H^(s)_{n-1} = zeta(s) - zeta(s, n)`` (Hurwitz),
+    so ``U_n = -(pi/9) [n (zeta(3) - zeta(3, n)) - zeta(2) + zeta(2, n)]`` exactly: mpmath at 30 digits for every
+    ``n`` (``n = 1``: no pair, ``n = 2``: ``-pi/9``, ``n = 3``: ``-17 pi/72``)."""
+    with mpmath.workdps(30):
+        exact = -mpmath.pi / 9 * (n * (mpmath.zeta(3) - mpmath.zeta(3, n)) - mpmath.zeta(2) + mpmath.zeta(2, n))
+    # float64 fsum of n terms: a few ulps of the total (1e-15 relative); abs for n = 1 (U = 0)
+    assert en.chain_energy(n) == pytest.approx(float(exact), rel=1e-14, abs=1e-15)
+    if n in (2, 3):
+        assert en.chain_energy(n) == pytest.approx({2: -math.pi / 9, 3: -17 * math.pi / 72}[n], rel=1e-15)
+
+
+def test_finite_chain_end_correction_to_third_order():
+    """Euler-Maclaurin for the Hurwitz tails, ``zeta(3, n) = 1/2n^2 + 1/2n^3 + 1/4n^4 + ...`` and ``zeta(2, n) =
+    1/n + 1/2n^2 + 1/6n^3 - ...``, gives ``U_n - n u_inf = pi^3/54 - pi/(18 n) + pi/(108 n^3) + O(n^-5)``: no
+    ``n^-2`` term. What the three terms leave, times ``n^3``, must vanish like ``n^-2``."""
+    for n in (50, 100, 200, 400):
+        excess = en.chain_energy(n) - n * en.infinite_chain_energy_per_sphere()
+        residual = excess - (math.pi**3 / 54 - math.pi / (18 * n))
+        # the n^-5 term over the n^-3 one is ~ 1/n^2; float64 cancellation in excess ~ n eps ~ 1e-13
+        assert residual * n**3 == pytest.approx(math.pi / 108, rel=2.0 / n**2 + 1e-13 * n**4)
+
+
+def test_ring_of_two_is_an_antiparallel_side_by_side_pair():
+    """N = 2: the 'polygon' is two touching spheres whose tangent dipoles are antiparallel and perpendicular to
+    the bond, ``U = -k / 2^3 = -pi/18`` (closed form); the ring then lies above the chain of two by ``pi/18``."""
+    assert en.ring_energy(2) == pytest.approx(-math.pi / 18, rel=1e-15)
+    assert en.ring_excess_over_finite_chain(2) == pytest.approx(math.pi / 18, rel=1e-14)
+
+
+def test_ring_excess_leading_coefficient_is_the_papers_and_ftilde_variants_differ_by_the_polygon_factor():
+    """``A_1 = (pi^3/18)(zeta(3) + 1/6)`` as printed in eq. (2.14) (zeta(3) from mpmath); the circumradius variant
+    of the stiffness differs from ``ftilde`` by exactly ``(pi/N)^2 / sin^2(pi/N)``: ``K = dU L / (2 pi^2)`` with
+    ``R = N/pi`` against ``R = csc(pi/N)``."""
+    zeta3 = float(mpmath.zeta(3))
+    assert en.RING_EXCESS_COEFFICIENTS[0] == pytest.approx(math.pi**3 / 18 * (zeta3 + 1 / 6), rel=1e-15)
+    for n in (5, 12, 100):
+        ratio = en.ftilde_circumradius(n) / en.ftilde(n)
+        assert ratio == pytest.approx((math.pi / n) ** 2 / math.sin(math.pi / n) ** 2, rel=1e-13)
+
+
+@pytest.mark.parametrize("n_per_turn", [3, 8])
+def test_infinite_helix_against_a_brute_force_sum_with_a_bounded_tail(n_per_turn):
+    """Per-sphere energy of the infinite contact helix: the pair energy of spheres ``0`` and ``m`` written here
+    from their positions ``(R cos m theta, R sin m theta, m h)`` and tangent dipoles ``c e_phi + s e_z``, summed
+    directly to ``M = 2e5`` (pairs ``(0, -m)`` equal ``(0, m)`` by screw symmetry, so the per-sphere energy is the
+    one-sided sum), against :func:`infinite_helix_energy` (8192 terms and a Lerch-function tail).
+
+    Beyond ``M``, ``d -> m h`` and ``m_0 . d -> s m h``, so ``U(m) -> (k / (m h)^3)(c^2 cos m theta - 2 s^2)``: the
+    smooth part's tail ``-2 s^2 (k/h^3) zeta(3, M + 1)`` (mpmath) is added; the oscillating part's tail is at most
+    ``k c^2 / (h^3 M^3 sin(theta/2))`` (summation by parts), the corrections of relative order ``(R / h M)^2``."""
+    helix = contact_helix(n_per_turn)
+    psi = helix.tangent_pitch
+    c, s, big_m = math.cos(psi), math.sin(psi), 200_000
+    m = np.arange(1, big_m + 1, dtype=float)
+    angle = m * helix.twist
+    r = np.stack([helix.radius * (np.cos(angle) - 1), helix.radius * np.sin(angle), m * helix.rise], axis=1)
+    m0 = np.array([0.0, c, s])
+    mm = np.stack([-c * np.sin(angle), c * np.cos(angle), np.full_like(m, s)], axis=1)
+    d2 = np.einsum("ij,ij->i", r, r)
+    pair = K * ((mm @ m0) / d2**1.5 - 3 * (r @ m0) * np.einsum("ij,ij->i", mm, r) / d2**2.5)
+    with mpmath.workdps(30):
+        smooth_tail = float(-2 * s * s * K / helix.rise**3 * mpmath.zeta(3, big_m + 1))
+    direct = math.fsum(pair) + smooth_tail
+    oscillating = K * c * c / (helix.rise**3 * big_m**3 * abs(math.sin(0.5 * helix.twist)))
+    result = en.infinite_helix_energy(n_per_turn)
+    assert abs(result.tail) > 1e3 * (oscillating + 1e-13)          # the package's tail is really being tested
+    # fsum of 2e5 pair energies: rounding 1e-15 relative of u ~ 1; plus the oscillating tail's bound
+    assert result.value == pytest.approx(direct, abs=oscillating + 1e-13)
+
+
+def test_paper_terminal_velocity_vanishes_at_its_critical_turn_and_is_linear_in_n_minus_two():
+    """Eq. (4.5) ``v^2 mu0 rho / B^2 = (1/144)[6 alpha zeta(3) - pi^2 (6 zeta(3) + 1)/N^2]`` is zero at
+    ``N_c = pi sqrt((6 zeta(3) + 1)/(6 alpha zeta(3)))`` (6.17 for alpha = 0.295, the paper's) and linear in
+    ``N^-2`` with slope ``-pi^2 (6 zeta(3) + 1)/144``; the intercept is ``alpha zeta(3)/24``."""
+    zeta3 = float(mpmath.zeta(3))
+    n_c = en.paper_critical_turn()
+    assert abs(en.paper_terminal_velocity_squared(n_c)) < 1e-16
+    assert n_c == pytest.approx(6.17, abs=5e-3)
+    ns = np.array([7.0, 9.0, 15.0, 40.0])
+    slope = np.polyfit(ns**-2.0, en.paper_terminal_velocity_squared(ns), 1)
+    np.testing.assert_allclose(slope, [-math.pi**2 * (6 * zeta3 + 1) / 144, 0.295 * zeta3 / 24], rtol=1e-12)
+
+
+def test_terminal_velocity_is_the_si_energy_balance_of_a_rolling_cylinder():
+    """Each sphere rolled up carries ``m v^2`` (a thin rolling shell: half translation, half rotation) paid by
+    its energy gain ``dU``: in SI ``v^2 = dU / m``, so ``v^2 mu0 rho / B^2`` from :class:`SphereUnits` (scipy's
+    ``mu_0``) must equal :func:`terminal_velocity_squared` of the gain in ``E0``."""
+    units = SphereUnits(2.5e-3, 1.3, 7400.0)
+    for gain in (0.01, 0.2, 1.5):
+        v2 = gain * units.energy / units.mass
+        assert v2 * units.density * 4e-7 * math.pi / units.remanence**2 == pytest.approx(
+            float(en.terminal_velocity_squared(gain)), rel=1e-8)   # CODATA mu_0 vs 4 pi 1e-7: 5e-10 apart
+
+
+def test_critical_turn_is_exact_for_a_gain_linear_in_n_minus_two():
+    """A gain ``A - B / N^2`` (the form of eq. 4.5) changes sign at ``sqrt(B / A)``: interpolating linearly in
+    ``N^-2`` must return it exactly, whichever pair of integers brackets it."""
+    for a, b in ((0.02, 0.9), (1.0, 70.0), (0.3, 3.1)):
+        gains = {n: a - b / n**2 for n in range(2, 40)}
+        assert en.critical_turn(gains) == pytest.approx(math.sqrt(b / a), rel=1e-12)
+    assert en.critical_turn({n: 1.0 + n for n in range(3, 9)}) is None      # never negative: no threshold
+
+
+def test_power_law_exponent_recovers_an_exact_power_law_and_alpha_inverts_the_sheet_formula():
+    """``c n^-p`` returns ``(p, c)``; ``alpha_from_energy`` inverts ``u = -pi zeta(3)(2 + alpha)/18``, and the
+    chain alone (``u = -pi zeta(3)/9``) is ``alpha = 0``: the sheet formula reduces to the chain without rows."""
+    n = np.array([10, 20, 40, 80, 160])
+    p, c = en.power_law_exponent(n, -0.7 * n**-3.0)
+    assert p == pytest.approx(3.0, rel=1e-12) and c == pytest.approx(0.7, rel=1e-11)
+    zeta3 = float(mpmath.zeta(3))
+    for alpha in (0.0, 0.295, 1.3):
+        assert en.alpha_from_energy(-math.pi * zeta3 * (2 + alpha) / 18) == pytest.approx(alpha, abs=1e-14)
+    assert en.alpha_from_energy(en.infinite_chain_energy_per_sphere()) == pytest.approx(0.0, abs=1e-15)
