@@ -85,8 +85,8 @@ def test_each_sphere_feels_the_field_with_its_own_moment():
 
 
 def test_rotating_field_turns_right_handed_about_its_axis_at_the_set_frequency():
-    """``B(t) = B (cos wt e1 + sin wt e2)`` with ``e1 x e2 = axis``: a dipole along ``e1`` has ``U = -|m| B cos wt``
-    and torque ``|m| B sin(wt) axis`` (``e1 x e2``); one along the axis has no energy at any time (``m`` is
+    """The closed form of the field ``B(t) = B (cos wt e1 + sin wt e2)``, ``e1 x e2 = axis``: a dipole along ``e1``
+    has ``U = -|m| B cos wt`` and torque ``|m| B sin(wt) axis`` (``e1 x e2``); one along the axis has no energy at any time (``m`` is
     perpendicular to ``B``) and the largest torque, ``|m| B (cos wt e2 - sin wt e1)``; the field's basis is
     orthonormal and right-handed for a skew axis."""
     axis = np.array([1.0, 2.0, -0.5])
@@ -128,8 +128,8 @@ def test_tabulated_field_is_the_natural_cubic_spline_of_its_samples():
 
 def test_a_linear_field_table_is_reproduced_exactly_between_its_samples():
     """A field ramped linearly in time: its natural cubic spline is the straight line itself (zero second
-    derivative satisfies the end conditions), so between samples the field is ``B0 + (B1 - B0) t / T`` exactly
-    (to round-off), where a table held piecewise constant would be off by up to half a step."""
+    derivative satisfies the end conditions), so between samples the field is the closed form
+    ``B0 + (B1 - B0) t / T`` (to round-off), where a table held piecewise constant would be off by up to half a step."""
     times = np.linspace(0.0, 0.01, 6)
     start, end = np.array([0.02, 0.0, -0.01]), np.array([-0.01, 0.03, 0.02])
     samples = start + np.outer(times / 0.01, end - start)
