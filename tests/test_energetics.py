@@ -185,7 +185,8 @@ def test_lattice_patch_is_translation_invariant_and_tends_to_sheet():
 
 # -------------------------------------------------------------------------------------------------- helix
 def test_boerdijk_coxeter_helix_for_two_per_turn():
-    # N = 2 is the Boerdijk-Coxeter helix: theta = arccos(-2/3), R = 3 sqrt3 / 10 * edge, h = edge / sqrt 10
+    # N = 2 is the Boerdijk-Coxeter helix, in closed form: theta = arccos(-2/3), R = 3 sqrt3 / 10 * edge,
+    # h = edge / sqrt 10
     helix = contact_helix(2)
     assert helix.twist == pytest.approx(math.acos(-2.0 / 3.0), rel=1e-14)
     assert helix.radius == pytest.approx(0.6 * math.sqrt(3.0), rel=1e-14)
@@ -198,7 +199,8 @@ def test_contact_helix_touches_and_does_not_overlap(n):
     assert np.allclose(helix.chord([1, n, n + 1]), 2.0, rtol=0, atol=1e-13)   # roundoff of the chord formula
     others = np.setdiff1d(np.arange(1, 5 * n), [1, n, n + 1])
     assert helix.chord(others).min() > 2.0 + 1e-6                            # genuinely apart, not grazing
-    # large-N geometry: the rolled triangular sheet, circumference 2 sqrt(N^2 + N + 1) (+ O(1/N) curvature)
+    # large-N geometry against its analytic limit: the rolled triangular sheet, circumference 2 sqrt(N^2 + N + 1)
+    # (+ O(1/N) curvature)
     assert 2 * math.pi * helix.radius == pytest.approx(2 * math.sqrt(n * n + n + 1), rel=2.0 / n**2)
 
 

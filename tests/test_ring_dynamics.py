@@ -51,7 +51,7 @@ def test_pinched_ring_touches_everywhere(n, shape):
 
 
 def test_inextensible_pinch_quadrupole():
-    # u_r = A cos 2theta, u_theta = B sin 2theta gives q = (A - B)/R to first order. The continuum shape has
+    # Analytic, to first order: u_r = A cos 2theta, u_theta = B sin 2theta gives q = (A - B)/R. The continuum shape has
     # B = -A/2 (q = 1.5 eps); first-order inextensibility of the 12-gon needs B = -A cos(2h)/(2 cos^2 h), h = pi/12
     # (q = 1.464 eps); the projection onto touching contacts lands between the two, hence the 3 % band
     eps = 1e-3

@@ -28,8 +28,8 @@ def run(terms, assembly, integrator, steps):
 
 @pytest.mark.parametrize("integrator", ["custom", "native"])
 def test_a_dipole_spinning_with_the_field_follows_it_exactly(integrator):
-    """A free sphere whose dipole points along the field and which spins at the field's angular velocity is a
-    solution with no torque: m(t) = B(t)/|B| exactly. Both steps rotate m by exactly omega dt and evaluate the field
+    """A free sphere whose dipole points along the field and which spins at the field's angular velocity is an
+    exact solution with no torque: m(t) = B(t)/|B|. Both steps rotate m by exactly omega dt and evaluate the field
     at t + dt, so the torque stays zero to round-off over 1000 steps (direction to 1e-10); a field evaluated one step
     late would give the torque m B sin(omega dt) and a lag of 5e-4 rad by then."""
     omega = 2 * math.pi * FREQUENCY

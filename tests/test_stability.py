@@ -66,7 +66,7 @@ def test_magnetic_and_field_rules_by_hand():
 def test_chain_load_is_the_sum_over_straddling_pairs():
     # head-to-tail pair force at 2ak: (pi/6) k^-4 B^2 a^2/mu0; k pairs straddle a bond: (pi/6) sum k^-3
     k = np.arange(1, 2_000_001, dtype=float)
-    direct = math.pi / 6 * np.sum(k**-3.0)       # tail beyond K ~ 1/(2K^2): 1e-13
+    direct = math.pi / 6 * np.sum(k**-3.0)       # the exact sum; its tail beyond K ~ 1/(2K^2): 1e-13
     assert stability.CHAIN_CONTACT_LOAD == pytest.approx(direct, rel=1e-12)
     for n in (12, 40):                            # a ring carries less than the infinite chain
         assert ring_contact_force(n) < stability.CHAIN_CONTACT_LOAD

@@ -54,7 +54,7 @@ def test_the_hertz_law_in_natural_units_is_the_si_law_rescaled():
 
 def test_openmm_kinetic_energy_read_through_the_internal_units_is_half_m_v_squared():
     """A particle of the sphere's mass moving at v (SI) in OpenMM with the internal units (mm, ms, g: OpenMM's nm,
-    ps, dalton): OpenMM's kinetic energy, converted back, is (1/2) m v^2 in J (OpenMM stores float velocities on
+    ps, dalton): OpenMM's kinetic energy, converted back, is the closed form (1/2) m v^2 in J (OpenMM stores float velocities on
     some platforms: Reference is double, 1e-14)."""
     system = openmm.System()
     system.addParticle(units.mass_to_omm(SPHERE.mass))
