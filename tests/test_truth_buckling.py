@@ -165,3 +165,42 @@ def test_holding_the_dipoles_on_the_tangent_can_only_raise_the_threshold(n):
     free, tangent = bk.critical_g(n, "free"), bk.critical_g(n, "tangent")
     assert tangent.g_c >= free.g_c
     assert np.all(tangent.higher_g[: n - 2] >= free.higher_g[: n - 2] * (1 - 1e-12))
+
+
+def test_two_spheres_on_a_base_of_finite_stiffness_buckle_at_the_series_spring_threshold():
+    """N = 2 with the base's dipole held by ``(k_b/2) phi_0^2``: to second order, with ``a = phi_0 - theta`` and
+    ``b = phi_1 - theta``, the pair energy is ``(pi/18)(a^2 + b^2 + a b)`` (hand expansion of
+    ``(k/8)[cos(a - b) - 3 cos a cos b]``). The top dipole relaxes to ``b = -a/2``, leaving ``(pi/24) a^2``: a spring
+    ``pi/12`` in series with ``k_b``, so ``G_c = k_b / (32 (k_b + pi/12))`` (1/32 for the clamp, 0 for a pivot)."""
+    for k_b in (0.0, 0.01, 0.2617, 1.0, 50.0):
+        expected = k_b / (32 * (k_b + math.pi / 12))
+        assert bk.critical_g(2, base_stiffness=k_b).g_c == pytest.approx(expected, rel=1e-12, abs=1e-15)
+
+
+def test_nearest_neighbour_column_of_three_from_the_energy_written_here():
+    """``max_separation = 1`` keeps only touching pairs: the column of three without its (0, 2) pair, from
+    :func:`column_energy_mp` with that pair left out and mpmath's derivatives, as in the full test above. The far
+    pair stiffens the column: the full ``G_c(3)`` lies above the nearest-neighbour one (8.6 %)."""
+    with mpmath.workdps(30):
+        k = 4 * mpmath.pi / 9
+
+        def energy(t1, t2, p1, p2):
+            full = column_energy_mp((t1, t2), (p1, p2), 0)
+            # subtract the (0, 2) pair: base dipole up at the origin, sphere 2 at the end of both bonds
+            rx, rz = 2 * mpmath.sin(t1) + 2 * mpmath.sin(t2), 2 * mpmath.cos(t1) + 2 * mpmath.cos(t2)
+            r = mpmath.sqrt(rx * rx + rz * rz)
+            far = k * (mpmath.cos(p2) / r**3 - 3 * rz * (mpmath.sin(p2) * rx + mpmath.cos(p2) * rz) / r**5)
+            return full - far
+        h = mpmath.matrix(4, 4)
+        for a in range(4):
+            for b in range(4):
+                order = [0, 0, 0, 0]
+                order[a] += 1
+                order[b] += 1
+                h[a, b] = mpmath.diff(energy, (0, 0, 0, 0), tuple(order))
+        s = h[0:2, 0:2] - h[0:2, 2:4] * mpmath.inverse(h[2:4, 2:4]) * h[0:2, 2:4].T
+        w = 8 * mpmath.pi / 3
+        a2, a1, a0 = 2 * w * w, -w * (s[0, 0] + 2 * s[1, 1]), s[0, 0] * s[1, 1] - s[0, 1] ** 2
+        g_c = (-a1 - mpmath.sqrt(a1 * a1 - 4 * a2 * a0)) / (2 * a2)
+    assert bk.critical_g(3, max_separation=1).g_c == pytest.approx(float(g_c), rel=1e-12)   # float64 eigh
+    assert bk.critical_g(3).g_c > float(g_c)          # the far pair stiffens (measured 8.6 %)

@@ -285,3 +285,66 @@ def test_dipole_field_matches_magpylib():
         theirs = magpy.getB(others, x[i] * a, sumup=True)
         # magpylib's closed-form sphere field in float64: agreement to round-off of the largest field
         np.testing.assert_allclose(ours[i], theirs, rtol=1e-10, atol=1e-10 * np.abs(theirs).max())
+
+
+# ------------------------------------------------------------------------------ the pair tensor and Maxwell
+def test_pair_energy_lies_between_minus_and_plus_two_k_over_r_cubed():
+    """``U = (k/r^3) m_1^T (I - 3 r^ r^T) m_2`` and the tensor's eigenvalues are ``1, 1, -2``: for unit moments
+    ``|U| <= 2k/r^3``, the bounds reached head to tail (-) and head to head (+); 2000 random pairs stay inside."""
+    rng = np.random.default_rng(14)
+    r = 2.7
+    bound = 2 * K / r**3
+    separations = rng.normal(size=(2000, 3))
+    separations *= r / np.linalg.norm(separations, axis=1)[:, None]
+    moments = rng.normal(size=(2000, 2, 3))
+    moments /= np.linalg.norm(moments, axis=2)[..., None]
+    energies = np.array([dipole_energy([[0, 0, 0], d], m) for d, m in zip(separations, moments)])
+    assert np.abs(energies).max() <= bound * (1 + 1e-14)
+    d_hat = separations[0] / r
+    assert dipole_energy([[0, 0, 0], separations[0]], [d_hat, d_hat]) == pytest.approx(-bound, rel=1e-14)
+    assert dipole_energy([[0, 0, 0], separations[0]], [-d_hat, d_hat]) == pytest.approx(bound, rel=1e-14)
+
+
+def test_pair_tensor_is_traceless_the_orientational_average_vanishes():
+    """``tr(I - 3 r^ r^T) = 0``: for any separation the energies of the three pairs ``m_1 = m_2 = e_x, e_y, e_z``
+    sum to zero, so a dipole averaged over all orientations (or three orthogonal ones) feels no mean energy."""
+    rng = np.random.default_rng(15)
+    for _ in range(20):
+        d = rng.normal(size=3) * 3 + np.array([3.0, 0, 0])
+        total = sum(dipole_energy([[0, 0, 0], d], [e, e]) for e in np.eye(3))
+        assert abs(total) < 1e-14 * K / np.linalg.norm(d) ** 3       # three terms of size k/r^3: round-off
+
+
+def test_dipole_field_is_divergence_free_and_curl_free_away_from_the_spheres():
+    """Maxwell in vacuum: the field of the others at a probe (a sphere of zero moment, which adds nothing) has
+    ``div B = 0`` and ``curl B = 0`` (a gradient of ``1/r^2`` potentials); by central differences of
+    ``dipole_fields`` in the probe's position, step 1e-4 a, against the field's own gradient scale ``|B| / r``."""
+    x, m = random_cluster(16, n=5)
+    probe = np.array([0.3, -0.4, 0.2])
+    while np.linalg.norm(x - probe, axis=1).min() < 2.0:
+        probe += 0.7
+    h = 1e-4
+    jacobian = np.zeros((3, 3))                          # d B_a / d x_b
+    for b in range(3):
+        fields = []
+        for sign in (1, -1):
+            shifted = probe + sign * h * np.eye(3)[b]
+            fields.append(dipole_fields(np.vstack([x, shifted]), np.vstack([m, np.zeros(3)]))[-1])
+        jacobian[:, b] = (fields[0] - fields[1]) / (2 * h)
+    scale = np.abs(jacobian).max()
+    assert scale > 1e-3
+    # truncation h^2 B''' / 6 ~ 1e-9 of the gradient at distance >= 2; round-off eps |B| / h ~ 1e-12
+    assert abs(np.trace(jacobian)) < 1e-7 * scale
+    assert np.abs(jacobian - jacobian.T).max() < 1e-7 * scale
+
+
+def test_each_pair_energy_is_bilinear_in_its_two_moments():
+    """For moments of their own sizes ``s_i m^_i`` (polydisperse spheres) the pair energy is
+    ``s_1 s_2 U(m^_1, m^_2)``, and it is additive in either moment: ``U(m_1 + m_1', m_2) = U(m_1, m_2) +
+    U(m_1', m_2)``: the interaction is a bilinear form."""
+    x, m = random_cluster(17, n=2)
+    other = np.random.default_rng(18).normal(size=3)
+    base = dipole_energy(x, m)
+    assert dipole_energy(x, m * [[2.5], [0.3]]) == pytest.approx(0.75 * base, rel=1e-14)
+    summed = dipole_energy(x, [m[0] + other, m[1]])
+    assert summed == pytest.approx(base + dipole_energy(x, [other, m[1]]), rel=1e-13)
