@@ -167,3 +167,53 @@ def test_uniform_ring_stiffness_is_the_exact_ring_sum_of_eq_2_13(n):
     """``K(N)`` of the ring-modes module (an all-pairs sum of planar dipoles) against ``ftilde(N)`` of
     :mod:`~omm_magnets.theory.energetics` (the closed trigonometric sum of eq. 2.13): two formulas, one number."""
     assert rm.uniform_ring_stiffness(n) == pytest.approx(en.ftilde(n), rel=1e-12)
+
+
+def exact_ring_sum(n, radial_share):
+    """Energy (E0) of the regular ring of touching spheres whose dipoles are ``cos(psi) t + sin(psi) r^`` (t the
+    tangent, r^ the radius), ``sin(psi) = radial_share``: the all-pairs sum written out here."""
+    theta = 2 * np.pi * np.arange(n) / n
+    radius = 1.0 / math.sin(math.pi / n)
+    x = radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    c, s = math.sqrt(1 - radial_share**2), radial_share
+    m = c * np.stack([-np.sin(theta), np.cos(theta)], axis=1) + s * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    i, j = np.triu_indices(n, 1)
+    r = x[j] - x[i]
+    d2 = np.einsum("pk,pk->p", r, r)
+    return float(np.sum(K * (np.einsum("pk,pk->p", m[i], m[j]) / d2**1.5
+                             - 3 * np.einsum("pk,pk->p", m[i], r) * np.einsum("pk,pk->p", m[j], r) / d2**2.5)))
+
+
+@pytest.mark.parametrize("n", [7, 12, 30])
+def test_uniform_tilt_mode_of_the_rigid_ring_in_closed_form(n):
+    """The n = 0 tilt mode: every dipole turns off the tangent by the same ``psi`` (positions cannot breathe with
+    rigid contacts). By the mirror symmetry ``U(psi) = A cos^2 psi + B sin^2 psi`` (tangent ``A``, radial ``B``,
+    exact sums written here), so ``U'' = 2 (B - A)``; the ring counter-rotates to keep zero angular momentum,
+    ``m R^2 alpha' + I (alpha' + psi') = 0``, which leaves the inertia ``N I m R^2 / (m R^2 + I)``:
+    ``omega^2 = 2 (B - A)(m R^2 + I) / (N I m R^2)``, ``R = csc(pi/N)``."""
+    a, b = exact_ring_sum(n, 0.0), exact_ring_sum(n, 1.0)
+    cross = exact_ring_sum(n, math.sin(0.3)) - (a * math.cos(0.3) ** 2 + b * math.sin(0.3) ** 2)
+    assert abs(cross) < 1e-13 * abs(a)                           # the mirror kills the cos psi sin psi term
+    r2 = 1.0 / math.sin(math.pi / n) ** 2
+    omega = math.sqrt(2 * (b - a) * (MASS * r2 + INERTIA) / (n * INERTIA * MASS * r2))
+    tilt = [mode for mode in rm.ring_normal_modes(n).modes if mode.n == 0 and mode.kind == "tilt"]
+    assert len(tilt) == 1
+    assert tilt[0].Omega == pytest.approx(omega, rel=1e-11)       # the model's float64 generalized eigh
+
+
+def test_breathing_mode_of_the_hertz_ring_in_closed_form():
+    """The n = 0 stretch mode of the Hertz ring: all spheres move radially, dipoles stay tangent (the mirror
+    decouples the tilt). With spacing ``s``, ``U(s) = U_2 (2/s)^3 + N (2/5) k (2 - s)^{5/2}`` and the kinetic
+    energy ``N m R'^2 / 2`` with ``R = s / (2 sin(pi/N))``: ``omega^2 = U''(s) 4 sin^2(pi/N) / (N m)``,
+    ``U'' = 96 U_2 / s^5 + (3/2) N k (2 - s)^{1/2}`` at the balanced spacing (found here by brentq)."""
+    n, k = 10, 1e4
+    u2 = exact_ring_sum(n, 0.0)
+    spacing = brentq(lambda s: k * (2 - s) ** 1.5 + 3 * u2 * (2 / s) ** 3 / (n * s), 2 - 1e-2, 2 - 1e-14,
+                     xtol=1e-16)
+    curvature = 96 * u2 / spacing**5 + 1.5 * n * k * (2 - spacing) ** 0.5
+    omega = math.sqrt(curvature * 4 * math.sin(math.pi / n) ** 2 / (n * MASS))
+    breathing = [mode for mode in rm.ring_normal_modes(n, contact="hertz", contact_stiffness=k).modes
+                 if mode.n == 0 and mode.kind == "stretch"]
+    assert len(breathing) == 1
+    # the contact's (2 - s)^{1/2} at an overlap of 1e-4 carries brentq's 1e-16 in s as 1e-12 relative
+    assert breathing[0].Omega == pytest.approx(omega, rel=1e-9)
