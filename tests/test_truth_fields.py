@@ -163,3 +163,68 @@ def test_rotating_field_torque_is_minus_the_angular_derivative_of_its_energy():
             numeric[i, c] = -(energies[0] - energies[1]) / (2 * h) * units.OMM_ENERGY
     # the energy is linear in m, so truncation is h^2/6 |tau| ~ 2e-13; round-off eps |U| / h ~ 1e-10 |tau|
     np.testing.assert_allclose(torques, numeric, rtol=0, atol=1e-8 * np.abs(torques).max())
+
+
+def run_one_sphere(terms, start, steps, dt, every):
+    """Step one free sphere with the CustomIntegrator on Reference; its dipole and angular velocity every
+    ``every`` steps (with the times, s)."""
+    from omm_magnets.engine import create_simulation
+    msys = build_system(start, terms, EngineOptions(platform="Reference", dipole_engine="custom", integrator="custom"))
+    simulation = create_simulation(msys, dt=dt)
+    times, dipoles, spins = [], [], []
+    for k in range(steps // every):
+        simulation.step(every)
+        state = msys.read_state(simulation.context)
+        times.append((k + 1) * every * dt)
+        dipoles.append(state.directions[0])
+        spins.append(state.angular_velocities[0])
+    return np.array(times), np.array(dipoles), np.array(spins)
+
+
+def test_large_swing_of_a_dipole_in_a_field_has_the_pendulum_period_with_its_elliptic_integral():
+    """A sphere at rest with its dipole 150 degrees from a uniform field swings as a pendulum,
+    ``I theta'' = -|m| B sin theta``: the period is ``4 K(sin^2(theta_0/2)) / omega_0`` with ``omega_0 =
+    sqrt(|m| B / I)`` (the complete elliptic integral from scipy), 1.76 times the small-swing period. Zero crossings
+    of the angle (linear interpolation where the angle is straightest) three half periods apart."""
+    from scipy.special import ellipk
+    inertia = 0.4 * (4 / 3 * math.pi * RADIUS**3 * 7500.0) * RADIUS**2
+    field = 1e6 * inertia / MOMENT                      # omega_0 = 1000 rad/s
+    theta0 = math.radians(150)
+    start = SphereAssembly([[0, 0, 0]], [[math.cos(theta0), math.sin(theta0), 0]], RADIUS, REMANENCE, 7500.0)
+    dt = 2e-6
+    times, dipoles, _ = run_one_sphere([UniformField((field, 0.0, 0.0))], start, 12000, dt, 5)
+    angle = np.arctan2(dipoles[:, 1], dipoles[:, 0])
+    sign = np.flatnonzero(np.sign(angle[1:]) != np.sign(angle[:-1]))
+    crossings = [times[i] - angle[i] * (times[i + 1] - times[i]) / (angle[i + 1] - angle[i]) for i in sign]
+    period = crossings[2] - crossings[0]
+    expected = 4 * ellipk(math.sin(theta0 / 2) ** 2) / 1000.0
+    assert expected / (2 * math.pi / 1000.0) == pytest.approx(1.762, abs=1e-3)    # far from the small swing
+    # the step's phase error (omega_0 dt)^2 / 24 ~ 2e-7 per unit phase; interpolation error O(dt^3 omega^3)
+    assert period == pytest.approx(expected, rel=1e-5)
+    assert np.abs(dipoles[:, 2]).max() < 1e-12                       # the swing stays in its plane
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "both integrators apply the drag after the full drift when no dissipative term is present (kick, drift h, "
+    "drag, kick): the drag-torque balance is then first order in gamma dt, the lag's sine low by gamma dt / 2 "
+    "(5e-3 here, halving with dt: measured 0.49751 at dt = 5e-6 s, 0.49875 at 2.5e-6 s); the symmetric "
+    "half drift, drag, half drift of the dissipative branch makes it second order (docs/testing.md)"))
+def test_dipole_dragged_by_a_rotating_field_lags_by_the_torque_balance_angle():
+    """A sphere with drag (angular velocities decay at rate gamma) in a field turning at ``Omega``: once the start
+    has died out it turns with the field, lagging by ``delta``, where the field's torque pays for the drag,
+    ``|m| B sin delta = I gamma Omega`` (steady state). ``Omega`` is chosen for ``sin delta = 1/2``."""
+    inertia = 0.4 * (4 / 3 * math.pi * RADIUS**3 * 7500.0) * RADIUS**2
+    field = 1e6 * inertia / MOMENT                      # |m| B / I = 1e6 / s^2
+    gamma = 2000.0
+    omega = 0.5 * 1e6 / gamma                          # sin(delta) = I gamma Omega / (|m| B) = 1/2
+    from omm_magnets.terms import Drag
+    term = RotatingField(amplitude=field, frequency=omega / (2 * math.pi), axis=(0.0, 0.0, 1.0))
+    start = SphereAssembly([[0, 0, 0]], [[1.0, 0, 0]], RADIUS, REMANENCE, 7500.0)
+    dt = 5e-6
+    times, dipoles, spins = run_one_sphere([term, Drag(gamma)], start, 6000, dt, 1000)
+    # the slow relaxation rate is (|m| B / I) cos(delta) / gamma = 430 / s: after 30 ms the start is e^-13 away
+    lag = omega * times[-1] - math.atan2(dipoles[-1, 1], dipoles[-1, 0])
+    lag = (lag + math.pi) % (2 * math.pi) - math.pi
+    # the splitting's drag-kick balance is off by (gamma dt)^2 / 12 ~ 1e-5 relative
+    assert math.sin(lag) == pytest.approx(0.5, rel=1e-4)
+    assert spins[-1, 2] == pytest.approx(omega, rel=1e-4)
