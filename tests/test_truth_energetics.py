@@ -133,3 +133,38 @@ def test_power_law_exponent_recovers_an_exact_power_law_and_alpha_inverts_the_sh
     for alpha in (0.0, 0.295, 1.3):
         assert en.alpha_from_energy(-math.pi * zeta3 * (2 + alpha) / 18) == pytest.approx(alpha, abs=1e-14)
     assert en.alpha_from_energy(en.infinite_chain_energy_per_sphere()) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_finite_helix_grows_by_the_infinite_helix_energy_per_sphere():
+    """``E(p) = p u + c + O(1/p)`` for ``p`` spheres on the helix (two ends of fixed cost), so
+    ``(E(2p) - E(p)) / p`` tends to the per-sphere energy of the infinite helix: the finite screw sum against the
+    infinite sum with its Lerch-function tail, two independent routes, to ``O(p^-2)``."""
+    for n_per_turn in (3, 7):
+        u = en.infinite_helix_energy(n_per_turn).value
+        p = 4000
+        slope = (en.finite_helix_energy(n_per_turn, 2 * p) - en.finite_helix_energy(n_per_turn, p)) / p
+        # the ends' O(1/p) terms leave O(1/p^2) ~ 1e-7 of u in the slope (measured below 1e-7)
+        assert slope == pytest.approx(u, rel=1e-6)
+
+
+def test_ring_falls_below_the_finite_chain_by_pi_cubed_over_54_with_its_one_over_n_term():
+    """From the two series, ``U_ring = N u + A_1/N + O(N^-3)`` and ``U_chain = N u + pi^3/54 - pi/(18 N) +
+    O(N^-3)``: ``U_ring - U_chain = -pi^3/54 + (A_1 + pi/18)/N + O(N^-3)``, so the product with ``N`` of what the
+    constant leaves tends to ``A_1 + pi/18`` (``A_1 = (pi^3/18)(zeta(3) + 1/6)``, mpmath's zeta(3))."""
+    a1 = math.pi**3 / 18 * (float(mpmath.zeta(3)) + 1 / 6)
+    for n in (100, 200, 400):
+        gap = en.ring_excess_over_finite_chain(n)
+        # the O(N^-3) terms leave O(N^-2) in the product (measured -5.71 / N^2)
+        assert (gap + math.pi**3 / 54) * n == pytest.approx(a1 + math.pi / 18, abs=30.0 / n**2)
+
+
+def test_sheet_rows_fall_off_as_the_bessel_function_asymptotics():
+    """Row ``j`` of the sheet costs ``2k (pi q)^2 K_0(pi q sqrt(3) j) (-1)^{q j}`` summed over ``q``; the ``q = 1``
+    term dominates and ``K_0(x) ~ sqrt(pi / 2x) e^{-x}``, so successive rows alternate in sign and shrink by
+    ``e^{pi sqrt 3} sqrt((j+1)/j)`` (1 + O(1/x) from the Bessel series, ``x = pi sqrt(3) j``)."""
+    for j in (3, 4, 5):
+        ratio = en.lattice_row_energy(j) / en.lattice_row_energy(j + 1)
+        expected = -math.exp(math.pi * math.sqrt(3)) * math.sqrt((j + 1) / j)
+        # K_0's next factor (1 - 1/8x) differs between the rows by (1/j - 1/(j+1)) / (8 pi sqrt 3): 1.9e-3 at
+        # j = 3 (measured 1.8e-3); twice that bounds it
+        assert ratio == pytest.approx(expected, rel=2 * (1 / j - 1 / (j + 1)) / (8 * math.pi * math.sqrt(3)))
