@@ -153,13 +153,13 @@ def test_rotational_inertia_lowers_every_mode_courant_fischer(dipoles):
 
 def test_hoppe_formula_ratios_of_the_n_equals_3_and_4_modes():
     """Hoppe: ``omega_n^2 ~ n^2 (n^2 - 1)^2 / (n^2 + 1)``, so ``omega_3 / omega_2 = sqrt(8)`` and
-    ``omega_4 / omega_2 = sqrt(16 * 225 / 17 / 7.2)`` exactly; the discrete elastic ring of N = 200 has them to
-    its discreteness, ``O((n/N)^2)`` (measured -2.4e-4, -6.3e-4, -1.2e-3 for n = 2, 3, 4)."""
+    ``omega_4 / omega_2 = sqrt(16 * 225 / 17 / 7.2)`` exactly; the discrete elastic ring of N = 120 has them to
+    its discreteness, ``O((n/N)^2)`` (measured -6.6e-4, -1.8e-3, -3.3e-3 for n = 2, 3, 4)."""
     assert rm.hoppe_omega_n2(3) / rm.hoppe_omega_n2(2) == pytest.approx(math.sqrt(8), rel=1e-14)
     assert rm.hoppe_omega_n2(4) / rm.hoppe_omega_n2(2) == pytest.approx(math.sqrt(16 * 225 / 17 / 7.2), rel=1e-14)
-    ring = rm.discrete_elastic_ring_modes(200)
+    ring = rm.discrete_elastic_ring_modes(120)
     for n in (2, 3, 4):
-        assert ring.mode(n).Omega_N2 == pytest.approx(rm.hoppe_omega_n2(n), rel=2e-3)   # below (pi n / N)^2 = 4e-3 at n = 4
+        assert ring.mode(n).Omega_N2 == pytest.approx(rm.hoppe_omega_n2(n), rel=5e-3)   # a third of (pi n / N)^2 = 1.1e-2 at n = 4
 
 
 @pytest.mark.parametrize("n", [5, 12, 30])
@@ -217,3 +217,70 @@ def test_breathing_mode_of_the_hertz_ring_in_closed_form():
     assert len(breathing) == 1
     # the contact's (2 - s)^{1/2} at an overlap of 1e-4 carries brentq's 1e-16 in s as 1e-12 relative
     assert breathing[0].Omega == pytest.approx(omega, rel=1e-9)
+
+
+def bisector_angles(x):
+    """Angle of each sphere's tangent as the bisector of its two bonds, ``alpha_{i-1} + theta_i / 2`` with the
+    turning angle ``theta_i`` (an ``atan2`` of the two bonds, free of branch cuts), written here from positions."""
+    d = np.roll(x, -1, axis=0) - x                          # bond i: r_{i+1} - r_i
+    before = np.roll(d, 1, axis=0)                          # bond i - 1
+    turning = np.arctan2(before[:, 0] * d[:, 1] - before[:, 1] * d[:, 0], np.einsum("ij,ij->i", before, d))
+    return np.arctan2(before[:, 1], before[:, 0]) + 0.5 * turning, turning
+
+
+def modes_of_position_energy(energy, n, spring_force, inertia_jacobian=None):
+    """``Omega`` (ascending) of a ring whose only coordinates are the centres: ``energy(x)`` differentiated by
+    central differences, stiff springs ``k_s = 1e6`` carrying ``spring_force``, masses ``4 pi/3`` and, if given,
+    the rotational kinetic energy ``(I/2) |J x'|^2`` of the spheres turning with their tangents."""
+    positions, _ = ring_state(n, 2.0)
+    q = positions.ravel()
+    hessian = central_hessian(lambda p: energy(p.reshape(n, 2)), q, h=1e-4)
+    hessian += bond_hessian(positions, spring_force, 1e6)
+    mass = MASS * np.eye(2 * n)
+    if inertia_jacobian is not None:
+        mass += INERTIA * inertia_jacobian.T @ inertia_jacobian
+    omega2 = scipy.linalg.eigh(hessian, mass, eigvals_only=True)
+    return (np.sign(omega2) * np.sqrt(np.abs(omega2)))[:n]
+
+
+def test_discrete_elastic_ring_modes_equal_the_bending_ring_built_here():
+    """Hoppe's ring made discrete, rebuilt here: point masses on stiff springs, bending energy
+    ``(K/4) sum_i theta_i^2`` with the turning angles computed from the positions (``K = K_eff``); its lowest N
+    modes against :func:`discrete_elastic_ring_modes` (rigid contacts, analytic turning-angle Jacobian)."""
+    n = 12
+    bending = lambda x: rm.K_EFF_NATURAL / 4 * float(np.sum(bisector_angles(x)[1] ** 2))  # noqa: E731
+    omega = modes_of_position_energy(bending, n, spring_force=0.0)   # bending is scale-free: no spring load
+    exact = np.array([mode.Omega for mode in rm.discrete_elastic_ring_modes(n).modes])
+    assert len(exact) == n
+    assert np.abs(omega[:3]).max() < 1e-3 and np.abs(exact[:3]).max() < 1e-6
+    # central differences (h = 1e-4) of an energy ~ 1e-1: 1e-7 of the Hessian; springs: Omega^2 m / k_s ~ 1e-9
+    np.testing.assert_allclose(omega[3:], exact[3:], rtol=1e-5)
+
+
+@pytest.mark.parametrize("inertia", [False, True])
+def test_clamped_dipole_modes_equal_the_ring_with_bisector_dipoles_built_here(inertia):
+    """Dipoles held on the bisector of their bonds, rebuilt here: the dipole energy of the centres with dipoles at
+    :func:`bisector_angles` (so the Hessian carries the tangent's dependence on the centres), stiff springs
+    loaded with the virial force ``3U / 2N``, and with ``inertia`` the spheres' spin ``I psi'^2 / 2`` through
+    the central-difference Jacobian of the bisector angles; against the model's ``dipoles = "clamped"``."""
+    n = 10
+    def energy(x):
+        return planar_dipole_energy(np.r_[x.ravel(), bisector_angles(x)[0]], n)
+    positions, _ = ring_state(n, 2.0)
+    u = energy(positions)
+    jacobian = None
+    if inertia:
+        h = 1e-6
+        jacobian = np.empty((n, 2 * n))
+        for c in range(2 * n):
+            step = np.zeros(2 * n)
+            step[c] = h
+            change = (bisector_angles((positions.ravel() + step).reshape(n, 2))[0]
+                      - bisector_angles((positions.ravel() - step).reshape(n, 2))[0])
+            jacobian[:, c] = ((change + math.pi) % (2 * math.pi) - math.pi) / (2 * h)   # across atan2's cut
+    omega = modes_of_position_energy(energy, n, 3 * u / (2 * n), jacobian)
+    model = rm.ring_normal_modes(n, dipoles="clamped", rotational_inertia=inertia)
+    exact = np.array([mode.Omega for mode in model.modes])
+    assert len(exact) == n
+    assert np.abs(omega[:3]).max() < 1e-3
+    np.testing.assert_allclose(omega[3:], exact[3:], rtol=1e-5)     # as above
