@@ -165,9 +165,14 @@ def test_rotating_field_torque_is_minus_the_angular_derivative_of_its_energy():
     np.testing.assert_allclose(torques, numeric, rtol=0, atol=1e-8 * np.abs(torques).max())
 
 
-def run_one_sphere(terms, start, steps, dt, every):
-    """Step one free sphere with the CustomIntegrator on Reference; its dipole and angular velocity every
-    ``every`` steps (with the times, s)."""
+def _dipoles():
+    from omm_magnets.terms import Dipoles
+    return Dipoles()
+
+
+def run_one_sphere(terms, start, steps, dt, every, read=None):
+    """Step the spheres with the CustomIntegrator on Reference; the first sphere's dipole and angular velocity
+    every ``every`` steps (with the times, s), or what ``read(state)`` returns as a pair."""
     from omm_magnets.engine import create_simulation
     msys = build_system(start, terms, EngineOptions(platform="Reference", dipole_engine="custom", integrator="custom"))
     simulation = create_simulation(msys, dt=dt)
@@ -176,23 +181,32 @@ def run_one_sphere(terms, start, steps, dt, every):
         simulation.step(every)
         state = msys.read_state(simulation.context)
         times.append((k + 1) * every * dt)
-        dipoles.append(state.directions[0])
-        spins.append(state.angular_velocities[0])
+        first, second = read(state) if read else (state.directions[0], state.angular_velocities[0])
+        dipoles.append(first)
+        spins.append(second)
     return np.array(times), np.array(dipoles), np.array(spins)
 
 
-def test_large_swing_of_a_dipole_in_a_field_has_the_pendulum_period_with_its_elliptic_integral():
-    """A sphere at rest with its dipole 150 degrees from a uniform field swings as a pendulum,
-    ``I theta'' = -|m| B sin theta``: the period is ``4 K(sin^2(theta_0/2)) / omega_0`` with ``omega_0 =
-    sqrt(|m| B / I)`` (the complete elliptic integral from scipy), 1.76 times the small-swing period. Zero crossings
-    of the angle (linear interpolation where the angle is straightest) three half periods apart."""
-    from scipy.special import ellipk
-    inertia = 0.4 * (4 / 3 * math.pi * RADIUS**3 * 7500.0) * RADIUS**2
-    field = 1e6 * inertia / MOMENT                      # omega_0 = 1000 rad/s
+INERTIA = 0.4 * (4 / 3 * math.pi * RADIUS**3 * 7500.0) * RADIUS**2      # kg m^2, rho = 7500 kg/m^3
+SWING_FIELD = 1e6 * INERTIA / MOMENT                                    # T: omega_0 = sqrt(|m| B / I) = 1000 / s
+
+
+@pytest.fixture(scope="module")
+def large_swing():
+    """A sphere released at rest with its dipole 150 degrees from a uniform field: 12000 steps of 2 us (2.3
+    periods), the dipole and spin every 5 steps."""
     theta0 = math.radians(150)
     start = SphereAssembly([[0, 0, 0]], [[math.cos(theta0), math.sin(theta0), 0]], RADIUS, REMANENCE, 7500.0)
-    dt = 2e-6
-    times, dipoles, _ = run_one_sphere([UniformField((field, 0.0, 0.0))], start, 12000, dt, 5)
+    return theta0, run_one_sphere([UniformField((SWING_FIELD, 0.0, 0.0))], start, 12000, 2e-6, 5)
+
+
+def test_large_swing_of_a_dipole_in_a_field_has_the_pendulum_period_with_its_elliptic_integral(large_swing):
+    """The swing is a pendulum, ``I theta'' = -|m| B sin theta``: the period is ``4 K(sin^2(theta_0/2)) / omega_0``
+    with ``omega_0 = sqrt(|m| B / I)`` (the complete elliptic integral from scipy), 1.76 times the small-swing
+    period. Zero crossings of the angle (linear interpolation where the angle is straightest) three half periods
+    apart."""
+    from scipy.special import ellipk
+    theta0, (times, dipoles, _) = large_swing
     angle = np.arctan2(dipoles[:, 1], dipoles[:, 0])
     sign = np.flatnonzero(np.sign(angle[1:]) != np.sign(angle[:-1]))
     crossings = [times[i] - angle[i] * (times[i + 1] - times[i]) / (angle[i + 1] - angle[i]) for i in sign]
@@ -204,6 +218,18 @@ def test_large_swing_of_a_dipole_in_a_field_has_the_pendulum_period_with_its_ell
     assert np.abs(dipoles[:, 2]).max() < 1e-12                       # the swing stays in its plane
 
 
+def test_large_swing_conserves_its_energy_to_second_order_in_the_step(large_swing):
+    """Energy conservation: ``I omega^2 / 2 - |m| m^ . B`` stays at its starting value ``-|m| B cos theta_0``
+    (a conservation law of the static field) within the velocity-Verlet splitting's bounded oscillation,
+    ``~ (omega_0 dt)^2 |m| B`` (4e-6 here; measured 1.3e-6), read at full steps."""
+    theta0, (times, dipoles, spins) = large_swing
+    energy = 0.5 * INERTIA * np.einsum("ij,ij->i", spins, spins) - MOMENT * SWING_FIELD * dipoles[:, 0]
+    start = -MOMENT * SWING_FIELD * math.cos(theta0)
+    scale = MOMENT * SWING_FIELD
+    assert np.abs(energy - start).max() < 4 * (1000.0 * 2e-6) ** 2 * scale
+    assert np.abs(energy - start).max() > 0                           # the step is not exact: a real bound
+
+
 @pytest.mark.xfail(strict=True, reason=(
     "both integrators apply the drag after the full drift when no dissipative term is present (kick, drift h, "
     "drag, kick): the drag-torque balance is then first order in gamma dt, the lag's sine low by gamma dt / 2 "
@@ -213,8 +239,7 @@ def test_dipole_dragged_by_a_rotating_field_lags_by_the_torque_balance_angle():
     """A sphere with drag (angular velocities decay at rate gamma) in a field turning at ``Omega``: once the start
     has died out it turns with the field, lagging by ``delta``, where the field's torque pays for the drag,
     ``|m| B sin delta = I gamma Omega`` (steady state). ``Omega`` is chosen for ``sin delta = 1/2``."""
-    inertia = 0.4 * (4 / 3 * math.pi * RADIUS**3 * 7500.0) * RADIUS**2
-    field = 1e6 * inertia / MOMENT                      # |m| B / I = 1e6 / s^2
+    field = SWING_FIELD                                  # |m| B / I = 1e6 / s^2
     gamma = 2000.0
     omega = 0.5 * 1e6 / gamma                          # sin(delta) = I gamma Omega / (|m| B) = 1/2
     from omm_magnets.terms import Drag
@@ -228,3 +253,51 @@ def test_dipole_dragged_by_a_rotating_field_lags_by_the_torque_balance_angle():
     # the splitting's drag-kick balance is off by (gamma dt)^2 / 12 ~ 1e-5 relative
     assert math.sin(lag) == pytest.approx(0.5, rel=1e-4)
     assert spins[-1, 2] == pytest.approx(omega, rel=1e-4)
+
+
+def test_work_done_by_a_rotating_field_is_the_change_of_the_spheres_energy():
+    """A time-dependent field does work: ``d/dt (I omega^2 / 2 - m . B(t)) = -m . dB/dt`` (the energy balance of a
+    Hamiltonian with explicit time dependence). A sphere released in a field turning at 300 rad/s (below its
+    libration, so it swings after the field): the change of its energy against the integral of ``-m . dB/dt``
+    along its own recorded path (trapezoidal rule, ``O(dt^2)``)."""
+    omega = 300.0
+    term = RotatingField(amplitude=SWING_FIELD, frequency=omega / (2 * math.pi), axis=(0.0, 0.0, 1.0))
+    start = SphereAssembly([[0, 0, 0]], [[1.0, 0, 0]], RADIUS, REMANENCE, 7500.0)
+    dt = 2e-6
+    times, dipoles, spins = run_one_sphere([term], start, 3000, dt, 1)
+    times, dipoles = np.r_[0.0, times], np.vstack([[1.0, 0, 0], dipoles])
+    spins = np.vstack([[0.0, 0, 0], spins])
+    b = SWING_FIELD * np.stack([np.cos(omega * times), np.sin(omega * times), np.zeros_like(times)], axis=1)
+    b_dot = SWING_FIELD * omega * np.stack([-np.sin(omega * times), np.cos(omega * times), np.zeros_like(times)], 1)
+    energy = 0.5 * INERTIA * np.einsum("ij,ij->i", spins, spins) - MOMENT * np.einsum("ij,ij->i", dipoles, b)
+    work = -MOMENT * np.concatenate([[0.0], np.cumsum(0.5 * dt * (np.einsum("ij,ij->i", dipoles, b_dot)[1:]
+                                                                   + np.einsum("ij,ij->i", dipoles, b_dot)[:-1]))])
+    scale = MOMENT * SWING_FIELD
+    assert np.abs(energy - energy[0]).max() > 0.1 * scale             # the field really pumps energy in and out
+    # the step's energy error is bounded by ~ (omega_0 dt)^2 |m| B = 4e-6 and mostly cancels against the rule's
+    # O(dt^2) (measured 4.5e-8 of |m| B over 0.18 of |m| B pumped)
+    assert np.abs((energy - energy[0]) - work).max() < 1e-6 * scale
+
+
+def test_dynamics_in_natural_units_are_the_same_for_any_radius_remanence_and_density():
+    """Scale invariance: with lengths in ``a``, time in ``a sqrt(mu0 rho) / B_r`` and an external field in units
+    of ``B_r``, three free magnets (and a field of 0.02 B_r) move identically whatever ``a``, ``B_r`` and ``rho``
+    are: the engine's SI inputs, its mm/ms/g internal units and back must cancel to round-off."""
+    from omm_magnets.units import SphereUnits
+    positions = np.array([[0.0, 0, 0], [2.6, 0.4, 0], [1.1, 2.7, 0.5]])
+    directions = np.array([[1.0, 0, 0], [0.2, 1, 0], [0, 0.3, -1]])
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    finals = []
+    for a, b_r, rho in ((3e-3, 1.195, 7500.0), (1e-2, 0.4, 2000.0), (5e-4, 1.4, 9000.0)):
+        t0 = SphereUnits(a, b_r, rho).time
+        start = SphereAssembly.from_natural(positions, directions, a, b_r, rho)
+
+        def natural(state, a=a, t0=t0):
+            return np.r_[state.positions.ravel() / a, state.directions.ravel()], state.angular_velocities.ravel() * t0
+        _, places, spins = run_one_sphere([UniformField((0.0, 0.02 * b_r, 0.0)), _dipoles()], start, 400,
+                                          0.01 * t0, 400, read=natural)
+        finals.append(np.r_[places[-1], spins[-1]])
+    motion = np.abs(finals[0][:18] - np.r_[positions.ravel(), directions.ravel()]).max()
+    assert motion > 1e-3                                               # they moved and turned
+    for other in finals[1:]:
+        np.testing.assert_allclose(other, finals[0], rtol=0, atol=1e-13)   # round-off of 400 steps (5e-15)

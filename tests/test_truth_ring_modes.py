@@ -159,7 +159,8 @@ def test_hoppe_formula_ratios_of_the_n_equals_3_and_4_modes():
     assert rm.hoppe_omega_n2(4) / rm.hoppe_omega_n2(2) == pytest.approx(math.sqrt(16 * 225 / 17 / 7.2), rel=1e-14)
     ring = rm.discrete_elastic_ring_modes(120)
     for n in (2, 3, 4):
-        assert ring.mode(n).Omega_N2 == pytest.approx(rm.hoppe_omega_n2(n), rel=5e-3)   # a third of (pi n / N)^2 = 1.1e-2 at n = 4
+        # a third of (pi n / N)^2 = 1.1e-2 at n = 4
+        assert ring.mode(n).Omega_N2 == pytest.approx(rm.hoppe_omega_n2(n), rel=5e-3)
 
 
 @pytest.mark.parametrize("n", [5, 12, 30])
