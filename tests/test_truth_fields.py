@@ -280,7 +280,7 @@ def test_work_done_by_a_rotating_field_is_the_change_of_the_spheres_energy():
 
 
 def test_dynamics_in_natural_units_are_the_same_for_any_radius_remanence_and_density():
-    """Scale invariance: with lengths in ``a``, time in ``a sqrt(mu0 rho) / B_r`` and an external field in units
+    """Scale invariance, a symmetry of the equations of motion: with lengths in ``a``, time in ``a sqrt(mu0 rho) / B_r`` and an external field in units
     of ``B_r``, three free magnets (and a field of 0.02 B_r) move identically whatever ``a``, ``B_r`` and ``rho``
     are: the engine's SI inputs, its mm/ms/g internal units and back must cancel to round-off."""
     from omm_magnets.units import SphereUnits
