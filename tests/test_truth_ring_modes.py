@@ -285,3 +285,41 @@ def test_clamped_dipole_modes_equal_the_ring_with_bisector_dipoles_built_here(in
     assert len(exact) == n
     assert np.abs(omega[:3]).max() < 1e-3
     np.testing.assert_allclose(omega[3:], exact[3:], rtol=1e-5)     # as above
+
+
+def discrete_elastic_omega(n_spheres, n, stiffness=rm.K_EFF_NATURAL):
+    r"""Exact ``Omega`` of harmonic ``n`` of the discrete elastic ring (point masses ``m`` on inextensible bonds
+    ``l = 2``, bending energy ``(K/4) sum theta_i^2``), derived by hand: with ``z = e^{2 pi i/N}`` the mode
+    ``u_j = P z^{(1+n) j} + Q z^{(1-n) j}`` (complex displacements), inextensibility fixes ``Q/P = -c_+/conj(c_-)``
+    with ``|c_+-| = |z^{1 +- n} - 1|``, the turning angles are ``(2/l) Im(P c_+ (1 - z^{-n}) z^{nj})`` and the
+    kinetic energy ``(m N/2)(P'^2 + Q'^2)``, so with ``s_k = sin(pi k / N)``
+
+    .. math:: \Omega_n^2 = \frac{4 K s_n^2 s_{n-1}^2 s_{n+1}^2}{m (s_{n-1}^2 + s_{n+1}^2)} ,
+
+    which tends to Hoppe's ``2 K pi^4 n^2 (n^2-1)^2 / (m N^4 (n^2+1))`` for ``N >> n``."""
+    s = [math.sin(math.pi * k / n_spheres) ** 2 for k in (n - 1, n, n + 1)]
+    return math.sqrt(4 * stiffness * s[0] * s[1] * s[2] / (MASS * (s[0] + s[2])))
+
+
+@pytest.mark.parametrize("n_spheres", [7, 12, 31])
+def test_discrete_elastic_ring_has_the_exact_polygon_dispersion(n_spheres):
+    """Every harmonic ``2 <= n < N/2`` of :func:`discrete_elastic_ring_modes` against the dispersion relation
+    derived by hand (:func:`discrete_elastic_omega`): no fit, no continuum approximation."""
+    ring = rm.discrete_elastic_ring_modes(n_spheres)
+    for n in range(2, (n_spheres + 1) // 2):
+        # float64 generalized eigh of a problem of size N (measured 5e-14 at N = 31)
+        assert ring.mode(n).Omega == pytest.approx(discrete_elastic_omega(n_spheres, n), rel=1e-12)
+
+
+def test_the_continuum_frequency_and_its_n_minus_two_correction_for_the_discrete_elastic_ring():
+    """Expanding the exact dispersion in ``pi/N``: ``ln Omega^2`` gains ``-(pi/N)^2 (2n^4 - n^2 + 1)/(3(n^2+1))``,
+    so the paper's continuum ``Omega N^2 = 8.944`` (n = 2) holds with the correction ``1 - 29 pi^2 / (30 N^2)``
+    (``-9.54 / N^2``) for a ring of point masses with local bending; the model's ``Omega N^2`` times ``N^2`` of its
+    relative miss tends to ``-29 pi^2/30`` with an ``O(N^-2)`` remainder."""
+    misses = []
+    for n_spheres in (40, 80):
+        value = rm.discrete_elastic_ring_modes(n_spheres).Omega_N2
+        misses.append((value / rm.OMEGA_N2_CONTINUUM - 1) * n_spheres**2)
+    # the next order is O(N^-2) relative to this one: measured 1.1e-3 at N = 40, 2.7e-4 at 80
+    assert misses[1] == pytest.approx(-29 * math.pi**2 / 30, rel=1e-3)
+    assert abs(misses[1] + 29 * math.pi**2 / 30) < abs(misses[0] + 29 * math.pi**2 / 30)
