@@ -11,6 +11,7 @@ import math
 import mpmath
 import numpy as np
 import pytest
+import scipy.linalg
 from scipy.optimize import brentq
 from scipy.special import jv
 
@@ -112,14 +113,24 @@ def test_straight_column_energy_is_the_chain_sum_plus_the_weight_of_each_sphere(
 @pytest.mark.parametrize("n, closed_form", [
     (2, 3.0 / (16 * math.pi)),                                   # kappa / (8 pi / 3), kappa = K / 2
     (3, 3.0 * (1 - 1 / math.sqrt(2)) / (16 * math.pi)),          # 2 (1 - x)^2 = 1, x = w G / kappa
+    (3.5, 3.0 * (1 + 1 / math.sqrt(2)) / (16 * math.pi)),        # N = 3's second root, x = 1 + 1/sqrt 2
 ])
 def test_discrete_elastica_threshold_of_two_and_three_spheres_in_closed_form(n, closed_form):
     """The local-bending chain (joint springs ``kappa = K/2``, clamp at the base): N = 2 has one joint,
     ``kappa theta^2 / 2`` against ``(8 pi/3) G theta^2 / 2``, so ``G_c = 3 K / (16 pi)``; N = 3 has
     ``S = kappa [[2, -1], [-1, 1]]``, ``D = (8 pi/3) diag(2, 1)`` and ``det(S - G D) = 0`` gives
-    ``G_c = 3 K (1 - 1/sqrt 2) / (16 pi)`` (parametrised per unit ``K``)."""
+    ``G_c = 3 K (1 - 1/sqrt 2) / (16 pi)`` and a second threshold at ``1 + 1/sqrt 2`` (the row ``n = 3.5``: N = 3's
+    second eigenvalue, from the same eigenproblem written here with scipy; parametrised per unit ``K``)."""
     for stiffness in (1.0, K_EFF_NATURAL):
-        assert bk.discrete_elastica_critical_g(n, stiffness) == pytest.approx(closed_form * stiffness, rel=1e-13)
+        if n == 3.5:
+            kappa, w = stiffness / 2, 8 * math.pi / 3
+            values = scipy.linalg.eigh(kappa * np.array([[2.0, -1.0], [-1.0, 1.0]]), w * np.diag([2.0, 1.0]),
+                                       eigvals_only=True)
+            assert bk.discrete_elastica_critical_g(3, stiffness) == pytest.approx(values[0], rel=1e-13)
+            assert values[1] == pytest.approx(closed_form * stiffness, rel=1e-13)
+        else:
+            assert bk.discrete_elastica_critical_g(n, stiffness) == pytest.approx(closed_form * stiffness,
+                                                                                   rel=1e-13)
 
 
 def test_growth_rate_of_two_spheres_solves_their_hand_derived_quadratic():
@@ -204,3 +215,29 @@ def test_nearest_neighbour_column_of_three_from_the_energy_written_here():
         g_c = (-a1 - mpmath.sqrt(a1 * a1 - 4 * a2 * a0)) / (2 * a2)
     assert bk.critical_g(3, max_separation=1).g_c == pytest.approx(float(g_c), rel=1e-12)   # float64 eigh
     assert bk.critical_g(3).g_c > float(g_c)          # the far pair stiffens (measured 8.6 %)
+
+
+def test_buckled_column_is_a_true_minimum_below_the_straight_one():
+    """Past the threshold (G = 1.5 G_c, N = 6) the relaxed column satisfies the second-order sufficient conditions
+    by central differences of :func:`column_energy` (not the hyper-dual derivatives the minimiser used): zero
+    gradient, positive definite Hessian; its energy lies below the straight column's, and below the threshold
+    (G = 0.7 G_c) it relaxes back to the straight column with the energy of the exact chain sum plus ``m g z``."""
+    n = 6
+    g_c = bk.critical_g(n).g_c
+    buckled = bk.relax_column(n, 1.5 * g_c)
+    assert buckled.buckled and buckled.converged
+    f = lambda q: bk.column_energy(n, q, 1.5 * g_c)  # noqa: E731
+    q, h = buckled.q, 1e-4
+    eye = np.eye(len(q)) * h
+    gradient = np.array([(f(q + e) - f(q - e)) / (2 * h) for e in eye])
+    hessian = np.array([[(f(q + a + b) - f(q + a - b) - f(q - a + b) + f(q - a - b)) / (4 * h * h) for b in eye]
+                        for a in eye])
+    # central differences: truncation h^2 |E'''| ~ 1e-8, round-off eps |E| / h ~ 1e-11 (gradient)
+    assert np.abs(gradient).max() < 1e-7
+    assert np.linalg.eigvalsh(0.5 * (hessian + hessian.T)).min() > 1e-4
+    straight = bk.column_energy(n, np.zeros_like(q), 1.5 * g_c)
+    assert buckled.energy < straight - 1e-6
+    standing = bk.relax_column(n, 0.7 * g_c)
+    j = np.arange(1, n)
+    exact = -math.pi / 9 * np.sum((n - j) / j**3) + 4 * math.pi / 3 * 0.7 * g_c * n * (n - 1)
+    assert not standing.buckled and standing.energy == pytest.approx(exact, rel=1e-12)

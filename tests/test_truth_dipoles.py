@@ -11,6 +11,7 @@ import math
 import mpmath
 import numpy as np
 import pytest
+from scipy.constants import mu_0
 from scipy.spatial.transform import Rotation
 
 from omm_magnets.dipolar import dipole_energy, dipole_fields, dipole_forces, dipole_torques
@@ -348,3 +349,22 @@ def test_each_pair_energy_is_bilinear_in_its_two_moments():
     assert dipole_energy(x, m * [[2.5], [0.3]]) == pytest.approx(0.75 * base, rel=1e-14)
     summed = dipole_energy(x, [m[0] + other, m[1]])
     assert summed == pytest.approx(base + dipole_energy(x, [other, m[1]]), rel=1e-13)
+
+
+def test_forces_and_torques_on_a_cluster_match_magpylib():
+    """Every sphere of a random cluster of four: the numpy reference's force and torque against magpylib's
+    ``getFT`` on that sphere from the other three (uniformly magnetised balls, an independent code), in SI:
+    forces in ``E0/a = B_r^2 a^2 / mu0``, torques in ``E0``."""
+    import magpylib as magpy     # a declared test dependency: missing, this fails rather than skips
+    a, remanence = 3e-3, 1.195
+    x, m = random_cluster(19, n=4)
+    e0 = remanence**2 * a**3 / mu_0
+    forces, torques = dipole_forces(x, m) * e0 / a, dipole_torques(x, m) * e0
+    balls = [magpy.magnet.Sphere(diameter=2 * a, polarization=remanence * m[j], position=x[j] * a) for j in range(4)]
+    for i in range(4):
+        force, torque = magpy.getFT([balls[j] for j in range(4) if j != i], balls[i], eps=1e-5 * a)
+        assert force.shape == (3, 3)                  # one row per source: their sum is the force on ball i
+        force, torque = force.sum(axis=0), torque.sum(axis=0)
+        # magpylib differentiates its field by central differences with step 1e-5 a: 1e-6 relative
+        np.testing.assert_allclose(forces[i], force, rtol=1e-6, atol=1e-6 * np.abs(forces).max())
+        np.testing.assert_allclose(torques[i], torque, rtol=1e-6, atol=1e-6 * np.abs(torques).max())
