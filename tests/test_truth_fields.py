@@ -301,3 +301,31 @@ def test_dynamics_in_natural_units_are_the_same_for_any_radius_remanence_and_den
     assert motion > 1e-3                                               # they moved and turned
     for other in finals[1:]:
         np.testing.assert_allclose(other, finals[0], rtol=0, atol=1e-13)   # round-off of 400 steps (5e-15)
+
+
+def test_interacting_cluster_in_a_uniform_field_feels_no_net_force_and_the_field_torque_sum_m_x_b():
+    """Five magnets at random (interacting) in 30 mT: the internal dipole forces cancel pairwise and a uniform
+    field pushes no centre, so the total force vanishes; internal torques and the moments of internal forces
+    cancel (angular momentum), so the total torque about the origin, ``sum (r_i x F_i + tau_i)``, is the field's
+    ``sum |m| m^_i x B`` alone (closed form) - all read from the engine with every force group together."""
+    from omm_magnets.terms import Dipoles
+    natural = np.array([[0.0, 0, 0], [2.3, 0.5, 0.1], [-0.4, 2.4, 0.3], [1.2, -1.0, 2.2], [3.0, 2.5, -1.5]])
+    directions = random_directions(22, 5)
+    assembly = SphereAssembly.from_natural(natural, directions, RADIUS, REMANENCE)
+    field = np.array([0.01, 0.02, -0.02])
+    msys = build_system(assembly, [Dipoles(), UniformField(tuple(field))],
+                        EngineOptions(platform="Reference", dipole_engine="custom", integrator="custom"))
+    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName("Reference"))
+    msys.set_state(context)
+    state = context.getState(getForces=True, getPositions=True)
+    f = state.getForces(asNumpy=True)._value
+    x = state.getPositions(asNumpy=True)._value
+    forces = f[:5] * units.OMM_FORCE
+    torques = np.cross(x[5:10], f[5:10]) * units.OMM_ENERGY
+    centres = x[:5] * units.OMM_LENGTH
+    scale = np.abs(forces).max()
+    assert scale > 1e-3                                               # the magnets do pull on each other
+    assert np.abs(forces.sum(axis=0)).max() < 1e-12 * scale           # round-off of the pair sums
+    total = np.cross(centres, forces).sum(axis=0) + torques.sum(axis=0)
+    field_torque = MOMENT * np.cross(directions, field).sum(axis=0)
+    np.testing.assert_allclose(total, field_torque, rtol=0, atol=1e-10 * np.abs(torques).max())
