@@ -40,13 +40,11 @@ def column_energy_mp(theta, phi, g):
     return energy + 4 * mpmath.pi / 3 * g * mpmath.fsum(z)
 
 
-def test_three_spheres_threshold_from_an_energy_differentiated_at_30_digits():
-    """N = 3: the 4 x 4 magnetic Hessian at the straight column by mpmath's numerical differentiation (30 digits,
-    nothing shared with the hyper-dual code), the dipoles eliminated by hand (Schur complement), then the 2 x 2
-    generalized problem ``det(S - G D) = 0`` with ``D = (8 pi/3) diag(2, 1)`` solved as a quadratic."""
+def three_sphere_threshold_mp(energy):
+    """``G_c`` of a column of three from its magnetic ``energy(t1, t2, p1, p2)`` (mpmath): the 4 x 4 Hessian at the
+    straight column by mpmath's numerical differentiation at 30 digits, the dipoles eliminated (Schur complement),
+    then ``det(S - G D) = 0`` with ``D = (8 pi/3) diag(2, 1)`` solved as a quadratic (its smaller root)."""
     with mpmath.workdps(30):
-        def energy(t1, t2, p1, p2):
-            return column_energy_mp((t1, t2), (p1, p2), 0)
         h = mpmath.matrix(4, 4)
         for a in range(4):
             for b in range(4):
@@ -54,16 +52,43 @@ def test_three_spheres_threshold_from_an_energy_differentiated_at_30_digits():
                 order[a] += 1
                 order[b] += 1
                 h[a, b] = mpmath.diff(energy, (0, 0, 0, 0), tuple(order))
-        h_tt = h[0:2, 0:2]
-        h_tp = h[0:2, 2:4]
-        h_pp = h[2:4, 2:4]
-        s = h_tt - h_tp * mpmath.inverse(h_pp) * h_tp.T
+        s = h[0:2, 0:2] - h[0:2, 2:4] * mpmath.inverse(h[2:4, 2:4]) * h[0:2, 2:4].T
         w = 8 * mpmath.pi / 3
         # det([[s00 - 2 w G, s01], [s01, s11 - w G]]) = 2 w^2 G^2 - w (s00 + 2 s11) G + (s00 s11 - s01^2)
         a2, a1, a0 = 2 * w * w, -w * (s[0, 0] + 2 * s[1, 1]), s[0, 0] * s[1, 1] - s[0, 1] ** 2
-        g_c = (-a1 - mpmath.sqrt(a1 * a1 - 4 * a2 * a0)) / (2 * a2)
+        return float((-a1 - mpmath.sqrt(a1 * a1 - 4 * a2 * a0)) / (2 * a2))
+
+
+def three_sphere_energy(t1, t2, p1, p2):
+    return column_energy_mp((t1, t2), (p1, p2), 0)
+
+
+def test_three_spheres_threshold_from_an_energy_differentiated_at_30_digits():
+    """N = 3 by :func:`three_sphere_threshold_mp` of the energy written here: nothing shared with the hyper-dual
+    code."""
     # 1e-12: the package's float64 eigenproblem; mpmath's Hessian is good to ~1e-25
-    assert bk.critical_g(3).g_c == pytest.approx(float(g_c), rel=1e-12)
+    assert bk.critical_g(3).g_c == pytest.approx(three_sphere_threshold_mp(three_sphere_energy), rel=1e-12)
+
+
+def test_minimisation_brackets_the_three_sphere_threshold_derived_here():
+    """The paper's method, energy minimisation from a tilted start bisected on ``G``, brackets the independent
+    threshold of three spheres (mpmath) within its ``rtol``: linear stability is not needed to find it."""
+    exact = three_sphere_threshold_mp(three_sphere_energy)
+    low, high = bk.critical_g_by_minimisation(3, 0.5 * exact, 2.0 * exact, rtol=1e-5)
+    # the straight column's softest mode stiffens as sqrt(G_c - G): the bracket sits at the threshold to 1e-5
+    assert low <= exact * (1 + 1e-9) and high >= exact * (1 - 1e-9)
+    assert high - low <= 1e-5 * high
+
+
+def test_column_assay_of_three_inverts_the_threshold_derived_here():
+    """A column that stands at 3 spheres bounds the remanence from below by ``B^2 = mu0 rho g a / G_c(3)``, with
+    ``G_c(3)`` from mpmath here and scipy's ``mu_0``: the assay's analytic inversion."""
+    from scipy.constants import g as gravity
+    from scipy.constants import mu_0
+    from omm_magnets.theory import assay
+    result = assay.column_remanence(2e-3, stands=3, density=7400.0, gravity=gravity, base_stiffnesses=())
+    exact = math.sqrt(mu_0 * 7400.0 * gravity * 2e-3 / three_sphere_threshold_mp(three_sphere_energy))
+    assert result.low == pytest.approx(exact, rel=1e-12)
 
 
 def test_two_spheres_threshold_and_mode_from_the_energy_written_here():
@@ -190,29 +215,17 @@ def test_two_spheres_on_a_base_of_finite_stiffness_buckle_at_the_series_spring_t
 
 def test_nearest_neighbour_column_of_three_from_the_energy_written_here():
     """``max_separation = 1`` keeps only touching pairs: the column of three without its (0, 2) pair, from
-    :func:`column_energy_mp` with that pair left out and mpmath's derivatives, as in the full test above. The far
-    pair stiffens the column: the full ``G_c(3)`` lies above the nearest-neighbour one (8.6 %)."""
-    with mpmath.workdps(30):
-        k = 4 * mpmath.pi / 9
-
-        def energy(t1, t2, p1, p2):
-            full = column_energy_mp((t1, t2), (p1, p2), 0)
-            # subtract the (0, 2) pair: base dipole up at the origin, sphere 2 at the end of both bonds
-            rx, rz = 2 * mpmath.sin(t1) + 2 * mpmath.sin(t2), 2 * mpmath.cos(t1) + 2 * mpmath.cos(t2)
-            r = mpmath.sqrt(rx * rx + rz * rz)
-            far = k * (mpmath.cos(p2) / r**3 - 3 * rz * (mpmath.sin(p2) * rx + mpmath.cos(p2) * rz) / r**5)
-            return full - far
-        h = mpmath.matrix(4, 4)
-        for a in range(4):
-            for b in range(4):
-                order = [0, 0, 0, 0]
-                order[a] += 1
-                order[b] += 1
-                h[a, b] = mpmath.diff(energy, (0, 0, 0, 0), tuple(order))
-        s = h[0:2, 0:2] - h[0:2, 2:4] * mpmath.inverse(h[2:4, 2:4]) * h[0:2, 2:4].T
-        w = 8 * mpmath.pi / 3
-        a2, a1, a0 = 2 * w * w, -w * (s[0, 0] + 2 * s[1, 1]), s[0, 0] * s[1, 1] - s[0, 1] ** 2
-        g_c = (-a1 - mpmath.sqrt(a1 * a1 - 4 * a2 * a0)) / (2 * a2)
+    :func:`column_energy_mp` with that pair subtracted, by :func:`three_sphere_threshold_mp`. The far pair stiffens
+    the column: the full ``G_c(3)`` lies above the nearest-neighbour one (8.6 %)."""
+    def energy(t1, t2, p1, p2):
+        k = 4 * mpmath.pi / 9                        # at the working precision of the differentiation
+        full = column_energy_mp((t1, t2), (p1, p2), 0)
+        # the (0, 2) pair: base dipole up at the origin, sphere 2 at the end of both bonds
+        rx, rz = 2 * mpmath.sin(t1) + 2 * mpmath.sin(t2), 2 * mpmath.cos(t1) + 2 * mpmath.cos(t2)
+        r = mpmath.sqrt(rx * rx + rz * rz)
+        far = k * (mpmath.cos(p2) / r**3 - 3 * rz * (mpmath.sin(p2) * rx + mpmath.cos(p2) * rz) / r**5)
+        return full - far
+    g_c = three_sphere_threshold_mp(energy)
     assert bk.critical_g(3, max_separation=1).g_c == pytest.approx(float(g_c), rel=1e-12)   # float64 eigh
     assert bk.critical_g(3).g_c > float(g_c)          # the far pair stiffens (measured 8.6 %)
 
