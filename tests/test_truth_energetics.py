@@ -168,3 +168,45 @@ def test_sheet_rows_fall_off_as_the_bessel_function_asymptotics():
         # K_0's next factor (1 - 1/8x) differs between the rows by (1/j - 1/(j+1)) / (8 pi sqrt 3): 1.9e-3 at
         # j = 3 (measured 1.8e-3); twice that bounds it
         assert ratio == pytest.approx(expected, rel=2 * (1 / j - 1 / (j + 1)) / (8 * math.pi * math.sqrt(3)))
+
+
+def test_paper_cylinder_energy_is_the_sheet_plus_the_chain_bending_energy_of_its_circumference():
+    """Eq. (4.4) read term by term: ``-(pi/18) zeta(3)(2 + alpha)`` is the flat sheet's energy per sphere (the
+    sheet formula of section 4b) and the ``N^-2`` term is the bending energy of a chain of stiffness ``K_eff``
+    rolled to the cylinder's radius ``R = N a / pi`` (circumference ``2 a N``): ``(K/2R^2)`` per unit length times
+    ``2a`` per sphere, ``pi^2 K_eff / N^2``."""
+    zeta3 = float(mpmath.zeta(3))
+    sheet = -math.pi * zeta3 * (2 + 0.295) / 18
+    for n in (5, 9, 40):
+        bending = (en.K_EFF_NATURAL / (2 * (n / math.pi) ** 2)) * 2
+        assert float(en.paper_helix_energy_per_sphere(n)) == pytest.approx(sheet + bending, rel=1e-14)
+    assert en.alpha_from_energy(float(en.paper_helix_energy_per_sphere(1e9))) == pytest.approx(0.295, abs=1e-12)
+
+
+def test_chain_energy_per_sphere_in_harmonic_numbers_of_each_end():
+    """Sphere ``i`` of a head-to-tail chain of ``n`` feels ``-k/(4 d^3)`` from each sphere ``d`` away, half of it
+    its own: ``u_i = -(k/8) [H^(3)_i + H^(3)_{n-1-i}]`` with generalized harmonic numbers (Hurwitz zeta, mpmath);
+    the end spheres carry ``-(k/8) H^(3)_{n-1}``, the middle nearly the infinite chain's ``-(k/4) zeta(3)``."""
+    from omm_magnets.dipolar import dipole_energy
+    from omm_magnets.systems.geometry import straight_chain
+    n = 41
+    x, m = straight_chain(n)
+    per_sphere = dipole_energy(x, m, per_sphere=True)
+    with mpmath.workdps(30):
+        h3 = [mpmath.zeta(3) - mpmath.zeta(3, i + 1) for i in range(n)]     # H^(3)_i, H_0 = 0
+        exact = [float(-K / 8 * (h3[i] + h3[n - 1 - i])) for i in range(n)]
+    np.testing.assert_allclose(per_sphere, exact, rtol=1e-13)              # float64 sums of 40 terms
+    assert per_sphere.sum() == pytest.approx(en.chain_energy(n), rel=1e-13)
+
+
+def test_contact_helix_wraps_the_sheet_one_sphere_per_primitive_cell():
+    """Rolling the triangular sheet into the contact helix keeps its density: each sphere takes ``2 pi R h`` of
+    the cylinder through the centres, which must tend to the flat cell ``2 sqrt 3`` with curvature corrections
+    ``O(N^-2)`` (measured 1.1e-2, 2.9e-3, 7.5e-4 at N = 10, 20, 40)."""
+    misses = []
+    for n_per_turn in (10, 20, 40):
+        helix = contact_helix(n_per_turn)
+        misses.append(2 * math.pi * helix.radius * helix.rise / (2 * math.sqrt(3)) - 1)
+    assert abs(misses[2]) < 1e-3
+    assert abs(misses[2]) < abs(misses[1]) < abs(misses[0])               # converging as N^-2
+    assert abs(misses[1] / misses[2]) == pytest.approx(4.0, rel=0.15)
