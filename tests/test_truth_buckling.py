@@ -161,16 +161,20 @@ def test_discrete_elastica_threshold_of_two_and_three_spheres_in_closed_form(n, 
 def test_growth_rate_of_two_spheres_solves_their_hand_derived_quadratic():
     """N = 2 linearised: ``M q'' + gamma M q' + H q = 0`` with ``M = diag(4 m, (2/5) m)``, ``m = 4 pi/3`` and
     ``H = (pi/18)[[6, -3], [-3, 2]] - diag(8 pi G/3, 0)`` (hand-derived; see the test above). The largest root
-    ``mu`` of ``det(-H - mu M) = 0`` gives ``sigma = (-gamma + sqrt(gamma^2 + 4 mu)) / 2``."""
+    ``mu`` of ``det(-H - mu M) = 0`` gives ``sigma = (-gamma + sqrt(gamma^2 + 4 mu)) / 2`` past the threshold
+    (``mu > 0``) and below it while ``gamma^2 + 4 mu >= 0`` (overdamped decay); an underdamped mode decays at
+    ``gamma / 2``."""
     m = 4 * math.pi / 3
     m1, m2 = 4 * m, 0.4 * m
-    for g in (0.04, 0.1, 0.5):
-        for drag in (0.0, 0.05, 1.0):
+    for g in (0.01, 0.025, 0.04, 0.1, 0.5):            # G_c = 1/32 = 0.03125
+        for drag in (0.0, 0.05, 0.5, 1.0):
             a11, a12, a22 = -(6 * math.pi / 18 - 8 * math.pi * g / 3), 3 * math.pi / 18, -2 * math.pi / 18
             b, c = -(a11 * m2 + a22 * m1), a11 * a22 - a12**2
             mu = (-b + math.sqrt(b * b - 4 * m1 * m2 * c)) / (2 * m1 * m2)
-            sigma = (-drag + math.sqrt(drag**2 + 4 * mu)) / 2
-            assert bk.growth_rate(2, g, drag) == pytest.approx(sigma, rel=1e-11)   # float64 eigh vs the root
+            assert (mu > 0) == (g > 1 / 32)
+            sigma = (-drag + math.sqrt(drag**2 + 4 * mu)) / 2 if drag**2 + 4 * mu >= 0 else -drag / 2
+            # float64 eigh against the quadratic's root; abs for the sigma = 0 of an undamped stable column
+            assert bk.growth_rate(2, g, drag) == pytest.approx(sigma, rel=1e-10, abs=1e-14)
 
 
 def test_greenhill_constant_is_nine_quarters_of_the_first_zero_of_bessel_j_minus_one_third_squared():

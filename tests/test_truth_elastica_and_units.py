@@ -75,7 +75,7 @@ def test_solver_tip_angle_and_height_are_the_closed_forms(shapes):
         assert shape.y[len(shape.s) // 2] == pytest.approx(k / float(mpmath.ellipk(m)), rel=1e-8)
 
 
-def clamped_chain_energy_mp(theta, phi):
+def clamped_chain_energy_mp(theta, phi, pair_range=None):
     """Dipole energy (E0) of the planar chain clamped at both ends, written here in mpmath: sphere 0 at the
     origin, bonds of length 2 at angles ``theta`` from x, dipole angles ``(0, phi_1 .. phi_{N-2}, 0)``."""
     k = 4 * mpmath.pi / 9
@@ -87,6 +87,8 @@ def clamped_chain_energy_mp(theta, phi):
     energy = mpmath.mpf(0)
     for i in range(len(x)):
         for j in range(i + 1, len(x)):
+            if pair_range is not None and j - i > pair_range:
+                continue
             rx, ry = x[j] - x[i], y[j] - y[i]
             r2 = rx * rx + ry * ry
             mi, mj = (mpmath.cos(angles[i]), mpmath.sin(angles[i])), (mpmath.cos(angles[j]), mpmath.sin(angles[j]))
@@ -95,16 +97,17 @@ def clamped_chain_energy_mp(theta, phi):
     return energy
 
 
-@pytest.mark.parametrize("n", [3, 5])
-def test_clamped_chain_euler_load_from_an_energy_differentiated_at_30_digits(n):
+@pytest.mark.parametrize("n, pair_range", [(3, None), (5, None), (5, 1), (5, 2)])
+def test_clamped_chain_euler_load_from_an_energy_differentiated_at_30_digits(n, pair_range):
     """Linear stability of the straight chain clamped at both ends: the Hessian of :func:`clamped_chain_energy_mp`
     by mpmath's differentiation, the free dipoles eliminated (Schur complement), restricted to ``sum theta = 0``
     (the far clamp's transverse position). The end shortening is ``sum 2 (1 - cos theta) ~ sum theta^2``, so the
-    load is half the lowest eigenvalue on that subspace."""
+    load is half the lowest eigenvalue on that subspace. ``pair_range`` keeps pairs at most that many neighbours
+    apart (the clamped end pair included), in both."""
     nb, nf = n - 1, n - 2
     with mpmath.workdps(30):
         def energy(*q):
-            return clamped_chain_energy_mp(q[:nb], q[nb:])
+            return clamped_chain_energy_mp(q[:nb], q[nb:], pair_range)
         dim = nb + nf
         h = mpmath.matrix(dim, dim)
         for a in range(dim):
@@ -127,7 +130,7 @@ def test_clamped_chain_euler_load_from_an_energy_differentiated_at_30_digits(n):
             for i in range(nb):
                 z[i, c] = u[i]
         lowest = min(mpmath.eigsy(z.T * s * z)[0])
-    load, _ = euler_load(n)
+    load, _ = euler_load(n, pair_range)
     # the package's hyper-dual Hessian and float64 eigensolver against 30 digits: rounding only
     assert load == pytest.approx(float(lowest / 2), rel=1e-11)
 
@@ -184,3 +187,21 @@ def test_column_assay_bounds_grow_as_n_to_the_three_halves_for_long_columns():
     misses = [abs(low[20] / low[10] / 2**1.5 - 1), abs(low[40] / low[20] / 2**1.5 - 1)]
     assert misses[1] < 0.6 * misses[0] < 0.03          # halving with N: an O(1/N) correction
     assert misses[1] < 0.02
+
+
+def test_gravity_energy_read_through_the_internal_units_is_m_g_z():
+    """OpenMM's energy of the gravity term, read through the package's internal units (its kJ/mol taken as mJ,
+    nm as mm), is the closed form ``m g z`` in J for spheres at several heights, with ``m = (4/3) pi a^3 rho``."""
+    import openmm
+    from omm_magnets.assembly import SphereAssembly
+    from omm_magnets.engine import EngineOptions, build_system
+    from omm_magnets.terms import Gravity
+    heights = np.array([0.01, 0.05, 0.2])
+    a, rho = 2e-3, 7500.0
+    assembly = SphereAssembly([[0, 0, z] for z in heights], [[1, 0, 0]] * 3, a, 1.2, rho)
+    msys = build_system(assembly, [Gravity(9.81)], EngineOptions(platform="Reference", dipole_engine="custom",
+                                                                 integrator="custom"))
+    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName("Reference"))
+    msys.set_state(context)
+    mass = 4 / 3 * math.pi * a**3 * rho
+    assert msys.energies(context)["gravity"] == pytest.approx(mass * 9.81 * heights.sum(), rel=1e-13)

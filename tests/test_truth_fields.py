@@ -86,9 +86,9 @@ def test_each_sphere_feels_the_field_with_its_own_moment():
 
 def test_rotating_field_turns_right_handed_about_its_axis_at_the_set_frequency():
     """The closed form of the field ``B(t) = B (cos wt e1 + sin wt e2)``, ``e1 x e2 = axis``: a dipole along ``e1``
-    has ``U = -|m| B cos wt`` and torque ``|m| B sin(wt) axis`` (``e1 x e2``); one along the axis has no energy at any time (``m`` is
-    perpendicular to ``B``) and the largest torque, ``|m| B (cos wt e2 - sin wt e1)``; the field's basis is
-    orthonormal and right-handed for a skew axis."""
+    has ``U = -|m| B cos wt`` and torque ``|m| B sin(wt) axis`` (``e1 x e2``); one along the axis has no energy at
+    any time (``m`` is perpendicular to ``B``) and the largest torque, ``|m| B (cos wt e2 - sin wt e1)``; the
+    field's basis is orthonormal and right-handed for a skew axis."""
     axis = np.array([1.0, 2.0, -0.5])
     axis_hat = axis / np.linalg.norm(axis)
     term = RotatingField(amplitude=0.02, frequency=7.0, axis=tuple(axis))
@@ -280,9 +280,10 @@ def test_work_done_by_a_rotating_field_is_the_change_of_the_spheres_energy():
 
 
 def test_dynamics_in_natural_units_are_the_same_for_any_radius_remanence_and_density():
-    """Scale invariance, a symmetry of the equations of motion: with lengths in ``a``, time in ``a sqrt(mu0 rho) / B_r`` and an external field in units
-    of ``B_r``, three free magnets (and a field of 0.02 B_r) move identically whatever ``a``, ``B_r`` and ``rho``
-    are: the engine's SI inputs, its mm/ms/g internal units and back must cancel to round-off."""
+    """Scale invariance, a symmetry of the equations of motion: with lengths in ``a``, time in
+    ``a sqrt(mu0 rho) / B_r`` and an external field in units of ``B_r``, three free magnets (and a field of
+    0.02 B_r) move identically whatever ``a``, ``B_r`` and ``rho`` are: the engine's SI inputs, its mm/ms/g
+    internal units and back must cancel to round-off."""
     from omm_magnets.units import SphereUnits
     positions = np.array([[0.0, 0, 0], [2.6, 0.4, 0], [1.1, 2.7, 0.5]])
     directions = np.array([[1.0, 0, 0], [0.2, 1, 0], [0, 0.3, -1]])
@@ -329,3 +330,21 @@ def test_interacting_cluster_in_a_uniform_field_feels_no_net_force_and_the_field
     total = np.cross(centres, forces).sum(axis=0) + torques.sum(axis=0)
     field_torque = MOMENT * np.cross(directions, field).sum(axis=0)
     np.testing.assert_allclose(total, field_torque, rtol=0, atol=1e-10 * np.abs(torques).max())
+
+
+def test_rotating_and_tabulated_fields_turn_each_sphere_with_its_own_moment():
+    """Per-sphere moments in the time-dependent fields (their one-particle bonds carry ``|m_i|/|m|``): spheres of
+    the reference moment, of half the remanence, of 1.5 times the radius, and a non-magnetic one, in a rotating
+    field and in a constant table, each with the torque ``|m_i| m^_i x B(t)`` of its own moment (closed form)."""
+    directions = np.array([[0.0, 1, 0], [1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]])
+    remanences = [REMANENCE, REMANENCE / 2, REMANENCE, 0.0]
+    radii = [RADIUS, RADIUS, 1.5 * RADIUS, RADIUS]
+    moments = np.array([4 * math.pi * a**3 * b / (3 * mu_0) for a, b in zip(radii, remanences)])
+    rotating = RotatingField(amplitude=0.02, frequency=11.0, axis=(0.0, 0.0, 1.0))
+    table = TabulatedField(times=(0.0, 0.01), fields=((0.0, 0.01, 0.03), (0.0, 0.01, 0.03)))
+    for term, time, field in ((rotating, 0.004, rotating.field_at(0.004)), (table, 0.006, np.array([0, 0.01, 0.03]))):
+        msys, context = field_context(spheres(directions, remanences, radii), term)
+        energy, _, torques = field_state(msys, context, time)
+        np.testing.assert_allclose(torques, moments[:, None] * np.cross(directions, field), rtol=1e-12,
+                                   atol=1e-15 * moments.max() * 0.03)
+        assert energy == pytest.approx(-float(np.sum(moments * (directions @ field))), rel=1e-12)

@@ -323,3 +323,24 @@ def test_the_continuum_frequency_and_its_n_minus_two_correction_for_the_discrete
     # the next order is O(N^-2) relative to this one: measured 1.1e-3 at N = 40, 2.7e-4 at 80
     assert misses[1] == pytest.approx(-29 * math.pi**2 / 30, rel=1e-3)
     assert abs(misses[1] + 29 * math.pi**2 / 30) < abs(misses[0] + 29 * math.pi**2 / 30)
+
+
+def test_massless_free_dipoles_follow_the_centres_at_the_minimum_built_here():
+    """Without rotational inertia the free dipoles follow the centres adiabatically: here the full Hessian of the
+    ring built in the test (central differences, stiff loaded springs) with the angles eliminated by hand
+    (``H_xx - H_xa H_aa^-1 H_ax``, the minimum over the angles), masses on the centres only, against the model's
+    static condensation (``rotational_inertia=False``)."""
+    n = 12
+    positions, angles = ring_state(n, 2.0)
+    q = np.r_[positions.ravel(), angles]
+    u = planar_dipole_energy(q, n)
+    hessian = central_hessian(lambda p: planar_dipole_energy(p, n), q)
+    hessian[: 2 * n, : 2 * n] += bond_hessian(positions, 3 * u / (2 * n), 1e6)
+    h_xx, h_xa, h_aa = hessian[: 2 * n, : 2 * n], hessian[: 2 * n, 2 * n:], hessian[2 * n:, 2 * n:]
+    condensed = h_xx - h_xa @ np.linalg.solve(h_aa, h_xa.T)
+    omega2 = scipy.linalg.eigh(condensed, MASS * np.eye(2 * n), eigvals_only=True)[:n]
+    omega = np.sign(omega2) * np.sqrt(np.abs(omega2))
+    exact = np.array([mode.Omega for mode in rm.ring_normal_modes(n, rotational_inertia=False).modes])
+    assert len(exact) == n
+    assert np.abs(omega[:3]).max() < 1e-3
+    np.testing.assert_allclose(omega[3:], exact[3:], rtol=3e-6)   # the differences' error, as for the full ring
