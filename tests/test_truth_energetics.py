@@ -201,9 +201,8 @@ def test_chain_energy_per_sphere_in_harmonic_numbers_of_each_end():
 
 def test_contact_helix_wraps_the_sheet_one_sphere_per_primitive_cell():
     """Rolling the triangular sheet into the contact helix keeps its density: each sphere takes ``2 pi R h`` of
-    the cylinder through the centres, which must tend to its analytic limit, the flat cell ``2 sqrt 3``, with curvature
-    corrections
-    ``O(N^-2)`` (measured 1.1e-2, 2.9e-3, 7.5e-4 at N = 10, 20, 40)."""
+    the cylinder through the centres, which must tend to its analytic limit, the flat cell ``2 sqrt 3``, with
+    curvature corrections ``O(N^-2)`` (measured 1.1e-2, 2.9e-3, 7.5e-4 at N = 10, 20, 40)."""
     misses = []
     for n_per_turn in (10, 20, 40):
         helix = contact_helix(n_per_turn)
