@@ -368,3 +368,65 @@ def test_forces_and_torques_on_a_cluster_match_magpylib():
         # magpylib differentiates its field by central differences with step 1e-5 a: 1e-6 relative
         np.testing.assert_allclose(forces[i], force, rtol=1e-6, atol=1e-6 * np.abs(forces).max())
         np.testing.assert_allclose(torques[i], torque, rtol=1e-6, atol=1e-6 * np.abs(torques).max())
+
+
+def test_energy_of_a_dipole_moved_through_the_others_field_is_harmonic_earnshaw():
+    """Each component of a vacuum field is harmonic, so the energy ``-m . B(r)`` of a dipole of fixed orientation
+    moved through the field of fixed others has zero Laplacian in its position: no stable point (Earnshaw). The
+    trace of the position Hessian by central differences of ``dipole_energy`` (step 1e-3 a) vanishes, though its
+    eigenvalues do not."""
+    x, m = random_cluster(23, n=5)
+    h = 1e-3
+    hessian = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(3):
+            values = []
+            for sa, sb in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                moved = x.copy()
+                moved[0] += h * (sa * np.eye(3)[a] + sb * np.eye(3)[b])
+                values.append(sa * sb * dipole_energy(moved, m))
+            hessian[a, b] = sum(values) / (4 * h * h)
+    scale = np.abs(np.linalg.eigvalsh(hessian)).max()
+    assert scale > 1e-4
+    # truncation h^2 U'''' ~ 1e-7 of the curvature at distance >= 2.2; round-off eps |U| / h^2 ~ 1e-10
+    assert abs(np.trace(hessian)) < 1e-5 * scale
+
+
+def test_far_field_of_a_cluster_is_that_of_its_total_moment():
+    """Multipole expansion: far from a compact cluster its field is the point dipole of the total moment
+    ``M = sum m_i`` with a relative correction ``O(d / R)`` (d the cluster's size): the miss halves when the
+    distance doubles (measured 0.138, 0.070, 0.035 at R = 100, 200, 400 a). Probes are spheres of zero moment."""
+    x, m = random_cluster(24, n=6)
+    x -= x.mean(axis=0)
+    direction = np.array([0.3, -0.5, 0.81])
+    direction /= np.linalg.norm(direction)
+    misses = []
+    for distance in (100.0, 200.0, 400.0):
+        probe = distance * direction
+        field = dipole_fields(np.vstack([x, probe]), np.vstack([m, np.zeros(3)]))[-1]
+        total = m.sum(axis=0)
+        point = K * (3 * (total @ direction) * direction - total) / distance**3
+        misses.append(np.linalg.norm(field - point) / np.linalg.norm(point))
+    assert misses[2] < 0.05
+    # the next order, O((d/R)^2), changes the halving by ~1 % at R = 100
+    assert misses[0] / misses[1] == pytest.approx(2.0, rel=0.03)
+    assert misses[1] / misses[2] == pytest.approx(2.0, rel=0.015)
+
+
+@pytest.mark.parametrize("n", [4, 6])
+def test_ring_of_tangent_dipoles_has_no_multipole_below_order_n(n):
+    """A regular ring of N tangent dipoles is a discrete toroid. Its scalar potential's multipole ``(l, m)`` is
+    ``sum_i t_i . grad(r^l Y*_lm)(r_i)``; along the tangent ``grad`` is ``(1/rho) d/dphi``, which gives
+    ``-i m rho^{l-1} Y*_lm(pi/2, 0) sum_i e^{-i m phi_i}``: zero unless ``m`` is a nonzero multiple of N, so the
+    first multipole is ``l = N`` and the field falls as ``R^-(N+2)`` (a dipole's ``R^-3``), with a relative
+    correction ``(rho/R)^2`` from ``l = N + 2``. The local exponent between 8 and 16 ring radii."""
+    theta = 2 * np.pi * np.arange(n) / n
+    radius = 1.0 / math.sin(math.pi / n)
+    ring = radius * np.stack([np.cos(theta), np.sin(theta), np.zeros(n)], axis=1)
+    tangent = np.stack([-np.sin(theta), np.cos(theta), np.zeros(n)], axis=1)
+    direction = np.array([0.3, -0.5, 0.81]) / np.linalg.norm([0.3, -0.5, 0.81])
+    fields = [np.linalg.norm(dipole_fields(np.vstack([ring, d * radius * direction]),
+                                           np.vstack([tangent, np.zeros(3)]))[-1]) for d in (8.0, 16.0)]
+    assert abs(tangent.sum(axis=0)).max() < 1e-15                       # no total moment
+    # measured 5.95 (N = 4) and 7.93 (N = 6): the (rho/R)^2 correction of the next multipole
+    assert math.log2(fields[0] / fields[1]) == pytest.approx(n + 2, abs=0.1)
