@@ -165,6 +165,9 @@ def test_hertz_constant_in_closed_form_and_its_natural_value_is_scale_free():
     np.testing.assert_allclose(natural, 4 / 3 * e_star * math.sqrt(0.5) * mu_0 / 1.195**2, rtol=1e-12)
     units = SphereUnits(3e-3, 1.195)
     assert natural[1] == pytest.approx(hertz_stiffness(3e-3) * (3e-3) ** 1.5 / units.force, rel=1e-12)
+    from omm_magnets.theory.ring_modes import ndfeb_contact_stiffness_natural
+    assert ndfeb_contact_stiffness_natural() == pytest.approx(natural[1], rel=1e-12)     # "about 7e4"
+    assert ndfeb_contact_stiffness_natural() == pytest.approx(7e4, rel=0.05)
 
 
 def test_ring_assay_scales_as_the_definition_of_omega():

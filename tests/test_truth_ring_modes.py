@@ -344,3 +344,18 @@ def test_massless_free_dipoles_follow_the_centres_at_the_minimum_built_here():
     assert len(exact) == n
     assert np.abs(omega[:3]).max() < 1e-3
     np.testing.assert_allclose(omega[3:], exact[3:], rtol=3e-6)   # the differences' error, as for the full ring
+
+
+def test_ring_assay_inverts_the_frequency_of_the_ring_built_here():
+    """The assay's analytic inversion ``B = sqrt(mu0 rho) a omega / Omega_N`` fed with the frequency of spheres of
+    known remanence computed from the ring built in this test (its n = 2 mode, stiff springs), not from the model:
+    it must return that remanence to the independent model's accuracy (6e-7 in Omega)."""
+    from scipy.constants import mu_0
+    from omm_magnets.theory import assay
+    n, radius, remanence, density = 8, 3e-3, 1.31, 7400.0
+    positions, angles = ring_state(n, 2.0)
+    u = planar_dipole_energy(np.r_[positions.ravel(), angles], n)
+    omega = independent_modes(n, 2.0, first=3 * u / (2 * n), second=1e6)[3]     # n = 2, the lowest bending mode
+    frequency = omega * remanence / (math.sqrt(mu_0 * density) * radius) / (2 * math.pi)
+    result = assay.ring_remanence(n, radius, frequency, density=density)
+    assert result.remanence == pytest.approx(remanence, rel=3e-6)                  # measured 5e-8
