@@ -258,3 +258,50 @@ def test_buckled_column_is_a_true_minimum_below_the_straight_one():
     j = np.arange(1, n)
     exact = -math.pi / 9 * np.sum((n - j) / j**3) + 4 * math.pi / 3 * 0.7 * g_c * n * (n - 1)
     assert not standing.buckled and standing.energy == pytest.approx(exact, rel=1e-12)
+
+
+def test_growth_rate_of_three_spheres_from_the_energy_and_kinetic_energy_written_here():
+    """N = 3 linearised from scratch: the full 4 x 4 Hessian of :func:`column_energy_mp` (mpmath, gravity
+    included), the kinetic energy ``(m/2) sum_k x_k'^2 + (I/2) sum phi'^2`` with ``x_k = 2 sum_{l<=k} theta_l``
+    (the heights change at second order), so ``M = diag(4 m L^T L, (2/5) m)``; the largest ``mu`` of
+    ``-H v = mu M v`` (mpmath's symmetric eigensolver on ``M^-1/2 (-H) M^-1/2``) gives the growth rate."""
+    m = 4 * mpmath.pi / 3
+    for g in (0.004, 0.009, 0.03):                       # G_c(3) = 0.00635: one below, two above
+        with mpmath.workdps(30):
+            def energy(t1, t2, p1, p2, g=g):
+                return column_energy_mp((t1, t2), (p1, p2), g)
+            h = mpmath.matrix(4, 4)
+            for a in range(4):
+                for b in range(4):
+                    order = [0, 0, 0, 0]
+                    order[a] += 1
+                    order[b] += 1
+                    h[a, b] = mpmath.diff(energy, (0, 0, 0, 0), tuple(order))
+            lower = mpmath.matrix([[1, 0], [1, 1]])
+            mass_theta = 4 * m * lower.T * lower
+            scale = mpmath.matrix(4, 4)                    # M^-1/2, block by block
+            values, vectors = mpmath.eigsy(mass_theta)
+            root = vectors * mpmath.diag([1 / mpmath.sqrt(v) for v in values]) * vectors.T
+            for a in range(2):
+                for b in range(2):
+                    scale[a, b] = root[a, b]
+            scale[2, 2] = scale[3, 3] = 1 / mpmath.sqrt(0.4 * m)
+            mu = max(mpmath.eigsy(scale * (-h) * scale)[0])
+        for drag in (0.0, 0.3):
+            sigma = (-drag + math.sqrt(drag**2 + 4 * float(mu))) / 2 if drag**2 + 4 * mu >= 0 else -drag / 2
+            # the package's float64 eigh against 30 digits; abs for the undamped stable column's sigma = 0
+            assert bk.growth_rate(3, g, drag) == pytest.approx(sigma, rel=1e-9, abs=1e-12)
+
+
+def test_column_assay_on_an_imperfect_base_of_two_spheres_in_closed_form():
+    """The assay's rows for bases of finite stiffness, N = 2 standing: ``B^2 = mu0 rho g a / G_c(k_b)`` with the
+    series-spring threshold ``G_c = k_b / (32 (k_b + pi/12))`` derived above, and scipy's ``mu_0``."""
+    from scipy.constants import g as gravity
+    from scipy.constants import mu_0
+    from omm_magnets.theory import assay
+    result = assay.column_remanence(2.5e-3, stands=2, density=7500.0, gravity=gravity, base_stiffnesses=(5.0, 0.3))
+    weight = mu_0 * 7500.0 * gravity * 2.5e-3
+    for k_b, low, high in result.imperfect_base:
+        assert high is None
+        assert low == pytest.approx(math.sqrt(weight * 32 * (k_b + math.pi / 12) / k_b), rel=1e-12)
+    assert result.low == pytest.approx(math.sqrt(32 * weight), rel=1e-12)

@@ -120,8 +120,10 @@ def test_contact_force_of_the_ring_is_its_virial(n):
     dipole energy by ``-3 U ds / s`` and stretches every bond by ``ds``, so ``lambda = -3 U_ring / (2 N)`` with
     ``U_ring`` of eq. (2.13). The infinite chain's load is the same virial of ``u_chain = -pi zeta(3)/9``, so the
     ring's falls short of ``(pi/6) zeta(3)`` by exactly ``3 dU_N / (2N)``, its excess energy's share."""
+    from omm_magnets.systems.ring import ring_contact_force
     force = rm.ring_normal_modes(n).multiplier
     assert force == pytest.approx(-3 * en.ring_energy(n) / (2 * n), rel=1e-12)   # lstsq on the equilibrium
+    assert ring_contact_force(n) == pytest.approx(force, rel=1e-12)             # the ring scene's offset uses it
     assert CHAIN_CONTACT_LOAD - force == pytest.approx(3 * en.ring_excess_energy(n) / (2 * n), rel=1e-10)
     assert 0 < force < CHAIN_CONTACT_LOAD
 
