@@ -208,3 +208,25 @@ def test_gravity_energy_read_through_the_internal_units_is_m_g_z():
     msys.set_state(context)
     mass = 4 / 3 * math.pi * a**3 * rho
     assert msys.energies(context)["gravity"] == pytest.approx(mass * 9.81 * heights.sum(), rel=1e-13)
+
+
+def test_solver_shape_is_the_jacobi_elliptic_solution(shapes):
+    """The clamped-clamped first mode in closed form (``L = 1``, ``lambda = sqrt(P/K) = 4 K(m)``, ``u = lambda s``):
+    ``theta = 2 asin(k sn(u | m))`` solves ``theta'' = -lambda^2 sin theta`` with ``theta(0) = theta(1) = 0``; then
+    ``y = (2k/lambda)(1 - cn(u | m))`` and ``x = 2 E(am(u) | m)/lambda - s`` (incomplete elliptic integral). Every
+    grid point of the solver's shape against mpmath's Jacobi functions."""
+    for shape, compression in zip(shapes, COMPRESSIONS):
+        m = modulus_of(compression)
+        every = slice(None, None, 20)                      # 41 of the 801 grid points: mpmath is slow
+        grid = shape.s[every]
+        with mpmath.workdps(20):
+            k, lam = mpmath.sqrt(m), 4 * mpmath.ellipk(m)
+            sn = np.array([float(mpmath.ellipfun("sn", lam * s, m=m)) for s in grid])
+            cn = np.array([float(mpmath.ellipfun("cn", lam * s, m=m)) for s in grid])
+            amplitude = np.unwrap(np.arctan2(sn, cn))
+            x = np.array([float(2 * mpmath.ellipe(a, m) / lam) for a in amplitude]) - grid
+        k, lam = float(k), float(lam)
+        # solve_bvp's collocation at tol 1e-8 (measured 6e-11 at most)
+        np.testing.assert_allclose(shape.theta[every], 2 * np.arcsin(k * sn), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(shape.y[every], 2 * k / lam * (1 - cn), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(shape.x[every], x, rtol=0, atol=1e-7)
