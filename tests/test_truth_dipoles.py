@@ -430,3 +430,18 @@ def test_ring_of_tangent_dipoles_has_no_multipole_below_order_n(n):
     assert abs(tangent.sum(axis=0)).max() < 1e-15                       # no total moment
     # measured 5.95 (N = 4) and 7.93 (N = 6): the (rho/R)^2 correction of the next multipole
     assert math.log2(fields[0] / fields[1]) == pytest.approx(n + 2, abs=0.1)
+
+
+def test_ring_with_radial_dipoles_in_closed_form():
+    """N touching spheres on a regular polygon with every dipole pointing outwards: a pair ``j`` steps apart is
+    ``d = 2 R sin y`` apart (``y = pi j / N``, ``R = csc(pi/N)``) with ``r^_i . r^_j = cos 2y`` and
+    ``(r^_i . d^)(r^_j . d^) = -sin^2 y``, so ``U = (pi/36) N sin^3(pi/N) sum_j (1 + sin^2 y) / sin^3 y`` (derived
+    here; the tangent ring's eq. 2.13 has ``-(1 + cos^2 y)``). Radial dipoles repel: positive energy."""
+    for n in (3, 8, 25):
+        theta = 2 * np.pi * np.arange(n) / n
+        radius = 1.0 / math.sin(math.pi / n)
+        x = radius * np.stack([np.cos(theta), np.sin(theta), np.zeros(n)], axis=1)
+        m = np.stack([np.cos(theta), np.sin(theta), np.zeros(n)], axis=1)
+        y = np.pi * np.arange(1, n) / n
+        closed = math.pi / 36 * n * math.sin(math.pi / n) ** 3 * np.sum((1 + np.sin(y) ** 2) / np.sin(y) ** 3)
+        assert dipole_energy(x, m) == pytest.approx(closed, rel=1e-13) and closed > 0

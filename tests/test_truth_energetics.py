@@ -210,3 +210,18 @@ def test_contact_helix_wraps_the_sheet_one_sphere_per_primitive_cell():
     assert abs(misses[2]) < 1e-3
     assert abs(misses[2]) < abs(misses[1]) < abs(misses[0])               # converging as N^-2
     assert abs(misses[1] / misses[2]) == pytest.approx(4.0, rel=0.15)
+
+
+def test_lattice_disc_holds_its_area_over_the_cell_of_sites():
+    """Gauss's circle problem on the triangular lattice: the sites within ``r_c`` number ``pi r_c^2 / (2 sqrt 3)``
+    (area over the primitive cell) up to the boundary's ``O(r_c)`` (bounded here by the annulus of one lattice
+    spacing, ``2 pi r_c * 2 / (2 sqrt 3)``), and every site is a lattice vector ``n (2, 0) + j (1, sqrt 3)``."""
+    from omm_magnets.systems.lattice import lattice_disc
+    for cutoff in (20.0, 80.0):
+        sites = lattice_disc(cutoff, include_origin=True)
+        area = math.pi * cutoff**2 / (2 * math.sqrt(3))
+        assert abs(len(sites) - area) < 2 * math.pi * cutoff * 2 / (2 * math.sqrt(3))
+        j = sites[:, 1] / math.sqrt(3)
+        n = (sites[:, 0] - j) / 2
+        assert np.abs(j - np.round(j)).max() < 1e-12 and np.abs(n - np.round(n)).max() < 1e-12
+        assert np.linalg.norm(sites[:, :2], axis=1).max() <= cutoff + 1e-12

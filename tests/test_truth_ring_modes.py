@@ -81,7 +81,7 @@ def independent_modes(n, spacing, first, second):
     return np.sign(omega2) * np.sqrt(np.abs(omega2))
 
 
-@pytest.mark.parametrize("n", [8, 12])
+@pytest.mark.parametrize("n", [5, 8, 12])
 def test_rigid_contact_modes_are_the_stiff_spring_limit_of_the_ring_built_here(n):
     """Rigid contacts as springs of stiffness ``k_s = 1e6`` (``V'' = k_s``) loaded to hold the spacing at 2: the
     virial of the ``s^-3`` dipole energy gives the bond force ``V'(2) = 3 U / (2 N)`` (compressive). The lowest
