@@ -214,9 +214,9 @@ def test_contact_helix_wraps_the_sheet_one_sphere_per_primitive_cell():
 
 def test_lattice_disc_holds_its_area_over_the_cell_of_sites():
     """Gauss's circle problem on the triangular lattice: the sites within ``r_c`` number the analytic
-    ``pi r_c^2 / (2 sqrt 3)``
-    (area over the primitive cell) up to the boundary's ``O(r_c)`` (bounded here by the annulus of one lattice
-    spacing, ``2 pi r_c * 2 / (2 sqrt 3)``), and every site is a lattice vector ``n (2, 0) + j (1, sqrt 3)``."""
+    ``pi r_c^2 / (2 sqrt 3)`` (area over the primitive cell) up to the boundary's ``O(r_c)`` (bounded here by the
+    annulus of one lattice spacing, ``2 pi r_c * 2 / (2 sqrt 3)``), and every site is a lattice vector
+    ``n (2, 0) + j (1, sqrt 3)``."""
     from omm_magnets.systems.lattice import lattice_disc
     for cutoff in (20.0, 80.0):
         sites = lattice_disc(cutoff, include_origin=True)
