@@ -60,19 +60,17 @@ def test_ring_excess_leading_coefficient_is_the_papers_and_ftilde_variants_diffe
         assert ratio == pytest.approx((math.pi / n) ** 2 / math.sin(math.pi / n) ** 2, rel=1e-13)
 
 
-@pytest.mark.parametrize("n_per_turn", [3, 8])
-def test_infinite_helix_against_a_brute_force_sum_with_a_bounded_tail(n_per_turn):
-    """Per-sphere energy of the infinite contact helix: the pair energy of spheres ``0`` and ``m`` written here
-    from their positions ``(R cos m theta, R sin m theta, m h)`` and tangent dipoles ``c e_phi + s e_z``, summed
-    directly to ``M = 2e5`` (pairs ``(0, -m)`` equal ``(0, m)`` by screw symmetry, so the per-sphere energy is the
-    one-sided sum), against :func:`infinite_helix_energy` (8192 terms and a Lerch-function tail).
-
-    Beyond ``M``, ``d -> m h`` and ``m_0 . d -> s m h``, so ``U(m) -> (k / (m h)^3)(c^2 cos m theta - 2 s^2)``: the
-    smooth part's tail ``-2 s^2 (k/h^3) zeta(3, M + 1)`` (mpmath) is added; the oscillating part's tail is at most
-    ``k c^2 / (h^3 M^3 sin(theta/2))`` (summation by parts), the corrections of relative order ``(R / h M)^2``."""
+def brute_force_helix_energy(n_per_turn, big_m=200_000):
+    """Per-sphere energy of the infinite contact helix with tangent dipoles, summed here by brute force: the pair
+    energy of spheres ``0`` and ``m`` from their positions ``(R cos m theta, R sin m theta, m h)`` and dipoles
+    ``c e_phi + s e_z`` to ``m = M`` (pairs ``(0, -m)`` equal ``(0, m)`` by screw symmetry, so the per-sphere energy
+    is the one-sided sum), plus the smooth part of the tail. Beyond ``M``, ``d -> m h`` and ``m_0 . d -> s m h``, so
+    ``U(m) -> (k / (m h)^3)(c^2 cos m theta - 2 s^2)``: the smooth tail ``-2 s^2 (k/h^3) zeta(3, M + 1)`` (mpmath)
+    is added; the oscillating tail is at most ``k c^2 / (h^3 M^3 sin(theta/2))`` (summation by parts), returned
+    as the bound, the corrections of relative order ``(R / h M)^2`` being far below it."""
     helix = contact_helix(n_per_turn)
     psi = helix.tangent_pitch
-    c, s, big_m = math.cos(psi), math.sin(psi), 200_000
+    c, s = math.cos(psi), math.sin(psi)
     m = np.arange(1, big_m + 1, dtype=float)
     angle = m * helix.twist
     r = np.stack([helix.radius * (np.cos(angle) - 1), helix.radius * np.sin(angle), m * helix.rise], axis=1)
@@ -82,12 +80,37 @@ def test_infinite_helix_against_a_brute_force_sum_with_a_bounded_tail(n_per_turn
     pair = K * ((mm @ m0) / d2**1.5 - 3 * (r @ m0) * np.einsum("ij,ij->i", mm, r) / d2**2.5)
     with mpmath.workdps(30):
         smooth_tail = float(-2 * s * s * K / helix.rise**3 * mpmath.zeta(3, big_m + 1))
-    direct = math.fsum(pair) + smooth_tail
-    oscillating = K * c * c / (helix.rise**3 * big_m**3 * abs(math.sin(0.5 * helix.twist)))
+    bound = K * c * c / (helix.rise**3 * big_m**3 * abs(math.sin(0.5 * helix.twist)))
+    return math.fsum(pair) + smooth_tail, bound
+
+
+@pytest.mark.parametrize("n_per_turn", [3, 8])
+def test_infinite_helix_against_a_brute_force_sum_with_a_bounded_tail(n_per_turn):
+    """:func:`infinite_helix_energy` (8192 terms and a Lerch-function tail) against
+    :func:`brute_force_helix_energy` (2e5 terms written here), within the latter's tail bound."""
+    direct, oscillating = brute_force_helix_energy(n_per_turn)
     result = en.infinite_helix_energy(n_per_turn)
     assert abs(result.tail) > 1e3 * (oscillating + 1e-13)          # the package's tail is really being tested
     # fsum of 2e5 pair energies: rounding 1e-15 relative of u ~ 1; plus the oscillating tail's bound
     assert result.value == pytest.approx(direct, abs=oscillating + 1e-13)
+
+
+def test_exact_energetics_let_a_cylinder_of_five_a_turn_roll_not_seven():
+    """The paper's claim that rolling needs ``N >= 7`` (eq. 4.5), checked with helix energies summed here by brute
+    force: the energy gained per sphere rolled from the infinite chain, ``u_chain - u_helix(N)``, is negative at
+    N = 4 and positive from N = 5 (docs/energetics.md claim 10), and the threshold interpolated linearly in
+    ``N^-2`` is the package's ``N_c = 4.21``, not 6.17."""
+    gains = {}
+    for n in range(3, 8):
+        energy, bound = brute_force_helix_energy(n, big_m=50_000)
+        gains[n] = en.infinite_chain_energy_per_sphere() - energy
+        assert abs(gains[n]) > 1e3 * bound                          # the signs are far above the tail's bound
+    assert gains[4] < 0 < gains[5]
+    exact = en.critical_turn(gains)
+    assert exact == pytest.approx(4.21, abs=5e-3)
+    package = en.critical_turn({n: en.infinite_chain_energy_per_sphere() - en.infinite_helix_energy(n).value
+                                for n in range(3, 8)})
+    assert exact == pytest.approx(package, rel=1e-9)                  # the two sums agree to 4e-13 in u
 
 
 def test_paper_terminal_velocity_vanishes_at_its_critical_turn_and_is_linear_in_n_minus_two():
