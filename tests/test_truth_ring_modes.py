@@ -361,3 +361,19 @@ def test_ring_assay_inverts_the_frequency_of_the_ring_built_here():
     frequency = omega * remanence / (math.sqrt(mu_0 * density) * radius) / (2 * math.pi)
     result = assay.ring_remanence(n, radius, frequency, density=density)
     assert result.remanence == pytest.approx(remanence, rel=3e-6)                  # measured 5e-8
+
+
+def test_large_n_fit_recovers_an_exact_series_and_the_discrete_dispersions_coefficient():
+    """:func:`fit_large_n` (the fit behind docs/ring.md's ``c0`` and ``c2``) returns the coefficients of data that
+    are exactly ``c0 + c2/N^2 + c4/N^4``, and on the discrete elastic ring's exact dispersion (derived above) its
+    ``c2/c0`` is the expansion's ``-29 pi^2/30`` once the ``N^-4`` and ``N^-6`` terms are fitted too."""
+    ns = np.array([16, 20, 30, 40, 60, 100, 200], dtype=float)
+    exact = {0: 8.9, 2: -85.0, 4: 310.0}
+    fit = rm.fit_large_n(ns, [sum(c * n**-p for p, c in exact.items()) for n in ns], (0, 2, 4))
+    for p, c in exact.items():
+        assert fit[p] == pytest.approx(c, rel=1e-9)                     # lstsq on exact data: conditioning only
+    values = [discrete_elastic_omega(int(n), 2) * n**2 for n in ns]
+    fit = rm.fit_large_n(ns, values, (0, 2, 4, 6))
+    # the N^-8 term left out biases the fit: measured 5e-10 in c0, 6e-7 in c2/c0
+    assert fit[0] == pytest.approx(rm.OMEGA_N2_CONTINUUM, rel=1e-8)
+    assert fit[2] / fit[0] == pytest.approx(-29 * math.pi**2 / 30, rel=1e-5)
