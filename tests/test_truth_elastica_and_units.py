@@ -230,3 +230,23 @@ def test_solver_shape_is_the_jacobi_elliptic_solution(shapes):
         np.testing.assert_allclose(shape.theta[every], 2 * np.arcsin(k * sn), rtol=0, atol=1e-7)
         np.testing.assert_allclose(shape.y[every], 2 * k / lam * (1 - cn), rtol=0, atol=1e-7)
         np.testing.assert_allclose(shape.x[every], x, rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("pair_range", [None, 2])
+def test_clamped_chain_energy_and_gradient_at_a_bent_state_from_the_energy_written_here(pair_range):
+    """Away from the straight chain (random bond and dipole angles, N = 6) the confinement solver's energy and
+    its gradient (:class:`ChainModel`, the numpy planar dipole forces and the chain rule to the bond angles)
+    against :func:`clamped_chain_energy_mp` and mpmath's derivatives of it at 30 digits."""
+    from omm_magnets.theory.chain_statics import ChainModel
+    n = 6
+    q = np.random.default_rng(8).normal(scale=0.25, size=2 * n - 3)
+    model = ChainModel(n, pair_range)
+    energy, gradient = model.energy_gradient(q)
+    with mpmath.workdps(30):
+        def f(*x):
+            return clamped_chain_energy_mp(x[: n - 1], x[n - 1:], pair_range)
+        exact = f(*q)
+        exact_gradient = [mpmath.diff(f, list(q), [int(i == c) for i in range(len(q))]) for c in range(len(q))]
+    # float64 pair sums and chain rule against 30 digits: rounding only
+    assert energy == pytest.approx(float(exact), rel=1e-13)
+    np.testing.assert_allclose(gradient, [float(g) for g in exact_gradient], rtol=0, atol=1e-12)
