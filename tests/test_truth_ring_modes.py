@@ -155,14 +155,18 @@ def test_rotational_inertia_lowers_every_mode_courant_fischer(dipoles):
 
 def test_hoppe_formula_ratios_of_the_n_equals_3_and_4_modes():
     """Hoppe: ``omega_n^2 ~ n^2 (n^2 - 1)^2 / (n^2 + 1)``, so ``omega_3 / omega_2 = sqrt(8)`` and
-    ``omega_4 / omega_2 = sqrt(16 * 225 / 17 / 7.2)`` exactly; the discrete elastic ring of N = 120 has them to
-    its discreteness, ``O((n/N)^2)`` (measured -6.6e-4, -1.8e-3, -3.3e-3 for n = 2, 3, 4)."""
+    ``omega_4 / omega_2 = sqrt(16 * 225 / 17 / 7.2)`` exactly; and the discrete elastic ring's exact dispersion
+    (:func:`discrete_elastic_omega`, whose agreement with the model is tested below) tends to Hoppe's formula for
+    every ``n`` as ``N -> infinity``, with the relative correction ``-(2n^4 - n^2 + 1)(pi/N)^2 / (6 (n^2 + 1))`` of its
+    expansion (derived in the N^-2 test below)."""
     assert rm.hoppe_omega_n2(3) / rm.hoppe_omega_n2(2) == pytest.approx(math.sqrt(8), rel=1e-14)
     assert rm.hoppe_omega_n2(4) / rm.hoppe_omega_n2(2) == pytest.approx(math.sqrt(16 * 225 / 17 / 7.2), rel=1e-14)
-    ring = rm.discrete_elastic_ring_modes(120)
+    big = 1000
     for n in (2, 3, 4):
-        # a third of (pi n / N)^2 = 1.1e-2 at n = 4
-        assert ring.mode(n).Omega_N2 == pytest.approx(rm.hoppe_omega_n2(n), rel=5e-3)
+        miss = discrete_elastic_omega(big, n) * big**2 / rm.hoppe_omega_n2(n) - 1
+        expected = -(2 * n**4 - n**2 + 1) / (6 * (n**2 + 1)) * (math.pi / big) ** 2    # -9.5e-6 for n = 2
+        # the next order is (pi n / N)^2 ~ 2e-4 of this one
+        assert miss == pytest.approx(expected, rel=2e-3)
 
 
 @pytest.mark.parametrize("n", [5, 12, 30])
