@@ -249,3 +249,24 @@ def test_lattice_disc_holds_its_area_over_the_cell_of_sites():
         n = (sites[:, 0] - j) / 2
         assert np.abs(j - np.round(j)).max() < 1e-12 and np.abs(n - np.round(n)).max() < 1e-12
         assert np.linalg.norm(sites[:, :2], axis=1).max() <= cutoff + 1e-12
+
+
+def test_helix_pair_energy_is_screw_symmetric_and_is_the_pair_formula():
+    """Screw symmetry, the basis of the finite and infinite helix sums: the pair ``(k, k + m)`` of the contact helix
+    (positions and dipoles from :func:`helix_positions`, :func:`helix_directions`) has the same energy for every
+    ``k``, equal to :func:`helix_pair_energy` ``U(m)``, for the tangent pitch and for a pitch of the relaxed kind; the
+    pair energy is written here from the vectors."""
+    from omm_magnets.systems.helix import helix_directions, helix_positions
+    helix = contact_helix(6)
+    x = helix_positions(helix, 40)
+    for pitch in (None, 0.3):
+        m = helix_directions(helix, 40, pitch)
+        for step in (1, 5, 6, 7, 13):
+            energies = []
+            for k in (0, 9, 20):
+                r = x[k + step] - x[k]
+                d = np.linalg.norm(r)
+                energies.append(K * (m[k] @ m[k + step] / d**3 - 3 * (m[k] @ r) * (m[k + step] @ r) / d**5))
+            # float64 rotations of the same geometry: round-off only
+            np.testing.assert_allclose(energies, energies[0], rtol=1e-12)
+            assert float(en.helix_pair_energy(helix, step, pitch)) == pytest.approx(energies[0], rel=1e-12)

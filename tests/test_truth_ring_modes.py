@@ -381,3 +381,22 @@ def test_large_n_fit_recovers_an_exact_series_and_the_discrete_dispersions_coeff
     # the N^-8 term left out biases the fit: measured 5e-10 in c0, 6e-7 in c2/c0
     assert fit[0] == pytest.approx(rm.OMEGA_N2_CONTINUUM, rel=1e-8)
     assert fit[2] / fit[0] == pytest.approx(-29 * math.pi**2 / 30, rel=1e-5)
+
+
+@pytest.mark.parametrize("n", [8, 12, 40])
+def test_quadrupole_per_amplitude_is_the_inextensible_fourier_mode_in_closed_form(n):
+    """By the ring's C_N symmetry the n = 2 mode's displacement (complex, in the local radial/tangential frame)
+    is exactly ``P e^{2 i theta} + Q e^{-2 i theta}``, whatever the energy, and first-order inextensibility fixes
+    ``Q/P = -c_+ / conj(c_-)`` with ``c_+- = (z^{1 +- 2} - 1) conj(z - 1)`` (``z = e^{2 pi i/N}``; derived in
+    :func:`discrete_elastic_omega`). With radial amplitude ``A = P + Q`` and tangential ``B = P - Q`` the quadrupole
+    per pinch is ``kappa = (A - B)/A``, ``= 1 + cos(2 pi/N) / (2 cos^2(pi/N))``: 1.5 in the continuum, 1.464 at 12."""
+    from omm_magnets.theory import assay
+    z = np.exp(2j * np.pi / n)
+    c_plus, c_minus = (z**3 - 1) * np.conj(z - 1), (z**-1 - 1) * np.conj(z - 1)
+    ratio = -c_plus / np.conj(c_minus)
+    assert abs(ratio.imag) < 1e-14                                     # a real ratio: the mode is consistent
+    a, b = 1 + ratio.real, 1 - ratio.real
+    kappa = (a - b) / a
+    assert kappa == pytest.approx(1 + math.cos(2 * math.pi / n) / (2 * math.cos(math.pi / n) ** 2), rel=1e-13)
+    # the model's mode vector from a float64 eigensolver of the magnetic ring: round-off only
+    assert assay.quadrupole_per_amplitude(n) == pytest.approx(kappa, rel=1e-12)   # measured 4e-16

@@ -287,7 +287,9 @@ def quadrupole_per_amplitude(n: int) -> float:
     With ``z_k = x_k + i y_k`` on the regular ring of circumradius ``R`` and displacements ``dz_k`` of the mode,
     ``Q = (S_xx - S_yy + 2 i S_xy) / (S_xx + S_yy) = (2 / N R^2) sum z_k dz_k`` and
     ``eps = (2 / N R) sum u_r,k e^{-2 i theta_k}``; both are the mode's ``m = 2`` component, so their ratio is real
-    (1.5 for the continuum's inextensible shape, ``u_theta = -u_r / 2``; about 1.46 at N = 12).
+    (1.5 for the continuum's inextensible shape, ``u_theta = -u_r / 2``; about 1.46 at N = 12). By the ring's
+    symmetry the mode's centres move exactly as the inextensible Fourier mode of the polygon, so
+    ``kappa = 1 + cos(2 pi/N) / (2 cos^2(pi/N))`` (derived and checked in ``tests/test_truth_ring_modes.py``).
     """
     require(n >= RING_SIZES[0], "n", f"an integer >= {RING_SIZES[0]}", n)
     mode = ring_normal_modes(int(n)).mode(2)
