@@ -85,10 +85,15 @@ def rigid_dipole_integrator(timestep, conservative_groups, copy_group=None, diss
         if drag_rate:
             integrator.addComputePerDof("v", f"v*exp(-{drag_rate}*dt)")
         drift(0.5)
+    elif drag_rate:
+        # the drag acts at mid-step, between two half drifts, as in the dissipative branch: after a full drift it
+        # made the motion under forces first order in dt (a body dragged to its steady state sat off it by
+        # drag_rate dt / 2: a dipole in a rotating field lagged by sin = 0.49751 for 1/2 at drag dt = 1e-2)
+        drift(0.5)
+        integrator.addComputePerDof("v", f"v*exp(-{drag_rate}*dt)")
+        drift(0.5)
     else:
         drift(1.0)
-        if drag_rate:
-            integrator.addComputePerDof("v", f"v*exp(-{drag_rate}*dt)")
     if time_parameter:
         integrator.addComputeGlobal(time_parameter, f"{time_parameter} + dt")
     half_kick()

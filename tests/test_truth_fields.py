@@ -170,11 +170,12 @@ def _dipoles():
     return Dipoles()
 
 
-def run_one_sphere(terms, start, steps, dt, every, read=None):
-    """Step the spheres with the CustomIntegrator on Reference; the first sphere's dipole and angular velocity
-    every ``every`` steps (with the times, s), or what ``read(state)`` returns as a pair."""
+def run_one_sphere(terms, start, steps, dt, every, read=None, integrator="custom"):
+    """Step the spheres with the CustomIntegrator (or ``integrator``) on Reference; the first sphere's dipole and
+    angular velocity every ``every`` steps (with the times, s), or what ``read(state)`` returns as a pair."""
     from omm_magnets.engine import create_simulation
-    msys = build_system(start, terms, EngineOptions(platform="Reference", dipole_engine="custom", integrator="custom"))
+    msys = build_system(start, terms, EngineOptions(platform="Reference", dipole_engine="custom",
+                                                    integrator=integrator))
     simulation = create_simulation(msys, dt=dt)
     times, dipoles, spins = [], [], []
     for k in range(steps // every):
@@ -230,12 +231,8 @@ def test_large_swing_conserves_its_energy_to_second_order_in_the_step(large_swin
     assert np.abs(energy - start).max() > 0                           # the step is not exact: a real bound
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "both integrators apply the drag after the full drift when no dissipative term is present (kick, drift h, "
-    "drag, kick): the drag-torque balance is then first order in gamma dt, the lag's sine low by gamma dt / 2 "
-    "(5e-3 here, halving with dt: measured 0.49751 at dt = 5e-6 s, 0.49875 at 2.5e-6 s); the symmetric "
-    "half drift, drag, half drift of the dissipative branch makes it second order (docs/testing.md)"))
-def test_dipole_dragged_by_a_rotating_field_lags_by_the_torque_balance_angle():
+@pytest.mark.parametrize("integrator", ["custom", "native"])
+def test_dipole_dragged_by_a_rotating_field_lags_by_the_torque_balance_angle(integrator):
     """A sphere with drag (angular velocities decay at rate gamma) in a field turning at ``Omega``: once the start
     has died out it turns with the field, lagging by ``delta``, where the field's torque pays for the drag,
     ``|m| B sin delta = I gamma Omega`` (steady state). ``Omega`` is chosen for ``sin delta = 1/2``."""
@@ -246,11 +243,12 @@ def test_dipole_dragged_by_a_rotating_field_lags_by_the_torque_balance_angle():
     term = RotatingField(amplitude=field, frequency=omega / (2 * math.pi), axis=(0.0, 0.0, 1.0))
     start = SphereAssembly([[0, 0, 0]], [[1.0, 0, 0]], RADIUS, REMANENCE, 7500.0)
     dt = 5e-6
-    times, dipoles, spins = run_one_sphere([term, Drag(gamma)], start, 6000, dt, 1000)
+    times, dipoles, spins = run_one_sphere([term, Drag(gamma)], start, 6000, dt, 1000, integrator=integrator)
     # the slow relaxation rate is (|m| B / I) cos(delta) / gamma = 430 / s: after 30 ms the start is e^-13 away
     lag = omega * times[-1] - math.atan2(dipoles[-1, 1], dipoles[-1, 0])
     lag = (lag + math.pi) % (2 * math.pi) - math.pi
-    # the splitting's drag-kick balance is off by (gamma dt)^2 / 12 ~ 1e-5 relative
+    # the splitting's drag-kick balance is off by (gamma dt)^2 / 12 ~ 1e-5 relative (measured 0.4999958); before
+    # the drag moved to mid-step (drag after the full drift) it was 0.49751, off by gamma dt / 2 = 5e-3
     assert math.sin(lag) == pytest.approx(0.5, rel=1e-4)
     assert spins[-1, 2] == pytest.approx(omega, rel=1e-4)
 

@@ -16,7 +16,7 @@
  *   F <- forces at the new positions
  *   v     += K (h/2) F / m,  omega += K (h/2) (m_hat x f_m) / I
  *
- * Without dissipation the two half drifts are one full drift (as in the CustomIntegrator). With distance
+ * Without dissipation and drag the two half drifts are one full drift (as in the CustomIntegrator). With distance
  * constraints |x_j - x_i| = d between centres (optional; e.g. ring neighbours whose contacts never open) each drift
  * is followed by SHAKE along the pre-drift pair axes (velocities corrected alike) and the step ends with the RATTLE
  * velocity projection: still symplectic and second order, the contact no longer sets the time step.
@@ -876,10 +876,13 @@ public:
                 if (dragFactor != 1.0)
                     applyDrag(vel, dragFactor);
                 constrainedDrift(pos, vel, 0.5 * dt, tolerance);
+            } else if (dragFactor != 1.0) {
+                // mid-step drag, as the CustomIntegrator: after the full drift it was first order in dt
+                constrainedDrift(pos, vel, 0.5 * dt, tolerance);
+                applyDrag(vel, dragFactor);
+                constrainedDrift(pos, vel, 0.5 * dt, tolerance);
             } else {
                 constrainedDrift(pos, vel, 1.0 * dt, tolerance);
-                if (dragFactor != 1.0)
-                    applyDrag(vel, dragFactor);
             }
             if (timed)
                 setFieldTime(context, data->time + dt);
