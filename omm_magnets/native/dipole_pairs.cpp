@@ -63,13 +63,21 @@ static double dipoleRowGeneric(int i, int n, const double* __restrict x, const d
 
 /* The vector paths: W x W tiles (W = L::W, 8 or 4). The spheres are padded (dipole zero, centres outside the
  * assembly, so a padding sphere adds exactly nothing to a real one) and dealt into blocks of W. A tile pairs the W
- * lanes of block I with the W of block J rotated by one lane at a time (s = 0..W-1: lane l meets sphere
- * J + (l+s) mod W), so the forces on both blocks accumulate in registers, lane by lane, with no horizontal sum and
- * no store into the j spheres inside the loop; block J's sums rotate with its spheres and are back in order after
- * W rotations. The tile of a block with itself takes s = 1..W/2, lanes 0..W/2-1 only at s = W/2 (l and l + W/2
- * would meet twice). Against rows (one i against W j at a time, the j forces loaded and stored in the loop, 7
- * horizontal sums a row) the 8-lane tiles were 1.15x at N = 20, 1.4x at N = 32 and 1.07-1.09x at N = 100-400 (one
- * thread, AVX-512). 1/r: L::invSqrt (simd.h). */
+ * lanes of block I with the W of another block J in W steps s = 0..W-1, lane l meeting sphere J + (l ^ g(s)),
+ * g(s) = s ^ (s >> 1) (tileAgainst), so the forces on both blocks accumulate in registers, lane by lane, with no
+ * horizontal sum and no store into the j spheres inside the loop; block J's sums move with its spheres and are put
+ * back in order at the end. The tile of a block with itself rotates J by one lane at a time and takes
+ * s = 1..W/2, lanes 0..W/2-1 only at s = W/2 (l and l + W/2 would meet twice). Against rows (one i against W j at
+ * a time, the j forces loaded and stored in the loop, 7 horizontal sums a row) the 8-lane tiles were 1.15x at
+ * N = 20, 1.4x at N = 32 and 1.07-1.09x at N = 100-400 (one thread, AVX-512). 1/r: L::invSqrt (simd.h).
+ *
+ * Measured on an AVX2-only AMD EPYC (Zen 3, 4-lane tiles, one thread; issue 28), against the tiles that rotated J
+ * one lane at a time and computed each pair's terms right after its own square root and division: computing the
+ * separations and 1/r of a tile's W steps first (the divider then works on W independent quotients while the
+ * rest of the terms wait on none) 1.2-1.3x at N = 20-100; stepping by lane exchanges (a one-instruction shuffle
+ * within 128 bits for half the steps, where the lane rotation crosses them every time) and writing the terms with
+ * fewer multiplications (3/r^5 once: 4 fewer a pair) and fused sums of the dipole terms about 1.1x more. Replacing
+ * the fused multiply-adds by a multiplication and an addition (an instruction model's advice) was 0.9x. */
 
 /** One block of W spheres: the centres and dipoles, or the forces on them (x, y, z) and on their dipoles. */
 template <class L>
@@ -126,26 +134,41 @@ static MAGNET_SIMD_INLINE void addLanes(Block<L>& to, const Block<L>& from) {
     to.mx = L::add(to.mx, from.mx); to.my = L::add(to.my, from.my); to.mz = L::add(to.mz, from.mz);
 }
 
-/** The pairs (lane l of I, lane l of J) on the first `lanes` lanes (all W: lanes = W): dU/dr and dU/dm (without k)
- *  added to fi and taken from fj (as the portable row's fxi and fx[j]), the energy added to `energy`. The lanes
- *  past `lanes` add +0 (their terms are finite: distinct spheres or padding). */
+/** The separation r = x_j - x_i of the pairs (lane l of I, lane l of J) and 1/|r|: the part of a tile with the
+ *  long latency (square root, division), computed for all the rotations of a tile before the rest (see tileAgainst). */
 template <class L>
-static MAGNET_SIMD_INLINE void tilePairs(const Block<L>& I, const Block<L>& J, int lanes, Block<L>& fi, Block<L>& fj,
-                             typename L::V& energy) {
+struct Separation {
+    typename L::V rx, ry, rz, invR;
+};
+
+template <class L>
+static MAGNET_SIMD_INLINE Separation<L> separation(const Block<L>& I, const typename L::V& jx, const typename L::V& jy,
+                                                   const typename L::V& jz) {
     using V = typename L::V;
-    const V three = L::set1(3.0), fifteen = L::set1(15.0);
-    auto keep = [lanes](V v) { return lanes == L::W ? v : L::prefix(v, lanes); };
-    const V rx = L::sub(J.x, I.x), ry = L::sub(J.y, I.y), rz = L::sub(J.z, I.z);
+    const V rx = L::sub(jx, I.x), ry = L::sub(jy, I.y), rz = L::sub(jz, I.z);
     const V r2 = L::fmadd(rz, rz, L::fmadd(ry, ry, L::mul(rx, rx)));
-    const V invR = L::invSqrt(r2);
+    return {rx, ry, rz, L::invSqrt(r2)};
+}
+
+/** The pairs (lane l of I, lane l of J) on the first `lanes` lanes (all W: lanes = W), their separation `r`
+ *  (separation()): dU/dr and dU/dm (without k) added to fi and taken from fj (as the portable row's fxi and fx[j]),
+ *  the energy added to `energy`. The lanes past `lanes` add +0 (their terms are finite: distinct spheres or
+ *  padding). Only the dipoles of I and J are read (the centres are in `r`). */
+template <class L>
+static MAGNET_SIMD_INLINE void tilePairs(const Block<L>& I, const Block<L>& J, const Separation<L>& r, int lanes,
+                                         Block<L>& fi, Block<L>& fj, typename L::V& energy) {
+    using V = typename L::V;
+    const V three = L::set1(3.0), five = L::set1(5.0);
+    auto keep = [lanes](V v) { return lanes == L::W ? v : L::prefix(v, lanes); };
+    const V rx = r.rx, ry = r.ry, rz = r.rz, invR = r.invR;
     const V invR2 = L::mul(invR, invR), invR3 = L::mul(invR2, invR), invR5 = L::mul(invR3, invR2);
     const V a = L::fmadd(I.mz, J.mz, L::fmadd(I.my, J.my, L::mul(I.mx, J.mx)));
     const V b = L::fmadd(I.mz, rz, L::fmadd(I.my, ry, L::mul(I.mx, rx)));
     const V c = L::fmadd(J.mz, rz, L::fmadd(J.my, ry, L::mul(J.mx, rx)));
     const V bc = L::mul(b, c);
-    energy = L::add(energy, keep(L::fnmadd(L::mul(three, bc), invR5, L::mul(a, invR3))));
-    const V s = L::mul(L::fmsub(fifteen, L::mul(bc, invR2), L::mul(three, a)), invR5);
-    const V t = L::mul(three, invR5);
+    const V t = L::mul(three, invR5);                                     // 3 / r^5
+    energy = L::add(energy, keep(L::fnmadd(bc, t, L::mul(a, invR3))));    // a / r^3 - 3 b c / r^5
+    const V s = L::mul(L::fmsub(five, L::mul(bc, invR2), a), t);          // (15 b c / r^2 - 3 a) / r^5
     const V dx = keep(L::fnmadd(L::fmadd(I.mx, c, L::mul(J.mx, b)), t, L::mul(rx, s)));
     const V dy = keep(L::fnmadd(L::fmadd(I.my, c, L::mul(J.my, b)), t, L::mul(ry, s)));
     const V dz = keep(L::fnmadd(L::fmadd(I.mz, c, L::mul(J.mz, b)), t, L::mul(rz, s)));
@@ -156,7 +179,16 @@ static MAGNET_SIMD_INLINE void tilePairs(const Block<L>& I, const Block<L>& J, i
     fj.y = L::sub(fj.y, dy);
     fj.z = L::sub(fj.z, dz);
     // dU/dm_i / k = m_j/r^3 - 3 c r/r^5, dU/dm_j / k = m_i/r^3 - 3 b r/r^5
-    const V tc = L::mul(L::mul(three, c), invR5), tb = L::mul(L::mul(three, b), invR5);
+    const V tc = L::mul(c, t), tb = L::mul(b, t);
+    if (lanes == L::W) {      // fused into the sums: fi.m - m_j/r^3 + 3 c r/r^5 as two fused multiply-adds
+        fi.mx = L::fnmadd(J.mx, invR3, L::fmadd(rx, tc, fi.mx));
+        fi.my = L::fnmadd(J.my, invR3, L::fmadd(ry, tc, fi.my));
+        fi.mz = L::fnmadd(J.mz, invR3, L::fmadd(rz, tc, fi.mz));
+        fj.mx = L::fnmadd(I.mx, invR3, L::fmadd(rx, tb, fj.mx));
+        fj.my = L::fnmadd(I.my, invR3, L::fmadd(ry, tb, fj.my));
+        fj.mz = L::fnmadd(I.mz, invR3, L::fmadd(rz, tb, fj.mz));
+        return;
+    }
     fi.mx = L::sub(fi.mx, keep(L::fnmadd(rx, tc, L::mul(J.mx, invR3))));
     fi.my = L::sub(fi.my, keep(L::fnmadd(ry, tc, L::mul(J.my, invR3))));
     fi.mz = L::sub(fi.mz, keep(L::fnmadd(rz, tc, L::mul(J.mz, invR3))));
@@ -165,16 +197,48 @@ static MAGNET_SIMD_INLINE void tilePairs(const Block<L>& I, const Block<L>& J, i
     fj.mz = L::sub(fj.mz, keep(L::fnmadd(rz, tb, L::mul(I.mz, invR3))));
 }
 
+/** lane l <- lane l ^ k, k = 1, 2 or 4 (a constant once inlined). */
+template <class L>
+static MAGNET_SIMD_INLINE typename L::V exchange(typename L::V v, int k) {
+    if (k == 1)
+        return L::template exchange<1>(v);
+    if constexpr (L::W == 4)
+        return L::template exchange<2>(v);
+    else
+        return k == 2 ? L::template exchange<2>(v) : L::template exchange<4>(v);
+}
+
+template <class L>
+static MAGNET_SIMD_INLINE void exchangeLanes(Block<L>& v, int k) {
+    v.x = exchange<L>(v.x, k); v.y = exchange<L>(v.y, k); v.z = exchange<L>(v.z, k);
+    v.mx = exchange<L>(v.mx, k); v.my = exchange<L>(v.my, k); v.mz = exchange<L>(v.mz, k);
+}
+
 /** Block xi against the block xj of another W spheres (rotations = W) or a half block held twice (W/2): the forces
- *  on xi added to fi, those on xj returned (in xj's lane order). */
+ *  on xi added to fi, those on xj returned (in xj's lane order). Tile s pairs lane l of xi with lane l ^ g(s) of xj,
+ *  g(s) = s ^ (s >> 1) (the Gray code: each step from one tile to the next exchanges lanes l and l ^ k for one bit
+ *  k, mostly k = 1, a shuffle within 128 bits; over s = 0..W-1 each lane meets every lane of xj once). Two passes:
+ *  the separations and 1/r of every tile first (independent square roots and divisions, which the divider
+ *  overlaps), then the pair terms. */
 template <class L>
 static MAGNET_SIMD_INLINE Block<L> tileAgainst(const Block<L>& xi, Block<L> xj, int rotations, Block<L>& fi,
-                                   typename L::V& energy) {
+                                               typename L::V& energy) {
+    Separation<L> r[L::W];
+    for (int s = 0; s < rotations; s++) {
+        r[s] = separation<L>(xi, xj.x, xj.y, xj.z);
+        if (s + 1 < rotations) {
+            const int k = (s + 1) & -(s + 1);
+            xj.x = exchange<L>(xj.x, k); xj.y = exchange<L>(xj.y, k); xj.z = exchange<L>(xj.z, k);
+        }
+    }
     Block<L> fj = zeroBlock<L>();
     for (int s = 0; s < rotations; s++) {
-        tilePairs<L>(xi, xj, L::W, fi, fj, energy);
-        rotateLanes<L>(xj);
-        rotateLanes<L>(fj);
+        tilePairs<L>(xi, xj, r[s], L::W, fi, fj, energy);
+        const int k = s + 1 < rotations ? (s + 1) & -(s + 1) : rotations / 2;    // the last: back in order
+        if (s + 1 < rotations) {
+            xj.mx = exchange<L>(xj.mx, k); xj.my = exchange<L>(xj.my, k); xj.mz = exchange<L>(xj.mz, k);
+        }
+        exchangeLanes<L>(fj, k);
     }
     return fj;
 }
@@ -193,7 +257,7 @@ __attribute__((noinline)) double dipoleTileRow(int I, int blocksEnd, bool halfBl
         for (int s = 1; 2 * s <= H; s++) {
             rotateLanes<L>(xj);
             rotateLanes<L>(fj);
-            tilePairs<L>(xi, xj, 2 * s < H ? H : H / 2, fi, fj, energy);
+            tilePairs<L>(xi, xj, separation<L>(xi, xj.x, xj.y, xj.z), 2 * s < H ? H : H / 2, fi, fj, energy);
         }
         for (int s = H / 2; s < H; s++)     // rotated by H in all: lane l holds sphere l mod H again
             rotateLanes<L>(fj);
@@ -208,7 +272,7 @@ __attribute__((noinline)) double dipoleTileRow(int I, int blocksEnd, bool halfBl
         for (int s = 1; 2 * s <= W; s++) {
             rotateLanes<L>(xj);
             rotateLanes<L>(fj);
-            tilePairs<L>(xi, xj, 2 * s < W ? W : H, fi, fj, energy);
+            tilePairs<L>(xi, xj, separation<L>(xi, xj.x, xj.y, xj.z), 2 * s < W ? W : H, fi, fj, energy);
         }
         for (int s = H; s < W; s++)       // back in order
             rotateLanes<L>(fj);

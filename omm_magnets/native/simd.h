@@ -51,6 +51,16 @@ struct Lanes8Wide {
         return simde_mm512_permutexvar_pd(simde_mm512_set_epi64(0, 7, 6, 5, 4, 3, 2, 1), v);
 #endif
     }
+    /** lane l <- lane l ^ K (K = 1, 2, 4): within 128-bit pairs, within 256-bit halves, the two halves. */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+        if constexpr (K == 1)
+            return simde_mm512_shuffle_pd(v, v, 0x55);
+        else if constexpr (K == 2)
+            return simde_mm512_castsi512_pd(simde_mm512_permutex_epi64(simde_mm512_castpd_si512(v), 0x4E));
+        else
+            return simde_mm512_shuffle_f64x2(v, v, 0x4E);
+    }
     /** 1/sqrt(r2), relative error ~1e-16: AVX-512's 14-bit estimate and two Newton steps where native (the exact
      *  sqrt and division were ~3/4 of a pair's time there); the exact quotient elsewhere. */
     static MAGNET_SIMD_INLINE V invSqrt(V r2) {
@@ -98,6 +108,15 @@ struct Lanes4Wide {
         return simde_mm256_and_pd(a, simde_mm256_castsi256_pd(simde_mm256_cmpgt_epi64(simde_mm256_set1_epi64x(lanes), lane)));
     }
     static MAGNET_SIMD_INLINE V rotate(V v) { return simde_mm256_permute4x64_pd(v, 0x39); }     // lanes (1, 2, 3, 0)
+    /** lane l <- lane l ^ K (K = 1, 2): within 128-bit pairs (one in-lane shuffle), the two halves. */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+        static_assert(K == 1 || K == 2, "4 lanes");
+        if constexpr (K == 1)
+            return simde_mm256_permute_pd(v, 0x5);
+        else
+            return simde_mm256_permute2f128_pd(v, v, 0x01);
+    }
     static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
     /** ((0 + 2) + (1 + 3)). */
     static MAGNET_SIMD_INLINE double sum(V v) {
@@ -162,6 +181,14 @@ struct SplitLanes {
     }
     /** lane l <- lane l + 1 (mod W): register k takes (its lane 1, lane 0 of register k + 1). */
     static MAGNET_SIMD_INLINE V rotate(V v) { return each([&](int k) { return simde_mm_shuffle_pd(v.p[k], v.p[(k + 1) % P], 1); }); }
+    /** lane l <- lane l ^ K: K = 1 swaps each register's two lanes, K = 2, 4 swap whole registers (no instruction). */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+        if constexpr (K == 1)
+            return each([&](int k) { return simde_mm_shuffle_pd(v.p[k], v.p[k], 1); });
+        else
+            return each([&](int k) { return v.p[k ^ (K / 2)]; });
+    }
     static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
     /** The wide types' order: halves added (P = 4), then ((0 + 2) + (1 + 3)). */
     static MAGNET_SIMD_INLINE double sum(V v) {
@@ -241,6 +268,21 @@ struct VectorLanes {
             return __builtin_shuffle(v, M{1, 2, 3, 4, 5, 6, 7, 0});
         else
             return __builtin_shuffle(v, M{1, 2, 3, 0});
+#endif
+    }
+    /** lane l <- lane l ^ K (K < W). */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+#if defined(__clang__) || __GNUC__ >= 12
+        if constexpr (W == 8)
+            return __builtin_shufflevector(v, v, 0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K, 4 ^ K, 5 ^ K, 6 ^ K, 7 ^ K);
+        else
+            return __builtin_shufflevector(v, v, 0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K);
+#else
+        if constexpr (W == 8)
+            return __builtin_shuffle(v, M{0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K, 4 ^ K, 5 ^ K, 6 ^ K, 7 ^ K});
+        else
+            return __builtin_shuffle(v, M{0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K});
 #endif
     }
     static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
