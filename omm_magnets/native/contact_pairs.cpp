@@ -1,5 +1,10 @@
 /* The contact pairs on plain arrays (contact_pairs.h): the scalar pair, and the same pairs W at a time (Lanes8,
  * Lanes4 of simd.h). No OpenMM here. At N = 20 the scalar pairs waited on the divider: 14 % of a step (AVX-512).
+ * On an AVX2-only AMD EPYC (Zen 3) the 4-lane pairs ran at half the scalar ones' speed while their lanes were
+ * loaded from the W scalar separations just stored (a wide load of narrow stores waits for them to retire instead
+ * of being forwarded): built from the scalars (L::set) they run at the scalar speed, 90 against 165 ns for the 20
+ * touching pairs of a compressed ring (issue 28). There the divider is not the limit: the gathers and the sums
+ * pair by pair are, which both forms share.
  */
 #include "contact_pairs.h"
 #include "simd.h"
@@ -11,7 +16,7 @@ namespace MagnetPlugin {
 
 /** The pair (i, j), one at a time. */
 static inline void addPair(const double* pos, const char* clamped, int i, int j, double d0, double d0Squared,
-                           double* energy, double* force) {
+                           double& energy, double* force) {
     const double rx = pos[3 * j] - pos[3 * i], ry = pos[3 * j + 1] - pos[3 * i + 1], rz = pos[3 * j + 2] - pos[3 * i + 2];
     const double r2 = rx * rx + ry * ry + rz * rz;
     if (!(r2 < d0Squared) || (clamped[i] && clamped[j]))
@@ -21,7 +26,7 @@ static inline void addPair(const double* pos, const char* clamped, int i, int j,
     if (!(delta > 0.0))
         return;
     const double root = std::sqrt(delta);
-    *energy += delta * delta * root;
+    energy += delta * delta * root;
     if (distance > 0.0) {
         const double scale = delta * root / distance;
         const double fx = rx * scale, fy = ry * scale, fz = rz * scale;
@@ -39,6 +44,7 @@ static void addPairsVector(const double* pos, const char* clamped, const std::pa
     constexpr int W = L::W;
     alignas(64) double rx[W], ry[W], rz[W], energy[W], scale[W];
     const V limit = L::set1(d0Squared), contact = L::set1(d0), zero = L::zero();
+    double sum = *energySum;      // in a register: through the pointer, which may alias `force`, it was a store a pair
     for (size_t start = first; start < last; start += W) {
         const int lanes = (int) std::min<size_t>(W, last - start);
         unsigned keep = 0;
@@ -54,7 +60,7 @@ static void addPairsVector(const double* pos, const char* clamped, const std::pa
             if (!(clamped[i] && clamped[j]))
                 keep |= 1u << l;
         }
-        const V x = L::load(rx), y = L::load(ry), z = L::load(rz);
+        const V x = L::set(rx), y = L::set(ry), z = L::set(rz);     // not L::load: see the top
         const V r2 = L::add(L::add(L::mul(x, x), L::mul(y, y)), L::mul(z, z));
         keep &= L::lessMask(r2, limit);
         const V distance = L::sqrt(r2);
@@ -68,7 +74,7 @@ static void addPairsVector(const double* pos, const char* clamped, const std::pa
         L::store(scale, L::div(L::mul(delta, root), distance));
         for (unsigned bits = keep; bits; bits &= bits - 1) {
             const int l = __builtin_ctz(bits);
-            *energySum += energy[l];
+            sum += energy[l];
             if ((apart >> l) & 1) {
                 const int i = pairs[start + l].first, j = pairs[start + l].second;
                 const double fx = rx[l] * scale[l], fy = ry[l] * scale[l], fz = rz[l] * scale[l];
@@ -77,6 +83,7 @@ static void addPairsVector(const double* pos, const char* clamped, const std::pa
             }
         }
     }
+    *energySum = sum;
 }
 
 void accumulateContactPairs(const double* pos, const char* clamped, const std::pair<int, int>* pairs, size_t first,
@@ -85,9 +92,12 @@ void accumulateContactPairs(const double* pos, const char* clamped, const std::p
         addPairsVector<Lanes8>(pos, clamped, pairs, first, last, d0, d0Squared, energy, force);
     else if (path == SimdPath::Lanes4)
         addPairsVector<Lanes4>(pos, clamped, pairs, first, last, d0, d0Squared, energy, force);
-    else
+    else {
+        double sum = *energy;
         for (size_t p = first; p < last; p++)
-            addPair(pos, clamped, pairs[p].first, pairs[p].second, d0, d0Squared, energy, force);
+            addPair(pos, clamped, pairs[p].first, pairs[p].second, d0, d0Squared, sum, force);
+        *energy = sum;
+    }
 }
 
 }  // namespace MagnetPlugin

@@ -243,6 +243,28 @@ static MAGNET_SIMD_INLINE Block<L> tileAgainst(const Block<L>& xi, Block<L> xj, 
     return fj;
 }
 
+/** The tile of a block with itself, `width` = W spheres, or H = W/2 (a half block held twice, whose lane l is sphere
+ *  l mod H): the pairs (l, l + s mod width) for s = 1 .. width/2, on lanes 0 .. width/2 - 1 only at s = width/2 (l
+ *  and l + width/2 would meet twice); the forces on both ends added to fi. As tileAgainst, the separations first. */
+template <class L>
+static MAGNET_SIMD_INLINE void selfTile(const Block<L>& xi, int width, Block<L>& fi, typename L::V& energy) {
+    Separation<L> r[L::W / 2];
+    typename L::V x = xi.x, y = xi.y, z = xi.z;
+    for (int s = 1; 2 * s <= width; s++) {
+        x = L::rotate(x); y = L::rotate(y); z = L::rotate(z);
+        r[s - 1] = separation<L>(xi, x, y, z);
+    }
+    Block<L> xj = xi, fj = zeroBlock<L>();
+    for (int s = 1; 2 * s <= width; s++) {
+        xj.mx = L::rotate(xj.mx); xj.my = L::rotate(xj.my); xj.mz = L::rotate(xj.mz);
+        rotateLanes<L>(fj);
+        tilePairs<L>(xi, xj, r[s - 1], 2 * s < width ? width : width / 2, fi, fj, energy);
+    }
+    for (int s = width / 2; s < width; s++)     // rotated by `width` in all: back in order
+        rotateLanes<L>(fj);
+    addLanes<L>(fi, fj);
+}
+
 /** Energy (without k) of the tiles of block row I (block I with itself and with every later block of the
  *  `blocksEnd` spheres in full blocks, then with the half block at blocksEnd if `halfBlock`), forces (without k)
  *  added into the six columns of `sums`. I == blocksEnd: the half block with itself. */
@@ -253,31 +275,14 @@ __attribute__((noinline)) double dipoleTileRow(int I, int blocksEnd, bool halfBl
     typename L::V energy = L::zero();
     if (I == blocksEnd) {    // the half block's H (H - 1) / 2 pairs: (q, q + s mod H) for s = 1 .. H/2
         const Block<L> xi = loadHalfBlock<L>(spheres, I);
-        Block<L> xj = xi, fi = zeroBlock<L>(), fj = zeroBlock<L>();
-        for (int s = 1; 2 * s <= H; s++) {
-            rotateLanes<L>(xj);
-            rotateLanes<L>(fj);
-            tilePairs<L>(xi, xj, separation<L>(xi, xj.x, xj.y, xj.z), 2 * s < H ? H : H / 2, fi, fj, energy);
-        }
-        for (int s = H / 2; s < H; s++)     // rotated by H in all: lane l holds sphere l mod H again
-            rotateLanes<L>(fj);
-        addLanes<L>(fi, fj);
+        Block<L> fi = zeroBlock<L>();
+        selfTile<L>(xi, H, fi, energy);
         addHalfBlockToColumns<L>(sums, I, fi);
         return L::sum(energy);
     }
     const Block<L> xi = loadBlock<L>(spheres, I);
     Block<L> fi = zeroBlock<L>();
-    {
-        Block<L> xj = xi, fj = zeroBlock<L>();
-        for (int s = 1; 2 * s <= W; s++) {
-            rotateLanes<L>(xj);
-            rotateLanes<L>(fj);
-            tilePairs<L>(xi, xj, separation<L>(xi, xj.x, xj.y, xj.z), 2 * s < W ? W : H, fi, fj, energy);
-        }
-        for (int s = H; s < W; s++)       // back in order
-            rotateLanes<L>(fj);
-        addLanes<L>(fi, fj);
-    }
+    selfTile<L>(xi, W, fi, energy);
     for (int J = I + W; J < blocksEnd; J += W)
         addToColumns<L>(sums, J, tileAgainst<L>(xi, loadBlock<L>(spheres, J), W, fi, energy));
     if (halfBlock)

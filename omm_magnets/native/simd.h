@@ -28,6 +28,8 @@ struct Lanes8Wide {
     using V = simde__m512d;
     static constexpr int W = 8;
     static MAGNET_SIMD_INLINE V load(const double* p) { return simde_mm512_loadu_pd(p); }
+    /** The lanes p[0..7] built from scalars (not one wide load: see contact_pairs.cpp). */
+    static MAGNET_SIMD_INLINE V set(const double* p) { return simde_mm512_set_pd(p[7], p[6], p[5], p[4], p[3], p[2], p[1], p[0]); }
     static MAGNET_SIMD_INLINE void store(double* p, V v) { simde_mm512_storeu_pd(p, v); }
     static MAGNET_SIMD_INLINE V set1(double x) { return simde_mm512_set1_pd(x); }
     static MAGNET_SIMD_INLINE V zero() { return simde_mm512_setzero_pd(); }
@@ -92,6 +94,7 @@ struct Lanes4Wide {
     using V = simde__m256d;
     static constexpr int W = 4;
     static MAGNET_SIMD_INLINE V load(const double* p) { return simde_mm256_loadu_pd(p); }
+    static MAGNET_SIMD_INLINE V set(const double* p) { return simde_mm256_set_pd(p[3], p[2], p[1], p[0]); }
     static MAGNET_SIMD_INLINE void store(double* p, V v) { simde_mm256_storeu_pd(p, v); }
     static MAGNET_SIMD_INLINE V set1(double x) { return simde_mm256_set1_pd(x); }
     static MAGNET_SIMD_INLINE V zero() { return simde_mm256_setzero_pd(); }
@@ -155,6 +158,7 @@ struct SplitLanes {
         return r;
     }
     static MAGNET_SIMD_INLINE V load(const double* x) { return each([&](int k) { return simde_mm_loadu_pd(x + 2 * k); }); }
+    static MAGNET_SIMD_INLINE V set(const double* x) { return each([&](int k) { return simde_mm_set_pd(x[2 * k + 1], x[2 * k]); }); }
     static MAGNET_SIMD_INLINE void store(double* x, V v) {
         for (int k = 0; k < P; k++)
             simde_mm_storeu_pd(x + 2 * k, v.p[k]);
@@ -231,6 +235,12 @@ struct VectorLanes {
         return v;
     }
     static MAGNET_SIMD_INLINE void store(double* p, V v) { std::memcpy(p, &v, sizeof v); }
+    static MAGNET_SIMD_INLINE V set(const double* p) {
+        V v;
+        for (int l = 0; l < W; l++)
+            v[l] = p[l];
+        return v;
+    }
     static MAGNET_SIMD_INLINE V set1(double x) { return V{} + x; }
     static MAGNET_SIMD_INLINE V zero() { return V{}; }
     static MAGNET_SIMD_INLINE V add(V a, V b) { return a + b; }
