@@ -1,10 +1,10 @@
-/* The contact pairs on plain arrays (contact_pairs.h): the scalar pair, and the same pairs W at a time (Lanes8,
- * Lanes4 of simd.h). No OpenMM here. At N = 20 the scalar pairs waited on the divider: 14 % of a step (AVX-512).
- * On an AVX2-only AMD EPYC (Zen 3) the 4-lane pairs ran at half the scalar ones' speed while their lanes were
- * loaded from the W scalar separations just stored (a wide load of narrow stores waits for them to retire instead
- * of being forwarded): built from the scalars (L::set) they run at the scalar speed, 90 against 165 ns for the 20
- * touching pairs of a compressed ring (issue 28). There the divider is not the limit: the gathers and the sums
- * pair by pair are, which both forms share.
+/* The contact pairs on plain arrays (contact_pairs.h): the scalar pair, and the same pairs 8 at a time (Lanes8 of
+ * simd.h; the 4-lane path takes the scalar pairs, see accumulateContactPairs). No OpenMM here. At N = 20 the scalar
+ * pairs waited on the divider: 14 % of a step (AVX-512). On an AVX2-only AMD EPYC (Zen 3) the 4-lane pairs ran at
+ * half the scalar ones' speed while their lanes were loaded from the W scalar separations just stored (a wide load
+ * of narrow stores waits for them to retire instead of being forwarded): built from the scalars (L::set), 90
+ * against 165 ns for the 20 touching pairs of a compressed ring (issue 28), still not faster than the scalar pairs
+ * there, where the divider is not the limit.
  */
 #include "contact_pairs.h"
 #include "simd.h"
@@ -88,10 +88,12 @@ static void addPairsVector(const double* pos, const char* clamped, const std::pa
 
 void accumulateContactPairs(const double* pos, const char* clamped, const std::pair<int, int>* pairs, size_t first,
                             size_t last, double d0, double d0Squared, double* energy, double* force, SimdPath path) {
+    // The 4-lane path takes the scalar pairs: on the AVX2-only EPYC they were faster than the 4-lane ones even
+    // with the lanes built from scalars (a ring of 20 with half its 20 listed pairs touching: 126 against 176 ns;
+    // all 20 touching: 82 against 92; a compressed ring of 100: 330 against 442), and a branch-free form of the
+    // lanes (every lane computed, the ones not touching set to +0) was slower still (219 ns).
     if (path == SimdPath::Lanes8)
         addPairsVector<Lanes8>(pos, clamped, pairs, first, last, d0, d0Squared, energy, force);
-    else if (path == SimdPath::Lanes4)
-        addPairsVector<Lanes4>(pos, clamped, pairs, first, last, d0, d0Squared, energy, force);
     else {
         double sum = *energy;
         for (size_t p = first; p < last; p++)

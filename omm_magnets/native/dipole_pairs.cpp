@@ -334,6 +334,8 @@ int dipolePaddedLength(int n, SimdPath path) {
 }
 
 void fillDipolePadding(DipoleArrays& p, int n) {
+    if (p.stride == n)        // no padding (n a multiple of the width): the reach pass was 1 % of a 20-sphere step
+        return;
     double reach = 0.0;
     for (int i = 0; i < n; i++)
         reach = std::max(reach, std::fabs(p.x()[i]) + std::fabs(p.y()[i]) + std::fabs(p.z()[i]));
