@@ -28,6 +28,8 @@ struct Lanes8Wide {
     using V = simde__m512d;
     static constexpr int W = 8;
     static MAGNET_SIMD_INLINE V load(const double* p) { return simde_mm512_loadu_pd(p); }
+    /** The lanes p[0..7] built from scalars (not one wide load: see contact_pairs.cpp). */
+    static MAGNET_SIMD_INLINE V set(const double* p) { return simde_mm512_set_pd(p[7], p[6], p[5], p[4], p[3], p[2], p[1], p[0]); }
     static MAGNET_SIMD_INLINE void store(double* p, V v) { simde_mm512_storeu_pd(p, v); }
     static MAGNET_SIMD_INLINE V set1(double x) { return simde_mm512_set1_pd(x); }
     static MAGNET_SIMD_INLINE V zero() { return simde_mm512_setzero_pd(); }
@@ -50,6 +52,16 @@ struct Lanes8Wide {
 #else
         return simde_mm512_permutexvar_pd(simde_mm512_set_epi64(0, 7, 6, 5, 4, 3, 2, 1), v);
 #endif
+    }
+    /** lane l <- lane l ^ K (K = 1, 2, 4): within 128-bit pairs, within 256-bit halves, the two halves. */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+        if constexpr (K == 1)
+            return simde_mm512_shuffle_pd(v, v, 0x55);
+        else if constexpr (K == 2)
+            return simde_mm512_castsi512_pd(simde_mm512_permutex_epi64(simde_mm512_castpd_si512(v), 0x4E));
+        else
+            return simde_mm512_shuffle_f64x2(v, v, 0x4E);
     }
     /** 1/sqrt(r2), relative error ~1e-16: AVX-512's 14-bit estimate and two Newton steps where native (the exact
      *  sqrt and division were ~3/4 of a pair's time there); the exact quotient elsewhere. */
@@ -82,6 +94,7 @@ struct Lanes4Wide {
     using V = simde__m256d;
     static constexpr int W = 4;
     static MAGNET_SIMD_INLINE V load(const double* p) { return simde_mm256_loadu_pd(p); }
+    static MAGNET_SIMD_INLINE V set(const double* p) { return simde_mm256_set_pd(p[3], p[2], p[1], p[0]); }
     static MAGNET_SIMD_INLINE void store(double* p, V v) { simde_mm256_storeu_pd(p, v); }
     static MAGNET_SIMD_INLINE V set1(double x) { return simde_mm256_set1_pd(x); }
     static MAGNET_SIMD_INLINE V zero() { return simde_mm256_setzero_pd(); }
@@ -98,6 +111,15 @@ struct Lanes4Wide {
         return simde_mm256_and_pd(a, simde_mm256_castsi256_pd(simde_mm256_cmpgt_epi64(simde_mm256_set1_epi64x(lanes), lane)));
     }
     static MAGNET_SIMD_INLINE V rotate(V v) { return simde_mm256_permute4x64_pd(v, 0x39); }     // lanes (1, 2, 3, 0)
+    /** lane l <- lane l ^ K (K = 1, 2): within 128-bit pairs (one in-lane shuffle), the two halves. */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+        static_assert(K == 1 || K == 2, "4 lanes");
+        if constexpr (K == 1)
+            return simde_mm256_permute_pd(v, 0x5);
+        else
+            return simde_mm256_permute2f128_pd(v, v, 0x01);
+    }
     static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
     /** ((0 + 2) + (1 + 3)). */
     static MAGNET_SIMD_INLINE double sum(V v) {
@@ -136,6 +158,7 @@ struct SplitLanes {
         return r;
     }
     static MAGNET_SIMD_INLINE V load(const double* x) { return each([&](int k) { return simde_mm_loadu_pd(x + 2 * k); }); }
+    static MAGNET_SIMD_INLINE V set(const double* x) { return each([&](int k) { return simde_mm_set_pd(x[2 * k + 1], x[2 * k]); }); }
     static MAGNET_SIMD_INLINE void store(double* x, V v) {
         for (int k = 0; k < P; k++)
             simde_mm_storeu_pd(x + 2 * k, v.p[k]);
@@ -162,6 +185,14 @@ struct SplitLanes {
     }
     /** lane l <- lane l + 1 (mod W): register k takes (its lane 1, lane 0 of register k + 1). */
     static MAGNET_SIMD_INLINE V rotate(V v) { return each([&](int k) { return simde_mm_shuffle_pd(v.p[k], v.p[(k + 1) % P], 1); }); }
+    /** lane l <- lane l ^ K: K = 1 swaps each register's two lanes, K = 2, 4 swap whole registers (no instruction). */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+        if constexpr (K == 1)
+            return each([&](int k) { return simde_mm_shuffle_pd(v.p[k], v.p[k], 1); });
+        else
+            return each([&](int k) { return v.p[k ^ (K / 2)]; });
+    }
     static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
     /** The wide types' order: halves added (P = 4), then ((0 + 2) + (1 + 3)). */
     static MAGNET_SIMD_INLINE double sum(V v) {
@@ -204,6 +235,12 @@ struct VectorLanes {
         return v;
     }
     static MAGNET_SIMD_INLINE void store(double* p, V v) { std::memcpy(p, &v, sizeof v); }
+    static MAGNET_SIMD_INLINE V set(const double* p) {
+        V v;
+        for (int l = 0; l < W; l++)
+            v[l] = p[l];
+        return v;
+    }
     static MAGNET_SIMD_INLINE V set1(double x) { return V{} + x; }
     static MAGNET_SIMD_INLINE V zero() { return V{}; }
     static MAGNET_SIMD_INLINE V add(V a, V b) { return a + b; }
@@ -241,6 +278,21 @@ struct VectorLanes {
             return __builtin_shuffle(v, M{1, 2, 3, 4, 5, 6, 7, 0});
         else
             return __builtin_shuffle(v, M{1, 2, 3, 0});
+#endif
+    }
+    /** lane l <- lane l ^ K (K < W). */
+    template <int K>
+    static MAGNET_SIMD_INLINE V exchange(V v) {
+#if defined(__clang__) || __GNUC__ >= 12
+        if constexpr (W == 8)
+            return __builtin_shufflevector(v, v, 0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K, 4 ^ K, 5 ^ K, 6 ^ K, 7 ^ K);
+        else
+            return __builtin_shufflevector(v, v, 0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K);
+#else
+        if constexpr (W == 8)
+            return __builtin_shuffle(v, M{0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K, 4 ^ K, 5 ^ K, 6 ^ K, 7 ^ K});
+        else
+            return __builtin_shuffle(v, M{0 ^ K, 1 ^ K, 2 ^ K, 3 ^ K});
 #endif
     }
     static MAGNET_SIMD_INLINE V invSqrt(V r2) { return div(set1(1.0), sqrt(r2)); }
