@@ -384,9 +384,10 @@ def test_unknown_simd_level_is_refused_naming_the_variable(monkeypatch):
 
 
 def test_contact_vector_and_scalar_pairs_agree_to_the_bit(plugin):
-    # On the vector paths the pairs' square roots and division run 8 ("avx512": native AVX-512, or SIMDe's
-    # emulation where the CPU lacks it) or 4 ("avx2") at a time (correctly rounded, as the scalar ones, no fused
-    # multiply-adds) and the sums are still taken pair by pair: the same numbers as the portable path's, to the bit.
+    # On the 8-lane path ("avx512": native AVX-512, or SIMDe's emulation where the CPU lacks it) the pairs' square
+    # roots and division run 8 at a time (correctly rounded, as the scalar ones, no fused multiply-adds) and the
+    # sums are still taken pair by pair: the same numbers as the scalar pairs' that "avx2" and "portable" run
+    # (measured faster on an AVX2 CPU, contact_pairs.cpp), to the bit.
     script = _CONTACT_SUMS.format(tests=str(Path(__file__).resolve().parent))
     runs = []
     for extra in ({}, {"OMM_MAGNETS_NO_AVX512": "1"}, {"OMM_MAGNETS_SIMD": "avx512"}, {"OMM_MAGNETS_SIMD": "avx2"}):
