@@ -1,0 +1,440 @@
+r"""The contact laws against their closed forms: the Hertz normal force and energy of pairs, of unequal spheres, of
+the table and of walls; statics under gravity; the largest overlap of an impact; the exchange of momentum; the
+damping's dissipated energy; the Mindlin tangential spring's stiffness and damping from the oscillation it drives;
+Coulomb sliding, its end in rolling at the speed the angular momentum fixes, and oblique impacts in gross sliding.
+
+The material constants are written here from the theory of two elastic bodies, not read from the package
+(omm_magnets.granular must agree with them): for two spheres (or a sphere and a flat) of one material of Young's
+modulus ``E``, Poisson ratio ``nu`` and shear modulus ``G = E / (2 (1 + nu))``,
+
+.. math:: \frac{1}{E^*} = \frac{2 (1 - \nu^2)}{E}, \qquad \frac{1}{G^*} = \frac{2 (2 - \nu)}{G}, \qquad
+          F_n = \tfrac43 E^* \sqrt{R^*}\, \delta^{3/2}, \qquad k_t = 8 G^* \sqrt{R^* \delta},
+
+``R* = a_i a_j / (a_i + a_j)`` (``a`` at a flat), ``U = (2/5) k delta^{5/2}``. The normal damping is LAMMPS's
+``coeff_restitution`` form ``eta = d sqrt(m* F_n / delta)``, ``d = -sqrt5 ln e / sqrt(pi^2 + ln^2 e)``, and the
+tangential damping ``x_t eta`` (``x_t = 1``).
+
+Rolling on the table (contact point at ``-a z``): a horizontal force ``F`` at the contact changes the centre's
+velocity by ``F/m`` and the spin by ``-a z x F / I``, so the slip ``u = v - a omega x z`` changes by
+``F (1/m + a^2/I) = F / m_eff``, ``m_eff = 2m/7``, and the angular momentum about the contact point,
+``L = I omega + m a z x v``, does not change at all (gravity and the normal force act along the line through it).
+Hence: sliding decelerates at ``mu g`` and spins up at ``5 mu g / 2a`` until the slip vanishes at
+``t* = 2 |u0| / (7 mu g)``, after which the sphere rolls at ``v_x = (5 v0 + 2 a omega0) / 7`` (``L`` fixed; ``v0``
+along x, ``omega0`` about y, rolling being ``v_x = a omega_y``);
+and in sticking the Mindlin spring and the effective mass make a damped oscillator
+``m_eff xi'' + x_t eta xi' + k_t xi = 0``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import openmm
+import pytest
+
+from omm_magnets import granular, units
+from omm_magnets.assembly import SphereAssembly
+from omm_magnets.engine import EngineOptions, build_system, create_simulation
+from omm_magnets.terms import Gravity, HertzContact, Table, TableFriction, Walls
+
+A, RHO, E, NU, G = 3e-3, 7500.0, 1e9, 0.24, 9.81
+MASS = 4.0 / 3.0 * math.pi * A**3 * RHO
+INERTIA = 0.4 * MASS * A**2
+E_STAR = E / (2 * (1 - NU**2))
+G_STAR = E / (2 * (1 + NU)) / (2 * (2 - NU))
+K_PAIR = 4.0 / 3.0 * E_STAR * math.sqrt(A / 2)
+K_TABLE = 4.0 / 3.0 * E_STAR * math.sqrt(A)
+#: The overlap at which the table carries one sphere's weight, K_TABLE delta^{3/2} = m g.
+REST_OVERLAP = (MASS * G / K_TABLE) ** (2 / 3)
+#: Unit conversions (mm, ms, g) and the sums of a force evaluation: relative round-off of a force or an energy.
+ROUND_OFF = 1e-9
+
+
+def lammps_damping(restitution):
+    """``d(e) = -sqrt5 ln e / sqrt(pi^2 + ln^2 e)``: LAMMPS's coeff_restitution for a Hertz law."""
+    log = math.log(restitution)
+    return -math.sqrt(5) * log / math.sqrt(math.pi**2 + log**2)
+
+
+def assembly_of(positions, velocities=None, spins=None, **options):
+    n = len(positions)
+    zeros = np.zeros((n, 3))
+    return SphereAssembly(np.asarray(positions, float), np.tile([0.0, 0.0, 1.0], (n, 1)), A, 1.195, RHO,
+                          velocities=zeros if velocities is None else np.asarray(velocities, float),
+                          angular_velocities=zeros if spins is None else np.asarray(spins, float),
+                          allowed_overlap=0.02 * A, **options)
+
+
+def static_forces(assembly, terms):
+    """Forces on the centres (N, ``(n, 3)``) and the energy (J) of every conservative term at this state."""
+    msys = build_system(assembly, terms, EngineOptions(platform="Reference"))
+    context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName("Reference"))
+    msys.set_state(context, assembly)
+    state = context.getState(getForces=True, groups=set(msys.force_groups.values()))
+    forces = state.getForces(asNumpy=True)._value[:assembly.n_spheres] * units.OMM_FORCE
+    energies = {name: units.energy_from_omm(context.getState(getEnergy=True, groups={group}).getPotentialEnergy()
+                                            .value_in_unit(openmm.unit.kilojoule_per_mole))
+                for name, group in msys.force_groups.items()}
+    return forces, energies
+
+
+def simulation_of(assembly, terms, dt, integrator="native"):
+    msys = build_system(assembly, terms, EngineOptions(platform="Reference", integrator=integrator))
+    return msys, create_simulation(msys, dt=dt)
+
+
+def record(msys, simulation, steps, every=1):
+    """States every ``every`` steps: ``(x, v, w)``, each ``(frames, n, 3)``, SI."""
+    frames = []
+    for step in range(0, steps + 1, every):
+        if step:
+            simulation.step(every)
+        s = msys.read_state(simulation.context)
+        frames.append((s.positions, s.velocities, s.angular_velocities))
+    return tuple(np.array([f[k] for f in frames]) for k in range(3))
+
+
+def hertz_contact_time(m_star, r_star, speed):
+    """Elastic ``t_c = 2.868 (m*^2 / (R* E*^2 v))^{1/5}`` (tests/test_collision.py derives the constant), s."""
+    return 2.868 * (m_star**2 / (r_star * E_STAR**2 * speed)) ** 0.2
+
+
+# --------------------------------------------------------------------------------------- the normal force law
+@pytest.mark.parametrize("geometry", ["pair", "table"])
+def test_the_hertz_force_and_energy_are_the_closed_form_at_every_overlap(geometry):
+    """Over three decades of overlap (1e-8 to 1e-5 m, the exponent 3/2 and the constant both pinned): force
+    ``(4/3) E* sqrt(R*) delta^{3/2}`` along the normal (``R* = a/2`` for a pair, ``a`` at the table; the pair along
+    an oblique line), energy ``(2/5) k delta^{5/2}``; none at a gap. Relative 1e-9: round-off (the overlap is a
+    difference of centres 6 mm apart, 1e-18 m of round-off: 1e-10 of the smallest overlap)."""
+    normal = np.array([0.3, -0.5, 0.81]) / np.linalg.norm([0.3, -0.5, 0.81])
+    for delta in (1e-8, 1e-7, 1e-6, 1e-5, -1e-7):
+        if geometry == "pair":
+            positions, k = [[0.0, 0.0, 0.0], (2 * A - delta) * normal], K_PAIR
+            terms = [HertzContact(granular.pair_hertz_constant(A, E, NU))]
+            direction, name = normal, "contact"
+        else:
+            positions, k = [[0.0, 0.0, A - delta]], K_TABLE
+            terms = [Table(granular.table_hertz_constant(A, E, NU))]
+            direction, name = np.array([0.0, 0.0, 1.0]), "table"
+        forces, energies = static_forces(assembly_of(positions), terms)
+        expected = k * max(delta, 0.0) ** 1.5
+        np.testing.assert_allclose(forces[-1], expected * direction, rtol=ROUND_OFF, atol=ROUND_OFF * expected)
+        if geometry == "pair":
+            np.testing.assert_allclose(forces[0], -forces[1], atol=ROUND_OFF * expected)     # Newton's third law
+        assert energies[name] == pytest.approx(0.4 * k * max(delta, 0.0) ** 2.5, rel=ROUND_OFF, abs=1e-30)
+
+
+@pytest.mark.parametrize("geometry", ["pair", "table"])
+def test_unequal_spheres_press_with_the_reduced_radius(geometry):
+    """Spheres of 3 and 1.2 mm: the pair's constant is ``(4/3) E* sqrt(a_1 a_2 / (a_1 + a_2))`` at overlap
+    ``a_1 + a_2 - r``; the small sphere on the table ``(4/3) E* sqrt(a_2)`` at ``a_2 - z``. 1e-9: round-off."""
+    a_small, delta = 1.2e-3, 2e-6
+    if geometry == "pair":
+        positions = [[0.0, 0.0, 0.01], [0.0, A + a_small - delta, 0.01]]
+        terms, k = [HertzContact(granular.pair_hertz_constant(A, E, NU))], \
+            4 / 3 * E_STAR * math.sqrt(A * a_small / (A + a_small))
+        expected = np.array([0.0, k * delta**1.5, 0.0])
+    else:
+        positions = [[0.0, 0.0, 0.01], [0.0, 0.02, a_small - delta]]
+        terms, k = [Table(granular.table_hertz_constant(A, E, NU))], 4 / 3 * E_STAR * math.sqrt(a_small)
+        expected = np.array([0.0, 0.0, k * delta**1.5])
+    forces, _ = static_forces(assembly_of(positions, radii=[A, a_small]), terms)
+    np.testing.assert_allclose(forces[1], expected, rtol=ROUND_OFF, atol=ROUND_OFF * np.abs(expected).max())
+
+
+def test_a_wall_pushes_along_its_normal_with_the_flat_law():
+    """Two tilted walls at once and the sphere touching both: each pushes ``(4/3) E* sqrt(a) (a - d)^{3/2}`` along
+    its own unit normal, ``d = (x - p) . n`` (the Hertz law of a sphere on a flat, ``R* = a``), and the forces
+    add. 1e-9: round-off."""
+    n1 = np.array([1.0, 0.2, 0.3]) / np.linalg.norm([1.0, 0.2, 0.3])
+    n2 = np.array([-0.4, 1.0, 0.1]) / np.linalg.norm([-0.4, 1.0, 0.1])
+    p1, p2 = np.array([0.001, -0.002, 0.003]), np.array([0.0, 0.004, 0.0])
+    d1, d2 = A - 3e-6, A - 1e-6
+    # the centre x with (x - p1).n1 = d1, (x - p2).n2 = d2 and no motion along n1 x n2 from p1's foot
+    system = np.array([n1, n2, np.cross(n1, n2)])
+    centre = np.linalg.solve(system, [d1 + p1 @ n1, d2 + p2 @ n2, 0.0])
+    terms = [Walls(planes=((*p1, *n1), (*p2, *n2)), stiffness=granular.table_hertz_constant(A, E, NU))]
+    forces, energies = static_forces(assembly_of([centre]), terms)
+    expected = K_TABLE * ((A - d1) ** 1.5 * n1 + (A - d2) ** 1.5 * n2)
+    np.testing.assert_allclose(forces[0], expected, rtol=ROUND_OFF, atol=ROUND_OFF * np.abs(expected).max())
+    assert energies["wall"] == pytest.approx(0.4 * K_TABLE * ((A - d1) ** 2.5 + (A - d2) ** 2.5), rel=ROUND_OFF)
+
+
+def test_the_contact_offset_moves_the_contact_distance():
+    """``HertzContact(offset=s)``: ``F = k (2a + s - r)^{3/2}``, so at ``r = 2a`` a pair with ``s > 0`` is loaded by
+    ``k s^{3/2}`` and at ``r = 2a + s`` by nothing (the loaded ring's rest at exactly 2a). 1e-9: round-off."""
+    offset = 4e-6
+    terms = [HertzContact(K_PAIR, offset=offset)]
+    for r, overlap in ((2 * A, offset), (2 * A - 1e-6, offset + 1e-6), (2 * A + offset, 0.0)):
+        forces, _ = static_forces(assembly_of([[0.0, 0.0, 0.0], [r, 0.0, 0.0]]), terms)
+        assert forces[1, 0] == pytest.approx(K_PAIR * overlap**1.5, rel=ROUND_OFF, abs=1e-20)
+
+
+def test_a_stack_of_unequal_spheres_rests_at_the_overlaps_that_carry_the_weight():
+    """Statics: a 1.5 mm sphere on a 3 mm one on the table under gravity, at the overlaps where each contact carries
+    the weight above it, ``(m_2 g / k_12)^{2/3}`` between them (``R* = a_1 a_2 / (a_1 + a_2)``) and
+    ``((m_1 + m_2) g / k_1)^{2/3}`` at the table (``R* = a_1``), masses from ``(4/3) pi a^3 rho``: the net force on
+    each sphere is zero to 1e-8 of its weight (round-off of the force sums)."""
+    a_top = 1.5e-3
+    m_bottom, m_top = MASS, 4 / 3 * math.pi * a_top**3 * RHO
+    k_pair = 4 / 3 * E_STAR * math.sqrt(A * a_top / (A + a_top))
+    table_overlap = ((m_bottom + m_top) * G / K_TABLE) ** (2 / 3)
+    pair_overlap = (m_top * G / k_pair) ** (2 / 3)
+    z_bottom = A - table_overlap
+    positions = [[0.0, 0.0, z_bottom], [0.0, 0.0, z_bottom + A + a_top - pair_overlap]]
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)), Table(granular.table_hertz_constant(A, E, NU)),
+             Gravity(G)]
+    forces, _ = static_forces(assembly_of(positions, radii=[A, a_top]), terms)
+    assert np.abs(forces[0]).max() < 1e-8 * m_bottom * G
+    assert np.abs(forces[1]).max() < 1e-8 * m_top * G
+
+
+# ---------------------------------------------------------------------------------------------- the impact
+@pytest.mark.parametrize("geometry", ["pair", "table"])
+@pytest.mark.parametrize("speed", [0.01, 1.0])
+def test_the_largest_overlap_of_an_elastic_impact_is_the_energy_balance(geometry, speed):
+    """Head-on at ``v`` (two decades): the overlap peaks at ``delta_m = (15 m* v^2 / (16 E* sqrt(R*)))^{2/5}``, the
+    kinetic energy ``m* v^2 / 2`` all stored as ``(8/15) E* sqrt(R*) delta_m^{5/2}``. 400 steps per contact; the
+    peak read from a parabola through the three deepest steps (its error O(dt^4)) and the integration error of
+    velocity Verlet, O(dt^2) (3e-6 on the contact time, tests/test_collision.py): bound 1e-5."""
+    if geometry == "pair":
+        m_star, r_star = MASS / 2, A / 2
+    else:
+        m_star, r_star = MASS, A
+    t_c = hertz_contact_time(m_star, r_star, speed)
+    dt = t_c / 400
+    approach = 5 * dt * speed
+    if geometry == "pair":
+        assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + approach, 0.0, 0.0]], [[speed / 2, 0, 0], [-speed / 2, 0, 0]])
+        terms = [HertzContact(granular.pair_hertz_constant(A, E, NU))]
+    else:
+        assembly = assembly_of([[0.0, 0.0, A + approach]], [[0.0, 0.0, -speed]])
+        terms = [Table(granular.table_hertz_constant(A, E, NU))]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    x, _, _ = record(msys, simulation, 300)
+    gap = x[:, 1, 0] - x[:, 0, 0] - 2 * A if geometry == "pair" else x[:, 0, 2] - A
+    k = int(np.argmin(gap))
+    a, b, c = gap[k - 1:k + 2]
+    deepest = b - (a - c) ** 2 / (8 * (a - 2 * b + c))
+    expected = (15 * m_star * speed**2 / (16 * E_STAR * math.sqrt(r_star))) ** 0.4
+    assert -deepest == pytest.approx(expected, rel=1e-5)
+
+
+@pytest.mark.parametrize("restitution", [1.0, 0.5])
+def test_a_sphere_hitting_one_at_rest_passes_on_the_momentum_the_restitution_fixes(restitution):
+    """Equal spheres, one at rest: momentum conservation and ``v_2' - v_1' = e v_0`` give ``v_1' = (1 - e) v_0 / 2``
+    and ``v_2' = (1 + e) v_0 / 2`` (the DEM contact, no friction involved head-on). Momentum to 1e-12 (round-off:
+    the pair forces cancel exactly); the speeds to 1e-5 elastic (second order, 400 steps a contact) and 2e-3 damped
+    (the damping on the half-step velocities is first order: tests/test_collision.py measured 2e-4)."""
+    v0 = 0.2
+    t_c = hertz_contact_time(MASS / 2, A / 2, v0)
+    dt = t_c / 400
+    assembly = assembly_of([[0.0, 0.0, 0.0], [-(2 * A + 5 * dt * v0), 0.0, 0.0]], [[0, 0, 0], [v0, 0, 0]])
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
+             granular.GranularContact(E, restitution, 0.3, poisson_ratio=NU, table=False)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    _, v, _ = record(msys, simulation, 700, every=700)
+    assert np.abs(v[-1].sum(axis=0) - [v0, 0, 0]).max() < 1e-12 * v0
+    tolerance = 1e-5 if restitution == 1 else 2e-3
+    assert v[-1, 1, 0] == pytest.approx((1 - restitution) / 2 * v0, abs=tolerance * v0)
+    assert v[-1, 0, 0] == pytest.approx((1 + restitution) / 2 * v0, abs=tolerance * v0)
+
+
+@pytest.mark.parametrize("geometry", ["pair", "table"])
+def test_the_damping_dissipates_one_minus_e_squared_of_the_impact_energy(geometry):
+    """e = 0.5 head-on: the ledger's normal damping holds ``(1 - e^2) m* v^2 / 2`` after the impact (the kinetic
+    energy of the relative motion that is not given back), to 1e-3 (the rebound's 2e-4 doubled, the ledger
+    counts the kick's exact change); and the ledger and the kinetic energy left add up to the impact's energy to
+    1e-5 (the conservative part's integration error over one contact of 400 steps); nothing is credited to the
+    tangential mechanism of a head-on impact."""
+    v0, e = 0.1, 0.5
+    if geometry == "pair":
+        m_star, r_star = MASS / 2, A / 2
+        dt = hertz_contact_time(m_star, r_star, v0) / 400
+        assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + 5 * dt * v0, 0.0, 0.0]], [[v0 / 2, 0, 0], [-v0 / 2, 0, 0]])
+        terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
+                 granular.GranularContact(E, e, 0.3, poisson_ratio=NU, table=False)]
+        ledger, tangential = "dissipated_sphere_normal_damping", "dissipated_sphere_tangential"
+    else:
+        m_star, r_star = MASS, A
+        dt = hertz_contact_time(m_star, r_star, v0) / 400
+        assembly = assembly_of([[0.0, 0.0, A + 5 * dt * v0]], [[0.0, 0.0, -v0]])
+        terms = [Table(granular.table_hertz_constant(A, E, NU)), granular.GranularContact(E, e, 0.3, poisson_ratio=NU)]
+        ledger, tangential = "dissipated_table_normal_damping", "dissipated_table_tangential"
+    msys, simulation = simulation_of(assembly, terms, dt)
+    impact = 0.5 * m_star * v0**2
+    simulation.step(700)
+    energies = msys.energies(simulation.context)
+    assert energies[ledger] == pytest.approx((1 - e**2) * impact, rel=1e-3)
+    assert energies[ledger] + energies["kinetic"] == pytest.approx(impact, rel=1e-5)
+    assert abs(energies[tangential]) < 1e-12 * impact
+
+
+# ----------------------------------------------------------------------------------- tangential: Mindlin, Coulomb
+def resting_sphere(velocity, spin, law, mu=0.3, restitution=0.5):
+    """A sphere resting on the table at the overlap that carries its weight, with ``velocity`` and ``spin``; the
+    tangential law ``granular`` (GranularContact, native step), ``table_friction`` (TableFriction's exact stick-slip
+    impulse, native step) or ``table_friction_custom`` (the same on the CustomIntegrator)."""
+    assembly = assembly_of([[0.0, 0.0, A - REST_OVERLAP]], [velocity], [spin])
+    terms = [Table(granular.table_hertz_constant(A, E, NU)), Gravity(G)]
+    if law == "granular":
+        terms.append(granular.GranularContact(E, restitution, mu, poisson_ratio=NU))
+    else:
+        terms.append(TableFriction(mu, granular.table_hertz_constant(A, E, NU)))
+    return assembly, terms, "custom" if law == "table_friction_custom" else "native"
+
+
+@pytest.mark.parametrize("restitution", [1.0, 0.5])
+def test_the_mindlin_spring_of_a_resting_sphere_oscillates_at_its_stiffness(restitution):
+    """A sphere resting on the table nudged sideways at ``v0`` (too slowly to slide: ``k_t xi < mu m g``): the
+    slip obeys ``m_eff xi'' + x_t eta xi' + k_t xi = 0`` (module docstring) with ``k_t = 8 G* sqrt(a delta_0)`` and
+    ``eta = d(e) sqrt(m k_table delta_0^{1/2})``, so ``v(t) = 5 v0 / 7 + (2/7) u(t)``,
+    ``u = v0 e^{-gamma t} (cos w t - (gamma/w) sin w t)``, ``gamma = x_t eta / 2 m_eff``, ``w^2 = k_t / m_eff - gamma^2``;
+    over three periods. The angular momentum about the contact point is exact (1e-12: each kick conserves it);
+    the velocity to 1e-4 of ``v0`` elastic (velocity Verlet's phase error ``(w dt)^2 / 24`` per radian:
+    5e-6 over three periods at 570 steps a period) and 2e-3 damped (the damping reads half-step velocities:
+    first order, ``gamma dt`` ~ 4e-3 of the decay's exponent). A ``k_t`` of ``4 G* a_c`` moves the frequency by
+    sqrt 2."""
+    v0, dt = 2e-4, 1e-6
+    assembly, terms, integrator = resting_sphere([v0, 0, 0], [0, 0, 0], "granular", restitution=restitution)
+    msys, simulation = simulation_of(assembly, terms, dt, integrator)
+    k_t = 8 * G_STAR * math.sqrt(A * REST_OVERLAP)
+    m_eff = 2 * MASS / 7
+    eta = lammps_damping(restitution) * math.sqrt(MASS * K_TABLE * math.sqrt(REST_OVERLAP)) if restitution < 1 else 0
+    gamma = eta / (2 * m_eff)
+    w = math.sqrt(k_t / m_eff - gamma**2)
+    steps = int(3 * 2 * math.pi / w / dt)
+    x, v, spin = record(msys, simulation, steps)
+    t = np.arange(steps + 1) * dt
+    u = v0 * np.exp(-gamma * t) * (np.cos(w * t) - gamma / w * np.sin(w * t))
+    assert k_t * v0 / math.sqrt(k_t / m_eff) < 0.3 * MASS * G            # the spring's force stays below the cap
+    tolerance = 1e-4 if restitution == 1 else 2e-3
+    np.testing.assert_allclose(v[:, 0, 0], 5 * v0 / 7 + 2 / 7 * u, atol=tolerance * v0)
+    contact_momentum = INERTIA * spin[:, 0, 1] + MASS * A * v[:, 0, 0]
+    np.testing.assert_allclose(contact_momentum, MASS * A * v0, rtol=1e-12)
+    # the normal is not excited: what moves it is the round-off of the closed-form rest overlap (1e-16 of m g),
+    # integrated over the run (1e-16 g t ~ 1e-17 m/s a step)
+    assert np.abs(v[:, 0, 2]).max() < 1e-9 * v0
+
+
+LAWS = ["granular", "table_friction", "table_friction_custom"]
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_a_sliding_sphere_decelerates_at_mu_g_and_spins_up_at_five_mu_g_over_2a(law):
+    """0.05 m/s along x, no spin, mu = 0.3: while it slides the friction is exactly ``mu m g`` (the normal is at
+    rest: ``F_n = m g``), so ``v = v0 - mu g t``, ``omega_y = 5 mu g t / 2a``, ``x = v0 t - mu g t^2 / 2``, to 1e-9
+    of ``v0`` (a constant force is integrated exactly; the granular law reaches its cap on the first step because
+    its damping ``x_t eta u`` alone exceeds it), up to 0.9 t*.
+
+    The granular law's contact exists only from the first force evaluation of the run on, so the first step's
+    opening half kick carries no tangential force and the motion lags by half a step's impulse,
+    ``v = v0 - mu g (t - h/2)``: LAMMPS does the same (its setup evaluation, ``run 0``, gives a contact present at
+    the start no tangential force; measured on this scene: LAMMPS's first step takes exactly half of
+    ``mu g h``). The exact stick-slip impulse of TableFriction kicks once a step, mid-step, and has no lag."""
+    v0, dt, mu = 0.05, 2e-6, 0.3
+    assembly, terms, integrator = resting_sphere([v0, 0, 0], [0, 0, 0], law, mu=mu)
+    msys, simulation = simulation_of(assembly, terms, dt, integrator)
+    t_star = 2 * v0 / (7 * mu * G)
+    steps = int(0.9 * t_star / dt) // 10 * 10
+    x, v, spin = record(msys, simulation, steps, every=10)
+    t = np.arange(0, steps + 1, 10) * dt
+    lag = np.where(t > 0, 0.5 * dt, 0.0) if law == "granular" else 0.0
+    np.testing.assert_allclose(v[:, 0, 0], v0 - mu * G * (t - lag), atol=1e-9 * v0)
+    np.testing.assert_allclose(spin[:, 0, 1], 5 * mu * G * (t - lag) / (2 * A), atol=1e-9 * v0 / A)
+    np.testing.assert_allclose(x[:, 0, 0], v0 * t - 0.5 * mu * G * t**2 + mu * G * lag * t, atol=1e-9 * v0 * t[-1])
+
+
+@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("start", ["slide", "spin", "draw"])
+def test_a_slipping_sphere_ends_rolling_at_the_speed_its_angular_momentum_fixes(start, law):
+    """Sliding without spin, spinning in place, and sliding with backspin strong enough to come back ("draw"):
+    the angular momentum about the contact point ``I omega_y + m a v_x`` is kept (module docstring), so the sphere
+    ends rolling (``v = a omega``) at ``v = (5 v0 + 2 a omega0) / 7``, reached at ``t* = 2 |u0| / (7 mu g)``. Read
+    4 ms after t*: the granular spring's stick oscillation (amplitude ``(2/7) mu m g / sqrt(k_t m_eff)`` ~ 3e-4
+    m/s) has decayed by e^-17 (its damping rate ``x_t eta / 2 m_eff`` = 4400/s; measured 1.5 ms after t*, e^-6.6
+    of it was left, 4e-7 m/s), and the exact stick-slip impulse leaves none: bound 1e-6 of ``|v0| + a |omega0|``
+    on ``v`` and on the slip; ``L`` itself to 1e-12 (round-off)."""
+    v0, omega0 = {"slide": (0.05, 0.0), "spin": (0.0, 20.0), "draw": (0.02, -20.0)}[start]
+    dt, mu = 2e-6, 0.3
+    assembly, terms, integrator = resting_sphere([v0, 0, 0], [0, omega0, 0], law, mu=mu)
+    msys, simulation = simulation_of(assembly, terms, dt, integrator)
+    slip = v0 - A * omega0
+    t_star = 2 * abs(slip) / (7 * mu * G)
+    simulation.step(int((t_star + 4e-3) / dt))
+    state = msys.read_state(simulation.context)
+    scale = abs(v0) + A * abs(omega0)
+    contact_momentum = INERTIA * state.angular_velocities[0, 1] + MASS * A * state.velocities[0, 0]
+    assert contact_momentum == pytest.approx(INERTIA * omega0 + MASS * A * v0, abs=1e-12 * MASS * A * scale)
+    rolling = (5 * v0 + 2 * A * omega0) / 7
+    assert state.velocities[0, 0] == pytest.approx(rolling, abs=1e-6 * scale)
+    assert state.velocities[0, 0] - A * state.angular_velocities[0, 1] == pytest.approx(0.0, abs=1e-6 * scale)
+    if start == "draw":
+        assert rolling < 0                                      # it comes back
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_a_rolling_sphere_keeps_rolling_and_dissipates_nothing(law):
+    """Rolling without slip (``v_x = a omega_y``, the slip ``v - a omega x z`` zero): no friction acts, so the
+    motion is uniform: speed and spin unchanged to 1e-12 over 2000 steps and the dissipation ledger zero (a
+    wrong sign of the rolling term would brake it at mu g at once)."""
+    v0 = 0.05
+    assembly, terms, integrator = resting_sphere([v0, 0, 0], [0, v0 / A, 0], law)
+    msys, simulation = simulation_of(assembly, terms, 2e-6, integrator)
+    simulation.step(2000)
+    state = msys.read_state(simulation.context)
+    assert state.velocities[0] == pytest.approx([v0, 0, 0], abs=1e-12 * v0)
+    assert state.angular_velocities[0] == pytest.approx([0, v0 / A, 0], abs=1e-12 * v0 / A)
+    assert state.positions[0, 0] == pytest.approx(v0 * 2000 * 2e-6, rel=1e-12)
+    energies = msys.energies(simulation.context)
+    for name, value in energies.items():
+        if name.startswith("dissipated_"):
+            assert abs(value) < 1e-15, name
+
+
+def test_an_oblique_impact_on_the_table_in_gross_sliding_takes_mu_of_the_normal_impulse():
+    """Elastic (e = 1), mu = 0.05, 0.5 m/s along the table and 0.1 m/s onto it: the slip (~5 v_n) stays far above
+    what sticking would need (``(7/2) mu (1 + e) v_n``), so every step of the contact is at the cap and the
+    tangential impulse is exactly ``mu`` times the normal one: ``Delta v_x = -mu Delta v_z`` (1e-9: the two sums
+    of the same forces), ``omega_y = -(5/2) Delta v_x / a`` (the torque arm a: 1e-9), and the rebound ``v_z = v_n``
+    (1e-5: the elastic impact's integration error) so ``Delta v_x = -2 mu v_n``."""
+    v_t, v_n, mu = 0.5, 0.1, 0.05
+    dt = hertz_contact_time(MASS, A, v_n) / 400
+    assembly = assembly_of([[0.0, 0.0, A + 5 * dt * v_n]], [[v_t, 0.0, -v_n]])
+    terms = [Table(granular.table_hertz_constant(A, E, NU)), granular.GranularContact(E, 1.0, mu, poisson_ratio=NU)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    simulation.step(700)
+    state = msys.read_state(simulation.context)
+    dv_x, dv_z = state.velocities[0, 0] - v_t, state.velocities[0, 2] + v_n
+    assert dv_x == pytest.approx(-mu * dv_z, rel=1e-9)
+    assert state.angular_velocities[0, 1] == pytest.approx(-2.5 * dv_x / A, rel=1e-9)
+    assert state.velocities[0, 2] == pytest.approx(v_n, rel=1e-5)
+    assert dv_x == pytest.approx(-2 * mu * v_n, rel=1e-5)
+
+
+def test_an_elastic_ball_bounces_back_to_the_height_it_fell_from():
+    """Dropped from 0.1 mm above the table (e = 1, gravity): energy conservation brings it back to the same apex
+    (1e-4 of the drop: velocity Verlet's energy error over a Hertz contact of 100 steps, second order), and the
+    flight between the two contacts is the free parabola's ``2 v / g`` with ``v = sqrt(2 g h)`` (1e-3: the
+    contact's start and end interpolated between steps of 1/100 of t_c, 3e-6 s against 9 ms)."""
+    drop = 1e-4
+    v_impact = math.sqrt(2 * G * drop)
+    dt = hertz_contact_time(MASS, A, v_impact) / 100
+    assembly = assembly_of([[0.0, 0.0, A + drop]])
+    terms = [Table(granular.table_hertz_constant(A, E, NU)), Gravity(G),
+             granular.GranularContact(E, 1.0, 0.3, poisson_ratio=NU)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    flight = 2 * v_impact / G
+    x, _, _ = record(msys, simulation, int(2.3 * flight / dt), every=2)
+    height = x[:, 0, 2] - A
+    touching = np.flatnonzero(height < 0)
+    ends = np.flatnonzero(np.diff(touching) > 1)
+    assert len(ends) >= 1, "one bounce expected"
+    last_of_first, first_of_second = touching[ends[0]], touching[ends[0] + 1]
+
+    def crossing(k):
+        return (k + height[k] / (height[k] - height[k + 1])) * 2 * dt
+    measured = crossing(first_of_second - 1) - crossing(last_of_first)
+    assert measured == pytest.approx(flight, rel=1e-3)
+    apex = height[last_of_first:first_of_second].max()
+    assert apex == pytest.approx(drop, rel=1e-4)
