@@ -1,0 +1,156 @@
+"""More situations of the DEM contact stepped side by side with LAMMPS (``pair granular``, ``fix wall/gran``; the
+PyPI wheel, a second code written independently), compared after every step as in tests/test_lammps_granular.py
+(whose helpers, data file and commands this file reuses; its docstring gives the reason for the tolerance: the
+two codes sum the same terms in other orders, so they differ by round-off, 1e-9 of each quantity's scale over the
+run is far above that and far below any change of the law):
+
+* a side wall (LAMMPS's ``xplane``, the package's ``Walls`` with the granular law) with the table and a pair
+  contact at once: a sphere rolling along the table knocks a second one against the wall;
+* three spheres meeting at once: one thrown, spinning, at a touching pair, no table: two contacts of one sphere
+  open and close within the same steps;
+* a sphere spinning about the table's normal while it slides and rolls: neither code has a twisting or rolling
+  resistance, so the spin about z is untouched (the torque of a tangential force at the contact point directly
+  below the centre has no z component) while the other components change.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from omm_magnets import granular
+from omm_magnets.assembly import SphereAssembly
+from omm_magnets.engine import EngineOptions, build_system, create_simulation
+from omm_magnets.terms import Gravity, HertzContact, Table, Walls
+from test_lammps_granular import A, E, MASS, NU, RHO, ROUND_OFF, lammps_commands
+
+G = 9.81
+#: The overlap at which the table carries a sphere's weight, (m g / k_table)^{2/3}.
+REST = (MASS * G / granular.table_hertz_constant(A, E, NU)) ** (2 / 3)
+
+
+def material(e, mu):
+    return (f"hertz/material {E!r} {float(e)!r} {NU!r} damping coeff_restitution tangential mindlin NULL 1.0 "
+            f"{float(mu)!r}")
+
+
+def lammps_states(lammps_class, workdir, positions, velocities, spins, steps, *, e, mu, dt, table, gravity,
+                  side_wall=False):
+    """LAMMPS's positions, velocities and angular velocities after every step, ``(steps + 1, 3, n, 3)``; with
+    ``side_wall`` a ``fix wall/gran ... xplane 0.0 NULL`` of the same law."""
+    data, commands = lammps_commands(positions, velocities, spins, e=e, mu=mu, dt=dt, table=table, gravity=gravity)
+    if side_wall:
+        commands.insert(commands.index(next(c for c in commands if c.startswith("timestep"))),
+                        f"fix side free wall/gran granular {material(e, mu)} xplane 0.0 NULL")
+    path = workdir / "spheres.data"
+    path.write_text(data)
+    lmp = lammps_class(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+    for line in commands:
+        lmp.command(line.format(data=path))
+
+    def atoms(name):
+        values = np.array(lmp.numpy.extract_atom(name))
+        return values[np.argsort(np.array(lmp.numpy.extract_atom("id")))][:, :3].copy()
+    states = []
+    for step in range(steps + 1):
+        if step:
+            lmp.command("run 1 pre no post no")
+        states.append((atoms("x"), atoms("v"), atoms("omega")))
+    lmp.close()
+    return np.array(states)
+
+
+def package_states(positions, velocities, spins, steps, *, e, mu, dt, table, gravity, side_wall=False):
+    """The same in omm-magnets (Hertz terms + GranularContact, native step, Reference platform), and its energies
+    at the end."""
+    n = len(positions)
+    assembly = SphereAssembly(np.asarray(positions, float), np.tile([0.0, 0.0, 1.0], (n, 1)), A, 1.195, RHO,
+                              velocities=np.asarray(velocities, float), angular_velocities=np.asarray(spins, float),
+                              allowed_overlap=0.01 * A)
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU))]
+    if table:
+        terms.append(Table(granular.table_hertz_constant(A, E, NU)))
+    walls = ()
+    if side_wall:
+        terms.append(Walls(planes=((0.0, 0.0, 0.0, 1.0, 0.0, 0.0),), stiffness=granular.table_hertz_constant(A, E, NU)))
+        walls = ((0.0, 0.0, 0.0, 1.0, 0.0, 0.0, mu),)
+    if gravity:
+        terms.append(Gravity(gravity))
+    terms.append(granular.GranularContact(E, e, mu, poisson_ratio=NU, table=table, walls=walls))
+    msys = build_system(assembly, terms, EngineOptions(platform="Reference", integrator="native"))
+    simulation = create_simulation(msys, dt=dt)
+    states = []
+    for step in range(steps + 1):
+        if step:
+            simulation.step(1)
+        s = msys.read_state(simulation.context)
+        states.append((s.positions, s.velocities, s.angular_velocities))
+    return np.array(states), msys.energies(simulation.context)
+
+
+def assert_same(lmp, omm):
+    """Every step's positions (displacements), velocities and angular velocities to ROUND_OFF of their scale."""
+    displacement = lmp[:, 0] - lmp[0, 0]
+    for k, name, scale in ((0, "positions", np.abs(displacement).max()), (1, "velocities", np.abs(lmp[:, 1]).max()),
+                           (2, "angular velocities", np.abs(lmp[:, 2]).max())):
+        difference = np.abs(omm[:, k] - lmp[:, k]).max()
+        assert difference <= ROUND_OFF * scale, f"{name}: the codes differ by {difference / scale:.2e} of {scale:.3g}"
+
+
+@pytest.fixture(scope="module")
+def lammps_class(lammps_library):
+    return lammps_library
+
+
+def test_a_sphere_rolling_on_the_table_knocks_another_against_a_side_wall(lammps_class, tmp_path):
+    """On the table under gravity (e = 0.6, mu = 0.4 everywhere): sphere 1 rolls (with some slip and sideways
+    spin) into sphere 0, which rests 1 um from the wall x = 0 and is driven into it: the wall, the table and the
+    pair contact act at once on sphere 0, the three histories kept apart. Step by step as LAMMPS's
+    ``fix wall/gran ... xplane``."""
+    positions = [[A + 1e-6, 0.0, A - REST], [3 * A + 2e-5, 0.2 * A, A - REST]]
+    velocities = [[0.0, 0.0, 0.0], [-0.1, 0.01, 0.0]]
+    spins = [[0.0, 0.0, 0.0], [5.0, -30.0, 8.0]]
+    law = dict(e=0.6, mu=0.4, dt=2e-6, table=True, gravity=G, side_wall=True)
+    lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 900, **law)
+    omm, energies = package_states(positions, velocities, spins, 900, **law)
+    assert_same(lmp, omm)
+    assert lmp[:, 0, 0, 0].min() < A                             # sphere 0 pressed into the wall
+    assert np.any(np.linalg.norm(lmp[:, 0, 1] - lmp[:, 0, 0], axis=1) < 2 * A)     # the pair touched
+
+
+def test_a_spinning_sphere_thrown_at_a_touching_pair_meets_both_at_once(lammps_class, tmp_path):
+    """No table or gravity, e = 0.7, mu = 0.3: a touching pair at rest, a third sphere thrown at its middle, a
+    little off the plane and spinning, touches both within the same steps; the pair's own contact is loaded by the
+    impact and opens again. Step by step as LAMMPS's pair granular."""
+    positions = [[-A, 0.0, 0.0], [A, 0.0, 0.0], [0.0, math.sqrt(3) * A + 2e-5, 0.05 * A]]
+    velocities = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.002, -0.15, 0.0]]
+    spins = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [40.0, 10.0, -25.0]]
+    law = dict(e=0.7, mu=0.3, dt=1e-6, table=False, gravity=0.0)
+    lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 700, **law)
+    omm, _ = package_states(positions, velocities, spins, 700, **law)
+    assert_same(lmp, omm)
+    x = lmp[:, 0]
+    d02, d12 = (np.linalg.norm(x[:, k] - x[:, 2], axis=1) < 2 * A for k in (0, 1))
+    assert np.any(d02 & d12)                                    # both contacts of sphere 2 at once
+    assert np.abs(lmp[-1, 1, 0]).max() > 0.01                   # the pair was set moving
+
+
+def test_a_sphere_spinning_about_the_vertical_keeps_that_spin_while_it_slides_to_rolling(lammps_class, tmp_path):
+    """A sphere on the table (gravity, e = 0.5, mu = 0.3) sliding at 0.01 m/s with spin (6, -5, 50) rad/s:
+    the friction changes the horizontal spin and the velocity (they end rolling) but exerts no torque about z, so
+    omega_z stays 50 rad/s to round-off in both codes (no twisting resistance in either law), which agree step
+    by step; 4 ms after the slip stopped (t* = 2 |u0| / (7 mu g) = 3 ms) the spring's stick oscillation has decayed
+    (e^-17) and the slip is 1e-6 of the start's speed."""
+    positions = [[0.0, 0.0, A - REST]]
+    velocities = [[0.01, 0.0, 0.0]]
+    spins = [[6.0, -5.0, 50.0]]
+    law = dict(e=0.5, mu=0.3, dt=4e-6, table=True, gravity=G)
+    lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 1800, **law)
+    omm, _ = package_states(positions, velocities, spins, 1800, **law)
+    assert_same(lmp, omm)
+    assert np.abs(omm[:, 2, 0, 2] - 50.0).max() < 1e-12 * 50.0
+    # it ends rolling: the slip v - a omega x z vanishes
+    v, w = omm[-1, 1, 0], omm[-1, 2, 0]
+    slip = v[:2] - A * np.array([w[1], -w[0]])
+    assert np.abs(slip).max() < 1e-6 * 0.01
