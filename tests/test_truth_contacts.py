@@ -31,11 +31,12 @@ import math
 import numpy as np
 import openmm
 import pytest
+from scipy.optimize import brentq
 
 from omm_magnets import granular, units
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import EngineOptions, build_system, create_simulation
-from omm_magnets.terms import Gravity, HertzContact, Table, TableFriction, Walls
+from omm_magnets.terms import ContactDamping, Dipoles, Gravity, HertzContact, Table, TableFriction, Walls
 
 A, RHO, E, NU, G = 3e-3, 7500.0, 1e9, 0.24, 9.81
 MASS = 4.0 / 3.0 * math.pi * A**3 * RHO
@@ -240,15 +241,23 @@ def test_a_sphere_hitting_one_at_rest_passes_on_the_momentum_the_restitution_fix
     assert v[-1, 0, 0] == pytest.approx((1 + restitution) / 2 * v0, abs=tolerance * v0)
 
 
-@pytest.mark.parametrize("geometry", ["pair", "table"])
+@pytest.mark.parametrize("geometry", ["pair", "table", "pair_tsuji"])
 def test_the_damping_dissipates_one_minus_e_squared_of_the_impact_energy(geometry):
     """e = 0.5 head-on: the ledger's normal damping holds ``(1 - e^2) m* v^2 / 2`` after the impact (the kinetic
     energy of the relative motion that is not given back), to 1e-3 (the rebound's 2e-4 doubled, the ledger
     counts the kick's exact change); and the ledger and the kinetic energy left add up to the impact's energy to
     1e-5 (the conservative part's integration error over one contact of 400 steps); nothing is credited to the
-    tangential mechanism of a head-on impact."""
+    tangential mechanism of a head-on impact. ``pair_tsuji``: the ContactDamping term (the Tsuji damping with
+    the coefficient from omm_magnets.restitution) instead of the DEM contact."""
     v0, e = 0.1, 0.5
-    if geometry == "pair":
+    if geometry == "pair_tsuji":
+        m_star, r_star = MASS / 2, A / 2
+        dt = hertz_contact_time(m_star, r_star, v0) / 400
+        assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + 5 * dt * v0, 0.0, 0.0]], [[v0 / 2, 0, 0], [-v0 / 2, 0, 0]])
+        k = granular.pair_hertz_constant(A, E, NU)
+        terms = [HertzContact(k), ContactDamping(e, k)]
+        ledger, tangential = "dissipated_contact_damping", None
+    elif geometry == "pair":
         m_star, r_star = MASS / 2, A / 2
         dt = hertz_contact_time(m_star, r_star, v0) / 400
         assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + 5 * dt * v0, 0.0, 0.0]], [[v0 / 2, 0, 0], [-v0 / 2, 0, 0]])
@@ -267,7 +276,8 @@ def test_the_damping_dissipates_one_minus_e_squared_of_the_impact_energy(geometr
     energies = msys.energies(simulation.context)
     assert energies[ledger] == pytest.approx((1 - e**2) * impact, rel=1e-3)
     assert energies[ledger] + energies["kinetic"] == pytest.approx(impact, rel=1e-5)
-    assert abs(energies[tangential]) < 1e-12 * impact
+    if tangential:
+        assert abs(energies[tangential]) < 1e-12 * impact
 
 
 # ----------------------------------------------------------------------------------- tangential: Mindlin, Coulomb
@@ -438,3 +448,136 @@ def test_an_elastic_ball_bounces_back_to_the_height_it_fell_from():
     assert measured == pytest.approx(flight, rel=1e-3)
     apex = height[last_of_first:first_of_second].max()
     assert apex == pytest.approx(drop, rel=1e-4)
+
+
+# ------------------------------------------------------------------------------------------------- more closed forms
+@pytest.mark.parametrize("restitution", [1.0, 0.5])
+def test_unequal_spheres_collide_with_their_reduced_mass_and_radius(restitution):
+    """A 3 mm sphere and a 1.5 mm one of twice the density head-on at 0.2 m/s: the contact lasts the elastic
+    ``t_c = 2.868 (m*^2 / (R* E*^2 v))^{1/5}`` with ``m* = m_1 m_2 / (m_1 + m_2)``, ``R* = a_1 a_2 / (a_1 + a_2)``
+    (e = 1: 1e-4, the contact's ends interpolated between 400 steps a contact, tests/test_collision.py), and the
+    relative speed comes back multiplied by e (the damping's ``sqrt(m* F / delta)`` with the pair's m*: 2e-3,
+    first order through the half-step velocities); the momentum is kept to 1e-12."""
+    a_small, rho_small, v0 = 1.5e-3, 2 * RHO, 0.2
+    m_small = 4 / 3 * math.pi * a_small**3 * rho_small
+    m_star, r_star = MASS * m_small / (MASS + m_small), A * a_small / (A + a_small)
+    t_c = hertz_contact_time(m_star, r_star, v0)
+    dt = t_c / 400
+    gap = 5 * dt * v0
+    assembly = assembly_of([[0.0, 0.0, 0.0], [A + a_small + gap, 0.0, 0.0]], [[0, 0, 0], [-v0, 0, 0]],
+                           radii=[A, a_small], densities=[RHO, rho_small])
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
+             granular.GranularContact(E, restitution, 0.3, poisson_ratio=NU, table=False)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    x, v, _ = record(msys, simulation, 640)
+    gaps = x[:, 1, 0] - x[:, 0, 0] - (A + a_small)
+    inside = np.flatnonzero(gaps < 0)
+    first, last = inside[0], inside[-1]
+
+    def crossing(k):
+        return (k + gaps[k] / (gaps[k] - gaps[k + 1])) * dt
+    momentum = MASS * v[:, 0, 0] + m_small * v[:, 1, 0]
+    assert np.abs(momentum - m_small * -v0).max() < 1e-12 * m_small * v0
+    rebound = (v[-1, 1, 0] - v[-1, 0, 0]) / v0
+    if restitution == 1:
+        assert crossing(last) - crossing(first - 1) == pytest.approx(t_c, rel=1e-4)
+        assert rebound == pytest.approx(1.0, rel=1e-4)
+    else:
+        assert rebound == pytest.approx(restitution, rel=2e-3)
+
+
+def test_a_sphere_bounces_off_a_clamped_one_as_off_an_immovable_mass():
+    """Hertz alone, sphere 0 clamped: the moving sphere meets an infinite mass, so the reduced mass is its own
+    ``m`` (not m/2) while ``R* = a/2``: the contact lasts ``2.868 (m^2 / (R* E*^2 v))^{1/5}`` and it leaves at the
+    speed it came (1e-4: interpolated ends, 400 steps a contact); the clamped sphere does not move at all."""
+    v0 = 0.1
+    t_c = hertz_contact_time(MASS, A / 2, v0)
+    dt = t_c / 400
+    assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + 5 * dt * v0, 0.0, 0.0]], [[0, 0, 0], [-v0, 0, 0]],
+                           clamped=(0,))
+    msys, simulation = simulation_of(assembly, [HertzContact(granular.pair_hertz_constant(A, E, NU))], dt)
+    x, v, _ = record(msys, simulation, 640)
+    gaps = x[:, 1, 0] - 2 * A
+    inside = np.flatnonzero(gaps < 0)
+    first, last = inside[0], inside[-1]
+
+    def crossing(k):
+        return (k + gaps[k] / (gaps[k] - gaps[k + 1])) * dt
+    assert crossing(last) - crossing(first - 1) == pytest.approx(t_c, rel=1e-4)
+    assert v[-1, 1, 0] == pytest.approx(v0, rel=1e-4)
+    assert np.all(x[:, 0] == 0.0) and np.all(v[:, 0] == 0.0)
+
+
+@pytest.mark.parametrize("angle_deg", [20.0, 45.0])
+def test_a_sphere_in_a_v_groove_rests_where_each_wall_carries_its_share(angle_deg):
+    """Two walls through the origin with normals ``(+-sin theta, 0, cos theta)`` and gravity: by symmetry each
+    carries ``m g / (2 cos theta)`` along its normal, at the overlap ``(m g / (2 k cos theta))^{2/3}``, the sphere's
+    centre at ``z = (a - delta) / cos theta``: the net force there vanishes to 1e-8 of the weight (round-off of
+    the sum of two wall forces and gravity)."""
+    theta = math.radians(angle_deg)
+    n1, n2 = (math.sin(theta), 0.0, math.cos(theta)), (-math.sin(theta), 0.0, math.cos(theta))
+    delta = (MASS * G / (2 * K_TABLE * math.cos(theta))) ** (2 / 3)
+    centre = [0.0, 0.0, (A - delta) / math.cos(theta)]
+    terms = [Walls(planes=((0, 0, 0, *n1), (0, 0, 0, *n2)), stiffness=granular.table_hertz_constant(A, E, NU)),
+             Gravity(G)]
+    forces, energies = static_forces(assembly_of([centre]), terms)
+    assert np.abs(forces[0]).max() < 1e-8 * MASS * G
+    assert energies["wall"] == pytest.approx(2 * 0.4 * K_TABLE * delta**2.5, rel=1e-8)
+
+
+def test_two_magnets_head_to_tail_rest_where_the_hertz_force_carries_the_dipole_pull():
+    """Two touching magnets with their moments along the line of centres attract with ``6 mu0 m^2 / (4 pi r^4)``
+    (the pair energy ``-2 mu0 m^2 / (4 pi r^3)``, |m| = B V / mu0); the Hertz force ``k delta^{3/2}`` carries it at
+    the overlap that solves ``k delta^{3/2} = 6 mu0 m^2 / (4 pi (2a - delta)^4)`` (brentq here): the net force on
+    each sphere is zero there, to 1e-8 of the pull (round-off), and a tenth of that overlap off it is not."""
+    moment = 1.195 * 4 / 3 * math.pi * A**3 / units.MU0
+    pull = lambda r: 6 * units.MU0 * moment**2 / (4 * math.pi * r**4)       # noqa: E731
+    delta = brentq(lambda d: K_PAIR * d**1.5 - pull(2 * A - d), 1e-12, 1e-4, xtol=1e-22, rtol=1e-15)
+    terms = [Dipoles(), HertzContact(granular.pair_hertz_constant(A, E, NU))]
+    for overlap, balanced in ((delta, True), (1.1 * delta, False)):
+        positions = [[0.0, 0.0, 0.0], [0.0, 0.0, 2 * A - overlap]]
+        forces, _ = static_forces(assembly_of(positions), terms)
+        if balanced:
+            assert np.abs(forces).max() < 1e-8 * pull(2 * A)
+        else:
+            assert np.abs(forces[1, 2]) > 0.1 * pull(2 * A)
+
+
+def test_the_mindlin_spring_stores_and_returns_the_slip_energy():
+    """e = 1 (no damping anywhere): a resting sphere nudged at ``v0`` oscillates in sticking with the energy of its
+    slip mode ``m_eff v0^2 / 2`` passed back and forth between the motion and the spring. The reported spring
+    energy ``(1/2) k_t |xi|^2`` peaks at that (1e-3: the largest stretch falls between steps, 570 a period), the
+    total energy (kinetic, spring, table, gravity) stays within 3e-5 of ``m v0^2 / 2`` of its start (velocity
+    Verlet's bounded energy error, ``(w dt)^2 / 4`` = 3e-5 of the oscillation's energy; measured 9e-6 over 6 ms,
+    oscillating, no drift), and nothing is dissipated: the ledger's tangential share (the kicks' kinetic-energy
+    change less what the spring stores) carries an integration error only: 5e-5 of the slip energy (measured:
+    it oscillates, no drift, peaking at 3.1e-5 over 6 ms, and at dt/2 at 7.7e-6: second order)."""
+    v0, dt = 2e-4, 1e-6
+    assembly, terms, integrator = resting_sphere([v0, 0, 0], [0, 0, 0], "granular", restitution=1.0)
+    msys, simulation = simulation_of(assembly, terms, dt, integrator)
+    m_eff = 2 * MASS / 7
+    slip_energy = 0.5 * m_eff * v0**2
+    start = msys.energies(simulation.context)["total"]
+    total, spring, dissipated = [], [], []
+    for _ in range(1200):
+        simulation.step(1)
+        energies = msys.energies(simulation.context)
+        total.append(energies["total"] + energies["tangential_spring"])
+        spring.append(energies["tangential_spring"])
+        dissipated.append(energies["dissipated_table_tangential"])
+    total, spring = np.array(total), np.array(spring)
+    assert spring.max() == pytest.approx(slip_energy, rel=1e-3)
+    assert np.abs(total - start).max() < 3e-5 * 0.5 * MASS * v0**2
+    assert np.abs(dissipated).max() < 5e-5 * slip_energy
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_the_table_friction_exerts_no_torque_about_the_vertical(law):
+    """A sphere sliding on the table with spin (8, -5, 60) rad/s: the friction acts at the contact point directly
+    below the centre, ``tau = (-a z) x F`` with F horizontal, which has no z component: omega_z stays 60 rad/s to
+    round-off (1e-12) while the horizontal spin and the velocity change (no twisting resistance in the laws)."""
+    assembly, terms, integrator = resting_sphere([0.02, -0.01, 0.0], [8.0, -5.0, 60.0], law)
+    msys, simulation = simulation_of(assembly, terms, 2e-6, integrator)
+    _, v, spin = record(msys, simulation, 1000, every=100)
+    assert np.abs(spin[:, 0, 2] - 60.0).max() < 1e-12 * 60.0
+    assert abs(spin[-1, 0, 0] - 8.0) > 0.1 and abs(v[-1, 0, 0] - 0.02) > 1e-3          # the friction acted
