@@ -274,3 +274,63 @@ def test_the_planar_lock_removes_nothing_but_round_off_from_a_planar_start(integ
     assert np.abs(free.positions[:, 2]).max() < 1e-10 * scale
     assert np.abs(free.positions - locked.positions).max() < 1e-10 * scale
     assert np.abs(free.angular_velocities - locked.angular_velocities).max() < 1e-9 * np.abs(spins).max()
+
+
+def resting_on_the_table(raised):
+    """A sphere resting on the table at the overlap that carries its weight, its centre raised by the fraction
+    ``raised`` of that overlap."""
+    k_table = granular.table_hertz_constant(A, E, NU)
+    rest = (MASS * 9.81 / k_table) ** (2 / 3)
+    assembly = SphereAssembly(np.array([[0.0, 0.0, A - rest + raised * rest]]), np.array([[1.0, 0.0, 0.0]]), A, B,
+                              RHO)
+    # the vertical vibration's angular frequency: k_lin = (3/2) k delta^{1/2} (stability.rules), mass m
+    omega = math.sqrt(1.5 * k_table * math.sqrt(rest) / MASS)
+    return assembly, [Table(k_table), Gravity(9.81)], rest, omega
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_velocity_verlet_vibrates_at_its_own_discrete_frequency(integrator):
+    """A sphere resting on the table, raised by 1e-4 of its overlap (a linear vibration: the Hertz law's
+    anharmonic shift is second order in the amplitude, 1e-8) and stepped at ``omega dt = 1``: velocity Verlet's map
+    of a harmonic oscillator turns by ``Omega dt = arccos(1 - (omega dt)^2 / 2) = pi/3`` a step, so the vibration
+    repeats every 6 steps exactly, not every 2 pi (4.7 % longer: the continuous period). Zero crossings over 40
+    periods: the period to 1e-4."""
+    assembly, terms, rest, omega = resting_on_the_table(1e-4)
+    dt = 1.0 / omega
+    msys = build_system(assembly, terms, EngineOptions(platform="Reference", integrator=integrator))
+    simulation = create_simulation(msys, dt=dt)
+    heights = []
+    for _ in range(241):
+        heights.append(msys.read_state(simulation.context).positions[0, 2] - (A - rest))
+        simulation.step(1)
+    heights = np.array(heights)
+    crossings = [k + heights[k] / (heights[k] - heights[k + 1])
+                 for k in range(len(heights) - 1) if heights[k] > 0 >= heights[k + 1]]
+    period = (crossings[-1] - crossings[0]) / (len(crossings) - 1)
+    assert period == pytest.approx(2 * math.pi / math.acos(1 - 0.5), rel=1e-4)     # = 6 steps
+    assert abs(period - 2 * math.pi) > 0.2
+
+
+def test_velocity_verlet_beyond_its_limit_grows_at_the_closed_form_rate():
+    """The same sphere at ``omega dt = 2.2``, past the limit ``omega dt = 2`` (stability.rules' ``2 t_c`` of a
+    sphere on the table): the step's map has the eigenvalue ``lambda = 1 - s/2 - sqrt((1 - s/2)^2 - 1)``,
+    ``s = (omega dt)^2``, here -2.43, and the raised centre's offset is multiplied by it every step while it stays
+    linear (from 1e-6 of the overlap, 4e-13 m, a thousand times the centre's round-off, to 1e-2 of it after 10
+    steps); at ``omega dt = 1.9`` it stays bounded (below 5 times the start; the discrete oscillation's amplitude
+    is ``1/sqrt(1 - (omega dt/2)^2)`` = 3.2 times it). The ratio of successive offsets to 1e-3 from the fifth step
+    (the decaying eigenvalue's share falls as lambda^-2n, 0.17 a step)."""
+    ratios = {}
+    for omega_dt in (1.9, 2.2):
+        assembly, terms, rest, omega = resting_on_the_table(1e-6)
+        msys = build_system(assembly, terms, EngineOptions(platform="Reference", integrator="native"))
+        simulation = create_simulation(msys, dt=omega_dt / omega)
+        offsets = []
+        for _ in range(11):
+            offsets.append(msys.read_state(simulation.context).positions[0, 2] - (A - rest))
+            simulation.step(1)
+        ratios[omega_dt] = np.array(offsets[1:]) / np.array(offsets[:-1])
+        if omega_dt < 2:
+            assert np.abs(offsets).max() < 5 * abs(offsets[0])
+    s = 2.2**2
+    growth = 1 - s / 2 - math.sqrt((1 - s / 2) ** 2 - 1)
+    np.testing.assert_allclose(ratios[2.2][4:], growth, rtol=1e-3)
