@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 from scipy import stats
 from scipy.integrate import solve_ivp
+from scipy.spatial.transform import Rotation
 
 from omm_magnets.analysis import cylinder, ensemble, ring_frequency
 
@@ -371,3 +372,103 @@ def test_the_centre_of_a_cuboctahedron_touches_twelve():
     centres = np.vstack([[0.0, 0.0, 0.0], vertices * 2 * radius / math.sqrt(2)])
     counts = cylinder.contact_numbers(centres, radius)[0]
     assert counts[0] == 12 and np.all(counts[1:] == 5)
+
+
+# --------------------------------------------------------------------------------------------- ring tracking
+@pytest.mark.parametrize("n", [6, 12, 41])
+def test_the_neighbour_spacing_of_a_regular_ring_is_its_chord(n):
+    """The median nearest-neighbour distance of a regular N-gon of circumradius R is the chord ``2 R sin(pi/N)``;
+    1e-12: round-off."""
+    from omm_magnets.analysis.ring_track import neighbour_spacing
+    ring = pinched_ring(0.0, 0.0, radius=2.3, n=n)
+    assert neighbour_spacing(ring) == pytest.approx(2 * 2.3 * math.sin(math.pi / n), rel=1e-12)
+
+
+@pytest.mark.parametrize("n", [8, 12, 20])
+def test_the_pinch_quadrupole_per_amplitude_is_the_normal_modes_kappa(n):
+    """The quadrupole of the ring ``run ring`` pinches, per unit pinch amplitude, tends to the first-order
+    ``kappa`` that omm_magnets.theory.assay computes from the exact n = 2 normal mode: at eps = 1e-4 the next term
+    (``-0.98 eps^2`` relative, ring_track's docstring) is 1e-8, bound 1e-6 (the projection onto touching contacts
+    solved to its tolerance)."""
+    from omm_magnets.analysis.ring_track import pinch_quadrupole
+    from omm_magnets.theory.assay import quadrupole_per_amplitude
+    eps = 1e-4
+    assert pinch_quadrupole(n, eps) / eps == pytest.approx(quadrupole_per_amplitude(n), rel=1e-6)
+
+
+# --------------------------------------------------------------------------------------------- cylinder axis
+def test_the_path_of_a_centroid_circling_is_the_smoothed_chord_sum():
+    """A wound group whose centroid goes round a circle of radius R by ``dphi`` a frame: the moving average of 5
+    frames lies on the circle of radius ``R (1 + 2 cos dphi + 2 cos 2 dphi) / 5`` (the mean of five unit vectors
+    ``dphi`` apart), so each inner step of the path is the chord ``2 R' sin(dphi / 2)``; unsmoothed the path is the
+    plain chord sum. 1e-12: round-off."""
+    radius, dphi, frames = 0.02, 0.05, 60
+    phi = dphi * np.arange(frames)
+    centroid = np.column_stack([radius * np.cos(phi), radius * np.sin(phi), np.full(frames, 3e-3)])
+    positions = centroid[:, None, :] + np.array([[[1e-3, 0, 0], [-1e-3, 0, 0]]])   # two spheres about it
+    plain = cylinder.path_positions(positions, np.full(frames, 2), smoothing=1)
+    np.testing.assert_allclose(plain, 2 * radius * math.sin(dphi / 2) * np.arange(frames), rtol=1e-12)
+    smoothed = np.diff(cylinder.path_positions(positions, np.full(frames, 2), smoothing=5))
+    inner = radius * (1 + 2 * math.cos(dphi) + 2 * math.cos(2 * dphi)) / 5
+    np.testing.assert_allclose(smoothed[2:-3], 2 * inner * math.sin(dphi / 2), rtol=1e-12)
+
+
+@pytest.mark.parametrize("n_per_turn", [6, 9])
+def test_the_axis_of_a_turned_contact_helix_is_found_within_its_closed_form_residual(n_per_turn):
+    """Spheres on the exact contact helix (systems.helix) about z, turned by a rotation and shifted: the axis is
+    the turned z (with the module's sign convention). The mean of ``(r_{k+N} - r_k) + (r_{k+N+1} - r_k)`` over K
+    spheres keeps an azimuthal residual of the geometric sum ``|sum_k e^{i k theta}| <= 1 / |sin(theta/2)|``, so the
+    direction is off by at most ``R (|e^{iN theta} - 1| + |e^{i(N+1) theta} - 1|) / (K (2N+1) h |sin(theta/2)|)``
+    rad (``theta`` the twist, ``h`` the rise): the bound computed here, and the error must be below it."""
+    from omm_magnets.systems.helix import contact_helix, helix_positions
+    helix = contact_helix(n_per_turn)
+    count = 6 * n_per_turn
+    rotation = Rotation.from_euler("xyz", [1.2, -0.3, 0.8]).as_matrix()
+    x = helix_positions(helix, count) @ rotation.T + [0.5, -2.0, 0.7]
+    axis = cylinder.axis_directions(x[None], [count], n_per_turn)[0]
+    expected = rotation @ [0.0, 0.0, 1.0]
+    expected = -expected if expected[1] > 0 else expected
+    k = count - n_per_turn - 1
+    theta, n = helix.twist, n_per_turn
+    residual = helix.radius * (abs(np.exp(1j * n * theta) - 1) + abs(np.exp(1j * (n + 1) * theta) - 1)) \
+        / (k * (2 * n + 1) * helix.rise * abs(math.sin(theta / 2)))
+    error = math.acos(min(1.0, float(axis @ expected)))
+    assert error <= residual
+    assert residual < 0.05                                 # the bound itself says something
+
+
+# ------------------------------------------------------------------------------------------------ energy budget
+def test_the_energy_budget_of_a_bouncing_sliding_sphere_closes_on_the_ledger():
+    """A sphere thrown spinning onto the table (gravity, DEM contact e = 0.6, mu = 0.3): energy_budget's closure
+    with the ledger's mechanisms (omm_magnets.analysis.dissipation) is energy conservation, ``E(0) - E(t)`` equal
+    to what the mechanisms dissipated plus the springs' store, to the conservative part's integration error: the
+    impact at 0.3 m/s is resolved by about 110 steps of 2 us, where velocity Verlet's energy excursion is ~1.4e-4
+    of the impact energy (test_truth_integrators: 100 steps a contact); measured 9e-5 of the energy lost, which
+    stays after the impact (no drift), bound 5e-4. The split of the loss between the mechanisms is exact
+    (dissipated_total is E(0) - E(t) less the springs' change, to round-off)."""
+    from omm_magnets import granular
+    from omm_magnets.analysis.dissipation import dissipation_by_mechanism
+    from omm_magnets.assembly import SphereAssembly
+    from omm_magnets.engine import EngineOptions, build_system, create_simulation
+    from omm_magnets.terms import Gravity, Table
+
+    a, e_modulus, nu = 3e-3, 1e9, 0.24
+    assembly = SphereAssembly(np.array([[0.0, 0.0, a + 2e-5]]), np.array([[1.0, 0.0, 0.0]]), a, 1.195, 7500.0,
+                              velocities=np.array([[0.2, 0.05, -0.3]]), angular_velocities=np.array([[10., -40, 5]]))
+    terms = [Table(granular.table_hertz_constant(a, e_modulus, nu)), Gravity(9.81),
+             granular.GranularContact(e_modulus, 0.6, 0.3, poisson_ratio=nu)]
+    msys = build_system(assembly, terms, EngineOptions(platform="Reference", integrator="native"))
+    simulation = create_simulation(msys, dt=2e-6)
+    frames = []
+    for _ in range(31):
+        frames.append(msys.energies(simulation.context))
+        simulation.step(50)
+    energies = {name: np.array([f[name] for f in frames]) for name in frames[0]}
+    energies["dipole"] = np.zeros(len(frames))
+    mechanisms = dissipation_by_mechanism(energies)
+    budget = cylinder.energy_budget(energies, mechanisms)
+    lost = energies["total"][0] - energies["total"][-1]
+    assert lost > 0 and mechanisms["table_normal_damping"][-1] > 0 and mechanisms["table_tangential"][-1] > 0
+    assert budget["dissipated_total"][-1] == pytest.approx(lost - (energies["tangential_spring"][-1]
+                                                                   - energies["tangential_spring"][0]), rel=1e-12)
+    assert np.abs(budget["closure_mechanisms"]).max() < 5e-4 * lost
