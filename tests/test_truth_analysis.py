@@ -64,7 +64,8 @@ def test_the_aspect_ratio_of_a_pinched_ring_is_the_closed_form(q):
 
 @pytest.mark.parametrize("q", [0.01, -0.15, 0.4])
 def test_the_radial_fourier_amplitude_of_a_pinched_ring_is_its_pinch(q):
-    """The n = 2 radial Fourier amplitude projected on the pinch axis is exactly ``q`` (module docstring): the
+    """The n = 2 radial Fourier amplitude projected on the pinch axis is exactly ``q`` (the closed form of the
+    module docstring): the
     labels ``theta_k`` are read from the first frame, so the second frame is the ring with the opposite pinch at
     the same angles; 1e-13: round-off."""
     beta = 0.3
@@ -110,7 +111,8 @@ def test_the_quadrupole_follows_the_mode_and_the_aspect_ratio_twice_its_frequenc
 # ------------------------------------------------------------------------------------------ frequency fit
 @pytest.mark.parametrize("frequency, periods", [(3.3, 10.4), (47.0, 30.4), (251.7, 120.4)])
 def test_the_fft_peak_of_a_cosine_is_its_frequency(frequency, periods):
-    """A cosine of ``P`` periods, off the FFT's bins: the zero-padded (64x) peak refined by a parabola lies within
+    """A cosine of ``P`` periods, off the FFT's bins, against its exact answer (the generating frequency): the
+    zero-padded (64x) peak refined by a parabola lies within
     ``0.25 / P`` of an unpadded bin ``2 pi / T`` of ``omega``. What is left is the leakage of the image at
     ``-omega`` into the peak, which falls as ``1/P`` (measured at phase 0.4: 0.12/P of a bin at P = 10, 30, 60 and
     120; the parabola's own error on a 64x padded sinc is far smaller)."""
@@ -122,7 +124,8 @@ def test_the_fft_peak_of_a_cosine_is_its_frequency(frequency, periods):
 
 
 def test_the_fit_recovers_every_parameter_of_an_exact_damped_cosine():
-    """Noise-free ``A e^{-gamma t} cos(omega t + phi) + c``: least squares converges onto the generating values
+    """Noise-free ``A e^{-gamma t} cos(omega t + phi) + c``: least squares converges onto the exact answer, the
+    generating values
     (relative 1e-8: the fit's convergence tolerance), with a residual of round-off."""
     amplitude, omega, phase, gamma, offset = 0.04, 2 * math.pi * 12.5, -0.9, 3.0, 0.011
     t = np.linspace(0.0, 0.5, 400)
@@ -139,7 +142,8 @@ def test_the_fit_recovers_every_parameter_of_an_exact_damped_cosine():
 
 def test_the_fit_is_exact_on_a_record_shorter_than_two_periods_where_the_fft_peak_is_not():
     """1.3 periods: the FFT peak is pulled by the image at ``-omega`` by a good fraction of a bin (its docstring
-    says so), the fit of the model is not: exact to 1e-8, while the FFT is off by more than 1e-3 of omega."""
+    says so), the fit of the model is not: the exact answer (the generating omega) to 1e-8, while the FFT is off
+    by more than 1e-3 of omega."""
     omega = 2 * math.pi * 9.0
     t = np.linspace(0.0, 1.3 / 9.0, 200)
     fit = ring_frequency.fit_frequency(t, 0.02 * np.cos(omega * t + 1.0))
@@ -167,7 +171,8 @@ def test_the_fits_frequency_error_is_the_cramer_rao_bound():
 
 
 def test_the_scatter_of_fitted_frequencies_is_the_reported_error():
-    """120 noisy records of the same cosine: the spread of the fitted omegas equals the bound (and so the reported
+    """120 noisy records of the same cosine: the spread of the fitted omegas equals the closed-form Cramer-Rao
+    bound (and so the reported
     errors) within the chi-square scatter of a standard deviation from 120 values (sd 6.5 %: bound 25 %), and
     their mean is unbiased (within 4 standard errors of the mean)."""
     rng = np.random.default_rng(2)
@@ -239,7 +244,8 @@ def test_the_proportion_of_outcomes_is_the_wilson_interval_of_the_known_ones():
 
 # ---------------------------------------------------------------------------------------------- lines, speed
 def test_v2_line_recovers_an_exact_line_and_its_zero_crossing():
-    """``V2 = A + B N^-2`` sampled exactly: intercept, slope (1e-10: the polyfit's round-off on N^-2 ~ 1e-2) and
+    """``V2 = A + B N^-2`` sampled exactly, against the exact answer: intercept, slope (1e-10: the polyfit's
+    round-off on N^-2 ~ 1e-2) and
     ``N_0 = sqrt(-B/A)``; a line that does not cross zero (A < 0) has none."""
     a, b = 0.004, -0.21
     ns = [7, 8, 10, 12, 16]
@@ -252,8 +258,8 @@ def test_v2_line_recovers_an_exact_line_and_its_zero_crossing():
 
 @pytest.mark.parametrize("points, scale_errors", [(3, False), (6, False), (6, True)])
 def test_v2_line_weighted_fit_is_the_weighted_normal_equations(points, scale_errors):
-    """Noisy points with errors: ``A, B`` and their standard errors against the weighted least squares solved in
-    numpy here, ``(X^T W X)^-1 X^T W y`` with ``W = 1/sigma^2``; the covariance is ``(X^T W X)^-1`` (the errors
+    """Noisy points with errors: ``A, B`` and their standard errors against a numpy reference, the weighted least
+    squares solved here, ``(X^T W X)^-1 X^T W y`` with ``W = 1/sigma^2``; the covariance is ``(X^T W X)^-1`` (the errors
     taken as true), scaled by ``chi^2/dof`` when asked from four points on (the function's rule); 1e-9: round-off
     of a 2 x 2 system with entries spanning N^-2 ~ 1e-2 .. 1."""
     rng = np.random.default_rng(points)
@@ -300,7 +306,8 @@ def test_the_speed_of_a_uniformly_accelerated_path_is_exact_inside_and_first_ord
 
 
 def test_the_cumulative_work_is_exact_for_a_linear_power_and_off_by_the_trapezoid_error_for_a_quadratic():
-    """The trapezoid rule: exact for ``P = a + b t`` (its integral ``a t + b t^2/2``), and for ``P = t^2`` off by
+    """The trapezoid rule against the analytic integrals: exact for ``P = a + b t`` (``a t + b t^2/2``), and for
+    ``P = t^2`` off by
     exactly ``sum h^3 / 6`` (each interval's error ``h^3 P''/12``); uneven times; 1e-12: round-off."""
     rng = np.random.default_rng(1)
     t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.01, 0.03, 50))])
@@ -348,7 +355,8 @@ def test_the_extrapolation_recovers_the_speed_of_an_infinitely_long_cylinder():
 
 # ------------------------------------------------------------------------------------------------- contacts
 def test_the_contacts_of_a_triangular_patch_are_its_bond_count():
-    """An L x L rhombus of the triangular lattice of spacing 2a has ``3 L^2 - 4 L + 1`` touching pairs (each
+    """An L x L rhombus of the triangular lattice of spacing 2a has the closed-form ``3 L^2 - 4 L + 1`` touching
+    pairs (each
     interior sphere six); neighbours 0.5 % farther than 2a are within the 2 % tolerance, a second neighbour
     (2 sqrt(3) a) is not."""
     radius, side = 1e-3, 6
@@ -362,7 +370,7 @@ def test_the_contacts_of_a_triangular_patch_are_its_bond_count():
 
 
 def test_the_centre_of_a_cuboctahedron_touches_twelve():
-    """The 12 neighbours of a sphere in a close packing (fcc: the cuboctahedron's vertices at distance 2a): 12
+    """The exact answer of a close packing, 12 neighbours (fcc: the cuboctahedron's vertices at distance 2a): 12
     contacts for the centre, and each vertex touches the centre and 4 vertices (the cuboctahedron's edges are its
     circumradius)."""
     radius = 2e-3
@@ -377,7 +385,8 @@ def test_the_centre_of_a_cuboctahedron_touches_twelve():
 # --------------------------------------------------------------------------------------------- ring tracking
 @pytest.mark.parametrize("n", [6, 12, 41])
 def test_the_neighbour_spacing_of_a_regular_ring_is_its_chord(n):
-    """The median nearest-neighbour distance of a regular N-gon of circumradius R is the chord ``2 R sin(pi/N)``;
+    """The median nearest-neighbour distance of a regular N-gon of circumradius R is the closed-form chord
+    ``2 R sin(pi/N)``;
     1e-12: round-off."""
     from omm_magnets.analysis.ring_track import neighbour_spacing
     ring = pinched_ring(0.0, 0.0, radius=2.3, n=n)
@@ -398,7 +407,8 @@ def test_the_pinch_quadrupole_per_amplitude_is_the_normal_modes_kappa(n):
 
 # --------------------------------------------------------------------------------------------- cylinder axis
 def test_the_path_of_a_centroid_circling_is_the_smoothed_chord_sum():
-    """A wound group whose centroid goes round a circle of radius R by ``dphi`` a frame: the moving average of 5
+    """Against the closed form of a wound group whose centroid goes round a circle of radius R by ``dphi`` a frame:
+    the moving average of 5
     frames lies on the circle of radius ``R (1 + 2 cos dphi + 2 cos 2 dphi) / 5`` (the mean of five unit vectors
     ``dphi`` apart), so each inner step of the path is the chord ``2 R' sin(dphi / 2)``; unsmoothed the path is the
     plain chord sum. 1e-12: round-off."""

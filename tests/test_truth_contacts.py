@@ -299,7 +299,8 @@ def test_the_mindlin_spring_of_a_resting_sphere_oscillates_at_its_stiffness(rest
     """A sphere resting on the table nudged sideways at ``v0`` (too slowly to slide: ``k_t xi < mu m g``): the
     slip obeys ``m_eff xi'' + x_t eta xi' + k_t xi = 0`` (module docstring) with ``k_t = 8 G* sqrt(a delta_0)`` and
     ``eta = d(e) sqrt(m k_table delta_0^{1/2})``, so ``v(t) = 5 v0 / 7 + (2/7) u(t)``,
-    ``u = v0 e^{-gamma t} (cos w t - (gamma/w) sin w t)``, ``gamma = x_t eta / 2 m_eff``, ``w^2 = k_t / m_eff - gamma^2``;
+    ``u = v0 e^{-gamma t} (cos w t - (gamma/w) sin w t)``, ``gamma = x_t eta / 2 m_eff``,
+    ``w^2 = k_t / m_eff - gamma^2``;
     over three periods. The angular momentum about the contact point is exact (1e-12: each kick conserves it);
     the velocity to 1e-4 of ``v0`` elastic (velocity Verlet's phase error ``(w dt)^2 / 24`` per radian:
     5e-6 over three periods at 570 steps a period) and 2e-3 damped (the damping reads half-step velocities:
@@ -386,7 +387,8 @@ def test_a_slipping_sphere_ends_rolling_at_the_speed_its_angular_momentum_fixes(
 @pytest.mark.parametrize("law", LAWS)
 def test_a_rolling_sphere_keeps_rolling_and_dissipates_nothing(law):
     """Rolling without slip (``v_x = a omega_y``, the slip ``v - a omega x z`` zero): no friction acts, so the
-    motion is uniform: speed and spin unchanged to 1e-12 over 2000 steps and the dissipation ledger zero (a
+    analytic answer is uniform motion: speed and spin unchanged to 1e-12 over 2000 steps and the dissipation
+    ledger zero (a
     wrong sign of the rolling term would brake it at mu g at once)."""
     v0 = 0.05
     assembly, terms, integrator = resting_sphere([v0, 0, 0], [0, v0 / A, 0], law)
@@ -574,7 +576,8 @@ def test_the_mindlin_spring_stores_and_returns_the_slip_energy():
 @pytest.mark.parametrize("law", LAWS)
 def test_the_table_friction_exerts_no_torque_about_the_vertical(law):
     """A sphere sliding on the table with spin (8, -5, 60) rad/s: the friction acts at the contact point directly
-    below the centre, ``tau = (-a z) x F`` with F horizontal, which has no z component: omega_z stays 60 rad/s to
+    below the centre, ``tau = (-a z) x F`` with F horizontal, whose analytic z component is zero: omega_z stays
+    60 rad/s to
     round-off (1e-12) while the horizontal spin and the velocity change (no twisting resistance in the laws)."""
     assembly, terms, integrator = resting_sphere([0.02, -0.01, 0.0], [8.0, -5.0, 60.0], law)
     msys, simulation = simulation_of(assembly, terms, 2e-6, integrator)

@@ -178,7 +178,8 @@ def test_a_cluster_on_the_table_turned_about_the_vertical_moves_as_the_cluster_t
 
 
 def test_a_boosted_cluster_moves_as_the_cluster_carried_along():
-    """Galilean invariance: every sphere given an extra 0.3 m/s (ten times the cluster's own speeds) moves as the
+    """Galilean invariance (a symmetry of the laws): every sphere given an extra 0.3 m/s (ten times the
+    cluster's own speeds) moves as the
     unboosted cluster carried along at that speed, ``x'(t) = x(t) + u t`` and ``v' = v + u``: the DEM contact's
     damping and friction read relative velocities only. 1e-9 of the relative motion (round-off of positions that
     move 0.15 mm; a law reading an absolute velocity misses by far more)."""
