@@ -208,6 +208,8 @@ def test_energy_budget_of_a_scene_without_gravity_has_every_term_per_frame():
 
 
 def test_energy_budget_closes_and_attributes_the_dissipation():
+    """Synthetic energies whose budget is known: the exact answer (2 J/s released, 1.2 J/s dissipated, split as
+    given), closed to round-off."""
     t = np.linspace(0, 1, 11)
     dipole = -2.0 * t                  # 2 J released per second
     kinetic_t, kinetic_r = 0.5 * t, 0.2 * t
@@ -226,6 +228,8 @@ def test_energy_budget_closes_and_attributes_the_dissipation():
 
 
 def test_path_follows_a_cylinder_that_turns():
+    """A quarter circle at constant speed: the path length is the closed-form arc, the fixed projection falls
+    behind it."""
     # Centroids on a quarter circle of radius 0.1 m at constant speed: the path length grows at that speed while
     # the projection on the initial direction falls behind.
     frames = 200
@@ -243,6 +247,7 @@ def test_path_follows_a_cylinder_that_turns():
 
 @pytest.mark.parametrize("errors", [None, [1e-4, 2e-4, 1e-4, 3e-4, 1e-4]])
 def test_v2_line_recovers_an_exact_line_and_its_zero_crossing(errors):
+    """Exact samples of V2 = A + B N^-2: the fit is the exact answer, A, B and N_0 = sqrt(-B/A)."""
     from omm_magnets.analysis.cylinder import v2_line
     ns = [8, 10, 12, 14, 16]
     a, b = 0.003, -0.2                       # V2 = a + b N^-2 vanishes at N0 = sqrt(-b/a) = 8.165
@@ -255,6 +260,8 @@ def test_v2_line_recovers_an_exact_line_and_its_zero_crossing(errors):
 
 
 def test_v2_line_needs_three_points_and_a_positive_intercept_for_a_threshold():
+    """None below three points, no threshold where A < 0, and the weighted chi^2 of a point off the line against
+    the sum written out by hand."""
     from omm_magnets.analysis.cylinder import v2_line
     assert v2_line([10, 12], [1e-3, 2e-3]) is None
     falling = v2_line([8, 10, 12], [-1e-3 + 0.01 / n**2 for n in (8, 10, 12)])   # A < 0: no N with V2 = 0 above

@@ -116,7 +116,8 @@ class TorqueForce(UniformForce):
 def test_a_tangential_spring_sticks_below_mu_n_without_creeping():
     """Load 0.5 mu m g for 0.2 s (about 40 periods of the tangential spring): the contact point settles at the
     spring's stretch xi = F / k_t and stays there. Force and torque are both balanced by the friction alone, so
-    m x + (I/a) theta = 0 and xi = x - a theta = (1 + m a^2 / I) x: the centre sits at F / (3.5 k_t). The
+    m x + (I/a) theta = 0 and xi = x - a theta = (1 + m a^2 / I) x: the centre sits at the closed form
+    F / (3.5 k_t). The
     history-free law this replaced crept at ~(zeta - 1) (F/m) dt = 9e-5 m/s here: its centre would move by 2e-5 m
     in the window below, 8e4 times what is allowed."""
     (t, x, v, w), force = held_sphere(0.5, 0.3, 10000)
@@ -133,8 +134,8 @@ def test_a_tangential_spring_sticks_below_mu_n_without_creeping():
 
 
 def test_a_tangential_spring_slides_at_mu_n_above():
-    """Load 2 mu m g: the contact slides and the friction is mu F_n, so the centre accelerates at (F - mu m g)/m
-    = mu g (1 %: the normal damping's share of F_n while the contact vibrates)."""
+    """Load 2 mu m g: the contact slides and the friction is Coulomb's mu F_n, so the centre accelerates at
+    (F - mu m g)/m = mu g (1 %: the normal damping's share of F_n while the contact vibrates)."""
     mu = 0.3
     (t, x, v, w), force = held_sphere(2.0, mu, 1000)
     late = t > 0.005

@@ -176,6 +176,7 @@ def test_wilson_interval_against_newcombes_table():
 
 
 def test_describe_gives_mean_standard_error_and_spread():
+    """The mean, the sd (ddof 1) and the standard error against the textbook formulas written out by hand."""
     d = describe([1.0, 2.0, None, 4.0, float("nan")])
     assert d["count"] == 3 and d["mean"] == pytest.approx(7 / 3)
     sd = math.sqrt(((1 - 7 / 3) ** 2 + (2 - 7 / 3) ** 2 + (4 - 7 / 3) ** 2) / 2)
@@ -186,7 +187,7 @@ def test_describe_gives_mean_standard_error_and_spread():
 def test_bootstrap_intervals_cover_a_known_line():
     """Synthetic ensembles of a known line V2 = A + B N^-2 (8 starts at each of N = 8..16, normal scatter of 10 %
     of the mean level, as the side by side's starts scatter): the 90 % bootstrap intervals of A, B and N_0 must
-    cover the truth in about 90 % of the ensembles."""
+    cover the exact answer (the generating line's A, B and sqrt(-B/A)) in about 90 % of the ensembles."""
     a, b = 0.003, -0.19
     truth = {"intercept": a, "slope": b, "zero_crossing": math.sqrt(-b / a)}
     ns = range(8, 17)
@@ -239,6 +240,8 @@ def test_the_resamples_fit_the_line_v2_line_fits():
 
 
 def test_bootstrap_line_of_an_exact_line_is_that_line():
+    """Starts that all lie on V2 = A + B N^-2: the fit is the exact answer, A, B and N_0 = sqrt(-B/A), an N without
+    a rolled start is left out, and fewer than three Ns give none."""
     samples = {n: [0.003 - 0.19 / n**2] * 4 + [None] for n in (8, 10, 12, 16)}
     samples[8] = [None] * 5                           # no start rolled at 8: it is left out of the fit
     fit = bootstrap_v2_line({**samples, 9: [0.003 - 0.19 / 81, 0.003 - 0.19 / 81]}, resamples=200)

@@ -69,7 +69,8 @@ def test_an_isolated_cluster_with_friction_conserves_momentum_and_angular_moment
 
 
 def test_free_fall_is_exact_under_velocity_verlet():
-    """A constant force is integrated exactly by velocity Verlet: z(t) = z0 + v0 t - g t^2 / 2 to round-off."""
+    """A constant force is integrated exactly by velocity Verlet: the closed form z(t) = z0 + v0 t - g t^2 / 2 to
+    round-off."""
     assembly = SphereAssembly(np.array([[0.0, 0.0, 0.05]]), np.array([[1.0, 0.0, 0.0]]), A, B, RHO,
                               velocities=np.array([[0.1, 0.0, 0.3]]))
     msys = build_system(assembly, [Gravity(9.81)], EngineOptions(platform="Reference"))
@@ -97,7 +98,7 @@ def test_drag_decays_velocity_and_spin_exponentially():
 
 def test_a_sphere_comes_to_rest_on_the_table_at_the_hertz_overlap():
     """Dropped onto the table with the DEM damping (e = 0.3): it settles where the table's Hertz force carries
-    its weight, delta = (m g / k_t)^{2/3}; 1e-6 of delta after 60 ms (the damped oscillation's amplitude has
+    its weight, the closed form delta = (m g / k_t)^{2/3}; 1e-6 of delta after 60 ms (the damped oscillation's amplitude has
     decayed by far more than that: its period is ~1 ms and each cycle keeps e^2 of the energy)."""
     k_table = granular.table_hertz_constant(A, E, NU)
     assembly = SphereAssembly(np.array([[0.0, 0.0, A + 1e-5]]), np.array([[1.0, 0.0, 0.0]]), A, B, RHO)
@@ -111,8 +112,8 @@ def test_a_sphere_comes_to_rest_on_the_table_at_the_hertz_overlap():
 
 @pytest.mark.parametrize("term", ["contact", "table"])
 def test_contact_forces_are_minus_the_energy_gradient(term):
-    """The Hertz energies U = (2/5) k delta^{5/2} (pair) and the table's, against their forces by central finite
-    differences of the engine's own energy: 1e-6 relative (the difference's truncation, h^2 U''' / 6 with h = 1e-9 m
+    """The Hertz energies U = (2/5) k delta^{5/2} (pair) and the table's, against their forces by central
+    finite differences of the engine's own energy: 1e-6 relative (the difference's truncation, h^2 U''' / 6 with h = 1e-9 m
     against an overlap of 2e-5 m, and round-off)."""
     k = granular.pair_hertz_constant(A, E, NU)
     if term == "contact":

@@ -64,6 +64,7 @@ def test_magnetic_and_field_rules_by_hand():
 
 
 def test_chain_load_is_the_sum_over_straddling_pairs():
+    """The chain's contact load (pi/6) zeta(3) against the exact sum over the pairs straddling a bond, summed here."""
     # head-to-tail pair force at 2ak: (pi/6) k^-4 B^2 a^2/mu0; k pairs straddle a bond: (pi/6) sum k^-3
     k = np.arange(1, 2_000_001, dtype=float)
     direct = math.pi / 6 * np.sum(k**-3.0)       # tail beyond K ~ 1/(2K^2): 1e-13

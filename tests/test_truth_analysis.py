@@ -243,19 +243,6 @@ def test_the_proportion_of_outcomes_is_the_wilson_interval_of_the_known_ones():
 
 
 # ---------------------------------------------------------------------------------------------- lines, speed
-def test_v2_line_recovers_an_exact_line_and_its_zero_crossing():
-    """``V2 = A + B N^-2`` sampled exactly, against the exact answer: intercept, slope (1e-10: the polyfit's
-    round-off on N^-2 ~ 1e-2) and
-    ``N_0 = sqrt(-B/A)``; a line that does not cross zero (A < 0) has none."""
-    a, b = 0.004, -0.21
-    ns = [7, 8, 10, 12, 16]
-    fit = cylinder.v2_line(ns, [a + b / n**2 for n in ns])
-    assert fit["intercept"] == pytest.approx(a, rel=1e-10)
-    assert fit["slope"] == pytest.approx(b, rel=1e-10)
-    assert fit["zero_crossing_n"] == pytest.approx(math.sqrt(-b / a), rel=1e-10)
-    assert cylinder.v2_line(ns, [-a + b / n**2 for n in ns])["zero_crossing_n"] is None
-
-
 @pytest.mark.parametrize("points, scale_errors", [(3, False), (6, False), (6, True)])
 def test_v2_line_weighted_fit_is_the_weighted_normal_equations(points, scale_errors):
     """Noisy points with errors: ``A, B`` and their standard errors against a numpy reference, the weighted least
