@@ -469,3 +469,20 @@ def test_the_energy_budget_of_a_bouncing_sliding_sphere_closes_on_the_ledger():
     assert budget["dissipated_total"][-1] == pytest.approx(lost - (energies["tangential_spring"][-1]
                                                                    - energies["tangential_spring"][0]), rel=1e-12)
     assert np.abs(budget["closure_mechanisms"]).max() < 5e-4 * lost
+
+
+def test_a_camera_sampling_uniform_motion_records_it_exactly():
+    """``camera_frames``: a ring moving at constant velocity (and breathing linearly in time) sampled at a frame
+    rate not commensurate with the trajectory's frames: linear interpolation of linear motion is exact, so frame k
+    shows the centres at ``k / rate`` from the closed form (1e-12: round-off), and the frame count is
+    ``floor(T rate) + 1``."""
+    from omm_magnets.analysis.ring_track import camera_frames
+    t = np.linspace(0.0, 0.02, 57)
+    ring = pinched_ring(0.0, 0.0, radius=3.0, n=8)
+    velocity, growth = np.array([0.4, -0.1]), 5.0
+
+    def at(time):
+        return ring * (1 + growth * time) + velocity * time
+    frames, sampled = camera_frames(t, np.stack([at(s) for s in t]), frame_rate=1234.5)
+    assert len(frames) == math.floor(0.02 * 1234.5) + 1
+    np.testing.assert_allclose(sampled, np.stack([at(k / 1234.5) for k in frames]), atol=1e-12)

@@ -584,3 +584,33 @@ def test_the_table_friction_exerts_no_torque_about_the_vertical(law):
     _, v, spin = record(msys, simulation, 1000, every=100)
     assert np.abs(spin[:, 0, 2] - 60.0).max() < 1e-12 * 60.0
     assert abs(spin[-1, 0, 0] - 8.0) > 0.1 and abs(v[-1, 0, 0] - 0.02) > 1e-3          # the friction acted
+
+
+@pytest.mark.parametrize("law", ["granular", "table_friction_custom"])
+def test_a_small_dense_sphere_ends_rolling_at_five_sevenths_at_the_time_its_own_inertia_gives(law):
+    """A 1.2 mm sphere of twice the density next to a 3 mm one (a polydisperse assembly, the per-sphere masses,
+    radii and moments of inertia in the friction laws), sliding at 0.04 m/s on the table: the closed forms do not
+    depend on the size (``I = (2/5) m a^2``), so it rolls at ``5 v0 / 7`` from ``t* = 2 v0 / (7 mu g)``, while it
+    slides its speed falls as ``v0 - mu g t`` (1e-9 of v0: constant force; the granular law's half-step lag of its
+    first step as in the sliding test above), and its rolling speed is reached to 1e-6 (4 ms after t*: the stick
+    oscillation decayed). The big sphere, at rest and far away, stays at rest."""
+    a_small, rho_small, v0, mu, dt = 1.2e-3, 2 * RHO, 0.04, 0.3, 1e-6
+    m_small = 4 / 3 * math.pi * a_small**3 * rho_small
+    k_small = 4 / 3 * E_STAR * math.sqrt(a_small)
+    positions = [[0.0, 0.0, A - REST_OVERLAP], [0.05, 0.0, a_small - (m_small * G / k_small) ** (2 / 3)]]
+    assembly = assembly_of(positions, [[0, 0, 0], [v0, 0, 0]], radii=[A, a_small], densities=[RHO, rho_small])
+    terms = [Table(granular.table_hertz_constant(A, E, NU)), Gravity(G)]
+    terms.append(granular.GranularContact(E, 0.5, mu, poisson_ratio=NU) if law == "granular"
+                 else TableFriction(mu, granular.table_hertz_constant(A, E, NU)))
+    msys, simulation = simulation_of(assembly, terms, dt, "native" if law == "granular" else "custom")
+    t_star = 2 * v0 / (7 * mu * G)
+    steps = int(0.9 * t_star / dt) // 100 * 100
+    _, v, _ = record(msys, simulation, steps, every=100)
+    t = np.arange(0, steps + 1, 100) * dt
+    lag = np.where(t > 0, 0.5 * dt, 0.0) if law == "granular" else 0.0
+    np.testing.assert_allclose(v[:, 1, 0], v0 - mu * G * (t - lag), atol=1e-9 * v0)
+    simulation.step(int((t_star + 4e-3) / dt) - steps)
+    state = msys.read_state(simulation.context)
+    assert state.velocities[1, 0] == pytest.approx(5 * v0 / 7, abs=1e-6 * v0)
+    assert state.velocities[1, 0] - a_small * state.angular_velocities[1, 1] == pytest.approx(0.0, abs=1e-6 * v0)
+    assert np.abs(state.velocities[0]).max() < 1e-9 * v0

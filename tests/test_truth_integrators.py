@@ -110,13 +110,19 @@ def contact_terms(friction=True, table=False, gravity=False):
 
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
-def test_the_conservative_step_is_time_reversible(integrator):
-    """Dipoles and Hertz contacts (conservative: no friction): 400 steps forward, every velocity and angular
-    velocity reversed, 400 more: back at the start with the velocities reversed. Symmetry of the splitting
-    (kick, drift with the exact rotation, kick); to 1e-9 of the motion's scale (round-off of 800 steps grown by
-    the contacts' sensitivity; an asymmetric step, such as a first-order rotation, is not reversible)."""
+@pytest.mark.parametrize("scene", ["free", "table"])
+def test_the_conservative_step_is_time_reversible(integrator, scene):
+    """Dipoles and Hertz contacts (conservative: no friction), in free space and dropped on the table under
+    gravity: 400 steps forward, every velocity and angular velocity reversed, 400 more: back at the start with the
+    velocities reversed. Symmetry of the splitting (kick, drift with the exact rotation, kick); to 1e-9 of the
+    motion's scale (round-off of 800 steps grown by the contacts' sensitivity; an asymmetric step, such as a
+    first-order rotation, is not reversible)."""
     assembly = cluster()
-    terms = contact_terms(friction=False)
+    terms = contact_terms(friction=False, table=scene == "table", gravity=scene == "table")
+    if scene == "table":
+        assembly = assembly.with_state(assembly.positions + [0.0, 0.0, A + 1e-6 - assembly.positions[:, 2].min()],
+                                       assembly.directions, assembly.velocities - [0.0, 0.0, 0.05],
+                                       assembly.angular_velocities)
     dt = 1e-6
     forward = run(assembly, terms, dt, 400, integrator)
     reversed_start = forward.with_state(forward.positions, forward.directions, -forward.velocities,
@@ -335,3 +341,19 @@ def test_velocity_verlet_beyond_its_limit_grows_at_the_closed_form_rate():
     s = 2.2**2
     growth = 1 - s / 2 - math.sqrt((1 - s / 2) ** 2 - 1)
     np.testing.assert_allclose(ratios[2.2][4:], growth, rtol=1e-3)
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_a_thrown_spinning_magnet_follows_the_parabola_and_turns_at_its_spin(integrator):
+    """A lone magnet thrown under gravity with spin: the closed forms ``x = x0 + v0 t - g t^2 z / 2`` (a constant
+    force is integrated exactly) and ``m(t) = R(omega t) m0`` (Rodrigues about the constant spin: the drift's
+    exact rotation), after 3000 steps, to 1e-12 (round-off: ~1 ulp a step)."""
+    spin = np.array([30.0, -12.0, 55.0])
+    m0 = np.array([0.6, 0.0, 0.8])
+    assembly = SphereAssembly(np.array([[0.0, 0.0, 0.1]]), m0[None], A, B, RHO, velocities=np.array([[0.3, -0.1, 1.0]]),
+                              angular_velocities=spin[None])
+    state = run(assembly, [Dipoles(), Gravity(9.81)], 1e-5, 3000, integrator)
+    t = 3000 * 1e-5
+    np.testing.assert_allclose(state.positions[0], [0.3 * t, -0.1 * t, 0.1 + t - 0.5 * 9.81 * t**2], atol=1e-13)
+    np.testing.assert_allclose(state.directions[0], Rotation.from_rotvec(spin * t).apply(m0), atol=1e-12)
+    np.testing.assert_allclose(state.angular_velocities[0], spin, rtol=1e-14)
