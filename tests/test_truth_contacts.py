@@ -125,12 +125,19 @@ def test_the_hertz_force_and_energy_are_the_closed_form_at_every_overlap(geometr
         assert energies[name] == pytest.approx(0.4 * k * max(delta, 0.0) ** 2.5, rel=ROUND_OFF, abs=1e-30)
 
 
-@pytest.mark.parametrize("geometry", ["pair", "table"])
+@pytest.mark.parametrize("geometry", ["pair", "table", "wall"])
 def test_unequal_spheres_press_with_the_reduced_radius(geometry):
     """Spheres of 3 and 1.2 mm: the pair's constant is ``(4/3) E* sqrt(a_1 a_2 / (a_1 + a_2))`` at overlap
-    ``a_1 + a_2 - r``; the small sphere on the table ``(4/3) E* sqrt(a_2)`` at ``a_2 - z``. 1e-9: round-off."""
+    ``a_1 + a_2 - r``; the small sphere on the table, or on a tilted wall, ``(4/3) E* sqrt(a_2)`` at ``a_2 - d``.
+    1e-9: round-off."""
     a_small, delta = 1.2e-3, 2e-6
-    if geometry == "pair":
+    if geometry == "wall":
+        normal = np.array([0.2, -0.3, 1.0]) / np.linalg.norm([0.2, -0.3, 1.0])
+        point = np.array([0.0, 0.0, 0.004])
+        positions = [[0.0, 0.03, 0.02], point + (a_small - delta) * normal]
+        terms = [Walls(planes=((*point, *normal),), stiffness=granular.table_hertz_constant(A, E, NU))]
+        expected = 4 / 3 * E_STAR * math.sqrt(a_small) * delta**1.5 * normal
+    elif geometry == "pair":
         positions = [[0.0, 0.0, 0.01], [0.0, A + a_small - delta, 0.01]]
         terms, k = [HertzContact(granular.pair_hertz_constant(A, E, NU))], \
             4 / 3 * E_STAR * math.sqrt(A * a_small / (A + a_small))
@@ -453,34 +460,47 @@ def test_an_elastic_ball_bounces_back_to_the_height_it_fell_from():
 
 
 # ------------------------------------------------------------------------------------------------- more closed forms
+@pytest.mark.parametrize("geometry", ["pair", "table"])
 @pytest.mark.parametrize("restitution", [1.0, 0.5])
-def test_unequal_spheres_collide_with_their_reduced_mass_and_radius(restitution):
-    """A 3 mm sphere and a 1.5 mm one of twice the density head-on at 0.2 m/s: the contact lasts the elastic
-    ``t_c = 2.868 (m*^2 / (R* E*^2 v))^{1/5}`` with ``m* = m_1 m_2 / (m_1 + m_2)``, ``R* = a_1 a_2 / (a_1 + a_2)``
-    (e = 1: 1e-4, the contact's ends interpolated between 400 steps a contact, tests/test_collision.py), and the
-    relative speed comes back multiplied by e (the damping's ``sqrt(m* F / delta)`` with the pair's m*: 2e-3,
-    first order through the half-step velocities); the momentum is kept to 1e-12."""
+def test_unequal_spheres_collide_with_their_reduced_mass_and_radius(restitution, geometry):
+    """A 3 mm sphere and a 1.5 mm one of twice the density head-on at 0.2 m/s (or the small one alone onto the
+    table): the contact lasts the elastic ``t_c = 2.868 (m*^2 / (R* E*^2 v))^{1/5}`` with
+    ``m* = m_1 m_2 / (m_1 + m_2)``, ``R* = a_1 a_2 / (a_1 + a_2)`` (the table: ``m* = m_2``, ``R* = a_2``) (e = 1:
+    1e-4, the contact's ends interpolated between 400 steps a contact, tests/test_collision.py), and the relative
+    speed comes back multiplied by e (the damping's ``sqrt(m* F / delta)`` with the contact's own m*: 2e-3, first
+    order through the half-step velocities); the pair's momentum is kept to 1e-12."""
     a_small, rho_small, v0 = 1.5e-3, 2 * RHO, 0.2
     m_small = 4 / 3 * math.pi * a_small**3 * rho_small
-    m_star, r_star = MASS * m_small / (MASS + m_small), A * a_small / (A + a_small)
+    if geometry == "pair":
+        m_star, r_star = MASS * m_small / (MASS + m_small), A * a_small / (A + a_small)
+    else:
+        m_star, r_star = m_small, a_small
     t_c = hertz_contact_time(m_star, r_star, v0)
     dt = t_c / 400
     gap = 5 * dt * v0
-    assembly = assembly_of([[0.0, 0.0, 0.0], [A + a_small + gap, 0.0, 0.0]], [[0, 0, 0], [-v0, 0, 0]],
-                           radii=[A, a_small], densities=[RHO, rho_small])
-    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
-             granular.GranularContact(E, restitution, 0.3, poisson_ratio=NU, table=False)]
+    if geometry == "pair":
+        assembly = assembly_of([[0.0, 0.0, 0.0], [A + a_small + gap, 0.0, 0.0]], [[0, 0, 0], [-v0, 0, 0]],
+                               radii=[A, a_small], densities=[RHO, rho_small])
+        terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
+                 granular.GranularContact(E, restitution, 0.3, poisson_ratio=NU, table=False)]
+    else:
+        assembly = assembly_of([[0.0, 0.0, a_small + gap]], [[0, 0, -v0]], radii=[a_small], densities=[rho_small])
+        terms = [Table(granular.table_hertz_constant(A, E, NU)),
+                 granular.GranularContact(E, restitution, 0.3, poisson_ratio=NU)]
     msys, simulation = simulation_of(assembly, terms, dt)
     x, v, _ = record(msys, simulation, 640)
-    gaps = x[:, 1, 0] - x[:, 0, 0] - (A + a_small)
+    if geometry == "pair":
+        gaps = x[:, 1, 0] - x[:, 0, 0] - (A + a_small)
+        rebound = (v[-1, 1, 0] - v[-1, 0, 0]) / v0
+        momentum = MASS * v[:, 0, 0] + m_small * v[:, 1, 0]
+        assert np.abs(momentum - m_small * -v0).max() < 1e-12 * m_small * v0
+    else:
+        gaps, rebound = x[:, 0, 2] - a_small, v[-1, 0, 2] / v0
     inside = np.flatnonzero(gaps < 0)
     first, last = inside[0], inside[-1]
 
     def crossing(k):
         return (k + gaps[k] / (gaps[k] - gaps[k + 1])) * dt
-    momentum = MASS * v[:, 0, 0] + m_small * v[:, 1, 0]
-    assert np.abs(momentum - m_small * -v0).max() < 1e-12 * m_small * v0
-    rebound = (v[-1, 1, 0] - v[-1, 0, 0]) / v0
     if restitution == 1:
         assert crossing(last) - crossing(first - 1) == pytest.approx(t_c, rel=1e-4)
         assert rebound == pytest.approx(1.0, rel=1e-4)
