@@ -35,11 +35,34 @@ def material(e, mu):
             f"{float(mu)!r}")
 
 
+def polydisperse(data, commands, radii, densities):
+    """The data file and commands of lammps_commands with each sphere's own diameter, density and mass."""
+    lines = data.split("\n")
+    first = lines.index("Atoms # sphere") + 2
+    for i, (a, rho) in enumerate(zip(radii, densities)):
+        fields = lines[first + i].split()
+        fields[2], fields[3] = repr(2 * a), repr(float(rho))
+        lines[first + i] = " ".join(fields)
+    masses = [4 / 3 * math.pi * a**3 * rho for a, rho in zip(radii, densities)]
+    at = commands.index(next(c for c in commands if c.startswith("set atom * mass")))
+    commands = commands[:at] + [f"set atom {i + 1} mass {m!r}" for i, m in enumerate(masses)] + commands[at + 1:]
+    gravity = next((c for c in commands if c.startswith("fix gravity")), None)
+    if gravity:              # the weight of each sphere (addforce takes one value for the group: a variable per atom)
+        g = -float(gravity.split()[-1]) / MASS
+        commands[commands.index(gravity)] = f"fix gravity free addforce 0.0 0.0 v_weight"
+        commands.insert(commands.index("fix gravity free addforce 0.0 0.0 v_weight"),
+                        f"variable weight atom -mass*{g!r}")
+    return "\n".join(lines), commands
+
+
 def lammps_states(lammps_class, workdir, positions, velocities, spins, steps, *, e, mu, dt, table, gravity,
-                  side_wall=False):
+                  side_wall=False, radii=None, densities=None):
     """LAMMPS's positions, velocities and angular velocities after every step, ``(steps + 1, 3, n, 3)``; with
-    ``side_wall`` a ``fix wall/gran ... xplane 0.0 NULL`` of the same law."""
+    ``side_wall`` a ``fix wall/gran ... xplane 0.0 NULL`` of the same law; ``radii`` and ``densities`` (m, kg/m^3)
+    give each sphere its own."""
     data, commands = lammps_commands(positions, velocities, spins, e=e, mu=mu, dt=dt, table=table, gravity=gravity)
+    if radii is not None:
+        data, commands = polydisperse(data, commands, radii, densities)
     if side_wall:
         commands.insert(commands.index(next(c for c in commands if c.startswith("timestep"))),
                         f"fix side free wall/gran granular {material(e, mu)} xplane 0.0 NULL")
@@ -61,13 +84,14 @@ def lammps_states(lammps_class, workdir, positions, velocities, spins, steps, *,
     return np.array(states)
 
 
-def package_states(positions, velocities, spins, steps, *, e, mu, dt, table, gravity, side_wall=False):
+def package_states(positions, velocities, spins, steps, *, e, mu, dt, table, gravity, side_wall=False,
+                   radii=None, densities=None):
     """The same in omm-magnets (Hertz terms + GranularContact, native step, Reference platform), and its energies
     at the end."""
     n = len(positions)
     assembly = SphereAssembly(np.asarray(positions, float), np.tile([0.0, 0.0, 1.0], (n, 1)), A, 1.195, RHO,
                               velocities=np.asarray(velocities, float), angular_velocities=np.asarray(spins, float),
-                              allowed_overlap=0.01 * A)
+                              allowed_overlap=0.01 * A, radii=radii, densities=densities)
     terms = [HertzContact(granular.pair_hertz_constant(A, E, NU))]
     if table:
         terms.append(Table(granular.table_hertz_constant(A, E, NU)))
@@ -154,3 +178,24 @@ def test_a_sphere_spinning_about_the_vertical_keeps_that_spin_while_it_slides_to
     v, w = omm[-1, 1, 0], omm[-1, 2, 0]
     slip = v[:2] - A * np.array([w[1], -w[0]])
     assert np.abs(slip).max() < 1e-6 * 0.01
+
+
+def test_spheres_of_two_sizes_on_the_table_and_a_side_wall_step_as_lammps(lammps_class, tmp_path):
+    """A 1.5 mm steel-dense sphere rolling on the table into the side wall, rebounding into a 3 mm one resting
+    on the table (gravity, e = 0.7, mu = 0.35): each sphere's own radius in the wall's and table's ``R* = a_i``,
+    mass ``m* = m_i`` and torque arm ``a_i``, and the unequal pair's ``R*`` and ``m*``, step by step as LAMMPS
+    (each sphere's diameter, density and mass in its data file, the weight per atom)."""
+    a_small, rho_small = 1.5e-3, 7850.0
+    m_small = 4 / 3 * math.pi * a_small**3 * rho_small
+    rest_small = (m_small * G / (4 / 3 * granular.effective_modulus(E, NU) * math.sqrt(a_small))) ** (2 / 3)
+    positions = [[a_small + 3e-5, 0.0, a_small - rest_small], [a_small + 3e-5 + 4.2e-3, 0.3 * A, A - REST]]
+    velocities = [[-0.12, 0.02, 0.0], [0.0, 0.0, 0.0]]
+    spins = [[10.0, 60.0, -5.0], [0.0, 0.0, 0.0]]
+    law = dict(e=0.7, mu=0.35, dt=2e-6, table=True, gravity=G, side_wall=True, radii=[a_small, A],
+               densities=[rho_small, RHO])
+    lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 1250, **law)
+    omm, _ = package_states(positions, velocities, spins, 1250, **law)
+    assert_same(lmp, omm)
+    x = lmp[:, 0]
+    assert x[:, 0, 0].min() < a_small                                           # the small one hit the wall
+    assert np.any(np.linalg.norm(x[:, 1] - x[:, 0], axis=1) < A + a_small)     # and then the big one
