@@ -31,6 +31,7 @@ import math
 import numpy as np
 import openmm
 import pytest
+from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from omm_magnets import granular, units
@@ -192,9 +193,13 @@ def test_a_stack_of_unequal_spheres_rests_at_the_overlaps_that_carry_the_weight(
     positions = [[0.0, 0.0, z_bottom], [0.0, 0.0, z_bottom + A + a_top - pair_overlap]]
     terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)), Table(granular.table_hertz_constant(A, E, NU)),
              Gravity(G)]
-    forces, _ = static_forces(assembly_of(positions, radii=[A, a_top]), terms)
+    forces, energies = static_forces(assembly_of(positions, radii=[A, a_top]), terms)
     assert np.abs(forces[0]).max() < 1e-8 * m_bottom * G
     assert np.abs(forces[1]).max() < 1e-8 * m_top * G
+    # and the energies of the stack: m g z of each sphere, (2/5) k delta^{5/2} of each contact
+    assert energies["gravity"] == pytest.approx(G * (m_bottom * positions[0][2] + m_top * positions[1][2]), rel=1e-12)
+    assert energies["table"] == pytest.approx(0.4 * K_TABLE * table_overlap**2.5, rel=1e-8)
+    assert energies["contact"] == pytest.approx(0.4 * k_pair * pair_overlap**2.5, rel=1e-8)
 
 
 # ---------------------------------------------------------------------------------------------- the impact
@@ -634,3 +639,64 @@ def test_a_small_dense_sphere_ends_rolling_at_five_sevenths_at_the_time_its_own_
     assert state.velocities[1, 0] == pytest.approx(5 * v0 / 7, abs=1e-6 * v0)
     assert state.velocities[1, 0] - a_small * state.angular_velocities[1, 1] == pytest.approx(0.0, abs=1e-6 * v0)
     assert np.abs(state.velocities[0]).max() < 1e-9 * v0
+
+
+def test_the_tsuji_damping_of_unequal_spheres_gives_the_requested_restitution():
+    """ContactDamping (the Tsuji form with omm_magnets.restitution's coefficient, on the CustomIntegrator) for a
+    3 mm and a 1.5 mm sphere of twice the density at 0.2 m/s: the coefficient scales with the pair's own
+    ``sqrt(m* k_ij)``, so the rebound is e = 0.5 as for equal spheres (2e-3: first order through the mid-step
+    velocities, measured 9e-4 at 400 steps a contact)."""
+    a_small, rho_small, v0 = 1.5e-3, 2 * RHO, 0.2
+    m_small = 4 / 3 * math.pi * a_small**3 * rho_small
+    m_star, r_star = MASS * m_small / (MASS + m_small), A * a_small / (A + a_small)
+    dt = hertz_contact_time(m_star, r_star, v0) / 400
+    assembly = assembly_of([[0.0, 0.0, 0.0], [A + a_small + 5 * dt * v0, 0.0, 0.0]], [[0, 0, 0], [-v0, 0, 0]],
+                           radii=[A, a_small], densities=[RHO, rho_small])
+    k = granular.pair_hertz_constant(A, E, NU)
+    msys, simulation = simulation_of(assembly, [HertzContact(k), ContactDamping(0.5, k)], dt, "custom")
+    _, v, _ = record(msys, simulation, 640, every=640)
+    assert (v[-1, 1, 0] - v[-1, 0, 0]) / v0 == pytest.approx(0.5, rel=2e-3)
+
+
+def test_a_damped_bounce_off_a_clamped_sphere_has_the_restitution_of_its_damping_over_sqrt2():
+    """The DEM law's damping ``eta = d sqrt(m* F / delta)`` takes the pair's reduced mass from the two masses,
+    ``m/2``, also when one sphere is clamped (as LAMMPS does: a sphere left out of the integration keeps its mass),
+    while the moving sphere meets an infinite mass, ``m* = m``: in the scaled collision the damping is
+    ``d sqrt((m/2)/m) = d / sqrt 2``, so e = 0.5 asked gives the restitution of ``x'' = -x^{3/2} - (d/sqrt2)
+    x^{1/4} x'`` (scipy here: 0.616), not 0.5. To 2e-3 (first order through the half-step velocities)."""
+    d = lammps_damping(0.5) / math.sqrt(2)
+
+    def rhs(_, y):
+        x = max(y[0], 0.0)
+        return [y[1], -x**1.5 - d * x**0.25 * y[1]]
+
+    def separated(_, y):
+        return y[0]
+    separated.terminal, separated.direction = True, -1
+    solution = solve_ivp(rhs, (0.0, 20.0), [0.0, 1.0], events=separated, rtol=1e-12, atol=1e-14, first_step=1e-6)
+    expected = -solution.y_events[0][0][1]
+    v0 = 0.1
+    dt = hertz_contact_time(MASS, A / 2, v0) / 400
+    assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + 5 * dt * v0, 0.0, 0.0]], [[0, 0, 0], [-v0, 0, 0]],
+                           clamped=(0,))
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
+             granular.GranularContact(E, 0.5, 0.3, poisson_ratio=NU, table=False)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    _, v, _ = record(msys, simulation, 700, every=700)
+    assert v[-1, 1, 0] / v0 == pytest.approx(expected, rel=2e-3)
+    assert expected > 0.55                                   # not the 0.5 asked for
+
+
+@pytest.mark.parametrize("integrator", ["native", "custom"])
+def test_table_friction_stops_a_small_slip_in_one_exact_impulse(integrator):
+    """TableFriction's impulse is ``-min(mu N h, |s| / kappa) s_hat``, ``kappa = 7 / 2m``: a slip of 1e-7 m/s,
+    far below what one step's friction can stop (``(7/2) mu g h`` = 2e-5 m/s), is stopped in the first step
+    exactly: the sphere then rolls at ``v0 - (2/7) s`` (the centre takes 2/7 of the slip change, ``1/(m kappa)``),
+    to round-off (1e-15 of v0)."""
+    v0, slip = 0.02, 1e-7
+    assembly, terms, _ = resting_sphere([v0, 0, 0], [0, (v0 - slip) / A, 0], "table_friction")
+    msys, simulation = simulation_of(assembly, terms, 2e-6, integrator)
+    simulation.step(1)
+    state = msys.read_state(simulation.context)
+    assert state.velocities[0, 0] - A * state.angular_velocities[0, 1] == pytest.approx(0.0, abs=1e-15 * v0)
+    assert state.velocities[0, 0] == pytest.approx(v0 - 2 / 7 * slip, abs=1e-15 * v0)

@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from omm_magnets import dipolar, granular, units
 from omm_magnets.assembly import SphereAssembly
 from omm_magnets.engine import EngineOptions, build_system, create_simulation
-from omm_magnets.terms import Dipoles, Drag, Gravity, HertzContact, PlanarMotion, Table
+from omm_magnets.terms import Dipoles, Drag, Gravity, HertzContact, PlanarMotion, Table, TableFriction
 
 A, B, RHO, E, NU = 3e-3, 1.195, 7500.0, 1e9, 0.24
 MASS = 4.0 / 3.0 * math.pi * A**3 * RHO
@@ -233,20 +233,28 @@ def test_the_energy_error_through_a_hertz_impact_is_second_order(integrator):
 
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
-def test_drag_and_gravity_approach_the_terminal_velocity_exponentially(integrator):
+@pytest.mark.parametrize("splitting", ["conservative", "dissipative"])
+def test_drag_and_gravity_approach_the_terminal_velocity_exponentially(integrator, splitting):
     """``dv/dt = -g - rate v``: ``v(t) = -g/rate + (v0 + g/rate) e^{-rate t}``, and the spin decays alone. After
     2000 steps with ``rate h = 2e-3``: the velocities to 1e-6 relative (the fixed point of the step's map is
     ``(g/rate)(rate h/2) coth(rate h/2)``, 1 + 3e-7 of the terminal velocity; a drag applied as a first-order
     factor ``1 - rate h`` would be off by 1e-3).
 
-    The positions are first order in ``rate h``: the drag acts after the step's full drift, which reads the
-    velocity before that step's decay, so each step moves ``(rate h / 2) h v`` too far, and the position is
-    ``x0 + (1 + rate h / 2)(x(t) - x0)`` up to O((rate h)^2) (measured: the excess halves with h, to 1e-3 of itself).
-    A relaxation, which is what the drag is for, does not care."""
+    The positions depend on where the step puts the drag. Without a dissipative term (``conservative``) it acts
+    after the step's full drift, which reads the velocity before that step's decay, so each step moves
+    ``(rate h / 2) h v`` too far and the position is ``x0 + (1 + rate h / 2)(x(t) - x0)`` up to O((rate h)^2)
+    (measured: the excess halves with h, to 1e-3 of itself). With one (``dissipative``: a TableFriction term, the
+    sphere far above the table) the drag sits between two half drifts, a symmetric splitting: the positions are
+    second order, the excess below 1e-6 of the distance (measured 1.7e-7, a quarter of it at h/2). A relaxation,
+    which is what the drag is for, does not care; a comparison of a scene with and without a dissipative term
+    under drag differs at first order."""
     rate, dt = 20.0, 1e-4
     assembly = SphereAssembly(np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]), A, B, RHO,
                               velocities=np.array([[0.2, 0.0, 0.5]]), angular_velocities=np.array([[0.0, 3.0, 0.0]]))
-    state = run(assembly, [Gravity(9.81), Drag(rate)], dt, 2000, integrator)
+    terms = [Gravity(9.81), Drag(rate)]
+    if splitting == "dissipative":
+        terms.append(TableFriction(0.3, granular.table_hertz_constant(A, E, NU)))
+    state = run(assembly, terms, dt, 2000, integrator)
     t = 2000 * dt
     decay = math.exp(-rate * t)
     terminal = -9.81 / rate
@@ -255,8 +263,11 @@ def test_drag_and_gravity_approach_the_terminal_velocity_exponentially(integrato
     assert state.angular_velocities[0, 1] == pytest.approx(3.0 * decay, rel=1e-6)
     # the position: the integral of v(t), and the step's first-order excess (docstring)
     travelled = np.array([0.2 * (1 - decay) / rate, 0.0, terminal * t + (0.5 - terminal) * (1 - decay) / rate])
-    excess = 0.5 * rate * dt * travelled
-    np.testing.assert_allclose(state.positions[0] - [0.0, 0.0, 1.0] - travelled, excess, rtol=3e-3, atol=1e-15)
+    moved = state.positions[0] - [0.0, 0.0, 1.0]
+    if splitting == "conservative":
+        np.testing.assert_allclose(moved - travelled, 0.5 * rate * dt * travelled, rtol=3e-3, atol=1e-15)
+    else:
+        np.testing.assert_allclose(moved, travelled, rtol=1e-6, atol=1e-15)
 
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
