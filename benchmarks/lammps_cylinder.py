@@ -17,7 +17,7 @@ prefactor mu0/4pi with the dipole the magnetic moment in A m^2) and ``granular``
 normal damping from the restitution, Mindlin tangential spring with history, tangential damping equal to the normal
 one, Coulomb cap); the table ``fix wall/gran granular`` with the same law at ``zplane 0.0``; gravity ``fix addforce``;
 the clamped sphere is left out of ``fix nve/sphere update dipole``, the wall and the gravity (it keeps its position,
-zero velocity and dipole). No Hertz offset: every contact starts at zero overlap.
+zero velocity and dipole) and frozen (``fix freeze``: an infinite mass in the contact's damping, as in the package). No Hertz offset: every contact starts at zero overlap.
 
 omm-magnets: ``scene.build(EngineOptions(), assembly=...)`` and :func:`omm_magnets.engine.create_simulation`, i.e.
 whatever model the package's cylinder scene has at the time the script runs.
@@ -186,6 +186,8 @@ def lammps_input(scene, assembly, data_path, dt=DT) -> tuple[str, list[str]]:
         f"dielectric {LAMMPS_QQR2E / (units.MU0 / (4 * math.pi))!r}",
         f"neighbor {0.2 * a!r} nsq", "neigh_modify every 1 delay 0 check yes",
         "fix integrate free nve/sphere update dipole",
+        # frozen: pair granular then takes the free sphere's mass as the pair's reduced mass, as the package does
+        "fix hold clamped freeze",
         f"fix table free wall/gran granular {material} zplane 0.0 NULL",
     ]
     if weight:

@@ -30,6 +30,10 @@ and ``j`` of radius ``a`` (the table: the plane ``z = 0``, ``j`` absent):
 * force :math:`F_{nd} n + F_s` on ``i``, its opposite on ``j``; torques :math:`-(n\times F_s)(a - \delta/2)` on both
   spheres (:math:`-(n\times F_s)\,a` at the table).
 
+A clamped sphere is an infinite mass: a pair with one has ``m*`` the other sphere's mass (LAMMPS's ``meff`` of an atom
+in ``fix freeze``), so the restitution against it is ``e`` too (before: ``m/2`` always, which gave 0.616 for an
+``e = 0.5`` asked, tests/test_truth_contacts.py).
+
 Spheres of different radii and masses (a polydisperse :class:`~omm_magnets.assembly.SphereAssembly`): the same law
 with LAMMPS's pair geometry, :math:`\delta = a_i + a_j - r`, :math:`R^* = a_i a_j/(a_i + a_j)`,
 :math:`m^* = m_i m_j/(m_i + m_j)`, :math:`v_{tr} = v_t - (a_i\omega_i + a_j\omega_j)\times n`, torque arms

@@ -46,7 +46,8 @@ def lammps_commands(positions, velocities, spins, *, e, mu, dt, table, gravity, 
     """The data file's text and the input commands of these spheres in LAMMPS (``units si``, atom_style sphere):
     ``pair granular`` and (``table``) ``fix wall/gran`` with ``hertz/material E e nu damping coeff_restitution
     tangential mindlin NULL 1.0 mu``; gravity as ``fix addforce`` ``-m g`` on the free spheres; the clamped spheres
-    (type 2) left out of the integration, the wall and gravity."""
+    (type 2) left out of the integration, the wall and gravity, and frozen (``fix freeze``: pair granular then takes
+    the other sphere's mass as the pair's reduced mass, as the package does for a clamped sphere)."""
     x = np.asarray(positions, float)
     low, high = x.min(axis=0) - 20 * A, x.max(axis=0) + 20 * A
     low[2] = min(low[2], -2 * A)
@@ -65,7 +66,7 @@ def lammps_commands(positions, velocities, spins, *, e, mu, dt, table, gravity, 
                 "newton off", "comm_modify vel yes", "read_data {data}", f"set atom * mass {MASS!r}",
                 "group free type 1", "pair_style granular", f"pair_coeff * * {material}",
                 f"neighbor {0.2 * A!r} nsq", "neigh_modify every 1 delay 0 check yes",
-                "fix integrate free nve/sphere"]
+                "fix integrate free nve/sphere", "group clamped type 2", "fix hold clamped freeze"]
     if table:
         commands.append(f"fix table free wall/gran granular {material} zplane 0.0 NULL")
     if gravity:

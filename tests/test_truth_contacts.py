@@ -658,13 +658,16 @@ def test_the_tsuji_damping_of_unequal_spheres_gives_the_requested_restitution():
     assert (v[-1, 1, 0] - v[-1, 0, 0]) / v0 == pytest.approx(0.5, rel=2e-3)
 
 
-def test_a_damped_bounce_off_a_clamped_sphere_has_the_restitution_of_its_damping_over_sqrt2():
-    """The DEM law's damping ``eta = d sqrt(m* F / delta)`` takes the pair's reduced mass from the two masses,
-    ``m/2``, also when one sphere is clamped (as LAMMPS does: a sphere left out of the integration keeps its mass),
-    while the moving sphere meets an infinite mass, ``m* = m``: in the scaled collision the damping is
-    ``d sqrt((m/2)/m) = d / sqrt 2``, so e = 0.5 asked gives the restitution of ``x'' = -x^{3/2} - (d/sqrt2)
-    x^{1/4} x'`` (scipy here: 0.616), not 0.5. To 2e-3 (first order through the half-step velocities)."""
-    d = lammps_damping(0.5) / math.sqrt(2)
+@pytest.mark.parametrize("restitution", [0.5, 0.8])
+def test_a_damped_bounce_off_a_clamped_sphere_has_the_requested_restitution(restitution):
+    """A clamped sphere is an infinite mass: the moving sphere's collision has ``m* = m``, and the DEM law's damping
+    ``eta = d sqrt(m* F / delta)`` must take that m* for the scaled collision ``x'' = -x^{3/2} - d x^{1/4} x'`` to
+    hold, whose restitution is e (tests/test_collision.py). It took ``m/2`` from the two masses (as LAMMPS's
+    pair granular does for an atom merely left out of the integration, but not for one in ``fix freeze``), so the
+    scaled damping was ``d / sqrt 2`` and an e = 0.5 asked came out 0.616 (the restitution of that equation, scipy
+    here): fixed in the kernel (a pair with a clamped sphere takes the other's mass as m*). To 2e-3 (first order
+    through the half-step velocities)."""
+    d = lammps_damping(restitution) / math.sqrt(2)
 
     def rhs(_, y):
         x = max(y[0], 0.0)
@@ -674,17 +677,17 @@ def test_a_damped_bounce_off_a_clamped_sphere_has_the_restitution_of_its_damping
         return y[0]
     separated.terminal, separated.direction = True, -1
     solution = solve_ivp(rhs, (0.0, 20.0), [0.0, 1.0], events=separated, rtol=1e-12, atol=1e-14, first_step=1e-6)
-    expected = -solution.y_events[0][0][1]
+    old_law = -solution.y_events[0][0][1]
     v0 = 0.1
     dt = hertz_contact_time(MASS, A / 2, v0) / 400
     assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + 5 * dt * v0, 0.0, 0.0]], [[0, 0, 0], [-v0, 0, 0]],
                            clamped=(0,))
     terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
-             granular.GranularContact(E, 0.5, 0.3, poisson_ratio=NU, table=False)]
+             granular.GranularContact(E, restitution, 0.3, poisson_ratio=NU, table=False)]
     msys, simulation = simulation_of(assembly, terms, dt)
     _, v, _ = record(msys, simulation, 700, every=700)
-    assert v[-1, 1, 0] / v0 == pytest.approx(expected, rel=2e-3)
-    assert expected > 0.55                                   # not the 0.5 asked for
+    assert v[-1, 1, 0] / v0 == pytest.approx(restitution, rel=2e-3)
+    assert abs(old_law - restitution) > 0.03                   # what the m/2 law gave is far outside that
 
 
 @pytest.mark.parametrize("integrator", ["native", "custom"])

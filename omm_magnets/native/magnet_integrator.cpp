@@ -255,6 +255,7 @@ private:
  *  R* = a_i a_j/(a_i + a_j), m* = m_i m_j/(m_i + m_j), v_tr = v_t - (a_i w_i + a_j w_j) x n, torque arms a_i - delta/2
  *  and a_j - delta/2 (pair); at the table delta = a_i - z, R* = a_i, m* = m_i (LAMMPS's GranularModel with radi,
  *  radj and its meff). Without the lists every sphere is (radius, mass) and the identical-sphere expressions run.
+ *  A pair with a clamped sphere has the other's mass as m* (LAMMPS's meff of a frozen atom, fix freeze).
  *  The history of a contact is created at zero when it closes and deleted when it opens (r >= 2a, z >= a).
  *  Mechanisms: 0 sphere normal damping, 1 sphere tangential, 2 table normal damping, 3 table tangential; the
  *  springs' energy (1/2) k_t |xi|^2 is the stored energy of 1 and 3. */
@@ -304,7 +305,14 @@ public:
             const Vec3 vr = in.vel[i] - in.vel[j];
             const Vec3 wr = each ? in.vel[n + i] * ai + in.vel[n + j] * aj : (in.vel[n + i] + in.vel[n + j]) * radius;
             const double reff = each ? ai * aj / (ai + aj) : 0.5 * radius;
-            const double meff = each ? masses[i] * masses[j] / (masses[i] + masses[j]) : 0.5 * mass;
+            double meff = each ? masses[i] * masses[j] / (masses[i] + masses[j]) : 0.5 * mass;
+            // A clamped sphere is an infinite mass: the reduced mass is the other sphere's, so the damping gives
+            // the requested restitution against it too (LAMMPS's pair granular does the same for a frozen atom,
+            // fix freeze; with m/2 an e = 0.5 asked came out 0.616, tests/test_truth_contacts.py)
+            if (in.isClamped[i])
+                meff = each ? masses[j] : mass;
+            else if (in.isClamped[j])
+                meff = each ? masses[i] : mass;
             double k = 0.0;
             const Vec3 fs = contact(nx, vr, wr, delta, reff, meff, normalPair, shearPair, muPair,
                                     in.dt, in.update, history, 0, 1, i, j, k);
