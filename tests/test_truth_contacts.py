@@ -703,3 +703,37 @@ def test_table_friction_stops_a_small_slip_in_one_exact_impulse(integrator):
     state = msys.read_state(simulation.context)
     assert state.velocities[0, 0] - A * state.angular_velocities[0, 1] == pytest.approx(0.0, abs=1e-15 * v0)
     assert state.velocities[0, 0] == pytest.approx(v0 - 2 / 7 * slip, abs=1e-15 * v0)
+
+
+def test_the_normal_restitution_of_an_oblique_spinning_impact_on_the_table_is_e():
+    """e = 0.5, mu = 0.3, 0.1 m/s onto the table with 0.3 m/s along it and spin (40, -70, 20) rad/s: the table's
+    normal is fixed, the tangential force has no normal component, so the normal rebound is ``e v_n`` whatever the
+    sliding and spinning (2e-3: the damping on the half-step velocities, first order, as head-on), while the
+    tangential motion did change."""
+    v_n = 0.1
+    dt = hertz_contact_time(MASS, A, v_n) / 400
+    assembly = assembly_of([[0.0, 0.0, A + 5 * dt * v_n]], [[0.3, -0.1, -v_n]], [[40.0, -70.0, 20.0]])
+    terms = [Table(granular.table_hertz_constant(A, E, NU)), granular.GranularContact(E, 0.5, 0.3, poisson_ratio=NU)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    simulation.step(700)
+    state = msys.read_state(simulation.context)
+    assert state.velocities[0, 2] == pytest.approx(0.5 * v_n, rel=2e-3)
+    assert abs(state.velocities[0, 0] - 0.3) > 1e-3
+
+
+def test_three_spheres_meeting_at_once_keep_momentum_and_energy():
+    """A Newton's cradle of three equal spheres, the first thrown at the touching other two (Hertz only, e = 1):
+    two contacts act at once and the Hertz chain does not pass the momentum on cleanly (no closed form for the
+    final speeds), but momentum is conserved to 1e-12 (the pair forces cancel exactly) and the kinetic energy
+    after the contacts equals the start's to 1e-5 (velocity Verlet's error through contacts of 400 steps)."""
+    v0 = 0.1
+    dt = hertz_contact_time(MASS / 2, A / 2, v0) / 400
+    positions = [[-(2 * A + 5 * dt * v0), 0.0, 0.0], [0.0, 0.0, 0.0], [2 * A, 0.0, 0.0]]
+    assembly = assembly_of(positions, [[v0, 0, 0], [0, 0, 0], [0, 0, 0]])
+    msys, simulation = simulation_of(assembly, [HertzContact(granular.pair_hertz_constant(A, E, NU))], dt)
+    _, v, _ = record(msys, simulation, 2000, every=20)
+    assert np.abs(v.sum(axis=1) - [v0, 0, 0]).max() < 1e-12 * v0
+    final = msys.energies(simulation.context)
+    assert final["contact"] == 0.0                                      # all apart again
+    assert final["kinetic"] == pytest.approx(0.5 * MASS * v0**2, rel=1e-5)
+    assert v[-1, 2, 0] > 0.9 * v0 and 0 < v[-1, 1, 0] < 0.1 * v0 and v[-1, 0, 0] < 0   # passed on, not cleanly
