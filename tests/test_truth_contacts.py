@@ -694,8 +694,8 @@ def test_a_damped_bounce_off_a_clamped_sphere_has_the_requested_restitution(rest
 def test_table_friction_stops_a_small_slip_in_one_exact_impulse(integrator):
     """TableFriction's impulse is ``-min(mu N h, |s| / kappa) s_hat``, ``kappa = 7 / 2m``: a slip of 1e-7 m/s,
     far below what one step's friction can stop (``(7/2) mu g h`` = 2e-5 m/s), is stopped in the first step
-    exactly: the sphere then rolls at ``v0 - (2/7) s`` (the centre takes 2/7 of the slip change, ``1/(m kappa)``),
-    to round-off (1e-15 of v0)."""
+    exactly: the sphere then rolls at the closed form ``v0 - (2/7) s`` (the centre takes 2/7 of the slip change,
+    ``1/(m kappa)``), to round-off (1e-15 of v0)."""
     v0, slip = 0.02, 1e-7
     assembly, terms, _ = resting_sphere([v0, 0, 0], [0, (v0 - slip) / A, 0], "table_friction")
     msys, simulation = simulation_of(assembly, terms, 2e-6, integrator)
