@@ -63,7 +63,8 @@ def equations_of_motion(_, y):
     return np.concatenate([v, force / MASS, np.cross(w, m), torque / INERTIA]).ravel()
 
 
-def test_three_magnets_converge_at_second_order_onto_scipys_solution():
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_three_magnets_converge_at_second_order_onto_scipys_solution(integrator):
     """Three free magnets for 1.2 ms (the moments turn by up to 0.6 rad, the centres move by 0.2 a and stay 2.98 a
     apart or more): the state after 300 steps and after 600 half steps against solve_ivp (DOP853, rtol 1e-12: its
     error far below the integrator's); the error must fall by 4 (3.5 to 4.5: second order, the next term
@@ -77,7 +78,7 @@ def test_three_magnets_converge_at_second_order_onto_scipys_solution():
     assert np.abs(m - assembly.directions).max() > 0.3                # the dipoles turned
     errors = []
     for steps in (300, 600):
-        state = run(assembly, [Dipoles()], duration / steps, steps)
+        state = run(assembly, [Dipoles()], duration / steps, steps, integrator)
         errors.append([np.abs(state.positions - x).max() / np.abs(x - assembly.positions).max(),
                        np.abs(state.velocities - v).max() / np.abs(v - assembly.velocities).max(),
                        np.abs(state.directions - m).max() / np.abs(m - assembly.directions).max(),
@@ -368,3 +369,98 @@ def test_a_thrown_spinning_magnet_follows_the_parabola_and_turns_at_its_spin(int
     np.testing.assert_allclose(state.positions[0], [0.3 * t, -0.1 * t, 0.1 + t - 0.5 * 9.81 * t**2], atol=1e-13)
     np.testing.assert_allclose(state.directions[0], Rotation.from_rotvec(spin * t).apply(m0), atol=1e-12)
     np.testing.assert_allclose(state.angular_velocities[0], spin, rtol=1e-14)
+
+
+def hertz_forces(x, k):
+    """``k delta^{3/2}`` along the line of centres of every overlapping pair (``delta = 2a - r``), N."""
+    forces = np.zeros_like(x)
+    for i in range(len(x)):
+        for j in range(i + 1, len(x)):
+            d = x[i] - x[j]
+            r = np.linalg.norm(d)
+            if r < 2 * A:
+                f = k * (2 * A - r) ** 1.5 * d / r
+                forces[i] += f
+                forces[j] -= f
+    return forces
+
+
+def test_multiple_time_stepping_converges_at_second_order_onto_scipys_solution():
+    """r-RESPA on the native step: the dipoles (group 0) evaluated every 4 steps, the Hertz contact every step,
+    three magnets of which two touch head to tail, pulled to a 1 % overlap (the contact vibration, 0.26 ms, resolved
+    by the inner step of 1.25 us), for 1 ms, against solve_ivp of the same ODE (dipoles from the exact numpy sums, the Hertz force written
+    here; the contact stays closed, so the force is smooth). The error at the outer step ``4h`` and at ``2h`` falls
+    by 4 (3.3 to 4.7: impulse r-RESPA is second order in the outer step; measured 4.000), below 2e-3 of each
+    quantity's change (measured 6e-5 on the positions, 7e-4 on the velocities: the contact vibration's phase
+    error over four periods, 5e-6 on the moments and spins)."""
+    k = granular.pair_hertz_constant(A, E, NU)
+    moment_pull = 6 * PREFACTOR / (2 * A) ** 4
+    rest = (moment_pull / k) ** (2 / 3)
+    centres = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 2 * A - rest], [3.3 * A, 0.4 * A, A]])
+    directions = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [1.0, 0.3, 0.2]])
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    rng = np.random.default_rng(6)
+    assembly = SphereAssembly(centres, directions, A, B, RHO, velocities=rng.normal(0, 0.005, (3, 3)),
+                              angular_velocities=rng.normal(0, 10.0, (3, 3)), allowed_overlap=0.02 * A)
+
+    def rhs(t, y):
+        x, v, m, w = y.reshape(4, -1, 3)
+        force = dipolar.dipole_forces(x, m, PREFACTOR) + hertz_forces(x, k)
+        torque = dipolar.dipole_torques(x, m, PREFACTOR)
+        return np.concatenate([v, force / MASS, np.cross(w, m), torque / INERTIA]).ravel()
+    y0 = np.concatenate([centres, assembly.velocities, directions, assembly.angular_velocities]).ravel()
+    duration = 1e-3
+    exact = solve_ivp(rhs, (0.0, duration), y0, method="DOP853", rtol=1e-11, atol=1e-14).y[:, -1]
+    x, v, m, w = exact.reshape(4, -1, 3)
+    assert np.linalg.norm(x[1] - x[0]) < 2 * A                        # the contact stayed closed
+    errors = []
+    for outer in (200, 400):
+        msys = build_system(assembly, [Dipoles(), HertzContact(k)], EngineOptions(platform="Reference",
+                                                                                   integrator="native"))
+        inner = duration / outer / 4
+        simulation = create_simulation(msys, dt=inner, slow_groups=(msys.force_groups["dipole"],), slow_interval=4)
+        simulation.step(4 * outer)
+        state = msys.read_state(simulation.context)
+        errors.append([np.abs(state.positions - x).max() / np.abs(x - centres).max(),
+                       np.abs(state.velocities - v).max() / np.abs(v - assembly.velocities).max(),
+                       np.abs(state.directions - m).max() / np.abs(m - directions).max(),
+                       np.abs(state.angular_velocities - w).max() / np.abs(w - assembly.angular_velocities).max()])
+    coarse, fine = np.array(errors)
+    assert np.all(coarse < 2e-3), coarse
+    assert np.all((3.3 < coarse / fine) & (coarse / fine < 4.7)), coarse / fine
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_a_falling_cluster_s_centre_of_mass_falls_freely_whatever_its_contacts(integrator):
+    """Four magnets with Hertz contacts falling under gravity (no table): the internal forces cancel pair by pair,
+    so the centre of mass follows the free parabola ``x_c0 + v_c0 t - g t^2 z / 2`` exactly (to 1e-12 of the
+    fall: round-off), and uniform gravity exerts no torque about it, so the angular momentum about the centre of
+    mass is conserved (to 1e-10 of its scale: round-off of 1000 steps of sums), while the spheres collide."""
+    assembly = cluster()
+    terms = contact_terms(friction=integrator == "native", gravity=True)
+    state = run(assembly, terms, 1e-6, 1000, integrator)
+    t = 1000 * 1e-6
+    centre0, velocity0 = assembly.positions.mean(axis=0), assembly.velocities.mean(axis=0)
+    fall = 0.5 * 9.81 * t**2
+    np.testing.assert_allclose(state.positions.mean(axis=0), centre0 + velocity0 * t - [0, 0, fall],
+                               atol=1e-12 * fall + 1e-15)
+
+    def angular_momentum(s):
+        r, p = s.positions - s.positions.mean(axis=0), MASS * (s.velocities - s.velocities.mean(axis=0))
+        return np.cross(r, p).sum(axis=0) + INERTIA * s.angular_velocities.sum(axis=0)
+    scale = INERTIA * np.abs(assembly.angular_velocities).max() + 3 * A * MASS * np.abs(assembly.velocities).max()
+    assert np.abs(angular_momentum(state) - angular_momentum(assembly)).max() < 1e-10 * scale
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_under_drag_a_cluster_s_momentum_decays_exponentially_whatever_its_contacts(integrator):
+    """Magnets with Hertz contacts and a global drag: the internal forces cancel in the total momentum, so
+    ``P(t) = P0 e^{-rate t}`` (the drag's exact factor each step: 1e-12 relative, round-off) while the spheres
+    collide."""
+    assembly = cluster()
+    rate = 500.0
+    state = run(assembly, [Dipoles(), HertzContact(granular.pair_hertz_constant(A, E, NU)), Drag(rate)], 1e-6, 1000,
+                integrator)
+    momentum0 = assembly.velocities.sum(axis=0)
+    np.testing.assert_allclose(state.velocities.sum(axis=0), momentum0 * math.exp(-rate * 1e-3),
+                               rtol=1e-12, atol=1e-12 * np.abs(momentum0).max())
