@@ -737,3 +737,47 @@ def test_three_spheres_meeting_at_once_keep_momentum_and_energy():
     assert final["contact"] == 0.0                                      # all apart again
     assert final["kinetic"] == pytest.approx(0.5 * MASS * v0**2, rel=1e-5)
     assert v[-1, 2, 0] > 0.9 * v0 and 0 < v[-1, 1, 0] < 0.1 * v0 and v[-1, 0, 0] < 0   # passed on, not cleanly
+
+
+@pytest.mark.parametrize("n", [3, 6])
+def test_a_chain_of_magnets_rests_where_each_contact_carries_the_pull_across_it(n):
+    """N magnets head to tail along z (no gravity): contact c (between spheres c and c+1) carries the pull of every
+    pair it separates, ``sum_{i <= c < j} 6 mu0 m^2 / (4 pi r_ij^4)``, with ``r_ij`` the sum of the centre
+    distances between them; the N - 1 overlaps solving ``k delta_c^{3/2} = load_c`` (scipy's fsolve of those
+    equations, written here) are the rest: there the package's net force on every sphere vanishes to 1e-8 of the
+    nearest-neighbour pull (round-off of the sums), while the end contacts carry less than the middle one."""
+    from scipy.optimize import fsolve
+    moment = 1.195 * 4 / 3 * math.pi * A**3 / units.MU0
+    pull = 6 * units.MU0 * moment**2 / (4 * math.pi)
+
+    def loads(overlaps):
+        gaps = 2 * A - np.asarray(overlaps)
+        z = np.concatenate([[0.0], np.cumsum(gaps)])
+        return np.array([sum(pull / (z[j] - z[i]) ** 4 for i in range(c + 1) for j in range(c + 1, n))
+                         for c in range(n - 1)])
+    guess = (loads(np.zeros(n - 1)) / K_PAIR) ** (2 / 3)
+    overlaps = fsolve(lambda d: K_PAIR * np.abs(d) ** 1.5 - loads(d), guess, xtol=1e-14)
+    z = np.concatenate([[0.0], np.cumsum(2 * A - overlaps)])
+    positions = np.column_stack([np.zeros(n), np.zeros(n), z])
+    forces, _ = static_forces(assembly_of(positions), [Dipoles(), HertzContact(granular.pair_hertz_constant(A, E, NU))])
+    assert np.abs(forces).max() < 1e-8 * pull / (2 * A) ** 4
+    if n > 3:
+        assert overlaps[0] < overlaps[n // 2 - 1]
+
+
+def test_two_magnets_lying_on_the_table_rest_where_table_and_contact_carry_weight_and_pull():
+    """Two magnets head to tail along x lying on the table under gravity: each table contact carries its weight,
+    ``delta_t = (m g / k_t)^{2/3}``, and the pair contact the dipole pull ``6 mu0 m^2 / (4 pi r^4)`` (brentq); the
+    dipoles are horizontal, so the pull has no vertical part: there the net force on each sphere is zero to 1e-8
+    of the pull (round-off)."""
+    moment = 1.195 * 4 / 3 * math.pi * A**3 / units.MU0
+    pull = lambda r: 6 * units.MU0 * moment**2 / (4 * math.pi * r**4)       # noqa: E731
+    delta = brentq(lambda d: K_PAIR * d**1.5 - pull(2 * A - d), 1e-12, 1e-4, xtol=1e-22, rtol=1e-15)
+    z = A - REST_OVERLAP
+    positions = [[0.0, 0.0, z], [2 * A - delta, 0.0, z]]
+    assembly = SphereAssembly(np.array(positions), np.tile([1.0, 0.0, 0.0], (2, 1)), A, 1.195, RHO,
+                              allowed_overlap=0.02 * A)
+    terms = [Dipoles(), HertzContact(granular.pair_hertz_constant(A, E, NU)),
+             Table(granular.table_hertz_constant(A, E, NU)), Gravity(G)]
+    forces, _ = static_forces(assembly, terms)
+    assert np.abs(forces).max() < 1e-8 * pull(2 * A)

@@ -464,3 +464,38 @@ def test_under_drag_a_cluster_s_momentum_decays_exponentially_whatever_its_conta
     momentum0 = assembly.velocities.sum(axis=0)
     np.testing.assert_allclose(state.velocities.sum(axis=0), momentum0 * math.exp(-rate * 1e-3),
                                rtol=1e-12, atol=1e-12 * np.abs(momentum0).max())
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_a_magnet_beside_a_clamped_one_follows_scipys_solution_and_keeps_its_energy(integrator):
+    """A free magnet 3.2 a from a clamped one (its position and moment held): the free sphere's ODE with the
+    clamped one's fixed field (the exact numpy sums, solve_ivp here) is followed to 1e-5 of each quantity's change
+    after 0.8 ms at 400 steps (second order; measured 2e-7 at most), the clamped sphere does not move at all, and
+    the total energy is conserved (the clamp does no work) to 1e-6 of the kinetic energy gained (measured 7e-8)."""
+    directions = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+    assembly = SphereAssembly(np.array([[0.0, 0.0, 0.0], [3.2 * A, 0.0, 0.5 * A]]), directions, A, B, RHO,
+                              velocities=np.array([[0.0, 0.0, 0.0], [0.0, 0.01, 0.0]]),
+                              angular_velocities=np.array([[0.0, 0.0, 0.0], [5.0, -20.0, 3.0]]), clamped=(0,))
+
+    def rhs(_, y):
+        x1, v1, m1, w1 = y.reshape(4, 3)
+        x, m = np.array([assembly.positions[0], x1]), np.array([directions[0], m1])
+        force = dipolar.dipole_forces(x, m, PREFACTOR)[1]
+        torque = dipolar.dipole_torques(x, m, PREFACTOR)[1]
+        return np.concatenate([v1, force / MASS, np.cross(w1, m1), torque / INERTIA])
+    y0 = np.concatenate([assembly.positions[1], assembly.velocities[1], directions[1], assembly.angular_velocities[1]])
+    duration = 8e-4
+    x1, v1, m1, w1 = solve_ivp(rhs, (0.0, duration), y0, method="DOP853", rtol=1e-12, atol=1e-15).y[:, -1].reshape(4, 3)
+    msys = build_system(assembly, [Dipoles()], EngineOptions(platform="Reference", integrator=integrator))
+    simulation = create_simulation(msys, dt=duration / 400)
+    start = msys.energies(simulation.context)
+    simulation.step(400)
+    state = msys.read_state(simulation.context)
+    for got, expected, initial in ((state.positions[1], x1, assembly.positions[1]),
+                                   (state.velocities[1], v1, assembly.velocities[1]),
+                                   (state.directions[1], m1, directions[1]),
+                                   (state.angular_velocities[1], w1, assembly.angular_velocities[1])):
+        assert np.abs(got - expected).max() < 1e-5 * np.abs(expected - initial).max()
+    assert np.all(state.positions[0] == assembly.positions[0]) and np.all(state.directions[0] == directions[0])
+    end = msys.energies(simulation.context)
+    assert abs(end["total"] - start["total"]) < 1e-6 * abs(end["kinetic"] - start["kinetic"])
