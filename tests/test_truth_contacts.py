@@ -67,9 +67,10 @@ def assembly_of(positions, velocities=None, spins=None, **options):
                           allowed_overlap=0.02 * A, **options)
 
 
-def static_forces(assembly, terms):
-    """Forces on the centres (N, ``(n, 3)``) and the energy (J) of every conservative term at this state."""
-    msys = build_system(assembly, terms, EngineOptions(platform="Reference"))
+def static_forces(assembly, terms, engine="auto"):
+    """Forces on the centres (N, ``(n, 3)``) and the energy (J) of every conservative term at this state, with the
+    dipole and Hertz kernels ``engine`` (``native``: the compiled pair kernels; ``custom``: OpenMM custom forces)."""
+    msys = build_system(assembly, terms, EngineOptions(platform="Reference", dipole_engine=engine))
     context = openmm.Context(msys.system, openmm.VerletIntegrator(1e-9), openmm.Platform.getPlatformByName("Reference"))
     msys.set_state(context, assembly)
     state = context.getState(getForces=True, groups=set(msys.force_groups.values()))
@@ -102,11 +103,13 @@ def hertz_contact_time(m_star, r_star, speed):
 
 
 # --------------------------------------------------------------------------------------- the normal force law
+@pytest.mark.parametrize("engine", ["native", "custom"])
 @pytest.mark.parametrize("geometry", ["pair", "table"])
-def test_the_hertz_force_and_energy_are_the_closed_form_at_every_overlap(geometry):
+def test_the_hertz_force_and_energy_are_the_closed_form_at_every_overlap(geometry, engine):
     """Over three decades of overlap (1e-8 to 1e-5 m, the exponent 3/2 and the constant both pinned): force
     ``(4/3) E* sqrt(R*) delta^{3/2}`` along the normal (``R* = a/2`` for a pair, ``a`` at the table; the pair along
-    an oblique line), energy ``(2/5) k delta^{5/2}``; none at a gap. Relative 1e-9: round-off (the overlap is a
+    an oblique line), energy ``(2/5) k delta^{5/2}``; none at a gap; on the compiled pair kernel and on the custom
+    force alike. Relative 1e-9: round-off (the overlap is a
     difference of centres 6 mm apart, 1e-18 m of round-off: 1e-10 of the smallest overlap)."""
     normal = np.array([0.3, -0.5, 0.81]) / np.linalg.norm([0.3, -0.5, 0.81])
     for delta in (1e-8, 1e-7, 1e-6, 1e-5, -1e-7):
@@ -118,7 +121,7 @@ def test_the_hertz_force_and_energy_are_the_closed_form_at_every_overlap(geometr
             positions, k = [[0.0, 0.0, A - delta]], K_TABLE
             terms = [Table(granular.table_hertz_constant(A, E, NU))]
             direction, name = np.array([0.0, 0.0, 1.0]), "table"
-        forces, energies = static_forces(assembly_of(positions), terms)
+        forces, energies = static_forces(assembly_of(positions), terms, engine)
         expected = k * max(delta, 0.0) ** 1.5
         np.testing.assert_allclose(forces[-1], expected * direction, rtol=ROUND_OFF, atol=ROUND_OFF * expected)
         if geometry == "pair":
@@ -739,13 +742,15 @@ def test_three_spheres_meeting_at_once_keep_momentum_and_energy():
     assert v[-1, 2, 0] > 0.9 * v0 and 0 < v[-1, 1, 0] < 0.1 * v0 and v[-1, 0, 0] < 0   # passed on, not cleanly
 
 
+@pytest.mark.parametrize("engine", ["native", "custom"])
 @pytest.mark.parametrize("n", [3, 6])
-def test_a_chain_of_magnets_rests_where_each_contact_carries_the_pull_across_it(n):
+def test_a_chain_of_magnets_rests_where_each_contact_carries_the_pull_across_it(n, engine):
     """N magnets head to tail along z (no gravity): contact c (between spheres c and c+1) carries the pull of every
     pair it separates, ``sum_{i <= c < j} 6 mu0 m^2 / (4 pi r_ij^4)``, with ``r_ij`` the sum of the centre
     distances between them; the N - 1 overlaps solving ``k delta_c^{3/2} = load_c`` (scipy's fsolve of those
     equations, written here) are the rest: there the package's net force on every sphere vanishes to 1e-8 of the
-    nearest-neighbour pull (round-off of the sums), while the end contacts carry less than the middle one."""
+    nearest-neighbour pull (round-off of the sums; the compiled kernels and the custom forces alike), while the end
+    contacts carry less than the middle one."""
     from scipy.optimize import fsolve
     moment = 1.195 * 4 / 3 * math.pi * A**3 / units.MU0
     pull = 6 * units.MU0 * moment**2 / (4 * math.pi)
@@ -759,7 +764,8 @@ def test_a_chain_of_magnets_rests_where_each_contact_carries_the_pull_across_it(
     overlaps = fsolve(lambda d: K_PAIR * np.abs(d) ** 1.5 - loads(d), guess, xtol=1e-14)
     z = np.concatenate([[0.0], np.cumsum(2 * A - overlaps)])
     positions = np.column_stack([np.zeros(n), np.zeros(n), z])
-    forces, _ = static_forces(assembly_of(positions), [Dipoles(), HertzContact(granular.pair_hertz_constant(A, E, NU))])
+    forces, _ = static_forces(assembly_of(positions), [Dipoles(), HertzContact(granular.pair_hertz_constant(A, E, NU))],
+                              engine)
     assert np.abs(forces).max() < 1e-8 * pull / (2 * A) ** 4
     if n > 3:
         assert overlaps[0] < overlaps[n // 2 - 1]
