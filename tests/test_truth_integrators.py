@@ -389,10 +389,10 @@ def test_multiple_time_stepping_converges_at_second_order_onto_scipys_solution()
     """r-RESPA on the native step: the dipoles (group 0) evaluated every 4 steps, the Hertz contact every step,
     three magnets of which two touch head to tail, pulled to a 1 % overlap (the contact vibration, 0.26 ms, resolved
     by the inner step of 1.25 us), for 1 ms, against solve_ivp of the same ODE (dipoles from the exact numpy sums,
-    the Hertz force written here; the contact stays closed, so the force is smooth). The error at the outer step ``4h`` and at ``2h`` falls
-    by 4 (3.3 to 4.7: impulse r-RESPA is second order in the outer step; measured 4.000), below 2e-3 of each
-    quantity's change (measured 6e-5 on the positions, 7e-4 on the velocities: the contact vibration's phase
-    error over four periods, 5e-6 on the moments and spins)."""
+    the Hertz force written here; the contact stays closed, so the force is smooth). The error at the outer step
+    ``4h`` and at ``2h`` falls by 4 (3.3 to 4.7: impulse r-RESPA is second order in the outer step; measured
+    4.000), below 2e-3 of each quantity's change (measured 6e-5 on the positions, 7e-4 on the velocities: the
+    contact vibration's phase error over four periods, 5e-6 on the moments and spins)."""
     k = granular.pair_hertz_constant(A, E, NU)
     moment_pull = 6 * PREFACTOR / (2 * A) ** 4
     rest = (moment_pull / k) ** (2 / 3)
