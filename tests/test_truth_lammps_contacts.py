@@ -5,7 +5,8 @@ two codes sum the same terms in other orders, so they differ by round-off, 1e-9 
 run is far above that and far below any change of the law):
 
 * a side wall (LAMMPS's ``xplane``, the package's ``Walls`` with the granular law) with the table and a pair
-  contact at once: a sphere rolling along the table knocks a second one against the wall;
+  contact at once: a sphere rolling along the table knocks a second one against the wall; two side walls and the
+  table at once (a corner); spheres of two sizes against the wall and the table;
 * three spheres meeting at once: one thrown, spinning, at a touching pair, no table: two contacts of one sphere
   open and close within the same steps;
 * a sphere spinning about the table's normal while it slides and rolls: neither code has a twisting or rolling
@@ -56,16 +57,16 @@ def polydisperse(data, commands, radii, densities):
 
 
 def lammps_states(lammps_class, workdir, positions, velocities, spins, steps, *, e, mu, dt, table, gravity,
-                  side_wall=False, radii=None, densities=None):
-    """LAMMPS's positions, velocities and angular velocities after every step, ``(steps + 1, 3, n, 3)``; with
-    ``side_wall`` a ``fix wall/gran ... xplane 0.0 NULL`` of the same law; ``radii`` and ``densities`` (m, kg/m^3)
-    give each sphere its own."""
+                  side_walls=(), radii=None, densities=None):
+    """LAMMPS's positions, velocities and angular velocities after every step, ``(steps + 1, 3, n, 3)``; each of
+    ``side_walls`` (``"x"`` or ``"y"``) a ``fix wall/gran ... xplane 0.0 NULL`` (``yplane``) of the same law;
+    ``radii`` and ``densities`` (m, kg/m^3) give each sphere its own."""
     data, commands = lammps_commands(positions, velocities, spins, e=e, mu=mu, dt=dt, table=table, gravity=gravity)
     if radii is not None:
         data, commands = polydisperse(data, commands, radii, densities)
-    if side_wall:
+    for axis in side_walls:
         commands.insert(commands.index(next(c for c in commands if c.startswith("timestep"))),
-                        f"fix side free wall/gran granular {material(e, mu)} xplane 0.0 NULL")
+                        f"fix side{axis} free wall/gran granular {material(e, mu)} {axis}plane 0.0 NULL")
     path = workdir / "spheres.data"
     path.write_text(data)
     lmp = lammps_class(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
@@ -84,7 +85,7 @@ def lammps_states(lammps_class, workdir, positions, velocities, spins, steps, *,
     return np.array(states)
 
 
-def package_states(positions, velocities, spins, steps, *, e, mu, dt, table, gravity, side_wall=False,
+def package_states(positions, velocities, spins, steps, *, e, mu, dt, table, gravity, side_walls=(),
                    radii=None, densities=None):
     """The same in omm-magnets (Hertz terms + GranularContact, native step, Reference platform), and its energies
     at the end."""
@@ -95,10 +96,10 @@ def package_states(positions, velocities, spins, steps, *, e, mu, dt, table, gra
     terms = [HertzContact(granular.pair_hertz_constant(A, E, NU))]
     if table:
         terms.append(Table(granular.table_hertz_constant(A, E, NU)))
-    walls = ()
-    if side_wall:
-        terms.append(Walls(planes=((0.0, 0.0, 0.0, 1.0, 0.0, 0.0),), stiffness=granular.table_hertz_constant(A, E, NU)))
-        walls = ((0.0, 0.0, 0.0, 1.0, 0.0, 0.0, mu),)
+    planes = tuple((0.0, 0.0, 0.0, float(axis == "x"), float(axis == "y"), 0.0) for axis in side_walls)
+    walls = tuple((*plane, mu) for plane in planes)
+    if planes:
+        terms.append(Walls(planes=planes, stiffness=granular.table_hertz_constant(A, E, NU)))
     if gravity:
         terms.append(Gravity(gravity))
     terms.append(granular.GranularContact(E, e, mu, poisson_ratio=NU, table=table, walls=walls))
@@ -135,7 +136,7 @@ def test_a_sphere_rolling_on_the_table_knocks_another_against_a_side_wall(lammps
     positions = [[A + 1e-6, 0.0, A - REST], [3 * A + 2e-5, 0.2 * A, A - REST]]
     velocities = [[0.0, 0.0, 0.0], [-0.1, 0.01, 0.0]]
     spins = [[0.0, 0.0, 0.0], [5.0, -30.0, 8.0]]
-    law = dict(e=0.6, mu=0.4, dt=2e-6, table=True, gravity=G, side_wall=True)
+    law = dict(e=0.6, mu=0.4, dt=2e-6, table=True, gravity=G, side_walls=("x",))
     lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 900, **law)
     omm, energies = package_states(positions, velocities, spins, 900, **law)
     assert_same(lmp, omm)
@@ -191,7 +192,7 @@ def test_spheres_of_two_sizes_on_the_table_and_a_side_wall_step_as_lammps(lammps
     positions = [[a_small + 3e-5, 0.0, a_small - rest_small], [a_small + 3e-5 + 4.2e-3, 0.3 * A, A - REST]]
     velocities = [[-0.12, 0.02, 0.0], [0.0, 0.0, 0.0]]
     spins = [[10.0, 60.0, -5.0], [0.0, 0.0, 0.0]]
-    law = dict(e=0.7, mu=0.35, dt=2e-6, table=True, gravity=G, side_wall=True, radii=[a_small, A],
+    law = dict(e=0.7, mu=0.35, dt=2e-6, table=True, gravity=G, side_walls=("x",), radii=[a_small, A],
                densities=[rho_small, RHO])
     lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 1250, **law)
     omm, _ = package_states(positions, velocities, spins, 1250, **law)
@@ -199,3 +200,18 @@ def test_spheres_of_two_sizes_on_the_table_and_a_side_wall_step_as_lammps(lammps
     x = lmp[:, 0]
     assert x[:, 0, 0].min() < a_small                                           # the small one hit the wall
     assert np.any(np.linalg.norm(x[:, 1] - x[:, 0], axis=1) < A + a_small)     # and then the big one
+
+
+def test_a_sphere_thrown_into_a_corner_bounces_off_both_walls_and_the_table(lammps_class, tmp_path):
+    """Two side walls (x = 0 and y = 0) and the table, gravity, e = 0.5, mu = 0.5: a spinning sphere thrown
+    down into the corner hits the table and both walls within a few contact times, sticking and sliding on each;
+    three wall histories of one sphere kept apart, step by step as LAMMPS."""
+    positions = [[A + 2.37e-5, A + 6.1e-5, A + 4.2e-5]]     # no contact starting exactly at a step (a tie)
+    velocities = [[-0.1, -0.07, -0.12]]
+    spins = [[30.0, -50.0, 80.0]]
+    law = dict(e=0.5, mu=0.5, dt=2e-6, table=True, gravity=G, side_walls=("x", "y"))
+    lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 1200, **law)
+    omm, _ = package_states(positions, velocities, spins, 1200, **law)
+    assert_same(lmp, omm)
+    x = lmp[:, 0, 0]
+    assert x[:, 0].min() < A and x[:, 1].min() < A and x[:, 2].min() < A          # all three were touched
