@@ -787,3 +787,21 @@ def test_two_magnets_lying_on_the_table_rest_where_table_and_contact_carry_weigh
              Table(granular.table_hertz_constant(A, E, NU)), Gravity(G)]
     forces, _ = static_forces(assembly, terms)
     assert np.abs(forces).max() < 1e-8 * pull(2 * A)
+
+
+def test_a_head_on_impact_leaves_spins_about_the_line_of_centres_untouched():
+    """Two spheres meeting head on, each spinning about the line of centres (40 and -25 rad/s): the contact
+    point's relative velocity ``v_t - (a omega_i + a omega_j) x n`` has no part from spins along n, so no
+    tangential force acts (the laws have no twisting resistance): the spins come out as they went in, to 1e-12,
+    and the rebound is the head-on one (e = 0.5: 2e-3)."""
+    v0 = 0.1
+    dt = hertz_contact_time(MASS / 2, A / 2, v0) / 400
+    assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + 5 * dt * v0, 0.0, 0.0]], [[v0 / 2, 0, 0], [-v0 / 2, 0, 0]],
+                           [[40.0, 0, 0], [-25.0, 0, 0]])
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)),
+             granular.GranularContact(E, 0.5, 0.3, poisson_ratio=NU, table=False)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    simulation.step(700)
+    state = msys.read_state(simulation.context)
+    np.testing.assert_allclose(state.angular_velocities, [[40.0, 0, 0], [-25.0, 0, 0]], rtol=1e-12, atol=1e-12)
+    assert (state.velocities[1, 0] - state.velocities[0, 0]) / v0 == pytest.approx(0.5, rel=2e-3)

@@ -215,3 +215,18 @@ def test_a_sphere_thrown_into_a_corner_bounces_off_both_walls_and_the_table(lamm
     assert_same(lmp, omm)
     x = lmp[:, 0, 0]
     assert x[:, 0].min() < A and x[:, 1].min() < A and x[:, 2].min() < A          # all three were touched
+
+
+def test_a_cluster_dropped_on_the_table_with_high_friction_steps_as_lammps(lammps_class, tmp_path):
+    """Four touching spheres dropped together onto the table (gravity, e = 0.3, mu = 1.0: most contacts stick):
+    five pair contacts and four table contacts loaded at once, sticking and slipping, step by step as LAMMPS."""
+    h = A + 3e-5
+    positions = [[0.0, 0.0, h], [2 * A - 1e-6, 0.0, h], [A, math.sqrt(3) * A - 1e-6, h],
+                 [A, A / math.sqrt(3), h + 2 * A * math.sqrt(2 / 3) - 1e-6]]
+    velocities = [[0.01, 0.0, -0.05], [0.0, 0.01, -0.05], [-0.01, 0.0, -0.05], [0.0, 0.0, -0.05]]
+    spins = [[5.0, 0.0, 0.0], [0.0, -5.0, 0.0], [0.0, 0.0, 8.0], [3.0, 3.0, 0.0]]
+    law = dict(e=0.3, mu=1.0, dt=2e-6, table=True, gravity=G)
+    lmp = lammps_states(lammps_class, tmp_path, positions, velocities, spins, 800, **law)
+    omm, _ = package_states(positions, velocities, spins, 800, **law)
+    assert_same(lmp, omm)
+    assert lmp[:, 0, :3, 2].min() < A                                 # the bottom three reached the table
