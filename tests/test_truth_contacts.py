@@ -805,3 +805,35 @@ def test_a_head_on_impact_leaves_spins_about_the_line_of_centres_untouched():
     state = msys.read_state(simulation.context)
     np.testing.assert_allclose(state.angular_velocities, [[40.0, 0, 0], [-25.0, 0, 0]], rtol=1e-12, atol=1e-12)
     assert (state.velocities[1, 0] - state.velocities[0, 0]) / v0 == pytest.approx(0.5, rel=2e-3)
+
+
+@pytest.mark.parametrize("law", ["granular", "table_friction"])
+def test_two_rolling_spheres_colliding_head_on_end_rolling_back_at_two_minus_five_e_sevenths(law):
+    """Two spheres rolling towards each other on the table at 0.1 m/s meet head on (e = 0.5) and bounce back with
+    their spins unchanged (the pair contact sees no tangential slip: the spins cancel there), then slide until the
+    table's friction makes them roll again. About each sphere's table contact point the angular momentum
+    ``I omega_y + m a v_x`` is changed only by the pair impulse ``J = -(1 + e) m v`` acting at the centres' height
+    ``a``: ``(7/5) m a v + a J = (2/5 - e) m a v``, and rolling at the end, ``(7/5) m a v_f``, so
+    ``v_f = (2 - 5e) v / 7`` (-0.0714 v here: they drift back slowly), for the granular law and for TableFriction
+    with the Tsuji damping. 1e-2 of v: the pair impulse is ``(1 + e) m v`` only up to the table's friction acting
+    during the pair contact, ``mu g t_c`` = 6e-3 of v here (measured: 4.1e-3 v off on the granular law, 2.4e-3 v
+    on TableFriction); had the impact taken the spins away, it would be (5/7)(-e v) = -0.36 v."""
+    v, e, mu, dt = 0.1, 0.5, 0.3, 2e-6
+    z = A - REST_OVERLAP
+    gap = 3e-5
+    assembly = assembly_of([[-(A + gap / 2), 0.0, z], [A + gap / 2, 0.0, z]], [[v, 0, 0], [-v, 0, 0]],
+                           [[0, v / A, 0], [0, -v / A, 0]])
+    terms = [HertzContact(granular.pair_hertz_constant(A, E, NU)), Table(granular.table_hertz_constant(A, E, NU)),
+             Gravity(G)]
+    if law == "granular":
+        terms.append(granular.GranularContact(E, e, mu, poisson_ratio=NU))
+    else:
+        k = granular.pair_hertz_constant(A, E, NU)
+        terms += [TableFriction(mu, granular.table_hertz_constant(A, E, NU)), ContactDamping(e, k)]
+    msys, simulation = simulation_of(assembly, terms, dt)
+    t_star = 2 * (1 + e) * v / (7 * mu * G)
+    simulation.step(int((t_star + 4e-3) / dt))
+    state = msys.read_state(simulation.context)
+    v_final = (2 - 5 * e) * v / 7
+    np.testing.assert_allclose(state.velocities[:, 0], [v_final, -v_final], atol=1e-2 * v)
+    np.testing.assert_allclose(state.velocities[:, 0] - A * state.angular_velocities[:, 1], 0.0, atol=1e-6 * v)
