@@ -486,3 +486,50 @@ def test_a_camera_sampling_uniform_motion_records_it_exactly():
     frames, sampled = camera_frames(t, np.stack([at(s) for s in t]), frame_rate=1234.5)
     assert len(frames) == math.floor(0.02 * 1234.5) + 1
     np.testing.assert_allclose(sampled, np.stack([at(k / 1234.5) for k in frames]), atol=1e-12)
+
+
+def test_the_fit_is_unchanged_by_a_shift_of_time_and_an_affine_change_of_the_signal():
+    """Symmetry of the model ``A e^{-gamma t} cos(omega t + phi) + c``: a record starting at t0 = 7.3 s instead of 0,
+    and the signal scaled by 2.5 and shifted by 0.4, give the same omega and decay rate, the amplitude and offset
+    transformed and the phase of the record's own start (1e-7: curve_fit's convergence tolerance on the
+    parameters, 1.5e-8; measured 1.3e-9)."""
+    t = np.linspace(0.0, 0.3, 300)
+    rng = np.random.default_rng(12)
+    signal = 0.05 * np.exp(-2.0 * t) * np.cos(2 * math.pi * 20 * t + 0.7) + rng.normal(0, 1e-3, t.size)
+    plain = ring_frequency.fit_frequency(t, signal)
+    moved = ring_frequency.fit_frequency(t + 7.3, 2.5 * signal + 0.4)
+    assert moved.omega == pytest.approx(plain.omega, rel=1e-7)
+    assert moved.decay_rate == pytest.approx(plain.decay_rate, rel=1e-7, abs=1e-9)
+    assert moved.amplitude == pytest.approx(2.5 * plain.amplitude, rel=1e-7)
+    assert moved.offset == pytest.approx(2.5 * plain.offset + 0.4, rel=1e-7)
+    assert math.remainder(moved.phase - plain.phase, 2 * math.pi) == pytest.approx(0.0, abs=1e-7)
+
+
+@pytest.mark.parametrize("descriptor", ["quadrupole", "fourier"])
+def test_ring_frequency_of_a_breathing_ring_is_its_mode_frequency(descriptor):
+    """``ring_frequency`` on a trajectory of a ring breathing in its n = 2 mode at a known omega with a known decay
+    (the closed-form shape of the module docstring), through either descriptor: omega to 1e-7; the decay rate to
+    1e-7 through the Fourier amplitude (exactly q) and to 5e-4 through the quadrupole, whose closed form
+    ``q / (1 + q^2/2)`` has a ``-q^3/2`` term putting ``3 q0^2 / 8`` = 1.5e-4 of the amplitude at omega with the
+    decay 3 gamma (measured: 1.5e-4 off)."""
+    from types import SimpleNamespace
+    omega, gamma, q0 = 2 * math.pi * 50.0, 3.0, 0.02
+    t = np.arange(0, 0.3, 1 / 50.0 / 32)
+    frames = np.stack([np.column_stack([pinched_ring(q0 * math.exp(-gamma * s) * math.cos(omega * s), 0.0),
+                                        np.zeros(N_RING)]) for s in t])
+    fit = ring_frequency.ring_frequency(SimpleNamespace(time=t, positions=frames), descriptor)
+    assert fit.omega == pytest.approx(omega, rel=1e-7)
+    assert fit.decay_rate == pytest.approx(gamma, rel=5e-4 if descriptor == "quadrupole" else 1e-7)
+
+
+def test_the_slopes_standard_error_covers_the_true_slope_at_students_level():
+    """600 noisy straight lines of 20 points: ``slope +- SE`` (line_fit's residual-scaled error) covers the true
+    slope with Student's probability ``2 T_18(1) - 1`` = 0.670 (exact for normal noise); 600 trials, binomial sd
+    1.9 %: bound 4 sd."""
+    rng = np.random.default_rng(21)
+    t = np.linspace(0.0, 1.0, 20)
+    covered = 0
+    for _ in range(600):
+        fit = cylinder.line_fit(t, 0.8 * t + 0.1 + rng.normal(0.0, 0.05, t.size))
+        covered += abs(fit.slope - 0.8) <= fit.slope_error
+    assert covered / 600 == pytest.approx(2 * stats.t.cdf(1.0, 18) - 1, abs=0.076)
