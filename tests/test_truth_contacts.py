@@ -206,29 +206,32 @@ def test_a_stack_of_unequal_spheres_rests_at_the_overlaps_that_carry_the_weight(
 
 
 # ---------------------------------------------------------------------------------------------- the impact
-@pytest.mark.parametrize("geometry", ["pair", "table"])
+@pytest.mark.parametrize("geometry", ["pair", "table", "pair_offset"])
 @pytest.mark.parametrize("speed", [0.01, 1.0])
 def test_the_largest_overlap_of_an_elastic_impact_is_the_energy_balance(geometry, speed):
     """Head-on at ``v`` (two decades): the overlap peaks at ``delta_m = (15 m* v^2 / (16 E* sqrt(R*)))^{2/5}``, the
-    kinetic energy ``m* v^2 / 2`` all stored as ``(8/15) E* sqrt(R*) delta_m^{5/2}``. 400 steps per contact; the
+    kinetic energy ``m* v^2 / 2`` all stored as ``(8/15) E* sqrt(R*) delta_m^{5/2}`` (``pair_offset``: a Hertz
+    contact with an offset of 5 um, the overlap counted from ``2a + s``). 400 steps per contact; the
     peak read from a parabola through the three deepest steps (its error O(dt^4)) and the integration error of
     velocity Verlet, O(dt^2) (3e-6 on the contact time, tests/test_collision.py): bound 1e-5."""
-    if geometry == "pair":
+    if geometry.startswith("pair"):
         m_star, r_star = MASS / 2, A / 2
     else:
         m_star, r_star = MASS, A
     t_c = hertz_contact_time(m_star, r_star, speed)
     dt = t_c / 400
     approach = 5 * dt * speed
-    if geometry == "pair":
-        assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + approach, 0.0, 0.0]], [[speed / 2, 0, 0], [-speed / 2, 0, 0]])
-        terms = [HertzContact(granular.pair_hertz_constant(A, E, NU))]
+    offset = 5e-6 if geometry == "pair_offset" else 0.0
+    if geometry.startswith("pair"):
+        assembly = assembly_of([[0.0, 0.0, 0.0], [2 * A + offset + approach, 0.0, 0.0]],
+                               [[speed / 2, 0, 0], [-speed / 2, 0, 0]])
+        terms = [HertzContact(granular.pair_hertz_constant(A, E, NU), offset=offset)]
     else:
         assembly = assembly_of([[0.0, 0.0, A + approach]], [[0.0, 0.0, -speed]])
         terms = [Table(granular.table_hertz_constant(A, E, NU))]
     msys, simulation = simulation_of(assembly, terms, dt)
     x, _, _ = record(msys, simulation, 300)
-    gap = x[:, 1, 0] - x[:, 0, 0] - 2 * A if geometry == "pair" else x[:, 0, 2] - A
+    gap = x[:, 1, 0] - x[:, 0, 0] - 2 * A - offset if geometry.startswith("pair") else x[:, 0, 2] - A
     k = int(np.argmin(gap))
     a, b, c = gap[k - 1:k + 2]
     deepest = b - (a - c) ** 2 / (8 * (a - 2 * b + c))
