@@ -293,17 +293,19 @@ def test_the_stall_rule_waits_for_a_seed_that_accelerates_from_rest_and_stops_on
 def test_regression_a_tight_seed_stalls(tmp_path):
     """N = 4 is below the exact energetics' threshold (4.21): winding costs energy, the seed cannot roll, and the
     run ends itself on the stall rule well before its duration. Under the DEM contact the seed rattles down slowly
-    (translational kinetic energy still ~1e-7 J, the rest threshold, at 1 s; measured stop at 1.47 s), so the run
-    is given 3 s and must end itself before half of it is gone."""
+    (translational kinetic energy still ~1e-7 J, the rest threshold, at 1 s; measured stop at 1.47 s, and at 2.30 s
+    since the contact with the clamped chain end is damped with the free sphere's mass as m*, the clamped one being
+    an infinite mass, omm_magnets.granular), so the run is given 4 s and must end itself a quarter of it before its
+    end."""
     from omm_magnets.runs import cylinder as run
     from omm_magnets.systems.cylinder import CylinderScene
 
     scene = CylinderScene(4, seed=12, straight=10)
-    summary = run.run_cylinder(scene, tmp_path / "stall", duration=3.0, progress=False)
+    summary = run.run_cylinder(scene, tmp_path / "stall", duration=4.0, progress=False)
     r = summary["results"]
     assert not r["rolled"] and r["stalled"] and r["v_inf_m_s"] is None
     assert r["stop_rule"] == "stalled" and r["ending"] == "stalled"
-    assert summary["duration_s"] < 2.0
+    assert summary["duration_s"] < 3.0
 
 
 @pytest.mark.slow
