@@ -840,3 +840,29 @@ def test_two_rolling_spheres_colliding_head_on_end_rolling_back_at_two_minus_fiv
     v_final = (2 - 5 * e) * v / 7
     np.testing.assert_allclose(state.velocities[:, 0], [v_final, -v_final], atol=1e-2 * v)
     np.testing.assert_allclose(state.velocities[:, 0] - A * state.angular_velocities[:, 1], 0.0, atol=1e-6 * v)
+
+
+def test_a_sphere_rolling_down_an_incline_presses_it_with_m_g_cos_theta():
+    """A sphere released on a 25-degree incline (a tilted wall with the granular law, mu = 0.5 > (2/7) tan theta:
+    it rolls): the wall carries the normal part of the weight, ``m g cos theta``, so it stays at the overlap
+    ``(m g cos theta / k)^{2/3}`` where it was put (the tangential force lies in the plane): the wall's energy stays
+    ``(2/5) k delta^{5/2}`` to 1e-6 (the normal is not excited: round-off), while the sphere rolls down at
+    ``(5/7) g sin theta`` (1e-3: the Mindlin spring's stick oscillation superposed on the start)."""
+    theta = math.radians(25.0)
+    normal = np.array([-math.sin(theta), 0.0, math.cos(theta)])
+    delta = (MASS * G * math.cos(theta) / K_TABLE) ** (2 / 3)
+    assembly = assembly_of([(A - delta) * normal + [0.0, 0.0, 0.05]])
+    point = (0.0, 0.0, 0.05)
+    terms = [Walls(planes=((*point, *normal),), stiffness=granular.table_hertz_constant(A, E, NU)), Gravity(G),
+             granular.GranularContact(E, 0.5, 0.5, poisson_ratio=NU, table=False, walls=((*point, *normal, 0.5),))]
+    msys, simulation = simulation_of(assembly, terms, 2e-6)
+    downhill = np.array([-math.cos(theta), 0.0, -math.sin(theta)])
+    speeds, times = [], []
+    for k in range(1, 11):
+        simulation.step(200)
+        state = msys.read_state(simulation.context)
+        speeds.append(state.velocities[0] @ downhill)
+        times.append(k * 200 * 2e-6)
+        assert msys.energies(simulation.context)["wall"] == pytest.approx(0.4 * K_TABLE * delta**2.5, rel=1e-6)
+    acceleration = np.polyfit(times, speeds, 1)[0]
+    assert acceleration == pytest.approx(5 / 7 * G * math.sin(theta), rel=1e-3)
