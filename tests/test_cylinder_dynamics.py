@@ -116,7 +116,8 @@ class TorqueForce(UniformForce):
 def test_a_tangential_spring_sticks_below_mu_n_without_creeping():
     """Load 0.5 mu m g for 0.2 s (about 40 periods of the tangential spring): the contact point settles at the
     spring's stretch xi = F / k_t and stays there. Force and torque are both balanced by the friction alone, so
-    m x + (I/a) theta = 0 and xi = x - a theta = (1 + m a^2 / I) x: the centre sits at F / (3.5 k_t). The
+    m x + (I/a) theta = 0 and xi = x - a theta = (1 + m a^2 / I) x: the centre sits at the closed form
+    F / (3.5 k_t). The
     history-free law this replaced crept at ~(zeta - 1) (F/m) dt = 9e-5 m/s here: its centre would move by 2e-5 m
     in the window below, 8e4 times what is allowed."""
     (t, x, v, w), force = held_sphere(0.5, 0.3, 10000)
@@ -133,8 +134,8 @@ def test_a_tangential_spring_sticks_below_mu_n_without_creeping():
 
 
 def test_a_tangential_spring_slides_at_mu_n_above():
-    """Load 2 mu m g: the contact slides and the friction is mu F_n, so the centre accelerates at (F - mu m g)/m
-    = mu g (1 %: the normal damping's share of F_n while the contact vibrates)."""
+    """Load 2 mu m g: the contact slides and the friction is Coulomb's mu F_n, so the centre accelerates at
+    (F - mu m g)/m = mu g (1 %: the normal damping's share of F_n while the contact vibrates)."""
     mu = 0.3
     (t, x, v, w), force = held_sphere(2.0, mu, 1000)
     late = t > 0.005
@@ -292,17 +293,19 @@ def test_the_stall_rule_waits_for_a_seed_that_accelerates_from_rest_and_stops_on
 def test_regression_a_tight_seed_stalls(tmp_path):
     """N = 4 is below the exact energetics' threshold (4.21): winding costs energy, the seed cannot roll, and the
     run ends itself on the stall rule well before its duration. Under the DEM contact the seed rattles down slowly
-    (translational kinetic energy still ~1e-7 J, the rest threshold, at 1 s; measured stop at 1.47 s), so the run
-    is given 3 s and must end itself before half of it is gone."""
+    (translational kinetic energy still ~1e-7 J, the rest threshold, at 1 s; measured stop at 1.47 s, and at 2.30 s
+    since the contact with the clamped chain end is damped with the free sphere's mass as m*, the clamped one being
+    an infinite mass, omm_magnets.granular), so the run is given 4 s and must end itself a quarter of it before its
+    end."""
     from omm_magnets.runs import cylinder as run
     from omm_magnets.systems.cylinder import CylinderScene
 
     scene = CylinderScene(4, seed=12, straight=10)
-    summary = run.run_cylinder(scene, tmp_path / "stall", duration=3.0, progress=False)
+    summary = run.run_cylinder(scene, tmp_path / "stall", duration=4.0, progress=False)
     r = summary["results"]
     assert not r["rolled"] and r["stalled"] and r["v_inf_m_s"] is None
     assert r["stop_rule"] == "stalled" and r["ending"] == "stalled"
-    assert summary["duration_s"] < 2.0
+    assert summary["duration_s"] < 3.0
 
 
 @pytest.mark.slow
