@@ -241,14 +241,11 @@ def test_drag_and_gravity_approach_the_terminal_velocity_exponentially(integrato
     ``(g/rate)(rate h/2) coth(rate h/2)``, 1 + 3e-7 of the terminal velocity; a drag applied as a first-order
     factor ``1 - rate h`` would be off by 1e-3).
 
-    The positions depend on where the step puts the drag. Without a dissipative term (``conservative``) it acts
-    after the step's full drift, which reads the velocity before that step's decay, so each step moves
-    ``(rate h / 2) h v`` too far and the position is ``x0 + (1 + rate h / 2)(x(t) - x0)`` up to O((rate h)^2)
-    (measured: the excess halves with h, to 1e-3 of itself). With one (``dissipative``: a TableFriction term, the
-    sphere far above the table) the drag sits between two half drifts, a symmetric splitting: the positions are
-    second order, the excess below 1e-6 of the distance (measured 1.7e-7, a quarter of it at h/2). A relaxation,
-    which is what the drag is for, does not care; a comparison of a scene with and without a dissipative term
-    under drag differs at first order."""
+    The positions: with or without a dissipative term (``dissipative``: a TableFriction term, the sphere far above
+    the table) the drag sits between two half drifts, a symmetric splitting, so the positions are second order, the
+    excess below 1e-6 of the distance (measured 1.7e-7 with the dissipative term, a quarter of it at h/2). Before
+    the conservative branch split its drift too (it applied the drag after the full drift) each step moved
+    ``(rate h / 2) h v`` too far: the position was ``x0 + (1 + rate h / 2)(x(t) - x0)``, 1e-3 off here."""
     rate, dt = 20.0, 1e-4
     assembly = SphereAssembly(np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]), A, B, RHO,
                               velocities=np.array([[0.2, 0.0, 0.5]]), angular_velocities=np.array([[0.0, 3.0, 0.0]]))
@@ -262,13 +259,10 @@ def test_drag_and_gravity_approach_the_terminal_velocity_exponentially(integrato
     np.testing.assert_allclose(state.velocities[0], [0.2 * decay, 0.0, terminal + (0.5 - terminal) * decay],
                                rtol=1e-6, atol=1e-12)
     assert state.angular_velocities[0, 1] == pytest.approx(3.0 * decay, rel=1e-6)
-    # the position: the integral of v(t), and the step's first-order excess (docstring)
+    # the position: the integral of v(t), to the splitting's second order (docstring)
     travelled = np.array([0.2 * (1 - decay) / rate, 0.0, terminal * t + (0.5 - terminal) * (1 - decay) / rate])
     moved = state.positions[0] - [0.0, 0.0, 1.0]
-    if splitting == "conservative":
-        np.testing.assert_allclose(moved - travelled, 0.5 * rate * dt * travelled, rtol=3e-3, atol=1e-15)
-    else:
-        np.testing.assert_allclose(moved, travelled, rtol=1e-6, atol=1e-15)
+    np.testing.assert_allclose(moved, travelled, rtol=1e-6, atol=1e-15)
 
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
