@@ -184,6 +184,18 @@ MINIMISATION_SECONDS_PER_N3 = 1.5e-3
 BUCKLING_SECONDS_PER_N3 = 1.3e-6
 
 
+#: ``energy`` (measured on the same shared 2-core EPYC, load 6-7, 2026-12-23): the infinite helix of N spheres a
+#: turn (its lattice sums over turns) 0.95, 3.2 and 13.5 s at N = 500, 1000, 2000: t = 3.4e-6 s N^2; an L x L
+#: patch of the triangular sheet (dense all-pairs sums of L^2 spheres) 2.4 and 41.7 s at L = 50, 100:
+#: t = 4.2e-7 s L^4, with 24 L^4 bytes of pair separations (the 181 GiB numpy asked for at L = 300).
+HELIX_SECONDS_PER_N2 = 3.4e-6
+#: ``modes ring``: one dense normal-mode solve (theory.ring_modes.ring_normal_modes) took 3.2 and 28.7 s at
+#: N = 200, 400 (same machine, load 8): t = 4.5e-7 s N^3 (RING_MODES_SECONDS is a scene's four solves and more)
+MODES_SECONDS_PER_N3 = 4.5e-7
+LATTICE_SECONDS_PER_L4 = 4.2e-7
+LATTICE_BYTES_PER_L4 = 24
+
+
 def ring_modes_seconds(n: int) -> float:
     """Estimated wall seconds of the ring's normal modes at ``n`` spheres (:data:`RING_MODES_SECONDS`)."""
     fixed, per_n3 = RING_MODES_SECONDS

@@ -199,6 +199,27 @@ def test_a_forced_long_job_checked_with_validate_only_stops_after_its_estimate(t
     assert list(tmp_path.iterdir()) == []                 # nothing written
 
 
+@pytest.mark.parametrize("argv, what", [
+    (["energy", "helix", "--n", "7500"], "estimate: the infinite helix of 7500 spheres a turn: about"),
+    (["energy", "lattice", "--n", "150"], "estimate: the 150 x 150 sheet's pair sums: about"),
+    (["modes", "ring", "--n", "2000"], "estimate: the normal modes of the ring of N = 2000: about")])
+def test_energy_and_modes_print_their_estimate_before_minutes_of_work(tmp_path, argv, what):
+    """``energy helix --n 7500`` summed for over 120 s without a word (the slow fuzzer's hang), as did large
+    ``energy lattice`` and ``modes ring``: each now prints its estimate first (checked with validate_only, which
+    stops there)."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = main(argv, validate_only=True)
+    assert status == 0 and err.getvalue().startswith(what)
+
+
+def test_energy_beyond_the_limit_is_refused_and_openmm_of_an_infinite_structure_before_the_sums():
+    line = refused(run(["energy", "helix", "--n", "200000"]), "--n")
+    assert "estimated at" in line and "--force" in line
+    refused(run(["energy", "helix", "--n", "7500", "--openmm"]), "--openmm")
+    refused(run(["energy", "lattice", "--n", "300"]), "--n")               # 181 GB of pair separations
+
+
 def test_buckling_300_with_minimisation_prints_its_estimate_before_the_work(monkeypatch):
     """Ran for hours without a word; now its estimate (11 h on this machine's cost model, under the 12 h limit)
     comes first. The work itself is replaced by a refusal here, so that the test stops where the work would start."""

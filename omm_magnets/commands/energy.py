@@ -15,7 +15,10 @@ from omm_magnets.errors import InputError, require
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
 from omm_magnets.systems.helix import contact_helix, finite_helix
 from omm_magnets.systems.lattice import lattice_patch
+from omm_magnets.checkpoint import run_options_of
 from omm_magnets.units import SphereUnits
+from omm_magnets.validation import (HELIX_SECONDS_PER_N2, LATTICE_BYTES_PER_L4, LATTICE_SECONDS_PER_L4,
+                                    MAX_JOB_SECONDS, job_estimate)
 
 SYSTEMS = ("chain", "ring", "lattice", "helix")
 
@@ -40,6 +43,9 @@ def register(subparsers) -> None:
     p.add_argument("--openmm", action="store_true",
                    help="also evaluate finite structures through the OpenMM engine (dipole_energy_openmm)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--force", action="store_true",
+                   help=f"run even when the estimate exceeds {MAX_JOB_SECONDS / 3600:g} h (it is printed first for "
+                        f"any job over a minute or a GB)")
     p.set_defaults(func=main)
 
 
@@ -106,12 +112,30 @@ def _structure(args):
     return finite_helix(args.n, args.p, pitch)
 
 
+def _estimate(args) -> None:
+    """The two sums that grow beyond a minute (the infinite helix's lattice sums, an L x L sheet's dense pairs):
+    their estimate first, refused beyond the job limit without --force."""
+    if args.n is None or args.n < 1:
+        return
+    if args.system == "helix":
+        job_estimate("--n", f"the infinite helix of {args.n} spheres a turn", HELIX_SECONDS_PER_N2 * args.n**2, 0.0,
+                     force=args.force, validate_only=run_options_of(args).validate_only)
+    elif args.system == "lattice":
+        job_estimate("--n", f"the {args.n} x {args.n} sheet's pair sums", LATTICE_SECONDS_PER_L4 * args.n**4,
+                     LATTICE_BYTES_PER_L4 * float(args.n)**4, force=args.force,
+                     validate_only=run_options_of(args).validate_only)
+
+
 def main(args) -> int:
     require(args.radius > 0 and math.isfinite(args.radius), "--radius", "a finite length > 0 (m)", args.radius)
     require(args.remanence > 0 and math.isfinite(args.remanence), "--remanence", "a finite field > 0 (T)",
             args.remanence)
     if args.system != "helix" and args.p is not None:
         raise InputError(f"--p applies to helix only, got --p {args.p} for {args.system}")
+    finite = args.p is not None if args.system == "helix" else (args.system == "ring" or args.n is not None)
+    if args.openmm and not finite:                # before the sums, which can take minutes
+        raise InputError("--openmm needs a finite structure: give --n (chain, lattice) or --p (helix)")
+    _estimate(args)
     if args.system == "chain":
         result = _chain(args.n)
     elif args.system == "ring":

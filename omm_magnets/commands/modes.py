@@ -11,9 +11,11 @@ from __future__ import annotations
 import json
 import math
 
+from ..checkpoint import run_options_of
 from ..errors import require
 from ..theory import ring_modes as rm
 from ..units import DEFAULT_DENSITY, SphereUnits
+from ..validation import MODES_SECONDS_PER_N3, RING_MODES_BYTES_PER_N2, job_estimate
 
 
 #: Largest ring the dense normal-mode problem takes here.
@@ -45,9 +47,11 @@ def register(subparsers) -> None:
 
 def _result(args) -> dict:
     require(args.n >= 4, "--n", "an integer >= 4", args.n)
-    # a dense eigenproblem of 3N coordinates: N = 2000 is 0.3 GB and about a minute here; 20000 would be 29 GB
+    # a dense eigenproblem of 3N coordinates: N = 2000 is 2.6 GB and about an hour here; 20000 would be 29 GB
     require(args.n <= MAX_RING, "--n", f"an integer in [4, {MAX_RING}] (the dense normal-mode problem needs (3N)^2 "
             f"doubles)", args.n)
+    job_estimate("--n", f"the normal modes of the ring of N = {args.n}", MODES_SECONDS_PER_N3 * float(args.n)**3,
+                 RING_MODES_BYTES_PER_N2 * float(args.n)**2, validate_only=run_options_of(args).validate_only)
     require(args.count >= 1, "--count", "an integer >= 1", args.count)
     for name in ("radius", "remanence", "density"):
         value = getattr(args, name)
