@@ -54,6 +54,80 @@ TRUTH_MARKERS = (
 #: exact theory, the exact numpy pair sums, a second code, arbitrary precision, scipy.
 TRUTH_MODULES = ("omm_magnets.theory", "omm_magnets.dipolar", "omm_magnets.restitution", "scipy", "mpmath",
                  "magpylib", "lammps")
+#: Tests no rule can decide, reviewed by hand: ``file::test`` -> (class, why). See the module docstring.
+OVERRIDES: dict[str, tuple[str, str]] = {
+    # counted as truth by a marker or an import, but checking no independent reference
+    "test_architecture.py::test_constants_have_one_home_by_value": ("behaviour", "the layering's constants rule"),
+    "test_architecture.py::test_the_value_check_catches_a_recomputed_constant": ("behaviour", "the layering's rule"),
+    "test_architecture.py::test_constants_are_not_written_again_as_literals": ("behaviour", "the layering's rule"),
+    "test_architecture.py::test_the_literal_check_catches_a_constant": ("behaviour", "the layering's rule"),
+    "test_assay.py::test_cli_ring_frequency_text_and_json": ("behaviour", "printed JSON against the theory it calls"),
+    "test_assay.py::test_amplitude_shift_table_is_reproduced_at_its_rows_and_bounded_beyond":
+        ("behaviour", "a table lookup against its own rows"),
+    "test_assay.py::test_ring_frequency_inverts_to_the_remanence":
+        ("second", "the package's formula and its own inverse, round trip"),
+    "test_assay.py::test_column_interval_is_theory_buckling_inverted":
+        ("second", "the assay's inversion of the package's own critical_g"),
+    "test_assay.py::test_the_continuum_formula_is_8_to_18_percent_off_at_n_8_to_12":
+        ("behaviour", "pins the gap between two of the package's formulas to a band"),
+    "test_buckling.py::test_cli_buckling_json": ("behaviour", "printed JSON against the theory it calls"),
+    "test_cli_rules.py::test_jobs_beyond_the_limit_are_refused_with_their_estimate": ("behaviour", "a refusal"),
+    "test_cli_rules.py::test_a_forced_long_job_checked_with_validate_only_stops_after_its_estimate":
+        ("behaviour", "the CLI's estimate rule"),
+    "test_cli_rules.py::test_column_with_absurd_gravity_warns_that_its_verdict_contradicts_linear_stability":
+        ("behaviour", "a warning's text"),
+    "test_cylinder_dynamics.py::test_the_stall_rule_waits_for_a_seed_that_accelerates_from_rest_and_stops_one_at_rest":
+        ("behaviour", "the stall rule"),
+    "test_cylinder_dynamics.py::test_regression_a_tight_seed_stalls": ("behaviour", "the stall rule ends the run"),
+    "test_elastica.py::test_bad_compression_names_the_parameter": ("behaviour", "an input refusal"),
+    "test_energetics.py::test_energy_command_json": ("behaviour", "printed JSON against the theory it calls"),
+    "test_engine_integrators.py::test_every_3d_term_with_dissipation_moves_alike_on_both_integrators":
+        ("second", "native step against the CustomIntegrator ('conserv' only in a helper)"),
+    "test_export.py::test_lammps_dump_reads_back_in_ase": ("behaviour", "a file read back ('lammps' is the format)"),
+    "test_fuzz_cli.py::test_no_input_reaches_an_internal_error": ("behaviour", "a fuzzer of the CLI"),
+    "test_fuzz_cli.py::test_no_input_reaches_an_internal_error_2000": ("behaviour", "a fuzzer of the CLI"),
+    "test_granular.py::test_the_slip_case_saturates_the_springs":
+        ("behaviour", "exercises only the test's own reference helper"),
+    "test_lammps_cylinder.py::test_input_writer_carries_the_scene": ("behaviour", "the LAMMPS input file's text"),
+    "test_lammps_cylinder.py::test_an_installed_lammps_that_does_not_load_fails_and_only_a_missing_one_skips":
+        ("behaviour", "the loader's failure rule"),
+    "test_native_integrator.py::test_table_friction_equals_custom_baoab":
+        ("second", "native against custom BAOAB ('conserv' only in a helper)"),
+    "test_native_integrator.py::test_contact_damping_and_friction_equal_custom_baoab":
+        ("second", "native against custom BAOAB ('conserv' only in a helper)"),
+    "test_native_integrator.py::test_explicit_dissipation_api": ("second", "two ways to build one integrator, XML"),
+    "test_ring_modes.py::test_cli_json": ("behaviour", "printed JSON against the theory it calls"),
+    "test_ring_modes.py::test_cli_hertz_and_bad_input": ("behaviour", "printed JSON and a refusal"),
+    "test_sphere_files.py::test_lammps_data_file_gives_the_state_that_wrote_it":
+        ("behaviour", "a file round trip ('lammps' is the format)"),
+    "test_sphere_files.py::test_lammps_data_file_refusals": ("behaviour", "input refusals"),
+    "test_sphere_files.py::test_a_run_continues_from_its_exported_extended_xyz_and_from_a_lammps_data_file":
+        ("behaviour", "a resume from exported files"),
+    "test_spheres_walls.py::test_a_checkpoint_carries_the_walls_contacts_and_the_fields_time":
+        ("behaviour", "a checkpoint (scipy's Rotation builds the start)"),
+    "test_stability.py::test_contact_rule_by_hand": ("behaviour", "the dt rule's arithmetic"),
+    "test_stability.py::test_magnetic_and_field_rules_by_hand": ("behaviour", "the dt rules' arithmetic"),
+    "test_stability.py::test_auto_time_step_of_the_ring_is_the_scene_contact_time":
+        ("behaviour", "the dt rule's arithmetic"),
+    # truth checks whose reference no marker names
+    "test_buckling.py::test_gravity_term_is_m_g_z_over_e0": ("truth", "against m g a z / E0 computed in SI"),
+    "test_ring_modes.py::test_natural_mass_and_inertia": ("truth", "the natural units against rho a^3 in SI"),
+    "test_truth_fields.py::test_each_sphere_feels_the_field_with_its_own_moment":
+        ("truth", "torques and energy against m x B and -m.B, |m| = 4 pi a^3 B_r / 3 mu0"),
+    "test_ring_dynamics.py::test_pinched_ring_touches_everywhere":
+        ("truth", "exact contact distances and the mode's symmetry axis"),
+    "test_ring_dynamics.py::test_offset_equals_static_overlap": ("truth", "against the Hertz static overlap"),
+    "test_ring_dynamics.py::test_descriptors_oscillate_at_the_right_multiple":
+        ("truth", "a synthetic ring of known frequency"),
+    "test_ring_dynamics.py::test_fit_recovers_damped_sinusoid_with_honest_error":
+        ("truth", "a known damped sinusoid in noise, the error against the spread"),
+    "test_engine.py::test_dipole_in_uniform_field_oscillates_at_sqrt_mB_over_I":
+        ("truth", "the period against 2 pi sqrt(I / m B)"),
+    "test_cylinder_sensitivity.py::test_the_fit_recovers_an_exact_line_and_its_zero_crossing":
+        ("truth", "an exact line and N_0 = sqrt(-b/a)"),
+}
+#: Modules of constants: a constant read from them is a number, not a reference.
+CONSTANT_MODULES = ("scipy.constants",)
 #: Comparisons of the package's own two paths (module docstring).
 SECOND_MARKERS = (r"custom[_ ]force\w*", r"customintegrator", r"custom_baoab", r"integrator=\"custom\"",
                   r"native", r"reference platform", r"opencl", r"thread counts?", r"bit[ -]for[ -]bit",
@@ -69,6 +143,69 @@ def names_used(node) -> set:
            {n.arg for n in ast.walk(node) if isinstance(n, ast.arg)}
 
 
+def _root(node):
+    """The name an attribute chain starts from (``scipy`` of ``scipy.special.zeta``), or None."""
+    while isinstance(node, ast.Attribute):
+        node = node.value
+    return node.id if isinstance(node, ast.Name) else None
+
+
+def names_called(node) -> set:
+    """Names the node calls, directly or as the root of a called attribute chain (``zeta(3)``,
+    ``theory.ring_modes(...)``, ``scipy.integrate.quad(...)``), or passes to a call (``map(dipole_energy, ...)``):
+    a module or function used for what it computes. A constant read from a module (``mu_0``,
+    ``scipy.constants.g``) is not among them."""
+    called = set()
+    for n in ast.walk(node):
+        if isinstance(n, ast.Call):
+            called.add(_root(n.func))
+            called |= {_root(a) for a in n.args if isinstance(a, (ast.Name, ast.Attribute))
+                       and not _is_constant_name(a)}
+    return called - {None}
+
+
+def _is_constant_name(node) -> bool:
+    """``MU0``, ``units.MU0``: a constant's spelling (upper case)."""
+    name = node.attr if isinstance(node, ast.Attribute) else node.id
+    return name.isupper()
+
+
+def without_string_literals(node, source: str) -> str:
+    """The node's source with every string literal that is not a docstring blanked: a marker word inside a value
+    the test passes (the refused precision ``"quad"``, a file name ``"lammps.in"``) names no reference; its
+    docstring and comments are its own words and stay."""
+    segment = ast.get_source_segment(source, node) or ""
+    lines = segment.splitlines(keepends=True)
+    first_line, first_col = node.lineno, node.col_offset
+    docstrings = set()
+    for n in ast.walk(node):
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and n.body \
+                and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant) \
+                and isinstance(n.body[0].value.value, str):
+            docstrings.add(id(n.body[0].value))
+    spans = []
+    for n in ast.walk(node):
+        if isinstance(n, ast.JoinedStr) or (isinstance(n, ast.Constant) and isinstance(n.value, str)
+                                              and id(n) not in docstrings):
+            spans.append((n.lineno, n.col_offset, n.end_lineno, n.end_col_offset))
+    # blank from the end so earlier offsets stay valid (offsets are in UTF-8 bytes per line)
+    encoded = [line.encode() for line in lines]
+    for l0, c0, l1, c1 in sorted(spans, reverse=True):
+        i0, i1 = l0 - first_line, l1 - first_line
+        if i0 == 0:
+            c0 -= first_col
+        if i1 == 0:
+            c1 -= first_col
+        if i0 < 0 or i1 >= len(encoded):
+            continue
+        if i0 == i1:
+            encoded[i0] = encoded[i0][:c0] + b'""' + encoded[i0][c1:]
+        else:
+            encoded[i0] = encoded[i0][:c0] + b'""' + encoded[i1][c1:]
+            del encoded[i0 + 1:i1 + 1]
+    return b"".join(encoded).decode(errors="replace")
+
+
 def imported_names(tree: ast.Module) -> dict:
     """Name -> the module it was imported from (module-level ``import`` and ``from ... import``)."""
     found = {}
@@ -82,18 +219,19 @@ def imported_names(tree: ast.Module) -> dict:
     return found
 
 
-def text_of(name: str, defs: dict, source: str, depth: int = 2, seen=None) -> tuple[str, set]:
-    """The function's source and that of the module-level helpers and fixtures it names, ``depth`` levels, and
-    every name they use."""
+def text_of(name: str, defs: dict, source: str, depth: int = 2, seen=None) -> tuple[str, str, set]:
+    """The function's source and that of the module-level helpers and fixtures it names, ``depth`` levels: in full,
+    and with its string literals blanked (:func:`without_string_literals`); and every name they call."""
     seen = set() if seen is None else seen
     seen.add(name)
     node = defs[name]
-    text, used = ast.get_source_segment(source, node) or "", names_used(node)
+    text, words, called = (ast.get_source_segment(source, node) or "", without_string_literals(node, source),
+                           names_called(node))
     if depth:
-        for other in sorted(used & set(defs) - seen):
-            more, more_used = text_of(other, defs, source, depth - 1, seen)
-            text, used = text + "\n" + more, used | more_used
-    return text, used
+        for other in sorted(names_used(node) & set(defs) - seen):
+            more, more_words, more_called = text_of(other, defs, source, depth - 1, seen)
+            text, words, called = text + "\n" + more, words + "\n" + more_words, called | more_called
+    return text, words, called
 
 
 def parameter_cases(node) -> int:
@@ -108,13 +246,22 @@ def parameter_cases(node) -> int:
     return count
 
 
-def classify(text: str, modules=()) -> tuple[str, str]:
-    """``(class, the marker that decided it)`` of a test's text and the modules of the imported names it uses."""
+def _words(text: str) -> str:
+    """Lower case, ``_`` read as a space (names match as words: energy_conservation -> conservation), every run of
+    white space (a line break and the comment's ``#`` or the docstring's indent included) one space."""
+    return re.sub(r"\s+(#\s*)?", " ", text.lower().replace("_", " "))
+
+
+def classify(text: str, modules=(), words: str | None = None) -> tuple[str, str]:
+    """``(class, the marker that decided it)`` of a test's text and the modules of the imported names it calls.
+    Truth markers are matched in ``words`` (the text without its string literals) where given, second markers in
+    the whole text (``integrator="custom"``, ``platform="Reference"`` are how a test names the package's paths)."""
     for module in sorted(modules):
-        if module.startswith(TRUTH_MODULES):
+        if module.startswith(TRUTH_MODULES) and not module.startswith(CONSTANT_MODULES):
             return "truth", f"import {module}"
-    lowered = text.lower().replace("_", " ")          # names match as words: energy_conservation -> conservation
-    for kind, markers in (("truth", TRUTH_MARKERS), ("second", SECOND_MARKERS)):
+    for kind, markers, where in (("truth", TRUTH_MARKERS, text if words is None else words),
+                                 ("second", SECOND_MARKERS, text)):
+        lowered = _words(where)
         for marker in markers:
             if re.search(rf"\b{marker.replace('_', ' ')}\b", lowered):
                 return kind, marker
@@ -130,8 +277,11 @@ def classify_all(folder: Path = TESTS) -> list[dict]:
         for name, node in defs.items():
             if not name.startswith("test_"):
                 continue
-            text, used = text_of(name, defs, source)
-            kind, marker = classify(text, {imports[n] for n in used if n in imports})
+            text, words, called = text_of(name, defs, source)
+            kind, marker = classify(text, {imports[n] for n in called if n in imports}, words)
+            if f"{path.name}::{name}" in OVERRIDES:
+                kind, reason = OVERRIDES[f"{path.name}::{name}"]
+                marker = f"override: {reason}"
             rows.append({"file": path.name, "test": name, "class": kind, "marker": marker,
                          "cases": parameter_cases(node)})
     return rows
