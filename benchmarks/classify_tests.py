@@ -129,7 +129,7 @@ OVERRIDES: dict[str, tuple[str, str]] = {
 #: Modules of constants: a constant read from them is a number, not a reference.
 CONSTANT_MODULES = ("scipy.constants",)
 #: Comparisons of the package's own two paths (module docstring).
-SECOND_MARKERS = (r"custom[_ ]force\w*", r"customintegrator", r"custom_baoab", r"integrator=\"custom\"",
+SECOND_MARKERS = (r"custom[_ ]force\w*", r"customintegrator", r"custom_baoab",
                   r"native", r"reference platform", r"opencl", r"thread counts?", r"bit[ -]for[ -]bit",
                   r"same trajectory", r"to the bit")
 
@@ -170,11 +170,26 @@ def _is_constant_name(node) -> bool:
     return name.isupper()
 
 
+_LINES: dict = {}
+
+
+def source_segment(source: str, node) -> str:
+    """``ast.get_source_segment`` with the file's lines split once (the standard one splits the whole file at each
+    call, seconds for the suite)."""
+    if id(source) not in _LINES:
+        _LINES.clear()
+        _LINES[id(source)] = [line.encode() for line in source.splitlines(keepends=True)]
+    lines = _LINES[id(source)][node.lineno - 1:node.end_lineno]
+    if len(lines) == 1:
+        return lines[0][node.col_offset:node.end_col_offset].decode()
+    return b"".join([lines[0][node.col_offset:], *lines[1:-1], lines[-1][:node.end_col_offset]]).decode()
+
+
 def without_string_literals(node, source: str) -> str:
     """The node's source with every string literal that is not a docstring blanked: a marker word inside a value
     the test passes (the refused precision ``"quad"``, a file name ``"lammps.in"``) names no reference; its
     docstring and comments are its own words and stay."""
-    segment = ast.get_source_segment(source, node) or ""
+    segment = source_segment(source, node)
     lines = segment.splitlines(keepends=True)
     first_line, first_col = node.lineno, node.col_offset
     docstrings = set()
@@ -219,16 +234,27 @@ def imported_names(tree: ast.Module) -> dict:
     return found
 
 
+_PIECES: dict = {}
+
+
+def _pieces(node, source: str) -> tuple[str, str, set, set]:
+    """One function's source, its words, the names it calls and uses: computed once per function (a helper is
+    reached from many tests)."""
+    key = (id(source), node.lineno, node.col_offset)
+    if key not in _PIECES:
+        _PIECES[key] = (source_segment(source, node), without_string_literals(node, source),
+                        names_called(node), names_used(node))
+    return _PIECES[key]
+
+
 def text_of(name: str, defs: dict, source: str, depth: int = 2, seen=None) -> tuple[str, str, set]:
     """The function's source and that of the module-level helpers and fixtures it names, ``depth`` levels: in full,
     and with its string literals blanked (:func:`without_string_literals`); and every name they call."""
     seen = set() if seen is None else seen
     seen.add(name)
-    node = defs[name]
-    text, words, called = (ast.get_source_segment(source, node) or "", without_string_literals(node, source),
-                           names_called(node))
+    text, words, called, used = _pieces(defs[name], source)
     if depth:
-        for other in sorted(names_used(node) & set(defs) - seen):
+        for other in sorted(used & set(defs) - seen):
             more, more_words, more_called = text_of(other, defs, source, depth - 1, seen)
             text, words, called = text + "\n" + more, words + "\n" + more_words, called | more_called
     return text, words, called
@@ -263,7 +289,8 @@ def classify(text: str, modules=(), words: str | None = None) -> tuple[str, str]
                                  ("second", SECOND_MARKERS, text)):
         lowered = _words(where)
         for marker in markers:
-            if re.search(rf"\b{marker.replace('_', ' ')}\b", lowered):
+            # whole words: no word character either side (``\b`` would never match after a closing quote)
+            if re.search(rf"(?<!\w){marker.replace('_', ' ')}(?!\w)", lowered):
                 return kind, marker
     return "behaviour", ""
 
@@ -271,6 +298,7 @@ def classify(text: str, modules=(), words: str | None = None) -> tuple[str, str]
 def classify_all(folder: Path = TESTS) -> list[dict]:
     rows = []
     for path in sorted(folder.glob("test_*.py")):
+        _PIECES.clear()                        # keys hold id(source): valid for one file's source only
         source = path.read_text()
         tree = ast.parse(source)
         defs, imports = functions(tree), imported_names(tree)
