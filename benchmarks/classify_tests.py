@@ -11,20 +11,32 @@ this script, by rules a reader can audit, applied to the source of ``tests/test_
   functions and fixtures it names, followed two levels deep (the references a test reaches through a helper such as
   ``reference_run`` or ``lammps_and_package``);
 * **independent truth** (class ``truth``), when the text names a reference that does not share the engine's code
-  (or uses a name imported from such a module, :data:`TRUTH_MODULES`):
+  or calls a name imported from such a module (:data:`TRUTH_MODULES`):
   a second code (LAMMPS: ``lammps``; magpylib), arbitrary precision or scipy's integrators and special functions
   (``mpmath``, ``scipy``), the exact discrete theory (``omm_magnets.theory``: energetics, normal modes, buckling,
   the elastica; ``omm_magnets.dipolar``'s exact pair sums; the test module's own numpy reference of a formula),
   finite differences of the energy, a conservation law or a symmetry, an analytic formula or closed form. The
   markers are the words below (:data:`TRUTH_MARKERS`), matched in the text as whole words, case-insensitive, with
-  ``_`` read as a space (so a test's name counts: ``test_energy_conservation_is_second_order``);
+  ``_`` read as a space (so a test's name counts: ``test_energy_conservation_is_second_order``) and every run of
+  white space as one space (a marker split over a line break of a docstring or of ``#`` comments counts);
+* three rules keep words from counting where they name no reference: a truth marker is matched in the text with
+  its **string literals blanked** (docstrings and comments stay: they are the test's own words; a value it passes,
+  the refused precision ``"quad"``, a file name ``"lammps.data"``, is not); an imported name counts only where the
+  text **calls** it or passes it to a call (``zeta(3)``, ``theory.ring_modes(...)``), not where it reads a constant
+  from it, and ``scipy.constants`` never counts (:data:`CONSTANT_MODULES`); a reviewed **override table**
+  (:data:`OVERRIDES`, ``file::test -> (class, reason)``) decides the tests no rule can (a CLI test comparing printed
+  JSON with the theory it calls, a native-against-custom comparison whose helper says "conserved", a truth check
+  whose docstring names no reference): ``--list`` shows ``override: reason`` for each;
 * **second implementation** (class ``second``), when it has no truth marker but compares two of the package's own
   paths (native kernel against custom forces, CustomIntegrator, another platform or thread count):
-  :data:`SECOND_MARKERS`;
+  :data:`SECOND_MARKERS`, matched in the whole text (a string such as ``"native"`` is how a test picks a path);
 * **behaviour** otherwise (input checks, files written, errors, the layering, caching, the CLI).
 
-The rules err on the side of counting: a test whose docstring says "exact" but only checks a file's presence would be
-miscounted; ``--list`` prints every test with its class and the first marker that decided it, for review.
+The rules still err on the side of counting where a docstring names a reference the assertions do not use (a test
+whose docstring says "closed form" but only checks a file's presence would be miscounted): the override table holds
+those found by reading ``--list`` (2026-12-23, every truth test of the CLI, file, resume, report, stability and
+LAMMPS-input modules, and the behaviour and second tests of the physics modules); ``--list`` prints every test with
+its class and the marker, import or override that decided it, for review.
 """
 from __future__ import annotations
 
@@ -109,6 +121,9 @@ OVERRIDES: dict[str, tuple[str, str]] = {
     "test_stability.py::test_magnetic_and_field_rules_by_hand": ("behaviour", "the dt rules' arithmetic"),
     "test_stability.py::test_auto_time_step_of_the_ring_is_the_scene_contact_time":
         ("behaviour", "the dt rule's arithmetic"),
+    "test_classify_tests.py::test_the_rules_read_words_not_values_and_calls_not_constants"
+    "_and_every_override_names_a_test":
+        ("behaviour", "tests this script; its sample sources name markers"),
     # truth checks whose reference no marker names
     "test_buckling.py::test_gravity_term_is_m_g_z_over_e0": ("truth", "against m g a z / E0 computed in SI"),
     "test_ring_modes.py::test_natural_mass_and_inertia": ("truth", "the natural units against rho a^3 in SI"),

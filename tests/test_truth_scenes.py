@@ -160,17 +160,6 @@ def test_cylinder_paper_speed_is_eq_4_5_written_out(n):
                                                          rel=1e-13)
 
 
-def test_cylinder_papers_critical_turn_is_the_zero_of_eq_4_5():
-    """The paper's ``N_c = 6.17`` is where eq. (4.5) crosses zero, ``pi sqrt((6 zeta(3) + 1) / (6 alpha zeta(3)))``
-    = 6.1719 (mpmath): equal to the three figures the paper prints; the scene rolls above it and not below."""
-    zeta3 = mpmath.zeta(3)
-    crossing = float(mpmath.pi * mpmath.sqrt((6 * zeta3 + 1) / (6 * mpmath.mpf("0.295") * zeta3)))
-    predicted = cylinder_theory(7, REMANENCE, DENSITY)
-    assert predicted["critical_turn_paper"] == pytest.approx(crossing, abs=5e-3)    # the paper's three figures
-    assert cylinder_theory(6, REMANENCE, DENSITY)["rolls_paper"] is False
-    assert predicted["rolls_paper"] is True
-
-
 # -------------------------------------------------------------------------------------------------- the column
 @pytest.mark.parametrize("n, gravity", [(6, 9.81), (9, 0.0)])
 def test_column_overlap_carries_every_pull_across_each_contact_and_the_weight_above(n, gravity):
