@@ -108,6 +108,12 @@ OVERRIDES: dict[str, tuple[str, str]] = {
     "test_native_integrator.py::test_contact_damping_and_friction_equal_custom_baoab":
         ("second", "native against custom BAOAB ('conserv' only in a helper)"),
     "test_native_integrator.py::test_explicit_dissipation_api": ("second", "two ways to build one integrator, XML"),
+    "test_native.py::test_rigid_dipole_dynamics_same_trajectory":
+        ("second", "native against custom forces ('dipole_torques' only in a comment)"),
+    "test_native.py::test_threaded_kernel_after_fork_and_from_two_python_threads":
+        ("second", "one kernel's energy from a forked child and two threads, to the bit"),
+    "test_opencl.py::test_energies_forces_torques_match_reference":
+        ("second", "OpenCL against the Reference platform"),
     "test_ring_modes.py::test_cli_json": ("behaviour", "printed JSON against the theory it calls"),
     "test_ring_modes.py::test_cli_hertz_and_bad_input": ("behaviour", "printed JSON and a refusal"),
     "test_sphere_files.py::test_lammps_data_file_gives_the_state_that_wrote_it":
