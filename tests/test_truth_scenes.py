@@ -243,3 +243,54 @@ def test_elastica_small_compression_is_euler_with_its_first_two_corrections():
     force, _ = clamped_elastica_exact(c)
     assert force == pytest.approx(4 * math.pi**2 * (1 + c / 2 + 9 * c**2 / 32), rel=3e-9)
     assert abs(force / (4 * math.pi**2 * (1 + c / 2)) - 1) > 1e-7
+
+
+# --------------------------------------------------------------------------------------------- the confinement
+def chain_energy_si(angles, n, pair_range=None):
+    """Dipole energy (J) of a planar chain of ``n`` touching spheres: bond angles ``theta_1..theta_{n-1}`` and the
+    free dipoles' angles ``phi_1..phi_{n-2}`` (the two clamped end dipoles along the axis); pairs at most
+    ``pair_range`` neighbours apart, or all."""
+    theta, phi = angles[: n - 1], np.concatenate([[0.0], angles[n - 1:], [0.0]])
+    centres = np.vstack([np.zeros(2), np.cumsum(2 * RADIUS * np.column_stack([np.cos(theta), np.sin(theta)]), 0)])
+    moments = moment() * np.column_stack([np.cos(phi), np.sin(phi), np.zeros(n)])[:, :2]
+    i, j = np.triu_indices(n, 1)
+    if pair_range is not None:
+        i, j = i[j - i <= pair_range], j[j - i <= pair_range]
+    r = centres[j] - centres[i]
+    d = np.linalg.norm(r, axis=1)
+    mi, mj = moments[i], moments[j]
+    pairs = (np.sum(mi * mj, 1) - 3 * np.sum(mi * r, 1) * np.sum(mj * r, 1) / d**2) / d**3
+    return mu_0 / (4 * math.pi) * np.sum(pairs)
+
+
+@pytest.mark.parametrize("n, pair_range", [(5, None), (9, None), (9, 1)])
+def test_confinement_euler_load_from_central_differences_of_the_summed_chain(n, pair_range):
+    """The clamped chain's buckling load from its energy summed here in SI: the Hessian in the bond and free dipole
+    angles by central second differences, the free dipoles eliminated (Schur complement), restricted to
+    ``sum theta = 0`` (the far clamp's transverse position); a dead load ``P`` does work ``P 2a sum (1 - cos theta)``,
+    so the straight chain fails at ``P_c = lambda_min / (2a)``. The lowest eigenvalue is small beside the Hessian's
+    entries, so both errors of the differences are amplified; measured at N = 9: truncation -1.1e-6 at ``h = 1e-3``
+    (falling as ``h^2``), round-off 1.7e-6 at ``h = 1e-4`` (growing as ``h^-2``). At ``h = 3e-4`` each is about
+    2e-7 (measured 7e-9): bound 1e-6."""
+    from omm_magnets.systems.confinement import ConfinementScene
+
+    size = 2 * n - 3
+    h = 3e-4
+    hessian = np.zeros((size, size))
+    steps = np.eye(size) * h
+
+    def energy(angles):
+        return chain_energy_si(angles, n, pair_range)
+    for i in range(size):
+        for j in range(i, size):
+            hessian[i, j] = hessian[j, i] = (energy(steps[i] + steps[j]) - energy(steps[i] - steps[j])
+                                             - energy(steps[j] - steps[i]) + energy(-steps[i] - steps[j])) / (4 * h * h)
+    bonds = n - 1
+    h_tt, h_tp, h_pp = hessian[:bonds, :bonds], hessian[:bonds, bonds:], hessian[bonds:, bonds:]
+    stiffness = h_tt - h_tp @ np.linalg.solve(h_pp, h_tp.T)
+    # an orthonormal basis of sum theta = 0, from numpy's QR of (1, 1, ..)^T completed to a square
+    basis = np.linalg.qr(np.column_stack([np.ones(bonds), np.eye(bonds)[:, : bonds - 1]]))[0][:, 1:]
+    lowest = np.linalg.eigvalsh(basis.T @ stiffness @ basis)[0]
+    scene = ConfinementScene(n, radius=RADIUS, remanence=REMANENCE, density=DENSITY, compressions=(0.2,),
+                             pair_range=pair_range)
+    assert scene.euler_load() == pytest.approx(lowest / (2 * RADIUS), rel=1e-6)
