@@ -294,3 +294,50 @@ def test_confinement_euler_load_from_central_differences_of_the_summed_chain(n, 
     scene = ConfinementScene(n, radius=RADIUS, remanence=REMANENCE, density=DENSITY, compressions=(0.2,),
                              pair_range=pair_range)
     assert scene.euler_load() == pytest.approx(lowest / (2 * RADIUS), rel=1e-6)
+
+
+# ------------------------------------------------------------------------------------ the column's threshold
+def column_energy_si(angles, n):
+    """Dipole energy (J) of a column of ``n`` touching spheres standing on sphere 0 (its dipole held along the
+    axis): bond angles ``theta_1..theta_{n-1}`` from the vertical, then every other sphere's dipole angle."""
+    theta, phi = angles[: n - 1], np.concatenate([[0.0], angles[n - 1:]])
+    centres = np.vstack([np.zeros(2), np.cumsum(2 * RADIUS * np.column_stack([np.sin(theta), np.cos(theta)]), 0)])
+    moments = moment() * np.column_stack([np.sin(phi), np.cos(phi)])
+    i, j = np.triu_indices(n, 1)
+    r = centres[j] - centres[i]
+    d = np.linalg.norm(r, axis=1)
+    mi, mj = moments[i], moments[j]
+    return mu_0 / (4 * math.pi) * np.sum((np.sum(mi * mj, 1) - 3 * np.sum(mi * r, 1) * np.sum(mj * r, 1) / d**2)
+                                         / d**3)
+
+
+@pytest.mark.parametrize("n", [4, 7])
+def test_column_threshold_from_central_differences_of_the_summed_column(n):
+    """The scene's exact ``G_c`` from the column's energy written here: the dipole Hessian in bond and dipole
+    angles by central differences (free dipoles eliminated), against the weight's ``d^2/dtheta_l^2`` of
+    ``sum m g z``, ``z_k = sum_{l<=k} 2a cos(theta_l)``: ``-2 m g a (n - l)`` (the spheres above bond ``l``). The
+    straight column fails at the lowest ``g`` of ``S v = g W v``, ``G_c = mu0 rho g_c a / B^2``. ``G_c`` is small
+    beside the Hessian's entries (3e-4 at N = 7), which amplifies the differences' errors: measured at N = 7 with
+    plain differences, -1.1e-6 at ``h = 1e-3`` (truncation, ``~h^2``) and -8.8e-6 at ``1e-4`` (round-off, ``~h^-2``).
+    Richardson's ``(4 H(h) - H(2h)) / 3`` at ``h = 1e-3`` removes the ``h^2`` term and keeps the round-off of
+    ``h = 1e-3``, about 1e-7 (measured 2e-8 at N = 4, 1.4e-7 at N = 7): bound 1e-6."""
+    size, bonds = 2 * (n - 1), n - 1
+
+    def differences(h):
+        steps = np.eye(size) * h
+        out = np.zeros((size, size))
+        for i in range(size):
+            for j in range(i, size):
+                plus, minus = steps[i] + steps[j], steps[i] - steps[j]
+                out[i, j] = out[j, i] = (column_energy_si(plus, n) - column_energy_si(minus, n)
+                                         - column_energy_si(-minus, n) + column_energy_si(-plus, n)) / (4 * h * h)
+        return out
+    hessian = (4 * differences(1e-3) - differences(2e-3)) / 3
+    h_tt, h_tp, h_pp = hessian[:bonds, :bonds], hessian[:bonds, bonds:], hessian[bonds:, bonds:]
+    stiffness = h_tt - h_tp @ np.linalg.solve(h_pp, h_tp.T)
+    mass = 4 / 3 * math.pi * RADIUS**3 * DENSITY
+    weight = 2 * mass * RADIUS * (n - np.arange(1, n))                  # the diagonal of W
+    scaled = stiffness / np.sqrt(np.outer(weight, weight))              # W^(-1/2) S W^(-1/2)
+    g_c = np.linalg.eigvalsh(0.5 * (scaled + scaled.T))[0]
+    scene = MagneticColumn(n, radius=RADIUS, remanence=REMANENCE, density=DENSITY)
+    assert scene.theory()["exact_G_c"] == pytest.approx(mu_0 * DENSITY * g_c * RADIUS / REMANENCE**2, rel=1e-6)
