@@ -276,3 +276,38 @@ def test_lattice_patch_touches_with_coordination_six_inside():
     row_heights = np.unique(np.round(x[:, 1], 12))
     assert np.diff(row_heights) == pytest.approx(np.full(rows - 1, ROW_SPACING), abs=1e-12)
     assert np.all(u == [1.0, 0.0, 0.0])
+
+
+def test_contact_helix_twist_and_rise_tend_to_the_rolled_sheet():
+    """For large ``N`` the contact helix is the triangular sheet rolled along ``C = N b - e`` (``b = (2, 0)`` the
+    chain step, ``e = (-1, sqrt3)`` it turned by 120 degrees, ``|C| = 2 sqrt(N^2 + N + 1)``): the chain step's
+    components along and across ``C`` give the analytic limits of the twist, ``2 pi (b . C) / |C|^2 =
+    pi (2N + 1) / (N^2 + N + 1)``, and of the rise, ``|b x C| / |C| = sqrt3 / sqrt(N^2 + N + 1)``. The curvature
+    corrections fall as ``N^-2`` for the rise (measured -3.5e-3, -9.7e-4, -2.5e-4, -6.3e-5 at N = 10, 20, 40, 80:
+    each halving of 1/N divides them by 4 to 15 %) and faster for the twist (below 1.5e-4 from N = 10)."""
+    rise_misses = []
+    for n in (10, 20, 40, 80):
+        helix = contact_helix(n)
+        root = math.sqrt(n * n + n + 1)
+        assert helix.twist == pytest.approx(math.pi * (2 * n + 1) / root**2, rel=1.5e-4)
+        rise_misses.append(helix.rise / (math.sqrt(3) / root) - 1)
+    assert abs(rise_misses[-1]) < 1e-4
+    for coarse, fine in zip(rise_misses, rise_misses[1:]):
+        assert coarse / fine == pytest.approx(4.0, rel=0.15)
+
+
+def test_voronoi_cell_of_a_lattice_site_is_the_regular_hexagon_of_the_primitive_area():
+    """scipy's Voronoi tessellation of the disc of sites: the cell of the origin is a regular hexagon with vertices
+    at the circumradius ``2 / sqrt3`` of the triangle of neighbours, and its area (the convex hull of its vertices) is
+    :data:`AREA_PER_SPHERE` ``= 2 sqrt3``, the primitive cell's, as the lattice's analytic density says.
+    1e-12: rounding of Qhull's vertices."""
+    from scipy.spatial import ConvexHull, Voronoi
+    from omm_magnets.systems.lattice import AREA_PER_SPHERE
+    sites = lattice_disc(6.0, include_origin=True)[:, :2]
+    diagram = Voronoi(sites)
+    origin = int(np.argmin(np.linalg.norm(sites, axis=1)))
+    cell = diagram.vertices[diagram.regions[diagram.point_region[origin]]]
+    assert len(cell) == 6
+    assert np.linalg.norm(cell, axis=1) == pytest.approx(np.full(6, 2 / math.sqrt(3)), abs=1e-12)
+    assert ConvexHull(cell).volume == pytest.approx(AREA_PER_SPHERE, rel=1e-12)
+    assert AREA_PER_SPHERE == pytest.approx(2 * math.sqrt(3), rel=1e-15)

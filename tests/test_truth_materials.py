@@ -46,15 +46,15 @@ def test_tsuji_damping_gives_the_requested_restitution_at_every_speed_and_mass()
     """LAMMPS's ``coeff_restitution`` damping ``d(e)`` in the SI force law ``eta = d sqrt(m* k) delta^{1/4}``: the
     impact integrated here by ``solve_ivp`` in metres and seconds rebounds with the requested restitution at
     0.05-2 m/s, for a pair (``m* = m/2``, ``k``) and a sphere on the table (``m``, ``k_t``): speed- and
-    mass-independence is what makes the Tsuji law a material constant. 1e-7: the integrator's tolerance and the
-    start 1e-12 inside contact."""
+    mass-independence is what makes the Tsuji law a material constant. 1e-8: the integrator's tolerance and the
+    start 1e-12 inside contact (measured 1e-9)."""
     mass = 4 / 3 * math.pi * A**3 * units.DEFAULT_DENSITY
     cases = ((mass / 2, granular.pair_hertz_constant(A, E, NU)), (mass, granular.table_hertz_constant(A, E, NU)))
     for e in (0.2, 0.6, 0.95):
         d = granular.damping_from_restitution(e)
         for reduced_mass, k in cases:
             for speed in (0.05, 2.0):
-                assert _hertz_impact_restitution(reduced_mass, k, d, speed) == pytest.approx(e, abs=1e-7)
+                assert _hertz_impact_restitution(reduced_mass, k, d, speed) == pytest.approx(e, abs=1e-8)
 
 
 def test_weak_damping_loses_energy_at_the_first_order_rate_of_the_elastic_orbit():
