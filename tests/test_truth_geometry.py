@@ -203,7 +203,8 @@ def test_helix_tangent_dipoles_are_the_central_difference_of_the_curve():
 def test_helix_dipoles_of_a_given_pitch_are_horizontal_azimuths_tilted_by_it():
     """With an explicit pitch ``psi`` every dipole is a unit vector perpendicular to its centre's radius, at angle
     ``psi`` out of the horizontal plane (``u_z = sin psi``), turning with the azimuth (``x_h cross u`` along +z):
-    the closed form ``u = cos psi e_phi + sin psi e_z`` checked through the angles computed from the vectors. ``psi = 0`` is the ring's tangent arrangement, and
+    the closed form ``u = cos psi e_phi + sin psi e_z`` checked through the angles computed from the vectors.
+    ``psi = 0`` is the ring's tangent arrangement, and
     ``psi = pi/2`` puts every dipole along the axis. 1e-12: rounding."""
     helix = contact_helix(4)
     x = helix_positions(helix, 20)
@@ -311,3 +312,16 @@ def test_voronoi_cell_of_a_lattice_site_is_the_regular_hexagon_of_the_primitive_
     assert np.linalg.norm(cell, axis=1) == pytest.approx(np.full(6, 2 / math.sqrt(3)), abs=1e-12)
     assert ConvexHull(cell).volume == pytest.approx(AREA_PER_SPHERE, rel=1e-12)
     assert AREA_PER_SPHERE == pytest.approx(2 * math.sqrt(3), rel=1e-15)
+
+
+def test_lattice_patch_is_invariant_under_translation_by_its_lattice_vectors():
+    """Translation symmetry of the sheet: shifting the ``rows x columns`` patch by the lattice vector ``(2, 0)``
+    (one column) or ``(1, sqrt3)`` (one row) maps all of it but one column, resp. one row, onto sites of the patch,
+    and the shifted sites off the patch are exactly the new column (row). 1e-12: rounding of ``sqrt3 j``."""
+    rows, columns = 5, 7
+    x, _ = lattice_patch(rows, columns)
+    for shift, lost in (((2.0, 0.0, 0.0), rows), ((1.0, ROW_SPACING, 0.0), columns)):
+        moved = x + shift
+        distance, _ = cKDTree(x).query(moved)
+        assert np.sum(distance < 1e-12) == len(x) - lost
+        assert np.all(distance[distance >= 1e-12] > 1.0)           # the rest are off the patch, not near misses

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 from scipy.integrate import quad, solve_ivp
 
@@ -62,7 +61,8 @@ def test_weak_damping_loses_energy_at_the_first_order_rate_of_the_elastic_orbit(
     lost is ``alpha`` times the integral of ``x^{1/4} x'^2`` along the undamped orbit, ``x'^2 = 1 - (4/5) x^{5/2}``,
     i.e. ``Delta = 2 alpha int_0^{x_m} x^{1/4} sqrt(1 - (4/5) x^{5/2}) dx`` with ``x_m = (5/4)^{2/5}`` (scipy's
     ``quad``), and ``e = sqrt(1 - 2 Delta) ~ 1 - Delta``. At ``alpha = 1e-4`` the second-order remainder is
-    ``O(alpha)`` relative to ``1 - e`` (measured -7.6e-5, and -7.0e-4 at 1e-3: linear in alpha): 5e-4. Without damping the collision conserves energy: ``e = 1`` to 1e-9."""
+    ``O(alpha)`` relative to ``1 - e`` (measured -7.6e-5, and -7.0e-4 at 1e-3: linear in alpha): 5e-4. Without
+    damping the collision conserves energy: ``e = 1`` to 1e-9."""
     x_max = 1.25**0.4
     integral, _ = quad(lambda x: x**0.25 * math.sqrt(max(1 - 0.8 * x**2.5, 0.0)), 0.0, x_max, epsabs=1e-13)
     alpha = 1e-4

@@ -234,3 +234,22 @@ def test_bond_loads_of_a_finite_straight_chain_are_the_exact_pair_sums():
         assert pull == pytest.approx(exact, rel=1e-13)
     middle = grad_r[n // 2:, 0].sum()
     assert 0.99 * stability.CHAIN_CONTACT_LOAD < middle < stability.CHAIN_CONTACT_LOAD
+
+
+def test_a_damped_sphere_dropped_onto_the_table_settles_at_the_static_overlap():
+    """A sphere set on the table (``z = a``, at rest) under gravity, with the table's Hertz law ``k_t o^{3/2}``
+    (``o = a - z``) and a viscous damping at half the critical rate of the linearised contact, integrated by
+    ``solve_ivp`` for ``400 / omega`` (200 decay times ``2 / omega``): it comes to rest where the contact carries
+    the weight, the overlap :func:`static_overlap` ``(m g, k_t)`` gives (the rest point does not depend on the
+    damping; what is left of the transient is ``exp(-200)``, so 1e-8 is the integrator's tolerance)."""
+    weight = MASS * units.DEFAULT_GRAVITY
+    expected = stability.static_overlap(weight, K_TABLE)
+    omega = 1.0 / stability.contact_time(MASS, K_TABLE, expected)
+    damping = MASS * omega                                         # zeta = 1/2
+
+    def rhs(_, y):
+        overlap = max(A - y[0], 0.0)
+        return [y[1], (-weight + K_TABLE * overlap**1.5 - damping * y[1]) / MASS]
+    sol = solve_ivp(rhs, (0.0, 400.0 / omega), [A, 0.0], rtol=1e-12, atol=1e-6 * expected, method="LSODA")
+    assert A - sol.y[0, -1] == pytest.approx(expected, rel=1e-8)
+    assert abs(sol.y[1, -1]) < 1e-8 * expected * omega
