@@ -13,12 +13,14 @@ once, or the mutant is reported as stale: the source changed under it). For each
    (systems/, runs/, analysis/) are linked under the copy's ``omm_magnets/`` so that ``PYTHONPATH=<copy>`` imports
    every module from the copy (checked before the tests run);
 2. the replacement is made in the copy, the native plugin is built from the copy's C++ into a temporary cache
-   (``$OMM_MAGNETS_CACHE``), and the mutant's test files (part of the default suite) are run with pytest;
+   (``$OMM_MAGNETS_CACHE``), and the mutant's test files (part of the default suite) are run with pytest, with
+   ``$OMM_MAGNETS_SIMD`` set where the mutant breaks one path of the kernels (so the tests run that path on any
+   CPU: the 8-lane path is native AVX-512 or SIMDe's emulation of it);
 3. the mutant is *killed* when pytest fails (exit 1) with at least one failed test, which are listed.
 
-A control run (the unmutated copy, every test selection once) must pass first, so that a kill is the mutant's doing
-and not the copy's. Mutants of a SIMD path this CPU does not have (AVX-512 here) cannot be run: they are reported
-as "not run" with the reason, never as killed. The results go to ``--json`` and a markdown table (``--table``, and
+A control run (the unmutated copy, every test selection with its environment once) must pass first, so that a kill
+is the mutant's doing and not the copy's. A mutant whose code needs a CPU feature the machine lacks (``needs``; none
+today) is reported as "not run" with the reason, never as killed. The results go to ``--json`` and a markdown table (``--table``, and
 stdout); docs/testing.md keeps the table of the last run.
 """
 from __future__ import annotations
@@ -39,16 +41,28 @@ from pathlib import Path
 from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[1]
-CONTACT = "omm_magnets/native/magnet_contact_force.cpp"
-DIPOLE = "omm_magnets/native/magnet_dipole_force.cpp"
+DIPOLE_PAIRS = "omm_magnets/native/dipole_pairs.cpp"
+CONTACT_PAIRS = "omm_magnets/native/contact_pairs.cpp"
 INTEGRATOR = "omm_magnets/native/magnet_integrator.cpp"
+FORCES = "omm_magnets/forces.py"
 GRANULAR_TESTS = ("tests/test_granular.py", "tests/test_lammps_granular.py", "tests/test_collision.py")
+# $OMM_MAGNETS_SIMD picks the kernels' path (native/simd_path.h): "avx512" the 8-lane tiles and 8 contact pairs at
+# a time (native AVX-512, or SIMDe's emulation of it on a CPU without), "avx2" the 4-lane tiles and the scalar
+# contact pairs, "portable" the plain C++ rows and the scalar contact pairs. A mutant of one path runs its tests
+# with the variable set, so that the path it breaks is the one the tests run on any CPU.
+LANES8, LANES4, PORTABLE = (("OMM_MAGNETS_SIMD", "avx512"),), (("OMM_MAGNETS_SIMD", "avx2"),), \
+    (("OMM_MAGNETS_SIMD", "portable"),)
+NATIVE_DIPOLE_TESTS = ("tests/test_native.py", "-k", "custom_force and not contact")
+NATIVE_CONTACT_TESTS = ("tests/test_native.py", "tests/test_truth_contacts.py", "tests/test_collision.py", "-k",
+                        "test_contact or closed_form_at_every_overlap or elastic_impact")
 
 
 @dataclass(frozen=True)
 class Mutant:
     """One deliberate bug: replace ``old`` by ``new`` in ``path``; ``tests``: the pytest arguments that must catch
-    it; ``needs``: a CPU feature (``/proc/cpuinfo`` flag) without which the mutated code never runs."""
+    it; ``env``: (name, value) pairs set for those tests (the SIMD path); ``needs``: a CPU feature
+    (``/proc/cpuinfo`` flag) without which the mutated code never runs (none today: SIMDe emulates the 8-lane
+    path where AVX-512 is missing)."""
 
     name: str
     what: str
@@ -56,7 +70,18 @@ class Mutant:
     old: str
     new: str
     tests: tuple
+    env: tuple = ()
     needs: str | None = None
+
+    @property
+    def selection(self) -> tuple:
+        """What a control run must pass once: the tests and their environment."""
+        return self.env, self.tests
+
+
+def _tile_width_only(width: int) -> str:
+    """The tiles' 3/r^5 factor (one template for both widths) multiplied by 5 in the tiles of ``width`` lanes only."""
+    return f"const V t = L::mul(L::W == {width} ? L::set1(15.0) : three, invR5);"
 
 
 MUTANTS = (
@@ -70,37 +95,55 @@ MUTANTS = (
     Mutant("spring sign", "the Mindlin spring pushes along the history instead of against it", INTEGRATOR,
            "Vec3 fs = history * -k + damping;", "Vec3 fs = history * k + damping;", GRANULAR_TESTS),
     Mutant("pair torque sign", "the tangential force's torque on two touching spheres has the wrong sign",
-           INTEGRATOR, "const Vec3 torque = nx.cross(fs) * -(radius - 0.5 * delta);",
-           "const Vec3 torque = nx.cross(fs) * (radius - 0.5 * delta);", GRANULAR_TESTS),
+           INTEGRATOR, "const Vec3 torque = nx.cross(fs);", "const Vec3 torque = fs.cross(nx);", GRANULAR_TESTS),
     Mutant("table torque lever", "the table contact's torque lever a - delta/2 instead of LAMMPS's a", INTEGRATOR,
-           "forces[3][n + i] += nx.cross(fs) * -radius;", "forces[3][n + i] += nx.cross(fs) * -(radius - 0.5 * delta);",
+           "forces[3][n + i] += nx.cross(fs) * -ai;\n            newTable.push_back",
+           "forces[3][n + i] += nx.cross(fs) * -(ai - 0.5 * delta);\n            newTable.push_back",
            GRANULAR_TESTS),
     Mutant("history not rotated", "the history is not rotated onto the tangent plane of the turning contact",
            INTEGRATOR, "if (std::fabs(rsht) * k > 1e-10 * fscrit) {", "if (false) {", GRANULAR_TESTS),
     Mutant("damping sign", "the normal damping force pushes along the normal velocity (energy gain)", INTEGRATOR,
            "const double fdamp = -eta * vnnr;", "const double fdamp = eta * vnnr;", GRANULAR_TESTS),
+    Mutant("clamped partner m/2", "a sphere touching a clamped one damped with the reduced mass m/2 (as between "
+           "two free spheres) instead of its own m", INTEGRATOR,
+           "            if (in.isClamped[i])\n                meff = each ? masses[j] : mass;\n"
+           "            else if (in.isClamped[j])\n                meff = each ? masses[i] : mass;\n", "",
+           ("tests/test_truth_contacts.py", "-k", "clamped")),
     Mutant("restitution coefficient", "coeff_restitution's sqrt(5) replaced by sqrt(6)", "omm_magnets/granular.py",
            "return -math.sqrt(5.0) * log / math.sqrt(math.pi**2 + log**2)",
            "return -math.sqrt(6.0) * log / math.sqrt(math.pi**2 + log**2)", GRANULAR_TESTS),
     Mutant("Mindlin stiffness", "k_t = 4 G* a_c instead of 8 G* a_c at sphere pairs", "omm_magnets/granular.py",
            "shear_pair=8.0 * g_star,", "shear_pair=4.0 * g_star,", GRANULAR_TESTS),
     Mutant("Hertz exponent (scalar pairs)", "the contact force k delta instead of k delta^{3/2} in the scalar "
-           "pair code (AVX2 and portable machines)", CONTACT,
-           "const Vec3 f = r * (delta * root / distance);", "const Vec3 f = r * (delta / distance);",
-           ("tests/test_native.py", "-k", "contact", "tests/test_collision.py")),
-    Mutant("Hertz exponent (AVX-512 pairs)", "the same in the AVX-512 pair code", CONTACT,
-           "const __m512d deltaRoot = _mm512_mul_pd(delta, root);", "const __m512d deltaRoot = delta;",
-           ("tests/test_native.py", "-k", "contact", "tests/test_collision.py"), needs="avx512f"),
-    Mutant("dipole force (portable row)", "15 (m.r)(m'.r)/r^7 with the wrong sign in the plain C++ row",
-           DIPOLE, "const double s = (-3.0 * a + 15.0 * b * c * invR2) * invR5, t = 3.0 * invR5;",
-           "const double s = (-3.0 * a - 15.0 * b * c * invR2) * invR5, t = 3.0 * invR5;",
-           ("tests/test_native_integrator.py", "-k", "portable")),
-    Mutant("dipole force (AVX2 row)", "the 3/r^5 factor of the AVX2 row multiplied by 5", DIPOLE,
-           "const __m256d t = _mm256_mul_pd(three, invR5);", "const __m256d t = _mm256_mul_pd(fifteen, invR5);",
-           ("tests/test_native.py", "-k", "custom_force"), needs="avx2"),
-    Mutant("dipole force (AVX-512 tile)", "the 3/r^5 factor of the AVX-512 tile multiplied by 5", DIPOLE,
-           "const __m512d t = _mm512_mul_pd(three, invR5);", "const __m512d t = _mm512_mul_pd(fifteen, invR5);",
-           ("tests/test_native.py", "-k", "custom_force"), needs="avx512f"),
+           "pairs (the 4-lane and portable paths)", CONTACT_PAIRS,
+           "const double scale = delta * root / distance;", "const double scale = delta / distance;",
+           NATIVE_CONTACT_TESTS, env=LANES4),
+    Mutant("Hertz exponent (8-lane pairs)", "the same in the 8 pairs at a time of the 8-lane path", CONTACT_PAIRS,
+           "L::store(scale, L::div(L::mul(delta, root), distance));", "L::store(scale, L::div(delta, distance));",
+           NATIVE_CONTACT_TESTS, env=LANES8),
+    Mutant("Hertz exponent (custom pair force)", "the CustomBondForce's energy (2/5) k delta^2 instead of "
+           "delta^{5/2}", FORCES, '"0.4*k_hertz*max(0, d0 - r)^2.5"', '"0.4*k_hertz*max(0, d0 - r)^2.0"',
+           ("tests/test_truth_contacts.py", "-k", "closed_form_at_every_overlap")),
+    Mutant("Hertz exponent (table)", "the table's energy (2/5) k (a - z)^2 instead of (a - z)^{5/2}", FORCES,
+           '"0.4*k_table*max(0, a_table - z)^2.5"', '"0.4*k_table*max(0, a_table - z)^2.0"',
+           ("tests/test_truth_contacts.py", "-k", "closed_form_at_every_overlap")),
+    Mutant("dipole force (portable row)", "the 3/r^5 factor of the plain C++ row multiplied by 5", DIPOLE_PAIRS,
+           "const double s = (-3.0 * a + 15.0 * b * c * invR2) * invR5, t = 3.0 * invR5;",
+           "const double s = (-3.0 * a + 15.0 * b * c * invR2) * invR5, t = 15.0 * invR5;",
+           NATIVE_DIPOLE_TESTS, env=PORTABLE),
+    Mutant("dipole force (4-lane tile)", "the 3/r^5 factor of the 4-lane tiles multiplied by 5", DIPOLE_PAIRS,
+           "const V t = L::mul(three, invR5);", _tile_width_only(4), NATIVE_DIPOLE_TESTS, env=LANES4),
+    Mutant("dipole force (8-lane tile)", "the 3/r^5 factor of the 8-lane tiles multiplied by 5", DIPOLE_PAIRS,
+           "const V t = L::mul(three, invR5);", _tile_width_only(8), NATIVE_DIPOLE_TESTS, env=LANES8),
+    Mutant("dipole energy sign (numpy sums)", "the exact sums' pair energy a/r^3 + 3 b c/r^5 (sign of the "
+           "orientation term)", "omm_magnets/dipolar.py",
+           "pair = prefactor * (mi_mj * inv3 - 3.0 * mi_r * mj_r * inv3 / dist**2)",
+           "pair = prefactor * (mi_mj * inv3 + 3.0 * mi_r * mj_r * inv3 / dist**2)", ("tests/test_truth_dipoles.py",)),
+    Mutant("field energy sign", "the uniform field's energy +m.B instead of -m.B", FORCES,
+           '"field", "-(mBx*x + mBy*y + mBz*z)"', '"field", "(mBx*x + mBy*y + mBz*z)"',
+           ("tests/test_truth_fields.py", "-k", "uniform_field")),
+    Mutant("gravity sign", "gravity along +z (U = -m g z)", FORCES, '"gravity", "weight*z"',
+           '"gravity", "-weight*z"', ("tests/test_truth_contacts.py", "-k", "rests or incline or bounces_back")),
     Mutant("rotation (native)", "the dipole turned about -omega in the native step", INTEGRATOR,
            "return m * c + w.cross(m) * s1 + w * w.dot(m) * s2;",
            "return m * c - w.cross(m) * s1 + w * w.dot(m) * s2;",
@@ -108,6 +151,17 @@ MUTANTS = (
     Mutant("rotation (CustomIntegrator)", "the dipole turned about -omega in the CustomIntegrator",
            "omm_magnets/integrators.py", "cross(v, x)*s1", "cross(x, v)*s1",
            ("tests/test_engine_integrators.py", "tests/test_ring_dynamics.py")),
+    Mutant("drag after the drift (native)", "the native step's drag after the full drift instead of between the "
+           "half drifts (first order in dt)", INTEGRATOR,
+           "constrainedDrift(pos, vel, 0.5 * dt, tolerance);\n                applyDrag(vel, dragFactor);\n"
+           "                constrainedDrift(pos, vel, 0.5 * dt, tolerance);\n            } else {",
+           "constrainedDrift(pos, vel, 1.0 * dt, tolerance);\n                applyDrag(vel, dragFactor);\n"
+           "            } else {", ("tests/test_truth_fields.py", "-k", "dragged")),
+    Mutant("drag after the drift (CustomIntegrator)", "the same in the CustomIntegrator", "omm_magnets/integrators.py",
+           '        drift(0.5)\n        integrator.addComputePerDof("v", f"v*exp(-{drag_rate}*dt)")\n'
+           '        drift(0.5)\n    else:',
+           '        drift(1.0)\n        integrator.addComputePerDof("v", f"v*exp(-{drag_rate}*dt)")\n    else:',
+           ("tests/test_truth_fields.py", "-k", "dragged")),
     Mutant("table friction cap", "the table's stick-slip friction limited at 2 mu N", INTEGRATOR,
            "const double g = slip <= sStar ? 1.0 / (kappa * in.dt) : mu * normal / slip;",
            "const double g = slip <= sStar ? 1.0 / (kappa * in.dt) : 2.0 * mu * normal / slip;",
@@ -174,9 +228,11 @@ def check_imports(tree: Path, env: dict) -> None:
             raise RuntimeError(f"the copy imports {line}, outside {tree}: the mutants would test the wrong tree")
 
 
-def run_tests(tree: Path, env: dict, tests: tuple, timeout: float, first_failure=False) -> tuple[int, list, str]:
-    """pytest on ``tests`` in the copy: (exit code, failed test ids, output tail); ``first_failure``: stop at the
-    first failed test (``-x``: a kill in less time, one catching test named)."""
+def run_tests(tree: Path, env: dict, selection: tuple, timeout: float, first_failure=False) -> tuple[int, list, str]:
+    """pytest on ``selection`` = (extra environment, tests) in the copy: (exit code, failed test ids, output tail);
+    ``first_failure``: stop at the first failed test (``-x``: a kill in less time, one catching test named)."""
+    extra, tests = selection
+    env = dict(env, **dict(extra))
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf", *(["-x"] if first_failure else []),
                *tests]
     try:
@@ -188,14 +244,20 @@ def run_tests(tree: Path, env: dict, tests: tuple, timeout: float, first_failure
     return done.returncode, failed, output[-3000:]
 
 
+def describe(selection: tuple) -> str:
+    """The selection as a command line's arguments: ``NAME=value ... pytest-arguments``."""
+    extra, tests = selection
+    return " ".join([f"{name}={value}" for name, value in extra] + list(tests))
+
+
 def markdown_table(results) -> str:
-    lines = ["| mutant | what it breaks | file | status | caught by |", "|---|---|---|---|---|"]
+    lines = ["| mutant | what it breaks | file | tests run | status | caught by |", "|---|---|---|---|---|---|"]
     for r in results:
         caught = "<br>".join(f"`{t.split('::')[0].removeprefix('tests/')}::{t.split('::', 1)[1]}`"
                              for t in r.caught_by[:4])
         if len(r.caught_by) > 4:
             caught += f"<br>(+{len(r.caught_by) - 4} more)"
-        lines.append(f"| {r.name} | {r.what} | `{Path(r.path).name}` | {r.status}"
+        lines.append(f"| {r.name} | {r.what} | `{Path(r.path).name}` | `{r.tests}` | {r.status}"
                      f"{': ' + r.note if r.note else ''} | {caught} |")
     return "\n".join(lines) + "\n"
 
@@ -241,15 +303,16 @@ def main(argv=None) -> int:
             tree = copy_tree(scratch / "control")
             env = environment(tree, cache)
             check_imports(tree, env)
-            for tests in tqdm(sorted({m.tests for m in mutants}), desc="control", unit="selection"):
-                code, failed, tail = run_tests(tree, env, tests, args.timeout)
+            for selection in tqdm(sorted({m.selection for m in mutants}), desc="control", unit="selection"):
+                code, failed, tail = run_tests(tree, env, selection, args.timeout)
+                tqdm.write(f"control: {describe(selection)}: exit {code}")
                 if code != 0:
-                    print(f"mutants: the UNMUTATED copy fails {' '.join(tests)} (exit {code}): {failed}\n{tail}",
+                    print(f"mutants: the UNMUTATED copy fails {describe(selection)} (exit {code}): {failed}\n{tail}",
                           file=sys.stderr)
                     return 1
             shutil.rmtree(scratch / "control")
         for mutant in tqdm(mutants, desc="mutants", unit="mutant"):
-            result = Result(mutant.name, mutant.what, mutant.path, " ".join(mutant.tests), "error")
+            result = Result(mutant.name, mutant.what, mutant.path, describe(mutant.selection), "error")
             results.append(result)
             if mutant.needs and flags is not None and mutant.needs not in flags:
                 result.status, result.note = "not run", f"this CPU has no {mutant.needs}"
@@ -265,7 +328,7 @@ def main(argv=None) -> int:
             source.write_text(text.replace(mutant.old, mutant.new))
             env = environment(tree, cache)
             check_imports(tree, env)
-            code, failed, tail = run_tests(tree, env, mutant.tests, args.timeout, args.first_failure)
+            code, failed, tail = run_tests(tree, env, mutant.selection, args.timeout, args.first_failure)
             result.seconds = round(time.perf_counter() - start, 1)
             result.caught_by = failed
             if code == 1 and failed:
