@@ -52,9 +52,13 @@ GRANULAR_TESTS = ("tests/test_granular.py", "tests/test_lammps_granular.py", "te
 # with the variable set, so that the path it breaks is the one the tests run on any CPU.
 LANES8, LANES4, PORTABLE = (("OMM_MAGNETS_SIMD", "avx512"),), (("OMM_MAGNETS_SIMD", "avx2"),), \
     (("OMM_MAGNETS_SIMD", "portable"),)
-NATIVE_DIPOLE_TESTS = ("tests/test_native.py", "-k", "custom_force and not contact")
-NATIVE_CONTACT_TESTS = ("tests/test_native.py", "tests/test_truth_contacts.py", "tests/test_collision.py", "-k",
-                        "test_contact or closed_form_at_every_overlap or elastic_impact")
+# With the variable set, the native-against-custom tests (and the closed forms) run the mutated path; the test
+# parametrised over the four paths (each in a subprocess with its own variable, as the default suite runs it, where
+# $OMM_MAGNETS_SIMD is unset) shows which of them the bug is in.
+OVER_PATHS = "tests/test_native_integrator.py::test_portable_kernels_without_avx512"
+NATIVE_DIPOLE_TESTS = ("tests/test_native.py", OVER_PATHS, "-k", "(custom_force and not contact) or portable_kernels")
+NATIVE_CONTACT_TESTS = ("tests/test_native.py", "tests/test_truth_contacts.py", "tests/test_collision.py", OVER_PATHS,
+                        "-k", "test_contact or closed_form_at_every_overlap or elastic_impact or portable_kernels")
 
 
 @dataclass(frozen=True)
@@ -179,6 +183,7 @@ class Result:
     caught_by: list = field(default_factory=list)
     seconds: float = 0.0
     note: str = ""
+    first_failure: bool | None = None   # run with pytest -x (one catching test named); None: not recorded
 
 
 def cpu_flags() -> set[str] | None:
@@ -253,11 +258,13 @@ def describe(selection: tuple) -> str:
 def markdown_table(results) -> str:
     lines = ["| mutant | what it breaks | file | tests run | status | caught by |", "|---|---|---|---|---|---|"]
     for r in results:
-        caught = "<br>".join(f"`{t.split('::')[0].removeprefix('tests/')}::{t.split('::', 1)[1]}`"
-                             for t in r.caught_by[:4])
+        # the test over the four SIMD paths first: its failed cases name the path the bug is in
+        shown = sorted(r.caught_by, key=lambda t: OVER_PATHS not in t)[:4]
+        caught = "<br>".join(f"`{t.split('::')[0].removeprefix('tests/')}::{t.split('::', 1)[1]}`" for t in shown)
         if len(r.caught_by) > 4:
-            caught += f"<br>(+{len(r.caught_by) - 4} more)"
-        lines.append(f"| {r.name} | {r.what} | `{Path(r.path).name}` | `{r.tests}` | {r.status}"
+            caught += f"<br>(+{len(r.caught_by) - 4} more, {len(r.caught_by)} failed in all)"
+        what = r.what.replace("|", "\\|")       # a pipe would end the markdown cell
+        lines.append(f"| {r.name} | {what} | `{Path(r.path).name}` | `{r.tests}` | {r.status}"
                      f"{': ' + r.note if r.note else ''} | {caught} |")
     return "\n".join(lines) + "\n"
 
@@ -292,6 +299,7 @@ def main(argv=None) -> int:
                               "avx512f": None if flags is None else "avx512f" in flags,
                               "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None},
                   "first_failure": args.first_failure, "control": None if args.no_control else "passed",
+                  # with --only, the rows kept from the earlier run keep their own first_failure
                   "results": [asdict(r) for r in everything]}
         if args.json:
             Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
@@ -312,7 +320,8 @@ def main(argv=None) -> int:
                     return 1
             shutil.rmtree(scratch / "control")
         for mutant in tqdm(mutants, desc="mutants", unit="mutant"):
-            result = Result(mutant.name, mutant.what, mutant.path, describe(mutant.selection), "error")
+            result = Result(mutant.name, mutant.what, mutant.path, describe(mutant.selection), "error",
+                            first_failure=args.first_failure)
             results.append(result)
             if mutant.needs and flags is not None and mutant.needs not in flags:
                 result.status, result.note = "not run", f"this CPU has no {mutant.needs}"
