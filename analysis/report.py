@@ -3,7 +3,8 @@
 
 Each figure of the paper gets its regenerated picture (an animation with a still for print where the paper shows
 motion), a caption that names the paper's figure and says what is simulated, what is exact and what the paper
-drew, the claim rows it supports (paper number, simulated, exact discrete, verdict), the data it was drawn from
+drew, the claim rows it supports (paper number, simulated, exact discrete, the row's uncertainty and of which
+kind (:data:`UNCERTAINTY_KINDS`), verdict), the data it was drawn from
 (JSON beside it) and a link to the docs page that explains the differences. The header says what made it: the
 package version and git commit, the OpenMM, numpy and Python versions, the platform and integrator the runs
 used, the machine's cores, quick or full, the wall time in all and per section, and the command.
@@ -31,9 +32,22 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DOCS = REPO_ROOT / "docs"
 
 
+#: The kinds of uncertainty a claim row states, each with what it means (every row states at least one).
+UNCERTAINTY_KINDS = {
+    "statistical": "from the runs themselves: a fit's standard error, or the spread over perturbed starts (standard "
+                   "error of the mean, Wilson interval of a probability, bootstrap interval of a fit)",
+    "discretisation": "a simulated number's dependence on the time step or the resolution, measured by a second one",
+    "numerical": "an exact computation's precision, measured: rounding (float64 against mpmath, a degenerate pair's "
+                 "split), a solver's residual or tolerance, a sum's tail bound; no statistical error is invented",
+    "interval": "a threshold bracketed by what was decided at whole N: stands at N1, buckles at N2",
+}
+
+
 @dataclass
 class Claim:
-    """One row of the report: the paper's claim, its number, the simulated one, the exact discrete one."""
+    """One row of the report: the paper's claim, its number, the simulated one, the exact discrete one, and the
+    row's uncertainty: ``((kind, text), ...)``, each kind one of :data:`UNCERTAINTY_KINDS` (what the numbers of the
+    row are good to, and how that was measured)."""
 
     section: str
     claim: str
@@ -42,6 +56,28 @@ class Claim:
     exact: str
     verdict: str
     page: str = ""
+    uncertainty: tuple = ()
+
+    def __post_init__(self):
+        self.uncertainty = tuple(tuple(part) for part in self.uncertainty)
+        for part in self.uncertainty:
+            if len(part) != 2 or part[0] not in UNCERTAINTY_KINDS or not str(part[1]).strip():
+                raise ValueError(f"claim {self.claim!r}: an uncertainty is (kind, text) with kind one of "
+                                 f"{', '.join(UNCERTAINTY_KINDS)} and a text, got {part!r}")
+
+
+def uncertainty_text(uncertainty) -> str:
+    """A row's uncertainty as one line: ``kind: text; kind: text`` (empty when the row states none)."""
+    return "; ".join(f"{kind}: {text}" for kind, text in uncertainty or ())
+
+
+def missing_uncertainty(claims) -> list:
+    """The claims (objects or ``report.json`` dicts) that state no uncertainty: the report's rule is that there
+    are none."""
+    rows = [c if isinstance(c, dict) else c.__dict__ for c in claims]
+    return [row["claim"] for row in rows if not [part for part in row.get("uncertainty") or ()
+                                                 if len(part) == 2 and part[0] in UNCERTAINTY_KINDS
+                                                 and str(part[1]).strip()]]
 
 
 @dataclass
@@ -148,7 +184,7 @@ def _installed_page(name: str):
     return page if page.is_file() else None
 
 
-COLUMNS = ("section", "claim", "paper", "simulated", "exact", "verdict")
+COLUMNS = ("section", "claim", "paper", "simulated", "exact", "uncertainty", "verdict")
 #: The README's generated block lies between these lines.
 README_BEGIN = "<!-- results table: generated from docs/figures/report.json by python -m omm_magnets.analysis.report -->"
 README_END = "<!-- end of the generated results table -->"
@@ -157,9 +193,11 @@ README_END = "<!-- end of the generated results table -->"
 def results_table(claims) -> str:
     """The claim table as Markdown, one row per claim (:class:`Claim` objects or their dicts, as in
     ``report.json``): the README's results table is this table of the committed report data."""
-    rows = ["| section | claim | paper | simulated | exact discrete | verdict |", "|---|---|---|---|---|---|"]
+    rows = ["| section | claim | paper | simulated | exact discrete | uncertainty | verdict |",
+            "|---|---|---|---|---|---|---|"]
     for c in claims:
-        values = c if isinstance(c, dict) else c.__dict__
+        values = dict(c if isinstance(c, dict) else c.__dict__)
+        values["uncertainty"] = uncertainty_text(values.get("uncertainty"))
         rows.append("| " + " | ".join(_md(values[k]) for k in COLUMNS) + " |")
     return "\n".join(rows) + "\n"
 
@@ -234,9 +272,10 @@ def write_markdown(sections, env: dict, out: Path, links: dict) -> Path:
             lines += [f"![figure {figure.paper_figure}]({image})" for image in figure.images]
             lines += ["", caption_text(figure), ""]
             if figure.claims:
-                lines += ["| claim | paper | simulated | exact discrete | verdict |", "|---|---|---|---|---|"]
+                lines += ["| claim | paper | simulated | exact discrete | uncertainty | verdict |",
+                          "|---|---|---|---|---|---|"]
                 lines += [f"| {_md(c.claim)} | {_md(c.paper)} | {_md(c.simulated)} | {_md(c.exact)} | "
-                          f"{_md(c.verdict)} |" for c in figure.claims]
+                          f"{_md(uncertainty_text(c.uncertainty))} | {_md(c.verdict)} |" for c in figure.claims]
                 lines.append("")
             extras = ["data: " + ", ".join(f"[{Path(d).name}]({d})" for d in figure.data)] if figure.data else []
             if links.get(figure.page):
@@ -244,7 +283,7 @@ def write_markdown(sections, env: dict, out: Path, links: dict) -> Path:
             lines += [f"- {e}" for e in extras] + [""]
         for claim in section.claims:
             lines.append(f"- {claim.claim}: paper {claim.paper}, simulated {claim.simulated}, exact {claim.exact} "
-                         f"-> {claim.verdict}")
+                         f"({uncertainty_text(claim.uncertainty)}) -> {claim.verdict}")
         lines += [f"- {note}" for note in section.notes] + [f"- wall time {_wall(section.wall_seconds)}", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
@@ -268,9 +307,11 @@ def _e(value) -> str:
 
 def _claims_table(claims, with_section=False) -> str:
     head = ("<th>section</th>" if with_section else "") + ("<th>claim</th><th>paper</th><th>simulated</th>"
-                                                           "<th>exact discrete</th><th>verdict</th>")
+                                                           "<th>exact discrete</th><th>uncertainty</th>"
+                                                           "<th>verdict</th>")
     body = "".join("<tr>" + (f"<td>{_e(c.section)}</td>" if with_section else "") +
                    f"<td>{_e(c.claim)}</td><td>{_e(c.paper)}</td><td>{_e(c.simulated)}</td><td>{_e(c.exact)}</td>"
+                   f"<td>{_e(uncertainty_text(c.uncertainty))}</td>"
                    f"<td class='verdict'>{_e(c.verdict)}</td></tr>" for c in claims)
     return f"<table><tr>{head}</tr>{body}</table>"
 

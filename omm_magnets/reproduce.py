@@ -26,6 +26,7 @@ import math
 import time
 from pathlib import Path
 
+import mpmath
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -39,7 +40,9 @@ from .sweep import run_sweep
 from .ensemble import run_ensemble
 from .analysis.cylinder import v2_line
 from .theory import energetics
-from .theory.buckling import critical_g
+from .theory.buckling import critical_g, critical_g_residual
+from .theory.elastica import clamped_elastica_exact
+from .theory.ring_modes import ring_normal_modes
 from .theory.constants import (EXPERIMENT_CYLINDER_THRESHOLD_N, INFINITE_CHAIN_ENERGY_PER_SPHERE, OMEGA_N2_CONTINUUM,
                                PAPER_ALPHA, PAPER_CYLINDER_THRESHOLD_N, PAPER_PREFACTOR)
 from .units import MU0
@@ -108,6 +111,26 @@ def _readable_log_ticks(ax, which: str = "x") -> None:
     axis.set_minor_formatter(NullFormatter())
 
 
+def _threshold_margin(g: float, largest_standing) -> str:
+    """Linear stability's answer at whole N with its margin: where ``G`` lies between ``G_c(N + 1)`` and
+    ``G_c(N)`` of the largest standing N, and the eigenpairs' residual (the precision of each ``G_c``)."""
+    if largest_standing is None:
+        return f"linear stability: G = {g:.4g} is above G_c of every N checked"
+    n = int(largest_standing)
+    stands, buckles = critical_g(n).g_c, critical_g(n + 1).g_c
+    residual = max(critical_g_residual(n), critical_g_residual(n + 1))
+    return (f"linear stability: G = {g:.4g} lies between G_c({n + 1}) = {buckles:.4g} and G_c({n}) = {stands:.4g} "
+            f"({100 * (g / buckles - 1):+.0f} % and {100 * (g / stands - 1):+.0f} %), each G_c an eigenvalue solved "
+            f"to a residual {residual:.0e}")
+
+
+def _degenerate_split(n: int) -> float:
+    """The relative split of the ring's degenerate n = 2 bending pair (equal by symmetry): the rounding of the
+    normal modes' eigenvalues, measured."""
+    pair = [m.Omega_N2 for m in ring_normal_modes(int(n)).modes if m.n == 2 and m.kind == "bending"][:2]
+    return abs(pair[1] / pair[0] - 1) if len(pair) == 2 else float("nan")
+
+
 def _data(path, payload) -> Path:
     write_json(path, payload)
     return Path(path)
@@ -139,12 +162,18 @@ def confinement_section(out: Path, root: Path, quick: bool, sweep_options: dict)
         summary = record["summary"]
         for entry in summary.get("compressions", []):
             row = entry["results"]
+            closed_form, _ = clamped_elastica_exact(entry["compression"])
             figure.claims.append(Claim(
                 "confinement", f"dL/(2aN) = {_fmt(entry['compression'], 3)}: shape 'remarkably alike' the elastica",
                 "qualitative", f"RMS shape distance {_fmt(row['shape_distance_over_length'], 3)} L; end force "
                 f"{_fmt(row['end_force_N'], 4)} N", f"elastica (K = K_eff) {_fmt(row['elastica_end_force_N'], 4)} N",
                 f"force ratio {row['end_force_N'] / row['elastica_end_force_N']:.3f}"
-                + ("; self-contact" if row["self_contact"] else ""), "docs/confinement.md"))
+                + ("; self-contact" if row["self_contact"] else ""), "docs/confinement.md", uncertainty=(
+                    ("numerical", f"the constrained minimum's force balance to {row['force_balance_residual_N']:.0e} N; "
+                                  "its end force by the constraint's multiplier and by the pair forces "
+                                  f"{abs(row['end_force_N'] - row['end_force_multiplier_N']):.0e} N apart"),
+                    ("numerical", "the elastica (solve_bvp, tol 1e-8) against its closed form (elliptic integrals) "
+                                  f"{abs(row['elastica_force_PL2_over_K'] / closed_form - 1):.0e} relative"))))
         plot_shapes(directory, out / "fig1_shapes.png")
         figure.images.append(_rel(root, out / "fig1_shapes.png"))
         figure.data.append(_rel(root, _data(out / "fig1_data.json", {
@@ -155,6 +184,8 @@ def confinement_section(out: Path, root: Path, quick: bool, sweep_options: dict)
 
 
 def growth_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
+    from .runs.column_growth import growth_rate_standard_error
+
     section = Section("growth", "Section 1. Three experiments: the column grown sphere by sphere (figure 2a)")
     # the growth stops at the first unstable length (N = 9 here); most of the section's time is drawing the
     # animation (40 frames a length), so the quick report starts closer to the threshold
@@ -177,6 +208,15 @@ def growth_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> S
         first = summary["buckled_at_n"]
         stage = next((s for s in summary["history"] if s["n"] == first), None)
         fitted = stage and stage["growth_rate_fit_per_s"]
+        stands = [s["n"] for s in summary["history"] if s["verdict"] == "stands"]
+        exact_stands = summary["exact_largest_standing_n"]
+        uncertainty = [("interval", f"grown one sphere at a time: stood at N = {max(stands) if stands else 'none'}, "
+                                    f"unstable at N = {first}" + (f", undecided at N = {summary['undecided_n']}"
+                                                                  if summary["undecided_n"] else ""))]
+        if fitted:
+            error = growth_rate_standard_error(stage["time_s"], stage["tip_deflection_a"])
+            uncertainty.append(("statistical", f"sigma = {fitted:.3g} +- {error:.1g}/s (the fit's standard error)"))
+        uncertainty.append(("numerical", _threshold_margin(summary["G"], exact_stands)))
         figure.claims.append(Claim(
             "growth", "a vertical chain buckles once N exceeds N_c = 0.4817 G^(-1/3) (a = 2.5 mm, B = 1.195 T)",
             _fmt(summary["paper_N_c"], 4),
@@ -186,7 +226,7 @@ def growth_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> S
                 f"; sigma = {stage['growth_rate_linear_stability_per_s']:.3g}/s at N = {first}" if stage else ""),
             ("agrees" if first == summary["exact_largest_standing_n"] + 1 and not summary["undecided_n"]
              else f"undecided at N = {summary['undecided_n']}" if summary["undecided_n"] else "disagrees"),
-            "docs/buckling.md"))
+            "docs/buckling.md", uncertainty=uncertainty))
         gif = directory / "growth.gif"
         if gif.exists():
             target = out / "fig2a_growth.gif"
@@ -243,6 +283,13 @@ def energetics_section(out: Path, root: Path, quick: bool, sweep_options: dict) 
     errors = np.array([float(energetics.ring_excess_energy(int(n), dps=30) - a1 / n) for n in error_ns])
     ftilde = excess * ns / math.pi**2
     u_inf = energetics.infinite_chain_energy_per_sphere()
+    # the precision of the exact numbers, measured: float64 against mpmath, 30 digits against 40
+    last = int(ns[-1])
+    excess_30 = energetics.ring_excess_energy(last, dps=30)
+    excess_rounding = abs(excess[-1] / float(excess_30) - 1)
+    error_digits = abs(float((energetics.ring_excess_energy(last, dps=40) - excess_30) * last**3))
+    with mpmath.workdps(30):
+        u_rounding = float(abs(u_inf / (-mpmath.pi * mpmath.zeta(3) / 9) - 1))
     figure = ReportFigure(
         "4", "the ring's excess energy dU_N and the bending stiffness ftilde(N)", [],
         simulated="nothing: exact sums over every dipole pair of the ring of N touching spheres (float64; the "
@@ -257,14 +304,21 @@ def energetics_section(out: Path, root: Path, quick: bool, sweep_options: dict) 
     figure.claims += [
         Claim("energetics", "infinite chain energy per sphere -pi zeta(3)/9 (E0)",
               _fmt(INFINITE_CHAIN_ENERGY_PER_SPHERE, 10), "exact sum", _fmt(u_inf, 15), "holds",
-              "docs/energetics.md"),
+              "docs/energetics.md", uncertainty=(
+                  ("numerical", f"float64 against 30-digit mpmath: {u_rounding:.0e} relative"),)),
         Claim("energetics", "ring excess energy dU_N N -> (pi^3/18)(zeta(3)+1/6)", _fmt(a1, 8), "exact sum",
-              _fmt(excess[-1] * ns[-1], 8) + f" at N = {ns[-1]}", "holds", "docs/energetics.md"),
+              _fmt(excess[-1] * ns[-1], 8) + f" at N = {ns[-1]}", "holds", "docs/energetics.md", uncertainty=(
+                  ("numerical", f"the float64 pair sum against 30-digit mpmath at N = {last}: "
+                                f"{excess_rounding:.0e} relative (rounding)"),)),
         Claim("energetics", "the asymptote's error 'appears O(N^-3)'", "O(N^-3)", "exact sum",
               f"(dU_N - A1/N) N^3 = {_fmt(errors[-1] * error_ns[-1] ** 3, 5)} at N = {error_ns[-1]} against "
-              f"A3 = {_fmt(a3, 5)}", "holds (odd powers only)", "docs/energetics.md"),
+              f"A3 = {_fmt(a3, 5)}", "holds (odd powers only)", "docs/energetics.md", uncertainty=(
+                  ("numerical", f"summed in 30-digit mpmath (float64 would leave 1e-16 N); 30 against 40 digits: "
+                                f"{error_digits:.0e} in (dU_N - A1/N) N^3 at N = {last}"),)),
         Claim("energetics", "bending stiffness ftilde(N) -> (pi/18)(zeta(3)+1/6)", "0.239",
-              "exact sum", f"{_fmt(ftilde[-1], 6)} at N = {ns[-1]}", "holds", "docs/energetics.md")]
+              "exact sum", f"{_fmt(ftilde[-1], 6)} at N = {ns[-1]}", "holds", "docs/energetics.md", uncertainty=(
+                  ("numerical", f"ftilde = N dU_N / pi^2: the float64 sum against 30-digit mpmath at N = {last}: "
+                                f"{excess_rounding:.0e} relative"),))]
 
     def draw(fig):
         left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
@@ -314,6 +368,8 @@ def column_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> S
     paper_nc = PAPER_PREFACTOR * g ** (-1 / 3)
     threshold_ns = np.arange(5, 21 if quick else 41)
     g_c = np.array([critical_g(int(n)).g_c for n in threshold_ns])
+    buckles = [n for n, outcome, _ in rows if outcome == "buckles"]
+    residual = max(critical_g_residual(int(n)) for n in (threshold_ns[0], threshold_ns[-1]))
     figure = ReportFigure(
         "5", "where a clamped vertical column stands or buckles in the (G, N) plane", [],
         simulated=f"the column of N spheres (a = 2.5 mm, B = 1.195 T, G = {g:.3g}) relaxed by energy minimisation "
@@ -329,12 +385,17 @@ def column_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> S
         "column", "heavy column buckles above N_c = 0.4817 G^(-1/3) (a = 2.5 mm, B = 1.195 T)", _fmt(paper_nc, 4),
         f"minimisation: stands up to N = {max(stands) if stands else 'none'} of {[r[0] for r in rows]}",
         f"linear stability: stands up to N = {exact_max}",
-        f"minimisation agrees with linear stability at {agree}/{len(rows)} N", "docs/buckling.md"))
+        f"minimisation agrees with linear stability at {agree}/{len(rows)} N", "docs/buckling.md", uncertainty=(
+            ("interval", f"minimisation at whole N: stands at N = {max(stands) if stands else 'none'}, buckles at "
+                         f"N = {min(buckles) if buckles else 'none'}"),
+            ("numerical", _threshold_margin(g, exact_max)))))
     figure.claims.append(Claim(
         "column", "N_c G^(1/3) = 0.4817 (Greenhill with K_eff)", _fmt(PAPER_PREFACTOR, 4), "-",
         f"N G_c^(1/3) = {_fmt(threshold_ns[-1] * g_c[-1] ** (1 / 3), 4)} at N = {threshold_ns[-1]}, "
         f"{_fmt(threshold_ns[0] * g_c[0] ** (1 / 3), 4)} at N = {threshold_ns[0]}",
-        "within a few % in N; tends to 0.467", "docs/buckling.md"))
+        "within a few % in N; tends to 0.467", "docs/buckling.md", uncertainty=(
+            ("numerical", f"G_c(N) the smallest eigenvalue of the exact (hyper-dual) Hessian, its eigenpair's "
+                          f"residual {residual:.0e} (float64 rounding)"),)))
 
     def draw(fig):
         plane, compensated = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
@@ -393,12 +454,16 @@ def ring_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Sec
                        "Omega_N2_error": r["Omega_N2_error"], "Omega_N2_modes": t["Omega_N2_modes"]})
     points.sort(key=lambda p: p["n"])
     for p in points:
+        split = _degenerate_split(p["n"])
         figure.claims.append(Claim(
             "ring", f"ring N = {p['n']}: Omega N^2 = 8.944 (eq. 4.3)", _fmt(OMEGA_N2_CONTINUUM),
             f"{_fmt(p['Omega_N2'], 6)} +- {p['Omega_N2_error']:.1g} (the fit's standard error)",
             _fmt(p["Omega_N2_modes"], 6) + " (normal modes)",
             f"paper {100 * (OMEGA_N2_CONTINUUM / p['Omega_N2'] - 1):+.1f} %, simulation vs modes "
-            f"{100 * (p['Omega_N2'] / p['Omega_N2_modes'] - 1):+.3f} %", "docs/ring_dynamics.md"))
+            f"{100 * (p['Omega_N2'] / p['Omega_N2_modes'] - 1):+.3f} %", "docs/ring_dynamics.md", uncertainty=(
+                ("statistical", f"+- {p['Omega_N2_error']:.1g} (the fit's standard error)"),
+                ("numerical", f"normal modes: float64 eigenvalues, the degenerate n = 2 pair split by {split:.0e} "
+                              "relative"))))
     if points:
         plot_figure6(points, out / "fig6_ring.png")
         figure.images.append(_rel(root, out / "fig6_ring.png"))
@@ -418,9 +483,13 @@ def ring_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Sec
         quick_note="N = 16 (the full report: N = 20)." if quick else "")
     still.claims.append(Claim(
         "ring", f"figure 2b ring N = {n2b}, eps = 0.15: Omega N^2", _fmt(OMEGA_N2_CONTINUUM),
-        _fmt(snapshots["Omega_N2"], 6), _fmt(snapshots["Omega_N2_modes"], 6) + " (normal modes, small amplitude)",
+        f"{_fmt(snapshots['Omega_N2'], 6)} +- {snapshots['Omega_N2_error']:.1g} (the fit's standard error)",
+        _fmt(snapshots["Omega_N2_modes"], 6) + " (normal modes, small amplitude)",
         f"simulation vs modes {100 * snapshots['relative_difference_modes']:+.2f} % (the amplitude shift "
-        f"-0.24 eps^2 = {100 * -0.24 * 0.15**2:+.2f} %)", "docs/ring_dynamics.md"))
+        f"-0.24 eps^2 = {100 * -0.24 * 0.15**2:+.2f} %)", "docs/ring_dynamics.md", uncertainty=(
+            ("statistical", f"+- {snapshots['Omega_N2_error']:.1g} (the fit's standard error over "
+                            f"{snapshots['periods']:.2g} periods)"),
+            ("numerical", f"normal modes: the degenerate n = 2 pair split by {_degenerate_split(n2b):.0e} relative"))))
     still.data.append(_rel(root, _data(out / "fig2b_data.json", snapshots)))
     section.figures.append(still)
     return section
@@ -430,14 +499,23 @@ def ring_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Sec
 def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) -> Section:
     section = Section("cylinder", "Section 4b. The self-assembling cylinder (figures 8 and 2c)")
     alpha = energetics.lattice_alpha()
+    alpha_digits = 20
+    alpha_rounding = abs(alpha / float(energetics.lattice_alpha_mp(alpha_digits)) - 1)
     paper_nc = energetics.paper_critical_turn()
     gains = {n: float(energetics.paper_terminal_velocity_squared(n, alpha)) for n in range(3, 16)}
+    helix = exact_helix_threshold()
     section.claims += [
         Claim("energetics", "sheet energy coefficient alpha", _fmt(PAPER_ALPHA, 3), "exact lattice sum",
-              _fmt(alpha, 12), "holds", "docs/energetics.md"),
+              _fmt(alpha, 12), "holds", "docs/energetics.md", uncertainty=(
+                  ("numerical", f"the Bessel-K row sums in float64 against {alpha_digits}-digit mpmath: "
+                                f"{alpha_rounding:.0e} relative"),)),
         Claim("energetics", "helix rolls for N >= N_c (eq. 4.5, energy only)", _fmt(paper_nc, 4), "-",
               _fmt(energetics.critical_turn(gains), 4) + " (eq. 4.5 with the exact alpha); exact helix "
-              "energetics 4.21", "fails beyond leading order", "docs/energetics.md")]
+              f"energetics {helix['n_c']:.3g}", "fails beyond leading order", "docs/energetics.md", uncertainty=(
+                  ("numerical", "eq. 4.5 is linear in N^-2, so its root is exact up to alpha's "
+                                f"{alpha_rounding:.0e}"),
+                  ("interval", _helix_bracket_text(helix)))),
+    ]
     if "cylinder" not in scene_modules():
         section.notes.append("the cylinder scene is not installed")
         section.engines = []
@@ -484,21 +562,23 @@ def cylinder_section(out: Path, root: Path, quick: bool, sweep_options: dict) ->
     fig8.claims.append(Claim(
         "cylinder", "the seed rolls only for N >= 7 (theory) / 9 +- 1 (experiments)",
         f"{PAPER_CYLINDER_THRESHOLD_N} / {EXPERIMENT_CYLINDER_THRESHOLD_N[0]} +- {EXPERIMENT_CYLINDER_THRESHOLD_N[1]}",
-        _rolling_text(points, confidence), "4.21 (exact energetics, no dissipation)",
-        _threshold_verdict(points), "docs/cylinder.md"))
+        _rolling_text(points, confidence), f"{helix['n_c']:.3g} (exact energetics, no dissipation)",
+        _threshold_verdict(points), "docs/cylinder.md", uncertainty=_rolling_uncertainty(points, confidence, helix)))
     for point in points:
         if point["v2_scaled"] is None:
             continue
         n, v2 = point["n"], point["v2_scaled"]
         paper = float(energetics.paper_terminal_velocity_squared(n))
-        theory = next(r["summary"].get("theory", {}) for r, _ in finished if r["options"]["n"] == n)
+        runs = [(r, d) for r, d in finished if r["options"]["n"] == n]
+        theory = runs[0][0]["summary"].get("theory", {})
         exact = (f"{_fmt(theory.get('v2_scaled_exact_energetics'), 4)} (exact energetics), "
                  f"{_fmt(theory.get('v2_scaled_exact_inelastic_capture'), 4)} (with the inelastic capture)")
-        wound = [r["summary"]["results"].get("spheres_wound") for r, _ in finished if r["options"]["n"] == n]
+        wound = [r["summary"]["results"].get("spheres_wound") for r, _ in runs]
         verdict = f"simulated / paper = {v2 / paper:.2f}" if paper > 0 else "-"
         fig8.claims.append(Claim("cylinder", f"N = {n}: v^2 mu0 rho / B^2 (eq. 4.5)", _fmt(paper, 4),
                                  f"{_mean_text(point)} (spheres wound in the {len(wound)} starts: "
-                                 f"{', '.join(str(w) for w in wound)})", exact, verdict, "docs/cylinder.md"))
+                                 f"{', '.join(str(w) for w in wound)})" + _short_rolls_text(runs), exact, verdict,
+                                 "docs/cylinder.md", uncertainty=_v2_uncertainty(point, runs)))
     fig2c = ReportFigure(
         "2c", "a self-assembled chiral tube", [],
         simulated="the roll-up of the largest seed of the figure-8 sweep that rolled, seen from above "
@@ -594,10 +674,78 @@ def _threshold_verdict(points) -> str:
 
 
 def _mean_text(point) -> str:
-    """``mean +- SE (sd s, k of K rolled)`` of a point's V2."""
+    """``mean +- SE (sd s; k of K starts gave a V2, j rolled)`` of a point's V2: a start rolled when it wound one
+    turn (:func:`omm_magnets.analysis.cylinder.rolled`), and gave a V2 when it also reached the steady window (a
+    quarter of the chain wound: :func:`~omm_magnets.analysis.cylinder.steady_window`)."""
     se, sd = point["v2_scaled_error"], point["v2_scaled_sd"]
     return (f"{point['v2_scaled']:.3g}" + ("" if se is None else f" +- {se:.2g}") + " (mean +- standard error; "
-            + ("" if sd is None else f"sd {sd:.2g}, ") + f"{point['v2_count']} of {point['starts']} starts rolled)")
+            + ("" if sd is None else f"sd {sd:.2g}; ") + f"{point['v2_count']} of {point['starts']} starts gave a "
+            f"V2 (a quarter of the chain wound), {point['rolled_starts']} rolled (one turn wound))")
+
+
+def _short_rolls_text(runs) -> str:
+    """The starts that rolled (one turn wound) but gave no V2 (never reached the steady window): each one's
+    spheres wound and when its front last advanced."""
+    short = [(r, d) for r, d in runs if r["summary"]["results"].get("rolled")
+             and r["summary"]["results"].get("v2_scaled") is None]
+    if not short:
+        return ""
+    return "; rolled without a V2: " + ", ".join(
+        f"start {r['options']['start']} ({r['summary']['results'].get('spheres_wound')} wound, "
+        f"{r['summary']['results'].get('ending')})" for r, _ in short)
+
+
+def _v2_uncertainty(point, runs) -> tuple:
+    """A point's V2: the spread over its starts, each start's own steady-window error, and the exact energetics'
+    precision (the helix sum's tail bound)."""
+    own = [r["summary"]["results"].get("v2_scaled_error") for r, _ in runs]
+    own = [e for e in own if e is not None]
+    count = point["v2_count"]
+    spread = (f"+- {point['v2_scaled_error']:.2g}, the standard error of the mean over the {count} starts that gave "
+              f"a V2 (sd {point['v2_scaled_sd']:.2g})" if point["v2_scaled_error"] is not None
+              else "one start gave a V2: no spread over starts")
+    if own:
+        spread += f"; each start's own steady-window error {float(np.median(own)):.1g} (median)"
+    tail = 3.0 / (4.0 * math.pi) * energetics.infinite_helix_energy(int(point["n"])).tail_error
+    return (("statistical", spread),
+            ("numerical", f"exact energetics: the helix sum's tail bound {tail:.0e} in V2"))
+
+
+def exact_helix_threshold(ns=range(3, 8)) -> dict:
+    """Where the exact energetics' V2 (infinite chain against the infinite contact helix, no dissipation) changes
+    sign: ``n_c`` interpolated linearly in N^-2 (:func:`~omm_magnets.theory.energetics.critical_turn`), the whole
+    N on either side with their V2, and the largest tail bound of the helix sums in V2."""
+    sums = {n: energetics.infinite_helix_energy(n) for n in ns}
+    u_chain = energetics.infinite_chain_energy_per_sphere()
+    v2 = {n: float(energetics.terminal_velocity_squared(u_chain - h.value)) for n, h in sums.items()}
+    above = min((n for n in v2 if v2[n] > 0), default=None)
+    return {"n_c": energetics.critical_turn(v2), "v2": v2, "below": None if above is None else above - 1,
+            "above": above, "tail": max(3.0 / (4.0 * math.pi) * h.tail_error for h in sums.values())}
+
+
+def _helix_bracket_text(helix) -> str:
+    below, above = helix["below"], helix["above"]
+    return (f"exact energetics: V2 changes sign between N = {below} ({helix['v2'][below]:+.3g}) and N = {above} "
+            f"({helix['v2'][above]:+.3g}), {helix['n_c']:.3g} interpolated linearly in N^-2; each V2 to the helix "
+            f"sum's tail bound {helix['tail']:.0e}")
+
+
+def _rolling_uncertainty(points, confidence, helix) -> tuple:
+    """The rolling threshold: the Wilson interval of P(roll) at each N (from K starts), the whole N it is
+    bracketed by, and the exact energetics' bracket."""
+    parts = [("statistical", f"P(roll) at each N from its starts, with the {100 * confidence:.0f} % Wilson interval "
+                             "(beside it); rolled = one full turn of the chain wound")]
+    rolling = [p for p in points if p["rolled_starts"]]
+    if rolling:
+        first = min(rolling, key=lambda p: p["n"])
+        stalled = [p["n"] for p in points if not p["rolled_starts"] and p["n"] < first["n"]]
+        parts.append(("interval", (f"stalled in every start at N = {max(stalled)}, " if stalled else "")
+                      + f"rolled in {first['rolled_starts']}/{first['starts']} at N = {first['n']}"))
+    else:
+        parts.append(("interval", f"no start rolled at N <= {max(p['n'] for p in points)}" if points
+                      else "no point finished"))
+    parts.append(("interval", _helix_bracket_text(helix)))
+    return tuple(parts)
 
 
 LAMMPS_CYLINDER_JSON = Path(__file__).resolve().parents[1] / "benchmarks" / "lammps_cylinder.json"
@@ -641,9 +789,17 @@ def _v2_line_claim(line: dict, lammps_line: dict | None) -> Claim:
     verdict = f"A / paper = {line['intercept'] / paper_a:.2f}, B / paper = {line['slope'] / paper_b:.2f}"
     if lammps_line is not None:
         verdict += f"; LAMMPS (3 starts, standard errors of the fit): {text(lammps_line)}"
+    if "intercept_interval" in line:
+        kind = (f"{100 * line['confidence']:.0f} % percentile bootstrap intervals over the starts "
+                f"({line['resamples']} resamples; beside each value)")
+    else:
+        kind = "the weighted fit's standard errors (beside each value)"
     return Claim("cylinder", "V2 linear in N^-2 (eq. 4.5: V2 = A + B N^-2)",
                  f"A = {paper_a:.4f}, B = {paper_b:.3f}, V2 = 0 at N = {math.sqrt(-paper_b / paper_a):.2f} "
-                 "(theory: no uncertainty)", text(line), "-", verdict, "docs/cylinder.md")
+                 "(theory: no uncertainty)", text(line), "-", verdict, "docs/cylinder.md", uncertainty=(
+                     ("statistical", kind + f"; chi2/dof {line['chi2_per_dof']:.1f}"
+                      + (": the points scatter about the line more than their standard errors"
+                         if line["chi2_per_dof"] > 2 else "")),))
 
 
 def _draw_tube(fig, trajectory) -> None:

@@ -111,11 +111,26 @@ def fitted_growth_rate(times, tip, transient_fraction=TRANSIENT_FRACTION, linear
     over the samples after ``transient_fraction`` of the stage with ``tip < linear``; ``(None, ...)`` when fewer
     than 4 samples qualify (a column that fell within a few samples: its fall decides it)."""
     times, tip = np.asarray(times, float), np.asarray(tip, float)
-    window = (times >= times[0] + transient_fraction * (times[-1] - times[0])) & (tip < linear) & (tip > 0)
+    window = _fit_window(times, tip, transient_fraction, linear)
     if window.sum() < 4:
         return None, None, None
     sigma = float(np.polyfit(times[window], np.log(tip[window]), 1)[0])
     return sigma, float(times[window][0]), float(times[window][-1])
+
+
+def _fit_window(times, tip, transient_fraction, linear):
+    return (times >= times[0] + transient_fraction * (times[-1] - times[0])) & (tip < linear) & (tip > 0)
+
+
+def growth_rate_standard_error(times, tip, transient_fraction=TRANSIENT_FRACTION, linear=LINEAR_DEFLECTION):
+    """The standard error (1/s) of :func:`fitted_growth_rate`'s sigma, the least-squares slope's from its residuals
+    (``scipy.stats.linregress`` over the same samples); None where there is no fit."""
+    from scipy.stats import linregress
+    times, tip = np.asarray(times, float), np.asarray(tip, float)
+    window = _fit_window(times, tip, transient_fraction, linear)
+    if window.sum() < 4:
+        return None
+    return float(linregress(times[window], np.log(tip[window])).stderr)
 
 
 def stage_verdict(times, tip, buckled_deflection, exact_rate) -> dict:

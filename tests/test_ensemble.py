@@ -16,6 +16,7 @@ from scipy.stats import norm
 from omm_magnets.analysis.cylinder import v2_line
 from omm_magnets.analysis.ensemble import (bootstrap_v2_line, describe, proportion, resampled_lines,
                                            wilson_interval)
+from omm_magnets.analysis.report import missing_uncertainty
 from omm_magnets.assembly import perturbed
 from omm_magnets.cli import main
 from omm_magnets.errors import InputError
@@ -333,6 +334,12 @@ def test_the_cylinder_section_states_every_uncertainty(tmp_path, monkeypatch):
         low, high = wilson_interval(0, 2)
         assert f"N = {n}: 0/2 [{low:.2f}, {high:.2f}]" in rolling.simulated
     assert "Wilson" in rolling.simulated
+    # every row states its uncertainty: the rolling threshold its Wilson intervals and the whole N that bracket it
+    # (here no start rolled), and the exact energetics' bracket N = 4 / 5 of the helix (docs/energetics.md)
+    assert missing_uncertainty(section.all_claims()) == []
+    kinds = dict(rolling.uncertainty[:2])
+    assert "Wilson" in kinds["statistical"] and kinds["interval"] == "no start rolled at N <= 6"
+    assert "between N = 4 (-0.00129) and N = 5 (+0.0034)" in rolling.uncertainty[2][1]
     fig8 = section.figures[0]
     assert "2 perturbed starts a point" in fig8.quick_note and "mean little" in fig8.quick_note
     assert (tmp_path / "fig8_cylinder.png").stat().st_size > 0
@@ -350,6 +357,7 @@ def test_the_v2_line_claim_states_its_bootstrap_intervals():
     low, high = line["zero_crossing_interval"]
     assert f"N_0 = {line['zero_crossing_n']:.2f} [{low:.2f}, {high:.2f}]" in claim.simulated
     assert "95 % bootstrap over starts" in claim.simulated
+    assert claim.uncertainty[0][0] == "statistical" and "percentile bootstrap" in claim.uncertainty[0][1]
 
 
 def test_an_ensembles_runs_are_the_equivalent_sweeps_points():

@@ -12,6 +12,7 @@ from PIL import Image
 
 from browser_check import check_page, figure_screenshots, find_chromium, screenshot
 from figure_layout import edge_problems, ink_fraction, recording_layouts
+from omm_magnets.analysis.report import claims_of, load_claims, missing_uncertainty
 from omm_magnets.cli import main
 from omm_magnets.reproduce import reproduce
 
@@ -70,6 +71,7 @@ def test_small_report_renders_in_chromium(tmp_path):
         sections = reproduce(tmp_path, quick=True, workers=0, sections=("growth", "energetics"),
                              log=lambda *_: None)
     assert_laid_out(layouts)
+    assert missing_uncertainty(claims_of(sections)) == []       # the growth's threshold interval and sigma's error
     found = assert_renders(tmp_path / "report.html", [f.paper_figure for s in sections for f in s.figures])
     # the quick report says so on every figure
     assert all("Quick report:" in caption for caption in found["captions"])
@@ -86,5 +88,6 @@ def test_quick_reproduce_renders_every_figure_in_chromium(tmp_path):
     with recording_layouts() as layouts:
         assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 0
     assert_laid_out(layouts)
+    assert missing_uncertainty(load_claims(tmp_path / "report.json")) == []     # every section's every row
     found = assert_renders(tmp_path / "report.html", PAPER_FIGURES)
     assert sorted(i["src"].rsplit(".", 1)[1] for i in found["images"]).count("gif") >= 3   # 2a, 2b, 2c animated

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from omm_magnets.analysis.report import (README_BEGIN, README_END, load_claims, readme_table_block,
-                                         results_table)
+from omm_magnets.analysis.report import (README_BEGIN, README_END, UNCERTAINTY_KINDS, Claim, load_claims,
+                                         missing_uncertainty, readme_table_block, results_table, uncertainty_text)
 from omm_magnets.cli import main
 from omm_magnets.errors import InputError
 from omm_magnets.reproduce import reproduce
@@ -49,6 +49,14 @@ def test_quick_ring_and_energetics_report(tmp_path):
                 json.loads((tmp_path / data).read_text())
         for claim in section.all_claims():
             assert claim.paper and claim.exact and claim.verdict and "n/a" not in (claim.paper + claim.simulated)
+    # every row states its uncertainty and of which kind: the ring's the fit's standard error and the normal
+    # modes' rounding, each exact sum its rounding measured against mpmath
+    claims = [c for s in sections for c in s.all_claims()]
+    assert missing_uncertainty(claims) == []
+    for claim in figure6.claims:
+        assert [kind for kind, _ in claim.uncertainty] == ["statistical", "numerical"]
+        assert "standard error" in claim.uncertainty[0][1] and "split" in claim.uncertainty[1][1]
+    assert all(kind == "numerical" and "mpmath" in text for c in energetics.all_claims() for kind, text in c.uncertainty)
     # the header: versions, machine, quick, per-section wall time, the command
     page = (tmp_path / "report.html").read_text()
     for needle in ("omm-magnets 0.", "OpenMM", "numpy", "Python", "cores", "quick", "wall time", "Section 4a"):
@@ -64,6 +72,18 @@ def test_quick_ring_and_energetics_report(tmp_path):
         pytest.approx(sorted(s["results"]["Omega_N2"] for s in summaries), rel=1e-5)
     # report.json carries the same claims: the README's table is generated from it
     assert results_table(load_claims(tmp_path / "report.json")) in report
+    assert missing_uncertainty(load_claims(tmp_path / "report.json")) == []
+    assert "| uncertainty |" in report and uncertainty_text(figure6.claims[0].uncertainty) in report
+
+
+def test_a_claim_without_an_uncertainty_is_found_and_a_wrong_kind_refused():
+    rows = [Claim("s", "stated", "1", "2", "3", "ok", uncertainty=(("statistical", "+- 0.1 (fit)"),)),
+            Claim("s", "silent", "1", "2", "3", "ok"),
+            {"claim": "blank", "uncertainty": [["numerical", " "]]}, {"claim": "old report.json row"}]
+    assert missing_uncertainty(rows) == ["silent", "blank", "old report.json row"]
+    with pytest.raises(ValueError, match="kind one of " + ", ".join(UNCERTAINTY_KINDS)):
+        Claim("s", "typo", "1", "2", "3", "ok", uncertainty=(("statistic", "+- 0.1"),))
+    assert "| uncertainty |" in results_table(rows[:1]) and "statistical: +- 0.1 (fit)" in results_table(rows[:1])
 
 
 def test_cli_report_names_its_command(tmp_path, capsys):
@@ -79,6 +99,7 @@ def test_readme_results_table_is_the_committed_report_table():
     claims = load_claims(REPO / "docs" / "figures" / "report.json")
     assert readme_table_block(readme) == results_table(claims), \
         "README's table is stale: python -m omm_magnets.analysis.report regenerates it"
+    assert missing_uncertainty(claims) == [], "every row of the committed report states its uncertainty"
     assert "(docs/figures/report.png)" in readme and (REPO / "docs" / "figures" / "report.png").is_file()
 
 

@@ -2,13 +2,15 @@
 
 Runs the energetics, column, ring, cylinder and confinement work through the sweep machinery (points already
 finished in ``DIR`` are reused) and writes ``DIR/report.md`` and ``DIR/report.html``: a table of every claim with the
-paper's number, the simulated one and the exact discrete one, and the regenerated figures. ``--quick`` runs a few
+paper's number, the simulated one, the exact discrete one and the row's uncertainty (of which kind: statistical,
+discretisation, numerical or interval), and the regenerated figures. ``--quick`` runs a few
 short points per scene.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
+from ..analysis.report import uncertainty_text
 from ..arguments import bounded, output_directory
 from ..checkpoint import Validated, run_options_of
 from ..simulation import writable_directory
@@ -48,6 +50,6 @@ def handle(args) -> int:
     for section in sections:
         for claim in section.all_claims():
             print(f"{claim.section:12s} {claim.claim}: paper {claim.paper}, simulated {claim.simulated}, "
-                  f"exact {claim.exact} -> {claim.verdict}")
+                  f"exact {claim.exact} ({uncertainty_text(claim.uncertainty)}) -> {claim.verdict}")
     print(f"wrote {markdown} and {page}")
     return 0

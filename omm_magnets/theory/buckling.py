@@ -378,6 +378,18 @@ def critical_g(n: int, dipoles: str = "free", max_separation=None, base_stiffnes
     return StabilityResult(n, float(values[0]), values[1:], theta / scale, phi / scale)
 
 
+def critical_g_residual(n: int, dipoles: str = "free") -> float:
+    """How well :func:`critical_g`'s eigenpair solves its eigenproblem: ``|S v - G_c D v| / |S v|`` (float64
+    rounding, about 1e-15 for the exact hyper-dual Hessian). A measured precision of ``G_c``: the eigenvalue of a
+    symmetric-definite problem is no further off than this residual times ``G_c``."""
+    stiffness, _, der = bending_stiffness_matrix(n, dipoles)
+    weight = -der.gravity_hessian[:n - 1, :n - 1]
+    values, vectors = scipy.linalg.eigh(stiffness, weight)
+    vector = vectors[:, 0]
+    return float(np.linalg.norm(stiffness @ vector - values[0] * (weight @ vector))
+                 / np.linalg.norm(stiffness @ vector))
+
+
 def growth_rate(n: int, g: float, drag: float = 0.0) -> float:
     r"""Growth rate of the fastest linear mode of the straight clamped column (natural units, ``1 / t0`` with
     ``t0 = a sqrt(mu0 rho) / B``): ``sigma > 0`` past the threshold, the slowest decay rate ``< 0`` below it.
