@@ -168,7 +168,9 @@ def figure(records, path, lines=()) -> None:
 
 def ensemble_records(reduction: dict) -> list:
     """One point of the figure per N of an ensemble (:func:`omm_magnets.ensemble.reduce_ensemble` of a cylinder
-    run over N): V2 the mean over the starts that rolled, its error bar the standard error of that mean (the
+    run over N): V2 the mean over the starts that gave one (a start gives a V2 when it reaches the steady window,
+    a quarter of the chain wound; it rolled when it wound one turn, so a start can roll without a V2: ``v2_count``
+    against ``rolled_starts``), its error bar the standard error of that mean (the
     spread where one start rolled: None), and how many starts rolled with the Wilson interval of P(roll)."""
     records = []
     for point in reduction["points"]:

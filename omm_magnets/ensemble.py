@@ -138,7 +138,8 @@ def reduce_ensemble(records, scene: str, resamples: int = BOOTSTRAP_RESAMPLES,
         for rest, members in by_rest.values():
             samples = {int(p["options"]["n"]): p["quantities"].get("v2_scaled", {}).get("values", [])
                        for p in members if "n" in p["options"]}
-            # a start that did not roll has no V2: None in the sample (drawn by the bootstrap as "no value")
+            # a start without a V2 (it did not roll, or rolled a turn and stopped short of the steady window) is
+            # None in the sample (drawn by the bootstrap as "no value")
             samples = {n: v for n, v in samples.items() if v}
             line = bootstrap_v2_line(samples, resamples, confidence) if len(samples) >= 3 else None
             lines.append({"options": rest, "v2_line": line})

@@ -349,6 +349,28 @@ def test_the_cylinder_section_states_every_uncertainty(tmp_path, monkeypatch):
     assert [r["p_rolled_interval"][1] for r in data["records"]] == pytest.approx([high] * 3)
 
 
+def test_a_start_can_roll_without_a_v2_and_the_v2_row_says_so():
+    """The full report's N = 8 (docs/cylinder.md): the V2 row counted 6 of 8 starts, the threshold 7. Rolled is
+    one turn wound (analysis.cylinder.rolled); a V2 needs the steady window, a quarter of the chain wound
+    (steady_window). Start 5 wound 12 of the 80-sphere chain (N = 8, seed 24) by 0.85 s and stopped: rolled, no V2.
+    The row gives both counts and names that start."""
+    from omm_magnets.analysis.cylinder import rolled, steady_window
+    from omm_magnets.reproduce import _mean_text, _short_rolls_text
+    times = np.arange(0.0, 2.5, 0.0025)
+    count = 24 + np.minimum(np.floor(times / 0.07), 12)          # a turn by 0.56 s, 12 by 0.84 s, then no more
+    assert rolled(count, 24, 8) and steady_window(times, count, 24, 80) is None
+    point = {"v2_scaled": 1.28e-4, "v2_scaled_error": 6.9e-6, "v2_scaled_sd": 1.7e-5, "v2_count": 6, "starts": 8,
+             "rolled_starts": 7}
+    text = _mean_text(point)
+    assert "6 of 8 starts gave a V2 (a quarter of the chain wound), 7 rolled (one turn wound)" in text
+    runs = [({"options": {"start": 5}, "summary": {"results": {"rolled": True, "v2_scaled": None,
+                                                               "spheres_wound": 12, "ending": "duration reached"}}},
+             None),
+            ({"options": {"start": 2}, "summary": {"results": {"rolled": False, "v2_scaled": None,
+                                                               "spheres_wound": 7, "ending": "stalled"}}}, None)]
+    assert _short_rolls_text(runs) == "; rolled without a V2: start 5 (12 wound, duration reached)"
+
+
 def test_the_v2_line_claim_states_its_bootstrap_intervals():
     from omm_magnets.reproduce import _v2_line_claim
     samples = {n: [0.003 - 0.19 / n**2 + d for d in (-2e-4, 0.0, 2e-4, 1e-4)] for n in (8, 10, 12, 14, 16)}
