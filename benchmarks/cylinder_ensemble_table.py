@@ -46,16 +46,16 @@ def table(directory, lammps_json=LAMMPS_JSON) -> str:
     for point in ensemble_records(reduction):
         n = point["n"]
         low, high = point["p_rolled_interval"]
-        v2 = ("-" if point["v2_scaled"] is None else f"{point['v2_scaled']:.5f}"
+        v2 = ("-" if point["v2_scaled"] is None else f"{point['v2_scaled']:.3g}"
               + ("" if point["v2_scaled_error"] is None else
-                 f" +- {point['v2_scaled_error']:.5f} (sd {point['v2_scaled_sd']:.5f}; {point['v2_count']})"))
+                 f" +- {point['v2_scaled_error']:.2g} (sd {point['v2_scaled_sd']:.2g}; {point['v2_count']})"))
         rows = starts.get(n, [])
         short = [f"start {k} ({r['spheres_wound']})" for k, r in rows if r.get("rolled") and r.get("v2_scaled") is None]
         other = lammps.get(n)
         lammps_text = "-" if other is None else (
             f"{other['rolled_starts']}/{other['starts']} rolled"
-            + ("" if other["v2_scaled"] is None else f", {other['v2_scaled']:.5f}")
-            + ("" if other["v2_scaled_error"] is None else f" (sd {other['v2_scaled_error']:.5f})"))
+            + ("" if other["v2_scaled"] is None else f", {other['v2_scaled']:.3g}")
+            + ("" if other["v2_scaled_error"] is None else f" (sd {other['v2_scaled_error']:.2g})"))
         lines.append(f"| {n} | {point['rolled_starts']}/{point['starts']} [{low:.2f}, {high:.2f}] | {v2} | "
                      + ", ".join(str(r["spheres_wound"]) for _, r in rows)
                      + f" | {', '.join(short) or '-'} | {lammps_text} | {float(paper_v2_scaled(n)):.4f} | "
