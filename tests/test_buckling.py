@@ -231,3 +231,22 @@ def test_growing_column_buckles_where_linear_stability_says(tmp_path):
     rebuilt = scene.analyze(tmp_path)
     assert rebuilt["history"] == summary["history"] and rebuilt["buckled_at_n"] == 8
     assert (tmp_path / "growth.gif").stat().st_size > 0
+
+
+def test_the_reports_precision_of_g_c_and_the_growth_rates_standard_error():
+    """The report's uncertainties of figure 5 and 2a (omm_magnets.reproduce): G_c's eigenpair solves its
+    eigenproblem to float64 rounding, and the fitted growth rate's standard error is the spread of the fit: on a
+    tip ``exp(sigma t)`` with 1 % multiplicative noise, sigma lies within one standard error of the truth in about
+    68 % of 200 repeats (the least-squares slope is normal with that deviation)."""
+    from omm_magnets.runs.column_growth import fitted_growth_rate, growth_rate_standard_error
+    for n in (2, 5, 9, 20):
+        assert bk.critical_g_residual(n) < 1e-12      # rounding of a 20 x 20 symmetric-definite solve (~1e-15)
+    rng = np.random.default_rng(7)
+    times = np.linspace(0.0, 1.5, 51)
+    inside = 0
+    for _ in range(200):
+        tip = 0.01 * np.exp(2.0 * times) * np.exp(0.01 * rng.standard_normal(times.size))
+        sigma, _, _ = fitted_growth_rate(times, tip)
+        inside += abs(sigma - 2.0) < growth_rate_standard_error(times, tip)
+    # 200 repeats: the binomial sd of the fraction is 0.033, so 0.68 +- 0.10 is three of them
+    assert 0.58 < inside / 200 < 0.78
