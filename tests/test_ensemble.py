@@ -16,6 +16,7 @@ from scipy.stats import norm
 from omm_magnets.analysis.cylinder import v2_line
 from omm_magnets.analysis.ensemble import (bootstrap_v2_line, describe, proportion, resampled_lines,
                                            wilson_interval)
+from omm_magnets.analysis.report import missing_uncertainty
 from omm_magnets.assembly import perturbed
 from omm_magnets.cli import main
 from omm_magnets.errors import InputError
@@ -336,6 +337,12 @@ def test_the_cylinder_section_states_every_uncertainty(tmp_path, monkeypatch):
         low, high = wilson_interval(0, 2)
         assert f"N = {n}: 0/2 [{low:.2f}, {high:.2f}]" in rolling.simulated
     assert "Wilson" in rolling.simulated
+    # every row states its uncertainty: the rolling threshold its Wilson intervals and the whole N that bracket it
+    # (here no start rolled), and the exact energetics' bracket N = 4 / 5 of the helix (docs/energetics.md)
+    assert missing_uncertainty(section.all_claims()) == []
+    kinds = dict(rolling.uncertainty[:2])
+    assert "Wilson" in kinds["statistical"] and kinds["interval"] == "no start rolled at N <= 6"
+    assert "between N = 4 (-0.00129) and N = 5 (+0.0034)" in rolling.uncertainty[2][1]
     fig8 = section.figures[0]
     assert "2 perturbed starts a point" in fig8.quick_note and "mean little" in fig8.quick_note
     assert (tmp_path / "fig8_cylinder.png").stat().st_size > 0
@@ -343,6 +350,28 @@ def test_the_cylinder_section_states_every_uncertainty(tmp_path, monkeypatch):
     assert [len(p["starts"]) for p in reduction["points"]] == [2, 2, 2]
     data = json.loads((tmp_path / "fig8_data.json").read_text())
     assert [r["p_rolled_interval"][1] for r in data["records"]] == pytest.approx([high] * 3)
+
+
+def test_a_start_can_roll_without_a_v2_and_the_v2_row_says_so():
+    """The full report's N = 8 (docs/cylinder.md): the V2 row counted 6 of 8 starts, the threshold 7. Rolled is
+    one turn wound (analysis.cylinder.rolled); a V2 needs the steady window, a quarter of the chain wound
+    (steady_window). Start 5 wound 12 of the 80-sphere chain (N = 8, seed 24) by 0.85 s and stopped: rolled, no V2.
+    The row gives both counts and names that start."""
+    from omm_magnets.analysis.cylinder import rolled, steady_window
+    from omm_magnets.reproduce import _mean_text, _short_rolls_text
+    times = np.arange(0.0, 2.5, 0.0025)
+    count = 24 + np.minimum(np.floor(times / 0.07), 12)          # a turn by 0.56 s, 12 by 0.84 s, then no more
+    assert rolled(count, 24, 8) and steady_window(times, count, 24, 80) is None
+    point = {"v2_scaled": 1.28e-4, "v2_scaled_error": 6.9e-6, "v2_scaled_sd": 1.7e-5, "v2_count": 6, "starts": 8,
+             "rolled_starts": 7}
+    text = _mean_text(point)
+    assert "6 of 8 starts gave a V2 (a quarter of the chain wound), 7 rolled (one turn wound)" in text
+    runs = [({"options": {"start": 5}, "summary": {"results": {"rolled": True, "v2_scaled": None,
+                                                               "spheres_wound": 12, "ending": "duration reached"}}},
+             None),
+            ({"options": {"start": 2}, "summary": {"results": {"rolled": False, "v2_scaled": None,
+                                                               "spheres_wound": 7, "ending": "stalled"}}}, None)]
+    assert _short_rolls_text(runs) == "; rolled without a V2: start 5 (12 wound, duration reached)"
 
 
 def test_the_v2_line_claim_states_its_bootstrap_intervals():
@@ -353,6 +382,7 @@ def test_the_v2_line_claim_states_its_bootstrap_intervals():
     low, high = line["zero_crossing_interval"]
     assert f"N_0 = {line['zero_crossing_n']:.2f} [{low:.2f}, {high:.2f}]" in claim.simulated
     assert "95 % bootstrap over starts" in claim.simulated
+    assert claim.uncertainty[0][0] == "statistical" and "percentile bootstrap" in claim.uncertainty[0][1]
 
 
 def test_an_ensembles_runs_are_the_equivalent_sweeps_points():
