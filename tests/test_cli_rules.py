@@ -220,6 +220,17 @@ def test_energy_beyond_the_limit_is_refused_and_openmm_of_an_infinite_structure_
     refused(run(["energy", "lattice", "--n", "300"]), "--n")               # 181 GB of pair separations
 
 
+@pytest.mark.parametrize("argv, option", [(["energy", "chain", "--radius=1e300"], "--radius"),
+                                          (["energy", "ring", "--n", "8", "--remanence", "1e300"], "--remanence"),
+                                          (["modes", "ring", "--n", "8", "--density", "1e300"], "--density"),
+                                          (["modes", "ring", "--n", "8", "--contact", "hertz",
+                                            "--contact-stiffness", "1e300"], "--contact-stiffness")])
+def test_energy_and_modes_take_the_physical_ranges_of_every_other_command(argv, option):
+    """``energy --radius 1e300`` overflowed E0 = B^2 a^3 / mu0 (an internal error, found by the slow fuzzer) and
+    ``modes --contact-stiffness 1e300`` printed modes of 1e140: both now refuse outside the shared ranges."""
+    refused(run(argv), option)
+
+
 def test_buckling_300_with_minimisation_prints_its_estimate_before_the_work(monkeypatch):
     """Ran for hours without a word; now its estimate (11 h on this machine's cost model, under the 12 h limit)
     comes first. The work itself is replaced by a refusal here, so that the test stops where the work would start."""

@@ -15,6 +15,7 @@ from omm_magnets.errors import InputError, require
 from omm_magnets.systems.geometry import ring_of_spheres, straight_chain
 from omm_magnets.systems.helix import contact_helix, finite_helix
 from omm_magnets.systems.lattice import lattice_patch
+from omm_magnets.arguments import physical
 from omm_magnets.checkpoint import run_options_of
 from omm_magnets.units import SphereUnits
 from omm_magnets.validation import (HELIX_SECONDS_PER_N2, LATTICE_BYTES_PER_L4, LATTICE_SECONDS_PER_L4,
@@ -38,8 +39,9 @@ def register(subparsers) -> None:
     p.add_argument("--p", type=int, default=None, help="helix only: spheres in a finite helix (omit: infinite)")
     p.add_argument("--pitch", choices=("tangent", "relaxed"), default="tangent",
                    help="helix only: dipoles along the helix tangent (default) or at the screw-symmetric optimum")
-    p.add_argument("--radius", type=float, default=2.5e-3, help="sphere radius a, m (default 2.5e-3)")
-    p.add_argument("--remanence", type=float, default=1.195, help="remanence B = mu0 M, T (default 1.195)")
+    p.add_argument("--radius", type=physical("radius"), default=2.5e-3, help="sphere radius a, m (default 2.5e-3)")
+    p.add_argument("--remanence", type=physical("remanence"), default=1.195,
+                   help="remanence B = mu0 M, T (default 1.195)")
     p.add_argument("--openmm", action="store_true",
                    help="also evaluate finite structures through the OpenMM engine (dipole_energy_openmm)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

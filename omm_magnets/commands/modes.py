@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 
+from ..arguments import bounded, physical
 from ..checkpoint import run_options_of
 from ..errors import require
 from ..theory import ring_modes as rm
@@ -30,17 +31,22 @@ def register(subparsers) -> None:
     parser.add_argument("--n", type=int, required=True, help="number of spheres N (>= 4)")
     parser.add_argument("--contact", choices=["constraint", "hertz"], default="constraint",
                         help="rigid contacts as constraints (default) or Hertz springs F = k delta^1.5")
-    parser.add_argument("--contact-stiffness", type=float, default=None, metavar="K_NATURAL",
-                        help="Hertz constant in natural units k mu0 / (B^2 sqrt(a)) (k in N/m^1.5); "
-                             "default for --contact hertz: NdFeB spheres of the given --radius and --remanence")
+    # above 1e10 the stiff springs' eigenvalues swamp the soft modes' in double precision: Omega N^2 at N = 8 is
+    # 1.3e-6 from the constraint limit at 1e10, already -3e-6 (the wrong side) at 1e12 and 6e-5 off at 1e14
+    parser.add_argument("--contact-stiffness", type=bounded(float, 0.0, 1e10), default=None, metavar="K_NATURAL",
+                        help="Hertz constant in natural units k mu0 / (B^2 sqrt(a)) (k in N/m^1.5), in (0, 1e10] "
+                             "(beyond that use --contact constraint, its limit); default for --contact hertz: "
+                             "NdFeB spheres of the given --radius and --remanence (7e4 for 3 mm, 1.195 T)")
     parser.add_argument("--dipoles", choices=["free", "clamped"], default="free",
                         help="dipole angle free to tilt (the sphere's own rotation; default) or clamped to the tangent")
     parser.add_argument("--no-rotational-inertia", action="store_true",
                         help="drop the spheres' moment of inertia (2/5) m a^2 (diagnostic variant)")
     parser.add_argument("--count", type=int, default=8, help="how many of the lowest non-rigid modes to list")
-    parser.add_argument("--radius", type=float, default=3e-3, help="sphere radius a, m (for SI output)")
-    parser.add_argument("--remanence", type=float, default=1.195, help="remanence B, T (for SI output)")
-    parser.add_argument("--density", type=float, default=DEFAULT_DENSITY, help="density rho, kg/m^3 (for SI output)")
+    parser.add_argument("--radius", type=physical("radius"), default=3e-3, help="sphere radius a, m (for SI output)")
+    parser.add_argument("--remanence", type=physical("remanence"), default=1.195,
+                        help="remanence B, T (for SI output)")
+    parser.add_argument("--density", type=physical("density"), default=DEFAULT_DENSITY,
+                        help="density rho, kg/m^3 (for SI output)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.set_defaults(func=run_modes)
 
