@@ -1,0 +1,252 @@
+"""More of the exact theory against references that do not share its code: the solved elastica's mirror symmetry,
+arc length and clamp curvature (its first integral), its bending energy by scipy's ``quad``; the ring excess's
+asymptotic coefficients against an mpmath sum written here; the relaxed helix pitch as a stationary point by
+central differences of the energy; the triangular sheet by a brute-force sum written here; the ring's normal modes
+in the mass metric, by the ring's rotation symmetry and as Rayleigh quotients from finite differences of the energy
+written here; the compressed Hertz ring from Hertz's law; the column's planar pair energy from the vector dipole
+formula and its buckling mode against Greenhill's Bessel-function mode (scipy)."""
+from __future__ import annotations
+
+import math
+
+import mpmath
+import numpy as np
+import pytest
+from scipy.integrate import quad
+from scipy.interpolate import CubicSpline
+from scipy.optimize import brentq
+from scipy.special import gamma, jv
+
+from omm_magnets.dipolar import dipole_energy
+from omm_magnets.theory import buckling as bk
+from omm_magnets.theory import energetics as en
+from omm_magnets.theory import ring_modes as rm
+from omm_magnets.theory.elastica import clamped_elastica, clamped_elastica_exact
+
+K_DIPOLE = 4 * math.pi / 9          # mu0 |m|^2 / 4 pi in E0 a^3 (natural units)
+MASS = 4 * math.pi / 3              # a sphere of radius 1 and density 1
+INERTIA = 0.4 * MASS                # (2/5) m a^2
+COMPRESSION = 0.1                   # two continuation steps of the solver (~0.3 s each)
+
+
+@pytest.fixture(scope="module")
+def shape():
+    return clamped_elastica([COMPRESSION], n_points=801)[0]
+
+
+# ------------------------------------------------------------------------------------------------ elastica
+def test_elastica_first_mode_is_mirror_symmetric_about_the_midpoint(shape):
+    """The first symmetric mode (``Q = 0``, a full period of the elastica wave) is even about ``s = L/2``:
+    ``theta(L - s) = -theta(s)``, ``y(L - s) = y(s)``, ``x(L - s) = x(L) - x(s)``; the symmetry is not imposed by
+    the solver (it integrates from one clamp), so its residual is the collocation error (tol 1e-8)."""
+    assert np.abs(shape.theta + shape.theta[::-1]).max() < 1e-7
+    assert np.abs(shape.y - shape.y[::-1]).max() < 1e-7
+    assert np.abs(shape.x + shape.x[::-1] - shape.x[-1]).max() < 1e-7
+
+
+def test_elastica_keeps_its_arc_length(shape):
+    """The rod is inextensible: the polygon through the 801 solved points (``h = 1/800``) has length ``L = 1``
+    less the chords' shortfall, ``sum kappa^2 h^3 / 24 = (h^2 / 24) int kappa^2 ds = h^2 E / 12`` (5e-7 here) with
+    ``E`` the first integral's closed-form bending energy; and ``x(L) = L - dL``."""
+    length = np.sum(np.hypot(np.diff(shape.x), np.diff(shape.y)))
+    force, theta_max = clamped_elastica_exact(COMPRESSION)
+    shortfall = (1 / 800) ** 2 * force * (1 - COMPRESSION - math.cos(theta_max)) / 12
+    assert length + shortfall == pytest.approx(1.0, abs=1e-10)  # measured 2.5e-12: the chords' h^4 order, collocation
+    assert shape.x[-1] == pytest.approx(1.0 - COMPRESSION, abs=1e-10)
+
+
+def test_elastica_bending_energy_by_quad_of_the_splined_curvature(shape):
+    """``E = (1/2) int theta'^2 ds`` by scipy's adaptive ``quad`` of the squared derivative of a cubic spline of
+    ``theta`` against the package's gradient-and-trapezoid value, and against the first integral's closed form
+    ``E L / K = P (1 - dL/L - cos theta_max)``: all three within the grid's O(h^2) error (h = 1/800)."""
+    curvature = CubicSpline(shape.s, shape.theta).derivative()
+    energy, _ = quad(lambda s: 0.5 * curvature(s) ** 2, 0.0, 1.0, limit=400)
+    force, theta_max = clamped_elastica_exact(COMPRESSION)
+    assert energy == pytest.approx(force * (1 - COMPRESSION - math.cos(theta_max)), rel=1e-6)
+    assert shape.bending_energy() == pytest.approx(energy, rel=1e-4)   # np.gradient: second order, 801 points
+
+
+def test_elastica_clamp_curvature_is_the_first_integral(shape):
+    """``(K/2) theta'^2 = P (cos theta - cos theta_max)`` at a clamp (``theta = 0``) gives the clamp moment
+    ``|theta'(0)| L = 2 k sqrt(P L^2 / K)``, ``k = sin(theta_max / 2)``; at the midpoint ``theta'`` has the same
+    size and the opposite sign (one period of the wave), and it vanishes at the quarter points (inflections)."""
+    force, theta_max = clamped_elastica_exact(COMPRESSION)
+    expected = 2 * math.sin(0.5 * theta_max) * math.sqrt(force)
+    curvature = np.gradient(shape.theta, shape.s, edge_order=2)
+    middle, quarter = len(shape.s) // 2, len(shape.s) // 4
+    assert curvature[0] == pytest.approx(expected, rel=1e-4)          # one-sided second-order difference, h^2
+    assert curvature[-1] == pytest.approx(expected, rel=1e-4)
+    assert curvature[middle] == pytest.approx(-expected, rel=1e-4)
+    assert abs(curvature[quarter]) < 1e-4 * expected and abs(curvature[3 * quarter]) < 1e-4 * expected
+
+
+# --------------------------------------------------------------------------------------------- energetics
+def ring_excess_mp(n):
+    """``dU_N = U_ring + N pi zeta(3) / 9`` (E0) with eq. 2.13's sum written here in mpmath at 40 digits."""
+    with mpmath.workdps(40):
+        y = [mpmath.pi * j / n for j in range(1, n)]
+        total = mpmath.fsum((1 + mpmath.cos(t) ** 2) / mpmath.sin(t) ** 3 for t in y)
+        return -mpmath.pi / 36 * n * mpmath.sin(mpmath.pi / n) ** 3 * total + n * mpmath.pi * mpmath.zeta(3) / 9
+
+
+def test_ring_excess_asymptotic_coefficients_are_the_limits_of_an_mpmath_sum():
+    """``A_1 = lim N dU_N`` and ``A_3 = lim N^3 (dU_N - A_1 / N)``: at N = 400 and 800 the next terms leave
+    ``A_3 / N^2 ~ 1e-5`` relative in the first and ``A_5 / (A_3 N^2)`` in the second; Richardson in ``1/N^2``
+    removes them, leaving ``O(N^-4)``."""
+    a1, a3, a5 = en.RING_EXCESS_COEFFICIENTS
+    first = {n: float(n * ring_excess_mp(n)) for n in (400, 800)}
+    # what Richardson leaves is the N^-4 term: (4/16 - 1)/3 A5 / (A1 400^4) = -3e-11 relative (measured)
+    assert (4 * first[800] - first[400]) / 3 == pytest.approx(a1, rel=1e-10)
+    third = {n: float(n**3 * (ring_excess_mp(n) - mpmath.mpf(a1) / n)) for n in (400, 800)}
+    assert (4 * third[800] - third[400]) / 3 == pytest.approx(a3, rel=1e-6)     # A1's float64 rounding x N^2
+    assert third[400] == pytest.approx(a3 + a5 / 400**2, rel=1e-6)
+    assert en.ring_excess_asymptotic(800, 3) == pytest.approx(float(ring_excess_mp(800)), rel=1e-15)
+
+
+def test_relaxed_helix_pitch_is_a_minimum_by_central_differences_of_the_energy():
+    """``u(psi) = X c^2 + Y s^2 + Z c s`` is a quadratic form in ``(cos psi, sin psi)``: at its minimum
+    ``psi*``, ``u'(psi*) = 0`` and ``u''(psi*) = 2 [u(psi* + pi/2) - u(psi*)]`` (the gap between its eigenvalues),
+    both checked by central differences of the package's energy ``infinite_helix_energy``."""
+    n, h = 6, 1e-3
+    psi, u_min = en.relaxed_helix_pitch(n)
+
+    def u(p):
+        return en.infinite_helix_energy(n, p).value
+    plus, minus = u(psi + h), u(psi - h)
+    assert abs((plus - minus) / (2 * h)) < 1e-9          # rounding 1e-15 / h and the tail's 1e-13, relative u
+    second = (plus + minus - 2 * u_min) / h**2
+    assert second == pytest.approx(2 * (u(psi + 0.5 * math.pi) - u_min), rel=1e-5)   # h^2 u''''/12 / u''
+
+
+def test_sheet_energy_against_a_brute_force_disc_sum_written_here():
+    """The triangular sheet (spacing 2, dipoles along a row) summed directly over the sites within ``R = 120``
+    written here, ``(1/2) sum k (1 - 3 cos^2 phi) / r^3``, plus the continuum tail beyond ``R``,
+    ``-pi k / (2 A R)`` with ``A = 2 sqrt 3`` the cell: the Bessel-K row sum of the package within the disc edge's
+    discreteness (measured 4e-6 relative at R = 120)."""
+    radius = 120.0
+    rows = np.arange(-int(radius / math.sqrt(3)) - 1, int(radius / math.sqrt(3)) + 2)
+    columns = np.arange(-int(radius / 2) - 2, int(radius / 2) + 3)
+    x = (2 * columns[None, :] + (rows[:, None] % 2)).ravel().astype(float)
+    y = np.broadcast_to(math.sqrt(3) * rows[:, None], (len(rows), len(columns))).ravel()
+    r2 = x * x + y * y
+    keep = (r2 > 0) & (r2 < radius**2)
+    pair = K_DIPOLE * (1 - 3 * x[keep] ** 2 / r2[keep]) / r2[keep] ** 1.5
+    total = 0.5 * math.fsum(pair) - math.pi * K_DIPOLE / (2 * 2 * math.sqrt(3) * radius)
+    assert en.lattice_energy_per_sphere() == pytest.approx(total, rel=3e-5)     # edge noise, varies with R
+    # the leading alpha of the paper: -pi zeta(3) (2 + alpha) / 18 with alpha = 0.295 to its three digits
+    assert en.alpha_from_energy(total) == pytest.approx(0.295, abs=1e-3)
+
+
+# ------------------------------------------------------------------------------------------------ ring modes
+def mass_inner(a, b):
+    """``u^T M v`` of two modes with the masses written here (centres ``4 pi / 3``, rotations ``(2/5) m``)."""
+    return MASS * np.sum(a.displacement * b.displacement) + INERTIA * np.sum(a.rotation * b.rotation)
+
+
+@pytest.mark.parametrize("contact, stiffness", [("constraint", None), ("hertz", 1e4)])
+def test_ring_modes_are_orthonormal_in_the_mass_metric(contact, stiffness):
+    """Normal modes of ``K w = omega^2 M w`` are M-orthogonal (distinct frequencies; degenerate pairs chosen so),
+    and the package normalises them to ``w^T M w = 1``; here with the sphere's mass and moment of inertia written
+    from their definitions (natural units ``a = rho = 1``)."""
+    modes = rm.ring_normal_modes(9, contact=contact, contact_stiffness=stiffness).modes
+    gram = np.array([[mass_inner(a, b) for b in modes] for a in modes])
+    np.testing.assert_allclose(gram, np.eye(len(modes)), atol=1e-10)    # eigh's orthogonality, rounding
+
+
+@pytest.mark.parametrize("n_spheres", [8, 9])
+def test_nondegenerate_ring_modes_follow_the_rings_rotation_symmetry(n_spheres):
+    """Rotating the ring by one site, ``2 pi / N``, maps a nondegenerate mode onto itself up to sign: harmonic 0
+    to itself, harmonic ``N/2`` to minus itself (``cos(n theta)`` shifted by ``2 pi n / N``): displacement
+    ``d_{k+1} = +-R d_k`` and rotation ``phi_{k+1} = +-phi_k``. The symmetry is exercised on each mode."""
+    ring = rm.ring_normal_modes(n_spheres)
+    turn = 2 * math.pi / n_spheres
+    rotation = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]])
+    checked = 0
+    for mode in ring.modes:
+        if mode.kind == "rigid" or not (mode.n == 0 or 2 * mode.n == n_spheres):
+            continue
+        sign = 1.0 if mode.n == 0 else -1.0
+        np.testing.assert_allclose(np.roll(mode.displacement, -1, axis=0), sign * mode.displacement @ rotation.T,
+                                   atol=1e-9)                              # eigh's rounding, modes of norm ~0.3
+        np.testing.assert_allclose(np.roll(mode.rotation, -1), sign * mode.rotation, atol=1e-9)
+        checked += 1
+    assert checked >= (2 if n_spheres % 2 == 0 else 1)
+
+
+def hertz_ring_energy(positions, angles, stiffness):
+    """Dipole energy (the exact 3-D pair sum) plus Hertz's ``(2/5) k delta^{5/2}`` for each touching neighbour."""
+    directions = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+    points = np.c_[positions, np.zeros(len(positions))]
+    gaps = np.linalg.norm(positions - np.roll(positions, -1, axis=0), axis=1)
+    return dipole_energy(points, directions) + math.fsum(0.4 * stiffness * np.clip(2 - gaps, 0, None) ** 2.5)
+
+
+def test_hertz_ring_mode_frequencies_are_rayleigh_quotients_of_the_energy_written_here():
+    """With springy contacts every coordinate is free, so a mode ``w`` (``w^T M w = 1``) of frequency ``omega``
+    raises the energy by ``(1/2) eps^2 omega^2``: ``omega^2 = [U(+eps w) + U(-eps w) - 2 U(0)] / eps^2``, a
+    central second difference of the energy written here (the dipoles' exact pair sum and Hertz's law)."""
+    stiffness, n = 1e4, 8
+    ring = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness)
+    positions, angles, _ = rm.regular_ring(n, ring.spacing)
+    # eps: the stretch mode compresses the contacts by eps |w| against delta0 = 1.6e-3, so Hertz's delta^{5/2}
+    # is anharmonic at relative (eps |w| / delta0)^2: it takes 1e-5 (its omega^2 ~ 80 stands above rounding)
+    for mode, eps in ((ring.mode(2), 1e-3), (ring.mode(3), 1e-3), (ring.of_kind("tilt")[0], 1e-3),
+                      (ring.of_kind("stretch")[0], 1e-5)):
+        energies = [hertz_ring_energy(positions + e * mode.displacement, angles + e * mode.rotation, stiffness)
+                    for e in (eps, -eps, 0.0)]
+        omega2 = (energies[0] + energies[1] - 2 * energies[2]) / eps**2
+        # the quartic term (eps^2 relative) and rounding of U ~ 10 (1e-15 x 10 / eps^2 / omega^2 < 1e-6)
+        assert omega2 == pytest.approx(mode.Omega**2, rel=1e-4), mode.kind
+
+
+def test_compressed_hertz_ring_spacing_from_hertz_law_and_the_rings_exact_energy():
+    """The regular ring's dipole energy at spacing ``s`` is ``U(s) = U_2 (2/s)^3`` (``U_2``: eq. 2.13, the exact
+    sum of ``energetics.ring_energy``), so by the virial the contact force is ``F(s) = -3 U(s) / (N s)``; Hertz's
+    ``F = k delta^{3/2}`` then fixes ``delta = 2 - s``, solved here by brentq. To first order
+    ``delta = delta_0 (1 + 4 delta_0 / 3)``, ``delta_0 = (F(2)/k)^{2/3}``, since ``F ~ s^-4``."""
+    n = 20
+    u2 = en.ring_energy(n)
+    for stiffness in (1e4, 1e6):
+        def balance(delta):
+            s = 2 - delta
+            return stiffness * delta**1.5 + 3 * u2 * (2 / s) ** 3 / (n * s)
+        delta = brentq(balance, 1e-12, 0.5, xtol=1e-16)
+        spacing = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness).spacing
+        assert 2 - spacing == pytest.approx(delta, rel=1e-9)                # brentq tolerances, both sides
+        delta0 = (-3 * u2 / (2 * n) / stiffness) ** (2 / 3)
+        assert delta / delta0 - 1 == pytest.approx(4 * delta0 / 3, rel=3 * delta0)   # next order: O(delta0^2)
+
+
+# --------------------------------------------------------------------------------------------------- buckling
+def test_column_pair_energy_is_the_vector_dipole_formula():
+    """``U = k [m_i . m_j / r^3 - 3 (m_i . r)(m_j . r) / r^5]`` with ``m = (sin phi, cos phi)`` (angles from the
+    vertical) written with vectors here, at random separations and angles, against the package's angle form."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        x, z = rng.uniform(-4, 4, 2)
+        x += 2.5 * np.sign(x)                                                # keep r >= 2.5
+        phi_i, phi_j = rng.uniform(-math.pi, math.pi, 2)
+        r = np.array([x, z])
+        mi, mj = np.array([math.sin(phi_i), math.cos(phi_i)]), np.array([math.sin(phi_j), math.cos(phi_j)])
+        norm = np.linalg.norm(r)
+        vector = K_DIPOLE * (mi @ mj / norm**3 - 3 * (mi @ r) * (mj @ r) / norm**5)
+        assert bk.pair_energy(x, z, phi_i, phi_j) == pytest.approx(vector, rel=1e-12, abs=1e-15)
+
+
+def test_column_buckling_mode_is_greenhills_bessel_mode_and_has_no_node():
+    """Greenhill's heavy column ``K theta'' + rho_l g (L - s) theta = 0``, clamped at ``s = 0`` and free at the top,
+    has the mode ``theta(zeta) / theta(0) = Gamma(2/3) (x/2)^{1/3} J_{-1/3}(x)``, ``x = j (zeta / L)^{3/2}``,
+    ``zeta = L - s`` the depth below the top and ``j = 1.8664`` the first zero of ``J_{-1/3}`` (scipy). The
+    magnetic column's first mode (bond angles at the bonds' midpoints, ``L = N - 1`` bonds) has no node, grows
+    monotonically upwards and is that shape to 5 %: its stiffness is not uniform (weaker over the last bonds at
+    either end, docs/buckling.md), a difference that does not shrink with N (measured 5.0, 4.7, 4.5 % at
+    N = 20, 40, 80), against 30 % for a straight-line shape."""
+    n = 40
+    theta = bk.critical_g(n).mode_theta
+    j = brentq(lambda x: jv(-1 / 3, x), 1.0, 3.0)
+    depth = (n - 1 - (np.arange(n - 1) + 0.5)) / (n - 1)
+    x = j * depth**1.5
+    greenhill = gamma(2 / 3) * (x / 2) ** (1 / 3) * jv(-1 / 3, x)
+    assert np.all(theta > 0) and np.all(np.diff(theta) > 0)
+    assert np.abs(theta - greenhill).max() < 0.05
+    assert np.abs(theta - (np.arange(n - 1) + 0.5) / (n - 1)).max() > 0.25   # the check can tell shapes apart
