@@ -250,3 +250,168 @@ def test_column_buckling_mode_is_greenhills_bessel_mode_and_has_no_node():
     assert np.all(theta > 0) and np.all(np.diff(theta) > 0)
     assert np.abs(theta - greenhill).max() < 0.05
     assert np.abs(theta - (np.arange(n - 1) + 0.5) / (n - 1)).max() > 0.25   # the check can tell shapes apart
+
+
+# ------------------------------------------------------------------------------------- more elastica, geometry
+def test_elastica_wave_is_even_about_its_quarter_points(shape):
+    """``theta'(L/4) = 0`` and the equation ``K theta'' = -P sin theta`` is even in ``s - L/4``, so
+    ``theta(L/4 + u) = theta(L/4 - u)``; integrating ``y' = sin theta`` then gives ``y(L/2) = 2 y(L/4)`` (each
+    quarter period rises the same): a symmetry of the solution the solver does not impose."""
+    quarter, middle = len(shape.s) // 4, len(shape.s) // 2
+    np.testing.assert_allclose(shape.theta[quarter:middle + 1], shape.theta[quarter::-1], atol=1e-7)  # tol 1e-8
+    assert shape.y[middle] == pytest.approx(2 * shape.y[quarter], rel=1e-7)
+
+
+def irregular_ring(n, seed=3):
+    """A regular ring of spacing 2 with every centre moved by up to 0.1 (a)."""
+    positions, _, _ = rm.regular_ring(n)
+    return positions + np.random.default_rng(seed).uniform(-0.1, 0.1, positions.shape)
+
+
+def bond_lengths(positions):
+    return np.linalg.norm(np.roll(positions, -1, axis=0) - positions, axis=1)
+
+
+def bisector_angles(positions):
+    """``(alpha_{i-1} + alpha_i) / 2`` with ``alpha_k`` the direction of bond ``k`` (unwrapped around the ring)."""
+    d = np.roll(positions, -1, axis=0) - positions
+    alpha = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    return 0.5 * (alpha + np.roll(alpha, 1))
+
+
+def test_contact_jacobian_is_the_central_difference_of_the_bond_lengths():
+    """Row ``k`` of ``constraint_jacobian`` is ``d |r_{k+1} - r_k| / dr``: its product with a random displacement
+    against the central difference of the bond lengths written here, on an irregular ring (error ``h^2``)."""
+    positions = irregular_ring(7)
+    step = np.random.default_rng(4).normal(size=positions.shape)
+    h = 1e-6
+    difference = (bond_lengths(positions + h * step) - bond_lengths(positions - h * step)) / (2 * h)
+    np.testing.assert_allclose(rm.constraint_jacobian(positions) @ step.ravel(), difference, atol=1e-8)
+
+
+def test_contact_curvature_is_the_second_difference_of_the_weighted_bond_lengths():
+    """``constraint_curvature(r, lambda) = d^2 (sum_k lambda_k |d_k|) / dr^2``: its quadratic form on a random
+    displacement against the central second difference of that sum (error ``h^2``, rounding ``1e-16 / h^2``)."""
+    positions = irregular_ring(7)
+    rng = np.random.default_rng(5)
+    step, weights = rng.normal(size=positions.shape), rng.uniform(0.5, 1.5, 7)
+    h = 1e-4
+
+    def weighted(p):
+        return float(weights @ bond_lengths(p))
+    second = (weighted(positions + h * step) + weighted(positions - h * step) - 2 * weighted(positions)) / h**2
+    quadratic = step.ravel() @ rm.constraint_curvature(positions, weights) @ step.ravel()
+    assert quadratic == pytest.approx(second, rel=1e-5, abs=1e-6)
+
+
+def test_tangent_angle_jacobian_is_the_central_difference_of_the_bisector_angles():
+    """Row ``i`` of ``tangent_angle_jacobian`` is the gradient of the bisector ``(alpha_{i-1} + alpha_i) / 2``,
+    against the central difference of the angles written here (atan2), on an irregular ring."""
+    positions = irregular_ring(9)
+    step = np.random.default_rng(6).normal(size=positions.shape)
+    h = 1e-6
+    difference = (bisector_angles(positions + h * step) - bisector_angles(positions - h * step)) / (2 * h)
+    np.testing.assert_allclose(rm.tangent_angle_jacobian(positions) @ step.ravel(), difference, atol=1e-8)
+
+
+def test_rigid_motions_keep_the_contacts_and_breathing_stretches_each_by_two_sin_pi_over_n():
+    """Translations and the rigid rotation keep every bond length (a symmetry: the kernel of the contacts), and
+    rotate every tangent by the rotation's angle; a radial expansion by ``u`` stretches every bond by
+    ``2 u sin(pi/N)`` (the polygon's side ``2 R sin(pi/N)``) and turns no tangent."""
+    n = 9
+    positions, _, theta = rm.regular_ring(n)
+    jac, tangent = rm.constraint_jacobian(positions), rm.tangent_angle_jacobian(positions)
+    translation = np.tile([0.3, -0.7], n)
+    rotation = np.stack([-positions[:, 1], positions[:, 0]], axis=1).ravel()
+    radial = np.stack([np.cos(theta), np.sin(theta)], axis=1).ravel()
+    assert np.abs(jac @ translation).max() < 1e-14 and np.abs(jac @ rotation).max() < 1e-13
+    np.testing.assert_allclose(tangent @ rotation, 1.0, rtol=1e-13)
+    np.testing.assert_allclose(tangent @ translation, 0.0, atol=1e-14)
+    np.testing.assert_allclose(jac @ radial, 2 * math.sin(math.pi / n), rtol=1e-13)
+    np.testing.assert_allclose(tangent @ radial, 0.0, atol=1e-14)
+
+
+def test_massless_dipole_modes_are_rayleigh_quotients_over_the_centres_kinetic_energy():
+    """Without rotational inertia the dipoles follow the centres at the energy's minimum, so a mode still raises
+    the energy written here by ``(1/2) eps^2 omega^2`` per unit of the centres' kinetic norm ``m |d|^2`` (the
+    rotations carry no mass): ``omega^2 = [U(+eps) + U(-eps) - 2 U(0)] / (eps^2 m |d|^2)``."""
+    stiffness, n, eps = 1e4, 8, 1e-3
+    ring = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness, rotational_inertia=False)
+    positions, angles, _ = rm.regular_ring(n, ring.spacing)
+    for mode in (ring.mode(2), ring.mode(3)):
+        energies = [hertz_ring_energy(positions + e * mode.displacement, angles + e * mode.rotation, stiffness)
+                    for e in (eps, -eps, 0.0)]
+        omega2 = (energies[0] + energies[1] - 2 * energies[2]) / (eps**2 * MASS * np.sum(mode.displacement**2))
+        assert omega2 == pytest.approx(mode.Omega**2, rel=1e-4)           # quartic term eps^2, as above
+
+
+# --------------------------------------------------------------------------------------------- more buckling
+def gravity_curvature(theta, n):
+    """``-v^T H_grav v / G`` on the bond angles, written here: ``E_grav = (4 pi/3) G sum_k z_k`` with
+    ``z_k = 2 sum_{l <= k} cos theta_l``; bond ``l`` carries the ``n - l`` spheres above it, so
+    ``d^2 E / d theta_l^2 = -(8 pi/3) G (n - l)`` at the straight column."""
+    return 8 * math.pi / 3 * float(np.sum((n - np.arange(1, n)) * theta**2))
+
+
+def test_growth_rate_just_past_threshold_is_the_hellmann_feynman_slope():
+    """At ``G_c`` the mode ``v`` solves ``H(G_c) v = 0``; past it ``mu = sigma^2`` grows by Hellmann-Feynman as
+    ``d mu / dG = (-v^T H_grav v) / (v^T M v)``, with the kinetic metric written here (sphere ``k`` moves sideways
+    by ``2 sum_{l <= k} theta_l``, mass ``4 pi / 3``; rotations ``(2/5) m phi^2``) and the gravity curvature above:
+    ``sigma^2 = (G - G_c) dmu/dG + O((G - G_c)^2)``."""
+    n = 8
+    result = bk.critical_g(n)
+    theta, phi = result.mode_theta, result.mode_phi
+    sideways = 2 * np.cumsum(theta)
+    kinetic = MASS * float(np.sum(sideways**2)) + INERTIA * float(np.sum(phi**2))
+    slope = gravity_curvature(theta, n) / kinetic
+    eps = 1e-3
+    sigma = bk.growth_rate(n, result.g_c * (1 + eps))
+    assert sigma**2 / (eps * result.g_c) == pytest.approx(slope, rel=1e-4)   # O(eps): measured 5e-6 at 1e-3
+
+
+def test_soft_base_lowers_the_threshold_by_first_order_perturbation_theory():
+    """A base dipole held by a spring ``k_b`` instead of clamped adds the coordinate ``phi_0``; condensing it out
+    lowers the stiffness on the clamped mode ``v`` by ``(h . v)^2 / k_b`` to first order, ``h`` the magnetic
+    coupling of ``phi_0`` to the other coordinates, so ``G_c(inf) - G_c(k_b) = (h . v)^2 / (k_b D)`` with
+    ``D = -v^T H_grav v / G`` written here: the deficit times ``k_b`` tends to that constant as ``1 / k_b``."""
+    n = 8
+    clamped = bk.critical_g(n)
+    v = np.r_[clamped.mode_theta, clamped.mode_phi]
+    hessian = bk.column_derivatives(n, np.zeros(2 * n - 1), base_stiffness=1.0).magnetic_hessian
+    base = n - 1                                                   # q = theta_1..theta_{n-1}, phi_0..phi_{n-1}
+    coupling = np.delete(hessian[base], base)
+    predicted = (coupling @ v) ** 2 / gravity_curvature(clamped.mode_theta, n)
+    for stiffness in (1e3, 1e4):
+        deficit = (clamped.g_c - bk.critical_g(n, base_stiffness=stiffness).g_c) * stiffness
+        assert deficit == pytest.approx(predicted, rel=0.1 / stiffness)     # next order: measured 0.027 / k_b
+
+
+def test_tangent_map_is_the_tangent_of_the_circle_through_three_spheres():
+    """Three touching spheres on a circle (bond angles ``t`` and ``t + delta``): the circle's tangent at the middle
+    sphere, perpendicular to its radius (computed here from the circumcentre), is the mean of the two bond
+    angles, which is what ``tangent_map`` assigns; the top sphere takes its own bond's angle."""
+    t, delta = 0.2, 0.3
+    positions, _ = bk.column_geometry(3, [t, t + delta, 0.0, 0.0])
+    (ax, az), (bx, bz), (cx, cz) = positions
+    d = 2 * (ax * (bz - cz) + bx * (cz - az) + cx * (az - bz))                 # the circumcentre's formula
+    ux = ((ax**2 + az**2) * (bz - cz) + (bx**2 + bz**2) * (cz - az) + (cx**2 + cz**2) * (az - bz)) / d
+    uz = ((ax**2 + az**2) * (cx - bx) + (bx**2 + bz**2) * (ax - cx) + (cx**2 + cz**2) * (bx - ax)) / d
+    radius = np.array([bx - ux, bz - uz])
+    tangent = np.array([-radius[1], radius[0]])
+    tangent *= np.sign(tangent @ (positions[2] - positions[0]))             # oriented along the chain
+    angle_from_vertical = math.atan2(tangent[0], tangent[1])
+    mapped = bk.tangent_map(3) @ np.array([t, t + delta])
+    assert mapped[0] == pytest.approx(angle_from_vertical, rel=1e-12)
+    assert mapped[1] == pytest.approx(t + delta, rel=1e-15)
+
+
+def test_column_geometry_keeps_neighbours_touching_and_bends_a_uniform_arc_onto_a_circle():
+    """Bond angles ``theta_l = l delta`` put the centres on a circle of radius ``1 / sin(delta / 2)`` (chords of
+    length 2 subtending ``delta``), all neighbours 2 apart: the geometry's closed form."""
+    n, delta = 7, 0.15
+    positions, _ = bk.column_geometry(n, np.r_[delta * np.arange(1, n), np.zeros(n - 1)])
+    np.testing.assert_allclose(np.linalg.norm(np.diff(positions, axis=0), axis=1), 2.0, rtol=1e-14)
+    radius = 1 / math.sin(delta / 2)
+    # the circle's centre: perpendicular to the first bond's mid-chord direction (angle delta/2 from the vertical)
+    centre = np.array([radius * math.cos(delta / 2), -radius * math.sin(delta / 2)])
+    np.testing.assert_allclose(np.linalg.norm(positions - centre, axis=1), radius, rtol=1e-13)
