@@ -99,3 +99,18 @@ def test_column_paper_bounds_are_the_closed_form_n_to_the_three_halves():
     assert result.paper_low == pytest.approx(weight * (7 / 0.4817) ** 1.5, rel=1e-13)
     assert result.paper_high == pytest.approx(weight * (11 / 0.4817) ** 1.5, rel=1e-13)
     assert result.central == pytest.approx(0.5 * (result.low + result.high), rel=1e-15)
+
+
+def test_contact_elasticity_budget_is_hertz_compression_times_five_quarters():
+    """Hertz contacts compress the ring by ``delta0 = (F / k)^{2/3}`` (``F = -3 U / 2N``, the virial of the exact
+    ring energy ``U``, eq. 2.13; ``k`` NdFeB's Hertz constant at the assay's ``B``), and a ring scaled by
+    ``s / 2 = 1 - delta0 / 2`` at fixed masses has ``Omega ~ s^{-5/2}`` (``K ~ s^-2``, ``rho_l ~ 1/s``,
+    ``L ~ s``): the budget's contact term is ``(5/2)(delta0 / 2)``. Only the spheres' moment of inertia does not
+    scale; its share falls as ``1/N^2`` (measured 2.2 % at N = 12, 0.85 % at N = 20)."""
+    from omm_magnets.theory.energetics import ring_energy
+    from omm_magnets.theory.ring_modes import ndfeb_contact_stiffness_natural
+    for n, tolerance in ((12, 0.03), (20, 0.012)):
+        result = assay.ring_remanence(n, RADIUS, 25.0 * 144 / n**2, density=DENSITY)
+        force = -3 * ring_energy(n) / (2 * n)
+        delta0 = (force / ndfeb_contact_stiffness_natural(RADIUS, result.remanence)) ** (2 / 3)
+        assert result.budget["contact_elasticity"] == pytest.approx(1.25 * delta0, rel=tolerance)

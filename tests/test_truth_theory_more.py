@@ -8,6 +8,7 @@ formula and its buckling mode against Greenhill's Bessel-function mode (scipy)."
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import mpmath
 import numpy as np
@@ -415,3 +416,103 @@ def test_column_geometry_keeps_neighbours_touching_and_bends_a_uniform_arc_onto_
     # the circle's centre: perpendicular to the first bond's mid-chord direction (angle delta/2 from the vertical)
     centre = np.array([radius * math.cos(delta / 2), -radius * math.sin(delta / 2)])
     np.testing.assert_allclose(np.linalg.norm(positions - centre, axis=1), radius, rtol=1e-13)
+
+
+# ------------------------------------------------------------------------------------------------ and more
+def test_elastica_bending_moment_balances_the_end_force_along_the_rod(shape):
+    """Integrating ``K theta'' = -P sin theta = -P y'`` once: ``K theta'(s) + P y(s) = K theta'(0)`` all along
+    the rod (the moment balance of the part ``[0, s]``, a conserved first integral), with the solver's own ``P``;
+    ``theta'`` by second-order differences on 801 points (error ``h^2 theta''' ~ 1e-4`` of ``theta'(0)``)."""
+    curvature = np.gradient(shape.theta, shape.s, edge_order=2)
+    moment = curvature + shape.force * shape.y
+    np.testing.assert_allclose(moment, curvature[0], atol=1e-4 * abs(curvature[0]))
+
+
+def test_constrained_ring_modes_are_rayleigh_quotients_of_the_lagrangian_written_here():
+    """With rigid contacts the modes move on the constraint surface to first order only; the Lagrangian
+    ``U - lambda sum_k (|d_k| - 2)`` takes the bonds' second-order stretch into account, ``lambda = -3 U_2 / 2N``
+    the contact force (the virial of the exact ring energy), so its central second difference along a mode is
+    ``eps^2 omega^2``: the dipoles' exact pair sum written here, no Hessian of the package."""
+    n, eps = 9, 1e-3
+    ring = rm.ring_normal_modes(n)
+    positions, angles, _ = rm.regular_ring(n)
+    force = -3 * en.ring_energy(n) / (2 * n)
+
+    def lagrangian(p, a):
+        return hertz_ring_energy(p, a, 0.0) - force * float(np.sum(bond_lengths(p) - 2))
+    for mode in (ring.mode(2), ring.mode(3), ring.of_kind("tilt")[0]):
+        values = [lagrangian(positions + e * mode.displacement, angles + e * mode.rotation) for e in (eps, -eps, 0)]
+        omega2 = (values[0] + values[1] - 2 * values[2]) / eps**2
+        assert omega2 == pytest.approx(mode.Omega**2, rel=1e-5), mode.kind     # measured 1e-7: eps^2, rounding
+
+
+def test_clamped_dipoles_turn_with_the_bisector_tangent_by_central_differences():
+    """``dipoles="clamped"`` holds each dipole on the bisector of its two bonds: every mode's rotation is the
+    change of that angle under its displacement, checked by the central difference of the atan2 angles written
+    here (the mode's own normalisation, ``|d| ~ 0.2``)."""
+    n = 8
+    positions, _, _ = rm.regular_ring(n)
+    h = 1e-6
+    for mode in rm.ring_normal_modes(n, dipoles="clamped").modes:
+        turn = (bisector_angles(positions + h * mode.displacement)
+                - bisector_angles(positions - h * mode.displacement)) / (2 * h)
+        np.testing.assert_allclose(mode.rotation, turn, atol=1e-8)                # h^2 and rounding / h
+
+
+def test_degenerate_mode_pairs_span_a_subspace_the_rings_rotation_keeps():
+    """A harmonic ``0 < n < N/2`` comes as a degenerate pair; rotating the ring by one site maps each mode of the
+    pair into their span (the pair is an invariant subspace of the rotation symmetry): the rotated mode's
+    component outside the span vanishes, and its M-norm is kept."""
+    n_spheres = 9
+    ring = rm.ring_normal_modes(n_spheres)
+    turn = 2 * math.pi / n_spheres
+    rotation = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]])
+    pairs = 0
+    for kind in ("bending", "tilt"):
+        for harmonic in range(1, (n_spheres + 1) // 2):
+            pair = [m for m in ring.modes if m.kind == kind and m.n == harmonic]
+            if len(pair) != 2:
+                continue
+            for mode in pair:
+                moved = SimpleNamespace(displacement=np.roll(mode.displacement @ rotation.T, 1, axis=0),
+                                        rotation=np.roll(mode.rotation, 1))
+                coefficients = [mass_inner(moved, other) for other in pair]
+                assert sum(c**2 for c in coefficients) == pytest.approx(1.0, abs=1e-9)   # M-orthonormal pair
+            pairs += 1
+    assert pairs >= 5
+
+
+def test_gravity_hessian_is_minus_eight_pi_thirds_times_the_spheres_above_each_bond():
+    """``E_grav = (4 pi / 3) G sum_k z_k``, ``z_k = 2 sum_{l <= k} cos theta_l``: at the straight column its
+    Hessian in the bond angles is diagonal, ``-(8 pi / 3)(n - l)`` per unit G for bond ``l`` (the spheres above
+    it), and it does not touch the dipole angles (closed form)."""
+    n = 6
+    hessian = bk.column_derivatives(n, np.zeros(2 * (n - 1))).gravity_hessian
+    expected = np.zeros((2 * (n - 1), 2 * (n - 1)))
+    expected[: n - 1, : n - 1] = np.diag(-8 * math.pi / 3 * (n - np.arange(1, n)))
+    np.testing.assert_allclose(hessian, expected, atol=1e-13)
+
+
+def test_discrete_elastica_threshold_approaches_greenhill_as_one_over_n_squared():
+    """Point masses on links with angular springs ``K / 2a``: ``G_c N^3`` tends to Greenhill's
+    ``[0.5 (7.8373 (zeta(3) + 1/6) / 12)^{1/3}]^3`` (``9 j^2 / 4`` with ``j`` the first zero of ``J_{-1/3}``,
+    from scipy here) with a ``1/N^2`` discreteness error (midpoint-rule like: the error quarters as N doubles),
+    so Richardson in ``1/N^2`` from N = 20 and 40 lands within 1e-6 relative (measured 4e-7)."""
+    j = brentq(lambda x: jv(-1 / 3, x), 1.0, 3.0)
+    greenhill = (0.5 * (9 * j**2 / 4 * (en.ZETA3 + 1 / 6) / 12) ** (1 / 3)) ** 3
+    value = {n: bk.discrete_elastica_critical_g(n) * n**3 for n in (20, 40, 80)}
+    assert (value[20] - greenhill) / (value[40] - greenhill) == pytest.approx(4.0, rel=0.02)   # O(1/N) next
+    assert (value[40] - greenhill) / (value[80] - greenhill) == pytest.approx(4.0, rel=0.01)
+    assert (4 * value[40] - value[20]) / 3 == pytest.approx(greenhill, rel=1e-6)
+
+
+def test_column_buckles_in_a_supercritical_pitchfork_with_amplitude_root_of_g_minus_g_c():
+    """Past ``G_c`` the straight column's lowest mode turns unstable and the normal form of the (symmetric,
+    ``E(-q) = E(q)``) bifurcation, ``E = -a (G - G_c) A^2 + b A^4``, has the analytic minimum
+    ``A = sqrt(a (G - G_c) / 2 b)``: the relaxed tip deflection doubles in square when ``G - G_c`` doubles
+    (corrections ``O(G - G_c)``: measured 2e-4 at 1e-4 above), and below ``G_c`` the column stays straight."""
+    n = 6
+    g_c = bk.critical_g(n).g_c
+    tips = [bk.relax_column(n, g_c * (1 + e)).tip_deflection for e in (1e-4, 2e-4)]
+    assert tips[1] / tips[0] == pytest.approx(math.sqrt(2), rel=1e-3)
+    assert bk.relax_column(n, g_c * (1 - 1e-3)).tip_deflection < 1e-12
