@@ -516,3 +516,16 @@ def test_column_buckles_in_a_supercritical_pitchfork_with_amplitude_root_of_g_mi
     tips = [bk.relax_column(n, g_c * (1 + e)).tip_deflection for e in (1e-4, 2e-4)]
     assert tips[1] / tips[0] == pytest.approx(math.sqrt(2), rel=1e-3)
     assert bk.relax_column(n, g_c * (1 - 1e-3)).tip_deflection < 1e-12
+
+
+def test_rigid_contact_bending_modes_are_the_polygons_inextensible_fourier_modes():
+    """A bond of the regular N-gon keeps its length when ``sin(pi/N)(u_r,k+1 + u_r,k) + cos(pi/N)(u_t,k+1 -
+    u_t,k) = 0`` (its direction against the two ends' radial and tangential unit vectors); for
+    ``u_r = A cos n theta``, ``u_t = B sin n theta`` that gives ``B / A = -tan(pi/N) / tan(n pi/N)`` (the
+    continuum's ``-1/n``), so the bending modes' tangential over radial rms is ``tan(pi/N) / tan(n pi/N)``."""
+    n_spheres = 12
+    ring = rm.ring_normal_modes(n_spheres)
+    for harmonic in (2, 3, 4, 5):
+        mode = ring.mode(harmonic)
+        expected = math.tan(math.pi / n_spheres) / math.tan(harmonic * math.pi / n_spheres)
+        assert mode.tangential_rms / mode.radial_rms == pytest.approx(expected, rel=1e-9)   # eigh's rounding
