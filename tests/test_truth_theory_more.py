@@ -529,3 +529,20 @@ def test_rigid_contact_bending_modes_are_the_polygons_inextensible_fourier_modes
         mode = ring.mode(harmonic)
         expected = math.tan(math.pi / n_spheres) / math.tan(harmonic * math.pi / n_spheres)
         assert mode.tangential_rms / mode.radial_rms == pytest.approx(expected, rel=1e-9)   # eigh's rounding
+
+
+def test_fastest_stretch_mode_is_the_alternating_spring_mode_of_hertz_contacts():
+    """The highest stretch mode (harmonic ``N/2``) moves neighbours tangentially in opposite directions by ``B``:
+    each bond, at ``pi/N`` to the tangents, stretches by ``2 B cos(pi/N)`` and the radial parts cancel. With the
+    contact's linear stiffness ``k_lin = (3/2) k delta0^{1/2}`` (Hertz, ``delta0 = 2 - s``) less the head-to-tail
+    neighbours' magnetic stiffness ``d^2(-2 k_d / r^3)/dr^2 = -24 k_d / s^5``, the energy
+    ``(1/2) N (k_lin - 24 k_d / s^5) (2 B cos(pi/N))^2`` over the kinetic norm ``m N B^2`` gives
+    ``omega^2 = 4 (k_lin - 24 k_d / s^5) cos^2(pi/N) / m``; what it leaves (the pre-stress, farther neighbours,
+    the dipoles' coupling) is of relative order ``F / (k_lin s) ~ 5e-4`` at ``k = 1e4`` (measured 1.6e-4)."""
+    for n_spheres in (8, 12):
+        ring = rm.ring_normal_modes(n_spheres, contact="hertz", contact_stiffness=1e4)
+        s = ring.spacing
+        stiffness = 1.5 * 1e4 * math.sqrt(2 - s) - 24 * K_DIPOLE / s**5
+        fastest = ring.of_kind("stretch")[-1]
+        assert fastest.n == n_spheres // 2
+        assert fastest.Omega**2 == pytest.approx(4 * stiffness * math.cos(math.pi / n_spheres) ** 2 / MASS, rel=5e-4)
