@@ -239,8 +239,9 @@ def test_column_buckling_mode_is_greenhills_bessel_mode_and_has_no_node():
     has the mode ``theta(zeta) / theta(0) = Gamma(2/3) (x/2)^{1/3} J_{-1/3}(x)``, ``x = j (zeta / L)^{3/2}``,
     ``zeta = L - s`` the depth below the top and ``j = 1.8664`` the first zero of ``J_{-1/3}`` (scipy). The
     magnetic column's first mode (bond angles at the bonds' midpoints, ``L = N - 1`` bonds) has no node, grows
-    monotonically upwards and is that shape to 5 %: its stiffness is not uniform (weaker over the last bonds at
-    either end, docs/buckling.md), a difference that does not shrink with N (measured 5.0, 4.7, 4.5 % at
+    monotonically upwards and is that shape to 5 %: its dipolar bending energy is non-local (a pair ``n`` apart
+    couples the curvature over its whole span, docs/buckling.md), not the local ``K theta'^2 / 2`` of the elastica,
+    a difference that does not shrink with N (measured 5.0, 4.7, 4.5 % at
     N = 20, 40, 80), against 30 % for a straight-line shape."""
     n = 40
     theta = bk.critical_g(n).mode_theta
