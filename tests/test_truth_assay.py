@@ -78,18 +78,19 @@ def test_shift_coefficients_beyond_the_table_extrapolate_the_last_two_rows_to_on
         assert d == pytest.approx(limit_d + (d60 - d80) / (x60 - x80) * n**-2.0, rel=1e-12)
 
 
-def test_column_bounds_are_the_root_of_mu0_rho_g_a_over_g_c():
-    """``G = mu0 rho g a / B^2`` inverted at the threshold: ``B = sqrt(mu0 rho g a / G_c(N))`` with scipy's
-    ``mu_0``, and so ``B ~ sqrt(a)``, ``B ~ sqrt(rho g)`` (quadrupling ``a`` or ``rho`` doubles both bounds)."""
-    result = assay.column_remanence(RADIUS, stands=6, buckles=9, density=DENSITY, gravity=9.81, base_stiffnesses=())
-    for bound, count in ((result.low, 6), (result.high, 9)):
-        assert bound == pytest.approx(math.sqrt(mu_0 * DENSITY * 9.81 * RADIUS / critical_g(count).g_c), rel=1e-12)
-    for scaled in (assay.column_remanence(4 * RADIUS, stands=6, buckles=9, density=DENSITY, gravity=9.81,
-                                          base_stiffnesses=()),
-                   assay.column_remanence(RADIUS, stands=6, buckles=9, density=4 * DENSITY, gravity=9.81,
-                                          base_stiffnesses=())):
-        assert scaled.low == pytest.approx(2 * result.low, rel=1e-13)      # exact scaling: rounding only
-        assert scaled.high == pytest.approx(2 * result.high, rel=1e-13)
+def test_column_bounds_scale_as_the_root_of_radius_density_and_gravity():
+    """``G = mu0 rho g a / B^2`` is the only way ``a``, ``rho`` and ``g`` enter (dimensional analysis: ``G_c(N)``
+    is a pure number), so quadrupling any one of them doubles both bounds exactly and ``B_low^2 / (a rho g)`` is
+    the same number for all (the inversion itself is checked in tests/test_assay.py)."""
+    def bounds(radius=RADIUS, density=DENSITY, gravity=9.81):
+        result = assay.column_remanence(radius, stands=6, buckles=9, density=density, gravity=gravity,
+                                        base_stiffnesses=())
+        return result.low, result.high
+    low, high = bounds()
+    for scaled in (bounds(radius=4 * RADIUS), bounds(density=4 * DENSITY), bounds(gravity=4 * 9.81)):
+        assert scaled[0] == pytest.approx(2 * low, rel=1e-13)              # exact scaling: rounding only
+        assert scaled[1] == pytest.approx(2 * high, rel=1e-13)
+    assert low**2 / (RADIUS * DENSITY * 9.81) == pytest.approx(mu_0 / critical_g(6).g_c, rel=1e-9)  # CODATA mu0
 
 
 def test_column_paper_bounds_are_the_closed_form_n_to_the_three_halves():
