@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 from scipy.interpolate import CubicSpline
+from scipy.linalg import block_diag, null_space
 from scipy.optimize import brentq
 from scipy.special import gamma, jv
 
@@ -182,40 +183,61 @@ def hertz_ring_energy(positions, angles, stiffness):
     return dipole_energy(points, directions) + math.fsum(0.4 * stiffness * np.clip(2 - gaps, 0, None) ** 2.5)
 
 
-def test_hertz_ring_mode_frequencies_are_rayleigh_quotients_of_the_energy_written_here():
-    """With springy contacts every coordinate is free, so a mode ``w`` (``w^T M w = 1``) of frequency ``omega``
-    raises the energy by ``(1/2) eps^2 omega^2``: ``omega^2 = [U(+eps w) + U(-eps w) - 2 U(0)] / eps^2``, a
-    central second difference of the energy written here (the dipoles' exact pair sum and Hertz's law)."""
+def hessian_times(energy, q, w, eps=1e-4, h=1e-4):
+    """``H w`` of ``energy`` at ``q`` by mixed central differences, one coordinate ``a`` at a time:
+    ``[E(q + eps w + h e_a) - E(q + eps w - h e_a) - E(q - eps w + h e_a) + E(q - eps w - h e_a)] / (4 eps h)``."""
+    out = np.empty(len(q))
+    for a in range(len(q)):
+        step = np.zeros(len(q))
+        step[a] = h
+        out[a] = (energy(q + eps * w + step) - energy(q + eps * w - step) - energy(q - eps * w + step)
+                  + energy(q - eps * w - step)) / (4 * eps * h)
+    return out
+
+
+def flat(mode):
+    return np.r_[mode.displacement.ravel(), mode.rotation]
+
+
+@pytest.mark.parametrize("inertia", [True, False])
+def test_hertz_ring_modes_solve_the_eigenproblem_of_the_energy_written_here(inertia):
+    """With springy contacts every coordinate is free, so a mode ``w`` of frequency ``omega`` solves
+    ``H w = omega^2 M w``: ``H w`` by mixed central differences of the energy written here (the dipoles' exact
+    pair sum and Hertz's ``(2/5) k delta^{5/2}``), the mass ``4 pi / 3`` on the centres and ``(2/5) m`` on the
+    rotations; without rotational inertia the dipoles sit at the energy's minimum, so the rotations' rows of
+    ``H w`` vanish. This checks the mode's shape, not only its frequency (the eigenvalues alone are compared
+    with a ring built by hand in tests/test_truth_ring_modes.py)."""
     stiffness, n = 1e4, 8
-    ring = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness)
+    ring = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness, rotational_inertia=inertia)
     positions, angles, _ = rm.regular_ring(n, ring.spacing)
-    # eps: the stretch mode compresses the contacts by eps |w| against delta0 = 1.6e-3, so Hertz's delta^{5/2}
-    # is anharmonic at relative (eps |w| / delta0)^2: it takes 1e-5 (its omega^2 ~ 80 stands above rounding)
-    for mode, eps in ((ring.mode(2), 1e-3), (ring.mode(3), 1e-3), (ring.of_kind("tilt")[0], 1e-3),
-                      (ring.of_kind("stretch")[0], 1e-5)):
-        energies = [hertz_ring_energy(positions + e * mode.displacement, angles + e * mode.rotation, stiffness)
-                    for e in (eps, -eps, 0.0)]
-        omega2 = (energies[0] + energies[1] - 2 * energies[2]) / eps**2
-        # the quartic term (eps^2 relative) and rounding of U ~ 10 (1e-15 x 10 / eps^2 / omega^2 < 1e-6)
-        assert omega2 == pytest.approx(mode.Omega**2, rel=1e-4), mode.kind
+    q = np.r_[positions.ravel(), angles]
+
+    def energy(p):
+        return hertz_ring_energy(p[: 2 * n].reshape(n, 2), p[2 * n:], stiffness)
+    mass = np.r_[np.full(2 * n, MASS), np.full(n, INERTIA if inertia else 0.0)]
+    modes = [ring.mode(2), ring.mode(3), ring.of_kind("stretch")[-1]] + ring.of_kind("tilt")[:1]   # no tilt
+    for mode in modes:                                                                      # without inertia
+        w = flat(mode)
+        expected = mode.Omega**2 * mass * w
+        # h = 1e-5 against the contacts' delta0 = 1.6e-3: their anharmonic error, ~ (h / delta0)^2 of the contact
+        # part (measured 5e-5 at h = 1e-4, 2e-6 at 2e-5), does not cancel in the soft modes; rounding
+        # 1e-16 U / (eps h) ~ 3e-7
+        np.testing.assert_allclose(hessian_times(energy, q, w, eps=1e-4, h=1e-5), expected,
+                                   atol=1e-4 * np.abs(expected).max() + 1e-6)
 
 
-def test_compressed_hertz_ring_spacing_from_hertz_law_and_the_rings_exact_energy():
+def test_compressed_hertz_ring_spacing_to_first_order_from_hertz_law():
     """The regular ring's dipole energy at spacing ``s`` is ``U(s) = U_2 (2/s)^3`` (``U_2``: eq. 2.13, the exact
-    sum of ``energetics.ring_energy``), so by the virial the contact force is ``F(s) = -3 U(s) / (N s)``; Hertz's
-    ``F = k delta^{3/2}`` then fixes ``delta = 2 - s``, solved here by brentq. To first order
-    ``delta = delta_0 (1 + 4 delta_0 / 3)``, ``delta_0 = (F(2)/k)^{2/3}``, since ``F ~ s^-4``."""
+    sum of ``energetics.ring_energy``), so by the virial the contact force is ``F(s) = -3 U(s) / (N s) ~ s^-4``
+    and Hertz's ``F = k delta^{3/2}`` gives ``delta = (F(2 - delta)/k)^{2/3} = delta_0 (1 + 4 delta_0 / 3 + ...)``
+    with ``delta_0 = (F(2)/k)^{2/3}`` (the balance itself is solved by hand in tests/test_truth_ring_modes.py)."""
     n = 20
-    u2 = en.ring_energy(n)
+    force = -3 * en.ring_energy(n) / (2 * n)
     for stiffness in (1e4, 1e6):
-        def balance(delta):
-            s = 2 - delta
-            return stiffness * delta**1.5 + 3 * u2 * (2 / s) ** 3 / (n * s)
-        delta = brentq(balance, 1e-12, 0.5, xtol=1e-16)
-        spacing = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness).spacing
-        assert 2 - spacing == pytest.approx(delta, rel=1e-9)                # brentq tolerances, both sides
-        delta0 = (-3 * u2 / (2 * n) / stiffness) ** (2 / 3)
-        assert delta / delta0 - 1 == pytest.approx(4 * delta0 / 3, rel=3 * delta0)   # next order: O(delta0^2)
+        delta = 2 - rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness).spacing
+        delta0 = (force / stiffness) ** (2 / 3)
+        # the next order is O(delta0^2): measured 3 delta0^2 against the 4 delta0^2 allowed
+        assert delta / delta0 - 1 == pytest.approx(4 * delta0 / 3, rel=3 * delta0)
 
 
 # --------------------------------------------------------------------------------------------------- buckling
@@ -333,19 +355,6 @@ def test_rigid_motions_keep_the_contacts_and_breathing_stretches_each_by_two_sin
     np.testing.assert_allclose(tangent @ radial, 0.0, atol=1e-14)
 
 
-def test_massless_dipole_modes_are_rayleigh_quotients_over_the_centres_kinetic_energy():
-    """Without rotational inertia the dipoles follow the centres at the energy's minimum, so a mode still raises
-    the energy written here by ``(1/2) eps^2 omega^2`` per unit of the centres' kinetic norm ``m |d|^2`` (the
-    rotations carry no mass): ``omega^2 = [U(+eps) + U(-eps) - 2 U(0)] / (eps^2 m |d|^2)``."""
-    stiffness, n, eps = 1e4, 8, 1e-3
-    ring = rm.ring_normal_modes(n, contact="hertz", contact_stiffness=stiffness, rotational_inertia=False)
-    positions, angles, _ = rm.regular_ring(n, ring.spacing)
-    for mode in (ring.mode(2), ring.mode(3)):
-        energies = [hertz_ring_energy(positions + e * mode.displacement, angles + e * mode.rotation, stiffness)
-                    for e in (eps, -eps, 0.0)]
-        omega2 = (energies[0] + energies[1] - 2 * energies[2]) / (eps**2 * MASS * np.sum(mode.displacement**2))
-        assert omega2 == pytest.approx(mode.Omega**2, rel=1e-4)           # quartic term eps^2, as above
-
 
 # --------------------------------------------------------------------------------------------- more buckling
 def gravity_curvature(theta, n):
@@ -429,22 +438,33 @@ def test_elastica_bending_moment_balances_the_end_force_along_the_rod(shape):
     np.testing.assert_allclose(moment, curvature[0], atol=1e-4 * abs(curvature[0]))
 
 
-def test_constrained_ring_modes_are_rayleigh_quotients_of_the_lagrangian_written_here():
-    """With rigid contacts the modes move on the constraint surface to first order only; the Lagrangian
-    ``U - lambda sum_k (|d_k| - 2)`` takes the bonds' second-order stretch into account, ``lambda = -3 U_2 / 2N``
-    the contact force (the virial of the exact ring energy), so its central second difference along a mode is
-    ``eps^2 omega^2``: the dipoles' exact pair sum written here, no Hessian of the package."""
-    n, eps = 9, 1e-3
+def test_constrained_ring_modes_solve_the_eigenproblem_of_the_lagrangian_written_here():
+    """With rigid contacts the modes solve ``P (H_L w - omega^2 M w) = 0`` on the constraint's tangent space
+    (``P`` its projector), ``H_L`` the Hessian of the Lagrangian ``U - lambda sum_k (|d_k| - 2)``,
+    ``lambda = -3 U_2 / 2N`` the contact force (the virial of the exact ring energy): ``H_L w`` by mixed central
+    differences of the energy written here, the tangent space from the central-difference Jacobian of the bond
+    lengths (the frequencies alone are compared with a stiff-spring ring in tests/test_truth_ring_modes.py; here
+    the shapes are checked too)."""
+    n = 9
     ring = rm.ring_normal_modes(n)
     positions, angles, _ = rm.regular_ring(n)
+    q = np.r_[positions.ravel(), angles]
     force = -3 * en.ring_energy(n) / (2 * n)
 
-    def lagrangian(p, a):
-        return hertz_ring_energy(p, a, 0.0) - force * float(np.sum(bond_lengths(p) - 2))
+    def lagrangian(p):
+        centres = p[: 2 * n].reshape(n, 2)
+        return hertz_ring_energy(centres, p[2 * n:], 0.0) - force * float(np.sum(bond_lengths(centres) - 2))
+    h = 1e-6
+    jacobian = np.stack([(bond_lengths(positions + h * e.reshape(n, 2))
+                          - bond_lengths(positions - h * e.reshape(n, 2))) / (2 * h) for e in np.eye(2 * n)], axis=1)
+    tangent = block_diag(null_space(jacobian, rcond=1e-6), np.eye(n))
+    mass = np.r_[np.full(2 * n, MASS), np.full(n, INERTIA)]
     for mode in (ring.mode(2), ring.mode(3), ring.of_kind("tilt")[0]):
-        values = [lagrangian(positions + e * mode.displacement, angles + e * mode.rotation) for e in (eps, -eps, 0)]
-        omega2 = (values[0] + values[1] - 2 * values[2]) / eps**2
-        assert omega2 == pytest.approx(mode.Omega**2, rel=1e-5), mode.kind     # measured 1e-7: eps^2, rounding
+        w = flat(mode)
+        assert np.abs(jacobian @ w[: 2 * n]).max() < 1e-8                   # the mode keeps the contacts
+        expected = mode.Omega**2 * mass * w
+        residual = tangent.T @ (hessian_times(lagrangian, q, w) - expected)
+        assert np.abs(residual).max() < 2e-5 * np.abs(expected).max() + 1e-6   # as for the Hertz ring
 
 
 def test_clamped_dipoles_turn_with_the_bisector_tangent_by_central_differences():
