@@ -44,8 +44,8 @@ def closing_time(r, d0, k, reduced_mass):
 
 def test_two_dipoles_head_to_tail_close_in_the_time_of_their_energy_integral():
     """Released from rest 2a apart (centres at 4a), the pair reaches 2.2a (before touching: no contact term) at
-    the quadrature's time: the simulated separation at that time is 2.2a to 2e-6 (velocity Verlet's second-order
-    error with 4000 steps over the fall, measured 3e-7; halving dt quarters it), the centre of mass stays put
+    the quadrature's time: the simulated separation at that time is 2.2a to 5e-7 (velocity Verlet's second-order
+    error with 4000 steps over the fall: measured 7.5e-8, and 1.9e-8 at half the step), the centre of mass stays put
     (momentum conservation: round-off) and the dipoles stay on the axis (no torque by symmetry)."""
     d0, target = 4 * A, 2.2 * A
     assembly = SphereAssembly(np.array([[-d0 / 2, 0, 0], [d0 / 2, 0, 0]]), np.array([[1.0, 0, 0], [1.0, 0, 0]]), A,
@@ -59,7 +59,7 @@ def test_two_dipoles_head_to_tail_close_in_the_time_of_their_energy_integral():
     simulation.step(steps)
     state = msys.read_state(simulation.context)
     separation = state.positions[1, 0] - state.positions[0, 0]
-    assert separation == pytest.approx(target, rel=2e-6)
+    assert separation == pytest.approx(target, rel=5e-7)
     assert np.abs(state.positions.mean(axis=0)).max() < 1e-15
     np.testing.assert_allclose(state.directions, [[1, 0, 0], [1, 0, 0]], atol=1e-12)
     assert np.abs(state.positions[:, 1:]).max() < 1e-15
@@ -84,8 +84,8 @@ def test_a_dragged_dipole_in_a_field_rings_at_the_damped_frequency_and_decays_at
     rad/s; the angle's fit gives ``sqrt(w_dt^2 - rate^2/4)`` to 1e-5, with ``w_dt = (2/dt) asin(w0 dt / 2)`` the
     frequency velocity Verlet gives a harmonic oscillator (1.8e-5 above ``w0`` at 300 steps a period: the closed
     form of test_truth_integrators), the pendulum's ``theta0^2/16`` = 6e-6 at 0.01 rad and the drag's splitting,
-    ``(rate dt)^2`` = 2e-6, left inside the tolerance; and the decay ``rate/2`` to 1e-3 (the fit of a decay of
-    0.3 over 8 periods)."""
+    ``(rate dt)^2`` = 2e-6, left inside the tolerance (measured 2e-6 below); and the decay ``rate/2`` to 1e-5 (the
+    splitting's 2e-6 again; measured 2e-8)."""
     field, rate = 0.01, 40.0
     assembly = SphereAssembly(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), A, REMANENCE)
     units = assembly.units
@@ -97,15 +97,16 @@ def test_a_dragged_dipole_in_a_field_rings_at_the_damped_frequency_and_decays_at
     fit = fit_frequency(t, angles)
     w_dt = 2 / dt * math.asin(w0 * dt / 2)
     assert fit.omega == pytest.approx(math.sqrt(w_dt**2 - rate**2 / 4), rel=1e-5)
-    assert fit.decay_rate == pytest.approx(rate / 2, rel=1e-3)
+    assert fit.decay_rate == pytest.approx(rate / 2, rel=1e-5)
 
 
 def test_the_libration_amplitude_of_a_slowly_strengthened_field_falls_as_its_quarter_power():
     """The adiabatic invariant's closed form (module docstring): the field is raised from 0.01 T to 0.04 T along
     ``B0 (1 + 3 sin^2(pi t / 2T))`` over ``T`` = 40 periods (a tabulated field, 400 samples), then held; the
-    amplitude ``sqrt(theta^2 + (theta'/w1)^2)`` of the held libration must be ``4^{-1/4} theta0`` to 1 % (the
-    pendulum's amplitude correction ``theta0^2/16`` of the invariant, 1.6e-4; what the ramp leaves non-adiabatic
-    shows up as a beat of the amplitude over the held periods, measured below 1e-3)."""
+    amplitude ``sqrt(theta^2 + (theta'/w1)^2)`` of the held libration must be ``4^{-1/4} theta0`` to 1e-3 (the
+    pendulum's correction of the invariant, ``~theta0^2/16`` = 1.6e-4: measured 1.4e-4 below; a ramp of 10 periods
+    leaves 3.7e-4), and steady to 2e-3 over the held periods (the pendulum's ripple of that harmonic estimate:
+    measured 5.2e-4)."""
     b0, b1, theta0 = 0.01, 0.04, 0.05
     assembly = SphereAssembly(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), A, REMANENCE)
     units = assembly.units
@@ -121,8 +122,8 @@ def test_the_libration_amplitude_of_a_slowly_strengthened_field_falls_as_its_qua
     _, angles, spins = libration_angles([table], theta0, dt, steps, 10)
     held = slice(-int(hold / dt / 10), None)
     amplitude = np.sqrt(angles[held] ** 2 + (spins[held] / w1) ** 2)
-    assert amplitude.mean() == pytest.approx(theta0 * (b1 / b0) ** -0.25, rel=1e-2)
-    assert np.ptp(amplitude) < 5e-3 * amplitude.mean()
+    assert amplitude.mean() == pytest.approx(theta0 * (b1 / b0) ** -0.25, rel=1e-3)
+    assert np.ptp(amplitude) < 2e-3 * amplitude.mean()
 
 
 def numpy_dipole_energy(positions, moments):
@@ -198,8 +199,8 @@ def test_a_dipole_started_as_a_magnetic_top_precesses_steadily_at_the_closed_for
     """The steady precession of the module docstring, at ``Omega = 2 w0`` and ``-0.7 w0`` (``w0^2 = m B / I``), tilted
     0.6 and 2.2 rad from the field: after three turns the dipole is ``u0`` turned about z by ``Omega t`` at every
     sample, to 1e-4 (velocity Verlet's phase error ``(Omega dt)^2 / 24`` per radian, 1000 steps a turn: 3e-6 rad a
-    turn; the kick-drift splitting's own ``(w dt)^2`` of the fast spin ``w_par``, at most 2.5 w0: 4e-5) and its tilt
-    constant."""
+    turn; the kick-drift splitting's own ``(w dt)^2`` of the fast spin ``w_par``, up to 1.4 w0 at the slower turn:
+    measured 1.6e-6 and 6.6e-5) and its tilt constant."""
     field = 0.01
     units = SphereAssembly(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), A, REMANENCE).units
     w0 = math.sqrt(units.dipole_moment * field / units.moment_of_inertia)
@@ -211,8 +212,8 @@ def test_a_dipole_started_as_a_magnetic_top_precesses_steadily_at_the_closed_for
 
 def test_the_spin_about_the_dipole_axis_is_conserved_in_any_motion_in_a_field():
     """A dipole started off the steady precession (an extra spin 3 w0 along ``u``, so it nutates): the conservation
-    law of the module docstring, ``omega . u`` constant, to 1e-9 of ``|omega|`` (the rotation of ``u`` in the drift is
-    exact, the kick normal to ``u``: what is left is round-off), and the field's share of the angular momentum,
+    law of the module docstring, ``omega . u`` constant, to 1e-12 of ``|omega|`` (the rotation of ``u`` in the drift is
+    exact, the kick normal to ``u``: what is left is round-off, measured 4e-15), and the field's share of the angular momentum,
     ``omega_z`` (the torque ``m u x B`` has no z part), conserved alike."""
     field = 0.01
     units = SphereAssembly(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), A, REMANENCE).units
@@ -220,6 +221,6 @@ def test_the_spin_about_the_dipole_axis_is_conserved_in_any_motion_in_a_field():
     u0, _, directions, spins = precessing_dipole(0.9, 1.3 * w0, field, spin_extra=3 * w0, steps=2000)
     along = np.einsum("fi,fi->f", directions, spins)
     scale = np.linalg.norm(spins, axis=1).max()
-    assert np.ptp(along) < 1e-9 * scale
-    assert np.ptp(spins[:, 2]) < 1e-9 * scale
+    assert np.ptp(along) < 1e-12 * scale
+    assert np.ptp(spins[:, 2]) < 1e-12 * scale
     assert np.ptp(directions[:, 2]) > 1e-3                      # it does nutate: the test exercises a real motion
