@@ -563,3 +563,66 @@ def test_the_radial_fourier_amplitude_ignores_an_n4_component_exactly(q4):
     r = 1.3 * (1 + 0.07 * np.cos(2 * theta) + q4 * np.cos(4 * theta))
     ring = np.column_stack([r * np.cos(theta), r * np.sin(theta)])
     assert ring_frequency.radial_fourier2(ring[None], beta=0.0)[0] == pytest.approx(0.07, abs=1e-13)
+
+
+@pytest.mark.parametrize("semi_axes", [(2.0, 1.0), (1.3, 1.25)])
+def test_the_descriptors_of_twelve_points_on_an_ellipse_are_its_closed_form(semi_axes):
+    """Points ``(p cos theta_k, s sin theta_k)`` at ``theta_k = 2 pi k / 12``: ``sum cos^2 = sum sin^2 = N/2`` and
+    ``sum cos sin = 0``, so ``S = diag(p^2, s^2) / 2`` exactly: the aspect ratio is ``p / s`` and the quadrupole along
+    x is ``(p^2 - s^2) / (p^2 + s^2)`` (closed form; 1e-13: round-off)."""
+    p, s = semi_axes
+    theta = 2 * np.pi * np.arange(12) / 12
+    ellipse = np.column_stack([p * np.cos(theta), s * np.sin(theta)])[None]
+    assert ring_frequency.aspect_ratio(ellipse)[0] == pytest.approx(p / s, rel=1e-13)
+    assert ring_frequency.quadrupole(ellipse, beta=0.0)[0] == pytest.approx((p**2 - s**2) / (p**2 + s**2), rel=1e-13)
+    assert ring_frequency.pinch_axis(ellipse[0]) == pytest.approx(0.0, abs=1e-13)
+
+
+def test_a_camera_slower_than_twice_the_ring_frequency_sees_the_alias():
+    """A ring breathing at 100 Hz filmed at 90 frames/s (``camera_frames`` of a finely sampled trajectory): the
+    closed form of aliasing puts the sampled oscillation at ``|f - F round(f/F)|`` = 10 Hz, which the fit must
+    return (1e-4: the linear interpolation between the trajectory's frames, 40 a period, leaves a smooth error at the
+    same alias frequency that shifts the amplitude, not the frequency; measured 5e-7)."""
+    f, rate = 100.0, 90.0
+    t = np.linspace(0.0, 2.0, 8001)
+    frames = np.stack([ring_of_mode(0.02 * math.cos(2 * math.pi * f * s), 2) for s in t])
+    camera, sampled = ring_track.camera_frames(t, frames, rate)
+    fit = ring_frequency.fit_frequency(camera / rate, ring_frequency.quadrupole(sampled, beta=0.0))
+    assert fit.omega == pytest.approx(2 * math.pi * abs(f - rate * round(f / rate)), rel=1e-4)
+
+
+def test_the_smoothed_path_of_a_uniformly_moving_cylinder_loses_the_closed_form_edge_length():
+    """A centroid moving by ``h`` a frame along a line: the 5-frame moving average is exact inside, and at each end
+    the edge padding puts the first smoothed point at ``x0 + (0 + 0 + 0 + 1 + 2) h / 5 = x0 + 0.6 h`` (and the last
+    0.6 h short), so the path is ``(F - 1 - 1.2) h`` long in closed form (1e-12: round-off); unsmoothed it is
+    ``(F - 1) h``."""
+    frames, h = 40, 1.5e-4
+    centroid = np.column_stack([0.3 * h * np.arange(frames), -0.4 * h * np.arange(frames)]) / 0.5
+    base = np.column_stack([centroid, np.full(frames, 1e-3)])
+    positions = base[:, None, :] + np.array([[1e-3, 0, 0], [-1e-3, 0, 0], [0, 0, 2e-3]])[None]   # xy centroid: base
+    count = np.full(frames, 3)
+    assert cylinder.path_positions(positions, count, smoothing=1)[-1] == pytest.approx((frames - 1) * h, rel=1e-12)
+    smoothed = cylinder.path_positions(positions, count, smoothing=5)
+    assert smoothed[-1] == pytest.approx((frames - 1 - 1.2) * h, rel=1e-12)
+    np.testing.assert_allclose(np.diff(smoothed)[2:-2], h, rtol=1e-12)
+
+
+def test_the_budget_of_a_conservative_closed_form_motion_dissipates_nothing():
+    """Energy conservation in closed form: a sphere falling freely (``z = z0 - g t^2/2``) while its dipole librates
+    harmonically in a field (``U_field = -m B cos theta`` with ``theta = theta0 cos(w t)``, the kinetic
+    ``I theta'^2 / 2`` with ``I w^2 = m B``, kept to the same small-angle order: ``U_field ~ -m B (1 - theta^2/2)``)
+    and its magnetic energy does not change: the budget's ``dissipated_total`` is zero (1e-12 of the energies), the
+    gravity's drop is the kinetic gain, ``-potential_gravity = kinetic_translational``."""
+    g, mass, moment, field, theta0 = 9.81, 1e-3, 0.1, 0.02, 0.05
+    inertia = 4e-9
+    w = math.sqrt(moment * field / inertia)
+    t = np.linspace(0.0, 0.2, 50)
+    theta, spin = theta0 * np.cos(w * t), -theta0 * w * np.sin(w * t)
+    energies = {"dipole": np.full_like(t, -3e-3), "kinetic_translational": 0.5 * mass * (g * t) ** 2,
+                "kinetic_rotational": 0.5 * inertia * spin**2, "gravity": mass * g * (0.05 - 0.5 * g * t**2),
+                "field": -moment * field * (1 - theta**2 / 2)}
+    budget = cylinder.energy_budget(energies)
+    scale = 0.5 * mass * (g * t[-1]) ** 2
+    assert np.abs(budget["dissipated_total"]).max() < 1e-12 * scale
+    np.testing.assert_allclose(-budget["potential_gravity"], budget["kinetic_translational"], atol=1e-15 * scale)
+    assert np.abs(budget["magnetic_released"]).max() == 0.0
