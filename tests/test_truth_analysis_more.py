@@ -626,3 +626,13 @@ def test_the_budget_of_a_conservative_closed_form_motion_dissipates_nothing():
     assert np.abs(budget["dissipated_total"]).max() < 1e-12 * scale
     np.testing.assert_allclose(-budget["potential_gravity"], budget["kinetic_translational"], atol=1e-15 * scale)
     assert np.abs(budget["magnetic_released"]).max() == 0.0
+
+
+@pytest.mark.parametrize("azimuth, tilt", [(0.0, 0.0), (0.4, 0.2), (-1.1, -0.5)])
+def test_the_rolling_direction_of_a_tilted_axis_is_its_closed_form_horizontal_normal(azimuth, tilt):
+    """An axis ``(sin phi cos psi, -cos phi cos psi, sin psi)`` (turned by ``phi`` from the scene's ``-y``, tilted
+    ``psi`` out of the table): ``axis x z = -cos psi (cos phi, sin phi, 0)``, so the rolling direction, horizontal,
+    unit and oriented to +x, is ``(cos phi, sin phi, 0)`` in closed form (1e-15: round-off)."""
+    axis = np.array([[math.sin(azimuth) * math.cos(tilt), -math.cos(azimuth) * math.cos(tilt), math.sin(tilt)]])
+    np.testing.assert_allclose(cylinder.rolling_directions(axis)[0], [math.cos(azimuth), math.sin(azimuth), 0.0],
+                               atol=1e-15)

@@ -224,3 +224,53 @@ def test_the_spin_about_the_dipole_axis_is_conserved_in_any_motion_in_a_field():
     assert np.ptp(along) < 1e-12 * scale
     assert np.ptp(spins[:, 2]) < 1e-12 * scale
     assert np.ptp(directions[:, 2]) > 1e-3                      # it does nutate: the test exercises a real motion
+
+
+def test_two_antiparallel_dipoles_side_by_side_close_in_the_time_of_their_energy_integral():
+    """Side by side, antiparallel (dipoles along +-z, centres on x): the pair energy is ``k (m1.m2) / r^3 = -k/r^3``,
+    half the head-to-tail constant, and each dipole sits where the other's field ``-m/r^3`` is along itself, so no
+    torque (symmetry); the quadrature of the module docstring with ``k`` for ``2k``: the separation at that time is
+    2.2a to 5e-7 (velocity Verlet's second-order error, 4000 steps: the same step count per fall as head to tail),
+    the dipoles stay put."""
+    d0, target = 4 * A, 2.2 * A
+    assembly = SphereAssembly(np.array([[-d0 / 2, 0, 0], [d0 / 2, 0, 0]]), np.array([[0, 0, 1.0], [0, 0, -1.0]]), A,
+                              REMANENCE)
+    msys = build_system(assembly, [Dipoles()], EngineOptions(platform="Reference"))
+    sphere = msys.units
+    duration = closing_time(target, d0, 0.5 * sphere.dipole_moment**2 * 1e-7, sphere.mass / 2)
+    simulation = create_simulation(msys, dt=duration / 4000)
+    simulation.step(4000)
+    state = msys.read_state(simulation.context)
+    assert state.positions[1, 0] - state.positions[0, 0] == pytest.approx(target, rel=5e-7)
+    np.testing.assert_allclose(state.directions, [[0, 0, 1], [0, 0, -1]], atol=1e-12)
+
+
+def test_the_contact_energy_stored_in_a_trajectory_is_the_hertz_integral_of_its_stored_overlaps(tmp_path):
+    """Two spheres meeting at 0.04 m/s (Hertz contact ``F = k delta^{3/2}``, no dipoles): from each stored
+    frame the test recomputes the contact energy, the integral ``int_0^delta k s^{3/2} ds = (2/5) k delta^{5/2}`` of the
+    overlap ``delta = 2a - r`` read from the stored centres (closed form), and the kinetic energy; each must be what
+    the file stores (1e-9: the overlap, 1e-4 of the centre distance, is read from float64 centres: 1e-12 relative,
+    raised to the 5/2 power), and the total energy (the contact conserves it; velocity Verlet's second-order error
+    with some 500 steps through the contact of ~50 us) is kept to 5e-5 (measured: the contact energy to 5e-12, the
+    total to 9e-6)."""
+    from omm_magnets.reporters import HDF5Reporter
+    from omm_magnets.terms import HertzContact
+    from omm_magnets.trajectory import load_trajectory
+    stiffness = 2e9
+    assembly = SphereAssembly(np.array([[0, 0, 0], [2 * A, 0, 0]]), np.array([[0, 0, 1.0], [0, 0, 1.0]]), A,
+                              REMANENCE, velocities=np.array([[0.02, 0, 0], [-0.02, 0, 0]]))
+    msys = build_system(assembly, [HertzContact(stiffness)], EngineOptions(platform="Reference"))
+    simulation = create_simulation(msys, dt=1e-7)
+    path = tmp_path / "contact.h5"
+    with HDF5Reporter(path, 30, magnet_system=msys) as reporter:
+        simulation.reporters.append(reporter)
+        simulation.step(300)
+    trajectory = load_trajectory(path)
+    overlaps = 2 * A - np.linalg.norm(trajectory.positions[:, 1] - trajectory.positions[:, 0], axis=1)
+    assert overlaps.min() > 0                                            # the frames are inside the contact
+    contact = 0.4 * stiffness * overlaps**2.5
+    kinetic = 0.5 * trajectory.units.mass * np.sum(trajectory.velocities**2, axis=(1, 2))
+    np.testing.assert_allclose(trajectory.energies["contact"], contact, rtol=1e-9)
+    np.testing.assert_allclose(trajectory.energies["kinetic_translational"], kinetic, rtol=1e-10)
+    total = contact + kinetic
+    assert np.ptp(total) < 5e-5 * total.max()
