@@ -13,6 +13,10 @@ r"""Tiny OpenMM runs of one or two magnets whose motion has a closed form the ot
   ``I omega' = I w_par Omega z x u`` equals the torque ``m u x B = -m B z x u`` when ``w_par = -m B / (I Omega)``: for
   any tilt and any ``Omega``, the closed form of a steady precession. The spin about the dipole's own axis, ``omega.u``,
   is conserved in any motion (the torque is normal to ``u`` and ``omega.(omega x u) = 0``).
+* With no spin along ``u`` (``omega = u x u'``) the dipole in ``B z`` is a spherical pendulum of ``I = m l^2`` and
+  ``g/l = m B / I``: a small elliptical swing of semi-axes ``alpha, beta`` precesses at ``(3/8) alpha beta w0`` in
+  the sense of the motion (Landau and Lifshitz, Mechanics, section 32, problem 1: the closed form of the spherical
+  pendulum's apsidal precession).
 * A dipole librating in a field raised slowly from ``B0`` to ``B1``: the action ``E / omega`` of a harmonic
   oscillator is an adiabatic invariant, and with ``E = I omega^2 theta^2 / 2``, ``omega ~ sqrt(B)``, the amplitude
   goes as ``B^{-1/4}``: it falls by ``(B1/B0)^{-1/4}`` (closed form; the ramp's non-adiabatic part is exponentially
@@ -274,3 +278,29 @@ def test_the_contact_energy_stored_in_a_trajectory_is_the_hertz_integral_of_its_
     np.testing.assert_allclose(trajectory.energies["kinetic_translational"], kinetic, rtol=1e-10)
     total = contact + kinetic
     assert np.ptp(total) < 5e-5 * total.max()
+
+
+def test_the_elliptic_swing_of_a_dipole_in_a_field_precesses_at_the_spherical_pendulums_rate():
+    """The spherical pendulum's closed form (module docstring): the dipole tilted 0.2 rad along x and set swinging
+    across at ``0.1 w0`` (an ellipse of semi-axes 0.2 and 0.1); the major axis of the swing, from the second moments
+    of ``(u_x, u_y)`` over each period, turns at ``(3/8) alpha beta w0`` to 2 % (the next order is relative
+    ``alpha^2``: measured 0.53 % off, and 0.13 % at half the amplitudes; the orientation of each window is exact for a
+    closed ellipse, 200 steps a period)."""
+    field, alpha, beta = 0.01, 0.2, 0.1
+    u0 = np.array([math.sin(alpha), 0.0, math.cos(alpha)])
+    units = SphereAssembly(np.zeros((1, 3)), u0[None], A, REMANENCE).units
+    w0 = math.sqrt(units.dipole_moment * field / units.moment_of_inertia)
+    spin = beta * w0 * np.array([-math.cos(alpha), 0.0, math.sin(alpha)])            # u0 x (beta w0 y)
+    assembly = SphereAssembly(np.zeros((1, 3)), u0[None], A, REMANENCE, angular_velocities=spin[None])
+    msys = build_system(assembly, [Dipoles(), UniformField((0.0, 0.0, field))], EngineOptions(platform="Reference"))
+    period, per_period, periods = 2 * math.pi / w0, 200, 12
+    simulation = create_simulation(msys, dt=period / per_period)
+    swing = []
+    for _ in range(periods * per_period // 2):
+        simulation.step(2)
+        swing.append(msys.read_state(simulation.context).directions[0, :2])
+    swing = np.array(swing).reshape(periods, per_period // 2, 2)         # one window a period (the ellipse twice)
+    x, y = swing[..., 0], swing[..., 1]
+    orientation = 0.5 * np.unwrap(np.arctan2(2 * np.mean(x * y, axis=1), np.mean(x * x - y * y, axis=1)))
+    rate = np.polyfit(period * np.arange(periods), orientation, 1)[0]
+    assert rate == pytest.approx(3 / 8 * alpha * beta * w0, rel=0.02)
