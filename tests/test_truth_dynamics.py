@@ -304,3 +304,35 @@ def test_the_elliptic_swing_of_a_dipole_in_a_field_precesses_at_the_spherical_pe
     orientation = 0.5 * np.unwrap(np.arctan2(2 * np.mean(x * y, axis=1), np.mean(x * x - y * y, axis=1)))
     rate = np.polyfit(period * np.arange(periods), orientation, 1)[0]
     assert rate == pytest.approx(3 / 8 * alpha * beta * w0, rel=0.02)
+
+
+def test_a_head_to_tail_pair_in_hertz_contact_vibrates_at_its_linearised_frequency():
+    """Two dipoles head to tail held by their attraction ``6K/r^4`` (``K = mu0 m^2 / 4 pi``) against the Hertz contact
+    ``k delta^{3/2}``: the rest overlap solves ``k delta0^{3/2} = 6K/(2a - delta0)^4`` (scipy's brentq), and the
+    relative coordinate vibrates at ``w^2 = (1.5 k delta0^{1/2} - 24K/(2a - delta0)^5) / (M/2)`` (the closed form of
+    the linearised balance; no torque by symmetry). Raised by 1e-3 of the overlap (the Hertz law's anharmonic shift is
+    second order in that: 4e-6 at 1e-2 of the overlap, so 4e-8 here), stepped at 100 steps a period, the frequency
+    fitted to the overlap's relative change is velocity Verlet's ``(2/dt) asin(w dt/2)`` to 1e-6 (measured 2e-8 at
+    100 and at 200 steps a period). The fit is given the overlap's relative change, not the separation itself: a
+    cosine 2e-7 of its offset is beyond curve_fit's relative tolerances (the separation's fit is off by 6e-5)."""
+    from scipy.optimize import brentq
+    from omm_magnets.terms import HertzContact, default_pair_stiffness
+    stiffness = default_pair_stiffness(A)
+    units = SphereAssembly(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), A, REMANENCE).units
+    k_dip = units.dipole_moment**2 * 1e-7
+    rest = brentq(lambda d: stiffness * d**1.5 - 6 * k_dip / (2 * A - d) ** 4, 0.0, 0.1 * A, xtol=1e-22, rtol=1e-15)
+    omega = math.sqrt((1.5 * stiffness * math.sqrt(rest) - 24 * k_dip / (2 * A - rest) ** 5) / (units.mass / 2))
+    separation0 = 2 * A - rest * (1 - 1e-3)
+    assembly = SphereAssembly(np.array([[-separation0 / 2, 0, 0], [separation0 / 2, 0, 0]]),
+                              np.array([[1.0, 0, 0], [1.0, 0, 0]]), A, REMANENCE, allowed_overlap=2 * rest)
+    msys = build_system(assembly, [Dipoles(), HertzContact(stiffness)], EngineOptions(platform="Reference"))
+    dt = 2 * math.pi / omega / 100
+    simulation = create_simulation(msys, dt=dt)
+    separations = []
+    for _ in range(1000):
+        simulation.step(2)
+        positions = msys.read_state(simulation.context).positions
+        separations.append(positions[1, 0] - positions[0, 0])
+    overlap_change = (2 * A - np.array(separations)) / rest - 1
+    fit = fit_frequency(2 * dt * np.arange(1, 1001), overlap_change)
+    assert fit.omega == pytest.approx(2 / dt * math.asin(omega * dt / 2), rel=1e-6)
