@@ -636,3 +636,31 @@ def test_the_rolling_direction_of_a_tilted_axis_is_its_closed_form_horizontal_no
     axis = np.array([[math.sin(azimuth) * math.cos(tilt), -math.cos(azimuth) * math.cos(tilt), math.sin(tilt)]])
     np.testing.assert_allclose(cylinder.rolling_directions(axis)[0], [math.cos(azimuth), math.sin(azimuth), 0.0],
                                atol=1e-15)
+
+
+def test_a_track_with_lost_spheres_drops_those_frames_and_still_fits_the_exact_frequency(tmp_path):
+    """A noise-free tracked ring (N = 12, at 500 frames/s, breathing at 23 Hz) with one sphere lost by the tracker in
+    40 random frames of 400: ``read_track`` drops exactly those (the count by construction), keeps the times
+    ``frame / rate`` of the others, and the fit over the uneven record returns the exact answer, the generating
+    frequency, within 5 Cramer-Rao deviations of the CSV's rounding (6 digits of centres within 600 px of the
+    origin: steps of at most 1e-3 px, a uniform error of sd ``1e-3 / sqrt(12)`` px, the module docstring's bound
+    for it; about 4e-8 of omega: measured 0.2 of it; the closed form's ``q/(1 + q^2/2)`` adds a third harmonic of
+    ``q0^3 / 8``, larger than the rounding's noise but orthogonal to the fundamental)."""
+    n, a, scale, rate, omega, q0 = 12, 3e-3, 2e-5, 500.0, 2 * math.pi * 23.0, 0.02
+    frames = np.arange(400)
+    pixels = tracked_ring(q0 * np.cos(omega * frames / rate + 1.1), n, a, scale, centre_px=(0.0, 0.0))
+    lost = np.sort(np.random.default_rng(5).choice(400, 40, replace=False))
+    path = tmp_path / "lossy.csv"
+    rows = ["frame,sphere,x,y"]
+    for frame, centres in zip(frames, pixels):
+        for sphere, (x, y) in enumerate(centres):
+            if not (frame in lost and sphere == 3):
+                rows.append(f"{frame},{sphere},{x:.6g},{y:.6g}")
+    path.write_text("\n".join(rows) + "\n")
+    track = ring_track.read_track(path, n, frame_rate=rate, scale=scale)
+    assert track.dropped == 40
+    np.testing.assert_allclose(track.time, np.setdiff1d(frames, lost) / rate, rtol=1e-15)
+    fit = ring_frequency.fit_frequency(track.time, ring_frequency.quadrupole(track.positions))
+    radius_px = a / math.sin(math.pi / n) / scale
+    sigma_q = 2 * (1e-3 / math.sqrt(12)) / math.sqrt(n * radius_px**2)
+    assert abs(fit.omega - omega) < 5 * cramer_rao_sd(q0, sigma_q, len(track.time), 1 / rate)
