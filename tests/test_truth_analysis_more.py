@@ -81,8 +81,8 @@ def test_a_tracked_ring_in_pixels_is_fitted_to_the_cramer_rao_bound_of_its_pixel
     1e-3 of that). ``assay_track`` reads the frames back through the CSV and fits the frequency: the error it reports
     equals the closed-form Cramer-Rao bound of the module docstring to 10 % (the residuals estimate the noise to
     ``1/sqrt(2F)`` = 2.5 %, the free decay and offset correlate weakly with omega over 25 periods; measured 0.98) and
-    the fitted frequency is within 5 of those errors of the truth (measured 0.23); the time axis is ``frame / rate`` and the spacing ``2a`` (the
-    chord ``2 R sin(pi/N)`` of the construction, 1e-4: the pinch and the noise)."""
+    the fitted frequency is within 5 of those errors of the truth (measured 0.23); the time axis is
+    ``frame / rate`` and the spacing ``2a`` (the chord ``2 R sin(pi/N)`` of the construction, within the pinch)."""
     n, a, scale, rate, omega, q0, sigma_px = 12, 3e-3, 2e-5, 1000.0, 2 * math.pi * 31.0, 0.02, 0.3
     frames = np.arange(800)
     rng = np.random.default_rng(29)
@@ -200,8 +200,8 @@ def test_the_wound_count_of_a_cylinder_winding_by_construction_is_the_exact_answ
 def test_rolled_and_stalled_decide_the_exact_answer_of_a_constructed_winding():
     """The decisions on the constructed winding (exact answer by construction): it rolled once a full turn of N
     chain spheres is wound and not before; it stalled when no sphere was wound in the last ``stall_time`` (the
-    record's frames inside it hold one count), and it has not when one is wound inside it (the counts from the contact rule on the constructed frames, times 1 ms
-    apart)."""
+    record's frames inside it hold one count), and it has not when one is wound inside it (the counts from the
+    contact rule on the constructed frames, times 1 ms apart)."""
     n_per_turn, n_seed, n_chain = 8, 10, 30
     times = 1e-3 * np.arange(12)
     before_turn = np.array([0, 1, 2, 3, 4, 5, 6, 7, 7, 7, 7, 7])

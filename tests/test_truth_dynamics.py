@@ -217,8 +217,8 @@ def test_a_dipole_started_as_a_magnetic_top_precesses_steadily_at_the_closed_for
 def test_the_spin_about_the_dipole_axis_is_conserved_in_any_motion_in_a_field():
     """A dipole started off the steady precession (an extra spin 3 w0 along ``u``, so it nutates): the conservation
     law of the module docstring, ``omega . u`` constant, to 1e-12 of ``|omega|`` (the rotation of ``u`` in the drift is
-    exact, the kick normal to ``u``: what is left is round-off, measured 4e-15), and the field's share of the angular momentum,
-    ``omega_z`` (the torque ``m u x B`` has no z part), conserved alike."""
+    exact, the kick normal to ``u``: what is left is round-off, measured 4e-15), and the field's share of the
+    angular momentum, ``omega_z`` (the torque ``m u x B`` has no z part), conserved alike."""
     field = 0.01
     units = SphereAssembly(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), A, REMANENCE).units
     w0 = math.sqrt(units.dipole_moment * field / units.moment_of_inertia)
