@@ -664,3 +664,28 @@ def test_a_track_with_lost_spheres_drops_those_frames_and_still_fits_the_exact_f
     radius_px = a / math.sin(math.pi / n) / scale
     sigma_q = 2 * (1e-3 / math.sqrt(12)) / math.sqrt(n * radius_px**2)
     assert abs(fit.omega - omega) < 5 * cramer_rao_sd(q0, sigma_q, len(track.time), 1 / rate)
+
+
+def test_the_speed_of_a_circling_centre_is_the_central_difference_closed_form():
+    """``cylinder.speed`` of ``x = R cos(W t)`` on an even grid ``h``: numpy's central difference of a sinusoid is
+    exactly ``(x(t + h) - x(t - h)) / 2h = -R W sin(W t) sin(W h) / (W h)`` at every inner point (closed form, the
+    sum-to-product identity: the second-order error ``(W h)^2 / 6`` in one factor); 1e-10: round-off of a difference
+    of two values ``W h`` = 0.05 apart."""
+    radius, spin = 0.02, 2 * math.pi * 3.0
+    t = np.linspace(0.0, 1.0, 377)
+    h = t[1] - t[0]
+    v = cylinder.speed(t, radius * np.cos(spin * t))
+    expected = -radius * spin * np.sin(spin * t[1:-1]) * math.sin(spin * h) / (spin * h)
+    np.testing.assert_allclose(v[1:-1], expected, atol=1e-10 * radius * spin)
+
+
+def test_the_cumulative_work_of_a_cosine_power_is_the_trapezoid_rules_closed_form():
+    """``cumulative_work`` of ``P = cos(W t)`` on an even grid ``h``: the trapezoid sum telescopes to exactly
+    ``(h/2) cot(W h / 2) sin(W t_n)`` (closed form; the exact integral is ``sin(W t_n) / W``, the rule's relative
+    error ``-(W h)^2 / 12`` from the cotangent's expansion); 1e-12: round-off."""
+    spin = 2 * math.pi * 5.0
+    t = np.linspace(0.0, 0.7, 211)
+    h = t[1] - t[0]
+    work = cylinder.cumulative_work(t, np.cos(spin * t))
+    np.testing.assert_allclose(work, h / 2 / math.tan(spin * h / 2) * np.sin(spin * t), atol=1e-12)
+    assert abs(work[-1] - math.sin(spin * t[-1]) / spin) > 1e-4 * abs(work[-1])      # the rule's error is visible
