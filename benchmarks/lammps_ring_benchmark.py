@@ -43,10 +43,14 @@ from pathlib import Path
 
 
 def _ensure_mpi_library_path():
-    """The mpich wheel puts libmpi in the environment's lib folder, which the loader does not search: re-exec."""
-    libdir = sysconfig.get_config_var("LIBDIR") or os.path.join(sys.prefix, "lib")
+    """The mpich wheel puts libmpi in the environment's lib folder, which the loader does not search: re-exec.
+
+    The environment is the venv (``sys.prefix``), not the base interpreter's LIBDIR, where a venv's wheel never is;
+    the base interpreter's folder is kept as a fallback for an installation outside a venv."""
+    candidates = [os.path.join(sys.prefix, "lib"), sysconfig.get_config_var("LIBDIR") or ""]
+    libdir = next((d for d in candidates if d and os.path.exists(os.path.join(d, "libmpi.so.12"))), None)
     paths = [p for p in os.environ.get("LD_LIBRARY_PATH", "").split(":") if p]
-    if libdir not in paths and os.path.exists(os.path.join(libdir, "libmpi.so.12")):
+    if libdir is not None and libdir not in paths:
         env = dict(os.environ, LD_LIBRARY_PATH=":".join([libdir] + paths))
         # sys.orig_argv keeps `-c <code>` (sys.argv holds only "-c" then): importers run as `python -c` re-exec too
         argv = getattr(sys, "orig_argv", None) or [sys.executable] + sys.argv
