@@ -16,6 +16,8 @@ Species/type: ``Nd`` (type 1) for a magnet (NdFeB), ``X`` (type 2, ASE's dummy e
 """
 from __future__ import annotations
 
+import contextlib
+
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +114,8 @@ def export_run(directory, fmt: str, output=None) -> Path:
         WRITERS[fmt](trajectory, partial)
         partial.replace(target)
     except OSError as error:
-        partial.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):      # a name too long to create is too long to remove: nothing is there
+            partial.unlink(missing_ok=True)
         raise InputError(f"--output: cannot write {target}: {error.strerror or error}") from None
     return target
 

@@ -87,3 +87,15 @@ def test_export_refuses_a_directory_without_a_run(tmp_path, capsys):
     assert cli_main(["export", str(tmp_path), "--format", "extxyz"]) == 2
     assert "DIR" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_export_to_a_name_too_long_for_the_file_system_is_refused(run, tmp_path, capsys):
+    """``--output`` of 300 bytes: the writer's ENAMETOOLONG was caught, but removing the partial file of the same
+    name raised it again, an internal error (found by the slow fuzzer with fresh draws). One line naming --output,
+    nothing written."""
+    out = run[0]
+    before = sorted(p.name for p in out.iterdir())
+    assert cli_main(["export", str(out), "--format", "extxyz", "--output", str(tmp_path / ("a" * 300))]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--output" in err[0] and "File name too long" in err[0]
+    assert sorted(p.name for p in out.iterdir()) == before and not any(tmp_path.iterdir())
