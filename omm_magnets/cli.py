@@ -369,21 +369,21 @@ def main(argv=None, *, validate_only: bool = False) -> int:
 
 def _early_internal_error(error, argv: list) -> int:
     """A bug while the command line is read (``--config``, ``--resume``): as :func:`_internal_error`."""
-    command = argv[0] if argv and argv[0].isidentifier() else "cli"
-    log, note = _log_internal_error(command)
-    first = (str(error).splitlines() or [""])[0]
-    where = f"traceback in {log}" if log else "no traceback written"
-    print(f"omm-magnets: internal error: {type(error).__name__}: {first} ({where}{note})", file=sys.stderr)
-    return 1
+    return _report_internal_error(error, argv[0] if argv and argv[0].isidentifier() else "cli", "omm-magnets")
 
 
 def _internal_error(error, args, name: str, options) -> int:
     """A bug: one line on stderr, the traceback in a log file; exit status 1."""
     options.restore_aside()
-    log, note = _log_internal_error(args.command)
+    return _report_internal_error(error, args.command, f"omm-magnets {name}")
+
+
+def _report_internal_error(error, command: str, label: str) -> int:
+    """The traceback to a log file named for ``command``, one line ``label: internal error: ...``; exit status 1."""
+    log, note = _log_internal_error(command)
     first = (str(error).splitlines() or [""])[0]
     where = f"traceback in {log}" if log else "no traceback written"
-    print(f"omm-magnets {name}: internal error: {type(error).__name__}: {first} ({where}{note})", file=sys.stderr)
+    print(f"{label}: internal error: {type(error).__name__}: {first} ({where}{note})", file=sys.stderr)
     return 1
 
 

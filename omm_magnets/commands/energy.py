@@ -149,11 +149,9 @@ def main(args) -> int:
     result = {"system": args.system, **result}
     e0 = SphereUnits(args.radius, args.remanence).energy
     result["energy_unit_joule"] = e0
-    if result["energy_total"] is not None and args.openmm:
+    if args.openmm:                               # a finite structure: checked before the sums
         positions, directions = _structure(args)
         result["energy_total_openmm"] = float(dipole_energy_openmm(positions, directions, platform="Reference"))
-    elif args.openmm:
-        raise InputError("--openmm needs a finite structure: give --n (chain, lattice) or --p (helix)")
     if args.json:
         print(json.dumps(result, indent=2))
     else:
